@@ -1,0 +1,100 @@
+"""Angles and planar frames: the one place where the conventions live.
+
+Conventions (ROS REP 103): x forward, y left, yaw counter-clockwise, angles wrapped to
+[-pi, pi). A planar pose is ``(x, y, yaw)`` in metres and radians. Frame names appear in
+variable names: ``pose_world`` is a pose in the world frame, ``p_rel_robot`` a point
+expressed in the robot's body frame.
+
+The scalar helpers use :mod:`math` on purpose: they run on the environment's hot path,
+where numpy's per-call overhead on 2- and 3-element arrays would dominate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(angle: float) -> float:
+    """Wraps a scalar angle [rad] to [-pi, pi)."""
+    return (angle + math.pi) % TWO_PI - math.pi
+
+
+def wrap_angles(angles: ArrayLike) -> NDArray[np.float64]:
+    """Wraps an array of angles [rad] to [-pi, pi), element-wise."""
+    a = np.asarray(angles, dtype=np.float64)
+    return np.mod(a + math.pi, TWO_PI) - math.pi
+
+
+def angle_diff(a: float, b: float) -> float:
+    """The wrapped difference ``a - b`` in [-pi, pi)."""
+    return wrap_angle(a - b)
+
+
+def unwrap(angles: ArrayLike) -> NDArray[np.float64]:
+    """Removes 2*pi jumps from a sequence of angles (numpy's unwrap, float64)."""
+    return np.unwrap(np.asarray(angles, dtype=np.float64))
+
+
+def world_to_body(
+    x_world: float, y_world: float, body_x: float, body_y: float, body_yaw: float
+) -> tuple[float, float]:
+    """Expresses a world point in the frame of a body at ``(body_x, body_y, body_yaw)``."""
+    dx = x_world - body_x
+    dy = y_world - body_y
+    c = math.cos(body_yaw)
+    s = math.sin(body_yaw)
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+def body_to_world(
+    x_body: float, y_body: float, body_x: float, body_y: float, body_yaw: float
+) -> tuple[float, float]:
+    """Expresses a point given in a body's frame in the world frame."""
+    c = math.cos(body_yaw)
+    s = math.sin(body_yaw)
+    return body_x + c * x_body - s * y_body, body_y + s * x_body + c * y_body
+
+
+def relative_pose(
+    pose_world: tuple[float, float, float], ref_world: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """The pose ``pose_world`` seen from the frame ``ref_world``: (x, y, yaw) in that frame."""
+    x, y = world_to_body(pose_world[0], pose_world[1], *ref_world)
+    return x, y, wrap_angle(pose_world[2] - ref_world[2])
+
+
+def compose_pose(
+    ref_world: tuple[float, float, float], pose_rel: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """Inverse of :func:`relative_pose`: a pose given in frame ``ref_world``, in the world."""
+    x, y = body_to_world(pose_rel[0], pose_rel[1], *ref_world)
+    return x, y, wrap_angle(ref_world[2] + pose_rel[2])
+
+
+def unicycle_step(
+    x: float, y: float, yaw: float, v: float, w: float, dt: float
+) -> tuple[float, float, float]:
+    """Exact zero-order-hold integration of the unicycle ``x' = v cos yaw, y' = v sin yaw, yaw' = w``.
+
+    Over one step with constant (v, w) the body moves along a circular arc; its chord has
+    length ``2 v/w sin(w dt/2)`` and points along ``yaw + w dt/2``. The returned yaw is wrapped.
+    """
+    chord, mid_yaw = unicycle_chord(yaw, v, w, dt)
+    return (
+        x + chord * math.cos(mid_yaw),
+        y + chord * math.sin(mid_yaw),
+        wrap_angle(yaw + w * dt),
+    )
+
+
+def unicycle_chord(yaw: float, v: float, w: float, dt: float) -> tuple[float, float]:
+    """Length and direction of the chord travelled by a unicycle in one ZOH step."""
+    half = 0.5 * w * dt
+    # sin(h)/h -> 1 - h^2/6 for small h keeps the formula exact to round-off near w = 0.
+    sinc = math.sin(half) / half if abs(half) > 1e-6 else 1.0 - half * half / 6.0
+    return v * dt * sinc, yaw + half
