@@ -1,0 +1,546 @@
+"""Frozen, validated, JSON-safe configuration.
+
+Every config is a frozen dataclass. :meth:`ConfigBase.from_dict` builds one from plain data
+and rejects unknown keys with the list of allowed ones; :meth:`ConfigBase.to_dict` returns
+plain JSON-safe data; :meth:`ConfigBase.merged` deep-merges a dict of overrides. Values are
+checked in ``__post_init__`` so that a bad value fails when the config is made, with a message
+that names the field, the value and what is allowed.
+
+Physical quantities carry SI units in their names.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, TypeVar, Union
+
+T = TypeVar("T", bound="ConfigBase")
+
+
+class ConfigError(ValueError):
+    """A configuration value or key is not allowed."""
+
+
+def _suggest(key: str, allowed: list[str]) -> str:
+    close = difflib.get_close_matches(key, allowed, n=1)
+    return f" Did you mean {close[0]!r}?" if close else ""
+
+
+def _convert(value: Any, hint: Any, where: str) -> Any:
+    origin = typing.get_origin(hint)
+    if isinstance(hint, type) and issubclass(hint, ConfigBase):
+        if isinstance(value, hint):
+            return value
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where}: expected a mapping for {hint.__name__}, got {value!r}")
+        return hint.from_dict(value, _where=where)
+    if origin in (Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(value, arg, where)
+            except (ConfigError, TypeError, ValueError) as exc:
+                errors.append(str(exc))
+        raise ConfigError(f"{where}: {value!r} does not fit {hint}: {'; '.join(errors)}")
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            raise ConfigError(f"{where}: expected a sequence, got {value!r}")
+        items = list(value)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(items))
+        if len(items) != len(args):
+            raise ConfigError(f"{where}: expected {len(args)} values, got {len(items)}: {value!r}")
+        return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(items, args)))
+    if origin in (dict, Mapping) or hint in (dict, Mapping):
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+        return dict(value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def _to_plain(value: Any) -> Any:
+    if isinstance(value, ConfigBase):
+        return value.to_dict()
+    if isinstance(value, tuple):
+        return [_to_plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {str(k): _to_plain(v) for k, v in value.items()}
+    return value
+
+
+@dataclass(frozen=True)
+class ConfigBase:
+    """Base of all configs: strict ``from_dict``, JSON-safe ``to_dict``, deep ``merged``."""
+
+    @classmethod
+    def from_dict(cls: type[T], data: Mapping[str, Any], _where: str | None = None) -> T:
+        where = _where or cls.__name__
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where}: expected a mapping, got {data!r}")
+        hints = typing.get_type_hints(cls)
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = [k for k in data if k not in names]
+        if unknown:
+            key = unknown[0]
+            raise ConfigError(
+                f"{where}: unknown key {key!r}.{_suggest(str(key), names)} "
+                f"Allowed keys: {', '.join(names)}."
+            )
+        kwargs = {k: _convert(v, hints[k], f"{where}.{k}") for k, v in data.items()}
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain, JSON-serialisable data that :meth:`from_dict` turns back into this config."""
+        return {f.name: _to_plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    def merged(self: T, overrides: Mapping[str, Any] | None) -> T:
+        """A copy with ``overrides`` deep-merged in (nested configs merge, other values replace)."""
+        if not overrides:
+            return self
+        data = self.to_dict()
+        _deep_update(data, overrides, type(self).__name__, type(self))
+        return type(self).from_dict(data)
+
+
+def _deep_update(base: dict[str, Any], new: Mapping[str, Any], where: str, cls: type) -> None:
+    if not isinstance(new, Mapping):
+        raise ConfigError(f"{where}: expected a mapping of overrides, got {new!r}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for key, value in new.items():
+        if key not in names:
+            raise ConfigError(
+                f"{where}: unknown key {key!r}.{_suggest(str(key), names)} "
+                f"Allowed keys: {', '.join(names)}."
+            )
+        hint = hints[key]
+        if isinstance(value, ConfigBase):
+            value = value.to_dict()
+        if (
+            isinstance(hint, type)
+            and issubclass(hint, ConfigBase)
+            and isinstance(value, Mapping)
+            and isinstance(base.get(key), dict)
+        ):
+            _deep_update(base[key], value, f"{where}.{key}", hint)
+        else:
+            base[key] = _to_plain(value)
+
+
+# ----------------------------------------------------------------------------- checks
+
+
+def _positive(obj: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if value is None:
+            continue
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"{type(obj).__name__}.{name} must be a finite number > 0, got {value!r}")
+
+
+def _non_negative(obj: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(
+                f"{type(obj).__name__}.{name} must be a finite number >= 0, got {value!r}"
+            )
+
+
+def _probability(obj: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not (0.0 <= value <= 1.0):
+            raise ConfigError(f"{type(obj).__name__}.{name} must lie in [0, 1], got {value!r}")
+
+
+def _choice(obj: Any, name: str, allowed: tuple[str, ...]) -> None:
+    value = getattr(obj, name)
+    if value not in allowed:
+        raise ConfigError(
+            f"{type(obj).__name__}.{name} must be one of {', '.join(map(repr, allowed))}, "
+            f"got {value!r}.{_suggest(str(value), list(allowed))}"
+        )
+
+
+# ----------------------------------------------------------------------------- robot
+
+
+@dataclass(frozen=True)
+class RobotConfig(ConfigBase):
+    """A differential-drive robot, modelled as a unicycle at its wheel-axle midpoint.
+
+    The command ``(v, w)`` is saturated to the speed limits, then rate-limited by the
+    acceleration limits, then (optionally) delayed, then applied by the wheels.
+    """
+
+    radius_m: float = 0.25
+    mass_kg: float = 30.0
+    max_speed_mps: float = 1.5
+    max_turn_rate_radps: float = 2.0
+    max_accel_mps2: float = 3.0
+    max_angular_accel_radps2: float = 6.0
+    #: Distance of the controlled point P ahead of the axle (the paper's d).
+    control_point_offset_m: float = 0.2
+    wheel_base_m: float = 0.4
+    #: Optional wheel-speed limit: |v| + |w| wheel_base/2 <= max_wheel_speed_mps.
+    max_wheel_speed_mps: float | None = None
+    actuation_delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _positive(
+            self,
+            "radius_m",
+            "mass_kg",
+            "max_speed_mps",
+            "max_turn_rate_radps",
+            "max_accel_mps2",
+            "max_angular_accel_radps2",
+            "wheel_base_m",
+            "max_wheel_speed_mps",
+        )
+        _non_negative(self, "control_point_offset_m", "actuation_delay_s")
+
+
+@dataclass(frozen=True)
+class PersonConfig(ConfigBase):
+    """The accompanied person's body and the limits every person motion obeys."""
+
+    radius_m: float = 0.2
+    max_speed_mps: float = 2.0
+    max_accel_mps2: float = 3.0
+    max_turn_rate_radps: float = 3.0
+    max_turn_accel_radps2: float = 12.0
+    #: Whether the person steers around obstacles ahead (on top of the scripted intent).
+    avoid_obstacles: bool = True
+    avoid_lookahead_m: float = 3.0
+    avoid_clearance_m: float = 0.35
+    #: Gain pulling the heading back to the intended heading after an avoidance [1/s].
+    heading_gain_per_s: float = 1.5
+
+    def __post_init__(self) -> None:
+        _positive(
+            self,
+            "radius_m",
+            "max_speed_mps",
+            "max_accel_mps2",
+            "max_turn_rate_radps",
+            "max_turn_accel_radps2",
+            "avoid_lookahead_m",
+        )
+        _non_negative(self, "avoid_clearance_m", "heading_gain_per_s")
+        if self.max_speed_mps > 2.0 + 1e-9:
+            raise ConfigError(
+                f"PersonConfig.max_speed_mps must be <= 2.0 (a brisk human walk), got {self.max_speed_mps}"
+            )
+
+
+@dataclass(frozen=True)
+class FormationConfig(ConfigBase):
+    """The desired side-by-side formation: separation and side (alpha_d = +-pi/2)."""
+
+    rho_d_m: float = 1.0
+    #: "left": the robot walks on the person's left (alpha_d = +pi/2); "right": alpha_d = -pi/2.
+    side: str = "left"
+
+    def __post_init__(self) -> None:
+        _positive(self, "rho_d_m")
+        _choice(self, "side", ("left", "right"))
+
+    @property
+    def alpha_d_rad(self) -> float:
+        return math.pi / 2 if self.side == "left" else -math.pi / 2
+
+
+# ----------------------------------------------------------------------------- sensors
+
+
+@dataclass(frozen=True)
+class EmtmConfig(ConfigBase):
+    """Electromagnetic tracker (AmfiTrack-like): transmitter on the robot, receiver on the person.
+
+    Position noise has standard deviation ``pos_noise_std_m`` up to ``ref_range_m`` and grows as
+    ``(r / ref_range_m)**4`` beyond, capped at ``pos_noise_cap_m`` (the field falls as r^-3, so
+    the signal-to-noise ratio of a pose falls steeply with range). Heading noise scales the
+    same way. A smooth static bias field (metal distortion) of amplitude ``bias_amplitude_m``
+    is drawn per episode. Dropouts come in bursts (a two-state Markov chain per sample) and
+    every sample beyond ``max_range_m`` is lost.
+    """
+
+    rate_hz: float = 60.0
+    latency_s: float = 0.02
+    max_range_m: float = 4.0
+    ref_range_m: float = 1.5
+    uncertain_range_m: float = 2.5
+    pos_noise_std_m: float = 0.005
+    pos_noise_cap_m: float = 0.3
+    yaw_noise_std_rad: float = 0.01
+    yaw_noise_cap_rad: float = 0.5
+    bias_amplitude_m: float = 0.01
+    bias_wavelength_m: float = 2.0
+    #: Probability per sample of entering a dropout burst, and of leaving one.
+    dropout_start_prob: float = 0.002
+    dropout_end_prob: float = 0.3
+    #: Transmitter pose in the robot's base frame (axle midpoint) [m, m, rad].
+    transmitter_pose_robot: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _positive(self, "rate_hz", "max_range_m", "ref_range_m", "uncertain_range_m")
+        _positive(self, "bias_wavelength_m")
+        _non_negative(
+            self,
+            "latency_s",
+            "pos_noise_std_m",
+            "pos_noise_cap_m",
+            "yaw_noise_std_rad",
+            "yaw_noise_cap_rad",
+            "bias_amplitude_m",
+        )
+        _probability(self, "dropout_start_prob", "dropout_end_prob")
+
+    @classmethod
+    def noise_free(cls, **kwargs: Any) -> EmtmConfig:
+        """An ideal tracker: no noise, bias, dropouts or latency (the paper's simulation)."""
+        base: dict[str, Any] = dict(
+            latency_s=0.0,
+            pos_noise_std_m=0.0,
+            yaw_noise_std_rad=0.0,
+            bias_amplitude_m=0.0,
+            dropout_start_prob=0.0,
+        )
+        base.update(kwargs)
+        return cls(**base)
+
+
+@dataclass(frozen=True)
+class LidarConfig(ConfigBase):
+    """A 2-D scanning LiDAR at the robot's axle midpoint (plus ``mount_pose_robot``).
+
+    Beam ``i`` points at ``angle_min_rad + i * fov_rad / num_beams`` in the sensor frame. Ranges
+    beyond ``max_range_m`` are "no return"; a dropped beam is "invalid". In the observation
+    both read as ``max_range_m`` (see :mod:`accompany_gym.observation`).
+    """
+
+    num_beams: int = 360
+    fov_rad: float = 2 * math.pi
+    angle_min_rad: float = -math.pi
+    max_range_m: float = 10.0
+    min_range_m: float = 0.05
+    rate_hz: float = 10.0
+    latency_s: float = 0.0
+    range_noise_std_m: float = 0.01
+    dropout_prob: float = 0.01
+    mount_pose_robot: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if self.num_beams < 1 or self.num_beams > 8192:
+            raise ConfigError(f"LidarConfig.num_beams must be in 1..8192, got {self.num_beams}")
+        _positive(self, "fov_rad", "max_range_m", "rate_hz")
+        _non_negative(self, "min_range_m", "latency_s", "range_noise_std_m")
+        _probability(self, "dropout_prob")
+        if self.fov_rad > 2 * math.pi + 1e-9:
+            raise ConfigError(f"LidarConfig.fov_rad must be <= 2 pi, got {self.fov_rad}")
+        if self.min_range_m >= self.max_range_m:
+            raise ConfigError("LidarConfig.min_range_m must be below max_range_m")
+
+    @classmethod
+    def noise_free(cls, **kwargs: Any) -> LidarConfig:
+        base: dict[str, Any] = dict(range_noise_std_m=0.0, dropout_prob=0.0, latency_s=0.0)
+        base.update(kwargs)
+        return cls(**base)
+
+
+@dataclass(frozen=True)
+class OdometryConfig(ConfigBase):
+    """Wheel odometry: the robot's measured twist, with white noise and an optional drift."""
+
+    speed_noise_std_mps: float = 0.01
+    turn_rate_noise_std_radps: float = 0.01
+    #: Random-walk drift of the turn-rate bias [rad/s per sqrt(s)]; 0 disables drift.
+    turn_rate_drift_radps_per_sqrt_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _non_negative(
+            self,
+            "speed_noise_std_mps",
+            "turn_rate_noise_std_radps",
+            "turn_rate_drift_radps_per_sqrt_s",
+        )
+
+
+# ----------------------------------------------------------------------------- reward
+
+
+@dataclass(frozen=True)
+class RewardConfig(ConfigBase):
+    """Reward weights. ``info["reward_terms"]`` has exactly these keys; reward = their sum.
+
+    Per step: ``alive`` is added; ``rho, alpha, beta`` weigh the squared formation errors
+    against the exact equilibrium; ``v, w`` the squared velocity perturbation ``u - u_d``;
+    ``smoothness`` the squared command change per step (normalised by the limits);
+    ``collision`` is charged on a collision step; ``lost`` when the person is lost.
+    """
+
+    alive: float = 1.0
+    rho: float = 1.0
+    alpha: float = 0.5
+    beta: float = 0.2
+    v: float = 0.05
+    w: float = 0.02
+    smoothness: float = 0.5
+    collision: float = 20.0
+    lost: float = 20.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not math.isfinite(value):
+                raise ConfigError(f"RewardConfig.{f.name} must be finite, got {value!r}")
+
+
+# ----------------------------------------------------------------------------- scenario
+
+
+@dataclass(frozen=True)
+class ObstacleConfig(ConfigBase):
+    """Obstacles of an episode.
+
+    Fixed obstacles are given in the world frame. Path obstacles are placed along the person's
+    *nominal* path (its scripted motion rolled out without obstacles): ``(s_m, lateral_m,
+    radius_m)`` puts a circle at arc length ``s_m`` with ``lateral_m`` to the left of the path
+    (``lateral_m = rho_d`` puts it on the robot's nominal path when the robot walks on the left).
+    Random obstacles are drawn per episode near the nominal path but off the person's own
+    corridor; moving ones shuttle back and forth across it.
+    """
+
+    circles_world: tuple[tuple[float, float, float], ...] = ()
+    segments_world: tuple[tuple[float, float, float, float], ...] = ()
+    #: Boxes as (centre x, centre y, length, width, yaw).
+    boxes_world: tuple[tuple[float, float, float, float, float], ...] = ()
+    on_path: tuple[tuple[float, float, float], ...] = ()
+    random_circles: int = 0
+    random_boxes: int = 0
+    random_moving: int = 0
+    random_radius_m: tuple[float, float] = (0.2, 0.5)
+    random_lateral_m: tuple[float, float] = (-4.0, 4.0)
+    #: Keep random obstacles this far from the person's nominal path (surface to path).
+    person_corridor_m: float = 0.6
+    moving_speed_mps: float = 0.4
+
+    def __post_init__(self) -> None:
+        for c in self.circles_world + self.on_path:
+            if not (c[2] > 0 and math.isfinite(c[2])):
+                raise ConfigError(f"ObstacleConfig: circle radius must be > 0, got {c}")
+        for b in self.boxes_world:
+            if not (b[2] > 0 and b[3] > 0):
+                raise ConfigError(f"ObstacleConfig: box length and width must be > 0, got {b}")
+        for name in ("random_circles", "random_boxes", "random_moving"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"ObstacleConfig.{name} must be >= 0")
+        lo, hi = self.random_radius_m
+        if not (0 < lo <= hi):
+            raise ConfigError(f"ObstacleConfig.random_radius_m must be 0 < low <= high, got {self.random_radius_m}")
+        _non_negative(self, "person_corridor_m", "moving_speed_mps")
+
+
+@dataclass(frozen=True)
+class ScenarioConfig(ConfigBase):
+    """What the person does and where the robot starts.
+
+    ``motion`` names a person motion of :mod:`accompany_gym.humans` and ``motion_params`` its
+    parameters (checked by that motion's own config). The robot starts at the desired formation
+    plus an offset drawn uniformly from ``[start_offset_low, start_offset_high]`` in
+    ``(rho [m], alpha [rad], beta [rad])``; a positive alpha offset puts the robot *behind* its
+    slot on either side. ``start_moving``: the robot starts at the equilibrium velocity.
+    """
+
+    motion: str = "random_walk"
+    motion_params: dict[str, Any] = field(default_factory=dict)
+    start_offset_low: tuple[float, float, float] = (-0.3, -0.4, -0.3)
+    start_offset_high: tuple[float, float, float] = (0.3, 0.4, 0.3)
+    start_moving: bool = True
+    obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
+    #: How far ahead the nominal path (for placing obstacles) is rolled out [s].
+    nominal_horizon_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        from accompany_gym.humans import motion_config  # local: humans imports config
+
+        motion_config(self.motion, self.motion_params)  # raises ConfigError with details
+        _positive(self, "nominal_horizon_s")
+        for lo, hi in zip(self.start_offset_low, self.start_offset_high):
+            if lo > hi:
+                raise ConfigError("ScenarioConfig.start_offset_low must be <= start_offset_high")
+
+
+# ----------------------------------------------------------------------------- env
+
+
+@dataclass(frozen=True)
+class EnvConfig(ConfigBase):
+    """Everything that defines a SideBySide environment."""
+
+    ctrl_dt_s: float = 1.0 / 30.0
+    sim_substeps: int = 2
+    #: The person counts as lost (episode terminated) when rho exceeds this.
+    rho_lost_m: float = 4.0
+    #: "sensors": only what the robot's sensors give; "privileged": plus the true state.
+    observation: str = "sensors"
+    #: Ages in the observation saturate here (a sensor silent for longer reads this age).
+    max_age_s: float = 5.0
+    #: Tolerances that count as "in formation" for info["in_formation"] and is_success.
+    formation_tolerance: tuple[float, float, float] = (0.2, 0.25, 0.35)
+    #: Fraction of steps in formation (and no collision) for is_success.
+    success_fraction: float = 0.8
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    person: PersonConfig = field(default_factory=PersonConfig)
+    formation: FormationConfig = field(default_factory=FormationConfig)
+    emtm: EmtmConfig = field(default_factory=EmtmConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+
+    def __post_init__(self) -> None:
+        _positive(self, "ctrl_dt_s", "rho_lost_m", "max_age_s")
+        if self.sim_substeps < 1:
+            raise ConfigError(f"EnvConfig.sim_substeps must be >= 1, got {self.sim_substeps}")
+        _choice(self, "observation", ("sensors", "privileged"))
+        _probability(self, "success_fraction")
+        if self.rho_lost_m <= self.formation.rho_d_m:
+            raise ConfigError("EnvConfig.rho_lost_m must exceed formation.rho_d_m")
+
+    @property
+    def sim_dt_s(self) -> float:
+        return self.ctrl_dt_s / self.sim_substeps

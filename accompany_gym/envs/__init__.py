@@ -1,0 +1,5 @@
+"""Environments."""
+
+from accompany_gym.envs.side_by_side import SideBySideEnv
+
+__all__ = ["SideBySideEnv"]

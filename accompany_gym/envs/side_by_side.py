@@ -1,0 +1,471 @@
+"""SideBySideEnv: a robot learns to walk beside a person."""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from accompany_gym.config import ConfigError, EmtmConfig, EnvConfig, LidarConfig, OdometryConfig
+from accompany_gym.geometry import world_to_body
+from accompany_gym.humans import Walker, make_motion
+from accompany_gym.interaction import equilibrium, robot_pose_from_zeta, zeta_error, zeta_from_poses
+from accompany_gym.observation import (
+    NUM_NEAREST_OBSTACLES,
+    ObservationLayout,
+    encode_emtm,
+    encode_scan,
+)
+from accompany_gym.scenarios import PRESETS
+from accompany_gym.sensors import EmtmSensor, LidarSensor, Odometry
+from accompany_gym.world import CONTACT_TOLERANCE_M, DiffDrive, NominalPath, World, build_obstacles
+
+_STREAMS = ("motion", "obstacles", "start", "emtm", "lidar", "odometry")
+
+
+class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
+    """A differential-drive robot accompanies a walking person side by side.
+
+    ## Description
+    The person walks (a scripted, random or replayed motion obeying the non-holonomic walk
+    model). The robot must hold the formation ``zeta_d = (rho_d, alpha_d, beta_d)`` beside them
+    (paper: "MPC-Based Human-Accompanying Control Strategy ..."), track their velocity and
+    avoid obstacles. ``beta_d`` and the desired velocity ``u_d`` are the exact equilibrium for
+    the person's current velocity (on a curve the outer partner walks faster, and
+    ``beta_d != 0`` when the controlled point is ahead of the axle).
+
+    ## Action Space
+    ``Box(-1, 1, (2,), float32)``: forward speed and turn rate as fractions of
+    ``robot.max_speed_mps`` and ``robot.max_turn_rate_radps``. Out-of-range and infinite values
+    are clipped to [-1, 1]; a wrong shape, a non-numeric value or NaN raises ``ValueError``
+    before anything changes. The drive then applies acceleration limits and any actuation delay.
+
+    ## Observation Space
+    A ``Dict`` of the robot's own sensor readings (EMTM pose and status, LiDAR scan and its age,
+    odometry twist); see :mod:`accompany_gym.observation`. ``observation="privileged"`` adds
+    the true state.
+
+    ## Rewards
+    Per step, the sum of ``info["reward_terms"]`` whose keys are the fields of
+    :class:`~accompany_gym.config.RewardConfig`: ``+alive``, minus weighted squared errors of
+    rho, alpha, beta and of ``u - u_d``, minus a smoothness cost on the command change, minus
+    ``collision`` on a collision and ``lost`` when the person is lost.
+
+    ## Episode End
+    Terminated on a collision with an obstacle or the person, or when ``rho > rho_lost_m``.
+    Truncated by the registered time limit, or when a replayed track ends.
+
+    ## Arguments
+    ``gym.make(id, render_mode=None, config=None, noise_free=False, path=None, person_id=None,
+    random_track=None, **overrides)``: ``config`` an :class:`~accompany_gym.config.EnvConfig`
+    or dict; ``overrides`` deep-merge onto the preset (e.g. ``lidar={"num_beams": 64}``);
+    ``noise_free`` makes EMTM, LiDAR and odometry ideal (the paper's simulation); ``path``,
+    ``person_id``, ``random_track`` select the replayed recording (``SideBySideReplay-v0``).
+
+    ## Version History
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        *,
+        preset: str = "default",
+        config: EnvConfig | Mapping[str, Any] | None = None,
+        noise_free: bool = False,
+        path: str | None = None,
+        person_id: int | None = None,
+        random_track: bool | None = None,
+        **overrides: Any,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
+        if preset not in PRESETS:
+            raise ConfigError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+        self.preset = PRESETS[preset]
+        replay_kw: dict[str, Any] = {
+            k: v
+            for k, v in (("path", path), ("person_id", person_id), ("random_track", random_track))
+            if v is not None
+        }
+        if "path" in replay_kw:
+            replay_kw["path"] = str(replay_kw["path"])
+        if isinstance(config, EnvConfig):
+            base: dict[str, Any] = config.to_dict()
+        else:
+            base = _merge_plain(EnvConfig().to_dict(), self.preset.overrides)
+            base = _merge_plain(base, _plain(config or {}))
+        base = _merge_plain(base, _plain(overrides))
+        if replay_kw:
+            if base["scenario"]["motion"] != "replay":
+                raise ConfigError(
+                    f"{', '.join(replay_kw)} only apply to the replay scenario (SideBySideReplay-v0); "
+                    f"this env's person motion is {base['scenario']['motion']!r}"
+                )
+            base["scenario"]["motion_params"] = {**base["scenario"]["motion_params"], **replay_kw}
+        cfg = EnvConfig.from_dict(base)
+        if noise_free:
+            cfg = cfg.merged(
+                {
+                    "emtm": EmtmConfig.noise_free(**_geometry_only(cfg.emtm.to_dict(), EmtmConfig)),
+                    "lidar": LidarConfig.noise_free(**_geometry_only(cfg.lidar.to_dict(), LidarConfig)),
+                    "odometry": OdometryConfig(0.0, 0.0, 0.0),
+                }
+            )
+        self.cfg = cfg
+        self.render_mode = render_mode
+        self.layout = ObservationLayout.from_config(cfg)
+        self.observation_space = self.layout.space()
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+        self._motion = make_motion(cfg.scenario.motion, cfg.scenario.motion_params)
+        self._alpha_d = cfg.formation.alpha_d_rad
+        self._d = cfg.robot.control_point_offset_m
+        self._renderer: Any = None
+        self._ready = False
+
+    # ------------------------------------------------------------------ reset
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        cfg = self.cfg
+        sim_dt = cfg.sim_dt_s
+        root = np.random.SeedSequence(int(self.np_random.integers(2**63)))
+        rngs = dict(zip(_STREAMS, (np.random.default_rng(s) for s in root.spawn(len(_STREAMS)))))
+
+        motion = copy.deepcopy(self._motion)
+        motion.reset(rngs["motion"], cfg.person, sim_dt)
+        walker = Walker(motion, cfg.person, sim_dt)
+        person = walker.state
+
+        path = None
+        obs_cfg = cfg.scenario.obstacles
+        if obs_cfg.on_path or obs_cfg.random_circles or obs_cfg.random_boxes or obs_cfg.random_moving:
+            path = _nominal_path(walker, cfg.scenario.nominal_horizon_s)
+
+        # Robot start: the formation plus an offset; +alpha offset = behind the slot.
+        rho_d = cfg.formation.rho_d_m
+        eq = equilibrium(rho_d, self._alpha_d, person.v, person.w, self._d)
+        off = rngs["start"].uniform(cfg.scenario.start_offset_low, cfg.scenario.start_offset_high)
+        side = 1.0 if self._alpha_d > 0 else -1.0
+        zeta0 = (rho_d + float(off[0]), self._alpha_d + side * float(off[1]), eq.beta_d + float(off[2]))
+        robot_pose = robot_pose_from_zeta(person.pose, zeta0, self._d)
+        v0, w0 = (eq.v_d, eq.w_d) if cfg.scenario.start_moving else (0.0, 0.0)
+        v0, w0 = DiffDrive(cfg.robot, cfg.ctrl_dt_s).saturate(v0, w0)
+
+        keep_clear = [
+            (robot_pose[0], robot_pose[1], cfg.robot.radius_m + 0.3),
+            (person.x, person.y, cfg.person.radius_m + 0.3),
+        ]
+        obstacles = build_obstacles(obs_cfg, path, rngs["obstacles"], keep_clear, cfg.person.radius_m)
+
+        self.world = World(obstacles, robot_pose, cfg.robot.radius_m, cfg.robot.mass_kg, person, cfg.person.radius_m)
+        self.walker = walker
+        self.drive = DiffDrive(cfg.robot, cfg.ctrl_dt_s, v0, w0)
+        self.emtm = EmtmSensor(cfg.emtm, rngs["emtm"])
+        self.lidar = LidarSensor(cfg.lidar, rngs["lidar"])
+        self.odometry = Odometry(cfg.odometry, rngs["odometry"])
+        self.nominal_path = path
+        self.t = 0.0
+        self.steps = 0
+        self.steps_in_formation = 0
+        self.had_collision = False
+        self.last_cmd = (v0, w0)
+        self.emtm.warm_start(robot_pose, person.pose)
+        self._lidar_update(warm=True)
+        self._lidar_obs: np.ndarray | None = None
+        self._lidar_obs_t = math.nan
+        self._odom = self.odometry.measure(v0, w0, cfg.ctrl_dt_s)
+        self._ready = True
+        truth = self._truth()
+        info = self._info(truth, reward_terms={k: 0.0 for k in cfg.reward.to_dict()}, collision=None)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(truth), info
+
+    # ------------------------------------------------------------------ step
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if not self._ready:
+            raise RuntimeError("call reset() before step()")
+        a = _validate_action(action)
+        cfg = self.cfg
+        rc = cfg.robot
+        v_cmd = a[0] * rc.max_speed_mps
+        w_cmd = a[1] * rc.max_turn_rate_radps
+        v, w = self.drive.apply(v_cmd, w_cmd)
+
+        sim_dt = cfg.sim_dt_s
+        world = self.world
+        obstacles = world.obstacles
+        for _ in range(cfg.sim_substeps):
+            person_next = self.walker.step(obstacles)
+            world.step(v, w, person_next, sim_dt)
+            self.t = world.t
+            self.emtm.update(self.t, world.robot_pose(), person_next.pose)
+            self._lidar_update()
+        self.steps += 1
+        self._odom = self.odometry.measure(v, w, cfg.ctrl_dt_s)
+
+        truth = self._truth()
+        d_obs = truth["min_obstacle_distance_m"]
+        d_person = truth["person_distance_m"]
+        collision = None
+        if d_obs <= CONTACT_TOLERANCE_M:
+            collision = "obstacle"
+        elif d_person <= CONTACT_TOLERANCE_M:
+            collision = "person"
+        lost = truth["zeta"][0] > cfg.rho_lost_m
+        e = truth["zeta_error"]
+        u_err_v = v - truth["u_desired"][0]
+        u_err_w = w - truth["u_desired"][1]
+        dv = (v_cmd - self.last_cmd[0]) / rc.max_speed_mps
+        dw = (w_cmd - self.last_cmd[1]) / rc.max_turn_rate_radps
+        self.last_cmd = (v_cmd, w_cmd)
+        rw = cfg.reward
+        terms = {
+            "alive": rw.alive,
+            "rho": -rw.rho * e[0] * e[0],
+            "alpha": -rw.alpha * e[1] * e[1],
+            "beta": -rw.beta * e[2] * e[2],
+            "v": -rw.v * u_err_v * u_err_v,
+            "w": -rw.w * u_err_w * u_err_w,
+            "smoothness": -rw.smoothness * (dv * dv + dw * dw),
+            "collision": -rw.collision if collision else 0.0,
+            "lost": -rw.lost if lost else 0.0,
+        }
+        reward = float(sum(terms.values()))
+        if collision:
+            self.had_collision = True
+        if truth["in_formation"]:
+            self.steps_in_formation += 1
+        terminated = bool(collision is not None or lost)
+        truncated = bool(self.walker.motion.finished(self.walker.t))
+        info = self._info(truth, terms, collision)
+        info["person_lost"] = bool(lost)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(truth), reward, terminated, truncated, info
+
+    # ------------------------------------------------------------------ pieces
+
+    def _lidar_update(self, warm: bool = False) -> None:
+        world = self.world
+        if not warm and not self.lidar.clock.due(self.t):
+            return
+        centres, radii = world.lidar_circles()
+        if warm:
+            self.lidar.warm_start(world.robot_pose(), centres, radii, world.obstacles.segments)
+        else:
+            self.lidar.update(self.t, world.robot_pose(), centres, radii, world.obstacles.segments)
+
+    def _truth(self) -> dict[str, Any]:
+        world = self.world
+        person = world.person
+        robot_pose = world.robot_pose()
+        zeta = zeta_from_poses(person.pose, robot_pose, self._d)
+        rho_d = self.cfg.formation.rho_d_m
+        eq = equilibrium(rho_d, self._alpha_d, person.v, person.w, self._d)
+        zeta_d = (rho_d, self._alpha_d, eq.beta_d)
+        err = zeta_error(zeta, zeta_d)
+        tol = self.cfg.formation_tolerance
+        return {
+            "zeta": zeta,
+            "zeta_desired": zeta_d,
+            "zeta_error": err,
+            "u_desired": (eq.v_d, eq.w_d),
+            "robot_pose": robot_pose,
+            "person": person,
+            "min_obstacle_distance_m": world.robot_obstacle_distance(),
+            "person_distance_m": world.robot_person_distance(),
+            "in_formation": abs(err[0]) <= tol[0] and abs(err[1]) <= tol[1] and abs(err[2]) <= tol[2],
+        }
+
+    def _info(self, truth: dict[str, Any], reward_terms: dict[str, float], collision: str | None) -> dict[str, Any]:
+        person = truth["person"]
+        steps = max(self.steps, 1)
+        success = (not self.had_collision) and self.steps_in_formation >= self.cfg.success_fraction * steps
+        return {
+            "zeta": np.array(truth["zeta"]),
+            "zeta_desired": np.array(truth["zeta_desired"]),
+            "zeta_error": np.array(truth["zeta_error"]),
+            "person_velocity": np.array((person.v, person.w)),
+            "person_pose": np.array(person.pose),
+            "robot_velocity": np.array((self.drive.v, self.drive.w)),
+            "robot_pose": np.array(truth["robot_pose"]),
+            "u_desired": np.array(truth["u_desired"]),
+            "min_obstacle_distance_m": float(truth["min_obstacle_distance_m"]),
+            "person_distance_m": float(truth["person_distance_m"]),
+            "collision": collision is not None,
+            "collision_with": collision,
+            "person_lost": False,
+            "in_formation": bool(truth["in_formation"]),
+            "reward_terms": reward_terms,
+            "is_success": bool(success),
+            "t_s": self.t,
+        }
+
+    def _observation(self, truth: dict[str, Any]) -> dict[str, np.ndarray]:
+        layout = self.layout
+        latest, last_valid = self.emtm.read(self.t)
+        pose, status = encode_emtm(latest, last_valid, self.t, layout)
+        scan, t_scan = self.lidar.read(self.t)
+        if self._lidar_obs is None or t_scan != self._lidar_obs_t:
+            assert scan is not None
+            self._lidar_obs = encode_scan(scan.ranges, layout.lidar_max_range_m)
+            self._lidar_obs_t = t_scan
+        age = min(max(self.t - t_scan, 0.0), layout.max_age_s)
+        v_lim = float(self.observation_space["odom_twist"].high[0])
+        w_lim = float(self.observation_space["odom_twist"].high[1])
+        obs = {
+            "emtm_pose": pose,
+            "emtm_status": status,
+            "lidar_ranges": self._lidar_obs.copy(),
+            "lidar_age": np.array([age], np.float32),
+            "odom_twist": np.array(
+                [min(max(self._odom[0], -v_lim), v_lim), min(max(self._odom[1], -w_lim), w_lim)], np.float32
+            ),
+        }
+        if layout.privileged:
+            obs.update(self._privileged(truth))
+        return obs
+
+    def _privileged(self, truth: dict[str, Any]) -> dict[str, np.ndarray]:
+        space = self.observation_space
+        person = truth["person"]
+
+        def box(key: str, values: Any) -> np.ndarray:
+            sp = space[key]
+            return np.clip(np.asarray(values, np.float32), sp.low, sp.high)
+
+        x, y, yaw = truth["robot_pose"]
+        obs = self.world.obstacles
+        near = np.tile(np.array([self.layout.lidar_max_range_m, 0.0], np.float32), (NUM_NEAREST_OBSTACLES, 1))
+        pts = _surface_points(obs, x, y)
+        if len(pts):
+            order = np.argsort(np.hypot(pts[:, 0] - x, pts[:, 1] - y))[:NUM_NEAREST_OBSTACLES]
+            for k, i in enumerate(order):
+                near[k] = world_to_body(float(pts[i, 0]), float(pts[i, 1]), x, y, yaw)
+        return {
+            "zeta": box("zeta", truth["zeta"]),
+            "zeta_desired": box("zeta_desired", truth["zeta_desired"]),
+            "person_velocity": box("person_velocity", (person.v, person.w)),
+            "robot_velocity": box("robot_velocity", (self.drive.v, self.drive.w)),
+            "nearest_obstacles": box("nearest_obstacles", near),
+        }
+
+    # ------------------------------------------------------------------ render / misc
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        if not self._ready:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            from accompany_gym.rendering import Renderer
+
+            self._renderer = Renderer(self.render_mode, self.metadata["render_fps"])
+        return self._renderer.draw(self)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # pygame surfaces do not pickle; a copy draws its own
+        return state
+
+
+def _validate_action(action: Any) -> tuple[float, float]:
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"action must be 2 numbers (speed, turn rate) in [-1, 1], got {action!r}") from exc
+    if a.shape != (2,):
+        raise ValueError(
+            f"action must have shape (2,) = (speed, turn rate) in [-1, 1], got shape {a.shape}"
+        )
+    a0, a1 = float(a[0]), float(a[1])
+    if a0 != a0 or a1 != a1:
+        raise ValueError(f"action contains NaN: {a.tolist()}; give finite values in [-1, 1]")
+    return min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
+
+
+def _plain(d: Any) -> Any:
+    if hasattr(d, "to_dict"):
+        return d.to_dict()
+    if isinstance(d, Mapping):
+        return {k: _plain(v) for k, v in d.items()}
+    return d
+
+
+def _merge_plain(base: dict[str, Any], new: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep merge of plain dicts (nested dicts merge, everything else replaces).
+
+    Unknown keys are kept here and rejected by ``EnvConfig.from_dict`` with a clear message.
+    """
+    if not isinstance(new, Mapping):
+        raise ConfigError(f"expected a mapping of config overrides, got {new!r}")
+    out = dict(base)
+    for k, v in new.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict) and k != "motion_params":
+            out[k] = _merge_plain(out[k], v)
+        else:
+            out[k] = _plain(v)
+    return out
+
+
+def _geometry_only(d: dict[str, Any], cls: type) -> dict[str, Any]:
+    """Keeps the non-noise fields of a sensor config (for noise_free)."""
+    noise = {
+        "latency_s", "pos_noise_std_m", "yaw_noise_std_rad", "bias_amplitude_m", "dropout_start_prob",
+        "range_noise_std_m", "dropout_prob",
+    }
+    return {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k not in noise}
+
+
+def _nominal_path(walker: Walker, horizon_s: float) -> NominalPath:
+    """The person's walk without obstacles, rolled out on a copy of the walker."""
+    w = copy.deepcopy(walker)
+    n = int(math.ceil(horizon_s / w.dt))
+    stride = max(1, int(round(0.1 / w.dt)))
+    s, x, y, yaw = [0.0], [w.state.x], [w.state.y], [w.state.yaw]
+    for k in range(1, n + 1):
+        st = w.step(None)
+        if k % stride == 0:
+            s.append(w.s)
+            x.append(st.x)
+            y.append(st.y)
+            yaw.append(st.yaw)
+        if w.motion.finished(w.t):
+            break
+    return NominalPath(np.array(s), np.array(x), np.array(y), np.array(yaw))
+
+
+def _surface_points(obs: Any, x: float, y: float) -> np.ndarray:
+    """Nearest surface point of every circle and segment to (x, y), (N, 2)."""
+    pts = []
+    if obs.num_circles:
+        d = np.column_stack([x - obs.centres[:, 0], y - obs.centres[:, 1]])
+        n = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+        pts.append(obs.centres + d * (obs.radii / n)[:, None])
+    if len(obs.segments):
+        seg = obs.segments
+        ex, ey = seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]
+        len2 = np.maximum(ex * ex + ey * ey, 1e-12)
+        t = np.clip(((x - seg[:, 0]) * ex + (y - seg[:, 1]) * ey) / len2, 0, 1)
+        pts.append(np.column_stack([seg[:, 0] + t * ex, seg[:, 1] + t * ey]))
+    return np.concatenate(pts) if pts else np.zeros((0, 2))

@@ -1,0 +1,158 @@
+"""The person's walk model (paper eq. 2) and the machinery every motion shares.
+
+A motion supplies an *intent*: the forward speed it wants, a feed-forward turn rate and,
+optionally, the heading it wants. :class:`Walker` turns that intent into motion that obeys the
+non-holonomic walk model ``x' = v cos yaw, y' = v sin yaw, yaw' = w`` (integrated exactly with
+a zero-order hold) within the person's speed, acceleration and turn-rate limits, and steers
+around obstacles ahead: it never passes through them. Replayed tracks set the pose directly
+(:class:`accompany_gym.humans.replay.ReplayMotion`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from accompany_gym.config import PersonConfig
+from accompany_gym.geometry import unicycle_step, wrap_angle
+
+
+@dataclass
+class PersonState:
+    """The person's pose and velocity: ``(x, y)`` [m], ``yaw`` [rad], ``v`` [m/s], ``w`` [rad/s]."""
+
+    x: float
+    y: float
+    yaw: float
+    v: float
+    w: float
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return self.x, self.y, self.yaw
+
+
+class ObstacleView(Protocol):
+    """What a walker needs to know about obstacles: circles that bound them, world frame."""
+
+    def bounding_circles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Centres (N, 2) [m] and radii (N,) [m]."""
+        ...
+
+
+class Motion:
+    """Base class of person motions. Subclasses implement :meth:`start` and :meth:`intent`."""
+
+    #: Whether the motion sets the pose itself (replay) instead of giving an intent.
+    kinematic: bool = False
+
+    def reset(self, rng: np.random.Generator, limits: PersonConfig, dt: float) -> None:
+        """Draws whatever is random about this motion from ``rng``; ``dt`` is the step [s]."""
+
+    def start(self) -> PersonState:
+        """The person's initial state."""
+        raise NotImplementedError
+
+    def intent(self, t: float, s: float, state: PersonState) -> tuple[float, float, float | None]:
+        """The intended ``(speed [m/s], feed-forward turn rate [rad/s], heading [rad] or None)``.
+
+        Args:
+            t: time since the start [s].
+            s: distance walked so far [m].
+            state: the person's current state.
+        """
+        raise NotImplementedError
+
+    def state_at(self, t: float) -> PersonState:
+        """The state at time ``t`` of a kinematic motion (replay); others do not implement it."""
+        raise NotImplementedError
+
+    def finished(self, t: float) -> bool:
+        """True when a finite motion (a replayed track) has nothing more to play."""
+        return False
+
+    def describe(self) -> str:
+        return type(self).__name__
+
+
+class Walker:
+    """Integrates a motion's intent into a person state, with limits and obstacle avoidance."""
+
+    def __init__(self, motion: Motion, limits: PersonConfig, dt: float) -> None:
+        self.motion = motion
+        self.limits = limits
+        self.dt = dt
+        self.t = 0.0
+        self.s = 0.0
+        self.state = motion.start()
+        self.intended_yaw = self.state.yaw
+        self.avoiding = False
+
+    def step(self, obstacles: ObstacleView | None = None) -> PersonState:
+        """Advances the person by one step ``dt`` and returns the new state."""
+        dt = self.dt
+        lim = self.limits
+        st = self.state
+        if self.motion.kinematic:
+            self.t += dt
+            self.state = self.motion.state_at(self.t)
+            self.s += self.state.v * dt
+            return self.state
+        v_i, w_ff, yaw_i = self.motion.intent(self.t, self.s, st)
+        if yaw_i is None:
+            self.intended_yaw = wrap_angle(self.intended_yaw + w_ff * dt)
+        else:
+            self.intended_yaw = yaw_i
+        w_avoid = 0.0
+        self.avoiding = False
+        if obstacles is not None and lim.avoid_obstacles:
+            w_avoid = self._avoidance(obstacles)
+        if self.avoiding:
+            w_cmd = w_ff + w_avoid
+        else:
+            w_cmd = w_ff + lim.heading_gain_per_s * wrap_angle(self.intended_yaw - st.yaw)
+        v_cmd = min(max(v_i, 0.0), lim.max_speed_mps)
+        w_cmd = min(max(w_cmd, -lim.max_turn_rate_radps), lim.max_turn_rate_radps)
+        dv = lim.max_accel_mps2 * dt
+        dw = lim.max_turn_accel_radps2 * dt
+        v = min(max(v_cmd, st.v - dv), st.v + dv)
+        w = min(max(w_cmd, st.w - dw), st.w + dw)
+        x, y, yaw = unicycle_step(st.x, st.y, st.yaw, v, w, dt)
+        self.t += dt
+        self.s += v * dt
+        self.state = PersonState(x, y, yaw, v, w)
+        return self.state
+
+    def _avoidance(self, obstacles: ObstacleView) -> float:
+        """Turn rate that makes the person pass every obstacle ahead with a clearance.
+
+        For each bounding circle within the look-ahead and in front, the heading must make an
+        angle of at least ``asin((R + r_person + clearance) / distance)`` with the line to the
+        obstacle's centre. The person turns away from the obstacle (to the right at a dead-on
+        tie) by the missing angle, weighted by proximity; contributions add up.
+        """
+        centres, radii = obstacles.bounding_circles()
+        if len(radii) == 0:
+            return 0.0
+        lim = self.limits
+        st = self.state
+        w_total = 0.0
+        need = radii + (lim.radius_m + lim.avoid_clearance_m)
+        dx = centres[:, 0] - st.x
+        dy = centres[:, 1] - st.y
+        dist = np.hypot(dx, dy)
+        psi = np.mod(np.arctan2(dy, dx) - st.yaw + math.pi, 2 * math.pi) - math.pi
+        ahead = (np.abs(psi) < 0.5 * math.pi) & (dist - need < lim.avoid_lookahead_m)
+        for i in np.flatnonzero(ahead):
+            theta_clear = math.asin(min(1.0, float(need[i] / dist[i])))
+            p = float(psi[i])
+            if abs(p) >= theta_clear:
+                continue
+            self.avoiding = True
+            side = -1.0 if p >= 0.0 else 1.0  # obstacle on the left -> turn right
+            proximity = max(0.0, 1.0 - (float(dist[i] - need[i])) / lim.avoid_lookahead_m)
+            w_total += side * 4.0 * (theta_clear - abs(p)) * (0.5 + proximity)
+        return w_total

@@ -1,0 +1,326 @@
+"""Replay of recorded walks: the ETH/UCY text format and plain CSV.
+
+ETH/UCY files (see ``shared/data/ethucy/README.md``): whitespace-separated rows
+``frame person_id x y [ignored...]``, one row per (frame, person), annotated every 0.4 s.
+The frame step per annotation differs between scenes (10, or 6 in biwi_eth); it is detected
+as the most common frame difference within the tracks.
+
+CSV files: one track, columns ``t, x, y`` and optionally ``yaw`` (seconds, metres, radians),
+with or without a header row.
+
+Tracks are resampled to the simulation step with a C1 Catmull-Rom spline, smoothed with a
+Gaussian kernel of ``smoothing_s``, and the heading is derived from the motion (held when the
+person walks slower than 0.1 m/s) unless the CSV gives one.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from accompany_gym.config import ConfigBase, ConfigError, PersonConfig
+from accompany_gym.humans.base import Motion, PersonState
+
+HEADING_HOLD_SPEED_MPS = 0.1
+
+
+@dataclass(frozen=True)
+class Track:
+    """One recorded walk. ``t`` (N,) [s] strictly increasing from 0, ``xy`` (N, 2) [m],
+    ``yaw`` (N,) [rad] or None when the recording has no heading."""
+
+    person_id: int
+    t: np.ndarray
+    xy: np.ndarray
+    yaw: np.ndarray | None
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    @property
+    def distance_m(self) -> float:
+        return float(np.sum(np.hypot(*np.diff(self.xy, axis=0).T)))
+
+
+def _read_table(path: Path) -> tuple[np.ndarray, bool]:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read replay file {str(path)!r}: {exc.strerror or exc}") from exc
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise ConfigError(f"replay file {str(path)!r} is empty")
+    header = False
+    first = lines[0].replace(",", " ").split()
+    try:
+        [float(x) for x in first]
+    except ValueError:
+        header = True
+        lines = lines[1:]
+    rows = []
+    for i, ln in enumerate(lines):
+        parts = ln.replace(",", " ").split()
+        try:
+            rows.append([float(x) for x in parts])
+        except ValueError as exc:
+            raise ConfigError(
+                f"replay file {str(path)!r}, data line {i + 1}: not numbers: {ln.strip()!r}"
+            ) from exc
+    widths = {len(r) for r in rows}
+    if not rows or min(widths) < 3:
+        raise ConfigError(f"replay file {str(path)!r}: need at least 3 columns per row")
+    width = min(widths)
+    data = np.array([r[:width] for r in rows], dtype=np.float64)
+    if not np.all(np.isfinite(data)):
+        raise ConfigError(f"replay file {str(path)!r} contains non-finite numbers")
+    return data, header
+
+
+@lru_cache(maxsize=16)
+def _load_cached(path: str, mtime: float, fmt: str, sample_period_s: float) -> tuple[Track, ...]:
+    p = Path(path)
+    data, header = _read_table(p)
+    if fmt == "auto":
+        fmt = "csv" if (p.suffix.lower() == ".csv" or header) else "ethucy"
+    if fmt == "csv":
+        t = data[:, 0] - data[0, 0]
+        if np.any(np.diff(t) <= 0):
+            raise ConfigError(f"replay CSV {path!r}: the time column must be strictly increasing")
+        yaw = np.unwrap(data[:, 3]) if data.shape[1] >= 4 else None
+        return (Track(0, t, data[:, 1:3].copy(), yaw),)
+    if fmt != "ethucy":
+        raise ConfigError(f"replay format must be 'auto', 'ethucy' or 'csv', got {fmt!r}")
+    if data.shape[1] < 4:
+        raise ConfigError(f"ETH/UCY file {path!r}: need columns frame, id, x, y")
+    frames, ids = data[:, 0], data[:, 1]
+    order = np.lexsort((frames, ids))
+    frames, ids, xy = frames[order], ids[order], data[order][:, 2:4]
+    diffs = np.diff(frames)[np.diff(ids) == 0]
+    diffs = diffs[diffs > 0]
+    if len(diffs) == 0:
+        raise ConfigError(f"ETH/UCY file {path!r}: no track has two samples")
+    values, counts = np.unique(np.round(diffs, 6), return_counts=True)
+    frame_step = float(values[np.argmax(counts)])
+    tracks = []
+    for pid in np.unique(ids):
+        sel = ids == pid
+        f = frames[sel]
+        if len(f) < 2:
+            continue
+        t = (f - f[0]) / frame_step * sample_period_s
+        keep = np.concatenate([[True], np.diff(t) > 0])
+        tracks.append(Track(int(pid), t[keep], xy[sel][keep], None))
+    return tuple(tracks)
+
+
+def load_tracks(path: str | os.PathLike[str], fmt: str = "auto", sample_period_s: float = 0.4) -> tuple[Track, ...]:
+    """All tracks of a recording (cached per path and modification time)."""
+    p = Path(path)
+    try:
+        mtime = p.stat().st_mtime
+    except OSError as exc:
+        raise ConfigError(f"cannot read replay file {str(p)!r}: {exc.strerror or exc}") from exc
+    return _load_cached(str(p.resolve()), mtime, fmt, sample_period_s)
+
+
+def _catmull_rom(t: np.ndarray, y: np.ndarray, t_new: np.ndarray) -> np.ndarray:
+    """C1 cubic Hermite interpolation with Catmull-Rom (finite-difference) tangents."""
+    m = np.gradient(y, t, axis=0)
+    idx = np.clip(np.searchsorted(t, t_new, side="right") - 1, 0, len(t) - 2)
+    h = (t[idx + 1] - t[idx])[:, None]
+    s = ((t_new - t[idx])[:, None]) / h
+    h00 = 2 * s**3 - 3 * s**2 + 1
+    h10 = s**3 - 2 * s**2 + s
+    h01 = -2 * s**3 + 3 * s**2
+    h11 = s**3 - s**2
+    return h00 * y[idx] + h10 * h * m[idx] + h01 * y[idx + 1] + h11 * h * m[idx + 1]
+
+
+def _gaussian_smooth(y: np.ndarray, sigma_samples: float) -> np.ndarray:
+    if sigma_samples < 0.5:
+        return y
+    half = int(math.ceil(3 * sigma_samples))
+    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_samples) ** 2)
+    k /= k.sum()
+    pad = np.concatenate([np.repeat(y[:1], half, axis=0), y, np.repeat(y[-1:], half, axis=0)])
+    return np.stack([np.convolve(pad[:, j], k, mode="valid") for j in range(y.shape[1])], axis=1)
+
+
+@dataclass(frozen=True)
+class ResampledTrack:
+    """A track at a fixed step: arrays of shape (N,) for ``x, y, yaw, v, w``."""
+
+    person_id: int
+    dt: float
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+
+    @property
+    def duration_s(self) -> float:
+        return (len(self.x) - 1) * self.dt
+
+
+def resample(track: Track, dt: float, smoothing_s: float = 0.4) -> ResampledTrack:
+    """Resamples smoothly to step ``dt`` and derives speed, heading and turn rate."""
+    n = int(math.floor(track.duration_s / dt)) + 1
+    t_new = track.t[0] + dt * np.arange(n)
+    xy = _catmull_rom(track.t, track.xy, t_new)
+    xy = _gaussian_smooth(xy, smoothing_s / dt)
+    vel = np.gradient(xy, dt, axis=0)
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    if track.yaw is not None:
+        yaw = _catmull_rom(track.t, track.yaw[:, None], t_new)[:, 0]
+    else:
+        raw = np.arctan2(vel[:, 1], vel[:, 0])
+        moving = speed >= HEADING_HOLD_SPEED_MPS
+        if not np.any(moving):
+            raw[:] = 0.0
+        else:
+            # Hold the last heading while (nearly) standing; before the first motion, the first.
+            idx = np.where(moving, np.arange(n), 0)
+            np.maximum.accumulate(idx, out=idx)
+            first = int(np.argmax(moving))
+            idx[:first] = first
+            raw = raw[idx]
+        yaw = np.unwrap(raw)
+        yaw = _gaussian_smooth(yaw[:, None], 0.1 / dt)[:, 0]
+    w = np.gradient(yaw, dt)
+    wrapped = np.mod(yaw + math.pi, 2 * math.pi) - math.pi
+    return ResampledTrack(track.person_id, dt, xy[:, 0].copy(), xy[:, 1].copy(), wrapped, speed, w)
+
+
+@dataclass(frozen=True)
+class ReplayConfig(ConfigBase):
+    """Replay a recorded walk.
+
+    Args:
+        path: an ETH/UCY text file or a CSV file (see module docs).
+        person_id: the track to replay; None picks the longest walking track.
+        random_track: pick a random qualifying track on every reset instead.
+        fmt: "auto" (by suffix / header), "ethucy" or "csv".
+        min_duration_s, min_distance_m, min_mean_speed_mps: what counts as a walking track.
+        smoothing_s: standard deviation of the Gaussian smoothing [s].
+        sample_period_s: annotation period of ETH/UCY files [s].
+    """
+
+    path: str = ""
+    person_id: int | None = None
+    random_track: bool = False
+    fmt: str = "auto"
+    min_duration_s: float = 8.0
+    min_distance_m: float = 5.0
+    min_mean_speed_mps: float = 0.4
+    smoothing_s: float = 0.4
+    sample_period_s: float = 0.4
+
+    def __post_init__(self) -> None:
+        if not self.path:
+            raise ConfigError(
+                "replay: give the recording with path=FILE (an ETH/UCY .txt or a t,x,y[,yaw] CSV), "
+                "e.g. gym.make('SideBySideReplay-v0', path='biwi_hotel.txt')"
+            )
+        if self.fmt not in ("auto", "ethucy", "csv"):
+            raise ConfigError(f"replay.fmt must be 'auto', 'ethucy' or 'csv', got {self.fmt!r}")
+        if not self.sample_period_s > 0 or self.smoothing_s < 0:
+            raise ConfigError("replay: sample_period_s must be > 0 and smoothing_s >= 0")
+
+
+class ReplayMotion(Motion):
+    """Plays a recorded track; the episode ends (``finished``) when the track does."""
+
+    kinematic = True
+
+    def __init__(self, cfg: ReplayConfig) -> None:
+        self.cfg = cfg
+        self.tracks = load_tracks(cfg.path, cfg.fmt, cfg.sample_period_s)
+        self.track: ResampledTrack | None = None
+        if cfg.person_id is not None and cfg.person_id not in {tr.person_id for tr in self.tracks}:
+            ids = sorted(tr.person_id for tr in self.tracks)
+            raise ConfigError(
+                f"replay: person_id {cfg.person_id} is not in {cfg.path!r} "
+                f"(it has {len(ids)} tracks, ids {ids[0]}..{ids[-1]})"
+            )
+
+    def _walking(self, limits: PersonConfig) -> list[Track]:
+        c = self.cfg
+        out = []
+        for tr in self.tracks:
+            if tr.duration_s < c.min_duration_s or tr.distance_m < c.min_distance_m:
+                continue
+            if tr.distance_m / tr.duration_s < c.min_mean_speed_mps:
+                continue
+            out.append(tr)
+        return out
+
+    def reset(self, rng: np.random.Generator, limits: PersonConfig, dt: float) -> None:
+        c = self.cfg
+        if c.person_id is not None:
+            chosen = next(tr for tr in self.tracks if tr.person_id == c.person_id)
+            if chosen.duration_s < 2 * dt or len(chosen.t) < 2:
+                raise ConfigError(f"replay: track {c.person_id} of {c.path!r} is too short to replay")
+            candidates = [chosen]
+        else:
+            candidates = self._walking(limits)
+            if not candidates:
+                raise ConfigError(
+                    f"replay: {c.path!r} has no walking track of at least {c.min_duration_s} s "
+                    f"and {c.min_distance_m} m; lower min_duration_s/min_distance_m or give person_id"
+                )
+            if c.random_track:
+                candidates = [candidates[int(rng.integers(len(candidates)))]]
+            else:
+                candidates = [max(candidates, key=lambda tr: (tr.duration_s, tr.distance_m))]
+        track = _resample_cached(candidates[0], dt, c.smoothing_s)
+        vmax = float(np.max(track.v))
+        if vmax > limits.max_speed_mps + 1e-9:
+            raise ConfigError(
+                f"replay: track {track.person_id} of {c.path!r} reaches {vmax:.2f} m/s, above "
+                f"PersonConfig.max_speed_mps={limits.max_speed_mps}; choose another person_id"
+            )
+        self.track = track
+
+    def start(self) -> PersonState:
+        return self.state_at(0.0)
+
+    def state_at(self, t: float) -> PersonState:
+        tr = self.track
+        if tr is None:
+            raise RuntimeError("ReplayMotion.reset() must be called first")
+        k = min(int(round(t / tr.dt)), len(tr.x) - 1)
+        return PersonState(float(tr.x[k]), float(tr.y[k]), float(tr.yaw[k]), float(tr.v[k]), float(tr.w[k]))
+
+    def intent(self, t: float, s: float, state: PersonState) -> tuple[float, float, float | None]:
+        st = self.state_at(t)
+        return st.v, st.w, st.yaw
+
+    def finished(self, t: float) -> bool:
+        return self.track is None or t >= self.track.duration_s - 1e-9
+
+    def describe(self) -> str:
+        tr = self.track
+        if tr is None:
+            return f"replay of {self.cfg.path}"
+        return f"replay of {os.path.basename(self.cfg.path)} person {tr.person_id} ({tr.duration_s:.1f} s)"
+
+
+_RESAMPLE_CACHE: dict[tuple[int, int, float, float], ResampledTrack] = {}
+
+
+def _resample_cached(track: Track, dt: float, smoothing_s: float) -> ResampledTrack:
+    key = (hash(track.xy.tobytes()), track.person_id, dt, smoothing_s)
+    hit = _RESAMPLE_CACHE.get(key)
+    if hit is None:
+        if len(_RESAMPLE_CACHE) > 256:
+            _RESAMPLE_CACHE.clear()
+        hit = resample(track, dt, smoothing_s)
+        _RESAMPLE_CACHE[key] = hit
+    return hit

@@ -1,0 +1,146 @@
+"""The observation layout: the one contract shared by simulation, policies and deployment.
+
+The observation is what the robot's own sensors give (a ``gymnasium.spaces.Dict``, float32,
+finite bounds):
+
+==================  ==========  =============================================================
+key                 shape       meaning
+==================  ==========  =============================================================
+``emtm_pose``       (3,)        person's ``x [m], y [m], yaw [rad]`` in the robot base frame,
+                                from the newest *valid* EMTM sample (zeros before the first)
+``emtm_status``     (5,)        one-hot ``tracking, uncertain, lost`` of the newest sample,
+                                its ``quality`` in [0, 1], and the ``age [s]`` of ``emtm_pose``
+``lidar_ranges``    (B,)        ranges of the newest scan [m]; no return and invalid beams read
+                                ``max_range_m``, returns closer than ``min_range_m`` read 0
+``lidar_age``       (1,)        age of that scan [s]
+``odom_twist``      (2,)        measured forward speed [m/s] and turn rate [rad/s]
+==================  ==========  =============================================================
+
+Ages saturate at ``EnvConfig.max_age_s``. The privileged variant adds the truth:
+``zeta`` (rho, alpha, beta), ``zeta_desired``, ``person_velocity`` (v_h, w_h),
+``robot_velocity`` (v, w) and ``nearest_obstacles`` (K x 2 nearest surface points in the robot
+frame, padded with ``(lidar max range, 0)``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from accompany_gym.config import EnvConfig
+from accompany_gym.sensors.emtm import LOST, EmtmReading
+
+NUM_NEAREST_OBSTACLES = 4
+SENSOR_KEYS = ("emtm_pose", "emtm_status", "lidar_ranges", "lidar_age", "odom_twist")
+PRIVILEGED_KEYS = ("zeta", "zeta_desired", "person_velocity", "robot_velocity", "nearest_obstacles")
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Everything that fixes the shapes and bounds of the observation."""
+
+    num_beams: int
+    lidar_max_range_m: float
+    lidar_min_range_m: float
+    emtm_max_range_m: float
+    max_age_s: float
+    max_speed_mps: float
+    max_turn_rate_radps: float
+    rho_max_m: float
+    privileged: bool
+
+    @classmethod
+    def from_config(cls, cfg: EnvConfig) -> ObservationLayout:
+        return cls(
+            num_beams=cfg.lidar.num_beams,
+            lidar_max_range_m=cfg.lidar.max_range_m,
+            lidar_min_range_m=cfg.lidar.min_range_m,
+            emtm_max_range_m=cfg.emtm.max_range_m,
+            max_age_s=cfg.max_age_s,
+            max_speed_mps=cfg.robot.max_speed_mps,
+            max_turn_rate_radps=cfg.robot.max_turn_rate_radps,
+            rho_max_m=2.0 * cfg.rho_lost_m,
+            privileged=cfg.observation == "privileged",
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        return SENSOR_KEYS + (PRIVILEGED_KEYS if self.privileged else ())
+
+    def space(self) -> spaces.Dict:
+        f32 = np.float32
+        pi = math.pi
+        # The EMTM may report a little beyond max range (noise); the box leaves room for it.
+        r = self.emtm_max_range_m + 1.0
+        twist_hi = np.array([2 * self.max_speed_mps + 1.0, 2 * self.max_turn_rate_radps + 1.0], f32)
+        d: dict[str, spaces.Space[Any]] = {
+            "emtm_pose": spaces.Box(np.array([-r, -r, -pi], f32), np.array([r, r, pi], f32), dtype=f32),
+            "emtm_status": spaces.Box(
+                np.zeros(5, f32), np.array([1, 1, 1, 1, self.max_age_s], f32), dtype=f32
+            ),
+            "lidar_ranges": spaces.Box(0.0, self.lidar_max_range_m, (self.num_beams,), dtype=f32),
+            "lidar_age": spaces.Box(0.0, self.max_age_s, (1,), dtype=f32),
+            "odom_twist": spaces.Box(-twist_hi, twist_hi, dtype=f32),
+        }
+        if self.privileged:
+            zlo = np.array([0.0, -pi, -pi], f32)
+            zhi = np.array([self.rho_max_m, pi, pi], f32)
+            vel_hi = np.array([2 * self.max_speed_mps + 1.0, 2 * self.max_turn_rate_radps + 4.0], f32)
+            rr = self.lidar_max_range_m
+            d.update(
+                zeta=spaces.Box(zlo, zhi, dtype=f32),
+                zeta_desired=spaces.Box(zlo, zhi, dtype=f32),
+                person_velocity=spaces.Box(-vel_hi, vel_hi, dtype=f32),
+                robot_velocity=spaces.Box(-vel_hi, vel_hi, dtype=f32),
+                nearest_obstacles=spaces.Box(-rr, rr, (NUM_NEAREST_OBSTACLES, 2), dtype=f32),
+            )
+        return spaces.Dict(d)
+
+
+def encode_scan(ranges: np.ndarray, max_range_m: float) -> np.ndarray:
+    """REP 117 ranges -> observation ranges (float32, finite, in [0, max_range_m]).
+
+    ``+inf`` (no return) and ``NaN`` (invalid) read ``max_range_m``; ``-inf`` (too close) reads 0.
+    """
+    out = np.nan_to_num(ranges, nan=max_range_m, posinf=max_range_m, neginf=0.0)
+    np.clip(out, 0.0, max_range_m, out=out)
+    return out.astype(np.float32)
+
+
+def encode_emtm(
+    latest: EmtmReading | None,
+    last_valid: EmtmReading | None,
+    t: float,
+    layout: ObservationLayout,
+) -> tuple[np.ndarray, np.ndarray]:
+    """EMTM readings -> (``emtm_pose``, ``emtm_status``) float32 arrays."""
+    status = np.zeros(5, np.float32)
+    if latest is None:
+        status[LOST] = 1.0
+    else:
+        status[latest.status] = 1.0
+        status[3] = latest.quality
+    r = layout.emtm_max_range_m + 1.0
+    if last_valid is None:
+        pose = np.zeros(3, np.float32)
+        status[4] = layout.max_age_s
+    else:
+        pose = np.array(
+            [
+                min(max(last_valid.x_m, -r), r),
+                min(max(last_valid.y_m, -r), r),
+                last_valid.yaw_rad,
+            ],
+            np.float32,
+        )
+        status[4] = min(max(t - last_valid.t_sample_s, 0.0), layout.max_age_s)
+    # float32 rounding of a yaw near pi can step just outside [-pi, pi]: keep it inside.
+    pose[2] = min(max(pose[2], np.float32(-math.pi)), np.float32(math.pi))
+    return pose, status

@@ -1,0 +1,94 @@
+"""What every sensor model shares: its own sample rate and latency, and seeded noise streams.
+
+A sensor samples the world at its own rate (at the first physics step at or after each sample
+time on its grid); a sample taken at ``t_s`` becomes visible at ``t_s + latency_s``. Reading
+the sensor at time ``t`` gives the newest visible sample and its age ``t - t_s``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Generic, TypeVar
+
+import numpy as np
+
+R = TypeVar("R")
+
+_EPS_T = 1e-9
+
+
+class SampleClock(Generic[R]):
+    """Sample grid, latency queue and the newest visible reading of one sensor."""
+
+    def __init__(self, rate_hz: float, latency_s: float) -> None:
+        self.period_s = 1.0 / rate_hz
+        self.latency_s = latency_s
+        self.next_sample_t = 0.0
+        self._k = 0
+        self.pending: deque[tuple[float, float, R]] = deque()
+        self.latest: R | None = None
+        self.latest_t = -np.inf
+
+    def due(self, t: float) -> bool:
+        return t + _EPS_T >= self.next_sample_t
+
+    def push(self, t: float, reading: R) -> None:
+        """Records a sample taken at ``t``; advances the grid past ``t``."""
+        self.pending.append((t + self.latency_s, t, reading))
+        while self.next_sample_t <= t + _EPS_T:
+            self._k += 1
+            self.next_sample_t = self._k * self.period_s
+
+    def seed_history(self, t_sample: float, reading: R) -> None:
+        """Makes ``reading`` (taken at ``t_sample``) visible right away: the state at reset."""
+        self.latest = reading
+        self.latest_t = t_sample
+
+    def release(self, t: float) -> list[R]:
+        """Readings that became visible by ``t`` since the last call, oldest first."""
+        pending = self.pending
+        out = []
+        while pending and pending[0][0] <= t + _EPS_T:
+            _, ts, reading = pending.popleft()
+            self.latest = reading
+            self.latest_t = ts
+            out.append(reading)
+        return out
+
+    def read(self, t: float) -> tuple[R | None, float]:
+        """The newest reading visible at ``t`` and its sample time (``-inf`` if none yet)."""
+        self.release(t)
+        return self.latest, self.latest_t
+
+
+class NoiseStream:
+    """Standard normals and uniforms drawn in blocks from one seeded generator.
+
+    Drawing one number at a time from numpy costs about a microsecond a call; the sensors run
+    every physics step, so they take numbers from a block instead. The sequence depends only
+    on the seed, so episodes stay bit-for-bit reproducible (and pickle with their position).
+    """
+
+    def __init__(self, rng: np.random.Generator, block: int = 4096) -> None:
+        self.rng = rng
+        self.block = block
+        self._normals = rng.standard_normal(block)
+        self._uniforms = rng.random(block)
+        self._i_n = 0
+        self._i_u = 0
+
+    def normal(self) -> float:
+        if self._i_n >= self.block:
+            self._normals = self.rng.standard_normal(self.block)
+            self._i_n = 0
+        x = self._normals[self._i_n]
+        self._i_n += 1
+        return float(x)
+
+    def uniform(self) -> float:
+        if self._i_u >= self.block:
+            self._uniforms = self.rng.random(self.block)
+            self._i_u = 0
+        x = self._uniforms[self._i_u]
+        self._i_u += 1
+        return float(x)

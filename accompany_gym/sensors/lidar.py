@@ -1,0 +1,152 @@
+"""2-D scanning LiDAR: vectorised ray casting against discs and segments.
+
+The scan follows ROS REP 117 before it is put into an observation: a hit gives its range
+(plus Gaussian noise), ``+inf`` means no return within ``max_range_m``, ``NaN`` a dropped beam
+(invalid), ``-inf`` a return closer than ``min_range_m``.
+:func:`accompany_gym.observation.encode_scan` turns that into the observation's finite ranges.
+
+Ray casting transforms the few obstacles into the sensor frame once, then intersects every
+fixed beam direction with every disc and segment in a handful of numpy operations; a per-beam
+pymunk query costs about 3 us a beam, which is what the benchmark compares against.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from accompany_gym.config import LidarConfig
+from accompany_gym.geometry import compose_pose
+from accompany_gym.sensors.base import SampleClock
+
+
+def beam_angles(cfg: LidarConfig) -> np.ndarray:
+    """Beam angles in the sensor frame [rad], shape (num_beams,)."""
+    return cfg.angle_min_rad + cfg.fov_rad / cfg.num_beams * np.arange(cfg.num_beams)
+
+
+class RayCaster:
+    """Casts a fixed fan of beams from a pose against discs and segments.
+
+    Args:
+        angles: beam angles in the sensor frame [rad], shape (B,).
+        max_range_m: rays end here; no hit gives ``inf``.
+    """
+
+    def __init__(self, angles: np.ndarray, max_range_m: float) -> None:
+        self.angles = np.asarray(angles, dtype=np.float64)
+        self.cos = np.cos(self.angles)
+        self.sin = np.sin(self.angles)
+        self.max_range_m = float(max_range_m)
+
+    def cast(
+        self,
+        pose: tuple[float, float, float],
+        centres: np.ndarray,
+        radii: np.ndarray,
+        segments: np.ndarray,
+    ) -> np.ndarray:
+        """Distances along each beam to the first surface, ``inf`` beyond ``max_range_m``.
+
+        Args:
+            pose: sensor pose ``(x, y, yaw)`` in the world.
+            centres: (N, 2) disc centres; radii: (N,).
+            segments: (M, 4) segments ``x0, y0, x1, y1``.
+        Returns:
+            (B,) float64 ranges [m].
+        """
+        x0, y0, yaw = pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        rmax = self.max_range_m
+        best = np.full(self.angles.shape, np.inf)
+        if len(radii):
+            dx = centres[:, 0] - x0
+            dy = centres[:, 1] - y0
+            # Keep only discs that can be reached.
+            near = np.hypot(dx, dy) - radii < rmax
+            if np.any(near):
+                dx, dy, r = dx[near], dy[near], radii[near]
+                cx = c * dx + s * dy
+                cy = -s * dx + c * dy
+                cc = cx * cx + cy * cy - r * r  # > 0 outside the disc
+                b = np.multiply.outer(self.cos, cx) + np.multiply.outer(self.sin, cy)  # (B, N)
+                disc = b * b - cc
+                t = b - np.sqrt(np.maximum(disc, 0.0))
+                valid = (disc >= 0.0) & (t >= 0.0)
+                t = np.where(valid, t, np.inf)
+                # A sensor inside a disc sees it at range 0 (as a real one would: too close).
+                inside = cc <= 0.0
+                if np.any(inside):
+                    t[:, inside] = 0.0
+                best = np.minimum(best, t.min(axis=1))
+        if len(segments):
+            ax = segments[:, 0] - x0
+            ay = segments[:, 1] - y0
+            bx = segments[:, 2] - x0
+            by = segments[:, 3] - y0
+            # Sensor frame.
+            pax, pay = c * ax + s * ay, -s * ax + c * ay
+            pbx, pby = c * bx + s * by, -s * bx + c * by
+            ex, ey = pbx - pax, pby - pay
+            denom = np.multiply.outer(self.cos, ey) - np.multiply.outer(self.sin, ex)  # d x e
+            a_cross_e = pax * ey - pay * ex
+            a_cross_d = np.multiply.outer(-self.sin, pax) + np.multiply.outer(self.cos, pay)
+            a_cross_d = -a_cross_d  # a x d = ax dy - ay dx
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = a_cross_e / denom
+                u = a_cross_d / denom
+            valid = (np.abs(denom) > 1e-12) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
+            t = np.where(valid, t, np.inf)
+            best = np.minimum(best, t.min(axis=1))
+        best[best > rmax] = np.inf
+        return best
+
+
+@dataclass(frozen=True)
+class LidarScan:
+    """One scan: REP 117 ranges (B,) float64 [m] and when it was taken [s]."""
+
+    ranges: np.ndarray
+    t_sample_s: float
+
+
+class LidarSensor:
+    """The LiDAR model: samples at ``rate_hz`` (below the control rate), with latency."""
+
+    def __init__(self, cfg: LidarConfig, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.caster = RayCaster(beam_angles(cfg), cfg.max_range_m)
+        self.clock: SampleClock[LidarScan] = SampleClock(cfg.rate_hz, cfg.latency_s)
+
+    def measure(
+        self,
+        t: float,
+        robot_pose: tuple[float, float, float],
+        centres: np.ndarray,
+        radii: np.ndarray,
+        segments: np.ndarray,
+    ) -> LidarScan:
+        cfg = self.cfg
+        pose = compose_pose(robot_pose, cfg.mount_pose_robot) if any(cfg.mount_pose_robot) else robot_pose
+        ranges = self.caster.cast(pose, centres, radii, segments)
+        if cfg.range_noise_std_m > 0:
+            ranges = ranges + cfg.range_noise_std_m * self.rng.standard_normal(ranges.shape)
+            ranges = np.where(ranges > cfg.max_range_m, np.inf, ranges)
+        if cfg.dropout_prob > 0:
+            ranges = np.where(self.rng.random(ranges.shape) < cfg.dropout_prob, np.nan, ranges)
+        ranges = np.where(ranges < cfg.min_range_m, -np.inf, ranges)
+        return LidarScan(ranges, t)
+
+    def update(self, t: float, robot_pose, centres, radii, segments) -> None:  # type: ignore[no-untyped-def]
+        if self.clock.due(t):
+            self.clock.push(t, self.measure(t, robot_pose, centres, radii, segments))
+
+    def warm_start(self, robot_pose, centres, radii, segments) -> None:  # type: ignore[no-untyped-def]
+        t0 = -self.cfg.latency_s
+        self.clock.seed_history(t0, self.measure(t0, robot_pose, centres, radii, segments))
+
+    def read(self, t: float) -> tuple[LidarScan | None, float]:
+        return self.clock.read(t)

@@ -1,0 +1,228 @@
+"""Obstacle geometry as numpy arrays: one description shared by physics, LiDAR and distances.
+
+Circles (static or moving) and line segments (walls and the edges of boxes). Boxes are kept
+as polygons too, for pymunk, and each box has a bounding circle for the person's avoidance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from accompany_gym.config import ObstacleConfig
+
+
+@dataclass
+class ObstacleSet:
+    """All obstacles of an episode, world frame.
+
+    Attributes:
+        centres: (Nc, 2) circle centres [m], updated in place for moving circles.
+        radii: (Nc,) circle radii [m].
+        moving: (Nc,) bool, True for circles that shuttle.
+        shuttle_origin, shuttle_dir: (Nc, 2) centre of the shuttle and its unit direction.
+        shuttle_amp_m: (Nc,) half-length of the shuttle [m]; shuttle_speed_mps (Nc,).
+        shuttle_phase_m: (Nc,) initial position along the shuttle in [0, 4 amp).
+        segments: (Ns, 4) as ``x0, y0, x1, y1`` [m].
+        boxes: list of (4, 2) polygons (world frame), whose edges are also in ``segments``.
+    """
+
+    centres: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    radii: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    moving: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    shuttle_origin: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    shuttle_dir: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    shuttle_amp_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    shuttle_speed_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    shuttle_phase_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    segments: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    boxes: list[np.ndarray] = field(default_factory=list)
+    box_circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def __post_init__(self) -> None:
+        self._refresh_bounding()
+
+    def _refresh_bounding(self) -> None:
+        if len(self.box_circles):
+            self._bc = np.concatenate([self.centres, self.box_circles[:, :2]]), np.concatenate(
+                [self.radii, self.box_circles[:, 2]]
+            )
+        else:
+            self._bc = self.centres, self.radii
+
+    @property
+    def num_circles(self) -> int:
+        return len(self.radii)
+
+    @property
+    def has_moving(self) -> bool:
+        return bool(np.any(self.moving))
+
+    def add_circle(self, x: float, y: float, r: float) -> None:
+        self.centres = np.vstack([self.centres, [x, y]])
+        self.radii = np.append(self.radii, r)
+        self.moving = np.append(self.moving, False)
+        self.shuttle_origin = np.vstack([self.shuttle_origin, [x, y]])
+        self.shuttle_dir = np.vstack([self.shuttle_dir, [1.0, 0.0]])
+        self.shuttle_amp_m = np.append(self.shuttle_amp_m, 0.0)
+        self.shuttle_speed_mps = np.append(self.shuttle_speed_mps, 0.0)
+        self.shuttle_phase_m = np.append(self.shuttle_phase_m, 0.0)
+        self._refresh_bounding()
+
+    def add_moving_circle(
+        self, origin: tuple[float, float], direction: tuple[float, float], amp_m: float,
+        speed_mps: float, r: float, phase_m: float = 0.0,
+    ) -> None:
+        self.add_circle(origin[0], origin[1], r)
+        n = math.hypot(*direction)
+        self.moving[-1] = True
+        self.shuttle_dir[-1] = (direction[0] / n, direction[1] / n)
+        self.shuttle_amp_m[-1] = amp_m
+        self.shuttle_speed_mps[-1] = speed_mps
+        self.shuttle_phase_m[-1] = phase_m
+        self.centres[-1] = self.shuttle_position(len(self.radii) - 1, 0.0)
+
+    def add_segment(self, x0: float, y0: float, x1: float, y1: float) -> None:
+        self.segments = np.vstack([self.segments, [x0, y0, x1, y1]])
+
+    def add_box(self, cx: float, cy: float, length: float, width: float, yaw: float) -> None:
+        c, s = math.cos(yaw), math.sin(yaw)
+        hl, hw = 0.5 * length, 0.5 * width
+        local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+        poly = local @ np.array([[c, s], [-s, c]]) + [cx, cy]
+        self.boxes.append(poly)
+        for i in range(4):
+            a, b = poly[i], poly[(i + 1) % 4]
+            self.add_segment(a[0], a[1], b[0], b[1])
+        self.box_circles = np.vstack([self.box_circles, [cx, cy, math.hypot(hl, hw)]])
+        self._refresh_bounding()
+
+    def shuttle_position(self, i: int, t: float) -> np.ndarray:
+        """Triangle-wave position of moving circle ``i`` at time ``t`` [s]."""
+        amp = self.shuttle_amp_m[i]
+        if amp <= 0:
+            return self.shuttle_origin[i].copy()
+        u = (self.shuttle_phase_m[i] + self.shuttle_speed_mps[i] * t) % (4 * amp)
+        offset = u if u < amp else (2 * amp - u if u < 3 * amp else u - 4 * amp)
+        return self.shuttle_origin[i] + offset * self.shuttle_dir[i]
+
+    def update(self, t: float) -> None:
+        """Moves the moving circles to their positions at time ``t``."""
+        for i in np.flatnonzero(self.moving):
+            self.centres[i] = self.shuttle_position(int(i), t)
+
+    def bounding_circles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Circles that bound every obstacle but walls: centres (N, 2), radii (N,)."""
+        return self._bc
+
+    def distances(self, x: float, y: float, radius: float) -> np.ndarray:
+        """Surface distances [m] from a disc at (x, y) to every circle and segment."""
+        out = np.hypot(self.centres[:, 0] - x, self.centres[:, 1] - y) - self.radii - radius
+        if len(self.segments):
+            out = np.concatenate([out, point_segment_distance(x, y, self.segments) - radius])
+        return out
+
+    def min_distance(self, x: float, y: float, radius: float) -> float:
+        if self.num_circles == 0 and len(self.segments) == 0:
+            return math.inf
+        return float(np.min(self.distances(x, y, radius)))
+
+
+def point_segment_distance(x: float, y: float, seg: np.ndarray) -> np.ndarray:
+    """Distances from a point to segments ``(N, 4)`` [m]."""
+    ax, ay = seg[:, 0], seg[:, 1]
+    ex, ey = seg[:, 2] - ax, seg[:, 3] - ay
+    len2 = ex * ex + ey * ey
+    t = np.clip(((x - ax) * ex + (y - ay) * ey) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
+    return np.hypot(ax + t * ex - x, ay + t * ey - y)
+
+
+@dataclass(frozen=True)
+class NominalPath:
+    """The person's scripted walk without obstacles: arrays (N,) of ``s, x, y, yaw``."""
+
+    s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+
+    def at(self, s: float) -> tuple[float, float, float]:
+        k = int(np.clip(np.searchsorted(self.s, s), 0, len(self.s) - 1))
+        return float(self.x[k]), float(self.y[k]), float(self.yaw[k])
+
+    def distance_to(self, x: float, y: float) -> float:
+        return float(np.min(np.hypot(self.x - x, self.y - y)))
+
+
+def build_obstacles(
+    cfg: ObstacleConfig,
+    path: NominalPath | None,
+    rng: np.random.Generator,
+    keep_clear: list[tuple[float, float, float]],
+    person_radius_m: float,
+) -> ObstacleSet:
+    """Obstacles of one episode from the config, the nominal path and the obstacle stream.
+
+    ``keep_clear`` lists discs ``(x, y, r)`` (the start positions) that no obstacle may touch.
+    Random placements that fail their constraints are redrawn (at most 200 tries each).
+    """
+    obs = ObstacleSet()
+    for x, y, r in cfg.circles_world:
+        obs.add_circle(x, y, r)
+    for seg in cfg.segments_world:
+        obs.add_segment(*seg)
+    for box in cfg.boxes_world:
+        obs.add_box(*box)
+    if path is not None:
+        for s, lat, r in cfg.on_path:
+            px, py, yaw = path.at(s)
+            obs.add_circle(px - lat * math.sin(yaw), py + lat * math.cos(yaw), r)
+    n_random = cfg.random_circles + cfg.random_boxes + cfg.random_moving
+    if n_random == 0 or path is None or len(path.s) < 2:
+        return obs
+    clear = list(keep_clear)
+    s_max = float(path.s[-1])
+    s_min = min(4.0, 0.3 * s_max)
+
+    def placement(radius: float, lateral_lo: float) -> tuple[float, float] | None:
+        for _ in range(200):
+            s = rng.uniform(s_min, s_max)
+            lat = rng.uniform(*cfg.random_lateral_m)
+            if abs(lat) < lateral_lo:
+                continue
+            px, py, yaw = path.at(s)
+            x, y = px - lat * math.sin(yaw), py + lat * math.cos(yaw)
+            if path.distance_to(x, y) - radius - person_radius_m < cfg.person_corridor_m:
+                continue
+            if any(math.hypot(x - cx, y - cy) < radius + cr + 0.3 for cx, cy, cr in clear):
+                continue
+            return x, y
+        return None
+
+    for _ in range(cfg.random_circles):
+        r = rng.uniform(*cfg.random_radius_m)
+        pos = placement(r, r + person_radius_m + cfg.person_corridor_m)
+        if pos is not None:
+            obs.add_circle(pos[0], pos[1], r)
+            clear.append((pos[0], pos[1], r))
+    for _ in range(cfg.random_boxes):
+        length = rng.uniform(*cfg.random_radius_m) * 2
+        width = rng.uniform(*cfg.random_radius_m) * 2
+        half = 0.5 * math.hypot(length, width)
+        pos = placement(half, half + person_radius_m + cfg.person_corridor_m)
+        if pos is not None:
+            obs.add_box(pos[0], pos[1], length, width, rng.uniform(-math.pi, math.pi))
+            clear.append((pos[0], pos[1], half))
+    for _ in range(cfg.random_moving):
+        # A pedestrian-like disc shuttling across the person's path ahead.
+        r = rng.uniform(*cfg.random_radius_m)
+        s = rng.uniform(s_min, s_max)
+        px, py, yaw = path.at(s)
+        amp = rng.uniform(2.0, 4.0)
+        obs.add_moving_circle(
+            (px, py), (-math.sin(yaw), math.cos(yaw)), amp, cfg.moving_speed_mps, r,
+            phase_m=rng.uniform(0, 4 * amp),
+        )
+    return obs

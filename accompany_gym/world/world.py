@@ -1,0 +1,172 @@
+"""The pymunk world: robot, person and obstacles. Built anew for every episode.
+
+* The robot is a dynamic disc. Each physics step its velocity is set so that pymunk's
+  integrator reproduces the exact zero-order-hold unicycle motion for the wheels' ``(v, w)``
+  (velocity along the chord of the arc); contacts then push it out of obstacles and the person.
+  Shapes are frictionless, so a contact never spins the robot.
+* The person is a kinematic disc that follows its motion: it pushes the robot and is never
+  pushed (it can be bumped into).
+* Static obstacles are static shapes; moving ones kinematic discs.
+
+Distances and collisions are computed from the same numpy geometry the LiDAR uses
+(:class:`~accompany_gym.world.obstacles.ObstacleSet`), so they do not depend on pymunk's
+internal contact state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pymunk
+
+from accompany_gym.geometry import unicycle_chord, wrap_angle
+from accompany_gym.humans.base import PersonState
+from accompany_gym.world.obstacles import ObstacleSet
+
+#: Surface distance at or below which two bodies count as touching [m].
+CONTACT_TOLERANCE_M = 1e-3
+
+CAT_ROBOT = 0b0001
+CAT_PERSON = 0b0010
+CAT_OBSTACLE = 0b0100
+
+
+class World:
+    """Physics of one episode.
+
+    Args:
+        obstacles: the episode's obstacles (moved in place if some are moving).
+        robot_pose: ``(x, y, yaw)`` of the robot's axle midpoint [m, m, rad].
+        robot_radius_m, robot_mass_kg: the robot's disc.
+        person: the person's initial state; person_radius_m its disc.
+    """
+
+    def __init__(
+        self,
+        obstacles: ObstacleSet,
+        robot_pose: tuple[float, float, float],
+        robot_radius_m: float,
+        robot_mass_kg: float,
+        person: PersonState,
+        person_radius_m: float,
+    ) -> None:
+        self.obstacles = obstacles
+        self.robot_radius_m = robot_radius_m
+        self.person_radius_m = person_radius_m
+        self.t = 0.0
+        space = pymunk.Space()
+        space.collision_slop = 1e-4
+        space.iterations = 10
+        self.space = space
+
+        body = pymunk.Body(robot_mass_kg, math.inf)
+        body.position = robot_pose[0], robot_pose[1]
+        body.angle = robot_pose[2]
+        shape = pymunk.Circle(body, robot_radius_m)
+        shape.friction = 0.0
+        shape.elasticity = 0.0
+        shape.filter = pymunk.ShapeFilter(categories=CAT_ROBOT)
+        space.add(body, shape)
+        self.robot_body = body
+
+        pb = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        pb.position = person.x, person.y
+        pb.angle = person.yaw
+        ps = pymunk.Circle(pb, person_radius_m)
+        ps.friction = 0.0
+        ps.filter = pymunk.ShapeFilter(categories=CAT_PERSON)
+        space.add(pb, ps)
+        self.person_body = pb
+        self.person = person
+
+        self.moving_bodies: list[tuple[int, pymunk.Body]] = []
+        static = space.static_body
+        for i in range(obstacles.num_circles):
+            c = obstacles.centres[i]
+            r = float(obstacles.radii[i])
+            if obstacles.moving[i]:
+                mb = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+                mb.position = float(c[0]), float(c[1])
+                cs = pymunk.Circle(mb, r)
+                space.add(mb, cs)
+                self.moving_bodies.append((i, mb))
+            else:
+                cs = pymunk.Circle(static, r, offset=(float(c[0]), float(c[1])))
+                space.add(cs)
+            cs.friction = 0.0
+            cs.filter = pymunk.ShapeFilter(categories=CAT_OBSTACLE)
+        for poly in obstacles.boxes:
+            shp = pymunk.Poly(static, [tuple(p) for p in poly])
+            shp.friction = 0.0
+            shp.filter = pymunk.ShapeFilter(categories=CAT_OBSTACLE)
+            space.add(shp)
+        n_box_edges = 4 * len(obstacles.boxes)
+        for seg in obstacles.segments[: len(obstacles.segments) - n_box_edges]:
+            shp = pymunk.Segment(static, (seg[0], seg[1]), (seg[2], seg[3]), 0.0)
+            shp.friction = 0.0
+            shp.filter = pymunk.ShapeFilter(categories=CAT_OBSTACLE)
+            space.add(shp)
+
+    # ------------------------------------------------------------------ state
+
+    def robot_pose(self) -> tuple[float, float, float]:
+        b = self.robot_body
+        p = b.position
+        return p.x, p.y, wrap_angle(b.angle)
+
+    def robot_obstacle_distance(self) -> float:
+        """Surface distance from the robot to the nearest obstacle [m] (inf if none)."""
+        x, y, _ = self.robot_pose()
+        return self.obstacles.min_distance(x, y, self.robot_radius_m)
+
+    def robot_person_distance(self) -> float:
+        """Surface distance between the robot's and the person's discs [m]."""
+        x, y, _ = self.robot_pose()
+        return math.hypot(x - self.person.x, y - self.person.y) - self.robot_radius_m - self.person_radius_m
+
+    # ------------------------------------------------------------------ step
+
+    def step(self, v: float, w: float, person_next: PersonState, dt: float) -> None:
+        """Advances the world by ``dt`` with the wheels at ``(v, w)`` and the person moving to
+        ``person_next``."""
+        b = self.robot_body
+        yaw = b.angle
+        chord, mid = unicycle_chord(yaw, v, w, dt)
+        b.velocity = (chord / dt * math.cos(mid), chord / dt * math.sin(mid))
+        b.angular_velocity = w
+
+        pb = self.person_body
+        cur = self.person
+        pb.position = cur.x, cur.y
+        pb.angle = cur.yaw
+        pb.velocity = ((person_next.x - cur.x) / dt, (person_next.y - cur.y) / dt)
+        pb.angular_velocity = wrap_angle(person_next.yaw - cur.yaw) / dt
+
+        t_next = self.t + dt
+        if self.moving_bodies:
+            obs = self.obstacles
+            for i, mb in self.moving_bodies:
+                now = obs.centres[i]
+                nxt = obs.shuttle_position(i, t_next)
+                mb.position = float(now[0]), float(now[1])
+                mb.velocity = (float(nxt[0] - now[0]) / dt, float(nxt[1] - now[1]) / dt)
+            obs.update(t_next)
+
+        self.space.step(dt)
+        self.person = person_next
+        self.t = t_next
+
+    def person_circle(self) -> tuple[float, float, float]:
+        return self.person.x, self.person.y, self.person_radius_m
+
+    def lidar_circles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every disc the LiDAR can see (obstacles and the person): centres (N, 2), radii (N,)."""
+        obs = self.obstacles
+        centres = np.empty((obs.num_circles + 1, 2))
+        centres[:-1] = obs.centres
+        centres[-1] = (self.person.x, self.person.y)
+        radii = np.empty(obs.num_circles + 1)
+        radii[:-1] = obs.radii
+        radii[-1] = self.person_radius_m
+        return centres, radii
