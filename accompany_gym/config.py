@@ -298,7 +298,8 @@ class EmtmConfig(ConfigBase):
     every sample beyond ``max_range_m`` is lost.
     """
 
-    rate_hz: float = 60.0
+    #: Samples are taken on physics steps: a rate above ctrl rate x sim_substeps is capped there.
+    rate_hz: float = 30.0
     latency_s: float = 0.02
     max_range_m: float = 4.0
     ref_range_m: float = 1.5
@@ -512,7 +513,10 @@ class EnvConfig(ConfigBase):
     """Everything that defines a SideBySide environment."""
 
     ctrl_dt_s: float = 1.0 / 30.0
-    sim_substeps: int = 2
+    #: Physics steps per control step. The robot and person are integrated exactly (ZOH
+    #: unicycle), so one is enough in free space; more refine contacts and let sensors
+    #: sample faster than the control rate.
+    sim_substeps: int = 1
     #: The person counts as lost (episode terminated) when rho exceeds this.
     rho_lost_m: float = 4.0
     #: "sensors": only what the robot's sensors give; "privileged": plus the true state.

@@ -438,18 +438,21 @@ def _geometry_only(d: dict[str, Any], cls: type) -> dict[str, Any]:
 
 
 def _nominal_path(walker: Walker, horizon_s: float) -> NominalPath:
-    """The person's walk without obstacles, rolled out on a copy of the walker."""
+    """The person's walk without obstacles, previewed on a copy of the walker at 5 Hz.
+
+    Motions tie their randomness to time, so the coarse preview follows the real walk to
+    within centimetres; it only serves to place obstacles near the path.
+    """
     w = copy.deepcopy(walker)
+    w.dt = 0.2
     n = int(math.ceil(horizon_s / w.dt))
-    stride = max(1, int(round(0.1 / w.dt)))
     s, x, y, yaw = [0.0], [w.state.x], [w.state.y], [w.state.yaw]
-    for k in range(1, n + 1):
+    for _ in range(n):
         st = w.step(None)
-        if k % stride == 0:
-            s.append(w.s)
-            x.append(st.x)
-            y.append(st.y)
-            yaw.append(st.yaw)
+        s.append(w.s)
+        x.append(st.x)
+        y.append(st.y)
+        yaw.append(st.yaw)
         if w.motion.finished(w.t):
             break
     return NominalPath(np.array(s), np.array(x), np.array(y), np.array(yaw))

@@ -38,8 +38,8 @@ class PersonState:
 class ObstacleView(Protocol):
     """What a walker needs to know about obstacles: circles that bound them, world frame."""
 
-    def bounding_circles(self) -> tuple[np.ndarray, np.ndarray]:
-        """Centres (N, 2) [m] and radii (N,) [m]."""
+    def circle_list(self) -> list[tuple[float, float, float]]:
+        """``(x, y, radius)`` [m] of a circle around every obstacle (walls excluded)."""
         ...
 
 
@@ -134,25 +134,29 @@ class Walker:
         obstacle's centre. The person turns away from the obstacle (to the right at a dead-on
         tie) by the missing angle, weighted by proximity; contributions add up.
         """
-        centres, radii = obstacles.bounding_circles()
-        if len(radii) == 0:
-            return 0.0
         lim = self.limits
         st = self.state
+        margin = lim.radius_m + lim.avoid_clearance_m
+        reach = lim.avoid_lookahead_m
+        c, s = math.cos(st.yaw), math.sin(st.yaw)
         w_total = 0.0
-        need = radii + (lim.radius_m + lim.avoid_clearance_m)
-        dx = centres[:, 0] - st.x
-        dy = centres[:, 1] - st.y
-        dist = np.hypot(dx, dy)
-        psi = np.mod(np.arctan2(dy, dx) - st.yaw + math.pi, 2 * math.pi) - math.pi
-        ahead = (np.abs(psi) < 0.5 * math.pi) & (dist - need < lim.avoid_lookahead_m)
-        for i in np.flatnonzero(ahead):
-            theta_clear = math.asin(min(1.0, float(need[i] / dist[i])))
-            p = float(psi[i])
+        for ox, oy, r in obstacles.circle_list():
+            dx, dy = ox - st.x, oy - st.y
+            fwd = dx * c + dy * s
+            if fwd <= 0.0:
+                continue  # behind
+            need = r + margin
+            dist = math.hypot(dx, dy)
+            gap = dist - need
+            if gap > reach:
+                continue
+            lat = -dx * s + dy * c
+            theta_clear = math.asin(min(1.0, need / dist))
+            p = math.atan2(lat, fwd)
             if abs(p) >= theta_clear:
                 continue
             self.avoiding = True
             side = -1.0 if p >= 0.0 else 1.0  # obstacle on the left -> turn right
-            proximity = max(0.0, 1.0 - (float(dist[i] - need[i])) / lim.avoid_lookahead_m)
+            proximity = max(0.0, 1.0 - gap / reach)
             w_total += side * 4.0 * (theta_clear - abs(p)) * (0.5 + proximity)
         return w_total

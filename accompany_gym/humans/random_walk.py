@@ -41,15 +41,23 @@ class RandomWalkConfig(ConfigBase):
 
 
 class RandomWalkMotion(Motion):
+    """The processes are sampled on a fixed grid of ``KNOT_DT_S`` and interpolated linearly.
+
+    Tying the randomness to time (not to how often :meth:`intent` is called) keeps a walk the
+    same whatever the simulation step, so a cheap coarse roll-out previews the walk exactly
+    enough to place obstacles near it.
+    """
+
+    KNOT_DT_S = 0.1
+    CHUNK = 256
+
     def __init__(self, cfg: RandomWalkConfig) -> None:
         self.cfg = cfg
         self.rng = np.random.default_rng(0)
-        self.dt = 1.0 / 60.0
-        self.v = cfg.speed_mean_mps
-        self.w = 0.0
         self.heading0 = 0.0
-        self.stop_until = -1.0
-        self._last_t = -1.0
+        self._v: list[float] = []
+        self._w: list[float] = []
+        self._stop: list[bool] = []
 
     def reset(self, rng: np.random.Generator, limits: PersonConfig, dt: float) -> None:
         c = self.cfg
@@ -58,30 +66,51 @@ class RandomWalkMotion(Motion):
                 f"random_walk.speed_max_mps={c.speed_max_mps} exceeds PersonConfig.max_speed_mps"
             )
         self.rng = np.random.default_rng(rng.integers(2**63))
-        self.dt = dt
-        self.v = float(np.clip(c.speed_mean_mps + c.speed_std_mps * self.rng.standard_normal(),
-                               c.speed_min_mps, c.speed_max_mps))
-        self.w = 0.0
         self.heading0 = float(self.rng.uniform(-math.pi, math.pi))
-        self.stop_until = -1.0
-        self._last_t = -1.0
+        v0 = c.speed_mean_mps + c.speed_std_mps * float(self.rng.standard_normal())
+        self._v = [min(max(v0, c.speed_min_mps), c.speed_max_mps)]
+        self._w = [0.0]
+        self._stop = [False]
+        self._stop_left = 0
+        self._extend()
+
+    def _extend(self) -> None:
+        c = self.cfg
+        dt = self.KNOT_DT_S
+        a_v = math.exp(-dt / c.speed_tau_s)
+        a_w = math.exp(-dt / c.turn_tau_s)
+        s_v = c.speed_std_mps * math.sqrt(1 - a_v * a_v)
+        s_w = c.turn_std_radps * math.sqrt(1 - a_w * a_w)
+        noise = self.rng.standard_normal((self.CHUNK, 2)).tolist()
+        u = self.rng.random(self.CHUNK).tolist()
+        p_stop = c.stop_rate_per_s * dt
+        n_stop = int(round(c.stop_duration_s / dt))
+        v, w = self._v[-1], self._w[-1]
+        for k in range(self.CHUNK):
+            v = c.speed_mean_mps + a_v * (v - c.speed_mean_mps) + s_v * noise[k][0]
+            v = min(max(v, c.speed_min_mps), c.speed_max_mps)
+            w = a_w * w + s_w * noise[k][1]
+            if self._stop_left > 0:
+                self._stop_left -= 1
+            elif u[k] < p_stop:
+                self._stop_left = n_stop
+            self._v.append(v)
+            self._w.append(w)
+            self._stop.append(self._stop_left > 0)
 
     def start(self) -> PersonState:
-        return PersonState(0.0, 0.0, self.heading0, self.v, 0.0)
+        return PersonState(0.0, 0.0, self.heading0, self._v[0], 0.0)
 
     def intent(self, t: float, s: float, state: PersonState) -> tuple[float, float, float | None]:
-        c = self.cfg
-        if t > self._last_t:  # advance the processes once per step
-            self._last_t = t
-            dt = self.dt
-            a_v = math.exp(-dt / c.speed_tau_s)
-            a_w = math.exp(-dt / c.turn_tau_s)
-            n_v, n_w, u = self.rng.standard_normal(), self.rng.standard_normal(), self.rng.random()
-            self.v = c.speed_mean_mps + a_v * (self.v - c.speed_mean_mps) + c.speed_std_mps * math.sqrt(1 - a_v * a_v) * n_v
-            self.v = min(max(self.v, c.speed_min_mps), c.speed_max_mps)
-            self.w = a_w * self.w + c.turn_std_radps * math.sqrt(1 - a_w * a_w) * n_w
-            if t >= self.stop_until and u < c.stop_rate_per_s * dt:
-                self.stop_until = t + c.stop_duration_s
-        if t < self.stop_until:
+        x = t / self.KNOT_DT_S
+        k = int(x)
+        while k + 1 >= len(self._v):
+            self._extend()
+        if self._stop[k] or self._stop[k + 1]:
             return 0.0, 0.0, None
-        return self.v, self.w, None
+        f = x - k
+        return (
+            self._v[k] + f * (self._v[k + 1] - self._v[k]),
+            self._w[k] + f * (self._w[k + 1] - self._w[k]),
+            None,
+        )

@@ -67,23 +67,32 @@ class EmtmSensor:
         self.noise = NoiseStream(rng, block=1024)
         self.in_burst = False
         self.last_valid: EmtmReading | None = None
+        self._tx_offset = any(v != 0.0 for v in cfg.transmitter_pose_robot)
         # Bias field: per axis (x, y), _N_BIAS plane waves with random directions and phases.
         k = 2 * math.pi / cfg.bias_wavelength_m
         ang = rng.uniform(0, 2 * math.pi, size=(2, _N_BIAS))
-        self._bias_kx = (k * np.cos(ang)).tolist()
-        self._bias_ky = (k * np.sin(ang)).tolist()
-        self._bias_phase = rng.uniform(0, 2 * math.pi, size=(2, _N_BIAS)).tolist()
+        phase = rng.uniform(0, 2 * math.pi, size=(2, _N_BIAS))
+        self._bias_waves = [
+            [(float(k * math.cos(ang[a, i])), float(k * math.sin(ang[a, i])), float(phase[a, i])) for i in range(_N_BIAS)]
+            for a in range(2)
+        ]
         self._bias_scale = cfg.bias_amplitude_m / math.sqrt(_N_BIAS / 2)
 
     def bias(self, x: float, y: float) -> tuple[float, float]:
-        """The static bias [m] at receiver position (x, y) in the transmitter frame (RMS = amplitude)."""
+        """The static bias [m] at receiver position (x, y) in the transmitter frame.
+
+        Each axis is a sum of plane waves with RMS ``bias_amplitude_m`` over space.
+        """
         if self._bias_scale == 0.0:
             return 0.0, 0.0
-        out = []
-        for axis in range(2):
-            kx, ky, ph = self._bias_kx[axis], self._bias_ky[axis], self._bias_phase[axis]
-            out.append(sum(math.sin(kx[i] * x + ky[i] * y + ph[i]) for i in range(_N_BIAS)))
-        return self._bias_scale * out[0], self._bias_scale * out[1]
+        sin = math.sin
+        bx = 0.0
+        for kx, ky, ph in self._bias_waves[0]:
+            bx += sin(kx * x + ky * y + ph)
+        by = 0.0
+        for kx, ky, ph in self._bias_waves[1]:
+            by += sin(kx * x + ky * y + ph)
+        return self._bias_scale * bx, self._bias_scale * by
 
     def noise_std(self, r: float) -> tuple[float, float]:
         """Position and heading noise std at range ``r`` [m]."""
@@ -99,7 +108,7 @@ class EmtmSensor:
     ) -> EmtmReading:
         """One sample at time ``t`` from the true robot axle pose and person pose (world)."""
         c = self.cfg
-        tx = compose_pose(robot_pose, c.transmitter_pose_robot)
+        tx = compose_pose(robot_pose, c.transmitter_pose_robot) if self._tx_offset else robot_pose
         rx, ry, ryaw = relative_pose(person_pose, tx)
         r = math.hypot(rx, ry)
         u = self.noise.uniform()
@@ -112,10 +121,15 @@ class EmtmSensor:
             return EmtmReading(0.0, 0.0, 0.0, LOST, 0.0, t)
         s_pos, s_yaw = self.noise_std(r)
         bx, by = self.bias(rx, ry)
-        mx = rx + bx + s_pos * self.noise.normal()
-        my = ry + by + s_pos * self.noise.normal()
-        myaw = wrap_angle(ryaw + s_yaw * self.noise.normal())
-        x, y, yaw = compose_pose(c.transmitter_pose_robot, (mx, my, myaw))
+        mx, my, myaw = rx + bx, ry + by, ryaw
+        if s_pos > 0.0:
+            mx += s_pos * self.noise.normal()
+            my += s_pos * self.noise.normal()
+        if s_yaw > 0.0:
+            myaw = wrap_angle(ryaw + s_yaw * self.noise.normal())
+        if self._tx_offset:
+            mx, my, myaw = compose_pose(c.transmitter_pose_robot, (mx, my, myaw))
+        x, y, yaw = mx, my, myaw
         status = TRACKING if r <= c.uncertain_range_m else UNCERTAIN
         return EmtmReading(x, y, yaw, status, self.quality(r), t)
 

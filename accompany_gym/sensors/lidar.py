@@ -39,6 +39,9 @@ class RayCaster:
         self.angles = np.asarray(angles, dtype=np.float64)
         self.cos = np.cos(self.angles)
         self.sin = np.sin(self.angles)
+        self._dirs = np.column_stack([self.cos, self.sin])
+        self._cos_col = self.cos[:, None]
+        self._sin_col = self.sin[:, None]
         self.max_range_m = float(max_range_m)
 
     def cast(
@@ -60,46 +63,52 @@ class RayCaster:
         x0, y0, yaw = pose
         c, s = math.cos(yaw), math.sin(yaw)
         rmax = self.max_range_m
+        cos_b = self._cos_col
+        sin_b = self._sin_col
         best = np.full(self.angles.shape, np.inf)
         if len(radii):
             dx = centres[:, 0] - x0
             dy = centres[:, 1] - y0
-            # Keep only discs that can be reached.
-            near = np.hypot(dx, dy) - radii < rmax
-            if np.any(near):
-                dx, dy, r = dx[near], dy[near], radii[near]
-                cx = c * dx + s * dy
-                cy = -s * dx + c * dy
-                cc = cx * cx + cy * cy - r * r  # > 0 outside the disc
-                b = np.multiply.outer(self.cos, cx) + np.multiply.outer(self.sin, cy)  # (B, N)
-                disc = b * b - cc
-                t = b - np.sqrt(np.maximum(disc, 0.0))
-                valid = (disc >= 0.0) & (t >= 0.0)
-                t = np.where(valid, t, np.inf)
+            cc = dx * dx + dy * dy - radii * radii  # > 0 outside the disc
+            near = cc < (rmax + radii) ** 2 - radii * radii  # the disc can be reached
+            if not near.all():
+                dx, dy, cc = dx[near], dy[near], cc[near]
+            if len(cc):
+                # Sensor frame; b = distance along each beam to the foot point, (B, N).
+                cxy = np.array([c * dx + s * dy, c * dy - s * dx])
+                b = self._dirs @ cxy
+                q = b * b
+                q -= cc
+                # Hit iff the line meets the disc (q >= 0) ahead of the sensor (b > 0).
+                miss = (q < 0.0) | (b <= 0.0)
+                np.abs(q, out=q)
+                np.sqrt(q, out=q)
+                np.subtract(b, q, out=q)
+                q[miss] = np.inf
                 # A sensor inside a disc sees it at range 0 (as a real one would: too close).
                 inside = cc <= 0.0
-                if np.any(inside):
-                    t[:, inside] = 0.0
-                best = np.minimum(best, t.min(axis=1))
+                if inside.any():
+                    q[:, inside] = 0.0
+                np.minimum(best, q.min(axis=1), out=best)
         if len(segments):
             ax = segments[:, 0] - x0
             ay = segments[:, 1] - y0
-            bx = segments[:, 2] - x0
-            by = segments[:, 3] - y0
-            # Sensor frame.
-            pax, pay = c * ax + s * ay, -s * ax + c * ay
-            pbx, pby = c * bx + s * by, -s * bx + c * by
-            ex, ey = pbx - pax, pby - pay
-            denom = np.multiply.outer(self.cos, ey) - np.multiply.outer(self.sin, ex)  # d x e
-            a_cross_e = pax * ey - pay * ex
-            a_cross_d = np.multiply.outer(-self.sin, pax) + np.multiply.outer(self.cos, pay)
-            a_cross_d = -a_cross_d  # a x d = ax dy - ay dx
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = a_cross_e / denom
-                u = a_cross_d / denom
-            valid = (np.abs(denom) > 1e-12) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
-            t = np.where(valid, t, np.inf)
-            best = np.minimum(best, t.min(axis=1))
+            ex = segments[:, 2] - segments[:, 0]
+            ey = segments[:, 3] - segments[:, 1]
+            # Sensor frame: a = start point, e = direction of the segment.
+            pax, pay = c * ax + s * ay, c * ay - s * ax
+            pex, pey = c * ex + s * ey, c * ey - s * ex
+            # Ray t d = a + u e  =>  t = (a x e)/(d x e), u = (a x d)/(d x e).
+            denom = cos_b * pey - sin_b * pex  # (B, M)
+            a_cross_e = pax * pey - pay * pex
+            a_cross_d = pax * sin_b - pay * cos_b
+            parallel = np.abs(denom) < 1e-12
+            denom[parallel] = 1.0
+            inv = 1.0 / denom
+            t = a_cross_e * inv
+            u = a_cross_d * inv
+            t[parallel | (t < 0.0) | (u < 0.0) | (u > 1.0)] = np.inf
+            np.minimum(best, t.min(axis=1), out=best)
         best[best > rmax] = np.inf
         return best
 

@@ -40,17 +40,33 @@ class ObstacleSet:
     segments: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     boxes: list[np.ndarray] = field(default_factory=list)
     box_circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    #: Per segment: the index of the box it belongs to, or -1 for a wall.
+    segment_groups: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._refresh_bounding()
 
     def _refresh_bounding(self) -> None:
-        if len(self.box_circles):
-            self._bc = np.concatenate([self.centres, self.box_circles[:, :2]]), np.concatenate(
-                [self.radii, self.box_circles[:, 2]]
-            )
-        else:
-            self._bc = self.centres, self.radii
+        """Marks the cached Python views stale; they are rebuilt on next use."""
+        self._dirty = True
+
+    def _rebuild(self) -> None:
+        self._dirty = False
+        circles = [(float(x), float(y), float(r)) for (x, y), r in zip(self.centres, self.radii)]
+        circles += [(float(x), float(y), float(r)) for x, y, r in self.box_circles]
+        self._circle_list = circles
+        self._moving_idx = [int(i) for i in np.flatnonzero(self.moving)]
+        seg = self.segments
+        self._seg_a = seg[:, :2].copy()
+        self._seg_e = seg[:, 2:] - seg[:, :2]
+        len2 = np.einsum("ij,ij->i", self._seg_e, self._seg_e)
+        self._seg_inv_len2 = np.where(len2 > 0, 1.0 / np.where(len2 > 0, len2, 1.0), 0.0)
+        groups = self.segment_groups
+        self._seg_list = [
+            (float(a[0]), float(a[1]), float(e[0]), float(e[1]), float(inv), g)
+            for a, e, inv, g in zip(self._seg_a, self._seg_e, self._seg_inv_len2, groups)
+        ]
+        self._box_bounds = [(float(x), float(y), float(r)) for x, y, r in self.box_circles]
 
     @property
     def num_circles(self) -> int:
@@ -83,9 +99,12 @@ class ObstacleSet:
         self.shuttle_speed_mps[-1] = speed_mps
         self.shuttle_phase_m[-1] = phase_m
         self.centres[-1] = self.shuttle_position(len(self.radii) - 1, 0.0)
+        self._refresh_bounding()
 
-    def add_segment(self, x0: float, y0: float, x1: float, y1: float) -> None:
+    def add_segment(self, x0: float, y0: float, x1: float, y1: float, group: int = -1) -> None:
         self.segments = np.vstack([self.segments, [x0, y0, x1, y1]])
+        self.segment_groups.append(group)
+        self._refresh_bounding()
 
     def add_box(self, cx: float, cy: float, length: float, width: float, yaw: float) -> None:
         c, s = math.cos(yaw), math.sin(yaw)
@@ -95,27 +114,35 @@ class ObstacleSet:
         self.boxes.append(poly)
         for i in range(4):
             a, b = poly[i], poly[(i + 1) % 4]
-            self.add_segment(a[0], a[1], b[0], b[1])
+            self.add_segment(a[0], a[1], b[0], b[1], group=len(self.boxes) - 1)
         self.box_circles = np.vstack([self.box_circles, [cx, cy, math.hypot(hl, hw)]])
         self._refresh_bounding()
 
-    def shuttle_position(self, i: int, t: float) -> np.ndarray:
+    def shuttle_position(self, i: int, t: float) -> tuple[float, float]:
         """Triangle-wave position of moving circle ``i`` at time ``t`` [s]."""
-        amp = self.shuttle_amp_m[i]
+        amp = float(self.shuttle_amp_m[i])
+        ox, oy = float(self.shuttle_origin[i, 0]), float(self.shuttle_origin[i, 1])
         if amp <= 0:
-            return self.shuttle_origin[i].copy()
-        u = (self.shuttle_phase_m[i] + self.shuttle_speed_mps[i] * t) % (4 * amp)
+            return ox, oy
+        u = (float(self.shuttle_phase_m[i]) + float(self.shuttle_speed_mps[i]) * t) % (4 * amp)
         offset = u if u < amp else (2 * amp - u if u < 3 * amp else u - 4 * amp)
-        return self.shuttle_origin[i] + offset * self.shuttle_dir[i]
+        return ox + offset * float(self.shuttle_dir[i, 0]), oy + offset * float(self.shuttle_dir[i, 1])
 
     def update(self, t: float) -> None:
         """Moves the moving circles to their positions at time ``t``."""
-        for i in np.flatnonzero(self.moving):
-            self.centres[i] = self.shuttle_position(int(i), t)
+        if self._dirty:
+            self._rebuild()
+        for i in self._moving_idx:
+            x, y = self.shuttle_position(i, t)
+            self.centres[i, 0] = x
+            self.centres[i, 1] = y
+            self._circle_list[i] = (x, y, self._circle_list[i][2])
 
-    def bounding_circles(self) -> tuple[np.ndarray, np.ndarray]:
-        """Circles that bound every obstacle but walls: centres (N, 2), radii (N,)."""
-        return self._bc
+    def circle_list(self) -> list[tuple[float, float, float]]:
+        """``(x, y, r)`` of a circle around every obstacle but walls (boxes: circumcircle)."""
+        if self._dirty:
+            self._rebuild()
+        return self._circle_list
 
     def distances(self, x: float, y: float, radius: float) -> np.ndarray:
         """Surface distances [m] from a disc at (x, y) to every circle and segment."""
@@ -124,10 +151,38 @@ class ObstacleSet:
             out = np.concatenate([out, point_segment_distance(x, y, self.segments) - radius])
         return out
 
+    @property
+    def wall_segments(self) -> np.ndarray:
+        """Segments that are walls (not box edges), (K, 4)."""
+        mask = np.array([g < 0 for g in self.segment_groups], dtype=bool)
+        return self.segments[mask] if len(self.segments) else self.segments
+
     def min_distance(self, x: float, y: float, radius: float) -> float:
-        if self.num_circles == 0 and len(self.segments) == 0:
-            return math.inf
-        return float(np.min(self.distances(x, y, radius)))
+        """The smallest surface distance [m] from a disc at (x, y) to any obstacle (inf if none).
+
+        Plain-Python loops: with tens of obstacles they beat numpy's per-call overhead. A box's
+        edges are skipped when its circumcircle is already farther than the best so far.
+        """
+        if self._dirty:
+            self._rebuild()
+        best = math.inf
+        hypot = math.hypot
+        for cx, cy, r in self._circle_list[: len(self.radii)]:
+            d = hypot(cx - x, cy - y) - r
+            if d < best:
+                best = d
+        for ax, ay, ex, ey, inv, group in self._seg_list:
+            if group >= 0:
+                bx, by, br = self._box_bounds[group]
+                if hypot(bx - x, by - y) - br >= best:
+                    continue
+            px, py = x - ax, y - ay
+            t = (px * ex + py * ey) * inv
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            d = hypot(px - t * ex, py - t * ey)
+            if d < best:
+                best = d
+        return best - radius
 
 
 def point_segment_distance(x: float, y: float, seg: np.ndarray) -> np.ndarray:

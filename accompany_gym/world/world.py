@@ -27,6 +27,10 @@ from accompany_gym.world.obstacles import ObstacleSet
 #: Surface distance at or below which two bodies count as touching [m].
 CONTACT_TOLERANCE_M = 1e-3
 
+# pymunk 7 wraps attribute assignment in a typo check that costs ~1.5 us per call; the hot
+# path assigns through the descriptors directly (same effect, no check).
+_set = object.__setattr__
+
 CAT_ROBOT = 0b0001
 CAT_PERSON = 0b0010
 CAT_OBSTACLE = 0b0100
@@ -69,6 +73,7 @@ class World:
         shape.filter = pymunk.ShapeFilter(categories=CAT_ROBOT)
         space.add(body, shape)
         self.robot_body = body
+        self._robot_pose = (float(robot_pose[0]), float(robot_pose[1]), wrap_angle(robot_pose[2]))
 
         pb = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         pb.position = person.x, person.y
@@ -101,8 +106,7 @@ class World:
             shp.friction = 0.0
             shp.filter = pymunk.ShapeFilter(categories=CAT_OBSTACLE)
             space.add(shp)
-        n_box_edges = 4 * len(obstacles.boxes)
-        for seg in obstacles.segments[: len(obstacles.segments) - n_box_edges]:
+        for seg in obstacles.wall_segments:
             shp = pymunk.Segment(static, (seg[0], seg[1]), (seg[2], seg[3]), 0.0)
             shp.friction = 0.0
             shp.filter = pymunk.ShapeFilter(categories=CAT_OBSTACLE)
@@ -111,9 +115,13 @@ class World:
     # ------------------------------------------------------------------ state
 
     def robot_pose(self) -> tuple[float, float, float]:
+        """The robot's axle pose ``(x, y, yaw)``, read from the physics after each step."""
+        return self._robot_pose
+
+    def _read_robot_pose(self) -> None:
         b = self.robot_body
         p = b.position
-        return p.x, p.y, wrap_angle(b.angle)
+        self._robot_pose = (p.x, p.y, wrap_angle(b.angle))
 
     def robot_obstacle_distance(self) -> float:
         """Surface distance from the robot to the nearest obstacle [m] (inf if none)."""
@@ -131,29 +139,27 @@ class World:
         """Advances the world by ``dt`` with the wheels at ``(v, w)`` and the person moving to
         ``person_next``."""
         b = self.robot_body
-        yaw = b.angle
-        chord, mid = unicycle_chord(yaw, v, w, dt)
-        b.velocity = (chord / dt * math.cos(mid), chord / dt * math.sin(mid))
-        b.angular_velocity = w
+        chord, mid = unicycle_chord(self._robot_pose[2], v, w, dt)
+        _set(b, "velocity", (chord / dt * math.cos(mid), chord / dt * math.sin(mid)))
+        _set(b, "angular_velocity", w)
 
         pb = self.person_body
         cur = self.person
-        pb.position = cur.x, cur.y
-        pb.angle = cur.yaw
-        pb.velocity = ((person_next.x - cur.x) / dt, (person_next.y - cur.y) / dt)
-        pb.angular_velocity = wrap_angle(person_next.yaw - cur.yaw) / dt
+        _set(pb, "position", (cur.x, cur.y))
+        _set(pb, "velocity", ((person_next.x - cur.x) / dt, (person_next.y - cur.y) / dt))
 
         t_next = self.t + dt
         if self.moving_bodies:
             obs = self.obstacles
             for i, mb in self.moving_bodies:
-                now = obs.centres[i]
-                nxt = obs.shuttle_position(i, t_next)
-                mb.position = float(now[0]), float(now[1])
-                mb.velocity = (float(nxt[0] - now[0]) / dt, float(nxt[1] - now[1]) / dt)
+                x0, y0 = obs.shuttle_position(i, self.t)
+                x1, y1 = obs.shuttle_position(i, t_next)
+                _set(mb, "position", (x0, y0))
+                _set(mb, "velocity", ((x1 - x0) / dt, (y1 - y0) / dt))
             obs.update(t_next)
 
         self.space.step(dt)
+        self._read_robot_pose()
         self.person = person_next
         self.t = t_next
 

@@ -1,0 +1,144 @@
+"""Benchmark: environment steps per second through ``gym.make``, and our LiDAR against pymunk.
+
+Run:  python eval/bench_env.py            (about a minute on one core)
+      python eval/bench_env.py --quick    (a few seconds; what the smoke test runs)
+
+It prints, for 64 and 360 beams with 10 obstacles (7 discs, 2 boxes, 1 moving disc):
+steps/s including resets (uniform random actions, so episodes end often), steps/s of the
+steps alone, and the time per reset; then the LiDAR scan time of our vectorised caster and of
+pymunk's per-beam ``segment_query_first`` on the same scenes, with their ratio and the largest
+range difference between the two. Everything runs in this one process (one core).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pymunk
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import accompany_gym  # noqa: E402,F401
+from accompany_gym.sensors.lidar import beam_angles  # noqa: E402
+
+OBSTACLES = {"random_circles": 7, "random_boxes": 2, "random_moving": 1}
+
+
+def make_env(num_beams: int) -> gym.Env:
+    return gym.make(
+        "SideBySide-v0",
+        lidar={"num_beams": num_beams},
+        scenario={"obstacles": OBSTACLES},
+    )
+
+
+def bench_steps(num_beams: int, n_steps: int, seed: int = 0) -> dict[str, float]:
+    env = make_env(num_beams)
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1, 1, size=(n_steps, 2)).astype(np.float32)
+    env.reset(seed=seed)
+    for k in range(200):  # warm-up
+        _, _, term, trunc, _ = env.step(actions[k])
+        if term or trunc:
+            env.reset()
+    t_reset = 0.0
+    n_reset = 0
+    t0 = time.perf_counter()
+    for k in range(n_steps):
+        _, _, term, trunc, _ = env.step(actions[k])
+        if term or trunc:
+            r0 = time.perf_counter()
+            env.reset()
+            t_reset += time.perf_counter() - r0
+            n_reset += 1
+    total = time.perf_counter() - t0
+    env.close()
+    return {
+        "steps_per_s": n_steps / total,
+        "steps_per_s_no_reset": n_steps / (total - t_reset),
+        "resets": n_reset,
+        "reset_ms": 1e3 * t_reset / max(n_reset, 1),
+    }
+
+
+def bench_lidar(num_beams: int, n_scenes: int, seed: int = 0) -> dict[str, float]:
+    """Our caster against pymunk's per-beam queries on the env's own scenes."""
+    env = make_env(num_beams).unwrapped
+    t_ours = t_pymunk = 0.0
+    worst = 0.0
+    for k in range(n_scenes):
+        env.reset(seed=seed + k)
+        world = env.world
+        pose = world.robot_pose()
+        centres, radii = world.lidar_circles()
+        segments = world.obstacles.segments
+        caster = env.lidar.caster
+        reps = 20
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            ours = caster.cast(pose, centres, radii, segments)
+        t_ours += (time.perf_counter() - t0) / reps
+        space = world.space
+        robot_filter = pymunk.ShapeFilter(mask=pymunk.ShapeFilter.ALL_MASKS() ^ 0b0001)
+        angles = beam_angles(env.cfg.lidar) + pose[2]
+        rmax = env.cfg.lidar.max_range_m
+        ends = [(pose[0] + rmax * math.cos(a), pose[1] + rmax * math.sin(a)) for a in angles]
+        start = (pose[0], pose[1])
+        t0 = time.perf_counter()
+        ref = np.full(num_beams, np.inf)
+        for i, end in enumerate(ends):
+            hit = space.segment_query_first(start, end, 0.0, robot_filter)
+            if hit is not None:
+                ref[i] = hit.alpha * rmax
+        t_pymunk += time.perf_counter() - t0
+        both = np.isfinite(ours) & np.isfinite(ref)
+        if np.any(np.isfinite(ours) != np.isfinite(ref)):
+            worst = max(worst, math.inf)
+        if np.any(both):
+            worst = max(worst, float(np.max(np.abs(ours[both] - ref[both]))))
+    return {
+        "ours_us": 1e6 * t_ours / n_scenes,
+        "pymunk_us": 1e6 * t_pymunk / n_scenes,
+        "speedup": t_pymunk / t_ours,
+        "max_abs_diff_m": worst,
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
+    parser.add_argument("--steps", type=int, default=30000)
+    args = parser.parse_args(argv)
+    n_steps = 1000 if args.quick else args.steps
+    n_scenes = 5 if args.quick else 50
+    results: dict[str, dict[str, float]] = {}
+    print(f"accompany-gym env benchmark (one process, numpy {np.__version__}, pymunk {pymunk.version})")
+    print(f"SideBySide-v0 with 10 obstacles, uniform random actions, {n_steps} steps per row")
+    print(f"{'beams':>6} {'steps/s':>10} {'steps/s w/o resets':>19} {'resets':>7} {'ms/reset':>9}")
+    for beams in (64, 360):
+        r = bench_steps(beams, n_steps)
+        results[f"env_{beams}"] = r
+        print(
+            f"{beams:>6} {r['steps_per_s']:>10.0f} {r['steps_per_s_no_reset']:>19.0f} "
+            f"{r['resets']:>7.0f} {r['reset_ms']:>9.2f}"
+        )
+    print()
+    print(f"LiDAR scan time on {n_scenes} scenes: ours vs pymunk segment_query_first per beam")
+    print(f"{'beams':>6} {'ours [us]':>10} {'pymunk [us]':>12} {'ratio':>7} {'max |diff| [m]':>15}")
+    for beams in (64, 360):
+        r = bench_lidar(beams, n_scenes)
+        results[f"lidar_{beams}"] = r
+        print(
+            f"{beams:>6} {r['ours_us']:>10.1f} {r['pymunk_us']:>12.1f} {r['speedup']:>6.1f}x "
+            f"{r['max_abs_diff_m']:>15.2e}"
+        )
+    return results
+
+
+if __name__ == "__main__":
+    main()
