@@ -18,8 +18,8 @@ key                 shape       meaning
 
 Ages saturate at ``EnvConfig.max_age_s``. The privileged variant adds the truth:
 ``zeta`` (rho, alpha, beta), ``zeta_desired``, ``person_velocity`` (v_h, w_h),
-``robot_velocity`` (v, w) and ``nearest_obstacles`` (K x 2 nearest surface points in the robot
-frame, padded with ``(lidar max range, 0)``).
+``robot_velocity`` (v, w) and ``nearest_obstacles`` (the K nearest obstacle surface points in
+the robot frame, flattened as ``x1, y1, x2, y2, ...``, padded with ``(lidar max range, 0)``).
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ class ObservationLayout:
                 zeta_desired=spaces.Box(zlo, zhi, dtype=f32),
                 person_velocity=spaces.Box(-vel_hi, vel_hi, dtype=f32),
                 robot_velocity=spaces.Box(-vel_hi, vel_hi, dtype=f32),
-                nearest_obstacles=spaces.Box(-rr, rr, (NUM_NEAREST_OBSTACLES, 2), dtype=f32),
+                nearest_obstacles=spaces.Box(-rr, rr, (2 * NUM_NEAREST_OBSTACLES,), dtype=f32),
             )
         return spaces.Dict(d)
 

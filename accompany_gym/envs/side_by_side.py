@@ -361,7 +361,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "zeta_desired": box("zeta_desired", truth["zeta_desired"]),
             "person_velocity": box("person_velocity", (person.v, person.w)),
             "robot_velocity": box("robot_velocity", (self.drive.v, self.drive.w)),
-            "nearest_obstacles": box("nearest_obstacles", near),
+            "nearest_obstacles": box("nearest_obstacles", near.reshape(-1)),
         }
 
     # ------------------------------------------------------------------ render / misc

@@ -316,7 +316,8 @@ _RESAMPLE_CACHE: dict[tuple[int, int, float, float], ResampledTrack] = {}
 
 
 def _resample_cached(track: Track, dt: float, smoothing_s: float) -> ResampledTrack:
-    key = (hash(track.xy.tobytes()), track.person_id, dt, smoothing_s)
+    yaw = b"" if track.yaw is None else track.yaw.tobytes()
+    key = (hash((track.t.tobytes(), track.xy.tobytes(), yaw)), track.person_id, dt, smoothing_s)
     hit = _RESAMPLE_CACHE.get(key)
     if hit is None:
         if len(_RESAMPLE_CACHE) > 256:

@@ -141,12 +141,13 @@ class LidarSensor:
         cfg = self.cfg
         pose = compose_pose(robot_pose, cfg.mount_pose_robot) if any(cfg.mount_pose_robot) else robot_pose
         ranges = self.caster.cast(pose, centres, radii, segments)
+        too_close = ranges < cfg.min_range_m  # decided on the true range, before noise
         if cfg.range_noise_std_m > 0:
             ranges = ranges + cfg.range_noise_std_m * self.rng.standard_normal(ranges.shape)
             ranges = np.where(ranges > cfg.max_range_m, np.inf, ranges)
         if cfg.dropout_prob > 0:
             ranges = np.where(self.rng.random(ranges.shape) < cfg.dropout_prob, np.nan, ranges)
-        ranges = np.where(ranges < cfg.min_range_m, -np.inf, ranges)
+        ranges = np.where(too_close | (ranges < cfg.min_range_m), -np.inf, ranges)
         return LidarScan(ranges, t)
 
     def update(self, t: float, robot_pose, centres, radii, segments) -> None:  # type: ignore[no-untyped-def]

@@ -151,6 +151,46 @@ class ObstacleSet:
             out = np.concatenate([out, point_segment_distance(x, y, self.segments) - radius])
         return out
 
+    def push_out(self, x: float, y: float, radius: float, iterations: int = 3) -> tuple[float, float, bool]:
+        """Moves a disc at (x, y) out of every obstacle it overlaps, along the contact normals.
+
+        Returns the corrected position and whether anything was corrected. A few Gauss-Seidel
+        sweeps settle corners between two obstacles.
+        """
+        if self._dirty:
+            self._rebuild()
+        moved = False
+        hypot = math.hypot
+        for _ in range(iterations):
+            changed = False
+            for cx, cy, r in self._circle_list[: len(self.radii)]:
+                dx, dy = x - cx, y - cy
+                dist = hypot(dx, dy)
+                pen = r + radius - dist
+                if pen > 0.0:
+                    if dist < 1e-12:
+                        dx, dy, dist = 1.0, 0.0, 1.0
+                    x += dx / dist * pen
+                    y += dy / dist * pen
+                    changed = True
+            for ax, ay, ex, ey, inv, _group in self._seg_list:
+                px, py = x - ax, y - ay
+                t = (px * ex + py * ey) * inv
+                t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+                dx, dy = px - t * ex, py - t * ey
+                dist = hypot(dx, dy)
+                pen = radius - dist
+                if pen > 0.0:
+                    if dist < 1e-12:
+                        dx, dy, dist = -ey, ex, max(hypot(ex, ey), 1e-12)
+                    x += dx / dist * pen
+                    y += dy / dist * pen
+                    changed = True
+            if not changed:
+                break
+            moved = True
+        return x, y, moved
+
     @property
     def wall_segments(self) -> np.ndarray:
         """Segments that are walls (not box edges), (K, 4)."""

@@ -160,8 +160,35 @@ class World:
 
         self.space.step(dt)
         self._read_robot_pose()
+        self._resolve_penetration(person_next)
         self.person = person_next
         self.t = t_next
+
+    def _resolve_penetration(self, person: PersonState) -> None:
+        """Projects the robot out of obstacles and the person after the physics step.
+
+        pymunk integrates positions *before* it solves contacts, and the robot's velocity is
+        set from the command every step, so its contact impulses alone would let a robot that
+        keeps pushing sink into a wall. Like a kinematic character controller, the robot is
+        moved back along the contact normals to the surface: it slides along walls and is
+        shoved by the person, never through them.
+        """
+        x, y, yaw = self._robot_pose
+        r = self.robot_radius_m
+        x, y, moved = self.obstacles.push_out(x, y, r)
+        dx, dy = x - person.x, y - person.y
+        dist = math.hypot(dx, dy)
+        pen = r + self.person_radius_m - dist
+        if pen > 0.0:
+            if dist < 1e-12:
+                dx, dy, dist = math.cos(person.yaw + math.pi / 2), math.sin(person.yaw + math.pi / 2), 1.0
+            x += dx / dist * pen
+            y += dy / dist * pen
+            x, y, _ = self.obstacles.push_out(x, y, r)
+            moved = True
+        if moved:
+            _set(self.robot_body, "position", (x, y))
+            self._robot_pose = (x, y, yaw)
 
     def person_circle(self) -> tuple[float, float, float]:
         return self.person.x, self.person.y, self.person_radius_m

@@ -1,0 +1,231 @@
+"""Person motions: walk model, limits, the paper's scenarios, seeding, avoidance, replay."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from accompany_gym.config import ConfigError, PersonConfig
+from accompany_gym.geometry import wrap_angle
+from accompany_gym.humans import MOTIONS, Walker, make_motion
+from accompany_gym.humans.replay import ReplayMotion, load_tracks
+from accompany_gym.world.obstacles import ObstacleSet
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ethucy"
+DT = 1 / 30
+LIM = PersonConfig()
+
+
+def _roll(name, params=None, seconds=40.0, seed=0, obstacles=None, dt=DT):
+    m = make_motion(name, params)
+    m.reset(np.random.default_rng(seed), LIM, dt)
+    w = Walker(m, LIM, dt)
+    states = [w.state]
+    for _ in range(int(seconds / dt)):
+        states.append(w.step(obstacles))
+        if m.finished(w.t):
+            break
+    return np.array([(s.x, s.y, s.yaw, s.v, s.w) for s in states])
+
+
+SCRIPTED = ["line", "circle", "figure8", "turns", "stop_and_go", "random_walk"]
+
+
+@pytest.mark.parametrize("name", SCRIPTED)
+def test_motions_obey_the_walk_model_and_limits(name):
+    tr = _roll(name)
+    d = np.diff(tr[:, :2], axis=0)
+    step = np.hypot(d[:, 0], d[:, 1])
+    # Eq. 2 integrated exactly: the chord points along yaw + w dt / 2 and has length ~ v dt.
+    moving = step > 1e-6
+    chord_dir = np.arctan2(d[:, 1], d[:, 0])
+    mid = tr[1:, 2] - tr[1:, 4] * DT / 2
+    err = np.abs([wrap_angle(a) for a in chord_dir[moving] - mid[moving]])
+    assert np.max(err) < 1e-6
+    assert np.allclose(step, tr[1:, 3] * DT * np.sinc(tr[1:, 4] * DT / 2 / np.pi), atol=1e-9)
+    assert np.all(tr[:, 3] >= 0) and np.max(tr[:, 3]) <= LIM.max_speed_mps + 1e-12
+    assert np.max(np.abs(tr[:, 4])) <= LIM.max_turn_rate_radps + 1e-12
+    assert np.max(np.abs(np.diff(tr[:, 3]))) <= LIM.max_accel_mps2 * DT + 1e-12
+
+
+def test_random_walk_is_seeded():
+    a = _roll("random_walk", seed=3)
+    b = _roll("random_walk", seed=3)
+    c = _roll("random_walk", seed=4)
+    assert np.array_equal(a, b)
+    assert not np.allclose(a[-1], c[-1])
+
+
+def test_random_walk_does_not_depend_on_the_step():
+    """Randomness is tied to time, so a coarse preview follows the fine walk closely."""
+    fine = _roll("random_walk", seed=5, seconds=20.0, dt=1 / 60)
+    coarse = _roll("random_walk", seed=5, seconds=20.0, dt=0.2)
+    assert np.hypot(*(fine[-1, :2] - coarse[-1, :2])) < 0.5
+
+
+def test_line_speed_steps_fig4a():
+    tr = _roll("line", {"speed_mps": 1.0, "speed_changes": ((7.0, 1.4), (14.0, 0.6))}, seconds=20)
+    t = np.arange(len(tr)) * DT
+    assert np.allclose(tr[(t > 2) & (t < 6.9), 3], 1.0)
+    assert np.allclose(tr[(t > 7.5) & (t < 13.9), 3], 1.4)
+    assert np.allclose(tr[t > 14.5, 3], 0.6)
+    assert np.allclose(tr[:, 1], 0.0) and np.allclose(tr[:, 2], 0.0)
+
+
+def test_circle_fig4c_radius_and_speed_doubling():
+    tr = _roll("circle", {"radius_m": 3.0, "speed_mps": 0.5, "speed_changes": ((10.0, 1.0),), "direction": "cw"}, seconds=25)
+    centre = np.array([0.0, -3.0])  # turning right from the origin heading +x
+    r = np.hypot(tr[:, 0] - centre[0], tr[:, 1] - centre[1])
+    assert np.max(np.abs(r - 3.0)) < 0.02
+    t = np.arange(len(tr)) * DT
+    assert np.allclose(tr[(t > 1) & (t < 9.9), 3], 0.5)
+    assert np.allclose(tr[t > 11, 3], 1.0)
+    assert np.allclose(tr[t > 14, 4], -1.0 / 3.0, atol=2e-3)
+
+
+def test_figure8_closes_after_one_lap_with_time_varying_speed_and_turn_rate():
+    m = make_motion("figure8")
+    lap = m.lap_time_s()
+    tr = _roll("figure8", seconds=lap)
+    assert np.hypot(*(tr[-1, :2] - tr[0, :2])) < 0.15
+    assert tr[:, 3].min() < 0.62 and tr[:, 3].max() > 0.98  # 0.8 +- 0.2 m/s
+    assert tr[:, 4].min() < -0.2 and tr[:, 4].max() > 0.2  # both lobes
+    # Stays on the lemniscate x^2+y^2)^2 = a^2 (x^2 - y^2) within centimetres.
+    a = 8.0
+    x, y = tr[:, 0], tr[:, 1]
+    implicit = (x**2 + y**2) ** 2 - a**2 * (x**2 - y**2)
+    assert np.max(np.abs(implicit)) / a**3 < 0.02
+
+
+def test_turns_fig8_reverse_direction_quickly():
+    tr = _roll("turns", seconds=30)
+    t = np.arange(len(tr)) * DT
+    before = tr[np.argmin(np.abs(t - 9.0)), 2]
+    after = tr[np.argmin(np.abs(t - 12.5)), 2]
+    assert abs(wrap_angle(after - before)) > math.pi - 0.05
+    assert tr[(t > 3) & (t < 8), 3].std() > 0.1  # continuous speed changes
+
+
+def test_stop_and_go_stops():
+    tr = _roll("stop_and_go", seconds=20)
+    t = np.arange(len(tr)) * DT
+    assert np.allclose(tr[(t > 7.0) & (t < 8.9), 3], 0.0)
+    assert np.allclose(tr[(t > 2) & (t < 5.9), 3], 1.0)
+
+
+def test_person_walks_around_an_obstacle_on_its_path():
+    obs = ObstacleSet()
+    obs.add_circle(6.0, 0.05, 0.4)
+    tr = _roll("line", {"speed_mps": 1.2}, seconds=14, obstacles=obs)
+    clearance = np.hypot(tr[:, 0] - 6.0, tr[:, 1] - 0.05) - 0.4 - LIM.radius_m
+    assert clearance.min() > 0.05
+    assert tr[-1, 0] > 14.0  # it got past and kept walking
+    assert abs(wrap_angle(tr[-1, 2])) < 0.1  # back on its intended heading
+    # Without the obstacle the same walk would have gone straight through it.
+    free = _roll("line", {"speed_mps": 1.2}, seconds=14)
+    assert (np.hypot(free[:, 0] - 6.0, free[:, 1] - 0.05) - 0.4 - LIM.radius_m).min() < 0
+
+
+def test_every_motion_is_registered():
+    assert set(SCRIPTED) | {"replay"} == set(MOTIONS)
+
+
+def test_bad_motion_parameters():
+    with pytest.raises(ConfigError, match="unknown key"):
+        make_motion("line", {"speed": 2})
+    m = make_motion("line", {"speed_mps": 2.5})
+    with pytest.raises(ConfigError, match="outside"):
+        m.reset(np.random.default_rng(0), LIM, DT)
+    with pytest.raises(ConfigError, match="PersonConfig.max_speed_mps must be <= 2.0"):
+        PersonConfig(max_speed_mps=3.0)
+
+
+# ----------------------------------------------------------------------------- replay
+
+
+def _write_csv(tmp_path, yaw=False, n=80, header=True):
+    t = np.arange(n) * 0.25
+    x = 1.1 * t
+    y = 0.5 * np.sin(0.3 * t)
+    rows = [t, x, y] + ([np.full(n, 0.1)] if yaw else [])
+    p = tmp_path / "walk.csv"
+    text = ("t,x,y" + (",yaw" if yaw else "") + "\n") if header else ""
+    text += "\n".join(",".join(f"{v:.6f}" for v in r) for r in np.column_stack(rows))
+    p.write_text(text)
+    return p
+
+
+def test_replay_csv_resampled_smoothly_with_heading_from_motion(tmp_path):
+    path = _write_csv(tmp_path)
+    tr = _roll("replay", {"path": str(path)}, seconds=30)
+    assert len(tr) == pytest.approx(19.75 / DT, abs=2)
+    # Follows the recording: x = 1.1 t.
+    t = np.arange(len(tr)) * DT
+    mid = (t > 2) & (t < 17)
+    assert np.max(np.abs(tr[mid, 0] - 1.1 * t[mid])) < 0.02
+    # Heading from the motion, and no jumps in speed (smooth resampling).
+    vel_dir = np.arctan2(np.gradient(tr[:, 1]), np.gradient(tr[:, 0]))
+    assert np.max(np.abs(np.array([wrap_angle(a) for a in vel_dir[mid] - tr[mid, 2]]))) < 0.02
+    assert np.max(np.abs(np.diff(tr[mid, 3]))) < 0.01
+
+
+def test_replay_csv_with_yaw_column_uses_it(tmp_path):
+    path = _write_csv(tmp_path, yaw=True, header=False)
+    tr = _roll("replay", {"path": str(path), "fmt": "csv"}, seconds=5)
+    assert np.allclose(tr[:, 2], 0.1, atol=1e-9)
+
+
+def test_replay_errors_are_clear(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read replay file"):
+        make_motion("replay", {"path": str(tmp_path / "missing.txt")})
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x,y\n0,0,0\n1,a,b\n")
+    with pytest.raises(ConfigError, match="not numbers"):
+        make_motion("replay", {"path": str(bad)})
+    short = tmp_path / "short.csv"
+    short.write_text("t,x,y\n0,0,0\n0.5,0.5,0\n")
+    m = make_motion("replay", {"path": str(short)})
+    with pytest.raises(ConfigError, match="no walking track"):
+        m.reset(np.random.default_rng(0), LIM, DT)
+    with pytest.raises(ConfigError, match="give the recording with path"):
+        make_motion("replay", {})
+
+
+needs_data = pytest.mark.skipif(
+    not (DATA / "biwi_hotel.txt").exists(), reason=f"ETH/UCY data not found at {DATA}"
+)
+
+
+@needs_data
+def test_ethucy_tracks_load_with_detected_frame_step():
+    hotel = load_tracks(DATA / "biwi_hotel.txt")
+    eth = load_tracks(DATA / "biwi_eth.txt")
+    assert len(hotel) > 300 and len(eth) > 300
+    # 0.4 s per annotation whatever the frame step (10 in hotel, 6 in eth).
+    for tracks in (hotel, eth):
+        dts = np.concatenate([np.diff(tr.t) for tr in tracks if len(tr.t) > 2])
+        assert np.median(dts) == pytest.approx(0.4)
+
+
+@needs_data
+def test_ethucy_replay_picks_longest_walking_track_and_stays_human():
+    m = make_motion("replay", {"path": str(DATA / "biwi_eth.txt")})
+    m.reset(np.random.default_rng(0), LIM, DT)
+    assert isinstance(m, ReplayMotion) and m.track is not None
+    walking = m._walking(LIM)
+    assert m.track.duration_s == pytest.approx(max(tr.duration_s for tr in walking), abs=DT)
+    assert np.max(m.track.v) <= LIM.max_speed_mps
+    # Random track choice per reset is seeded.
+    r = make_motion("replay", {"path": str(DATA / "biwi_hotel.txt"), "random_track": True})
+    ids = []
+    for seed in range(6):
+        r.reset(np.random.default_rng(seed), LIM, DT)
+        ids.append(r.track.person_id)
+    r.reset(np.random.default_rng(0), LIM, DT)
+    assert r.track.person_id == ids[0]
+    assert len(set(ids)) > 1
+    with pytest.raises(ConfigError, match="person_id 999999 is not in"):
+        make_motion("replay", {"path": str(DATA / "biwi_hotel.txt"), "person_id": 999999})

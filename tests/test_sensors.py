@@ -1,0 +1,199 @@
+"""Sensor models against the truth and against their configured statistics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pymunk
+import pytest
+
+from accompany_gym.config import EmtmConfig, LidarConfig, OdometryConfig
+from accompany_gym.geometry import relative_pose
+from accompany_gym.observation import encode_scan
+from accompany_gym.sensors import LOST, TRACKING, UNCERTAIN, EmtmSensor, LidarSensor, Odometry, RayCaster
+from accompany_gym.sensors.base import SampleClock
+
+
+def _emtm(seed=0, **kw):
+    return EmtmSensor(EmtmConfig(**kw), np.random.default_rng(seed))
+
+
+# ----------------------------------------------------------------------------- EMTM
+
+
+def test_emtm_zero_noise_equals_truth_in_robot_frame():
+    s = _emtm(**{**EmtmConfig.noise_free().to_dict(), "transmitter_pose_robot": (0.1, -0.05, 0.3)})
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        robot = tuple(rng.uniform(-3, 3, 3))
+        rel = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-3, 3))
+        person = (
+            robot[0] + rel[0] * math.cos(robot[2]) - rel[1] * math.sin(robot[2]),
+            robot[1] + rel[0] * math.sin(robot[2]) + rel[1] * math.cos(robot[2]),
+            robot[2] + rel[2],
+        )
+        r = s.measure(0.0, robot, person)
+        assert r.status in (TRACKING, UNCERTAIN)
+        truth = relative_pose(person, robot)
+        assert (r.x_m, r.y_m) == pytest.approx(truth[:2], abs=1e-12)
+        assert math.isclose(math.cos(r.yaw_rad - truth[2]), 1.0, abs_tol=1e-12)
+
+
+@pytest.mark.parametrize("r", [1.0, 2.0, 2.4])
+def test_emtm_noise_std_grows_as_r4_beyond_reference(r):
+    cfg = dict(bias_amplitude_m=0.0, dropout_start_prob=0.0, pos_noise_std_m=0.005, yaw_noise_std_rad=0.01)
+    s = _emtm(seed=2, **cfg)
+    n = 20000
+    xs, ys, yaws = np.empty(n), np.empty(n), np.empty(n)
+    for k in range(n):
+        m = s.measure(0.0, (0.0, 0.0, 0.0), (r, 0.0, 0.0))
+        xs[k], ys[k], yaws[k] = m.x_m, m.y_m, m.yaw_rad
+    expect = 0.005 * max(1.0, r / 1.5) ** 4
+    # Sample std of n normals: relative standard error 1/sqrt(2n) ~ 0.5 %; allow 3 %.
+    assert xs.std() == pytest.approx(expect, rel=0.03)
+    assert ys.std() == pytest.approx(expect, rel=0.03)
+    assert yaws.std() == pytest.approx(0.01 * max(1.0, r / 1.5) ** 4, rel=0.03)
+    # Unbiased without the bias field: |mean| within 4 standard errors.
+    assert abs(xs.mean() - r) < 4 * expect / math.sqrt(n)
+    assert abs(ys.mean()) < 4 * expect / math.sqrt(n)
+
+
+def test_emtm_noise_is_capped_and_status_follows_range():
+    s = _emtm(dropout_start_prob=0.0)
+    assert s.noise_std(3.9)[0] == pytest.approx(min(0.005 * (3.9 / 1.5) ** 4, 0.3))
+    assert s.noise_std(10.0) == (0.3, 0.5)
+    assert s.measure(0.0, (0, 0, 0), (1.0, 0.0, 0.0)).status == TRACKING
+    assert s.measure(0.0, (0, 0, 0), (3.0, 0.0, 0.0)).status == UNCERTAIN
+    lost = s.measure(0.0, (0, 0, 0), (4.5, 0.0, 0.0))
+    assert lost.status == LOST and lost.quality == 0.0
+    assert s.quality(0.5) == 1.0 and s.quality(3.0) == pytest.approx((1.5 / 3.0) ** 4)
+
+
+def test_emtm_dropouts_come_in_bursts_at_the_configured_rate():
+    p_start, p_end = 0.02, 0.25
+    s = _emtm(seed=3, dropout_start_prob=p_start, dropout_end_prob=p_end)
+    n = 100000
+    lost = np.array([s.measure(0.0, (0, 0, 0), (1.0, 0, 0)).status == LOST for _ in range(n)])
+    # Stationary loss fraction of the two-state chain and the mean burst length 1/p_end.
+    frac = p_start / (p_start + p_end)
+    assert lost.mean() == pytest.approx(frac, rel=0.1)
+    edges = np.flatnonzero(np.diff(lost.astype(int)) == 1)
+    ends = np.flatnonzero(np.diff(lost.astype(int)) == -1)
+    bursts = ends[ends > edges[0]][: len(edges) - 1] - edges[: len(ends[ends > edges[0]][: len(edges) - 1])]
+    assert bursts.mean() == pytest.approx(1 / p_end, rel=0.1)
+
+
+def test_emtm_bias_field_is_smooth_static_and_of_configured_size():
+    s = _emtm(seed=4, bias_amplitude_m=0.02, bias_wavelength_m=2.0)
+    pts = np.random.default_rng(0).uniform(-3, 3, (4000, 2))
+    b = np.array([s.bias(x, y) for x, y in pts])
+    assert np.sqrt((b**2).mean()) == pytest.approx(0.02, rel=0.2)
+    assert s.bias(1.0, 0.5) == s.bias(1.0, 0.5)  # static
+    # Smooth: 1 cm apart changes by well under a millimetre.
+    d = np.array([np.subtract(s.bias(x + 0.01, y), s.bias(x, y)) for x, y in pts[:500]])
+    assert np.max(np.abs(d)) < 0.02 * 2 * math.pi / 2.0 * 0.01 * 4
+    # Another seed, another field.
+    assert _emtm(seed=5, bias_amplitude_m=0.02).bias(1.0, 0.5) != s.bias(1.0, 0.5)
+
+
+def test_sample_clock_latency_and_rate():
+    clock: SampleClock[float] = SampleClock(rate_hz=10.0, latency_s=0.05)
+    dt = 1 / 60
+    seen = []
+    for k in range(1, 200):
+        t = k * dt
+        if clock.due(t):
+            clock.push(t, t)  # the reading is its own sample time
+        reading, ts = clock.read(t)
+        if reading is not None:
+            seen.append((t, reading))
+            assert ts == reading
+            # The newest visible sample is at least the latency old and at most latency + period + dt.
+            assert 0.05 - 1e-9 <= t - reading <= 0.05 + 0.1 + dt + 1e-9
+    samples = sorted({r for _, r in seen})
+    assert np.allclose(np.diff(samples), 0.1, atol=dt + 1e-9)
+
+
+# ----------------------------------------------------------------------------- LiDAR
+
+
+def _random_scene(rng):
+    n, m = rng.integers(0, 9), rng.integers(0, 7)
+    return rng.uniform(-6, 6, (n, 2)), rng.uniform(0.1, 1.0, n), rng.uniform(-8, 8, (m, 4))
+
+
+def test_raycaster_matches_pymunk_segment_queries_on_random_scenes():
+    rng = np.random.default_rng(0)
+    angles = np.linspace(-math.pi, math.pi, 120, endpoint=False)
+    caster = RayCaster(angles, 10.0)
+    checked = hits = 0
+    for _ in range(150):
+        centres, radii, segs = _random_scene(rng)
+        pose = (rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-math.pi, math.pi))
+        ours = caster.cast(pose, centres, radii, segs)
+        space = pymunk.Space()
+        for c, r in zip(centres, radii):
+            space.add(pymunk.Circle(space.static_body, float(r), offset=(float(c[0]), float(c[1]))))
+        for s in segs:
+            space.add(pymunk.Segment(space.static_body, tuple(s[:2]), tuple(s[2:]), 0.0))
+        for k, a in enumerate(angles):
+            th = pose[2] + a
+            end = (pose[0] + 10 * math.cos(th), pose[1] + 10 * math.sin(th))
+            hit = space.segment_query_first(pose[:2], end, 0.0, pymunk.ShapeFilter())
+            ref = math.inf if hit is None else hit.alpha * 10
+            checked += 1
+            hits += math.isfinite(ref)
+            if math.isinf(ref):
+                assert math.isinf(ours[k])
+            else:
+                assert ours[k] == pytest.approx(ref, abs=1e-9)
+    assert hits > 0.2 * checked  # the scenes do exercise hits
+
+
+def test_lidar_noise_dropout_and_rep117():
+    cfg = LidarConfig(num_beams=360, range_noise_std_m=0.02, dropout_prob=0.05, max_range_m=8.0)
+    s = LidarSensor(cfg, np.random.default_rng(0))
+    centres, radii = np.zeros((0, 2)), np.zeros(0)
+    # A ring of walls 5 m away in every direction (a 64-gon).
+    k = np.arange(64)
+    a0 = 2 * math.pi * k / 64
+    a1 = 2 * math.pi * (k + 1) / 64
+    segs = np.column_stack([5 * np.cos(a0), 5 * np.sin(a0), 5 * np.cos(a1), 5 * np.sin(a1)])
+    exact = RayCaster(np.array(s.caster.angles), 8.0).cast((0, 0, 0), centres, radii, segs)
+    errs, drops, n = [], 0, 0
+    for _ in range(100):
+        scan = s.measure(0.0, (0.0, 0.0, 0.0), centres, radii, segs).ranges
+        drop = np.isnan(scan)
+        drops += int(drop.sum())
+        n += scan.size
+        errs.append(scan[~drop] - exact[~drop])
+    e = np.concatenate(errs)
+    assert drops / n == pytest.approx(0.05, rel=0.1)
+    assert e.std() == pytest.approx(0.02, rel=0.05)
+    assert abs(e.mean()) < 4 * 0.02 / math.sqrt(e.size)
+    # Nothing to hit: +inf; too close: -inf.
+    empty = s.measure(0.0, (0.0, 0.0, 0.0), centres, radii, segs[:0]).ranges
+    assert np.all(np.isposinf(empty) | np.isnan(empty))
+    inside = s.measure(0.0, (0.0, 0.0, 0.0), np.array([[0.0, 0.0]]), np.array([0.5]), segs[:0]).ranges
+    assert np.all(np.isneginf(inside) | np.isnan(inside))
+    enc = encode_scan(np.array([1.0, np.inf, np.nan, -np.inf, 9.0]), 8.0)
+    assert enc.dtype == np.float32 and enc.tolist() == [1.0, 8.0, 8.0, 0.0, 8.0]
+
+
+# ----------------------------------------------------------------------------- odometry
+
+
+def test_odometry_noise_and_drift():
+    o = Odometry(OdometryConfig(0.02, 0.01, 0.0), np.random.default_rng(0))
+    m = np.array([o.measure(1.0, 0.5, 1 / 30) for _ in range(20000)])
+    assert m[:, 0].std() == pytest.approx(0.02, rel=0.05) and m[:, 0].mean() == pytest.approx(1.0, abs=1e-3)
+    assert m[:, 1].std() == pytest.approx(0.01, rel=0.05)
+    exact = Odometry(OdometryConfig(0.0, 0.0, 0.0), np.random.default_rng(0))
+    assert exact.measure(1.0, 0.5, 1 / 30) == (1.0, 0.5)
+    drift = Odometry(OdometryConfig(0.0, 0.0, 0.05), np.random.default_rng(0))
+    biases = []
+    for _ in range(3000):  # 100 s
+        biases.append(drift.measure(0.0, 0.0, 1 / 30)[1])
+    # Random walk: after T seconds the bias has std 0.05 sqrt(T); here it must have moved.
+    assert abs(biases[-1]) > 0.0 and np.std(np.diff(biases)) == pytest.approx(0.05 * math.sqrt(1 / 30), rel=0.1)

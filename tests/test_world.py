@@ -1,0 +1,107 @@
+"""Physics: exact unicycle motion in free space, contacts, the person's body, the drive."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from accompany_gym.config import RobotConfig
+from accompany_gym.geometry import unicycle_step
+from accompany_gym.humans.base import PersonState
+from accompany_gym.world import CONTACT_TOLERANCE_M, DiffDrive, ObstacleSet, World
+
+DT = 1 / 30
+
+
+def _world(obs=None, robot=(0.0, 0.0, 0.0), person=PersonState(-10.0, -10.0, 0.0, 0.0, 0.0)):
+    return World(obs or ObstacleSet(), robot, 0.25, 30.0, person, 0.2)
+
+
+def test_free_motion_is_the_exact_unicycle():
+    w = _world()
+    rng = np.random.default_rng(0)
+    pose = (0.0, 0.0, 0.0)
+    p = w.person
+    for _ in range(600):
+        v, om = rng.uniform(-1.5, 1.5), rng.uniform(-2, 2)
+        w.step(v, om, p, DT)
+        pose = unicycle_step(*pose, v, om, DT)
+    got = w.robot_pose()
+    assert got[:2] == pytest.approx(pose[:2], abs=1e-9)
+    assert math.cos(got[2] - pose[2]) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_robot_cannot_drive_through_a_wall_and_the_contact_is_detected():
+    obs = ObstacleSet()
+    obs.add_segment(1.0, -2.0, 1.0, 2.0)
+    obs.add_box(0.0, 3.0, 1.0, 1.0, 0.3)
+    obs.add_circle(-2.0, 0.0, 0.5)
+    w = _world(obs)
+    touched = False
+    min_d = math.inf
+    for _ in range(90):
+        w.step(1.0, 0.0, w.person, DT)
+        d = w.robot_obstacle_distance()
+        min_d = min(min_d, d)
+        touched |= d <= CONTACT_TOLERANCE_M
+    assert touched
+    assert min_d > -0.05  # at most one step of overlap before the solver pushes back
+    assert w.robot_pose()[0] < 1.0 - 0.25 + 0.01  # it stays in front of the wall
+    # Distances to every kind of obstacle agree with geometry.
+    assert obs.min_distance(0.0, 1.0, 0.25) == pytest.approx(min(1.0, 3.0 - 0.5 - 1.0, math.hypot(2, 1) - 0.5) - 0.25)
+
+
+def test_min_distance_matches_dense_computation():
+    rng = np.random.default_rng(1)
+    obs = ObstacleSet()
+    for _ in range(5):
+        obs.add_circle(*rng.uniform(-5, 5, 2), rng.uniform(0.1, 0.8))
+    for _ in range(3):
+        obs.add_box(*rng.uniform(-5, 5, 2), *rng.uniform(0.2, 2.0, 2), rng.uniform(-3, 3))
+    obs.add_segment(-6, -6, 6, -6)
+    for x, y in rng.uniform(-6, 6, (300, 2)):
+        assert obs.min_distance(x, y, 0.25) == pytest.approx(float(np.min(obs.distances(x, y, 0.25))), abs=1e-12)
+
+
+def test_the_person_pushes_the_robot_and_is_not_pushed():
+    person = PersonState(-2.0, 0.0, 0.0, 1.0, 0.0)
+    w = _world(person=person)
+    p = person
+    for _ in range(90):
+        p = PersonState(p.x + 1.0 * DT, 0.0, 0.0, 1.0, 0.0)
+        w.step(0.0, 0.0, p, DT)
+    assert w.person.x == pytest.approx(-2.0 + 3.0)
+    # The robot was shoved ahead of the walking person instead of being walked through.
+    assert w.robot_pose()[0] > w.person.x + 0.25 + 0.2 - 0.06
+    assert w.robot_person_distance() > -0.06
+
+
+def test_moving_obstacle_shuttles():
+    obs = ObstacleSet()
+    obs.add_moving_circle((0.0, 5.0), (1.0, 0.0), amp_m=2.0, speed_mps=1.0, r=0.3)
+    w = _world(obs)
+    xs = []
+    for _ in range(300):
+        w.step(0.0, 0.0, w.person, DT)
+        xs.append(obs.centres[0, 0])
+    assert max(xs) == pytest.approx(2.0, abs=0.05) and min(xs) == pytest.approx(-2.0, abs=0.05)
+    body_x = w.moving_bodies[0][1].position.x
+    assert body_x == pytest.approx(xs[-1], abs=1e-9)
+
+
+def test_drive_limits_and_delay():
+    cfg = RobotConfig(max_speed_mps=1.5, max_turn_rate_radps=2.0, max_accel_mps2=3.0, max_angular_accel_radps2=6.0)
+    d = DiffDrive(cfg, DT)
+    v, w = d.apply(10.0, -10.0)
+    assert (v, w) == pytest.approx((3.0 * DT, -6.0 * DT))
+    for _ in range(60):
+        v, w = d.apply(10.0, -10.0)
+    assert (v, w) == (1.5, -2.0)
+    wheel = DiffDrive(RobotConfig(max_wheel_speed_mps=1.0, wheel_base_m=0.5), DT)
+    v, w = wheel.saturate(1.0, 2.0)
+    assert abs(v) + abs(w) * 0.25 == pytest.approx(1.0)
+    delayed = DiffDrive(RobotConfig(actuation_delay_s=0.1, max_accel_mps2=100.0), DT)
+    out = [delayed.apply(1.0, 0.0)[0] for _ in range(5)]
+    assert out == [0.0, 0.0, 0.0, 1.0, 1.0]  # three control steps late
