@@ -166,7 +166,9 @@ def _positive(obj: Any, *names: str) -> None:
         if value is None:
             continue
         if not (math.isfinite(value) and value > 0):
-            raise ConfigError(f"{type(obj).__name__}.{name} must be a finite number > 0, got {value!r}")
+            raise ConfigError(
+                f"{type(obj).__name__}.{name} must be a finite number > 0, got {value!r}"
+            )
 
 
 def _non_negative(obj: Any, *names: str) -> None:
@@ -471,7 +473,9 @@ class ObstacleConfig(ConfigBase):
                 raise ConfigError(f"ObstacleConfig.{name} must be >= 0")
         lo, hi = self.random_radius_m
         if not (0 < lo <= hi):
-            raise ConfigError(f"ObstacleConfig.random_radius_m must be 0 < low <= high, got {self.random_radius_m}")
+            raise ConfigError(
+                f"ObstacleConfig.random_radius_m must be 0 < low <= high, got {self.random_radius_m}"
+            )
         _non_negative(self, "person_corridor_m", "moving_speed_mps")
 
 

@@ -35,6 +35,7 @@ from accompany_gym.config import EnvConfig
 from accompany_gym.sensors.emtm import LOST, EmtmReading
 
 NUM_NEAREST_OBSTACLES = 4
+_PI_F32 = float(np.nextafter(np.float32(math.pi), np.float32(0.0)))
 SENSOR_KEYS = ("emtm_pose", "emtm_status", "lidar_ranges", "lidar_age", "odom_twist")
 PRIVILEGED_KEYS = ("zeta", "zeta_desired", "person_velocity", "robot_velocity", "nearest_obstacles")
 
@@ -81,7 +82,9 @@ class ObservationLayout:
         r = self.emtm_max_range_m + 1.0
         twist_hi = np.array([2 * self.max_speed_mps + 1.0, 2 * self.max_turn_rate_radps + 1.0], f32)
         d: dict[str, spaces.Space[Any]] = {
-            "emtm_pose": spaces.Box(np.array([-r, -r, -pi], f32), np.array([r, r, pi], f32), dtype=f32),
+            "emtm_pose": spaces.Box(
+                np.array([-r, -r, -pi], f32), np.array([r, r, pi], f32), dtype=f32
+            ),
             "emtm_status": spaces.Box(
                 np.zeros(5, f32), np.array([1, 1, 1, 1, self.max_age_s], f32), dtype=f32
             ),
@@ -92,7 +95,9 @@ class ObservationLayout:
         if self.privileged:
             zlo = np.array([0.0, -pi, -pi], f32)
             zhi = np.array([self.rho_max_m, pi, pi], f32)
-            vel_hi = np.array([2 * self.max_speed_mps + 1.0, 2 * self.max_turn_rate_radps + 4.0], f32)
+            vel_hi = np.array(
+                [2 * self.max_speed_mps + 1.0, 2 * self.max_turn_rate_radps + 4.0], f32
+            )
             rr = self.lidar_max_range_m
             d.update(
                 zeta=spaces.Box(zlo, zhi, dtype=f32),
@@ -109,8 +114,9 @@ def encode_scan(ranges: np.ndarray, max_range_m: float) -> np.ndarray:
 
     ``+inf`` (no return) and ``NaN`` (invalid) read ``max_range_m``; ``-inf`` (too close) reads 0.
     """
-    out = np.nan_to_num(ranges, nan=max_range_m, posinf=max_range_m, neginf=0.0)
-    np.clip(out, 0.0, max_range_m, out=out)
+    # NaN and +inf both fail "r <= max": they read max range; -inf is lifted to 0 by maximum.
+    out = np.where(ranges <= max_range_m, ranges, max_range_m)
+    np.maximum(out, 0.0, out=out)
     return out.astype(np.float32)
 
 
@@ -121,26 +127,22 @@ def encode_emtm(
     layout: ObservationLayout,
 ) -> tuple[np.ndarray, np.ndarray]:
     """EMTM readings -> (``emtm_pose``, ``emtm_status``) float32 arrays."""
-    status = np.zeros(5, np.float32)
+    st = [0.0, 0.0, 0.0, 0.0, 0.0]
     if latest is None:
-        status[LOST] = 1.0
+        st[LOST] = 1.0
     else:
-        status[latest.status] = 1.0
-        status[3] = latest.quality
+        st[latest.status] = 1.0
+        st[3] = latest.quality
     r = layout.emtm_max_range_m + 1.0
     if last_valid is None:
-        pose = np.zeros(3, np.float32)
-        status[4] = layout.max_age_s
+        xyz = [0.0, 0.0, 0.0]
+        st[4] = layout.max_age_s
     else:
-        pose = np.array(
-            [
-                min(max(last_valid.x_m, -r), r),
-                min(max(last_valid.y_m, -r), r),
-                last_valid.yaw_rad,
-            ],
-            np.float32,
-        )
-        status[4] = min(max(t - last_valid.t_sample_s, 0.0), layout.max_age_s)
-    # float32 rounding of a yaw near pi can step just outside [-pi, pi]: keep it inside.
-    pose[2] = min(max(pose[2], np.float32(-math.pi)), np.float32(math.pi))
-    return pose, status
+        xyz = [
+            min(max(last_valid.x_m, -r), r),
+            min(max(last_valid.y_m, -r), r),
+            # float32 rounding of a yaw near pi could step just outside [-pi, pi].
+            min(max(last_valid.yaw_rad, -_PI_F32), _PI_F32),
+        ]
+        st[4] = min(max(t - last_valid.t_sample_s, 0.0), layout.max_age_s)
+    return np.array(xyz, np.float32), np.array(st, np.float32)

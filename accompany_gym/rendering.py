@@ -19,7 +19,7 @@ from accompany_gym.sensors.lidar import beam_angles
 
 WIDTH = HEIGHT = 640
 PX_PER_M = 48.0
-TRAIL = 600
+TRAIL = 1800
 
 
 def _pygame() -> Any:
@@ -53,6 +53,7 @@ class Renderer:
             self.clock = pg.time.Clock()
         self.trail_person: deque[tuple[float, float]] = deque(maxlen=TRAIL)
         self.trail_robot: deque[tuple[float, float]] = deque(maxlen=TRAIL)
+        self.links: deque[tuple[tuple[float, float], tuple[float, float]]] = deque(maxlen=TRAIL // 60)
         self._episode: int | None = None
         self.font = pg.font.Font(None, 20)
 
@@ -63,31 +64,41 @@ class Renderer:
             self._episode = id(world)
             self.trail_person.clear()
             self.trail_robot.clear()
+            self.links.clear()
         person = world.person
         rx, ry, ryaw = world.robot_pose()
         self.trail_person.append((person.x, person.y))
         self.trail_robot.append((rx, ry))
-        cx, cy = 0.5 * (person.x + rx), 0.5 * (person.y + ry)
+        if len(self.trail_person) % 60 == 1:  # every 2 s: a person-robot link, as in Figs. 4-5
+            self.links.append(((person.x, person.y), (rx, ry)))
+        # The view fits both trails (the last 20 s) and zooms out no further than it must.
+        pts = np.array(list(self.trail_person) + list(self.trail_robot))
+        lo, hi = pts.min(axis=0) - 1.5, pts.max(axis=0) + 1.5
+        cx, cy = 0.5 * (lo + hi)
+        scale = min(PX_PER_M, WIDTH / float(hi[0] - lo[0]), HEIGHT / float(hi[1] - lo[1]))
 
         def px(x: float, y: float) -> tuple[int, int]:
-            return int(WIDTH / 2 + (x - cx) * PX_PER_M), int(HEIGHT / 2 - (y - cy) * PX_PER_M)
+            return int(WIDTH / 2 + (x - cx) * scale), int(HEIGHT / 2 - (y - cy) * scale)
 
         s = self.surface
         s.fill((250, 250, 247))
         # Grid every metre.
-        for k in range(-8, 9):
+        half = 0.5 * WIDTH / scale + 1
+        for k in range(-int(half), int(half) + 1):
             gx = math.floor(cx) + k
             gy = math.floor(cy) + k
-            pg.draw.line(s, (232, 232, 228), px(gx, cy - 10), px(gx, cy + 10))
-            pg.draw.line(s, (232, 232, 228), px(cx - 10, gy), px(cx + 10, gy))
+            pg.draw.line(s, (232, 232, 228), px(gx, cy - half), px(gx, cy + half))
+            pg.draw.line(s, (232, 232, 228), px(cx - half, gy), px(cx + half, gy))
         obs = world.obstacles
         for (ox, oy), r in zip(obs.centres, obs.radii):
-            pg.draw.circle(s, (150, 150, 150), px(ox, oy), max(1, int(r * PX_PER_M)))
+            pg.draw.circle(s, (150, 150, 150), px(ox, oy), max(1, int(r * scale)))
         for poly in obs.boxes:
             pg.draw.polygon(s, (150, 150, 150), [px(*p) for p in poly])
         for seg in obs.wall_segments:
             pg.draw.line(s, (90, 90, 90), px(seg[0], seg[1]), px(seg[2], seg[3]), 3)
-        # Trails.
+        # Trails and person-robot links.
+        for a, b in self.links:
+            pg.draw.line(s, (120, 200, 120), px(*a), px(*b), 1)
         if len(self.trail_person) > 1:
             pg.draw.lines(s, (230, 150, 150), False, [px(*p) for p in self.trail_person], 2)
             pg.draw.lines(s, (150, 170, 230), False, [px(*p) for p in self.trail_robot], 2)
@@ -112,11 +123,11 @@ class Renderer:
         pcx, pcy = controlled_point(rx, ry, ryaw, d)
         pg.draw.line(s, (60, 160, 80), px(person.x, person.y), px(pcx, pcy), 1)
         # Bodies with headings.
-        for (bx, by, byaw, r, col) in (
+        for bx, by, byaw, r, col in (
             (person.x, person.y, person.yaw, env.cfg.person.radius_m, (200, 40, 40)),
             (rx, ry, ryaw, env.cfg.robot.radius_m, (40, 70, 200)),
         ):
-            pg.draw.circle(s, col, px(bx, by), int(r * PX_PER_M))
+            pg.draw.circle(s, col, px(bx, by), max(2, int(r * scale)))
             tip = px(bx + 1.6 * r * math.cos(byaw), by + 1.6 * r * math.sin(byaw))
             pg.draw.line(s, (20, 20, 20), px(bx, by), tip, 3)
         z = truth["zeta"]

@@ -15,7 +15,11 @@ from typing import Any
 CTRL_HZ = 30
 
 # Robot starts 0.2 rad behind its slot, at the formation's distance and orientation.
-_LAG = {"start_offset_low": (0.0, 0.2, 0.0), "start_offset_high": (0.0, 0.2, 0.0), "start_moving": True}
+_LAG = {
+    "start_offset_low": (0.0, 0.2, 0.0),
+    "start_offset_high": (0.0, 0.2, 0.0),
+    "start_moving": True,
+}
 
 _FIG8 = {"a_m": 8.0, "speed_mean_mps": 0.8, "speed_amplitude_mps": 0.2, "speed_period_s": 15.0}
 

@@ -23,8 +23,8 @@ import numpy as np
 import pymunk
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import accompany_gym  # noqa: E402,F401
-from accompany_gym.sensors.lidar import beam_angles  # noqa: E402
+import accompany_gym  # noqa: F401
+from accompany_gym.sensors.lidar import beam_angles
 
 OBSTACLES = {"random_circles": 7, "random_boxes": 2, "random_moving": 1}
 
@@ -37,7 +37,12 @@ def make_env(num_beams: int) -> gym.Env:
     )
 
 
-def bench_steps(num_beams: int, n_steps: int, seed: int = 0) -> dict[str, float]:
+def bench_steps(num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5) -> dict[str, float]:
+    """Steps/s over ``repeats`` equal chunks; reports the median and the best chunk.
+
+    Shared VMs are noisy (we have seen 40 % between identical runs); the best chunk is the
+    machine's capability, the median what a run typically gets.
+    """
     env = make_env(num_beams)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, size=(n_steps, 2)).astype(np.float32)
@@ -46,23 +51,31 @@ def bench_steps(num_beams: int, n_steps: int, seed: int = 0) -> dict[str, float]
         _, _, term, trunc, _ = env.step(actions[k])
         if term or trunc:
             env.reset()
-    t_reset = 0.0
+    chunk = max(1, n_steps // repeats)
+    rates, rates_no_reset = [], []
+    t_reset_all = 0.0
     n_reset = 0
-    t0 = time.perf_counter()
-    for k in range(n_steps):
-        _, _, term, trunc, _ = env.step(actions[k])
-        if term or trunc:
-            r0 = time.perf_counter()
-            env.reset()
-            t_reset += time.perf_counter() - r0
-            n_reset += 1
-    total = time.perf_counter() - t0
+    for rep in range(repeats):
+        t_reset = 0.0
+        t0 = time.perf_counter()
+        for k in range(rep * chunk, (rep + 1) * chunk):
+            _, _, term, trunc, _ = env.step(actions[k])
+            if term or trunc:
+                r0 = time.perf_counter()
+                env.reset()
+                t_reset += time.perf_counter() - r0
+                n_reset += 1
+        total = time.perf_counter() - t0
+        rates.append(chunk / total)
+        rates_no_reset.append(chunk / (total - t_reset))
+        t_reset_all += t_reset
     env.close()
     return {
-        "steps_per_s": n_steps / total,
-        "steps_per_s_no_reset": n_steps / (total - t_reset),
+        "steps_per_s": float(np.median(rates)),
+        "steps_per_s_best": float(np.max(rates)),
+        "steps_per_s_no_reset": float(np.median(rates_no_reset)),
         "resets": n_reset,
-        "reset_ms": 1e3 * t_reset / max(n_reset, 1),
+        "reset_ms": 1e3 * t_reset_all / max(n_reset, 1),
     }
 
 
@@ -110,22 +123,27 @@ def bench_lidar(num_beams: int, n_scenes: int, seed: int = 0) -> dict[str, float
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
     parser.add_argument("--steps", type=int, default=30000)
     args = parser.parse_args(argv)
     n_steps = 1000 if args.quick else args.steps
     n_scenes = 5 if args.quick else 50
     results: dict[str, dict[str, float]] = {}
-    print(f"accompany-gym env benchmark (one process, numpy {np.__version__}, pymunk {pymunk.version})")
+    print(
+        f"accompany-gym env benchmark (one process, numpy {np.__version__}, pymunk {pymunk.version})"
+    )
     print(f"SideBySide-v0 with 10 obstacles, uniform random actions, {n_steps} steps per row")
-    print(f"{'beams':>6} {'steps/s':>10} {'steps/s w/o resets':>19} {'resets':>7} {'ms/reset':>9}")
+    print("(median and best of 5 chunks; 'w/o resets' leaves out the time spent in reset())")
+    print(f"{'beams':>6} {'steps/s':>9} {'best':>7} {'w/o resets':>11} {'resets':>7} {'ms/reset':>9}")
     for beams in (64, 360):
         r = bench_steps(beams, n_steps)
         results[f"env_{beams}"] = r
         print(
-            f"{beams:>6} {r['steps_per_s']:>10.0f} {r['steps_per_s_no_reset']:>19.0f} "
-            f"{r['resets']:>7.0f} {r['reset_ms']:>9.2f}"
+            f"{beams:>6} {r['steps_per_s']:>9.0f} {r['steps_per_s_best']:>7.0f} "
+            f"{r['steps_per_s_no_reset']:>11.0f} {r['resets']:>7.0f} {r['reset_ms']:>9.2f}"
         )
     print()
     print(f"LiDAR scan time on {n_scenes} scenes: ours vs pymunk segment_query_first per beam")

@@ -43,5 +43,13 @@ def test_merge_is_deep_and_frozen():
 
 def test_reward_fields_are_the_reward_term_keys():
     assert set(RewardConfig().to_dict()) == {
-        "alive", "rho", "alpha", "beta", "v", "w", "smoothness", "collision", "lost",
+        "alive",
+        "rho",
+        "alpha",
+        "beta",
+        "v",
+        "w",
+        "smoothness",
+        "collision",
+        "lost",
     }

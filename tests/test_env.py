@@ -23,7 +23,9 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ethucy"
 def _csv(tmp_path_factory) -> str:
     p = tmp_path_factory.mktemp("replay") / "walk.csv"
     t = np.arange(0, 40, 0.25)
-    p.write_text("t,x,y\n" + "\n".join(f"{a:.3f},{1.0 * a:.4f},{0.4 * math.sin(0.2 * a):.4f}" for a in t))
+    p.write_text(
+        "t,x,y\n" + "\n".join(f"{a:.3f},{1.0 * a:.4f},{0.4 * math.sin(0.2 * a):.4f}" for a in t)
+    )
     return str(p)
 
 
@@ -50,7 +52,9 @@ def test_gymnasium_check_env_with_warnings_as_errors(env_id, replay_csv):
     env.close()
 
 
-@pytest.mark.parametrize("env_id", ["SideBySide-v0", "SideBySideFigure8Obstacles-v0", "SideBySidePrivileged-v0"])
+@pytest.mark.parametrize(
+    "env_id", ["SideBySide-v0", "SideBySideFigure8Obstacles-v0", "SideBySidePrivileged-v0"]
+)
 def test_sb3_check_env(env_id):
     sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
     env = make(env_id, lidar={"num_beams": 32})
@@ -61,7 +65,9 @@ def test_sb3_check_env(env_id):
 
 def test_vector_envs_sync_async_and_sb3_subproc():
     for mode in ("sync", "async"):
-        venv = gym.make_vec("SideBySide-v0", num_envs=2, vectorization_mode=mode, lidar={"num_beams": 16})
+        venv = gym.make_vec(
+            "SideBySide-v0", num_envs=2, vectorization_mode=mode, lidar={"num_beams": 16}
+        )
         obs, _ = venv.reset(seed=0)
         assert obs["lidar_ranges"].shape == (2, 16)
         for _ in range(5):
@@ -73,7 +79,11 @@ def test_vector_envs_sync_async_and_sb3_subproc():
 
     # Subprocesses start fresh: "module:id" makes gym.make import the package there first.
     venv = vec_env.make_vec_env(
-        "accompany_gym:SideBySide-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv, env_kwargs={"lidar": {"num_beams": 16}}
+        "accompany_gym:SideBySide-v0",
+        n_envs=2,
+        seed=0,
+        vec_env_cls=SubprocVecEnv,
+        env_kwargs={"lidar": {"num_beams": 16}},
     )
     obs = venv.reset()
     for _ in range(5):
@@ -105,7 +115,9 @@ def _equal(a, b) -> bool:
     return a == b
 
 
-@pytest.mark.parametrize("env_id", ["SideBySide-v0", "SideBySideFigure8Obstacles-v0", "SideBySideReplay-v0"])
+@pytest.mark.parametrize(
+    "env_id", ["SideBySide-v0", "SideBySideFigure8Obstacles-v0", "SideBySideReplay-v0"]
+)
 def test_same_seed_gives_bit_identical_episodes(env_id, replay_csv):
     a = _rollout(make(env_id, replay_csv), seed=7)
     b = _rollout(make(env_id, replay_csv), seed=7)
@@ -153,25 +165,37 @@ def test_observation_layout_and_info_contract():
     env = make("SideBySidePrivileged-v0")
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)
-    for key in ("zeta", "zeta_desired", "person_velocity", "robot_velocity", "min_obstacle_distance_m",
-                "collision", "reward_terms", "is_success"):
+    for key in (
+        "zeta",
+        "zeta_desired",
+        "person_velocity",
+        "robot_velocity",
+        "min_obstacle_distance_m",
+        "collision",
+        "reward_terms",
+        "is_success",
+    ):
         assert key in info
     obs, r, term, trunc, info = env.step(np.zeros(2, np.float32))
     assert set(info["reward_terms"]) == set(RewardConfig().to_dict())
     assert r == pytest.approx(sum(info["reward_terms"].values()))
     assert np.allclose(obs["zeta"], info["zeta"], atol=1e-6)
     u = env.unwrapped
-    truth = zeta_from_poses(tuple(info["person_pose"]), tuple(info["robot_pose"]), u.cfg.robot.control_point_offset_m)
+    truth = zeta_from_poses(
+        tuple(info["person_pose"]), tuple(info["robot_pose"]), u.cfg.robot.control_point_offset_m
+    )
     assert np.allclose(info["zeta"], truth)
     for k, sp in env.observation_space.spaces.items():
-        assert sp.dtype == np.float32 and np.all(np.isfinite(sp.low)) and np.all(np.isfinite(sp.high)), k
+        assert (
+            sp.dtype == np.float32 and np.all(np.isfinite(sp.low)) and np.all(np.isfinite(sp.high))
+        ), k
 
 
 def test_noise_free_emtm_reading_is_the_true_relative_pose():
     env = make("SideBySideLine-v0", noise_free=True)
     obs, info = env.reset(seed=0)
     for _ in range(10):
-        obs, *_ , info = env.step(np.array([0.6, 0.0], np.float32))
+        obs, *_, info = env.step(np.array([0.6, 0.0], np.float32))
     # With no latency the reading is the person in the robot frame at this step.
     from accompany_gym.geometry import relative_pose
 
@@ -200,7 +224,9 @@ def test_lidar_updates_at_its_rate_and_reports_age():
         obs, *_ = env.step(np.zeros(2, np.float32))
         ages.append(float(obs["lidar_age"][0]))
     # 10 Hz scans at 30 Hz control: ages cycle 1/30, 2/30, 0 ...
-    assert max(ages) == pytest.approx(2 / 30, abs=1e-6) and min(ages) == pytest.approx(0.0, abs=1e-6)
+    assert max(ages) == pytest.approx(2 / 30, abs=1e-6) and min(ages) == pytest.approx(
+        0.0, abs=1e-6
+    )
 
 
 def test_collision_terminates_with_penalty():
@@ -260,7 +286,7 @@ def test_bad_actions_get_clear_errors_or_clipping():
         with pytest.raises(ValueError, match=msg):
             env.step(bad)
     assert env.unwrapped.world.robot_pose() == before  # nothing changed half-way
-    obs, *_ , info = env.step(np.array([np.inf, -1e9], np.float32))
+    obs, *_, info = env.step(np.array([np.inf, -1e9], np.float32))
     assert info["robot_velocity"][0] > 0 and np.all(np.isfinite(info["robot_velocity"]))
 
 
@@ -268,9 +294,14 @@ def test_fuzz_hostile_steps_run_clean():
     env = make("SideBySide-v0", lidar={"num_beams": 16})
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    hostile = [np.array([np.inf, -np.inf]), np.array([1e30, -1e30]), np.array([-1.0, 1.0]), np.zeros(2)]
+    hostile = [
+        np.array([np.inf, -np.inf]),
+        np.array([1e30, -1e30]),
+        np.array([-1.0, 1.0]),
+        np.zeros(2),
+    ]
     n_err = 0
-    for k in range(100_000):
+    for _ in range(100_000):
         kind = rng.integers(10)
         if kind == 0:
             a = hostile[rng.integers(len(hostile))]

@@ -76,7 +76,11 @@ def test_line_speed_steps_fig4a():
 
 
 def test_circle_fig4c_radius_and_speed_doubling():
-    tr = _roll("circle", {"radius_m": 3.0, "speed_mps": 0.5, "speed_changes": ((10.0, 1.0),), "direction": "cw"}, seconds=25)
+    tr = _roll(
+        "circle",
+        {"radius_m": 3.0, "speed_mps": 0.5, "speed_changes": ((10.0, 1.0),), "direction": "cw"},
+        seconds=25,
+    )
     centre = np.array([0.0, -3.0])  # turning right from the origin heading +x
     r = np.hypot(tr[:, 0] - centre[0], tr[:, 1] - centre[1])
     assert np.max(np.abs(r - 3.0)) < 0.02

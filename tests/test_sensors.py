@@ -11,7 +11,15 @@ import pytest
 from accompany_gym.config import EmtmConfig, LidarConfig, OdometryConfig
 from accompany_gym.geometry import relative_pose
 from accompany_gym.observation import encode_scan
-from accompany_gym.sensors import LOST, TRACKING, UNCERTAIN, EmtmSensor, LidarSensor, Odometry, RayCaster
+from accompany_gym.sensors import (
+    LOST,
+    TRACKING,
+    UNCERTAIN,
+    EmtmSensor,
+    LidarSensor,
+    Odometry,
+    RayCaster,
+)
 from accompany_gym.sensors.base import SampleClock
 
 
@@ -42,7 +50,9 @@ def test_emtm_zero_noise_equals_truth_in_robot_frame():
 
 @pytest.mark.parametrize("r", [1.0, 2.0, 2.4])
 def test_emtm_noise_std_grows_as_r4_beyond_reference(r):
-    cfg = dict(bias_amplitude_m=0.0, dropout_start_prob=0.0, pos_noise_std_m=0.005, yaw_noise_std_rad=0.01)
+    cfg = dict(
+        bias_amplitude_m=0.0, dropout_start_prob=0.0, pos_noise_std_m=0.005, yaw_noise_std_rad=0.01
+    )
     s = _emtm(seed=2, **cfg)
     n = 20000
     xs, ys, yaws = np.empty(n), np.empty(n), np.empty(n)
@@ -80,7 +90,10 @@ def test_emtm_dropouts_come_in_bursts_at_the_configured_rate():
     assert lost.mean() == pytest.approx(frac, rel=0.1)
     edges = np.flatnonzero(np.diff(lost.astype(int)) == 1)
     ends = np.flatnonzero(np.diff(lost.astype(int)) == -1)
-    bursts = ends[ends > edges[0]][: len(edges) - 1] - edges[: len(ends[ends > edges[0]][: len(edges) - 1])]
+    bursts = (
+        ends[ends > edges[0]][: len(edges) - 1]
+        - edges[: len(ends[ends > edges[0]][: len(edges) - 1])]
+    )
     assert bursts.mean() == pytest.approx(1 / p_end, rel=0.1)
 
 
@@ -175,7 +188,9 @@ def test_lidar_noise_dropout_and_rep117():
     # Nothing to hit: +inf; too close: -inf.
     empty = s.measure(0.0, (0.0, 0.0, 0.0), centres, radii, segs[:0]).ranges
     assert np.all(np.isposinf(empty) | np.isnan(empty))
-    inside = s.measure(0.0, (0.0, 0.0, 0.0), np.array([[0.0, 0.0]]), np.array([0.5]), segs[:0]).ranges
+    inside = s.measure(
+        0.0, (0.0, 0.0, 0.0), np.array([[0.0, 0.0]]), np.array([0.5]), segs[:0]
+    ).ranges
     assert np.all(np.isneginf(inside) | np.isnan(inside))
     enc = encode_scan(np.array([1.0, np.inf, np.nan, -np.inf, 9.0]), 8.0)
     assert enc.dtype == np.float32 and enc.tolist() == [1.0, 8.0, 8.0, 0.0, 8.0]
@@ -187,7 +202,9 @@ def test_lidar_noise_dropout_and_rep117():
 def test_odometry_noise_and_drift():
     o = Odometry(OdometryConfig(0.02, 0.01, 0.0), np.random.default_rng(0))
     m = np.array([o.measure(1.0, 0.5, 1 / 30) for _ in range(20000)])
-    assert m[:, 0].std() == pytest.approx(0.02, rel=0.05) and m[:, 0].mean() == pytest.approx(1.0, abs=1e-3)
+    assert m[:, 0].std() == pytest.approx(0.02, rel=0.05) and m[:, 0].mean() == pytest.approx(
+        1.0, abs=1e-3
+    )
     assert m[:, 1].std() == pytest.approx(0.01, rel=0.05)
     exact = Odometry(OdometryConfig(0.0, 0.0, 0.0), np.random.default_rng(0))
     assert exact.measure(1.0, 0.5, 1 / 30) == (1.0, 0.5)
@@ -196,4 +213,6 @@ def test_odometry_noise_and_drift():
     for _ in range(3000):  # 100 s
         biases.append(drift.measure(0.0, 0.0, 1 / 30)[1])
     # Random walk: after T seconds the bias has std 0.05 sqrt(T); here it must have moved.
-    assert abs(biases[-1]) > 0.0 and np.std(np.diff(biases)) == pytest.approx(0.05 * math.sqrt(1 / 30), rel=0.1)
+    assert abs(biases[-1]) > 0.0 and np.std(np.diff(biases)) == pytest.approx(
+        0.05 * math.sqrt(1 / 30), rel=0.1
+    )

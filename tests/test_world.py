@@ -15,7 +15,8 @@ from accompany_gym.world import CONTACT_TOLERANCE_M, DiffDrive, ObstacleSet, Wor
 DT = 1 / 30
 
 
-def _world(obs=None, robot=(0.0, 0.0, 0.0), person=PersonState(-10.0, -10.0, 0.0, 0.0, 0.0)):
+def _world(obs=None, robot=(0.0, 0.0, 0.0), person=None):
+    person = person or PersonState(-10.0, -10.0, 0.0, 0.0, 0.0)
     return World(obs or ObstacleSet(), robot, 0.25, 30.0, person, 0.2)
 
 
@@ -50,7 +51,9 @@ def test_robot_cannot_drive_through_a_wall_and_the_contact_is_detected():
     assert min_d > -0.05  # at most one step of overlap before the solver pushes back
     assert w.robot_pose()[0] < 1.0 - 0.25 + 0.01  # it stays in front of the wall
     # Distances to every kind of obstacle agree with geometry.
-    assert obs.min_distance(0.0, 1.0, 0.25) == pytest.approx(min(1.0, 3.0 - 0.5 - 1.0, math.hypot(2, 1) - 0.5) - 0.25)
+    assert obs.min_distance(0.0, 1.0, 0.25) == pytest.approx(
+        min(1.0, 3.0 - 0.5 - 1.0, math.hypot(2, 1) - 0.5) - 0.25
+    )
 
 
 def test_min_distance_matches_dense_computation():
@@ -62,7 +65,9 @@ def test_min_distance_matches_dense_computation():
         obs.add_box(*rng.uniform(-5, 5, 2), *rng.uniform(0.2, 2.0, 2), rng.uniform(-3, 3))
     obs.add_segment(-6, -6, 6, -6)
     for x, y in rng.uniform(-6, 6, (300, 2)):
-        assert obs.min_distance(x, y, 0.25) == pytest.approx(float(np.min(obs.distances(x, y, 0.25))), abs=1e-12)
+        assert obs.min_distance(x, y, 0.25) == pytest.approx(
+            float(np.min(obs.distances(x, y, 0.25))), abs=1e-12
+        )
 
 
 def test_the_person_pushes_the_robot_and_is_not_pushed():
@@ -92,7 +97,9 @@ def test_moving_obstacle_shuttles():
 
 
 def test_drive_limits_and_delay():
-    cfg = RobotConfig(max_speed_mps=1.5, max_turn_rate_radps=2.0, max_accel_mps2=3.0, max_angular_accel_radps2=6.0)
+    cfg = RobotConfig(
+        max_speed_mps=1.5, max_turn_rate_radps=2.0, max_accel_mps2=3.0, max_angular_accel_radps2=6.0
+    )
     d = DiffDrive(cfg, DT)
     v, w = d.apply(10.0, -10.0)
     assert (v, w) == pytest.approx((3.0 * DT, -6.0 * DT))

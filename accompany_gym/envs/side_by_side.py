@@ -71,7 +71,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     * v0: initial release.
     """
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}  # noqa: RUF012 (gymnasium API)
 
     def __init__(
         self,
@@ -117,14 +117,17 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             cfg = cfg.merged(
                 {
                     "emtm": EmtmConfig.noise_free(**_geometry_only(cfg.emtm.to_dict(), EmtmConfig)),
-                    "lidar": LidarConfig.noise_free(**_geometry_only(cfg.lidar.to_dict(), LidarConfig)),
+                    "lidar": LidarConfig.noise_free(
+                        **_geometry_only(cfg.lidar.to_dict(), LidarConfig)
+                    ),
                     "odometry": OdometryConfig(0.0, 0.0, 0.0),
                 }
             )
         self.cfg = cfg
         self.render_mode = render_mode
         self.layout = ObservationLayout.from_config(cfg)
-        self.observation_space = self.layout.space()
+        self._obs_space = self.layout.space()
+        self.observation_space = self._obs_space  # type: ignore[assignment]
         self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self._motion = make_motion(cfg.scenario.motion, cfg.scenario.motion_params)
         self._alpha_d = cfg.formation.alpha_d_rad
@@ -150,7 +153,12 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
         path = None
         obs_cfg = cfg.scenario.obstacles
-        if obs_cfg.on_path or obs_cfg.random_circles or obs_cfg.random_boxes or obs_cfg.random_moving:
+        if (
+            obs_cfg.on_path
+            or obs_cfg.random_circles
+            or obs_cfg.random_boxes
+            or obs_cfg.random_moving
+        ):
             path = _nominal_path(walker, cfg.scenario.nominal_horizon_s)
 
         # Robot start: the formation plus an offset; +alpha offset = behind the slot.
@@ -158,7 +166,11 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         eq = equilibrium(rho_d, self._alpha_d, person.v, person.w, self._d)
         off = rngs["start"].uniform(cfg.scenario.start_offset_low, cfg.scenario.start_offset_high)
         side = 1.0 if self._alpha_d > 0 else -1.0
-        zeta0 = (rho_d + float(off[0]), self._alpha_d + side * float(off[1]), eq.beta_d + float(off[2]))
+        zeta0 = (
+            rho_d + float(off[0]),
+            self._alpha_d + side * float(off[1]),
+            eq.beta_d + float(off[2]),
+        )
         robot_pose = robot_pose_from_zeta(person.pose, zeta0, self._d)
         v0, w0 = (eq.v_d, eq.w_d) if cfg.scenario.start_moving else (0.0, 0.0)
         v0, w0 = DiffDrive(cfg.robot, cfg.ctrl_dt_s).saturate(v0, w0)
@@ -167,9 +179,18 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             (robot_pose[0], robot_pose[1], cfg.robot.radius_m + 0.3),
             (person.x, person.y, cfg.person.radius_m + 0.3),
         ]
-        obstacles = build_obstacles(obs_cfg, path, rngs["obstacles"], keep_clear, cfg.person.radius_m)
+        obstacles = build_obstacles(
+            obs_cfg, path, rngs["obstacles"], keep_clear, cfg.person.radius_m
+        )
 
-        self.world = World(obstacles, robot_pose, cfg.robot.radius_m, cfg.robot.mass_kg, person, cfg.person.radius_m)
+        self.world = World(
+            obstacles,
+            robot_pose,
+            cfg.robot.radius_m,
+            cfg.robot.mass_kg,
+            person,
+            cfg.person.radius_m,
+        )
         self.walker = walker
         self.drive = DiffDrive(cfg.robot, cfg.ctrl_dt_s, v0, w0)
         self.emtm = EmtmSensor(cfg.emtm, rngs["emtm"])
@@ -188,7 +209,9 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._odom = self.odometry.measure(v0, w0, cfg.ctrl_dt_s)
         self._ready = True
         truth = self._truth()
-        info = self._info(truth, reward_terms={k: 0.0 for k in cfg.reward.to_dict()}, collision=None)
+        info = self._info(
+            truth, reward_terms={k: 0.0 for k in cfg.reward.to_dict()}, collision=None
+        )
         if self.render_mode == "human":
             self.render()
         return self._observation(truth), info
@@ -288,13 +311,19 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "person": person,
             "min_obstacle_distance_m": world.robot_obstacle_distance(),
             "person_distance_m": world.robot_person_distance(),
-            "in_formation": abs(err[0]) <= tol[0] and abs(err[1]) <= tol[1] and abs(err[2]) <= tol[2],
+            "in_formation": abs(err[0]) <= tol[0]
+            and abs(err[1]) <= tol[1]
+            and abs(err[2]) <= tol[2],
         }
 
-    def _info(self, truth: dict[str, Any], reward_terms: dict[str, float], collision: str | None) -> dict[str, Any]:
+    def _info(
+        self, truth: dict[str, Any], reward_terms: dict[str, float], collision: str | None
+    ) -> dict[str, Any]:
         person = truth["person"]
         steps = max(self.steps, 1)
-        success = (not self.had_collision) and self.steps_in_formation >= self.cfg.success_fraction * steps
+        success = (
+            not self.had_collision
+        ) and self.steps_in_formation >= self.cfg.success_fraction * steps
         return {
             "zeta": np.array(truth["zeta"]),
             "zeta_desired": np.array(truth["zeta_desired"]),
@@ -325,15 +354,17 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             self._lidar_obs = encode_scan(scan.ranges, layout.lidar_max_range_m)
             self._lidar_obs_t = t_scan
         age = min(max(self.t - t_scan, 0.0), layout.max_age_s)
-        v_lim = float(self.observation_space["odom_twist"].high[0])
-        w_lim = float(self.observation_space["odom_twist"].high[1])
+        twist: spaces.Box = self._obs_space["odom_twist"]  # type: ignore[assignment]
+        v_lim = float(twist.high[0])
+        w_lim = float(twist.high[1])
         obs = {
             "emtm_pose": pose,
             "emtm_status": status,
             "lidar_ranges": self._lidar_obs.copy(),
             "lidar_age": np.array([age], np.float32),
             "odom_twist": np.array(
-                [min(max(self._odom[0], -v_lim), v_lim), min(max(self._odom[1], -w_lim), w_lim)], np.float32
+                [min(max(self._odom[0], -v_lim), v_lim), min(max(self._odom[1], -w_lim), w_lim)],
+                np.float32,
             ),
         }
         if layout.privileged:
@@ -341,16 +372,18 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         return obs
 
     def _privileged(self, truth: dict[str, Any]) -> dict[str, np.ndarray]:
-        space = self.observation_space
+        space = self._obs_space
         person = truth["person"]
 
         def box(key: str, values: Any) -> np.ndarray:
-            sp = space[key]
+            sp: spaces.Box = space[key]  # type: ignore[assignment]
             return np.clip(np.asarray(values, np.float32), sp.low, sp.high)
 
         x, y, yaw = truth["robot_pose"]
         obs = self.world.obstacles
-        near = np.tile(np.array([self.layout.lidar_max_range_m, 0.0], np.float32), (NUM_NEAREST_OBSTACLES, 1))
+        near = np.tile(
+            np.array([self.layout.lidar_max_range_m, 0.0], np.float32), (NUM_NEAREST_OBSTACLES, 1)
+        )
         pts = _surface_points(obs, x, y)
         if len(pts):
             order = np.argsort(np.hypot(pts[:, 0] - x, pts[:, 1] - y))[:NUM_NEAREST_OBSTACLES]
@@ -368,7 +401,9 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            gym.logger.warn(
+                "render() called without a render_mode; pass render_mode='rgb_array' or 'human'"
+            )
             return None
         if not self._ready:
             raise RuntimeError("call reset() before render()")
@@ -393,7 +428,9 @@ def _validate_action(action: Any) -> tuple[float, float]:
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"action must be 2 numbers (speed, turn rate) in [-1, 1], got {action!r}") from exc
+        raise ValueError(
+            f"action must be 2 numbers (speed, turn rate) in [-1, 1], got {action!r}"
+        ) from exc
     if a.shape != (2,):
         raise ValueError(
             f"action must have shape (2,) = (speed, turn rate) in [-1, 1], got shape {a.shape}"
@@ -431,8 +468,13 @@ def _merge_plain(base: dict[str, Any], new: Mapping[str, Any]) -> dict[str, Any]
 def _geometry_only(d: dict[str, Any], cls: type) -> dict[str, Any]:
     """Keeps the non-noise fields of a sensor config (for noise_free)."""
     noise = {
-        "latency_s", "pos_noise_std_m", "yaw_noise_std_rad", "bias_amplitude_m", "dropout_start_prob",
-        "range_noise_std_m", "dropout_prob",
+        "latency_s",
+        "pos_noise_std_m",
+        "yaw_noise_std_rad",
+        "bias_amplitude_m",
+        "dropout_start_prob",
+        "range_noise_std_m",
+        "dropout_prob",
     }
     return {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k not in noise}
 

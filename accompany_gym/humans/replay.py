@@ -119,7 +119,9 @@ def _load_cached(path: str, mtime: float, fmt: str, sample_period_s: float) -> t
     return tuple(tracks)
 
 
-def load_tracks(path: str | os.PathLike[str], fmt: str = "auto", sample_period_s: float = 0.4) -> tuple[Track, ...]:
+def load_tracks(
+    path: str | os.PathLike[str], fmt: str = "auto", sample_period_s: float = 0.4
+) -> tuple[Track, ...]:
     """All tracks of a recording (cached per path and modification time)."""
     p = Path(path)
     try:
@@ -266,7 +268,9 @@ class ReplayMotion(Motion):
         if c.person_id is not None:
             chosen = next(tr for tr in self.tracks if tr.person_id == c.person_id)
             if chosen.duration_s < 2 * dt or len(chosen.t) < 2:
-                raise ConfigError(f"replay: track {c.person_id} of {c.path!r} is too short to replay")
+                raise ConfigError(
+                    f"replay: track {c.person_id} of {c.path!r} is too short to replay"
+                )
             candidates = [chosen]
         else:
             candidates = self._walking(limits)
@@ -296,7 +300,9 @@ class ReplayMotion(Motion):
         if tr is None:
             raise RuntimeError("ReplayMotion.reset() must be called first")
         k = min(int(round(t / tr.dt)), len(tr.x) - 1)
-        return PersonState(float(tr.x[k]), float(tr.y[k]), float(tr.yaw[k]), float(tr.v[k]), float(tr.w[k]))
+        return PersonState(
+            float(tr.x[k]), float(tr.y[k]), float(tr.yaw[k]), float(tr.v[k]), float(tr.w[k])
+        )
 
     def intent(self, t: float, s: float, state: PersonState) -> tuple[float, float, float | None]:
         st = self.state_at(t)

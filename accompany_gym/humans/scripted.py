@@ -169,7 +169,9 @@ class Figure8Motion(Motion):
 
     def speed(self, t: float) -> float:
         c = self.cfg
-        return c.speed_mean_mps + c.speed_amplitude_mps * math.sin(2 * math.pi * t / c.speed_period_s)
+        return c.speed_mean_mps + c.speed_amplitude_mps * math.sin(
+            2 * math.pi * t / c.speed_period_s
+        )
 
     def lap_time_s(self, dt: float = 1e-3) -> float:
         """Time to walk one lap at the speed profile (numerically integrated)."""
@@ -182,7 +184,11 @@ class Figure8Motion(Motion):
     def start(self) -> PersonState:
         v = self.speed(0.0)
         return PersonState(
-            float(self.x_tab[0]), float(self.y_tab[0]), float(self.yaw_tab[0]), v, v * float(self.k_tab[0])
+            float(self.x_tab[0]),
+            float(self.y_tab[0]),
+            float(self.yaw_tab[0]),
+            v,
+            v * float(self.k_tab[0]),
         )
 
     def intent(self, t: float, s: float, state: PersonState) -> tuple[float, float, float | None]:
@@ -244,7 +250,9 @@ class TurnsMotion(Motion):
             elif frac > 0.0:
                 # Smooth (cosine) profile of the heading through the turn.
                 yaw += sign * math.pi * 0.5 * (1 - math.cos(math.pi * frac))
-                rate += sign * math.pi * 0.5 * math.pi * math.sin(math.pi * frac) / c.turn_duration_s
+                rate += (
+                    sign * math.pi * 0.5 * math.pi * math.sin(math.pi * frac) / c.turn_duration_s
+                )
         return yaw, rate
 
     def intent(self, t: float, s: float, state: PersonState) -> tuple[float, float, float | None]:

@@ -19,7 +19,7 @@ observation carries.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,9 +35,8 @@ STATUS_NAMES = ("tracking", "uncertain", "lost")
 _N_BIAS = 4
 
 
-@dataclass(frozen=True)
-class EmtmReading:
-    """One EMTM sample in the robot's base frame.
+class EmtmReading(NamedTuple):
+    """One EMTM sample in the robot's base frame (immutable).
 
     Attributes:
         x_m, y_m, yaw_rad: the person's pose relative to the robot (meaningless when LOST).
@@ -73,7 +72,10 @@ class EmtmSensor:
         ang = rng.uniform(0, 2 * math.pi, size=(2, _N_BIAS))
         phase = rng.uniform(0, 2 * math.pi, size=(2, _N_BIAS))
         self._bias_waves = [
-            [(float(k * math.cos(ang[a, i])), float(k * math.sin(ang[a, i])), float(phase[a, i])) for i in range(_N_BIAS)]
+            [
+                (float(k * math.cos(ang[a, i])), float(k * math.sin(ang[a, i])), float(phase[a, i]))
+                for i in range(_N_BIAS)
+            ]
             for a in range(2)
         ]
         self._bias_scale = cfg.bias_amplitude_m / math.sqrt(_N_BIAS / 2)
@@ -98,13 +100,18 @@ class EmtmSensor:
         """Position and heading noise std at range ``r`` [m]."""
         c = self.cfg
         g = max(1.0, r / c.ref_range_m) ** 4
-        return min(c.pos_noise_std_m * g, c.pos_noise_cap_m), min(c.yaw_noise_std_rad * g, c.yaw_noise_cap_rad)
+        return min(c.pos_noise_std_m * g, c.pos_noise_cap_m), min(
+            c.yaw_noise_std_rad * g, c.yaw_noise_cap_rad
+        )
 
     def quality(self, r: float) -> float:
         return min(1.0, (self.cfg.ref_range_m / max(r, 1e-9)) ** 4)
 
     def measure(
-        self, t: float, robot_pose: tuple[float, float, float], person_pose: tuple[float, float, float]
+        self,
+        t: float,
+        robot_pose: tuple[float, float, float],
+        person_pose: tuple[float, float, float],
     ) -> EmtmReading:
         """One sample at time ``t`` from the true robot axle pose and person pose (world)."""
         c = self.cfg
@@ -134,7 +141,10 @@ class EmtmSensor:
         return EmtmReading(x, y, yaw, status, self.quality(r), t)
 
     def update(
-        self, t: float, robot_pose: tuple[float, float, float], person_pose: tuple[float, float, float]
+        self,
+        t: float,
+        robot_pose: tuple[float, float, float],
+        person_pose: tuple[float, float, float],
     ) -> None:
         if self.clock.due(t):
             self.clock.push(t, self.measure(t, robot_pose, person_pose))

@@ -139,7 +139,11 @@ class LidarSensor:
         segments: np.ndarray,
     ) -> LidarScan:
         cfg = self.cfg
-        pose = compose_pose(robot_pose, cfg.mount_pose_robot) if any(cfg.mount_pose_robot) else robot_pose
+        pose = (
+            compose_pose(robot_pose, cfg.mount_pose_robot)
+            if any(cfg.mount_pose_robot)
+            else robot_pose
+        )
         ranges = self.caster.cast(pose, centres, radii, segments)
         too_close = ranges < cfg.min_range_m  # decided on the true range, before noise
         if cfg.range_noise_std_m > 0:
@@ -150,11 +154,24 @@ class LidarSensor:
         ranges = np.where(too_close | (ranges < cfg.min_range_m), -np.inf, ranges)
         return LidarScan(ranges, t)
 
-    def update(self, t: float, robot_pose, centres, radii, segments) -> None:  # type: ignore[no-untyped-def]
+    def update(
+        self,
+        t: float,
+        robot_pose: tuple[float, float, float],
+        centres: np.ndarray,
+        radii: np.ndarray,
+        segments: np.ndarray,
+    ) -> None:
         if self.clock.due(t):
             self.clock.push(t, self.measure(t, robot_pose, centres, radii, segments))
 
-    def warm_start(self, robot_pose, centres, radii, segments) -> None:  # type: ignore[no-untyped-def]
+    def warm_start(
+        self,
+        robot_pose: tuple[float, float, float],
+        centres: np.ndarray,
+        radii: np.ndarray,
+        segments: np.ndarray,
+    ) -> None:
         t0 = -self.cfg.latency_s
         self.clock.seed_history(t0, self.measure(t0, robot_pose, centres, radii, segments))
 

@@ -4,4 +4,11 @@ from accompany_gym.world.obstacles import NominalPath, ObstacleSet, build_obstac
 from accompany_gym.world.robot import DiffDrive
 from accompany_gym.world.world import CONTACT_TOLERANCE_M, World
 
-__all__ = ["CONTACT_TOLERANCE_M", "DiffDrive", "NominalPath", "ObstacleSet", "World", "build_obstacles"]
+__all__ = [
+    "CONTACT_TOLERANCE_M",
+    "DiffDrive",
+    "NominalPath",
+    "ObstacleSet",
+    "World",
+    "build_obstacles",
+]

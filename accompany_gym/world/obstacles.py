@@ -88,8 +88,13 @@ class ObstacleSet:
         self._refresh_bounding()
 
     def add_moving_circle(
-        self, origin: tuple[float, float], direction: tuple[float, float], amp_m: float,
-        speed_mps: float, r: float, phase_m: float = 0.0,
+        self,
+        origin: tuple[float, float],
+        direction: tuple[float, float],
+        amp_m: float,
+        speed_mps: float,
+        r: float,
+        phase_m: float = 0.0,
     ) -> None:
         self.add_circle(origin[0], origin[1], r)
         n = math.hypot(*direction)
@@ -126,7 +131,9 @@ class ObstacleSet:
             return ox, oy
         u = (float(self.shuttle_phase_m[i]) + float(self.shuttle_speed_mps[i]) * t) % (4 * amp)
         offset = u if u < amp else (2 * amp - u if u < 3 * amp else u - 4 * amp)
-        return ox + offset * float(self.shuttle_dir[i, 0]), oy + offset * float(self.shuttle_dir[i, 1])
+        return ox + offset * float(self.shuttle_dir[i, 0]), oy + offset * float(
+            self.shuttle_dir[i, 1]
+        )
 
     def update(self, t: float) -> None:
         """Moves the moving circles to their positions at time ``t``."""
@@ -151,35 +158,46 @@ class ObstacleSet:
             out = np.concatenate([out, point_segment_distance(x, y, self.segments) - radius])
         return out
 
-    def push_out(self, x: float, y: float, radius: float, iterations: int = 3) -> tuple[float, float, bool]:
+    def push_out(
+        self, x: float, y: float, radius: float, iterations: int = 3
+    ) -> tuple[float, float, float]:
         """Moves a disc at (x, y) out of every obstacle it overlaps, along the contact normals.
 
-        Returns the corrected position and whether anything was corrected. A few Gauss-Seidel
-        sweeps settle corners between two obstacles.
+        Returns the corrected position and the disc's smallest surface distance to any obstacle
+        before the correction (negative: it overlapped and was moved; ``inf``: no obstacles).
+        A few Gauss-Seidel sweeps settle corners between two obstacles.
         """
         if self._dirty:
             self._rebuild()
-        moved = False
         hypot = math.hypot
-        for _ in range(iterations):
+        first = math.inf
+        for sweep in range(iterations):
             changed = False
             for cx, cy, r in self._circle_list[: len(self.radii)]:
                 dx, dy = x - cx, y - cy
                 dist = hypot(dx, dy)
                 pen = r + radius - dist
+                if sweep == 0 and -pen < first:
+                    first = -pen
                 if pen > 0.0:
                     if dist < 1e-12:
                         dx, dy, dist = 1.0, 0.0, 1.0
                     x += dx / dist * pen
                     y += dy / dist * pen
                     changed = True
-            for ax, ay, ex, ey, inv, _group in self._seg_list:
+            for ax, ay, ex, ey, inv, group in self._seg_list:
+                if sweep == 0 and group >= 0:
+                    bx, by, br = self._box_bounds[group]
+                    if hypot(bx - x, by - y) - br - radius >= first:
+                        continue  # this box is farther than the nearest obstacle so far
                 px, py = x - ax, y - ay
                 t = (px * ex + py * ey) * inv
                 t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
                 dx, dy = px - t * ex, py - t * ey
                 dist = hypot(dx, dy)
                 pen = radius - dist
+                if sweep == 0 and -pen < first:
+                    first = -pen
                 if pen > 0.0:
                     if dist < 1e-12:
                         dx, dy, dist = -ey, ex, max(hypot(ex, ey), 1e-12)
@@ -188,8 +206,7 @@ class ObstacleSet:
                     changed = True
             if not changed:
                 break
-            moved = True
-        return x, y, moved
+        return x, y, first
 
     @property
     def wall_segments(self) -> np.ndarray:
@@ -317,7 +334,11 @@ def build_obstacles(
         px, py, yaw = path.at(s)
         amp = rng.uniform(2.0, 4.0)
         obs.add_moving_circle(
-            (px, py), (-math.sin(yaw), math.cos(yaw)), amp, cfg.moving_speed_mps, r,
+            (px, py),
+            (-math.sin(yaw), math.cos(yaw)),
+            amp,
+            cfg.moving_speed_mps,
+            r,
             phase_m=rng.uniform(0, 4 * amp),
         )
     return obs

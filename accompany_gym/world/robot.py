@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections import deque
 
 from accompany_gym.config import RobotConfig
@@ -52,5 +51,3 @@ class DiffDrive:
     def wheel_speeds(v: float, w: float, wheel_base_m: float) -> tuple[float, float]:
         """Left and right wheel ground speeds [m/s]."""
         return v - 0.5 * wheel_base_m * w, v + 0.5 * wheel_base_m * w
-
-

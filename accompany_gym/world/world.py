@@ -74,6 +74,16 @@ class World:
         space.add(body, shape)
         self.robot_body = body
         self._robot_pose = (float(robot_pose[0]), float(robot_pose[1]), wrap_angle(robot_pose[2]))
+        self._obstacle_distance = obstacles.min_distance(robot_pose[0], robot_pose[1], robot_radius_m)
+        self._person_distance = (
+            math.hypot(robot_pose[0] - person.x, robot_pose[1] - person.y)
+            - robot_radius_m
+            - person_radius_m
+        )
+        self._obstacle_distance = obstacles.min_distance(robot_pose[0], robot_pose[1], robot_radius_m)
+        self._person_distance = (
+            math.hypot(robot_pose[0] - person.x, robot_pose[1] - person.y) - robot_radius_m - person_radius_m
+        )
 
         pb = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         pb.position = person.x, person.y
@@ -107,10 +117,10 @@ class World:
             shp.filter = pymunk.ShapeFilter(categories=CAT_OBSTACLE)
             space.add(shp)
         for seg in obstacles.wall_segments:
-            shp = pymunk.Segment(static, (seg[0], seg[1]), (seg[2], seg[3]), 0.0)
-            shp.friction = 0.0
-            shp.filter = pymunk.ShapeFilter(categories=CAT_OBSTACLE)
-            space.add(shp)
+            wall = pymunk.Segment(static, (seg[0], seg[1]), (seg[2], seg[3]), 0.0)
+            wall.friction = 0.0
+            wall.filter = pymunk.ShapeFilter(categories=CAT_OBSTACLE)
+            space.add(wall)
 
     # ------------------------------------------------------------------ state
 
@@ -124,14 +134,13 @@ class World:
         self._robot_pose = (p.x, p.y, wrap_angle(b.angle))
 
     def robot_obstacle_distance(self) -> float:
-        """Surface distance from the robot to the nearest obstacle [m] (inf if none)."""
-        x, y, _ = self.robot_pose()
-        return self.obstacles.min_distance(x, y, self.robot_radius_m)
+        """Surface distance from the robot to the nearest obstacle [m] after the last step
+        (0 when touching, inf when there are no obstacles)."""
+        return self._obstacle_distance
 
     def robot_person_distance(self) -> float:
-        """Surface distance between the robot's and the person's discs [m]."""
-        x, y, _ = self.robot_pose()
-        return math.hypot(x - self.person.x, y - self.person.y) - self.robot_radius_m - self.person_radius_m
+        """Surface distance between the robot's and the person's discs [m] (0 when touching)."""
+        return self._person_distance
 
     # ------------------------------------------------------------------ step
 
@@ -171,21 +180,27 @@ class World:
         set from the command every step, so its contact impulses alone would let a robot that
         keeps pushing sink into a wall. Like a kinematic character controller, the robot is
         moved back along the contact normals to the surface: it slides along walls and is
-        shoved by the person, never through them.
+        shoved by the person, never through them. The same sweep gives the distances.
         """
         x, y, yaw = self._robot_pose
         r = self.robot_radius_m
-        x, y, moved = self.obstacles.push_out(x, y, r)
+        x, y, d_obs = self.obstacles.push_out(x, y, r)
+        moved = d_obs < 0.0
         dx, dy = x - person.x, y - person.y
         dist = math.hypot(dx, dy)
         pen = r + self.person_radius_m - dist
         if pen > 0.0:
             if dist < 1e-12:
-                dx, dy, dist = math.cos(person.yaw + math.pi / 2), math.sin(person.yaw + math.pi / 2), 1.0
+                side = person.yaw + math.pi / 2
+                dx, dy, dist = math.cos(side), math.sin(side), 1.0
             x += dx / dist * pen
             y += dy / dist * pen
-            x, y, _ = self.obstacles.push_out(x, y, r)
+            x, y, d2 = self.obstacles.push_out(x, y, r)
+            d_obs = min(d_obs, d2)
             moved = True
+        # After a correction the robot touches the surface: report contact (0), not the overlap.
+        self._obstacle_distance = max(d_obs, 0.0)
+        self._person_distance = max(-pen, 0.0)
         if moved:
             _set(self.robot_body, "position", (x, y))
             self._robot_pose = (x, y, yaw)

@@ -1,0 +1,47 @@
+"""Smoke tests of the scripts under eval/: they run on a tiny budget and report real figures."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+
+import accompany_gym  # noqa: F401
+from agents.scripted import SlotPursuitPolicy
+from eval import bench_env, demo
+
+
+def test_bench_env_quick_reports_positive_figures(capsys):
+    res = bench_env.main(["--quick"])
+    for beams in (64, 360):
+        assert res[f"env_{beams}"]["steps_per_s"] > 100
+        assert res[f"lidar_{beams}"]["speedup"] > 0
+        # Our caster agrees with pymunk on the env's own scenes.
+        assert res[f"lidar_{beams}"]["max_abs_diff_m"] < 1e-9
+    assert "steps/s" in capsys.readouterr().out
+
+
+def test_demo_writes_a_picture(tmp_path):
+    res = demo.main(["--env", "SideBySideLine-v0", "--out", str(tmp_path)])
+    png = tmp_path / "sidebysideline.png"
+    assert png.exists() and png.stat().st_size > 5000
+    assert res["steps"] == 600 and not res["collision"]
+
+
+def test_scripted_policy_holds_the_formation_from_sensors_alone():
+    """A sanity check that the task is solvable from the observation: the scripted pursuit
+    keeps rho within 10 cm RMS on the line and the 8 (its alpha lags: it has no model)."""
+    for env_id in ("SideBySideLine-v0", "SideBySideFigure8-v0"):
+        env = gym.make(env_id)
+        pol = SlotPursuitPolicy.for_env(env)
+        obs, _ = env.reset(seed=0)
+        errs = []
+        while True:
+            obs, _, term, trunc, info = env.step(pol.predict(obs)[0])
+            errs.append(info["zeta_error"])
+            if term or trunc:
+                break
+        assert not term
+        rmse = np.sqrt(np.mean(np.square(errs), axis=0))
+        assert rmse[0] < 0.1 and rmse[1] < 0.35 and math.isfinite(rmse[2])
