@@ -53,7 +53,9 @@ class Renderer:
             self.clock = pg.time.Clock()
         self.trail_person: deque[tuple[float, float]] = deque(maxlen=TRAIL)
         self.trail_robot: deque[tuple[float, float]] = deque(maxlen=TRAIL)
-        self.links: deque[tuple[tuple[float, float], tuple[float, float]]] = deque(maxlen=TRAIL // 60)
+        self.links: deque[tuple[tuple[float, float], tuple[float, float]]] = deque(
+            maxlen=TRAIL // 60
+        )
         self._episode: int | None = None
         self.font = pg.font.Font(None, 20)
 

@@ -137,7 +137,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     )
     print(f"SideBySide-v0 with 10 obstacles, uniform random actions, {n_steps} steps per row")
     print("(median and best of 5 chunks; 'w/o resets' leaves out the time spent in reset())")
-    print(f"{'beams':>6} {'steps/s':>9} {'best':>7} {'w/o resets':>11} {'resets':>7} {'ms/reset':>9}")
+    print(
+        f"{'beams':>6} {'steps/s':>9} {'best':>7} {'w/o resets':>11} {'resets':>7} {'ms/reset':>9}"
+    )
     for beams in (64, 360):
         r = bench_steps(beams, n_steps)
         results[f"env_{beams}"] = r

@@ -75,11 +75,15 @@ def _save_png(frame: np.ndarray, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--env", default="SideBySideFigure8-v0", help="a registered env id")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "figures")
-    parser.add_argument("--noise-free", action="store_true", help="ideal sensors (the paper's simulation)")
+    parser.add_argument(
+        "--noise-free", action="store_true", help="ideal sensors (the paper's simulation)"
+    )
     args = parser.parse_args(argv)
     return run(args.env, args.seed, args.out, args.noise_free)
 

@@ -61,9 +61,10 @@ def test_random_walk_is_seeded():
 
 def test_random_walk_does_not_depend_on_the_step():
     """Randomness is tied to time, so a coarse preview follows the fine walk closely."""
-    fine = _roll("random_walk", seed=5, seconds=20.0, dt=1 / 60)
-    coarse = _roll("random_walk", seed=5, seconds=20.0, dt=0.2)
-    assert np.hypot(*(fine[-1, :2] - coarse[-1, :2])) < 0.5
+    for seed in range(5):
+        fine = _roll("random_walk", seed=seed, seconds=20.0, dt=1 / 60)
+        coarse = _roll("random_walk", seed=seed, seconds=20.0, dt=0.1)  # the env's preview step
+        assert np.hypot(*(fine[-1, :2] - coarse[-1, :2])) < 0.3
 
 
 def test_line_speed_steps_fig4a():
@@ -233,3 +234,15 @@ def test_ethucy_replay_picks_longest_walking_track_and_stays_human():
     assert len(set(ids)) > 1
     with pytest.raises(ConfigError, match="person_id 999999 is not in"):
         make_motion("replay", {"path": str(DATA / "biwi_hotel.txt"), "person_id": 999999})
+
+
+@pytest.mark.parametrize("name", SCRIPTED)
+def test_preview_is_the_same_walk_as_stepping(name):
+    m = make_motion(name)
+    m.reset(np.random.default_rng(0), LIM, 0.1)
+    s, x, y, yaw = Walker(m, LIM, 0.1).preview(30.0, 0.1)
+    w = Walker(m, LIM, 0.1)
+    for k in range(1, len(x)):
+        st = w.step(None)
+        assert (st.x, st.y) == pytest.approx((x[k], y[k]), abs=1e-9)
+        assert w.s == pytest.approx(s[k], abs=1e-9)

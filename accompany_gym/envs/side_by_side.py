@@ -480,23 +480,12 @@ def _geometry_only(d: dict[str, Any], cls: type) -> dict[str, Any]:
 
 
 def _nominal_path(walker: Walker, horizon_s: float) -> NominalPath:
-    """The person's walk without obstacles, previewed on a copy of the walker at 5 Hz.
+    """The person's walk without obstacles, previewed at 10 Hz.
 
     Motions tie their randomness to time, so the coarse preview follows the real walk to
-    within centimetres; it only serves to place obstacles near the path.
+    within about 0.2 m over 20 s; it only serves to place obstacles near the path.
     """
-    w = copy.deepcopy(walker)
-    w.dt = 0.2
-    n = int(math.ceil(horizon_s / w.dt))
-    s, x, y, yaw = [0.0], [w.state.x], [w.state.y], [w.state.yaw]
-    for _ in range(n):
-        st = w.step(None)
-        s.append(w.s)
-        x.append(st.x)
-        y.append(st.y)
-        yaw.append(st.yaw)
-        if w.motion.finished(w.t):
-            break
+    s, x, y, yaw = walker.preview(horizon_s, 0.1)
     return NominalPath(np.array(s), np.array(x), np.array(y), np.array(yaw))
 
 

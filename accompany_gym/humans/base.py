@@ -126,6 +126,51 @@ class Walker:
         self.state = PersonState(x, y, yaw, v, w)
         return self.state
 
+    def preview(self, horizon_s: float, dt: float) -> tuple[list[float], ...]:
+        """The walk from the motion's start without obstacles, at step ``dt``, for up to
+        ``horizon_s``: lists ``(s, x, y, yaw)``. The same law as :meth:`step` in a lean loop;
+        this walker's own state is not touched."""
+        motion = self.motion
+        lim = self.limits
+        st = motion.start()
+        if motion.kinematic:
+            n = int(math.ceil(horizon_s / dt))
+            out: tuple[list[float], ...] = ([0.0], [st.x], [st.y], [st.yaw])
+            s_acc = 0.0
+            for k in range(1, n + 1):
+                st = motion.state_at(k * dt)
+                s_acc += st.v * dt
+                for lst, val in zip(out, (s_acc, st.x, st.y, st.yaw)):
+                    lst.append(val)
+                if motion.finished(k * dt):
+                    break
+            return out
+        x, y, yaw, v, w = st.x, st.y, st.yaw, st.v, st.w
+        intended = yaw
+        t = s_walk = 0.0
+        gain = lim.heading_gain_per_s
+        vmax, wmax = lim.max_speed_mps, lim.max_turn_rate_radps
+        dv, dw = lim.max_accel_mps2 * dt, lim.max_turn_accel_radps2 * dt
+        ss, xs, ys, yaws = [0.0], [x], [y], [yaw]
+        for _ in range(int(math.ceil(horizon_s / dt))):
+            v_i, w_ff, yaw_i = motion.intent(t, s_walk, st)
+            intended = wrap_angle(intended + w_ff * dt) if yaw_i is None else yaw_i
+            w_cmd = w_ff + gain * wrap_angle(intended - yaw)
+            v_cmd = min(max(v_i, 0.0), vmax)
+            w_cmd = min(max(w_cmd, -wmax), wmax)
+            v = min(max(v_cmd, v - dv), v + dv)
+            w = min(max(w_cmd, w - dw), w + dw)
+            x, y, yaw = unicycle_step(x, y, yaw, v, w, dt)
+            t += dt
+            s_walk += v * dt
+            ss.append(s_walk)
+            xs.append(x)
+            ys.append(y)
+            yaws.append(yaw)
+            if motion.finished(t):
+                break
+        return ss, xs, ys, yaws
+
     def _avoidance(self, obstacles: ObstacleView) -> float:
         """Turn rate that makes the person pass every obstacle ahead with a clearance.
 

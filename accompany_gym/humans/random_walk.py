@@ -68,6 +68,7 @@ class RandomWalkMotion(Motion):
         self.rng = np.random.default_rng(rng.integers(2**63))
         self.heading0 = float(self.rng.uniform(-math.pi, math.pi))
         v0 = c.speed_mean_mps + c.speed_std_mps * float(self.rng.standard_normal())
+        self._v_raw = v0
         self._v = [min(max(v0, c.speed_min_mps), c.speed_max_mps)]
         self._w = [0.0]
         self._stop = [False]
@@ -75,28 +76,40 @@ class RandomWalkMotion(Motion):
         self._extend()
 
     def _extend(self) -> None:
+        """Appends ``CHUNK`` knots. The OU recursions run in closed form:
+        ``x_k = a^k x_0 + sum_j a^(k-j) s e_j``; the speed is the unclipped process clipped
+        into its range."""
         c = self.cfg
         dt = self.KNOT_DT_S
+        n = self.CHUNK
         a_v = math.exp(-dt / c.speed_tau_s)
         a_w = math.exp(-dt / c.turn_tau_s)
-        s_v = c.speed_std_mps * math.sqrt(1 - a_v * a_v)
-        s_w = c.turn_std_radps * math.sqrt(1 - a_w * a_w)
-        noise = self.rng.standard_normal((self.CHUNK, 2)).tolist()
-        u = self.rng.random(self.CHUNK).tolist()
-        p_stop = c.stop_rate_per_s * dt
+        noise = self.rng.standard_normal((2, n))
+        u = self.rng.random(n)
+        k = np.arange(1, n + 1)
+        out = []
+        for a, std, x0, e in (
+            (a_v, c.speed_std_mps, self._v_raw - c.speed_mean_mps, noise[0]),
+            (a_w, c.turn_std_radps, self._w[-1], noise[1]),
+        ):
+            scale = std * math.sqrt(1 - a * a)
+            # a^(k-j) = a^k / a^j; a^-n stays far inside float64's range for n = 256 knots.
+            inv = a ** -np.arange(1, n + 1, dtype=np.float64)
+            out.append(a**k * (x0 + np.cumsum(inv * scale * e)))
+        self._v_raw = float(out[0][-1]) + c.speed_mean_mps
+        v = np.clip(out[0] + c.speed_mean_mps, c.speed_min_mps, c.speed_max_mps)
+        stop = np.zeros(n, dtype=bool)
+        left = self._stop_left
+        if left > 0:
+            stop[: min(left, n)] = True
         n_stop = int(round(c.stop_duration_s / dt))
-        v, w = self._v[-1], self._w[-1]
-        for k in range(self.CHUNK):
-            v = c.speed_mean_mps + a_v * (v - c.speed_mean_mps) + s_v * noise[k][0]
-            v = min(max(v, c.speed_min_mps), c.speed_max_mps)
-            w = a_w * w + s_w * noise[k][1]
-            if self._stop_left > 0:
-                self._stop_left -= 1
-            elif u[k] < p_stop:
-                self._stop_left = n_stop
-            self._v.append(v)
-            self._w.append(w)
-            self._stop.append(self._stop_left > 0)
+        for i in np.flatnonzero(u < c.stop_rate_per_s * dt):
+            stop[i : i + n_stop] = True
+            left = max(left, int(i) + n_stop)
+        self._stop_left = max(0, left - n)
+        self._v.extend(v.tolist())
+        self._w.extend(out[1].tolist())
+        self._stop.extend(stop.tolist())
 
     def start(self) -> PersonState:
         return PersonState(0.0, 0.0, self.heading0, self._v[0], 0.0)

@@ -74,15 +74,21 @@ class World:
         space.add(body, shape)
         self.robot_body = body
         self._robot_pose = (float(robot_pose[0]), float(robot_pose[1]), wrap_angle(robot_pose[2]))
-        self._obstacle_distance = obstacles.min_distance(robot_pose[0], robot_pose[1], robot_radius_m)
+        self._obstacle_distance = obstacles.min_distance(
+            robot_pose[0], robot_pose[1], robot_radius_m
+        )
         self._person_distance = (
             math.hypot(robot_pose[0] - person.x, robot_pose[1] - person.y)
             - robot_radius_m
             - person_radius_m
         )
-        self._obstacle_distance = obstacles.min_distance(robot_pose[0], robot_pose[1], robot_radius_m)
+        self._obstacle_distance = obstacles.min_distance(
+            robot_pose[0], robot_pose[1], robot_radius_m
+        )
         self._person_distance = (
-            math.hypot(robot_pose[0] - person.x, robot_pose[1] - person.y) - robot_radius_m - person_radius_m
+            math.hypot(robot_pose[0] - person.x, robot_pose[1] - person.y)
+            - robot_radius_m
+            - person_radius_m
         )
 
         pb = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
