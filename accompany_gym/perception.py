@@ -1,0 +1,210 @@
+"""From the robot's own sensors to the person's state: what every controller consumes.
+
+Pipeline (paper Fig. 2, with the memo's corrections to eq. 1):
+
+1. **Odometry frame.** The robot's pose is dead-reckoned from the odometry twist (exact
+   zero-order-hold unicycle); the EMTM reading (person in the robot frame) is converted into
+   that frame.
+2. **Moving average** over the last ``window`` tracker samples of the person's position and
+   heading (headings averaged as unit vectors). It delays by ``(window - 1)/2`` samples.
+3. **Walk model (eqs. 1-2), causal.** Eq. 1 is a centred difference that needs a future
+   sample; here it is centred one sample back: ``v = |p(k) - p(k-2)| / (2 tau)`` is the speed
+   one sample ago, and ``w = wrap(th(k) - th(k-2)) / (2 tau)``. With ``heading="motion"`` the
+   heading is ``atan2`` of that velocity (held below ``hold_speed_mps``), as eq. 1 says; the
+   default ``"tracker"`` uses the EMTM's own orientation, which the non-holonomic model says is
+   the same and which is far less noisy than a differentiated position.
+4. **Latency compensation.** The filtered pose describes the person ``age + filter delay``
+   ago; it is propagated to *now* with the walk model at the estimated ``(v, w)``.
+5. **Dropouts.** Without a new valid sample the estimate coasts on the walk model and is
+   flagged ``stale``; after ``lost_after_s`` it is ``lost``; after a gap longer than that the
+   filter is re-baselined (old samples dropped) when tracking returns.
+
+Lag of the estimates, in samples of the tracker: position 0 after compensation (a constant-
+velocity assumption over ``age + (window-1)/2``), speed 1 + (window-1)/2, turn rate the same,
+plus the sample age.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from accompany_gym.geometry import compose_pose, unicycle_step, wrap_angle
+from accompany_gym.interaction import zeta_from_poses
+
+Pose = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class PersonEstimate:
+    """What the perception gives a controller at one control step.
+
+    Attributes:
+        zeta: estimated ``(rho, alpha, beta)`` at the robot's controlled point.
+        person_velocity: estimated ``(v_h [m/s], w_h [rad/s])``.
+        person_pose_odom: estimated person pose in the odometry frame, now.
+        robot_pose_odom: dead-reckoned robot axle pose.
+        valid: a usable estimate (tracking, or coasting for less than ``lost_after_s``).
+        stale: no new valid sample this step (coasting).
+        lost: no valid sample for ``lost_after_s`` or more (or never).
+        age_s: age of the newest valid sample.
+    """
+
+    zeta: tuple[float, float, float]
+    person_velocity: tuple[float, float]
+    person_pose_odom: Pose
+    robot_pose_odom: Pose
+    valid: bool
+    stale: bool
+    lost: bool
+    age_s: float
+
+
+class PersonTracker:
+    """Turns observations (``emtm_pose``, ``emtm_status``, ``odom_twist``) into a PersonEstimate.
+
+    Args:
+        ctrl_dt_s: control period [s].
+        control_point_offset_m: the robot's d (zeta is measured to the point ahead of the axle).
+        sample_period_s: the tracker's sample period (the eq. 1 step ``tau``).
+        window: moving-average length in samples (1 disables it).
+        heading: "tracker" (EMTM orientation) or "motion" (eq. 1: from the velocity).
+        hold_speed_mps: below this the motion heading is held.
+        lost_after_s: coast this long on the walk model before declaring the person lost.
+        compensate_latency: propagate the estimate by the sample age and filter delay.
+    """
+
+    def __init__(
+        self,
+        ctrl_dt_s: float,
+        control_point_offset_m: float,
+        sample_period_s: float | None = None,
+        window: int = 5,
+        heading: str = "tracker",
+        hold_speed_mps: float = 0.1,
+        lost_after_s: float = 0.5,
+        compensate_latency: bool = True,
+    ) -> None:
+        if window < 1:
+            raise ValueError(f"window must be >= 1 sample, got {window}")
+        if heading not in ("tracker", "motion"):
+            raise ValueError(f"heading must be 'tracker' or 'motion', got {heading!r}")
+        self.dt = ctrl_dt_s
+        self.d = control_point_offset_m
+        self.tau = sample_period_s or ctrl_dt_s
+        self.window = window
+        self.heading = heading
+        self.hold_speed = hold_speed_mps
+        self.lost_after = lost_after_s
+        self.compensate = compensate_latency
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        self.robot: Pose = (0.0, 0.0, 0.0)
+        self.t = 0.0
+        self._raw: deque[tuple[float, float, float, float]] = deque(maxlen=self.window)
+        self._filt: deque[tuple[float, float, float, float]] = deque(maxlen=3)
+        self._last_sample_t = -math.inf
+        self._v = 0.0
+        self._w = 0.0
+        self._motion_heading: float | None = None
+        self._first = True
+
+    def update(self, obs: dict[str, np.ndarray]) -> PersonEstimate:
+        """Consumes one observation (one control step) and returns the estimate for now."""
+        if self._first:
+            self._first = False
+        else:
+            v_o, w_o = float(obs["odom_twist"][0]), float(obs["odom_twist"][1])
+            self.robot = unicycle_step(*self.robot, v_o, w_o, self.dt)
+            self.t += self.dt
+        status = obs["emtm_status"]
+        age = float(status[4])
+        valid_now = status[2] < 0.5  # not LOST
+        t_sample = self.t - age
+        new = t_sample > self._last_sample_t + 1e-6 and age < 1e3
+        if new and (status[2] < 0.5 or age <= self.lost_after):
+            # The pose in the observation is from the newest *valid* sample, taken at t - age.
+            if t_sample - self._last_sample_t > self.lost_after:
+                self._raw.clear()
+                self._filt.clear()
+                self._motion_heading = None
+            self._last_sample_t = t_sample
+            px, py, pyaw = (float(v) for v in obs["emtm_pose"])
+            # The robot pose at the sample time: step back along the current twist (exact for
+            # a constant twist over the age).
+            v_o, w_o = float(obs["odom_twist"][0]), float(obs["odom_twist"][1])
+            robot_then = unicycle_step(*self.robot, v_o, w_o, -age) if age > 0 else self.robot
+            person = compose_pose(robot_then, (px, py, pyaw))
+            self._raw.append((t_sample, *person))
+            self._filt.append(self._average())
+            self._estimate_velocity()
+        stale = not new or not valid_now
+        since = self.t - self._last_sample_t
+        lost = not self._filt or since > self.lost_after
+        if not self._filt:
+            return PersonEstimate(
+                (math.nan, math.nan, math.nan),
+                (0.0, 0.0),
+                (math.nan,) * 3,
+                self.robot,
+                valid=False,
+                stale=True,
+                lost=True,
+                age_s=math.inf,
+            )
+        t_f, x, y, yaw = self._filt[-1]
+        pose: Pose = (x, y, yaw)
+        if self.compensate:
+            lag = self.t - t_f
+            if lag > 0:
+                pose = unicycle_step(x, y, yaw, self._v, self._w, lag)
+        zeta = zeta_from_poses(pose, self.robot, self.d)
+        return PersonEstimate(
+            zeta,
+            (self._v, self._w),
+            pose,
+            self.robot,
+            valid=not lost,
+            stale=stale,
+            lost=lost,
+            age_s=since,
+        )
+
+    def _average(self) -> tuple[float, float, float, float]:
+        n = len(self._raw)
+        t = sum(r[0] for r in self._raw) / n
+        x = sum(r[1] for r in self._raw) / n
+        y = sum(r[2] for r in self._raw) / n
+        c = sum(math.cos(r[3]) for r in self._raw)
+        s = sum(math.sin(r[3]) for r in self._raw)
+        return t, x, y, math.atan2(s, c)
+
+    def _estimate_velocity(self) -> None:
+        f = self._filt
+        if len(f) < 2:
+            return
+        a, b = f[0], f[-1]  # two samples apart when full: centred one sample back
+        span = b[0] - a[0]
+        if span <= 0:
+            return
+        vx, vy = (b[1] - a[1]) / span, (b[2] - a[2]) / span
+        speed = math.hypot(vx, vy)
+        if self.heading == "motion":
+            if speed >= self.hold_speed or self._motion_heading is None:
+                heading = math.atan2(vy, vx)
+                if self._motion_heading is not None:
+                    self._w = wrap_angle(heading - self._motion_heading) / (b[0] - f[-2][0] or span)
+                self._motion_heading = heading
+            else:
+                self._w = 0.0
+            h = self._motion_heading
+            self._filt[-1] = (b[0], b[1], b[2], h)
+        else:
+            self._w = wrap_angle(b[3] - a[3]) / span
+            h = b[3]
+        # Forward speed: the velocity's component along the heading (eq. 2: no side-slip).
+        self._v = max(0.0, vx * math.cos(h) + vy * math.sin(h))

@@ -1,0 +1,76 @@
+"""The MPC's prediction model: the linearised interaction model at an operating point, in the
+paper's incremental form (eq. 6).
+
+Two operating points (memo section 3):
+
+* ``"exact"`` (default): the exact side-by-side equilibrium for the person's current velocity,
+  ``zeta_op = (rho_d, alpha_d, beta_d*)`` and ``u_d = (v_d*, w_d*)``; the affine term is ~0.
+* ``"paper"``: as printed, ``beta_d = 0`` and ``u_d = K_f u_h`` with ``K_f = I``; linearised
+  there with the a13 sign fixed, and the affine term dropped as the paper drops it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from accompany_gym.interaction import discretize, equilibrium
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """``zeta_op`` (3,), ``u_d`` (2,) feed-forward, and the discrete model there.
+
+    Attributes:
+        zeta_op: (rho_d, alpha_d, beta_d) the MPC regulates to.
+        u_d: feed-forward velocity (v_d [m/s], w_d [rad/s]).
+        A, B, c: ``e(k+1) = A e(k) + B u~(k) + c`` with ``e = zeta - zeta_op``, ``u~ = u - u_d``.
+        exact: whether the equilibrium exists for this person velocity (mode "exact").
+    """
+
+    zeta_op: tuple[float, float, float]
+    u_d: tuple[float, float]
+    A: np.ndarray
+    B: np.ndarray
+    c: np.ndarray
+    exact: bool
+
+
+def operating_point(
+    rho_d: float,
+    alpha_d: float,
+    u_h: tuple[float, float],
+    d: float,
+    tau: float,
+    mode: str = "exact",
+) -> OperatingPoint:
+    if mode == "exact":
+        eq = equilibrium(rho_d, alpha_d, u_h[0], u_h[1], d)
+        zeta_op = (rho_d, alpha_d, eq.beta_d)
+        u_d = (eq.v_d, eq.w_d)
+        m = discretize(zeta_op, u_d, u_h, d, tau)
+        return OperatingPoint(zeta_op, u_d, m.A, m.B, m.c, eq.exact)
+    if mode == "paper":
+        zeta_op = (rho_d, alpha_d, 0.0)
+        u_d = (u_h[0], u_h[1])
+        m = discretize(zeta_op, u_d, u_h, d, tau)
+        return OperatingPoint(zeta_op, u_d, m.A, m.B, np.zeros(3), True)
+    raise ValueError(f"operating point mode must be 'exact' or 'paper', got {mode!r}")
+
+
+def augment(
+    A: np.ndarray, B: np.ndarray, c: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq. 6: ``delta = [e; u~(k-1)]``, ``delta(k+1) = A_bar delta + B_bar du + c_bar``.
+
+    Returns ``A_bar`` (5, 5) = [[A, B], [0, I]], ``B_bar`` (5, 2) = [B; I], ``c_bar`` (5,) = [c; 0].
+    The output matrix is ``C_bar = [I_3, 0]`` (the memo's corrected dimensions).
+    """
+    a_bar = np.zeros((5, 5))
+    a_bar[:3, :3] = A
+    a_bar[:3, 3:] = B
+    a_bar[3:, 3:] = np.eye(2)
+    b_bar = np.vstack([B, np.eye(2)])
+    c_bar = np.concatenate([c, np.zeros(2)])
+    return a_bar, b_bar, c_bar

@@ -1,0 +1,172 @@
+"""The condensed MPC problem (paper eqs. 7-8, corrected per memo section 4).
+
+Decision ``x = [dU; eps]`` with ``dU = [du_0; ...; du_{Nc-1}]`` (each du in R^2) and the slack
+``eps``. Predictions over ``Np`` steps::
+
+    E = Theta dU + Phi delta + G          E = [e(k+1); ...; e(k+Np)]  (3 Np,)
+
+with ``Theta`` block (i, j) = ``C_bar A_bar^(i-j) B_bar`` for i >= j (else 0), ``Phi`` block i =
+``C_bar A_bar^(i+1)`` and ``G`` the accumulated affine term. Cost
+``sum_i e_i' q e_i + sum_j du_j' r du_j + sigma eps^2`` gives ``P = 2 blkdiag(Theta' Q Theta + R,
+sigma)`` and ``q = [2 Theta' Q (Phi delta + G); 0]``.
+
+Constraints (rows of the constant matrix ``A_con``)::
+
+    S dU - eps 1 <= 1 (x) u_max - b          soft upper input bound, b = 1 (x) (u_d + u~(k-1))
+    S dU + eps 1 >= 1 (x) u_min - b          soft lower input bound
+    du_lo <= dU <= du_hi                     hard increment bounds (first step shifted)
+    0 <= eps <= M
+
+``S = tril(ones(Nc)) (x) I_2`` sums the increments into inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from accompany_gym.config import ConfigBase, ConfigError
+
+
+@dataclass(frozen=True)
+class MpcConfig(ConfigBase):
+    """MPC parameters (defaults: memo section 7).
+
+    Attributes:
+        horizon_pred: prediction horizon Np [steps].
+        horizon_ctrl: control horizon Nc [steps], 1 <= Nc <= Np.
+        q: state weights (rho, alpha, beta).
+        r: increment weights (v, w).
+        sigma: slack weight.
+        slack_max: M, the upper bound of the slack.
+        du_max: increment bounds |du| per step (v [m/s], w [rad/s]).
+        rate_limit_command: shift the first increment bounds by the feed-forward change so the
+            *real* command changes by at most du_max per step (memo section 4).
+        operating_point: "exact" (equilibrium feed-forward and beta_d) or "paper".
+        eps_abs, eps_rel: OSQP tolerances (the default 1e-3 is too loose for expert labels).
+        max_iter: OSQP iteration cap.
+    """
+
+    horizon_pred: int = 20
+    horizon_ctrl: int = 5
+    q: tuple[float, float, float] = (10.0, 10.0, 1.0)
+    r: tuple[float, float] = (1.0, 1.0)
+    sigma: float = 1e5
+    slack_max: float = 5.0
+    du_max: tuple[float, float] = (0.1, 0.1)
+    rate_limit_command: bool = True
+    operating_point: str = "exact"
+    eps_abs: float = 1e-6
+    eps_rel: float = 1e-6
+    max_iter: int = 4000
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.horizon_ctrl <= self.horizon_pred:
+            raise ConfigError(
+                f"MpcConfig: need 1 <= horizon_ctrl <= horizon_pred, got {self.horizon_ctrl}, {self.horizon_pred}"
+            )
+        if min(self.q) < 0 or min(self.r) <= 0 or self.sigma <= 0 or self.slack_max <= 0:
+            raise ConfigError("MpcConfig: q must be >= 0, r > 0, sigma > 0, slack_max > 0")
+        if min(self.du_max) <= 0:
+            raise ConfigError(f"MpcConfig.du_max must be > 0, got {self.du_max}")
+        if self.operating_point not in ("exact", "paper"):
+            raise ConfigError(
+                f"MpcConfig.operating_point must be 'exact' or 'paper', got {self.operating_point!r}"
+            )
+
+
+class Condenser:
+    """Builds Theta, Phi and G for a horizon; index tables are made once."""
+
+    def __init__(self, n_p: int, n_c: int) -> None:
+        self.n_p, self.n_c = n_p, n_c
+        i = np.arange(n_p)[:, None]
+        j = np.arange(n_c)[None, :]
+        # Block (i, j) of Theta is M[i - j]; index n_p selects an all-zero block.
+        self.block_index = np.where(i >= j, i - j, n_p)
+
+    def condense(
+        self, a_bar: np.ndarray, b_bar: np.ndarray, c_bar: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Returns ``Theta`` (3 Np, 2 Nc), ``Phi`` (3 Np, 5), ``G`` (3 Np,)."""
+        n_p, n_c = self.n_p, self.n_c
+        powers = np.empty((n_p + 1, 5, 5))
+        powers[0] = np.eye(5)
+        for k in range(1, n_p + 1):
+            powers[k] = powers[k - 1] @ a_bar
+        m = np.zeros((n_p + 1, 3, 2))
+        m[:n_p] = powers[:n_p, :3, :] @ b_bar  # C_bar A_bar^i B_bar
+        theta = m[self.block_index].transpose(0, 2, 1, 3).reshape(3 * n_p, 2 * n_c)
+        phi = powers[1:, :3, :].reshape(3 * n_p, 5)
+        g = np.cumsum(powers[:n_p, :3, :] @ c_bar, axis=0).reshape(3 * n_p)
+        return theta, phi, g
+
+
+def constraint_matrix(n_c: int) -> np.ndarray:
+    """The constant ``A_con`` (6 Nc + 1, 2 Nc + 1) of the QP (dense; OSQP gets it sparse)."""
+    n = 2 * n_c
+    s = np.kron(np.tril(np.ones((n_c, n_c))), np.eye(2))
+    a = np.zeros((3 * n + 1, n + 1))
+    a[:n, :n] = s
+    a[:n, n] = -1.0
+    a[n : 2 * n, :n] = s
+    a[n : 2 * n, n] = 1.0
+    a[2 * n : 3 * n, :n] = np.eye(n)
+    a[3 * n, n] = 1.0
+    return a
+
+
+def bounds(
+    cfg: MpcConfig,
+    u_d: tuple[float, float],
+    u_tilde_prev: np.ndarray,
+    u_min: np.ndarray,
+    u_max: np.ndarray,
+    du_d: tuple[float, float] = (0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
+    """``l, u`` of the QP rows for this step.
+
+    ``du_d`` is the feed-forward change ``u_d(k) - u_d(k-1)``; with ``rate_limit_command`` the
+    first increment is bounded so that ``|u(k) - u(k-1)| <= du_max``.
+    """
+    n_c = cfg.horizon_ctrl
+    n = 2 * n_c
+    base = np.asarray(u_d) + u_tilde_prev
+    b = np.tile(base, n_c)
+    du_hi = np.tile(np.asarray(cfg.du_max, dtype=np.float64), n_c)
+    du_lo = -du_hi
+    if cfg.rate_limit_command:
+        du_hi = du_hi.copy()
+        du_lo = du_lo.copy()
+        du_hi[:2] -= du_d
+        du_lo[:2] -= du_d
+    lo = np.empty(3 * n + 1)
+    hi = np.empty(3 * n + 1)
+    lo[:n] = -np.inf
+    hi[:n] = np.tile(u_max, n_c) - b
+    lo[n : 2 * n] = np.tile(u_min, n_c) - b
+    hi[n : 2 * n] = np.inf
+    lo[2 * n : 3 * n] = du_lo
+    hi[2 * n : 3 * n] = du_hi
+    lo[3 * n] = 0.0
+    hi[3 * n] = cfg.slack_max
+    return lo, hi
+
+
+def cost(
+    cfg: MpcConfig, theta: np.ndarray, phi: np.ndarray, g: np.ndarray, delta: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Dense ``P`` (2 Nc + 1)^2 and ``q`` (2 Nc + 1,) of the QP."""
+    n_p, n_c = cfg.horizon_pred, cfg.horizon_ctrl
+    qd = np.tile(np.asarray(cfg.q, dtype=np.float64), n_p)
+    rd = np.tile(np.asarray(cfg.r, dtype=np.float64), n_c)
+    qt = theta * qd[:, None]
+    n = 2 * n_c
+    p = np.zeros((n + 1, n + 1))
+    p[:n, :n] = 2.0 * (theta.T @ qt)
+    p[np.arange(n), np.arange(n)] += 2.0 * rd
+    p[n, n] = 2.0 * cfg.sigma
+    qv = np.zeros(n + 1)
+    qv[:n] = 2.0 * (qt.T @ (phi @ delta + g))
+    return p, qv

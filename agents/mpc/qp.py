@@ -1,0 +1,85 @@
+"""One OSQP problem per controller: set up once, then only updated.
+
+``P`` is stored as a *full* upper triangle (every entry, zeros included) so its sparsity
+pattern never changes; each step passes the new values with ``update(Px=...)``. OSQP prints an
+error and does not raise when ``Px`` has the wrong length, so the length is checked here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+
+
+@dataclass
+class QpResult:
+    """``x`` the solution (or None), ``status`` OSQP's status text, ``ok`` usable, ``iters``."""
+
+    x: np.ndarray | None
+    status: str
+    ok: bool
+    iters: int
+    solve_time_s: float
+
+
+def _upper_csc(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """CSC structure of a dense upper triangle: data index order (rows, cols), indices, indptr."""
+    rows = np.concatenate([np.arange(c + 1) for c in range(n)])
+    cols = np.concatenate([np.full(c + 1, c) for c in range(n)])
+    indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
+    return rows, cols, rows.astype(np.int64), indptr.astype(np.int64)
+
+
+class DenseUpperQP:
+    """``min 1/2 x'Px + q'x  s.t.  l <= A x <= u`` with a fixed A and a dense P pattern."""
+
+    def __init__(self, a_con: np.ndarray, eps_abs: float, eps_rel: float, max_iter: int) -> None:
+        m, n = a_con.shape
+        self.n, self.m = n, m
+        self._rows, self._cols, indices, indptr = _upper_csc(n)
+        p0 = sp.csc_matrix((np.ones(len(self._rows)), indices, indptr), shape=(n, n))
+        p0.data[:] = 0.0
+        p0.data[np.flatnonzero(self._rows == self._cols)] = 1.0
+        # Keep every entry of A explicit as well (A never changes, but zeros stay out of it).
+        a_sp = sp.csc_matrix(a_con)
+        self.solver = osqp.OSQP()
+        self.solver.setup(
+            p0,
+            np.zeros(n),
+            a_sp,
+            -np.ones(m),
+            np.ones(m),
+            verbose=False,
+            eps_abs=eps_abs,
+            eps_rel=eps_rel,
+            max_iter=max_iter,
+            warm_starting=True,
+            polishing=False,  # it prints even with verbose=False; eps 1e-6 is tight enough
+            check_termination=5,
+        )
+        self.n_px = len(self._rows)
+
+    def solve(self, p: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> QpResult:
+        px = p[self._rows, self._cols]
+        if px.shape != (self.n_px,) or q.shape != (self.n,) or lo.shape != (self.m,):
+            raise ValueError(
+                f"QP update has the wrong size: Px {px.shape} (want {self.n_px}), q {q.shape}, l {lo.shape}"
+            )
+        if not (np.all(np.isfinite(px)) and np.all(np.isfinite(q))):
+            return QpResult(None, "non-finite problem data", False, 0, 0.0)
+        self.solver.update(Px=px, q=q, l=lo, u=hi)
+        res = self.solver.solve(raise_error=False)
+        status_val = int(res.info.status_val)
+        ok = status_val == SOLVED and res.x is not None and bool(np.all(np.isfinite(res.x)))
+        return QpResult(
+            res.x if ok else None,
+            str(res.info.status),
+            ok,
+            int(res.info.iter),
+            float(res.info.solve_time),
+        )
