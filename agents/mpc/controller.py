@@ -138,7 +138,8 @@ class MpcPolicy:
         st = self.stats
         st.steps += 1
         if self.use_privileged:
-            zeta = tuple(float(x) for x in obs["zeta"])
+            z = obs["zeta"]
+            zeta: tuple[float, float, float] = (float(z[0]), float(z[1]), float(z[2]))
             u_h = (float(obs["person_velocity"][0]), float(obs["person_velocity"][1]))
             valid = True
         else:
@@ -159,7 +160,7 @@ class MpcPolicy:
             if self.u_d_prev is None
             else (op.u_d[0] - self.u_d_prev[0], op.u_d[1] - self.u_d_prev[1])
         )
-        e = np.array(zeta_error(zeta, op.zeta_op))
+        e: np.ndarray = np.asarray(zeta_error(zeta, op.zeta_op), dtype=np.float64)
         delta = np.concatenate([e, self.u_tilde])
         a_bar, b_bar, c_bar = augment(op.A, op.B, op.c)
         theta, phi, g = self.condenser.condense(a_bar, b_bar, c_bar)
