@@ -1,0 +1,57 @@
+"""Policies that map the env's observation to an action: the MPC expert, PID baselines,
+a scripted pursuit, and (later) learned agents. All follow :class:`agents.base.Policy`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from agents.base import Policy
+
+POLICY_NAMES = ("mpc", "mpc-paper", "mpc-bd", "pid", "pid-noff", "scripted")
+
+
+def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
+    """Builds a policy for ``env`` (its robot limits, formation and control period).
+
+    Names: ``"mpc"`` (exact feed-forward; with the behavioural-dynamics avoidance when the
+    scenario has obstacles), ``"mpc-paper"`` (the paper's operating point: beta_d = 0,
+    K_f = I), ``"mpc-bd"`` (exact MPC + the paper's eqs. 11-13 avoidance), ``"pid"`` (with
+    feed-forward), ``"pid-noff"`` (without), ``"scripted"`` (slot pursuit).
+    """
+    from agents.mpc import MpcConfig, MpcPolicy
+
+    if name in ("mpc", "mpc-bd"):
+        from agents.avoidance import BehaviouralAvoidance
+
+        cfg = env.unwrapped.cfg
+        if name == "mpc-bd" or _has_obstacles(cfg):
+            kwargs.setdefault("avoidance", BehaviouralAvoidance.for_env(env))
+        return MpcPolicy.for_env(env, **kwargs)
+    if name == "mpc-paper":
+        kwargs.setdefault("config", MpcConfig(operating_point="paper"))
+        return MpcPolicy.for_env(env, **kwargs)
+    if name in ("pid", "pid-noff"):
+        from agents.pid import PidPolicy
+
+        return PidPolicy.for_env(env, feedforward=name == "pid", **kwargs)
+    if name == "scripted":
+        from agents.scripted import SlotPursuitPolicy
+
+        return SlotPursuitPolicy.for_env(env, **kwargs)
+    raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")
+
+
+def _has_obstacles(cfg: Any) -> bool:
+    o = cfg.scenario.obstacles
+    return bool(
+        o.circles_world
+        or o.segments_world
+        or o.boxes_world
+        or o.on_path
+        or o.random_circles
+        or o.random_boxes
+        or o.random_moving
+    )
+
+
+__all__ = ["POLICY_NAMES", "Policy", "make_policy"]

@@ -1,0 +1,199 @@
+"""Behavioural-dynamics obstacle avoidance (paper eqs. 11-13, with the memo's fixes).
+
+Obstacles come from the LiDAR scan: returns are clustered along the scan (a gap of more than
+``cluster_gap_m`` between neighbouring returns splits clusters), the person's own returns are
+removed using the EMTM estimate, and each cluster is represented by its nearest point: the
+bearing ``psi`` in the robot frame (CCW positive) and the surface distance
+``d_ob = range - robot radius``.
+
+For each obstacle ahead within ``safe_distance_m`` (eq. 11, with this psi the printed sign
+turns the robot *away*)::
+
+    theta_ddot = -k0 psi_eff exp(-c1 |psi_eff|) exp(-c2 d_ob)
+
+and the contributions add up (eq. 12's superposition). Fixes (memo section 6):
+
+* **head-on tie-break**: ``psi_eff = psi - s psi_b`` with ``s = sin(alpha_d)``, so a dead-ahead
+  obstacle is passed on the side away from the person;
+* **person/obstacle gap check**: an obstacle on the person's side with a gap to the person
+  below ``2 R_robot + squeeze_margin_m`` is mirrored, ``psi_eff = -s (|psi| + psi_b)``, so it is
+  passed on the far side instead of squeezing towards the person;
+* **damping** (Fajen-Warren): ``w_ob(k+1) = w_ob(k) + tau (-b w_ob(k) + sum theta_ddot)``,
+  clamped to ``max_turn_rate_radps``; the paper's plain integral keeps turning after the pass;
+* the controller adds ``w_ob`` *after* the MPC and keeps it out of ``u~`` (anti-windup).
+
+One addition of ours: **bearing relative to the path, not the heading.** Accompanying a person
+on a curve, the robot's path bends with curvature ``kappa = w_d / v_d``; an obstacle straight
+on that path shows up at ``psi = kappa r / 2`` (the chord angle), on the inside of the turn, and
+eq. 11 with the plain heading bearing steers the robot across the person (we saw it collide
+with the person on every seed of the figure-8 with obstacles). The law uses
+``psi_path = psi - kappa r / 2`` instead; on a straight walk the two are the same.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from accompany_gym.config import ConfigBase
+from accompany_gym.sensors.lidar import beam_angles
+
+
+@dataclass(frozen=True)
+class AvoidanceConfig(ConfigBase):
+    """Parameters (memo's recommended window; it is narrow)."""
+
+    k0: float = 300.0
+    c1: float = 3.0
+    c2: float = 0.4
+    safe_distance_m: float = 2.0
+    damping_per_s: float = 3.0
+    max_turn_rate_radps: float = 2.0
+    tie_break_rad: float = 0.1
+    squeeze_margin_m: float = 0.4
+    cluster_gap_m: float = 0.3
+    person_exclusion_m: float = 0.3
+
+
+@dataclass(frozen=True)
+class ScanObstacle:
+    """A cluster of returns: nearest point (x, y) in the robot frame, bearing psi, range."""
+
+    x: float
+    y: float
+    psi: float
+    range_m: float
+    n_returns: int
+
+
+def scan_obstacles(
+    ranges: np.ndarray,
+    angles: np.ndarray,
+    max_range_m: float,
+    person_xy: tuple[float, float] | None,
+    person_clearance_m: float,
+    cluster_gap_m: float,
+) -> list[ScanObstacle]:
+    """Clusters a scan (observation ranges, max range = no return) into obstacles."""
+    valid = (ranges < max_range_m - 1e-6) & (ranges > 0.0)
+    x = ranges * np.cos(angles)
+    y = ranges * np.sin(angles)
+    if person_xy is not None:
+        valid &= np.hypot(x - person_xy[0], y - person_xy[1]) > person_clearance_m
+    idx = np.flatnonzero(valid)
+    if len(idx) == 0:
+        return []
+    px, py = x[idx], y[idx]
+    jump = np.hypot(np.diff(px), np.diff(py)) > cluster_gap_m
+    jump |= np.diff(idx) > 1
+    starts = np.concatenate([[0], np.flatnonzero(jump) + 1])
+    ends = np.concatenate([starts[1:], [len(idx)]])
+    groups = [list(range(s, e)) for s, e in zip(starts, ends)]
+    # A full-circle scan: the last and first clusters may be one obstacle across the seam.
+    full = abs((angles[-1] - angles[0]) + (angles[1] - angles[0]) - 2 * math.pi) < 1e-6
+    if (
+        full
+        and len(groups) > 1
+        and idx[0] == 0
+        and idx[-1] == len(ranges) - 1
+        and math.hypot(px[0] - px[-1], py[0] - py[-1]) <= cluster_gap_m
+    ):
+        groups[0] = groups[-1] + groups[0]
+        groups.pop()
+    out = []
+    for g in groups:
+        k = g[int(np.argmin(ranges[idx[g]]))]
+        i = idx[k]
+        out.append(
+            ScanObstacle(float(px[k]), float(py[k]), float(angles[i]), float(ranges[i]), len(g))
+        )
+    return out
+
+
+class BehaviouralAvoidance:
+    """Damped behavioural-dynamics turn rate from the LiDAR scan (see module docs)."""
+
+    def __init__(
+        self,
+        angles: np.ndarray,
+        max_range_m: float,
+        robot_radius_m: float,
+        person_radius_m: float,
+        alpha_d_rad: float,
+        config: AvoidanceConfig | None = None,
+    ) -> None:
+        self.cfg = config or AvoidanceConfig()
+        self.angles = np.asarray(angles, dtype=np.float64)
+        self.max_range = max_range_m
+        self.r_robot = robot_radius_m
+        self.r_person = person_radius_m
+        self.s = math.sin(alpha_d_rad)
+        self.reset()
+
+    @classmethod
+    def for_env(cls, env: Any, **kwargs: Any) -> BehaviouralAvoidance:
+        cfg = env.unwrapped.cfg
+        return cls(
+            beam_angles(cfg.lidar),
+            cfg.lidar.max_range_m,
+            cfg.robot.radius_m,
+            cfg.person.radius_m,
+            cfg.formation.alpha_d_rad,
+            **kwargs,
+        )
+
+    def reset(self) -> None:
+        self.w_ob = 0.0
+        self.last_obstacles: list[ScanObstacle] = []
+
+    def accelerations(
+        self,
+        obstacles: list[ScanObstacle],
+        person_xy: tuple[float, float] | None,
+        curvature_per_m: float = 0.0,
+    ) -> list[float]:
+        """theta_ddot of each obstacle (0 beyond the safe distance or behind)."""
+        c = self.cfg
+        out = []
+        for ob in obstacles:
+            d_ob = ob.range_m - self.r_robot
+            psi = math.remainder(ob.psi - 0.5 * curvature_per_m * ob.range_m, 2 * math.pi)
+            if d_ob > c.safe_distance_m or abs(psi) >= 0.5 * math.pi:
+                out.append(0.0)
+                continue
+            psi_eff = psi - self.s * c.tie_break_rad
+            on_person_side = self.s * psi < 0.0
+            if on_person_side and person_xy is not None:
+                gap = math.hypot(ob.x - person_xy[0], ob.y - person_xy[1]) - self.r_person
+                if gap < 2 * self.r_robot + c.squeeze_margin_m:
+                    psi_eff = -self.s * (abs(psi) + c.tie_break_rad)
+            out.append(-c.k0 * psi_eff * math.exp(-c.c1 * abs(psi_eff)) * math.exp(-c.c2 * d_ob))
+        return out
+
+    def turn_rate(self, obs: dict[str, np.ndarray], dt: float, controller: Any = None) -> float:
+        """Advances the damped avoidance turn rate by one step and returns ``w_ob``."""
+        c = self.cfg
+        person_xy = None
+        if float(obs["emtm_status"][2]) < 0.5 or float(obs["emtm_status"][4]) < 1.0:
+            person_xy = (float(obs["emtm_pose"][0]), float(obs["emtm_pose"][1]))
+        obstacles = scan_obstacles(
+            np.asarray(obs["lidar_ranges"], dtype=np.float64),
+            self.angles,
+            self.max_range,
+            person_xy,
+            self.r_person + c.person_exclusion_m,
+            c.cluster_gap_m,
+        )
+        self.last_obstacles = obstacles
+        # Curvature of the robot's path: the controller's feed-forward if it has one.
+        u_ref = getattr(controller, "u_d_prev", None)
+        if u_ref is None:
+            u_ref = (float(obs["odom_twist"][0]), float(obs["odom_twist"][1]))
+        kappa = u_ref[1] / u_ref[0] if abs(u_ref[0]) > 0.1 else 0.0
+        acc = sum(self.accelerations(obstacles, person_xy, kappa))
+        self.w_ob += dt * (-c.damping_per_s * self.w_ob + acc)
+        self.w_ob = min(max(self.w_ob, -c.max_turn_rate_radps), c.max_turn_rate_radps)
+        return self.w_ob
