@@ -42,7 +42,15 @@ class EpisodeLog:
 
     def append(self, info: dict[str, Any]) -> None:
         self.t.append(float(info["t_s"]))
-        for key in ("zeta", "zeta_desired", "robot_velocity", "person_velocity", "u_desired", "robot_pose", "person_pose"):
+        for key in (
+            "zeta",
+            "zeta_desired",
+            "robot_velocity",
+            "person_velocity",
+            "u_desired",
+            "robot_pose",
+            "person_pose",
+        ):
             getattr(self, key).append(np.asarray(info[key], dtype=np.float64))
         self.min_obstacle_distance_m.append(float(info["min_obstacle_distance_m"]))
         self.person_distance_m.append(float(info["person_distance_m"]))
@@ -86,8 +94,12 @@ def episode_metrics(log: EpisodeLog, rho_d: float, alpha_d: float) -> dict[str, 
         "rmsv_w_exact_radps": _rms(du_d[:, 1]),
         "speed_sync_mps": float(np.mean(np.abs(du_d[:, 0]))),
         "in_formation": float(np.mean(a["in_formation"])),
-        "collisions": float(np.sum(np.diff(np.concatenate([[0], a["collision"].astype(int)])) == 1)),
-        "min_clearance_m": float(np.min(clear)) if np.all(np.isfinite(clear)) or np.any(np.isfinite(clear)) else math.inf,
+        "collisions": float(
+            np.sum(np.diff(np.concatenate([[0], a["collision"].astype(int)])) == 1)
+        ),
+        "min_clearance_m": float(np.min(clear))
+        if np.all(np.isfinite(clear)) or np.any(np.isfinite(clear))
+        else math.inf,
         "min_person_distance_m": float(np.min(a["person_distance_m"])),
         "max_abs_rho_error_m": float(np.max(np.abs(ex[:, 0]))),
     }

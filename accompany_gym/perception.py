@@ -51,6 +51,8 @@ class PersonEstimate:
         stale: no new valid sample this step (coasting).
         lost: no valid sample for ``lost_after_s`` or more (or never).
         age_s: age of the newest valid sample.
+        velocity_valid: the velocity has been estimated (it needs two samples after a reset
+            or a re-baseline); before that ``person_velocity`` reads (0, 0).
     """
 
     zeta: tuple[float, float, float]
@@ -61,6 +63,7 @@ class PersonEstimate:
     stale: bool
     lost: bool
     age_s: float
+    velocity_valid: bool = True
 
 
 class PersonTracker:
@@ -155,6 +158,7 @@ class PersonTracker:
                 stale=True,
                 lost=True,
                 age_s=math.inf,
+                velocity_valid=False,
             )
         t_f, x, y, yaw = self._filt[-1]
         pose: Pose = (x, y, yaw)
@@ -172,6 +176,7 @@ class PersonTracker:
             stale=stale,
             lost=lost,
             age_s=since,
+            velocity_valid=len(self._filt) >= 2,
         )
 
     def _average(self) -> tuple[float, float, float, float]:

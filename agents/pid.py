@@ -136,6 +136,10 @@ class PidPolicy:
                 self.u_prev = np.sign(self.u_prev) * np.maximum(np.abs(self.u_prev) - dv, 0.0)
                 return float(self.u_prev[0]), float(self.u_prev[1])
             zeta, u_h = est.zeta, est.person_velocity
+            if not est.velocity_valid:  # one sample: hold the current motion
+                twist = np.asarray(obs["odom_twist"], dtype=np.float64)[:2]
+                self.u_prev = twist
+                return float(twist[0]), float(twist[1])
         eq = equilibrium(self.rho_d, self.alpha_d, u_h[0], u_h[1], self.d)
         beta_d = eq.beta_d if self.feedforward else 0.0
         e_r, e_a, e_b = zeta_error(zeta, (self.rho_d, self.alpha_d, beta_d))

@@ -36,8 +36,13 @@ class Episode:
     terminated: bool = False
 
 
-def rollout(env_id: str, policy_name: str, seed: int, env_kwargs: dict[str, Any] | None = None,
-            policy_kwargs: dict[str, Any] | None = None) -> Episode:
+def rollout(
+    env_id: str,
+    policy_name: str,
+    seed: int,
+    env_kwargs: dict[str, Any] | None = None,
+    policy_kwargs: dict[str, Any] | None = None,
+) -> Episode:
     """Runs one episode of ``policy_name`` on ``env_id`` with ``seed``; returns its metrics."""
     env = gym.make(env_id, **(env_kwargs or {}))
     policy = make_policy(policy_name, env, **(policy_kwargs or {}))

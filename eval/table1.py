@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from accompany_gym.metrics import reconvergence_times, recovery_time, settled  # noqa: E402
-from eval.common import FIGURES, Episode, fmt, rollout  # noqa: E402
+from accompany_gym.metrics import reconvergence_times, recovery_time, settled
+from eval.common import FIGURES, Episode, fmt, rollout
 
 PAPER = {  # Table I: rho, alpha, beta RMSE; v, w RMSV
     ("SideBySideLine-v0", "MPC"): (0.00, 0.02, 0.00, 0.08, 0.00),
@@ -55,9 +55,15 @@ def table1(noise_free: bool, seeds: list[int], pool: ProcessPoolExecutor) -> dic
     ]
     eps = list(pool.map(_run, jobs))
     out: dict = {}
-    title = "noise-free sensing (as in the paper)" if noise_free else f"default noisy EMTM/LiDAR/odometry, mean of {len(seeds)} seeds"
+    title = (
+        "noise-free sensing (as in the paper)"
+        if noise_free
+        else f"default noisy EMTM/LiDAR/odometry, mean of {len(seeds)} seeds"
+    )
     print(f"\n### Table I, {title}\n")
-    print("| trajectory | method | rho [m] | alpha [rad] | beta [rad] | v [m/s] | w [rad/s] | beta vs exact beta_d | v vs exact u_d | paper (rho/alpha/beta/v/w) |")
+    print(
+        "| trajectory | method | rho [m] | alpha [rad] | beta [rad] | v [m/s] | w [rad/s] | beta vs exact beta_d | v vs exact u_d | paper (rho/alpha/beta/v/w) |"
+    )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for env_id in ("SideBySideLine-v0", "SideBySideFigure8-v0"):
         for pol in POLICIES:
@@ -76,8 +82,12 @@ def table1(noise_free: bool, seeds: list[int], pool: ProcessPoolExecutor) -> dic
 
 def obstacles(seeds: list[int], pool: ProcessPoolExecutor) -> dict:
     out: dict = {}
-    print(f"\n### Figure-8 with obstacles (Figs. 5, 7), {len(seeds)} seeds, default noisy sensors\n")
-    print("| controller | collisions (obstacle / person) | min clearance [m] | min person distance [m] | max abs rho error [m] | re-convergence [s] median / max | rho RMSE [m] |")
+    print(
+        f"\n### Figure-8 with obstacles (Figs. 5, 7), {len(seeds)} seeds, default noisy sensors\n"
+    )
+    print(
+        "| controller | collisions (obstacle / person) | min clearance [m] | min person distance [m] | max abs rho error [m] | re-convergence [s] median / max | rho RMSE [m] |"
+    )
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for pol in ("mpc-bd",):
         eps = list(pool.map(_run, [("SideBySideFigure8Obstacles-v0", pol, s, {}) for s in seeds]))
@@ -88,7 +98,9 @@ def obstacles(seeds: list[int], pool: ProcessPoolExecutor) -> dict:
             a = e.log.arrays()
             err = a["zeta"] - a["zeta_desired"]
             err[:, 1:] = np.mod(err[:, 1:] + math.pi, 2 * math.pi) - math.pi
-            rec += reconvergence_times(a["t"], a["min_obstacle_distance_m"], settled(err, np.array([0.1, 0.1, 0.2])))
+            rec += reconvergence_times(
+                a["t"], a["min_obstacle_distance_m"], settled(err, np.array([0.1, 0.1, 0.2]))
+            )
         finite = [r for r in rec if math.isfinite(r)]
         out[pol] = {
             "collisions_obstacle": n_obs,
@@ -119,9 +131,15 @@ EVENTS = {
 
 def abrupt(pool: ProcessPoolExecutor) -> dict:
     out: dict = {}
-    print("\n### Abrupt changes (Figs. 4a, 4c, 8), noise-free, seed 0: recovery time after each event\n")
-    print("(recovered: |rho - rho_d| <= 0.05 m, |alpha - alpha_d| <= 0.05 rad, |beta - beta_d| <= 0.1 rad for 0.5 s)\n")
-    print("| scenario | controller | events [s] | recovery [s] | peak abs alpha error [rad] | collisions |")
+    print(
+        "\n### Abrupt changes (Figs. 4a, 4c, 8), noise-free, seed 0: recovery time after each event\n"
+    )
+    print(
+        "(recovered: |rho - rho_d| <= 0.05 m, |alpha - alpha_d| <= 0.05 rad, |beta - beta_d| <= 0.1 rad for 0.5 s)\n"
+    )
+    print(
+        "| scenario | controller | events [s] | recovery [s] | peak abs alpha error [rad] | collisions |"
+    )
     print("| --- | --- | --- | --- | --- | --- |")
     jobs = [(env_id, pol, 0, {"noise_free": True}) for env_id in EVENTS for pol in ("mpc", "pid")]
     for e in pool.map(_run, jobs):
@@ -130,7 +148,10 @@ def abrupt(pool: ProcessPoolExecutor) -> dict:
         err[:, 1:] = np.mod(err[:, 1:] + math.pi, 2 * math.pi) - math.pi
         ok = settled(err, RECOVERY_TOL)
         rec = [recovery_time(a["t"], ok, t_ev) for t_ev in EVENTS[e.env_id]]
-        out[f"{e.env_id}/{e.policy}"] = {"recovery_s": rec, "peak_alpha_rad": float(np.max(np.abs(err[:, 1])))}
+        out[f"{e.env_id}/{e.policy}"] = {
+            "recovery_s": rec,
+            "peak_alpha_rad": float(np.max(np.abs(err[:, 1]))),
+        }
         print(
             f"| {e.env_id} | {e.policy} | {', '.join(str(x) for x in EVENTS[e.env_id])} | "
             f"{', '.join(fmt(r, 2) for r in rec)} | {fmt(float(np.max(np.abs(err[a['t'] > 1.0, 1]))), 3)} | "
@@ -162,7 +183,12 @@ def figures(pool: ProcessPoolExecutor) -> list[Path]:
         ax.plot(a["person_pose"][:, 0], a["person_pose"][:, 1], "r-", lw=1.5, label="person")
         ax.plot(a["robot_pose"][:, 0], a["robot_pose"][:, 1], "b-", lw=1.5, label="robot")
         for k in range(0, len(a["t"]), 60):
-            ax.plot([a["person_pose"][k, 0], a["robot_pose"][k, 0]], [a["person_pose"][k, 1], a["robot_pose"][k, 1]], "g--", lw=0.8)
+            ax.plot(
+                [a["person_pose"][k, 0], a["robot_pose"][k, 0]],
+                [a["person_pose"][k, 1], a["robot_pose"][k, 1]],
+                "g--",
+                lw=0.8,
+            )
         if "Obstacles" in env_id:
             import gymnasium as gym
 
@@ -171,7 +197,9 @@ def figures(pool: ProcessPoolExecutor) -> list[Path]:
             obs = env.unwrapped.world.obstacles
             for (cx, cy), r in zip(obs.centres, obs.radii):
                 ax.add_patch(plt.Circle((cx, cy), r, color="0.5"))
-                ax.add_patch(plt.Circle((cx, cy), r + 0.25 + 2.0, color="k", fill=False, ls="--", lw=0.6))
+                ax.add_patch(
+                    plt.Circle((cx, cy), r + 0.25 + 2.0, color="k", fill=False, ls="--", lw=0.6)
+                )
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
@@ -201,7 +229,9 @@ def figures(pool: ProcessPoolExecutor) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--obstacle-seeds", type=int, default=100)
     parser.add_argument("--noisy-seeds", type=int, default=5)
     parser.add_argument("--workers", type=int, default=2)

@@ -29,7 +29,7 @@ class StepStats:
     """Diagnostics of the last control step (``MpcPolicy.stats``)."""
 
     status: str = "not run"
-    mode: str = "none"  # "mpc", "fallback-plan", "fallback-stop", "person-lost"
+    mode: str = "none"  # "mpc", "fallback-plan", "fallback-stop", "person-lost", "warming-up"
     iters: int = 0
     solve_time_s: float = 0.0
     step_time_s: float = 0.0
@@ -145,6 +145,12 @@ class MpcPolicy:
         else:
             est = self.tracker.update(obs)
             zeta, u_h, valid = est.zeta, est.person_velocity, est.valid
+            if valid and not est.velocity_valid:
+                # One sample does not tell the person's velocity: hold the current motion.
+                twist = np.asarray(obs["odom_twist"], dtype=np.float64)[:2]
+                st.mode, st.status = "warming-up", "waiting for a second tracker sample"
+                self.u_tilde = None
+                return self._finish(twist, (0.0, 0.0), 0.0, t0)
         if not valid:
             u = self._decelerate()
             st.mode, st.status = "person-lost", "no valid person estimate"
@@ -155,6 +161,7 @@ class MpcPolicy:
         if self.u_tilde is None:  # first step: the robot's current velocity relative to u_d
             twist = obs.get("robot_velocity", obs["odom_twist"])
             self.u_tilde = np.asarray(twist, dtype=np.float64)[:2] - np.asarray(op.u_d)
+            self.u_d_prev = None
         du_d = (
             (0.0, 0.0)
             if self.u_d_prev is None
@@ -178,9 +185,10 @@ class MpcPolicy:
                 op.zeta_op
             )
         elif self.last_plan is not None and len(self.last_plan) >= 4:
-            # Fallback 1: the shifted previous plan, clipped to this step's increment bounds.
+            # Fallback 1: the shifted previous plan, clipped to this step's increment bounds;
+            # it lasts Nc - 1 steps, then fallback 2.
             du0 = np.clip(self.last_plan[2:4], lo[2 * n : 2 * n + 2], hi[2 * n : 2 * n + 2])
-            self.last_plan = np.concatenate([self.last_plan[2:], np.zeros(2)])
+            self.last_plan = self.last_plan[2:]
             st.mode = "fallback-plan"
             st.fallbacks += 1
         else:
