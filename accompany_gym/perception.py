@@ -115,20 +115,31 @@ class PersonTracker:
         self._w = 0.0
         self._motion_heading: float | None = None
         self._first = True
+        self.twist = (0.0, 0.0)
 
     def update(self, obs: dict[str, np.ndarray]) -> PersonEstimate:
-        """Consumes one observation (one control step) and returns the estimate for now."""
+        """Consumes one observation (one control step) and returns the estimate for now.
+
+        Non-finite readings are not used: a bad odometry twist is replaced by the last good
+        one, a bad EMTM reading counts as no new sample.
+        """
+        twist = obs["odom_twist"]
+        v_o, w_o = float(twist[0]), float(twist[1])
+        if math.isfinite(v_o) and math.isfinite(w_o) and abs(v_o) < 1e3 and abs(w_o) < 1e3:
+            self.twist = (v_o, w_o)
+        else:
+            v_o, w_o = self.twist
         if self._first:
             self._first = False
         else:
-            v_o, w_o = float(obs["odom_twist"][0]), float(obs["odom_twist"][1])
             self.robot = unicycle_step(*self.robot, v_o, w_o, self.dt)
             self.t += self.dt
         status = obs["emtm_status"]
-        age = float(status[4])
-        valid_now = status[2] < 0.5  # not LOST
+        pose_ok = bool(np.all(np.isfinite(obs["emtm_pose"]))) and bool(np.all(np.isfinite(status)))
+        age = float(status[4]) if pose_ok else math.inf
+        valid_now = pose_ok and status[2] < 0.5  # not LOST
         t_sample = self.t - age
-        new = t_sample > self._last_sample_t + 1e-6 and age < 1e3
+        new = pose_ok and 0.0 <= age < 1e3 and t_sample > self._last_sample_t + 1e-6
         if new and (status[2] < 0.5 or age <= self.lost_after):
             # The pose in the observation is from the newest *valid* sample, taken at t - age.
             if t_sample - self._last_sample_t > self.lost_after:
@@ -139,7 +150,6 @@ class PersonTracker:
             px, py, pyaw = (float(v) for v in obs["emtm_pose"])
             # The robot pose at the sample time: step back along the current twist (exact for
             # a constant twist over the age).
-            v_o, w_o = float(obs["odom_twist"][0]), float(obs["odom_twist"][1])
             robot_then = unicycle_step(*self.robot, v_o, w_o, -age) if age > 0 else self.robot
             person = compose_pose(robot_then, (px, py, pyaw))
             self._raw.append((t_sample, *person))

@@ -137,7 +137,7 @@ class PidPolicy:
                 return float(self.u_prev[0]), float(self.u_prev[1])
             zeta, u_h = est.zeta, est.person_velocity
             if not est.velocity_valid:  # one sample: hold the current motion
-                twist = np.asarray(obs["odom_twist"], dtype=np.float64)[:2]
+                twist = np.asarray(self.tracker.twist, dtype=np.float64)
                 self.u_prev = twist
                 return float(twist[0]), float(twist[1])
         eq = equilibrium(self.rho_d, self.alpha_d, u_h[0], u_h[1], self.d)

@@ -147,7 +147,7 @@ class MpcPolicy:
             zeta, u_h, valid = est.zeta, est.person_velocity, est.valid
             if valid and not est.velocity_valid:
                 # One sample does not tell the person's velocity: hold the current motion.
-                twist = np.asarray(obs["odom_twist"], dtype=np.float64)[:2]
+                twist = np.asarray(self.tracker.twist, dtype=np.float64)
                 st.mode, st.status = "warming-up", "waiting for a second tracker sample"
                 self.u_tilde = None
                 return self._finish(twist, (0.0, 0.0), 0.0, t0)
@@ -159,7 +159,7 @@ class MpcPolicy:
         c = self.cfg
         op = operating_point(self.rho_d, self.alpha_d, u_h, self.d, self.dt, c.operating_point)
         if self.u_tilde is None:  # first step: the robot's current velocity relative to u_d
-            twist = obs.get("robot_velocity", obs["odom_twist"])
+            twist = obs["robot_velocity"] if self.use_privileged else self.tracker.twist
             self.u_tilde = np.asarray(twist, dtype=np.float64)[:2] - np.asarray(op.u_d)
             self.u_d_prev = None
         du_d = (

@@ -65,11 +65,17 @@ class DenseUpperQP:
         self.n_px = len(self._rows)
 
     def solve(self, p: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> QpResult:
-        px = p[self._rows, self._cols]
-        if px.shape != (self.n_px,) or q.shape != (self.n,) or lo.shape != (self.m,):
+        if (
+            p.shape != (self.n, self.n)
+            or q.shape != (self.n,)
+            or lo.shape != (self.m,)
+            or hi.shape != (self.m,)
+        ):
             raise ValueError(
-                f"QP update has the wrong size: Px {px.shape} (want {self.n_px}), q {q.shape}, l {lo.shape}"
+                f"QP update has the wrong size: P {p.shape}, q {q.shape}, l {lo.shape}, u {hi.shape}; "
+                f"this problem has n = {self.n} variables and m = {self.m} constraints"
             )
+        px = p[self._rows, self._cols]
         if not (np.all(np.isfinite(px)) and np.all(np.isfinite(q))):
             return QpResult(None, "non-finite problem data", False, 0, 0.0)
         self.solver.update(Px=px, q=q, l=lo, u=hi)

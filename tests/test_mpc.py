@@ -1,0 +1,259 @@
+"""The MPC against independent computations: brute-force rollouts, closed forms, KKT, SLSQP."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+import accompany_gym  # noqa: F401
+from agents import make_policy
+from agents.mpc import MpcConfig, MpcPolicy
+from agents.mpc.model import augment, operating_point
+from agents.mpc.problem import Condenser, bounds, constraint_matrix, cost
+from agents.mpc.qp import DenseUpperQP, QpResult
+
+TAU = 1 / 30
+U_MAX = np.array([1.5, 2.0])
+
+
+def _random_problem(rng, n_p=12, n_c=4):
+    u_h = (rng.uniform(0.3, 1.5), rng.uniform(-0.4, 0.4))
+    op = operating_point(
+        1.0, math.pi / 2, u_h, 0.2, TAU, "exact" if rng.random() < 0.5 else "paper"
+    )
+    a_bar, b_bar, c_bar = augment(op.A, op.B, op.c)
+    delta = np.concatenate([rng.normal(scale=[0.2, 0.3, 0.2]), rng.normal(scale=0.2, size=2)])
+    return op, a_bar, b_bar, c_bar, delta, Condenser(n_p, n_c)
+
+
+def test_condensed_prediction_equals_brute_force_rollout():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        op, a_bar, b_bar, c_bar, delta, cond = _random_problem(rng)
+        theta, phi, g = cond.condense(a_bar, b_bar, c_bar)
+        du = rng.normal(scale=0.1, size=(cond.n_c, 2))
+        x = delta.copy()
+        pred = []
+        for k in range(cond.n_p):
+            x = a_bar @ x + b_bar @ (du[k] if k < cond.n_c else np.zeros(2)) + c_bar
+            pred.append(x[:3])
+        assert np.allclose(
+            theta @ du.reshape(-1) + phi @ delta + g, np.concatenate(pred), atol=1e-12
+        )
+
+
+def test_unconstrained_osqp_solution_equals_closed_form():
+    rng = np.random.default_rng(1)
+    cfg = MpcConfig(horizon_pred=12, horizon_ctrl=4)
+    qp = DenseUpperQP(constraint_matrix(4), 1e-9, 1e-9, 20000)
+    for _ in range(30):
+        _op, a_bar, b_bar, c_bar, delta, cond = _random_problem(rng)
+        theta, phi, g = cond.condense(a_bar, b_bar, c_bar)
+        p, q = cost(cfg, theta, phi, g, delta)
+        n = 8
+        lo = np.concatenate([np.full(n, -np.inf), np.full(n, -1e6), np.full(n, -1e3), [0.0]])
+        hi = np.concatenate([np.full(n, 1e6), np.full(n, np.inf), np.full(n, 1e3), [5.0]])
+        res = qp.solve(p, q, lo, hi)
+        assert res.ok
+        qd = np.tile(cfg.q, 12)
+        h = theta.T @ (theta * qd[:, None]) + np.diag(np.tile(cfg.r, 4))
+        closed = -np.linalg.solve(h, theta.T @ (qd * (phi @ delta + g)))
+        assert np.allclose(res.x[:n], closed, atol=1e-6)
+        assert abs(res.x[n]) < 1e-8  # the slack is idle without active input bounds
+
+
+def test_constrained_solution_satisfies_kkt_and_matches_slsqp():
+    rng = np.random.default_rng(2)
+    cfg = MpcConfig(horizon_pred=12, horizon_ctrl=4, du_max=(0.05, 0.05))
+    a_con = constraint_matrix(4)
+    qp = DenseUpperQP(a_con, 1e-9, 1e-9, 20000)
+    active_seen = 0
+    compared = 0
+    for _ in range(15):
+        op, a_bar, b_bar, c_bar, delta, cond = _random_problem(rng)
+        delta[:3] *= 3  # large errors: increment bounds become active
+        theta, phi, g = cond.condense(a_bar, b_bar, c_bar)
+        p, q = cost(cfg, theta, phi, g, delta)
+        lo, hi = bounds(cfg, op.u_d, delta[3:], -U_MAX, U_MAX)
+        res = qp.solve(p, q, lo, hi)
+        assert res.ok
+        x = res.x
+        ax = a_con @ x
+        assert np.all(ax >= lo - 1e-7) and np.all(ax <= hi + 1e-7)
+        active_seen += int(np.sum(np.isclose(np.abs(x[:8]), 0.05, atol=1e-7)))
+        # KKT certificate from OSQP's duals (y > 0: upper bound active, y < 0: lower).
+        y = qp.solver.solve(raise_error=False).y
+        assert np.allclose(p @ x + q + a_con.T @ y, 0.0, atol=1e-5)
+        assert np.all((y <= 1e-6) | np.isclose(ax, hi, atol=1e-6))
+        assert np.all((y >= -1e-6) | np.isclose(ax, lo, atol=1e-6))
+        # An independent solver: with the slack idle the QP is over dU alone (no sigma scaling).
+        if abs(x[8]) > 1e-7:
+            continue  # the slack is in use: the KKT certificate above is the check
+        compared += 1
+        a_u = a_con[:, :8]
+        cons = [
+            {"type": "ineq", "fun": lambda z, i=i: a_u[i] @ z - lo[i]}
+            for i in range(len(lo))
+            if np.isfinite(lo[i])
+        ]
+        cons += [
+            {"type": "ineq", "fun": lambda z, i=i: hi[i] - a_u[i] @ z}
+            for i in range(len(hi))
+            if np.isfinite(hi[i])
+        ]
+        pu, qu = p[:8, :8], q[:8]
+        ref = minimize(
+            lambda z: 0.5 * z @ pu @ z + qu @ z,
+            np.zeros(8),
+            jac=lambda z: pu @ z + qu,
+            constraints=cons,
+            method="SLSQP",
+            options={"ftol": 1e-15, "maxiter": 1000},
+        )
+        # SLSQP often stops at its line-search precision ("positive directional derivative");
+        # its point must still be feasible, and OSQP's no worse and (strictly convex) close.
+        assert np.all(a_u @ ref.x >= lo - 1e-6) and np.all(a_u @ ref.x <= hi + 1e-6)
+        assert 0.5 * x[:8] @ pu @ x[:8] + qu @ x[:8] <= ref.fun + 1e-7
+        assert np.allclose(x[:8], ref.x, atol=1e-3)
+    assert active_seen > 0  # the cases do exercise active constraints
+    assert compared >= 5
+
+
+def test_qp_rejects_wrong_sizes_instead_of_printing():
+    qp = DenseUpperQP(constraint_matrix(3), 1e-6, 1e-6, 100)
+    with pytest.raises(ValueError, match="wrong size"):
+        qp.solve(np.eye(6), np.zeros(7), np.zeros(19), np.zeros(19))
+
+
+def _run(policy, env, n=200, seed=0):
+    obs, info = env.reset(seed=seed)
+    out = []
+    for _ in range(n):
+        action, _ = policy.predict(obs)
+        out.append((action, dict(policy.__dict__.get("stats").__dict__)))
+        obs, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            break
+    return out
+
+
+def test_incremental_law_and_plan_respect_bounds():
+    env = gym.make("SideBySideSpeedSteps-v0", noise_free=True)
+    pol = make_policy("mpc", env)
+    obs, info = env.reset(seed=0)
+    u_prev = None
+    max_jump = np.zeros(2)
+    for _ in range(630):
+        u_tilde_before = None if pol.u_tilde is None else pol.u_tilde.copy()
+        v, w = pol.command(obs)
+        u = np.array([v, w])
+        if pol.stats.mode == "mpc" and u_tilde_before is not None:
+            plan = pol.last_plan.reshape(-1, 2)
+            # Eq. 10: u(k) = u_d(k) + u~(k-1) + du*(k) (no saturation was needed here).
+            assert np.allclose(u, np.array(pol.u_d_prev) + u_tilde_before + plan[0], atol=1e-9)
+            # Anti-windup bookkeeping: u~(k) = u(k) - u_d(k).
+            assert np.allclose(pol.u_tilde, u - np.array(pol.u_d_prev), atol=1e-12)
+            assert np.all(np.abs(plan[1:]) <= np.array(pol.cfg.du_max) + 1e-6)
+            if u_prev is not None:
+                max_jump = np.maximum(max_jump, np.abs(u - u_prev))
+        assert np.all(np.abs(u) <= U_MAX + 1e-12)
+        u_prev = u
+        obs, _, term, trunc, info = env.step(np.array([v / 1.5, w / 2.0], np.float32))
+        if term or trunc:
+            break
+    # The first-step shift makes the *real* command rate-limited, also through the speed steps.
+    assert np.all(max_jump <= np.array(pol.cfg.du_max) + 1e-5), max_jump
+
+
+def test_fallback_on_failed_solves_then_safe_stop():
+    env = gym.make("SideBySideLine-v0", noise_free=True)
+    pol = make_policy("mpc", env)
+    obs, _ = env.reset(seed=0)
+    for _ in range(30):
+        obs, *_ = env.step(pol.predict(obs)[0])
+    real_solve = pol.qp.solve
+    pol.qp.solve = lambda *a, **k: QpResult(None, "injected failure", False, 0, 0.0)
+    modes, speeds = [], []
+    for _ in range(40):
+        action, _ = pol.predict(obs)
+        assert np.all(np.isfinite(action))
+        modes.append(pol.stats.mode)
+        speeds.append(pol.u_prev[0])
+        obs, *_ = env.step(action)
+    n_c = pol.cfg.horizon_ctrl
+    assert modes[: n_c - 1] == ["fallback-plan"] * (n_c - 1)
+    assert set(modes[n_c - 1 :]) == {"fallback-stop"}
+    assert pol.stats.fallbacks == 40
+    # It decelerates at the increment bound, to a standstill.
+    assert speeds[-1] == 0.0 and np.all(np.diff(speeds[n_c:]) <= 1e-12)
+    pol.qp.solve = real_solve
+    pol.predict(obs)
+    assert pol.stats.mode == "mpc"
+
+
+def test_never_returns_non_finite_commands_on_hostile_observations():
+    env = gym.make("SideBySideLine-v0")
+    pol = make_policy("mpc", env)
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for k in range(300):
+        bad = {key: val.copy() for key, val in obs.items()}
+        if k % 3 == 0:
+            key = list(bad)[rng.integers(len(bad))]
+            bad[key][rng.integers(bad[key].size)] = [np.nan, np.inf, -np.inf, 1e12][rng.integers(4)]
+        action, _ = pol.predict(bad)
+        assert action.shape == (2,) and np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1)
+        obs, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            obs, _ = env.reset()
+            pol.reset()
+
+
+@pytest.mark.parametrize(
+    ("env_id", "rho_max", "alpha_max"),
+    [("SideBySideLine-v0", 0.005, 0.0215), ("SideBySideFigure8-v0", 0.005, 0.02)],
+)
+def test_table1_mpc_exact_feedforward_noise_free(env_id, rho_max, alpha_max):
+    """Table I conditions (memo section 5): our MPC with the exact feed-forward on ideal
+    sensors. Paper row: rho 0.00 / 0.03 m, alpha 0.02 / 0.04 rad (line / 8)."""
+    from eval.common import rollout
+
+    m = rollout(env_id, "mpc", 0, {"noise_free": True}).metrics
+    assert m["rmse_rho_m"] <= rho_max
+    assert m["rmse_alpha_rad"] <= alpha_max
+    assert m["collisions"] == 0
+
+
+def test_printed_a13_sign_breaks_the_closed_loop():
+    """With the paper's printed a13 the same MPC loses the formation (memo: alpha RMSE ~2.4)."""
+    import agents.mpc.model as model
+
+    env = gym.make("SideBySideLine-v0", noise_free=True)
+    pol = MpcPolicy.for_env(env, config=MpcConfig(operating_point="paper"))
+    original = model.operating_point
+
+    def printed(*args, **kwargs):
+        op = original(*args, **kwargs)
+        a = op.A.copy()
+        a[0, 2] = -a[0, 2]
+        return type(op)(op.zeta_op, op.u_d, a, op.B, op.c, op.exact)
+
+    import agents.mpc.controller as ctrl
+
+    ctrl.operating_point = printed
+    try:
+        obs, info = env.reset(seed=0)
+        errs = []
+        for _ in range(600):
+            obs, _, term, trunc, info = env.step(pol.predict(obs)[0])
+            errs.append(info["zeta_error"])
+            if term or trunc:
+                break
+    finally:
+        ctrl.operating_point = original
+    rmse_alpha = float(np.sqrt(np.mean(np.square(np.array(errs)[:, 1]))))
+    assert rmse_alpha > 0.3 or term
