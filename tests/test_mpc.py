@@ -95,22 +95,17 @@ def test_constrained_solution_satisfies_kkt_and_matches_slsqp():
             continue  # the slack is in use: the KKT certificate above is the check
         compared += 1
         a_u = a_con[:, :8]
-        cons = [
-            {"type": "ineq", "fun": lambda z, i=i: a_u[i] @ z - lo[i]}
-            for i in range(len(lo))
-            if np.isfinite(lo[i])
-        ]
-        cons += [
-            {"type": "ineq", "fun": lambda z, i=i: hi[i] - a_u[i] @ z}
-            for i in range(len(hi))
-            if np.isfinite(hi[i])
-        ]
         pu, qu = p[:8, :8], q[:8]
+        fl, fh = np.isfinite(lo), np.isfinite(hi)
+
+        def ineq(z, a_u=a_u, lo=lo, hi=hi, fl=fl, fh=fh):
+            return np.concatenate([a_u[fl] @ z - lo[fl], hi[fh] - a_u[fh] @ z])
+
         ref = minimize(
-            lambda z: 0.5 * z @ pu @ z + qu @ z,
+            lambda z, pu=pu, qu=qu: 0.5 * z @ pu @ z + qu @ z,
             np.zeros(8),
-            jac=lambda z: pu @ z + qu,
-            constraints=cons,
+            jac=lambda z, pu=pu, qu=qu: pu @ z + qu,
+            constraints=[{"type": "ineq", "fun": ineq}],
             method="SLSQP",
             options={"ftol": 1e-15, "maxiter": 1000},
         )

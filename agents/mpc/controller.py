@@ -159,8 +159,8 @@ class MpcPolicy:
         c = self.cfg
         op = operating_point(self.rho_d, self.alpha_d, u_h, self.d, self.dt, c.operating_point)
         if self.u_tilde is None:  # first step: the robot's current velocity relative to u_d
-            twist = obs["robot_velocity"] if self.use_privileged else self.tracker.twist
-            self.u_tilde = np.asarray(twist, dtype=np.float64)[:2] - np.asarray(op.u_d)
+            twist = np.asarray(obs["robot_velocity"] if self.use_privileged else self.tracker.twist, dtype=np.float64)
+            self.u_tilde = twist[:2] - np.asarray(op.u_d)
             self.u_d_prev = None
         du_d = (
             (0.0, 0.0)
