@@ -1,0 +1,198 @@
+"""Perception, PID, behavioural-dynamics avoidance and the metrics."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import accompany_gym  # noqa: F401
+from accompany_gym.geometry import wrap_angles
+from accompany_gym.metrics import EpisodeLog, episode_metrics, reconvergence_times, recovery_time
+from accompany_gym.perception import PersonTracker
+from agents import make_policy
+from agents.avoidance import AvoidanceConfig, BehaviouralAvoidance, ScanObstacle, scan_obstacles
+from agents.base import Policy
+from agents.pid import PidPolicy
+from agents.scripted import SlotPursuitPolicy
+
+
+def _track(env_id, window, n=600, **env_kw):
+    env = gym.make(env_id, **env_kw)
+    u = env.unwrapped
+    tracker = PersonTracker(u.cfg.ctrl_dt_s, u.cfg.robot.control_point_offset_m, window=window)
+    pol = SlotPursuitPolicy.for_env(env)
+    obs, info = env.reset(seed=0)
+    ez, ev = [], []
+    for k in range(n):
+        est = tracker.update(obs)
+        if k > 10:
+            ez.append(np.array(est.zeta) - info["zeta"])
+            ev.append(np.array(est.person_velocity) - info["person_velocity"])
+        obs, _, term, trunc, info = env.step(pol.predict(obs)[0])
+        if term or trunc:
+            break
+    ez = np.array(ez)
+    ez[:, 1:] = wrap_angles(ez[:, 1:])
+    return np.sqrt(np.mean(ez**2, axis=0)), np.sqrt(np.mean(np.square(ev), axis=0))
+
+
+def test_perception_is_exact_on_ideal_sensors():
+    ez, ev = _track("SideBySideFigure8-v0", window=1, noise_free=True)
+    assert np.all(ez < 1e-6)
+    # Speed and turn rate lag by a sample or two: small but not zero on the time-varying 8.
+    assert ev[0] < 0.005 and ev[1] < 0.005
+
+
+def test_perception_latency_compensation_and_filtering_on_noisy_sensors():
+    ez, ev = _track("SideBySideFigure8-v0", window=5)
+    assert ez[0] < 0.015 and ez[1] < 0.02 and ez[2] < 0.02
+    assert ev[0] < 0.05
+    # Without latency compensation the 20 ms-old, filtered pose lags behind.
+    ideal_but_late = {"latency_s": 0.1, "pos_noise_std_m": 0.0, "yaw_noise_std_rad": 0.0,
+                      "bias_amplitude_m": 0.0, "dropout_start_prob": 0.0}
+    env = gym.make("SideBySideLine-v0", emtm=ideal_but_late)
+    obs, info = env.reset(seed=0)
+    trk = {c: PersonTracker(1 / 30, 0.2, window=1, compensate_latency=c) for c in (True, False)}
+    errs = {True: [], False: []}
+    for _ in range(100):
+        for c, t in trk.items():
+            errs[c].append(abs(t.update(obs).zeta[1] - info["zeta"][1]))
+        obs, *_, info = env.step(np.array([0.66, 0.0], np.float32))
+    assert np.mean(errs[True][10:]) < 0.2 * np.mean(errs[False][10:])
+
+
+def test_perception_holds_then_loses_then_recovers():
+    t = PersonTracker(1 / 30, 0.2, window=3, lost_after_s=0.5)
+    obs = {
+        "emtm_pose": np.array([0.0, -1.0, 0.0], np.float32),
+        "emtm_status": np.array([1, 0, 0, 1, 0.0], np.float32),
+        "odom_twist": np.array([0.0, 0.0], np.float32),
+    }
+    assert not t.update(obs).velocity_valid
+    assert t.update(obs).valid
+    lost_obs = {**obs, "emtm_status": np.array([0, 0, 1, 0, 0.0], np.float32)}
+    states = []
+    for k in range(30):
+        lost_obs["emtm_status"][4] = (k + 1) / 30
+        e = t.update(lost_obs)
+        states.append((e.valid, e.stale, e.lost))
+    assert states[0] == (True, True, False)  # coasting
+    assert states[-1] == (False, True, True)  # lost after 0.5 s
+    e = t.update(obs)
+    assert e.valid and not e.stale and not e.velocity_valid  # re-baselined
+    bad = {**obs, "emtm_pose": np.array([np.nan, 0.0, 0.0], np.float32)}
+    assert np.all(np.isfinite(t.update(bad).zeta))
+
+
+def test_pid_converges_on_a_known_plant():
+    """From a 0.3 m / 0.3 rad offset on the line, the PID with feed-forward settles."""
+    env = gym.make("SideBySideLine-v0", noise_free=True, observation="privileged",
+                   scenario={"start_offset_low": (0.3, 0.3, 0.2), "start_offset_high": (0.3, 0.3, 0.2)})
+    pol = PidPolicy.for_env(env, feedforward=True)
+    obs, info = env.reset(seed=0)
+    errs = []
+    for _ in range(600):
+        obs, _, term, trunc, info = env.step(pol.predict(obs)[0])
+        errs.append(np.abs(info["zeta_error"]))
+        assert not term
+    errs = np.array(errs)
+    assert errs[0].max() > 0.15
+    assert np.all(errs[-150:] < np.array([0.01, 0.02, 0.01]))
+    assert abs(pol.i_a) < pol.gains.integral_limit and abs(pol.i_r) < pol.gains.integral_limit
+
+
+def test_pid_without_feedforward_is_worse_as_the_memo_found():
+    from eval.common import rollout
+
+    ff = rollout("SideBySideLine-v0", "pid", 0, {"noise_free": True}).metrics
+    noff = rollout("SideBySideLine-v0", "pid-noff", 0, {"noise_free": True}).metrics
+    assert noff["rmse_alpha_rad"] > 5 * ff["rmse_alpha_rad"]
+    assert 0.2 < noff["rmse_alpha_rad"] < 0.4  # the size of the paper's PID row (0.30)
+
+
+def _avoid():
+    return BehaviouralAvoidance(np.linspace(-math.pi, math.pi, 360, endpoint=False), 10.0, 0.25, 0.2, math.pi / 2)
+
+
+def test_avoidance_turns_away_and_superposes():
+    av = _avoid()
+    left = ScanObstacle(1.5 * math.cos(0.3), 1.5 * math.sin(0.3), 0.3, 1.5, 5)
+    right = ScanObstacle(1.5 * math.cos(-0.3), 1.5 * math.sin(-0.3), -0.3, 1.5, 5)
+    far_person = (0.0, -10.0)
+    a_left = av.accelerations([left], far_person)[0]
+    a_right = av.accelerations([right], far_person)[0]
+    assert a_left < 0 < a_right  # obstacle on the left -> turn right, and vice versa
+    both = av.accelerations([left, right], far_person)
+    assert both == pytest.approx([a_left, a_right])  # superposition: contributions add
+    far = ScanObstacle(3.0, 0.0, 0.0, 3.0 + 0.25 + AvoidanceConfig().safe_distance_m, 5)
+    behind = ScanObstacle(-1.0, 0.0, math.pi, 1.0, 5)
+    assert av.accelerations([far, behind], far_person) == [0.0, 0.0]
+    # Head-on: the tie-break passes on the side away from the person (on the right): turn left.
+    ahead = ScanObstacle(1.5, 0.0, 0.0, 1.5, 5)
+    assert av.accelerations([ahead], (0.0, -1.0))[0] > 0
+    # An obstacle between robot and person with too small a gap is passed on the far side.
+    squeeze = ScanObstacle(1.5 * math.cos(-0.2), 1.5 * math.sin(-0.2), -0.2, 1.5, 5)
+    assert av.accelerations([squeeze], (0.0, -1.0))[0] > 0  # away from the person
+    assert av.accelerations([squeeze], (0.0, -6.0))[0] > 0  # plain eq. 11: also away (left)
+
+
+def test_avoidance_damping_decays_after_the_pass():
+    av = _avoid()
+    obs = {"emtm_pose": np.array([0, -1, 0], np.float32), "emtm_status": np.array([1, 0, 0, 1, 0], np.float32),
+           "odom_twist": np.array([1.0, 0.0], np.float32), "lidar_ranges": np.full(360, 10.0, np.float32)}
+    obs["lidar_ranges"][200:205] = 1.2  # an obstacle ahead-left (0.35 rad)
+    for _ in range(10):
+        av.turn_rate(obs, 1 / 30)
+    assert av.w_ob < -0.1
+    obs["lidar_ranges"][:] = 10.0
+    for _ in range(60):
+        av.turn_rate(obs, 1 / 30)
+    assert abs(av.w_ob) < 0.01  # the paper's undamped integral would stay turned
+
+
+def test_scan_clustering_excludes_the_person_and_joins_the_seam():
+    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+    ranges = np.full(360, 10.0)
+    ranges[90:95] = 1.0  # person on the left at ~(0, 1)
+    ranges[0:3] = 2.0  # an obstacle behind, across the scan seam
+    ranges[-3:] = 2.0
+    obs = scan_obstacles(ranges, angles, 10.0, (0.0, 1.2), 0.5, 0.3)
+    assert len(obs) == 2  # the seam obstacle and the group at 90:95 minus the person
+    obs = scan_obstacles(ranges, angles, 10.0, (0.08, -1.0), 0.5, 0.3)
+    assert len(obs) == 1 or len(obs) == 2
+
+
+def test_all_policies_follow_the_protocol():
+    env = gym.make("SideBySideLine-v0")
+    obs, _ = env.reset(seed=0)
+    for name in ("mpc", "mpc-paper", "mpc-bd", "pid", "pid-noff", "scripted"):
+        pol = make_policy(name, env)
+        assert isinstance(pol, Policy)
+        action, state = pol.predict(obs, None, np.array([True]), True)
+        assert env.action_space.contains(action) and state is None
+    with pytest.raises(ValueError, match="unknown policy"):
+        make_policy("magic", env)
+
+
+def test_metrics_match_a_hand_computation():
+    log = EpisodeLog()
+    for k in range(4):
+        log.append({
+            "t_s": k * 0.1, "zeta": [1.0 + 0.1 * k, math.pi / 2, 0.0], "zeta_desired": [1.0, math.pi / 2, 0.0],
+            "robot_velocity": [1.0, 0.0], "person_velocity": [1.0 - 0.1 * k, 0.0], "u_desired": [1.0, 0.0],
+            "robot_pose": [0, 0, 0], "person_pose": [0, 0, 0], "min_obstacle_distance_m": 2.0 - k,
+            "person_distance_m": 0.5, "collision": k == 3, "in_formation": k < 2,
+        })
+    m = episode_metrics(log, 1.0, math.pi / 2)
+    assert m["rmse_rho_m"] == pytest.approx(math.sqrt((0 + 0.01 + 0.04 + 0.09) / 4))
+    assert m["rmsv_v_mps"] == pytest.approx(math.sqrt((0 + 0.01 + 0.04 + 0.09) / 4))
+    assert m["in_formation"] == 0.5 and m["collisions"] == 1 and m["min_clearance_m"] == -1.0
+    t = np.arange(0, 5, 0.1)
+    ok = t > 2.0
+    assert recovery_time(t, ok, 1.0, hold_s=0.5) == pytest.approx(1.1, abs=1e-9)
+    assert recovery_time(t, np.zeros_like(ok), 1.0) == math.inf
+    clearance = np.where(np.abs(t - 1.2) < 0.35, 0.5 + np.abs(t - 1.2), 5.0)  # closest at 1.2 s
+    assert reconvergence_times(t, clearance, ok, engage_m=2.0) == [pytest.approx(0.9, abs=1e-9)]
