@@ -51,8 +51,13 @@ def test_perception_latency_compensation_and_filtering_on_noisy_sensors():
     assert ez[0] < 0.015 and ez[1] < 0.02 and ez[2] < 0.02
     assert ev[0] < 0.05
     # Without latency compensation the 20 ms-old, filtered pose lags behind.
-    ideal_but_late = {"latency_s": 0.1, "pos_noise_std_m": 0.0, "yaw_noise_std_rad": 0.0,
-                      "bias_amplitude_m": 0.0, "dropout_start_prob": 0.0}
+    ideal_but_late = {
+        "latency_s": 0.1,
+        "pos_noise_std_m": 0.0,
+        "yaw_noise_std_rad": 0.0,
+        "bias_amplitude_m": 0.0,
+        "dropout_start_prob": 0.0,
+    }
     env = gym.make("SideBySideLine-v0", emtm=ideal_but_late)
     obs, info = env.reset(seed=0)
     trk = {c: PersonTracker(1 / 30, 0.2, window=1, compensate_latency=c) for c in (True, False)}
@@ -89,8 +94,12 @@ def test_perception_holds_then_loses_then_recovers():
 
 def test_pid_converges_on_a_known_plant():
     """From a 0.3 m / 0.3 rad offset on the line, the PID with feed-forward settles."""
-    env = gym.make("SideBySideLine-v0", noise_free=True, observation="privileged",
-                   scenario={"start_offset_low": (0.3, 0.3, 0.2), "start_offset_high": (0.3, 0.3, 0.2)})
+    env = gym.make(
+        "SideBySideLine-v0",
+        noise_free=True,
+        observation="privileged",
+        scenario={"start_offset_low": (0.3, 0.3, 0.2), "start_offset_high": (0.3, 0.3, 0.2)},
+    )
     pol = PidPolicy.for_env(env, feedforward=True)
     obs, info = env.reset(seed=0)
     errs = []
@@ -114,7 +123,9 @@ def test_pid_without_feedforward_is_worse_as_the_memo_found():
 
 
 def _avoid():
-    return BehaviouralAvoidance(np.linspace(-math.pi, math.pi, 360, endpoint=False), 10.0, 0.25, 0.2, math.pi / 2)
+    return BehaviouralAvoidance(
+        np.linspace(-math.pi, math.pi, 360, endpoint=False), 10.0, 0.25, 0.2, math.pi / 2
+    )
 
 
 def test_avoidance_turns_away_and_superposes():
@@ -141,8 +152,12 @@ def test_avoidance_turns_away_and_superposes():
 
 def test_avoidance_damping_decays_after_the_pass():
     av = _avoid()
-    obs = {"emtm_pose": np.array([0, -1, 0], np.float32), "emtm_status": np.array([1, 0, 0, 1, 0], np.float32),
-           "odom_twist": np.array([1.0, 0.0], np.float32), "lidar_ranges": np.full(360, 10.0, np.float32)}
+    obs = {
+        "emtm_pose": np.array([0, -1, 0], np.float32),
+        "emtm_status": np.array([1, 0, 0, 1, 0], np.float32),
+        "odom_twist": np.array([1.0, 0.0], np.float32),
+        "lidar_ranges": np.full(360, 10.0, np.float32),
+    }
     obs["lidar_ranges"][200:205] = 1.2  # an obstacle ahead-left (0.35 rad)
     for _ in range(10):
         av.turn_rate(obs, 1 / 30)
@@ -180,12 +195,22 @@ def test_all_policies_follow_the_protocol():
 def test_metrics_match_a_hand_computation():
     log = EpisodeLog()
     for k in range(4):
-        log.append({
-            "t_s": k * 0.1, "zeta": [1.0 + 0.1 * k, math.pi / 2, 0.0], "zeta_desired": [1.0, math.pi / 2, 0.0],
-            "robot_velocity": [1.0, 0.0], "person_velocity": [1.0 - 0.1 * k, 0.0], "u_desired": [1.0, 0.0],
-            "robot_pose": [0, 0, 0], "person_pose": [0, 0, 0], "min_obstacle_distance_m": 2.0 - k,
-            "person_distance_m": 0.5, "collision": k == 3, "in_formation": k < 2,
-        })
+        log.append(
+            {
+                "t_s": k * 0.1,
+                "zeta": [1.0 + 0.1 * k, math.pi / 2, 0.0],
+                "zeta_desired": [1.0, math.pi / 2, 0.0],
+                "robot_velocity": [1.0, 0.0],
+                "person_velocity": [1.0 - 0.1 * k, 0.0],
+                "u_desired": [1.0, 0.0],
+                "robot_pose": [0, 0, 0],
+                "person_pose": [0, 0, 0],
+                "min_obstacle_distance_m": 2.0 - k,
+                "person_distance_m": 0.5,
+                "collision": k == 3,
+                "in_formation": k < 2,
+            }
+        )
     m = episode_metrics(log, 1.0, math.pi / 2)
     assert m["rmse_rho_m"] == pytest.approx(math.sqrt((0 + 0.01 + 0.04 + 0.09) / 4))
     assert m["rmsv_v_mps"] == pytest.approx(math.sqrt((0 + 0.01 + 0.04 + 0.09) / 4))

@@ -20,7 +20,7 @@ import numpy as np
 from accompany_gym.interaction import zeta_error
 from accompany_gym.perception import PersonTracker
 from agents.mpc.model import augment, operating_point
-from agents.mpc.problem import Condenser, MpcConfig, bounds, constraint_matrix, cost
+from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
 from agents.mpc.qp import DenseUpperQP
 
 
@@ -31,7 +31,10 @@ class StepStats:
     status: str = "not run"
     mode: str = "none"  # "mpc", "fallback-plan", "fallback-stop", "person-lost", "warming-up"
     iters: int = 0
-    solve_time_s: float = 0.0
+    solve_time_s: float = 0.0  # OSQP's own solve time
+    perception_s: float = 0.0  # wall time of the perception update
+    build_s: float = 0.0  # operating point, condensing, cost and bounds
+    qp_s: float = 0.0  # OSQP update + solve, wall time
     step_time_s: float = 0.0
     slack: float = 0.0
     fallbacks: int = 0
@@ -80,6 +83,8 @@ class MpcPolicy:
         self.avoidance = avoidance
         c = self.cfg
         self.condenser = Condenser(c.horizon_pred, c.horizon_ctrl)
+        self.cost = CostBuilder(c)
+        self.bounds = BoundsBuilder(c, self.u_min, self.u_max)
         self.qp = DenseUpperQP(constraint_matrix(c.horizon_ctrl), c.eps_abs, c.eps_rel, c.max_iter)
         self.stats = StepStats()
         self.reset()
@@ -145,6 +150,7 @@ class MpcPolicy:
         else:
             est = self.tracker.update(obs)
             zeta, u_h, valid = est.zeta, est.person_velocity, est.valid
+            st.perception_s = time.perf_counter() - t0
             if valid and not est.velocity_valid:
                 # One sample does not tell the person's velocity: hold the current motion.
                 twist = np.asarray(self.tracker.twist, dtype=np.float64)
@@ -157,9 +163,13 @@ class MpcPolicy:
             return self._finish(u, (0.0, 0.0), 0.0, t0)
 
         c = self.cfg
+        t1 = time.perf_counter()
         op = operating_point(self.rho_d, self.alpha_d, u_h, self.d, self.dt, c.operating_point)
         if self.u_tilde is None:  # first step: the robot's current velocity relative to u_d
-            twist = np.asarray(obs["robot_velocity"] if self.use_privileged else self.tracker.twist, dtype=np.float64)
+            twist = np.asarray(
+                obs["robot_velocity"] if self.use_privileged else self.tracker.twist,
+                dtype=np.float64,
+            )
             self.u_tilde = twist[:2] - np.asarray(op.u_d)
             self.u_d_prev = None
         du_d = (
@@ -171,9 +181,12 @@ class MpcPolicy:
         delta = np.concatenate([e, self.u_tilde])
         a_bar, b_bar, c_bar = augment(op.A, op.B, op.c)
         theta, phi, g = self.condenser.condense(a_bar, b_bar, c_bar)
-        p, q = cost(c, theta, phi, g, delta)
-        lo, hi = bounds(c, op.u_d, self.u_tilde, self.u_min, self.u_max, du_d)
+        p, q = self.cost(theta, phi, g, delta)
+        lo, hi = self.bounds(op.u_d, self.u_tilde, du_d)
+        t2 = time.perf_counter()
         res = self.qp.solve(p, q, lo, hi)
+        st.build_s = t2 - t1
+        st.qp_s = time.perf_counter() - t2
         st.status, st.iters, st.solve_time_s = res.status, res.iters, res.solve_time_s
         n = 2 * c.horizon_ctrl
         if res.ok and res.x is not None:

@@ -85,21 +85,27 @@ class Condenser:
         j = np.arange(n_c)[None, :]
         # Block (i, j) of Theta is M[i - j]; index n_p selects an all-zero block.
         self.block_index = np.where(i >= j, i - j, n_p)
+        self._rows = np.empty((n_p + 1, 3, 5))
+        self._c_bar = np.hstack([np.eye(3), np.zeros((3, 2))])
+        self._m = np.zeros((n_p + 1, 3, 2))
 
     def condense(
         self, a_bar: np.ndarray, b_bar: np.ndarray, c_bar: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Returns ``Theta`` (3 Np, 2 Nc), ``Phi`` (3 Np, 5), ``G`` (3 Np,)."""
         n_p, n_c = self.n_p, self.n_c
-        powers = np.empty((n_p + 1, 5, 5))
-        powers[0] = np.eye(5)
+        # Rows C_bar A_bar^k for k = 0..Np, by repeated right-multiplication (3x5 @ 5x5).
+        rows = self._rows
+        rows[0] = self._c_bar
+        r = rows[0]
         for k in range(1, n_p + 1):
-            powers[k] = powers[k - 1] @ a_bar
-        m = np.zeros((n_p + 1, 3, 2))
-        m[:n_p] = powers[:n_p, :3, :] @ b_bar  # C_bar A_bar^i B_bar
+            r = r @ a_bar
+            rows[k] = r
+        m = self._m
+        np.matmul(rows[:n_p], b_bar, out=m[:n_p])  # C_bar A_bar^i B_bar
         theta = m[self.block_index].transpose(0, 2, 1, 3).reshape(3 * n_p, 2 * n_c)
-        phi = powers[1:, :3, :].reshape(3 * n_p, 5)
-        g = np.cumsum(powers[:n_p, :3, :] @ c_bar, axis=0).reshape(3 * n_p)
+        phi = rows[1:].reshape(3 * n_p, 5)
+        g = np.cumsum(rows[:n_p] @ c_bar, axis=0).reshape(3 * n_p)
         return theta, phi, g
 
 
@@ -117,6 +123,46 @@ def constraint_matrix(n_c: int) -> np.ndarray:
     return a
 
 
+class BoundsBuilder:
+    """``l, u`` of the QP rows for a step; the constant parts are built once."""
+
+    def __init__(self, cfg: MpcConfig, u_min: np.ndarray, u_max: np.ndarray) -> None:
+        self.cfg = cfg
+        n_c = cfg.horizon_ctrl
+        n = 2 * n_c
+        self.n, self.n_c = n, n_c
+        self.lo = np.empty(3 * n + 1)
+        self.hi = np.empty(3 * n + 1)
+        self.lo[:n] = -np.inf
+        self.hi[n : 2 * n] = np.inf
+        du = np.tile(np.asarray(cfg.du_max, dtype=np.float64), n_c)
+        self.lo[2 * n : 3 * n] = -du
+        self.hi[2 * n : 3 * n] = du
+        self.lo[3 * n] = 0.0
+        self.hi[3 * n] = cfg.slack_max
+        self.u_max_t = np.tile(np.asarray(u_max, dtype=np.float64), n_c)
+        self.u_min_t = np.tile(np.asarray(u_min, dtype=np.float64), n_c)
+        self.du_max = np.asarray(cfg.du_max, dtype=np.float64)
+
+    def __call__(
+        self,
+        u_d: tuple[float, float],
+        u_tilde_prev: np.ndarray,
+        du_d: tuple[float, float] = (0.0, 0.0),
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``du_d = u_d(k) - u_d(k-1)``; with ``rate_limit_command`` the first increment is
+        bounded so that ``|u(k) - u(k-1)| <= du_max``. Returns fresh copies."""
+        n, n_c = self.n, self.n_c
+        lo, hi = self.lo, self.hi
+        b = np.tile(np.asarray(u_d) + u_tilde_prev, n_c)
+        hi[:n] = self.u_max_t - b
+        lo[n : 2 * n] = self.u_min_t - b
+        if self.cfg.rate_limit_command:
+            lo[2 * n : 2 * n + 2] = -self.du_max - du_d
+            hi[2 * n : 2 * n + 2] = self.du_max - du_d
+        return lo.copy(), hi.copy()
+
+
 def bounds(
     cfg: MpcConfig,
     u_d: tuple[float, float],
@@ -125,48 +171,39 @@ def bounds(
     u_max: np.ndarray,
     du_d: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``l, u`` of the QP rows for this step.
+    """``l, u`` of the QP rows for this step (see :class:`BoundsBuilder`)."""
+    return BoundsBuilder(cfg, u_min, u_max)(u_d, u_tilde_prev, du_d)
 
-    ``du_d`` is the feed-forward change ``u_d(k) - u_d(k-1)``; with ``rate_limit_command`` the
-    first increment is bounded so that ``|u(k) - u(k-1)| <= du_max``.
-    """
-    n_c = cfg.horizon_ctrl
-    n = 2 * n_c
-    base = np.asarray(u_d) + u_tilde_prev
-    b = np.tile(base, n_c)
-    du_hi = np.tile(np.asarray(cfg.du_max, dtype=np.float64), n_c)
-    du_lo = -du_hi
-    if cfg.rate_limit_command:
-        du_hi = du_hi.copy()
-        du_lo = du_lo.copy()
-        du_hi[:2] -= du_d
-        du_lo[:2] -= du_d
-    lo = np.empty(3 * n + 1)
-    hi = np.empty(3 * n + 1)
-    lo[:n] = -np.inf
-    hi[:n] = np.tile(u_max, n_c) - b
-    lo[n : 2 * n] = np.tile(u_min, n_c) - b
-    hi[n : 2 * n] = np.inf
-    lo[2 * n : 3 * n] = du_lo
-    hi[2 * n : 3 * n] = du_hi
-    lo[3 * n] = 0.0
-    hi[3 * n] = cfg.slack_max
-    return lo, hi
+
+class CostBuilder:
+    """Dense ``P`` (2 Nc + 1)^2 and ``q`` of the QP; weights are tiled once."""
+
+    def __init__(self, cfg: MpcConfig) -> None:
+        n_p, n_c = cfg.horizon_pred, cfg.horizon_ctrl
+        self.qd = np.tile(np.asarray(cfg.q, dtype=np.float64), n_p)
+        self.n = 2 * n_c
+        self.diag_r = 2.0 * np.tile(np.asarray(cfg.r, dtype=np.float64), n_c)
+        self.sigma2 = 2.0 * cfg.sigma
+        self._idx = np.arange(self.n)
+
+    def __call__(
+        self, theta: np.ndarray, phi: np.ndarray, g: np.ndarray, delta: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        n = self.n
+        qt = theta * self.qd[:, None]
+        p = np.zeros((n + 1, n + 1))
+        p[:n, :n] = theta.T @ qt
+        p[:n, :n] *= 2.0
+        p[self._idx, self._idx] += self.diag_r
+        p[n, n] = self.sigma2
+        qv = np.zeros(n + 1)
+        qv[:n] = qt.T @ (phi @ delta + g)
+        qv[:n] *= 2.0
+        return p, qv
 
 
 def cost(
     cfg: MpcConfig, theta: np.ndarray, phi: np.ndarray, g: np.ndarray, delta: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Dense ``P`` (2 Nc + 1)^2 and ``q`` (2 Nc + 1,) of the QP."""
-    n_p, n_c = cfg.horizon_pred, cfg.horizon_ctrl
-    qd = np.tile(np.asarray(cfg.q, dtype=np.float64), n_p)
-    rd = np.tile(np.asarray(cfg.r, dtype=np.float64), n_c)
-    qt = theta * qd[:, None]
-    n = 2 * n_c
-    p = np.zeros((n + 1, n + 1))
-    p[:n, :n] = 2.0 * (theta.T @ qt)
-    p[np.arange(n), np.arange(n)] += 2.0 * rd
-    p[n, n] = 2.0 * cfg.sigma
-    qv = np.zeros(n + 1)
-    qv[:n] = 2.0 * (qt.T @ (phi @ delta + g))
-    return p, qv
+    """Dense ``P`` (2 Nc + 1)^2 and ``q`` (2 Nc + 1,) of the QP (see :class:`CostBuilder`)."""
+    return CostBuilder(cfg)(theta, phi, g, delta)
