@@ -45,3 +45,32 @@ def test_scripted_policy_holds_the_formation_from_sensors_alone():
         assert not term
         rmse = np.sqrt(np.mean(np.square(errs), axis=0))
         assert rmse[0] < 0.1 and rmse[1] < 0.35 and math.isfinite(rmse[2])
+
+
+def test_table1_quick_run_reports_the_paper_metrics(tmp_path):
+    from eval import table1
+
+    res = table1.main(
+        [
+            "--obstacle-seeds",
+            "2",
+            "--noisy-seeds",
+            "1",
+            "--workers",
+            "1",
+            "--no-figures",
+            "--json",
+            str(tmp_path / "r.json"),
+        ]
+    )
+    line = res["table1_noise_free"]["SideBySideLine-v0/mpc"]
+    assert line["rmse_rho_m"] < 0.005 and line["rmse_alpha_rad"] < 0.03
+    assert res["obstacles"]["mpc-bd"]["collisions_obstacle"] == 0
+    assert (tmp_path / "r.json").exists()
+
+
+def test_bench_mpc_quick():
+    from eval import bench_mpc
+
+    res = bench_mpc.main(["--quick"])
+    assert res["20/5"]["steps_per_s"] > 100 and res["20/5"]["fallbacks"] == 0
