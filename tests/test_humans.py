@@ -246,3 +246,15 @@ def test_preview_is_the_same_walk_as_stepping(name):
         st = w.step(None)
         assert (st.x, st.y) == pytest.approx((x[k], y[k]), abs=1e-9)
         assert w.s == pytest.approx(s[k], abs=1e-9)
+
+
+def test_random_walk_vectorised_preview_follows_the_walk():
+    for seed in range(5):
+        m = make_motion("random_walk")
+        m.reset(np.random.default_rng(seed), LIM, 1 / 30)
+        s, x, y, _ = m.nominal_path(20.0)
+        walk = _roll("random_walk", seed=seed, seconds=20.0, dt=1 / 30)
+        # Compare at equal times (the preview's grid is 0.1 s).
+        k = np.arange(0, len(walk), 3)[: len(x)]
+        gap = np.hypot(walk[k, 0] - x[: len(k)], walk[k, 1] - y[: len(k)])
+        assert gap.max() < 0.5

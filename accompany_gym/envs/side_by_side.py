@@ -128,6 +128,8 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.layout = ObservationLayout.from_config(cfg)
         self._obs_space = self.layout.space()
         self.observation_space = self._obs_space  # type: ignore[assignment]
+        twist: spaces.Box = self._obs_space["odom_twist"]  # type: ignore[assignment]
+        self._twist_lim = (float(twist.high[0]), float(twist.high[1]))
         self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self._motion = make_motion(cfg.scenario.motion, cfg.scenario.motion_params)
         self._alpha_d = cfg.formation.alpha_d_rad
@@ -354,9 +356,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             self._lidar_obs = encode_scan(scan.ranges, layout.lidar_max_range_m)
             self._lidar_obs_t = t_scan
         age = min(max(self.t - t_scan, 0.0), layout.max_age_s)
-        twist: spaces.Box = self._obs_space["odom_twist"]  # type: ignore[assignment]
-        v_lim = float(twist.high[0])
-        w_lim = float(twist.high[1])
+        v_lim, w_lim = self._twist_lim
         obs = {
             "emtm_pose": pose,
             "emtm_status": status,
@@ -485,8 +485,12 @@ def _nominal_path(walker: Walker, horizon_s: float) -> NominalPath:
     Motions tie their randomness to time, so the coarse preview follows the real walk to
     within about 0.2 m over 20 s; it only serves to place obstacles near the path.
     """
-    s, x, y, yaw = walker.preview(horizon_s, 0.1)
-    return NominalPath(np.array(s), np.array(x), np.array(y), np.array(yaw))
+    fast = getattr(walker.motion, "nominal_path", None)
+    if fast is not None:  # a motion that can preview itself vectorised
+        s, x, y, yaw = fast(horizon_s)
+    else:
+        s, x, y, yaw = walker.preview(horizon_s, 0.1)
+    return NominalPath(np.asarray(s), np.asarray(x), np.asarray(y), np.asarray(yaw))
 
 
 def _surface_points(obs: Any, x: float, y: float) -> np.ndarray:

@@ -114,6 +114,32 @@ class RandomWalkMotion(Motion):
     def start(self) -> PersonState:
         return PersonState(0.0, 0.0, self.heading0, self._v[0], 0.0)
 
+    def nominal_path(self, horizon_s: float) -> tuple[np.ndarray, ...]:
+        """A vectorised preview on the knot grid: ``(s, x, y, yaw)`` arrays.
+
+        Ignores the walker's acceleration limits (a stop takes 0.33 s instead of a step), so it
+        stays within a few tens of centimetres of the real walk; it only places obstacles.
+        """
+        dt = self.KNOT_DT_S
+        n = int(math.ceil(horizon_s / dt))
+        while n + 1 >= len(self._v):
+            self._extend()
+        v = np.asarray(self._v[:n])
+        w = np.asarray(self._w[:n])
+        stop = np.asarray(self._stop[: n + 1])
+        moving = ~(stop[:n] | stop[1 : n + 1])
+        v = np.where(moving, v, 0.0)
+        w = np.where(moving, w, 0.0)
+        yaw = self.heading0 + np.concatenate([[0.0], np.cumsum(w * dt)])
+        half = 0.5 * w * dt
+        sinc = np.where(np.abs(half) > 1e-9, np.sin(half) / np.where(half == 0, 1.0, half), 1.0)
+        chord = v * dt * sinc
+        mid = yaw[:-1] + half
+        x = np.concatenate([[0.0], np.cumsum(chord * np.cos(mid))])
+        y = np.concatenate([[0.0], np.cumsum(chord * np.sin(mid))])
+        s = np.concatenate([[0.0], np.cumsum(v * dt)])
+        return s, x, y, np.mod(yaw + math.pi, 2 * math.pi) - math.pi
+
     def intent(self, t: float, s: float, state: PersonState) -> tuple[float, float, float | None]:
         x = t / self.KNOT_DT_S
         k = int(x)

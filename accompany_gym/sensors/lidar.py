@@ -70,9 +70,8 @@ class RayCaster:
             dx = centres[:, 0] - x0
             dy = centres[:, 1] - y0
             cc = dx * dx + dy * dy - radii * radii  # > 0 outside the disc
-            near = cc < (rmax + radii) ** 2 - radii * radii  # the disc can be reached
-            if not near.all():
-                dx, dy, cc = dx[near], dy[near], cc[near]
+            # (Far discs are not culled: culling costs more numpy calls than it saves here,
+            # and their hits land beyond max range, which the last line turns into inf.)
             if len(cc):
                 # Sensor frame; b = distance along each beam to the foot point, (B, N).
                 cxy = np.array([c * dx + s * dy, c * dy - s * dx])
@@ -147,11 +146,12 @@ class LidarSensor:
         ranges = self.caster.cast(pose, centres, radii, segments)
         too_close = ranges < cfg.min_range_m  # decided on the true range, before noise
         if cfg.range_noise_std_m > 0:
-            ranges = ranges + cfg.range_noise_std_m * self.rng.standard_normal(ranges.shape)
-            ranges = np.where(ranges > cfg.max_range_m, np.inf, ranges)
+            ranges += cfg.range_noise_std_m * self.rng.standard_normal(ranges.shape)
+            ranges[ranges > cfg.max_range_m] = np.inf
+            too_close |= ranges < cfg.min_range_m
         if cfg.dropout_prob > 0:
-            ranges = np.where(self.rng.random(ranges.shape) < cfg.dropout_prob, np.nan, ranges)
-        ranges = np.where(too_close | (ranges < cfg.min_range_m), -np.inf, ranges)
+            ranges[self.rng.random(ranges.shape) < cfg.dropout_prob] = np.nan
+        ranges[too_close] = -np.inf
         return LidarScan(ranges, t)
 
     def update(

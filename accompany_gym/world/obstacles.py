@@ -145,6 +145,14 @@ class ObstacleSet:
             self.centres[i, 1] = y
             self._circle_list[i] = (x, y, self._circle_list[i][2])
 
+    def move_circle(self, i: int, x: float, y: float) -> None:
+        """Puts circle ``i`` at (x, y) (moving obstacles)."""
+        if self._dirty:
+            self._rebuild()
+        self.centres[i, 0] = x
+        self.centres[i, 1] = y
+        self._circle_list[i] = (x, y, self._circle_list[i][2])
+
     def circle_list(self) -> list[tuple[float, float, float]]:
         """``(x, y, r)`` of a circle around every obstacle but walls (boxes: circumcircle)."""
         if self._dirty:

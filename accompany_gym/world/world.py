@@ -167,11 +167,11 @@ class World:
         if self.moving_bodies:
             obs = self.obstacles
             for i, mb in self.moving_bodies:
-                x0, y0 = obs.shuttle_position(i, self.t)
+                x0, y0 = float(obs.centres[i, 0]), float(obs.centres[i, 1])
                 x1, y1 = obs.shuttle_position(i, t_next)
                 _set(mb, "position", (x0, y0))
                 _set(mb, "velocity", ((x1 - x0) / dt, (y1 - y0) / dt))
-            obs.update(t_next)
+                obs.move_circle(i, x1, y1)
 
         self.space.step(dt)
         self._read_robot_pose()
