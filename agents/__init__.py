@@ -7,7 +7,7 @@ from typing import Any
 
 from agents.base import Policy
 
-POLICY_NAMES = ("mpc", "mpc-paper", "mpc-bd", "pid", "pid-noff", "scripted")
+POLICY_NAMES = ("mpc", "mpc-paper", "mpc-bd", "mpc-soft", "pid", "pid-noff", "scripted")
 
 
 def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
@@ -26,6 +26,12 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         cfg = env.unwrapped.cfg
         if name == "mpc-bd" or _has_obstacles(cfg):
             kwargs.setdefault("avoidance", BehaviouralAvoidance.for_env(env))
+        return MpcPolicy.for_env(env, **kwargs)
+    if name == "mpc-soft":
+        from agents.mpc.safety import SafetyConfig
+
+        kwargs.setdefault("config", MpcConfig(horizon_pred=40, horizon_ctrl=10))
+        kwargs.setdefault("safety", SafetyConfig())
         return MpcPolicy.for_env(env, **kwargs)
     if name == "mpc-paper":
         kwargs.setdefault("config", MpcConfig(operating_point="paper"))

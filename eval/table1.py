@@ -89,7 +89,7 @@ def obstacles(seeds: list[int], pool: ProcessPoolExecutor) -> dict:
         "| controller | collisions (obstacle / person) | min clearance [m] | min person distance [m] | max abs rho error [m] | re-convergence [s] median / max | rho RMSE [m] |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- |")
-    for pol in ("mpc-bd",):
+    for pol in ("mpc-bd", "mpc-soft"):
         eps = list(pool.map(_run, [("SideBySideFigure8Obstacles-v0", pol, s, {}) for s in seeds]))
         n_obs = sum(1 for e in eps if e.terminated and e.metrics["min_clearance_m"] <= 1e-3)
         n_per = sum(1 for e in eps if e.terminated and e.metrics["min_person_distance_m"] <= 1e-3)
@@ -111,13 +111,15 @@ def obstacles(seeds: list[int], pool: ProcessPoolExecutor) -> dict:
             "reconvergence_median_s": float(np.median(finite)) if finite else math.inf,
             "reconvergence_max_s": max(rec) if rec else math.nan,
             "unrecovered_passes": len(rec) - len(finite),
+            "fallbacks": sum(e.fallbacks for e in eps),
+            "policy_ms": float(np.mean([e.metrics["policy_ms_mean"] for e in eps])),
         }
         o = out[pol]
         print(
             f"| {pol} | {o['collisions_obstacle']} / {o['collisions_person']} | {fmt(o['min_clearance_m'], 2)} | "
             f"{fmt(o['min_person_distance_m'], 2)} | {fmt(o['max_abs_rho_error_m'], 2)} | "
             f"{fmt(o['reconvergence_median_s'], 2)} / {fmt(o['reconvergence_max_s'], 2)} | "
-            f"{fmt(float(np.mean([e.metrics['rmse_rho_m'] for e in eps])))} |"
+            f"{fmt(float(np.mean([e.metrics['rmse_rho_m'] for e in eps])))} | {o['fallbacks']} | {fmt(o['policy_ms'], 2)} |"
         )
     return out
 

@@ -22,6 +22,7 @@ from accompany_gym.perception import PersonTracker
 from agents.mpc.model import augment, operating_point
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
 from agents.mpc.qp import DenseUpperQP
+from agents.mpc.safety import SafetyConfig, SafetyRows
 
 
 @dataclass
@@ -70,6 +71,11 @@ class MpcPolicy:
         use_privileged: bool = False,
         tracker: PersonTracker | None = None,
         avoidance: Any = None,
+        safety: SafetyConfig | None = None,
+        lidar_angles: np.ndarray | None = None,
+        lidar_max_range_m: float = 10.0,
+        robot_radius_m: float = 0.25,
+        person_radius_m: float = 0.2,
     ) -> None:
         self.cfg = config or MpcConfig()
         self.rho_d = rho_d_m
@@ -85,7 +91,42 @@ class MpcPolicy:
         self.condenser = Condenser(c.horizon_pred, c.horizon_ctrl)
         self.cost = CostBuilder(c)
         self.bounds = BoundsBuilder(c, self.u_min, self.u_max)
-        self.qp = DenseUpperQP(constraint_matrix(c.horizon_ctrl), c.eps_abs, c.eps_rel, c.max_iter)
+        self.safety = None
+        a_base = constraint_matrix(c.horizon_ctrl)
+        if safety is None:
+            self.qp = DenseUpperQP(a_base, c.eps_abs, c.eps_rel, c.max_iter)
+        else:
+            if lidar_angles is None:
+                raise ValueError(
+                    "safety constraints need the LiDAR beam angles (use MpcPolicy.for_env)"
+                )
+            self.safety = SafetyRows(
+                safety,
+                c.horizon_pred,
+                c.horizon_ctrl,
+                robot_radius_m,
+                person_radius_m,
+                control_point_offset_m,
+                rho_d_m,
+                alpha_d_rad,
+                ctrl_dt_s,
+            )
+            self.safety_cfg = safety
+            self.lidar_angles = np.asarray(lidar_angles, dtype=np.float64)
+            self.lidar_max_range = lidar_max_range_m
+            self.r_person = person_radius_m
+            n = 2 * c.horizon_ctrl
+            m0 = a_base.shape[0]
+            k = self.safety.n_rows
+            a = np.zeros((m0 + k + 1, n + 2))
+            a[:m0, : n + 1] = a_base
+            a[m0 : m0 + k, n + 1] = 1.0  # + eps_s relaxes every safety row
+            a[m0 + k, n + 1] = 1.0  # 0 <= eps_s <= M_s
+            mask = np.zeros_like(a, dtype=bool)
+            mask[m0 : m0 + k, :n] = True
+            self._a_full = a
+            self._m0 = m0
+            self.qp = DenseUpperQP(a, c.eps_abs, c.eps_rel, c.max_iter, a_mask=mask)
         self.stats = StepStats()
         self.reset()
 
@@ -94,6 +135,13 @@ class MpcPolicy:
         """Reads the formation, limits, d and control period from a SideBySide env."""
         cfg = env.unwrapped.cfg
         kwargs.setdefault("use_privileged", cfg.observation == "privileged")
+        if kwargs.get("safety") is not None:
+            from accompany_gym.sensors.lidar import beam_angles
+
+            kwargs.setdefault("lidar_angles", beam_angles(cfg.lidar))
+            kwargs.setdefault("lidar_max_range_m", cfg.lidar.max_range_m)
+            kwargs.setdefault("robot_radius_m", cfg.robot.radius_m)
+            kwargs.setdefault("person_radius_m", cfg.person.radius_m)
         if "tracker" not in kwargs:
             kwargs["tracker"] = PersonTracker(
                 cfg.ctrl_dt_s,
@@ -183,8 +231,13 @@ class MpcPolicy:
         theta, phi, g = self.condenser.condense(a_bar, b_bar, c_bar)
         p, q = self.cost(theta, phi, g, delta)
         lo, hi = self.bounds(op.u_d, self.u_tilde, du_d)
+        a_full = None
+        if self.safety is not None:
+            p, q, lo, hi, a_full = self._with_safety(
+                obs, zeta, u_h, op.zeta_op, theta, phi @ delta + g, p, q, lo, hi
+            )
         t2 = time.perf_counter()
-        res = self.qp.solve(p, q, lo, hi)
+        res = self.qp.solve(p, q, lo, hi, a_full)
         st.build_s = t2 - t1
         st.qp_s = time.perf_counter() - t2
         st.status, st.iters, st.solve_time_s = res.status, res.iters, res.solve_time_s
@@ -214,6 +267,39 @@ class MpcPolicy:
         if self.avoidance is not None:
             w_ob = float(self.avoidance.turn_rate(obs, self.dt, self))
         return self._finish(u, op.u_d, w_ob, t0)
+
+    def _with_safety(self, obs, zeta, u_h, zeta_op, theta, f, p, q, lo, hi):  # type: ignore[no-untyped-def]
+        """Extends the QP by the safety slack and rows (see agents/mpc/safety.py)."""
+        from agents.avoidance import scan_obstacles
+
+        assert self.safety is not None
+        n = 2 * self.cfg.horizon_ctrl
+        person_xy = (float(obs["emtm_pose"][0]), float(obs["emtm_pose"][1]))
+        clusters = scan_obstacles(
+            np.asarray(obs["lidar_ranges"], dtype=np.float64),
+            self.lidar_angles,
+            self.lidar_max_range,
+            person_xy,
+            self.r_person + 0.3,
+            0.3,
+        )
+        du0 = np.zeros(n)
+        if self.last_plan is not None and len(self.last_plan) == n:
+            du0[:-2] = self.last_plan[2:]
+        rows, lo_s, hi_s = self.safety.build(
+            theta, f, zeta_op, zeta, u_h, [(o.x, o.y) for o in clusters], du0
+        )
+        p2 = np.zeros((n + 2, n + 2))
+        p2[: n + 1, : n + 1] = p
+        p2[n + 1, n + 1] = 2.0 * self.safety_cfg.slack_weight
+        q2 = np.concatenate([q, [0.0]])
+        a = self._a_full
+        m0 = self._m0
+        k = self.safety.n_rows
+        a[m0 : m0 + k, :n] = rows
+        lo2 = np.concatenate([lo, lo_s, [0.0]])
+        hi2 = np.concatenate([hi, hi_s, [self.safety_cfg.slack_max]])
+        return p2, q2, lo2, hi2, a
 
     def _decelerate(self) -> np.ndarray:
         dv = np.asarray(self.cfg.du_max)

@@ -36,17 +36,39 @@ def _upper_csc(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
 
 class DenseUpperQP:
-    """``min 1/2 x'Px + q'x  s.t.  l <= A x <= u`` with a fixed A and a dense P pattern."""
+    """``min 1/2 x'Px + q'x  s.t.  l <= A x <= u`` with a dense P pattern.
 
-    def __init__(self, a_con: np.ndarray, eps_abs: float, eps_rel: float, max_iter: int) -> None:
+    ``a_mask`` (same shape as ``a_con``, bool) marks the entries of A that may change; they are
+    stored explicitly (zeros included) and updated by ``solve(..., a=A)``. Without a mask, A is
+    constant and only its non-zeros are stored.
+    """
+
+    def __init__(
+        self,
+        a_con: np.ndarray,
+        eps_abs: float,
+        eps_rel: float,
+        max_iter: int,
+        a_mask: np.ndarray | None = None,
+    ) -> None:
         m, n = a_con.shape
         self.n, self.m = n, m
         self._rows, self._cols, indices, indptr = _upper_csc(n)
         p0 = sp.csc_matrix((np.ones(len(self._rows)), indices, indptr), shape=(n, n))
         p0.data[:] = 0.0
         p0.data[np.flatnonzero(self._rows == self._cols)] = 1.0
-        # Keep every entry of A explicit as well (A never changes, but zeros stay out of it).
-        a_sp = sp.csc_matrix(a_con)
+        if a_mask is None:
+            a_sp = sp.csc_matrix(a_con)
+            self._a_idx = None
+        else:
+            mask = a_mask | (a_con != 0)
+            cols, rows = np.nonzero(mask.T)  # column-major order = CSC data order
+            indptr_a = np.concatenate([[0], np.cumsum(mask.sum(axis=0))]).astype(np.int64)
+            a_sp = sp.csc_matrix(
+                (a_con[rows, cols].astype(np.float64), rows.astype(np.int64), indptr_a),
+                shape=(m, n),
+            )
+            self._a_idx = (rows, cols)
         self.solver = osqp.OSQP()
         self.solver.setup(
             p0,
@@ -64,7 +86,14 @@ class DenseUpperQP:
         )
         self.n_px = len(self._rows)
 
-    def solve(self, p: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> QpResult:
+    def solve(
+        self,
+        p: np.ndarray,
+        q: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        a: np.ndarray | None = None,
+    ) -> QpResult:
         if (
             p.shape != (self.n, self.n)
             or q.shape != (self.n,)
@@ -78,7 +107,15 @@ class DenseUpperQP:
         px = p[self._rows, self._cols]
         if not (np.all(np.isfinite(px)) and np.all(np.isfinite(q))):
             return QpResult(None, "non-finite problem data", False, 0, 0.0)
-        self.solver.update(Px=px, q=q, l=lo, u=hi)
+        if a is not None:
+            if self._a_idx is None or a.shape != (self.m, self.n):
+                raise ValueError("this QP was set up with a constant A (or A has the wrong shape)")
+            ax = a[self._a_idx]
+            if not np.all(np.isfinite(ax)):
+                return QpResult(None, "non-finite constraint data", False, 0, 0.0)
+            self.solver.update(Px=px, q=q, l=lo, u=hi, Ax=ax)
+        else:
+            self.solver.update(Px=px, q=q, l=lo, u=hi)
         res = self.solver.solve(raise_error=False)
         status_val = int(res.info.status_val)
         ok = status_val == SOLVED and res.x is not None and bool(np.all(np.isfinite(res.x)))

@@ -1,0 +1,152 @@
+"""Safety as soft constraints inside the MPC: the robust alternative to eqs. 11-13.
+
+Instead of adding a turn rate after the MPC (which the MPC's feedback then fights, memo
+section 6), obstacles and the person enter the QP as linear constraints on the increments,
+relaxed by one heavily weighted safety slack ``eps_s``:
+
+* **obstacles**: for each of the nearest LiDAR clusters (nearest point ``q``, robot frame, taken
+  as static over the horizon) and each checked prediction step ``i`` at which the robot would
+  be alongside it, the predicted axle position must stay ``R_robot + margin`` to the side of
+  ``q``: ``n . (x_i - q) >= R_robot + margin`` with ``n`` the left or right normal of the
+  predicted heading. ``x_i`` is linearised around the nominal prediction (the shifted previous
+  plan): ``x_i ~ x_i0 + J_i Theta_i (dU - dU0)`` with ``J_i = d x / d zeta`` from the person's
+  predicted pose. The side is the one the nominal already passes on, except between obstacle
+  and person with too small a gap, or head-on: then the far side from the person (the memo's
+  gap check and tie-break, inside the optimisation). A normal pointing back at the robot (the
+  usual linearisation) makes the MPC brake behind the obstacle instead of steering round it.
+* **the person**: ``rho_i >= rho_min`` at the checked steps.
+
+Rows are a fixed number (unused ones have zero coefficients and no bound), so the QP's
+sparsity pattern never changes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from accompany_gym.config import ConfigBase
+from accompany_gym.geometry import relative_pose, unicycle_step
+from accompany_gym.interaction import robot_pose_from_zeta
+
+
+@dataclass(frozen=True)
+class SafetyConfig(ConfigBase):
+    """Parameters of the soft safety constraints."""
+
+    max_obstacles: int = 3
+    check_steps: tuple[int, ...] = (3, 6, 10, 15, 20, 26, 33, 40)
+    margin_m: float = 0.25
+    rho_min_m: float = 0.6
+    squeeze_margin_m: float = 0.4
+    consider_within_m: float = 4.0
+    #: An obstacle constrains the predicted steps at which the robot is within this much
+    #: (plus the safety radius) of it along the predicted heading.
+    alongside_m: float = 0.3
+    slack_weight: float = 1e5
+    slack_max: float = 10.0
+
+
+class SafetyRows:
+    """Builds the safety rows for one step.
+
+    Args:
+        n_p, n_c: horizons; check steps beyond ``n_p`` are dropped.
+        robot_radius_m, person_radius_m, d: geometry.
+        rho_d, alpha_d: the formation.
+    """
+
+    def __init__(
+        self,
+        cfg: SafetyConfig,
+        n_p: int,
+        n_c: int,
+        robot_radius_m: float,
+        person_radius_m: float,
+        d: float,
+        rho_d: float,
+        alpha_d: float,
+        tau: float,
+    ) -> None:
+        self.cfg = cfg
+        self.steps = [i for i in cfg.check_steps if 1 <= i <= n_p]
+        self.n_c = n_c
+        self.r_robot = robot_radius_m
+        self.r_person = person_radius_m
+        self.d = d
+        self.rho_d = rho_d
+        self.s = math.sin(alpha_d)
+        self.tau = tau
+        self.n_rows = len(self.steps) * (cfg.max_obstacles + 1)
+
+    def build(
+        self,
+        theta: np.ndarray,
+        f: np.ndarray,
+        zeta_op: tuple[float, float, float],
+        zeta_now: tuple[float, float, float],
+        u_h: tuple[float, float],
+        obstacles_xy: list[tuple[float, float]],
+        du0: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows ``G`` (n_rows, 2 Nc) and bounds: ``lo <= G dU + eps_s`` (upper bound +inf).
+
+        ``f = Phi delta + G_affine`` (3 Np,) is the free response; ``du0`` (2 Nc,) the nominal
+        increments the linearisation is taken around.
+        """
+        cfg = self.cfg
+        n = 2 * self.n_c
+        rows = np.zeros((self.n_rows, n))
+        lo = np.full(self.n_rows, -np.inf)
+        # The person's pose in the robot frame now, and predicted with the walk model.
+        robot_in_person = robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, self.d)
+        person0 = relative_pose((0.0, 0.0, 0.0), robot_in_person)
+        e0 = theta @ du0 + f
+        obs = sorted(obstacles_xy, key=lambda q: math.hypot(*q))
+        obs = [q for q in obs if math.hypot(*q) < cfg.consider_within_m][: cfg.max_obstacles]
+        r_safe = self.r_robot + cfg.margin_m
+        k = 0
+        for i in self.steps:
+            th_i = theta[3 * (i - 1) : 3 * i]
+            # rho_i >= rho_min
+            rows[k] = th_i[0]
+            lo[k] = cfg.rho_min_m - zeta_op[0] - f[3 * (i - 1)]
+            k += 1
+            hx, hy, hyaw = unicycle_step(*person0, u_h[0], u_h[1], i * self.tau)
+            rho = zeta_op[0] + e0[3 * (i - 1)]
+            alpha = zeta_op[1] + e0[3 * (i - 1) + 1]
+            beta = zeta_op[2] + e0[3 * (i - 1) + 2]
+            phi = hyaw + alpha
+            th_r = hyaw - beta
+            px = hx + rho * math.cos(phi) - self.d * math.cos(th_r)
+            py = hy + rho * math.sin(phi) - self.d * math.sin(th_r)
+            jac = np.array(
+                [
+                    [math.cos(phi), -rho * math.sin(phi), -self.d * math.sin(th_r)],
+                    [math.sin(phi), rho * math.cos(phi), self.d * math.cos(th_r)],
+                ]
+            )
+            jt = jac @ th_i  # (2, 2 Nc): d position / d dU
+            tx, ty = math.cos(th_r), math.sin(th_r)  # predicted heading
+            lx, ly = -ty, tx  # its left normal
+            for j in range(cfg.max_obstacles):
+                if j < len(obs):
+                    qx, qy = obs[j]
+                    along = tx * (qx - px) + ty * (qy - py)
+                    # Only where the robot would be alongside the obstacle.
+                    if abs(along) <= r_safe + cfg.alongside_m:
+                        lat = lx * (px - qx) + ly * (py - qy)
+                        side = math.copysign(1.0, lat) if abs(lat) > 0.05 else self.s
+                        if side != self.s:
+                            # Between obstacle and person: only with room to spare.
+                            gap = math.hypot(qx - hx, qy - hy) - self.r_person
+                            if gap < 2 * self.r_robot + cfg.squeeze_margin_m:
+                                side = self.s
+                        nx, ny = side * lx, side * ly
+                        coeff = nx * jt[0] + ny * jt[1]
+                        rows[k] = coeff
+                        lo[k] = r_safe - (nx * (px - qx) + ny * (py - qy)) + coeff @ du0
+                k += 1
+        return rows, lo, np.full(self.n_rows, np.inf)
