@@ -268,7 +268,19 @@ class MpcPolicy:
             w_ob = float(self.avoidance.turn_rate(obs, self.dt, self))
         return self._finish(u, op.u_d, w_ob, t0)
 
-    def _with_safety(self, obs, zeta, u_h, zeta_op, theta, f, p, q, lo, hi):  # type: ignore[no-untyped-def]
+    def _with_safety(
+        self,
+        obs: dict[str, np.ndarray],
+        zeta: tuple[float, float, float],
+        u_h: tuple[float, float],
+        zeta_op: tuple[float, float, float],
+        theta: np.ndarray,
+        f: np.ndarray,
+        p: np.ndarray,
+        q: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Extends the QP by the safety slack and rows (see agents/mpc/safety.py)."""
         from agents.avoidance import scan_obstacles
 
