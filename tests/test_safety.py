@@ -1,0 +1,93 @@
+"""The soft safety constraints of the robust MPC variant."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+
+import accompany_gym  # noqa: F401
+from accompany_gym.geometry import relative_pose, unicycle_step
+from accompany_gym.interaction import robot_pose_from_zeta
+from agents import make_policy
+from agents.mpc.model import augment, operating_point
+from agents.mpc.problem import Condenser
+from agents.mpc.safety import SafetyConfig, SafetyRows
+
+
+def _axle(zeta_op, e, person0, u_h, i, tau, d):
+    hx, hy, hyaw = unicycle_step(*person0, u_h[0], u_h[1], i * tau)
+    rho, alpha, beta = (zeta_op[k] + e[k] for k in range(3))
+    phi, th_r = hyaw + alpha, hyaw - beta
+    return np.array(
+        [
+            hx + rho * math.cos(phi) - d * math.cos(th_r),
+            hy + rho * math.sin(phi) - d * math.sin(th_r),
+        ]
+    )
+
+
+def test_linearised_rows_match_finite_differences_of_the_predicted_position():
+    tau, d, n_p, n_c = 1 / 30, 0.2, 20, 5
+    u_h = (1.0, 0.2)
+    op = operating_point(1.0, math.pi / 2, u_h, d, tau)
+    a_bar, b_bar, c_bar = augment(op.A, op.B, op.c)
+    theta, phi, g = Condenser(n_p, n_c).condense(a_bar, b_bar, c_bar)
+    delta = np.array([0.05, 0.1, -0.05, 0.0, 0.0])
+    f = phi @ delta + g
+    zeta_now = tuple(np.array(op.zeta_op) + delta[:3])
+    cfg = SafetyConfig(check_steps=(10,), max_obstacles=1, alongside_m=10.0)
+    rows = SafetyRows(cfg, n_p, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
+    person0 = relative_pose((0.0, 0.0, 0.0), robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, d))
+    du0 = np.zeros(2 * n_c)
+    x0 = _axle(op.zeta_op, (theta @ du0 + f)[27:30], person0, u_h, 10, tau, d)
+    q = (x0[0] + 0.05, x0[1] - 0.4)  # an obstacle beside the predicted position
+    g_rows, lo, _ = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [q], du0)
+    # The obstacle row is n . (x(dU) - q) + eps_s >= r: its coefficients must be the gradient
+    # of n . x with respect to dU (n the side normal of the predicted heading).
+    coeff = g_rows[1]
+    assert np.isfinite(lo[1]) and np.any(coeff != 0)
+    # Exact check: the row equals n . J Theta for the side normal n of the predicted heading.
+    eps = 1e-6
+    num = np.zeros(2 * n_c)
+    for j in range(2 * n_c):
+        e_j = np.zeros(2 * n_c)
+        e_j[j] = eps
+        xp = _axle(op.zeta_op, (theta @ e_j + f)[27:30], person0, u_h, 10, tau, d)
+        xm = _axle(op.zeta_op, (theta @ -e_j + f)[27:30], person0, u_h, 10, tau, d)
+        num[j] = 0.0 + ((xp - xm) / (2 * eps)) @ _side_normal(
+            op.zeta_op, (theta @ du0 + f)[27:30], person0, u_h, tau, d, q, x0
+        )
+    assert np.allclose(coeff, num, atol=1e-6)
+
+
+def _side_normal(zeta_op, e, person0, u_h, tau, d, q, x0):
+    _hx, _hy, hyaw = unicycle_step(*person0, u_h[0], u_h[1], 10 * tau)
+    th_r = hyaw - (zeta_op[2] + e[2])
+    left = np.array([-math.sin(th_r), math.cos(th_r)])
+    lat = left @ (x0 - np.array(q))
+    return left * math.copysign(1.0, lat)
+
+
+def test_robust_mpc_passes_an_obstacle_on_its_path_on_the_far_side():
+    env = gym.make(
+        "SideBySideLine-v0",
+        noise_free=True,
+        scenario={"obstacles": {"on_path": ((8.0, 1.0, 0.3),)}},
+    )
+    pol = make_policy("mpc-soft", env)
+    obs, info = env.reset(seed=0)
+    y_at_pass, clearance = None, math.inf
+    while True:
+        obs, _, term, trunc, info = env.step(pol.predict(obs)[0])
+        clearance = min(clearance, info["min_obstacle_distance_m"])
+        if abs(info["robot_pose"][0] - 8.0) < 0.05:
+            y_at_pass = info["robot_pose"][1]
+        if term or trunc:
+            break
+    assert not term and clearance > 0.1
+    assert (
+        y_at_pass is not None and y_at_pass > 1.0 + 0.3
+    )  # left of the obstacle: away from the person
+    assert abs(info["zeta_error"][0]) < 0.05  # back in formation at the end
