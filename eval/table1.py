@@ -86,9 +86,9 @@ def obstacles(seeds: list[int], pool: ProcessPoolExecutor) -> dict:
         f"\n### Figure-8 with obstacles (Figs. 5, 7), {len(seeds)} seeds, default noisy sensors\n"
     )
     print(
-        "| controller | collisions (obstacle / person) | min clearance [m] | min person distance [m] | max abs rho error [m] | re-convergence [s] median / max | rho RMSE [m] |"
+        "| controller | collisions (obstacle / person) | min clearance [m] | min person distance [m] | max abs rho error [m] | re-convergence [s] median / max | rho RMSE [m] | solver fallbacks | policy ms/step |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for pol in ("mpc-bd", "mpc-soft"):
         eps = list(pool.map(_run, [("SideBySideFigure8Obstacles-v0", pol, s, {}) for s in seeds]))
         n_obs = sum(1 for e in eps if e.terminated and e.metrics["min_clearance_m"] <= 1e-3)
