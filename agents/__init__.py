@@ -7,7 +7,17 @@ from typing import Any
 
 from agents.base import Policy
 
-POLICY_NAMES = ("mpc", "mpc-paper", "mpc-bd", "mpc-soft", "pid", "pid-noff", "scripted")
+POLICY_NAMES = (
+    "mpc",
+    "mpc-paper",
+    "mpc-bd",
+    "mpc-soft",
+    "pid",
+    "pid-noff",
+    "scripted",
+    "bc",
+    "dagger",
+)
 
 
 def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
@@ -44,7 +54,23 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         from agents.scripted import SlotPursuitPolicy
 
         return SlotPursuitPolicy.for_env(env, **kwargs)
-    raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")
+    if name in ("bc", "dagger") or name.endswith(".npz"):
+        from pathlib import Path
+
+        from agents.learned import PRETRAINED, LearnedPolicy, PolicyBundle
+
+        path = PRETRAINED / f"{name}.npz" if name in ("bc", "dagger") else Path(name)
+        if not path.exists():
+            hint = (
+                "train one with python train/dagger.py"
+                if name in ("bc", "dagger")
+                else "check the path"
+            )
+            raise FileNotFoundError(f"no policy bundle at {str(path)!r}; {hint}")
+        return LearnedPolicy(PolicyBundle.load(path), env)
+    raise ValueError(
+        f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)} or give a bundle path (.npz)"
+    )
 
 
 def _has_obstacles(cfg: Any) -> bool:

@@ -183,6 +183,20 @@ class MpcPolicy:
         action = np.array([v / self.u_max[0], w / self.u_max[1]], dtype=np.float32)
         return np.clip(action, -1.0, 1.0), state
 
+    def observe_action(self, action: np.ndarray) -> None:
+        """Tells the controller which normalised action was actually applied (when another
+        policy drove, e.g. DAgger's learner), so its incremental state ``u~`` stays true."""
+        u = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1, 1) * self.u_max
+        if not np.all(np.isfinite(u)):
+            return
+        self.u_prev = u
+        if self.u_tilde is not None and self.u_d_prev is not None:
+            self.u_tilde = (
+                u
+                - np.asarray(self.u_d_prev)
+                - np.array([0.0, getattr(self.avoidance, "w_ob", 0.0)])
+            )
+
     # ------------------------------------------------------------------ control law
 
     def command(self, obs: dict[str, np.ndarray]) -> tuple[float, float]:

@@ -1,0 +1,19 @@
+"""Learned policies: features, demonstrations, BC and DAgger (torch), the policy bundle."""
+
+from pathlib import Path
+
+from agents.learned.bundle import BundleError, LearnedPolicy, PolicyBundle
+from agents.learned.data import Demonstrations
+from agents.learned.features import FeatureSpec, Featurizer
+
+PRETRAINED = Path(__file__).resolve().parent / "pretrained"
+
+__all__ = [
+    "PRETRAINED",
+    "BundleError",
+    "Demonstrations",
+    "FeatureSpec",
+    "Featurizer",
+    "LearnedPolicy",
+    "PolicyBundle",
+]

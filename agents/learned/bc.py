@@ -1,0 +1,191 @@
+"""Behavioural cloning and DAgger on torch (written here; no dependency on ``imitation``).
+
+* :func:`train_bc` regresses the expert's action on the features with an MLP (MSE, Adam),
+  validating on held-out *episodes*; it returns a :class:`PolicyBundle` (numpy inference).
+* :func:`dagger` starts from expert data (round 0 = BC), then in each round lets the learner
+  drive (the expert with probability ``beta_r = beta0 * decay^r`` per episode), labels every
+  visited state with the expert, aggregates and retrains.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agents.learned.bundle import PolicyBundle
+from agents.learned.collect import collect
+from agents.learned.data import Demonstrations
+from agents.learned.features import FeatureSpec
+
+
+@dataclass(frozen=True)
+class BcConfig:
+    hidden: tuple[int, ...] = (128, 128)
+    epochs: int = 40
+    batch_size: int = 512
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    val_fraction: float = 0.1
+    seed: int = 0
+    threads: int = 1
+
+
+@dataclass
+class TrainLog:
+    train_loss: list[float] = field(default_factory=list)
+    val_loss: list[float] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def _torch(threads: int) -> Any:
+    import torch
+
+    torch.set_num_threads(threads)  # two threads on two busy cores ran 5-9x slower
+    return torch
+
+
+def train_bc(
+    data: Demonstrations,
+    spec: FeatureSpec,
+    env_id: str,
+    env_config: dict[str, Any],
+    obs_layout: dict[str, Any],
+    cfg: BcConfig = BcConfig(),
+    writer: Any = None,
+    algo: str = "bc",
+    global_step: int = 0,
+) -> tuple[PolicyBundle, TrainLog]:
+    torch = _torch(cfg.threads)
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    train, val = data.split(cfg.val_fraction, rng)
+    mean = train.features.mean(axis=0)
+    std = train.features.std(axis=0) + 1e-3
+    xt = torch.as_tensor((train.features - mean) / std, dtype=torch.float32)
+    yt = torch.as_tensor(train.actions, dtype=torch.float32)
+    xv = torch.as_tensor((val.features - mean) / std, dtype=torch.float32)
+    yv = torch.as_tensor(val.actions, dtype=torch.float32)
+    layers: list[Any] = []
+    size = spec.size
+    for h in cfg.hidden:
+        layers += [torch.nn.Linear(size, h), torch.nn.Tanh()]
+        size = h
+    layers += [torch.nn.Linear(size, 2), torch.nn.Tanh()]
+    net = torch.nn.Sequential(*layers)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    log = TrainLog()
+    n = len(xt)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    for epoch in range(cfg.epochs):
+        perm = torch.randperm(n, generator=gen)
+        total = 0.0
+        for k in range(0, n, cfg.batch_size):
+            idx = perm[k : k + cfg.batch_size]
+            loss = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        log.train_loss.append(total / n)
+        with torch.no_grad():
+            log.val_loss.append(float(torch.mean((net(xv) - yv) ** 2)) if len(xv) else float("nan"))
+        if writer is not None:
+            writer.add_scalar("losses/train_mse", log.train_loss[-1], global_step + epoch)
+            writer.add_scalar(
+                "losses/val_action_mse_vs_expert", log.val_loss[-1], global_step + epoch
+            )
+    log.seconds = time.perf_counter() - t0
+    linear = [m for m in net if isinstance(m, torch.nn.Linear)]
+    bundle = PolicyBundle(
+        weights=[m.weight.detach().numpy().T.copy() for m in linear],
+        biases=[m.bias.detach().numpy().copy() for m in linear],
+        feat_mean=mean.astype(np.float32),
+        feat_std=std.astype(np.float32),
+        feature_spec=spec,
+        obs_layout=obs_layout,
+        env_id=env_id,
+        env_config=env_config,
+        algo=algo,
+        summary={
+            "rows": len(data),
+            "train_mse": log.train_loss[-1],
+            "val_mse": log.val_loss[-1],
+            "epochs": cfg.epochs,
+            "hidden": list(cfg.hidden),
+            "train_seconds": round(log.seconds, 2),
+        },
+    )
+    return bundle, log
+
+
+@dataclass(frozen=True)
+class DaggerConfig:
+    rounds: int = 4
+    steps_per_round: int = 1500
+    n_envs: int = 2
+    beta0: float = 0.5
+    beta_decay: float = 0.5
+    vectorization: str = "async"
+
+
+def dagger(
+    env_ids: list[str],
+    initial: Demonstrations,
+    spec: FeatureSpec,
+    env_config: dict[str, Any],
+    obs_layout: dict[str, Any],
+    bc_cfg: BcConfig = BcConfig(),
+    cfg: DaggerConfig = DaggerConfig(),
+    seed: int = 0,
+    writer: Any = None,
+    progress: bool = True,
+) -> tuple[PolicyBundle, Demonstrations, list[dict[str, Any]]]:
+    data = initial
+    bundle, log = train_bc(
+        data, spec, env_ids[0], env_config, obs_layout, bc_cfg, writer, "dagger", 0
+    )
+    history = [{"round": 0, "rows": len(data), "val_mse": log.val_loss[-1], "beta": 1.0}]
+    for r in range(1, cfg.rounds + 1):
+        beta = cfg.beta0 * cfg.beta_decay ** (r - 1)
+        new = collect(
+            env_ids,
+            cfg.n_envs,
+            cfg.steps_per_round,
+            seed + 1000 * r,
+            learner=bundle.forward,
+            beta=beta,
+            vectorization=cfg.vectorization,
+            progress=progress,
+        )
+        # How far the learner's actions are from the expert's on the states it visits itself.
+        on_policy_mse = float(np.mean((bundle.forward(new.features) - new.actions) ** 2))
+        data = data.concat(new)
+        bundle, log = train_bc(
+            data,
+            spec,
+            env_ids[0],
+            env_config,
+            obs_layout,
+            bc_cfg,
+            writer,
+            "dagger",
+            r * bc_cfg.epochs,
+        )
+        history.append(
+            {
+                "round": r,
+                "rows": len(data),
+                "val_mse": log.val_loss[-1],
+                "beta": beta,
+                "on_policy_mse_before_retraining": on_policy_mse,
+            }
+        )
+        if writer is not None:
+            writer.add_scalar("dagger/on_policy_action_mse", on_policy_mse, r)
+            writer.add_scalar("dagger/rows", len(data), r)
+    bundle.summary["dagger_rounds"] = history
+    return bundle, data, history

@@ -1,0 +1,181 @@
+"""Expert-labelled data collection over vectorised environments.
+
+Each sub-environment is wrapped in :class:`ExpertLabelWrapper`, which runs the expert (the MPC)
+and the learner's :class:`~agents.learned.features.Featurizer` *inside the worker* on every
+observation it emits and returns them in ``info["expert_action"]`` and ``info["features"]``:
+the main process only runs the learner's network. Every emitted observation is a real state, so
+each one gives one labelled row.
+
+Autoreset conventions differ and both are handled:
+
+* gymnasium vector envs (``NEXT_STEP``): after a terminal step, the *next* ``step`` call resets
+  that sub-env and ignores its action; its info is the reset's (our wrapper's reset labels it).
+* SB3 VecEnvs: the reset happens in the *same* step; the returned observation is the reset one,
+  the terminal one is in ``info["terminal_observation"]``, and the reset's info (with our
+  labels) is in ``venv.reset_infos``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from agents.learned.data import Demonstrations
+from agents.learned.features import FeatureSpec, Featurizer
+
+
+class ExpertLabelWrapper(gym.Wrapper):
+    """Adds ``info["expert_action"]`` (2,) and ``info["features"]`` (F,) to every reset/step."""
+
+    def __init__(self, env: gym.Env, expert: str = "mpc", lidar_sectors: int = 16) -> None:
+        super().__init__(env)
+        from agents import make_policy
+
+        self.expert = make_policy(expert, env)
+        self.feature_spec = FeatureSpec.for_env(env, lidar_sectors)
+        self.featurizer = Featurizer(self.feature_spec)
+
+    def _label(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> None:
+        info["expert_action"] = self.expert.predict(obs)[0].astype(np.float32)
+        info["features"] = self.featurizer(obs)
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self.expert.reset()
+        self.featurizer.reset()
+        self._label(obs, info)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        a = np.asarray(action, dtype=np.float32)
+        self.featurizer.observe_action(a)
+        observe = getattr(self.expert, "observe_action", None)
+        if observe is not None:
+            observe(a)  # the expert's incremental state follows what was really applied
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._label(obs, info)
+        return obs, reward, terminated, truncated, info
+
+
+def make_labelled_env(
+    env_id: str, expert: str = "mpc", lidar_sectors: int = 16, **env_kwargs: Any
+) -> Callable[[], gym.Env]:
+    def thunk() -> gym.Env:
+        import accompany_gym  # noqa: F401  (registers the ids in a fresh worker)
+
+        return ExpertLabelWrapper(gym.make(env_id, **env_kwargs), expert, lidar_sectors)
+
+    return thunk
+
+
+Learner = Callable[[np.ndarray], np.ndarray]  # features (n, F) -> actions (n, 2)
+
+
+def collect(
+    env_ids: list[str],
+    n_envs: int,
+    n_steps: int,
+    seed: int,
+    learner: Learner | None = None,
+    beta: float = 1.0,
+    vectorization: str = "async",
+    expert: str = "mpc",
+    progress: bool = True,
+    env_kwargs: dict[str, Any] | None = None,
+) -> Demonstrations:
+    """Runs ``n_steps`` vector steps and returns every visited state with the expert's label.
+
+    In each episode the expert drives with probability ``beta`` (decided per episode, seeded),
+    otherwise the learner. Sub-env ``i`` uses ``env_ids[i % len(env_ids)]``.
+    """
+    fns = [
+        make_labelled_env(env_ids[i % len(env_ids)], expert, **(env_kwargs or {}))
+        for i in range(n_envs)
+    ]
+    if vectorization == "async":
+        venv: gym.vector.VectorEnv = gym.vector.AsyncVectorEnv(fns)
+    elif vectorization == "sync":
+        venv = gym.vector.SyncVectorEnv(fns)
+    else:
+        raise ValueError(f"vectorization must be 'async' or 'sync', got {vectorization!r}")
+    rng = np.random.default_rng(seed)
+    feats, acts, eps = [], [], []
+    try:
+        _, infos = venv.reset(seed=seed)
+        episode = np.arange(n_envs)
+        next_episode = n_envs
+        expert_drives = rng.random(n_envs) < beta
+        autoreset = np.zeros(n_envs, dtype=bool)
+        it = range(n_steps)
+        if progress:
+            try:
+                from tqdm import tqdm
+
+                it = tqdm(it, desc=f"collect (beta={beta:.2f})", unit="step", leave=False)
+            except ImportError:  # pragma: no cover
+                pass
+        for _ in it:
+            f = np.asarray(infos["features"], dtype=np.float32)
+            label = np.asarray(infos["expert_action"], dtype=np.float32)
+            feats.append(f)
+            acts.append(label)
+            eps.append(episode.copy())
+            actions = label.copy()
+            if learner is not None and not np.all(expert_drives):
+                learned = learner(f)
+                actions[~expert_drives] = learned[~expert_drives]
+            _, _, term, trunc, infos = venv.step(actions)
+            # Sub-envs that ended last step were reset by this step: new episodes start here.
+            for i in np.flatnonzero(autoreset):
+                episode[i] = next_episode
+                next_episode += 1
+                expert_drives[i] = rng.random() < beta
+            autoreset = np.logical_or(term, trunc)
+    finally:
+        venv.close()
+    return Demonstrations(
+        np.concatenate(feats),
+        np.concatenate(acts),
+        np.concatenate(eps).astype(np.int64),
+        {"env_ids": env_ids, "expert": expert, "seed": seed, "beta": beta, "n_envs": n_envs},
+    )
+
+
+def collect_sb3(venv: Any, n_steps: int) -> Demonstrations:
+    """The same from an SB3 VecEnv of ExpertLabelWrapper envs (same-step autoreset), expert
+    driving. Labels of a reset observation come from ``venv.reset_infos``."""
+    n = venv.num_envs
+    venv.reset()
+    infos = [dict(ri) for ri in venv.reset_infos]
+    feats, acts, eps = [], [], []
+    episode = np.arange(n)
+    next_episode = n
+    for _ in range(n_steps):
+        f = np.stack([inf["features"] for inf in infos])
+        label = np.stack([inf["expert_action"] for inf in infos])
+        feats.append(f)
+        acts.append(label)
+        eps.append(episode.copy())
+        _, _, dones, step_infos = venv.step(label)
+        infos = []
+        for i in range(n):
+            if dones[i]:
+                # The returned observation is already the next episode's first; the terminal
+                # one is step_infos[i]["terminal_observation"] with its labels in step_infos[i].
+                feats.append(step_infos[i]["features"][None])
+                acts.append(step_infos[i]["expert_action"][None])
+                eps.append(np.array([episode[i]]))
+                infos.append(venv.reset_infos[i])
+                episode[i] = next_episode
+                next_episode += 1
+            else:
+                infos.append(step_infos[i])
+    return Demonstrations(
+        np.concatenate(feats).astype(np.float32),
+        np.concatenate(acts).astype(np.float32),
+        np.concatenate(eps).astype(np.int64),
+        {"collector": "sb3"},
+    )

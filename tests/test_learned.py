@@ -1,0 +1,194 @@
+"""Learned agents: collection under both autoreset conventions, BC against random, bundles."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import accompany_gym  # noqa: F401
+from accompany_gym.observation import ObservationLayout
+from agents import make_policy
+from agents.learned import (
+    PRETRAINED,
+    BundleError,
+    Demonstrations,
+    FeatureSpec,
+    LearnedPolicy,
+    PolicyBundle,
+)
+from agents.learned.bc import BcConfig, train_bc
+from agents.learned.collect import ExpertLabelWrapper, collect, collect_sb3
+
+pytest.importorskip("torch")
+
+
+def _meta(env):
+    cfg = env.unwrapped.cfg
+    return FeatureSpec.for_env(env), cfg.to_dict(), ObservationLayout.from_config(cfg).to_dict()
+
+
+def test_gymnasium_next_step_autoreset_gives_one_row_per_observation():
+    d = collect(
+        ["SideBySideLine-v0"],
+        2,
+        23,
+        0,
+        vectorization="sync",
+        progress=False,
+        env_kwargs={"max_episode_steps": 5},
+    )
+    assert len(d) == 23 * 2
+    # An episode of 5 steps has 6 observations (reset + 5); all complete ones are recorded.
+    ids, counts = np.unique(d.episode, return_counts=True)
+    assert np.all(counts[:-2] == 6)
+    # Labels are the expert's: a fresh expert on the same reset observation agrees.
+    env = gym.make("SideBySideLine-v0")
+    expert = make_policy("mpc", env)
+    obs, _ = env.reset(seed=0)  # sub-env 0 of the vector env is seeded with the master seed
+    assert np.allclose(d.actions[0], expert.predict(obs)[0], atol=1e-6)
+
+
+def test_sb3_same_step_autoreset_collects_the_same_way():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv(
+        [
+            lambda: ExpertLabelWrapper(gym.make("SideBySideLine-v0", max_episode_steps=5))
+            for _ in range(2)
+        ]
+    )
+    venv.seed(0)
+    d = collect_sb3(venv, 23)
+    _, counts = np.unique(d.episode, return_counts=True)
+    assert np.all(
+        counts[:-2] == 6
+    )  # the terminal observation is kept from terminal_observation's info
+
+
+def test_bc_beats_random_with_a_clear_margin():
+    data = collect(
+        ["SideBySideLine-v0", "SideBySideFigure8-v0"],
+        2,
+        1500,
+        0,
+        vectorization="sync",
+        progress=False,
+    )
+    held_out = collect(["SideBySideFigure8-v0"], 1, 600, 7, vectorization="sync", progress=False)
+    env = gym.make("SideBySideFigure8-v0")
+    spec, cfg, layout = _meta(env)
+    bundle, log = train_bc(
+        data, spec, "SideBySideFigure8-v0", cfg, layout, BcConfig(epochs=15, seed=0)
+    )
+    assert log.train_loss[-1] < log.train_loss[0]
+    err_bc = np.sum((bundle.forward(held_out.features) - held_out.actions) ** 2, axis=1)
+    rand = np.random.default_rng(0).uniform(-1, 1, held_out.actions.shape)
+    err_rand = np.sum((rand - held_out.actions) ** 2, axis=1)
+    # Paired bootstrap over held-out rows: the 99.9 % interval of the MSE gap excludes zero.
+    rng = np.random.default_rng(1)
+    diffs = err_rand - err_bc
+    boot = [np.mean(diffs[rng.integers(0, len(diffs), len(diffs))]) for _ in range(1000)]
+    assert np.percentile(boot, 0.05) > 0.1
+    assert err_bc.mean() < 0.2 * err_rand.mean()
+
+
+def _tiny_bundle(env, sectors=16):
+    spec = FeatureSpec.for_env(env, sectors)
+    rng = np.random.default_rng(0)
+    sizes = [spec.size, 8, 2]
+    return PolicyBundle(
+        [rng.normal(size=(a, b)).astype(np.float32) for a, b in zip(sizes[:-1], sizes[1:])],
+        [rng.normal(size=b).astype(np.float32) for b in sizes[1:]],
+        np.zeros(spec.size, np.float32),
+        np.ones(spec.size, np.float32),
+        spec,
+        ObservationLayout.from_config(env.unwrapped.cfg).to_dict(),
+        "SideBySideLine-v0",
+        env.unwrapped.cfg.to_dict(),
+        "bc",
+    )
+
+
+def test_bundle_round_trip_gives_identical_actions(tmp_path):
+    env = gym.make("SideBySideLine-v0")
+    b = _tiny_bundle(env)
+    path = b.save(tmp_path / "p.npz")
+    p1, p2 = LearnedPolicy(b, env), LearnedPolicy(PolicyBundle.load(path), env)
+    obs, _ = env.reset(seed=0)
+    for _ in range(50):
+        a1, _ = p1.predict(obs)
+        a2, _ = p2.predict(obs)
+        assert np.array_equal(a1, a2)
+        obs, *_ = env.step(a1)
+    # Loading never unpickles: the file holds only plain arrays.
+    with np.load(path, allow_pickle=False) as d:
+        assert all(d[k].dtype != object for k in d.files)
+
+
+def test_bundle_with_another_layout_is_refused(tmp_path):
+    b = _tiny_bundle(gym.make("SideBySideLine-v0"))
+    path = b.save(tmp_path / "p.npz")
+    other = gym.make("SideBySideLine-v0", lidar={"num_beams": 64})
+    with pytest.raises(BundleError, match="num_beams: bundle has 360, env gives 64"):
+        make_policy(str(path), other)
+    (tmp_path / "junk.npz").write_bytes(b"not a bundle")
+    with pytest.raises(BundleError, match="cannot read policy bundle"):
+        make_policy(str(tmp_path / "junk.npz"), other)
+    with pytest.raises(FileNotFoundError, match="no policy bundle"):
+        make_policy(str(tmp_path / "missing.npz"), other)
+
+
+def test_demonstrations_save_load_and_split(tmp_path):
+    d = Demonstrations(
+        np.arange(20, dtype=np.float32).reshape(10, 2),
+        np.zeros((10, 2), np.float32),
+        np.repeat(np.arange(5), 2).astype(np.int64),
+        {"k": 1},
+    )
+    back = Demonstrations.load(d.save(tmp_path / "d.npz"))
+    assert np.array_equal(back.features, d.features) and back.meta == {"k": 1}
+    tr, va = d.split(0.2, np.random.default_rng(0))
+    assert len(tr) + len(va) == 10 and not set(tr.episode) & set(va.episode)
+    with pytest.raises(ValueError, match="need features"):
+        Demonstrations(np.zeros((3, 2)), np.zeros((2, 2)), np.zeros(3, np.int64))
+
+
+def test_training_script_smoke(tmp_path):
+    from train.dagger import Args, main
+
+    out = main(
+        Args(
+            env_ids=["SideBySideLine-v0"],
+            expert_steps=150,
+            n_envs=2,
+            rounds=1,
+            steps_per_round=100,
+            epochs=2,
+            eval_env="SideBySideLine-v0",
+            eval_seeds=(100,),
+            out=str(tmp_path),
+            progress=False,
+        )
+    )
+    run = Path(out["path"])
+    assert (
+        (run / "policy.npz").exists()
+        and (run / "demos.npz").exists()
+        and (run / "metrics.json").exists()
+    )
+    assert list(run.glob("events.out.tfevents.*"))
+    assert out["history"][-1]["round"] == 1
+
+
+@pytest.mark.skipif(
+    not (PRETRAINED / "dagger.npz").exists(), reason="no pretrained bundle shipped yet"
+)
+def test_pretrained_bundle_is_small_and_loads():
+    assert (PRETRAINED / "dagger.npz").stat().st_size < 1_000_000
+    env = gym.make("SideBySideFigure8-v0")
+    pol = make_policy("dagger", env)
+    obs, _ = env.reset(seed=0)
+    assert env.action_space.contains(pol.predict(obs)[0])

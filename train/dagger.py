@@ -1,0 +1,180 @@
+"""Behavioural cloning and DAgger from the MPC expert.
+
+Run:  python train/dagger.py                      (BC + 4 DAgger rounds, ~10 minutes on 2 cores)
+      python train/dagger.py --rounds 0           (BC only)
+      python train/dagger.py --install            (also copy the bundle to agents/learned/pretrained/)
+
+Writes ``runs/<env>__<algo>__<seed>__<time>/`` with ``args.json``, ``demos.npz`` (the aggregated
+data), ``policy.npz`` (the bundle), ``metrics.json`` and tensorboard events (``losses/``,
+``dagger/``, ``eval/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import gymnasium as gym
+
+import accompany_gym  # noqa: F401
+from accompany_gym.observation import ObservationLayout
+from agents.learned import PRETRAINED
+from agents.learned.bc import BcConfig, DaggerConfig, dagger, train_bc
+from agents.learned.collect import collect
+from agents.learned.features import FeatureSpec
+from train.common import evaluate, run_dir, save_json, writer
+
+
+@dataclass
+class Args:
+    """Arguments of the BC/DAgger run.
+
+    Attributes:
+        env_ids: training envs (sub-env i uses env_ids[i % len]); the first names the bundle.
+        expert: the labelling policy.
+        expert_steps: vector steps of expert-driven collection (rows = steps x n_envs).
+        n_envs: parallel sub-environments (async workers).
+        rounds: DAgger rounds after BC (0: BC only).
+        steps_per_round: vector steps collected per DAgger round.
+        epochs, hidden, lr, batch_size: the network and its training.
+        eval_env, eval_seeds: held-out evaluation (seeds distinct from the training seeds).
+        seed: master seed.
+        install: copy the final bundle to agents/learned/pretrained/<algo>.npz.
+        out: root folder of the run directories (default runs/).
+        progress: progress bars.
+    """
+
+    env_ids: list[str] = field(default_factory=lambda: ["SideBySide-v0", "SideBySideFigure8-v0"])
+    expert: str = "mpc"
+    expert_steps: int = 12000
+    n_envs: int = 2
+    rounds: int = 4
+    steps_per_round: int = 3000
+    epochs: int = 40
+    hidden: tuple[int, ...] = (128, 128)
+    lr: float = 1e-3
+    batch_size: int = 512
+    eval_env: str = "SideBySideFigure8-v0"
+    eval_seeds: tuple[int, ...] = (100, 101, 102)
+    seed: int = 0
+    install: bool = False
+    out: str | None = None
+    progress: bool = True
+
+
+def main(args: Args) -> dict:
+    algo = "dagger" if args.rounds > 0 else "bc"
+    path = run_dir(args.env_ids[0], algo, args.seed, Path(args.out) if args.out else None)
+    save_json(path / "args.json", asdict(args))
+    tb = writer(path)
+    env = gym.make(args.env_ids[0])
+    spec = FeatureSpec.for_env(env)
+    env_config = env.unwrapped.cfg.to_dict()
+    layout = ObservationLayout.from_config(env.unwrapped.cfg).to_dict()
+    t0 = time.perf_counter()
+    demos = collect(
+        args.env_ids,
+        args.n_envs,
+        args.expert_steps,
+        args.seed,
+        expert=args.expert,
+        progress=args.progress,
+    )
+    t_collect = time.perf_counter() - t0
+    bc_cfg = BcConfig(
+        hidden=tuple(args.hidden),
+        epochs=args.epochs,
+        lr=args.lr,
+        batch_size=args.batch_size,
+        seed=args.seed,
+    )
+    if args.rounds > 0:
+        cfg = DaggerConfig(
+            rounds=args.rounds, steps_per_round=args.steps_per_round, n_envs=args.n_envs
+        )
+        bundle, demos, history = dagger(
+            args.env_ids, demos, spec, env_config, layout, bc_cfg, cfg, args.seed, tb, args.progress
+        )
+    else:
+        bundle, _log = train_bc(demos, spec, args.env_ids[0], env_config, layout, bc_cfg, tb)
+        history = []
+    bundle.summary.update(
+        {
+            "collect_seconds": round(t_collect, 1),
+            "total_seconds": round(time.perf_counter() - t0, 1),
+        }
+    )
+    policy_path = bundle.save(path / "policy.npz")
+    demos.save(path / "demos.npz")
+    metrics = {
+        "learner": evaluate(str(policy_path), args.eval_env, list(args.eval_seeds), tb, 0, "eval"),
+        "expert": evaluate(args.expert, args.eval_env, list(args.eval_seeds)),
+        "history": history,
+        "rows": len(demos),
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    save_json(path / "metrics.json", metrics)
+    if tb is not None:
+        tb.close()
+    if args.install:
+        PRETRAINED.mkdir(parents=True, exist_ok=True)
+        shutil.copy(policy_path, PRETRAINED / f"{algo}.npz")
+    lm, em = metrics["learner"], metrics["expert"]
+    print(
+        f"{algo}: {len(demos)} rows, {metrics['seconds']} s; on {args.eval_env} seeds {list(args.eval_seeds)}: "
+        f"rho RMSE {lm['rmse_rho_m']:.4f} (expert {em['rmse_rho_m']:.4f}), alpha {lm['rmse_alpha_rad']:.4f} "
+        f"(expert {em['rmse_alpha_rad']:.4f}), collisions {lm['collisions']:.0f}; run folder {path}"
+    )
+    return {"path": str(path), **metrics}
+
+
+def parse(argv: list[str] | None = None) -> Args:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    d = Args()
+    p.add_argument("--env-ids", nargs="+", default=d.env_ids)
+    p.add_argument("--expert", default=d.expert)
+    p.add_argument("--expert-steps", type=int, default=d.expert_steps)
+    p.add_argument("--n-envs", type=int, default=d.n_envs)
+    p.add_argument("--rounds", type=int, default=d.rounds)
+    p.add_argument("--steps-per-round", type=int, default=d.steps_per_round)
+    p.add_argument("--epochs", type=int, default=d.epochs)
+    p.add_argument("--hidden", type=int, nargs="+", default=list(d.hidden))
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--eval-env", default=d.eval_env)
+    p.add_argument("--eval-seeds", type=int, nargs="+", default=list(d.eval_seeds))
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--install", action="store_true")
+    p.add_argument("--out", default=None)
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    return Args(
+        a.env_ids,
+        a.expert,
+        a.expert_steps,
+        a.n_envs,
+        a.rounds,
+        a.steps_per_round,
+        a.epochs,
+        tuple(a.hidden),
+        a.lr,
+        a.batch_size,
+        a.eval_env,
+        tuple(a.eval_seeds),
+        a.seed,
+        a.install,
+        a.out,
+        not a.no_progress,
+    )
+
+
+if __name__ == "__main__":
+    main(parse())
