@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import gymnasium as gym
@@ -100,7 +101,7 @@ def _tiny_bundle(env, sectors=16):
     rng = np.random.default_rng(0)
     sizes = [spec.size, 8, 2]
     return PolicyBundle(
-        [rng.normal(size=(a, b)).astype(np.float32) for a, b in zip(sizes[:-1], sizes[1:])],
+        [rng.normal(size=(a, b)).astype(np.float32) for a, b in itertools.pairwise(sizes)],
         [rng.normal(size=b).astype(np.float32) for b in sizes[1:]],
         np.zeros(spec.size, np.float32),
         np.ones(spec.size, np.float32),

@@ -57,7 +57,7 @@ class ExpertLabelWrapper(gym.Wrapper):
             observe(a)  # the expert's incremental state follows what was really applied
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._label(obs, info)
-        return obs, reward, terminated, truncated, info
+        return obs, float(reward), terminated, truncated, info
 
 
 def make_labelled_env(
