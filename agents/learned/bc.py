@@ -31,6 +31,10 @@ class BcConfig:
     val_fraction: float = 0.1
     seed: int = 0
     threads: int = 1
+    #: "delta": predict the change of the command from the previous action (default);
+    #: "absolute": predict the action itself.
+    output: str = "delta"
+    delta_scale: float = 0.25
 
 
 @dataclass
@@ -76,6 +80,17 @@ def train_bc(
         size = h
     layers += [torch.nn.Linear(size, 2), torch.nn.Tanh()]
     net = torch.nn.Sequential(*layers)
+    from agents.learned.bundle import PREV_ACTION
+
+    pt = torch.as_tensor(train.features[:, PREV_ACTION], dtype=torch.float32)
+    pv = torch.as_tensor(val.features[:, PREV_ACTION], dtype=torch.float32)
+
+    def predict(x: Any, prev: Any) -> Any:
+        out = net(x)
+        if cfg.output == "delta":
+            return torch.clamp(prev + cfg.delta_scale * out, -1.0, 1.0)
+        return out
+
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     log = TrainLog()
     n = len(xt)
@@ -85,14 +100,16 @@ def train_bc(
         total = 0.0
         for k in range(0, n, cfg.batch_size):
             idx = perm[k : k + cfg.batch_size]
-            loss = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
+            loss = torch.mean((predict(xt[idx], pt[idx]) - yt[idx]) ** 2)
             opt.zero_grad()
             loss.backward()
             opt.step()
             total += float(loss.detach()) * len(idx)
         log.train_loss.append(total / n)
         with torch.no_grad():
-            log.val_loss.append(float(torch.mean((net(xv) - yv) ** 2)) if len(xv) else float("nan"))
+            log.val_loss.append(
+                float(torch.mean((predict(xv, pv) - yv) ** 2)) if len(xv) else float("nan")
+            )
         if writer is not None:
             writer.add_scalar("losses/train_mse", log.train_loss[-1], global_step + epoch)
             writer.add_scalar(
@@ -110,6 +127,8 @@ def train_bc(
         env_id=env_id,
         env_config=env_config,
         algo=algo,
+        output=cfg.output,
+        delta_scale=cfg.delta_scale,
         summary={
             "rows": len(data),
             "train_mse": log.train_loss[-1],

@@ -26,6 +26,8 @@ from accompany_gym.observation import ObservationLayout
 from agents.learned.features import FeatureSpec, Featurizer
 
 FORMAT = "accompany-gym-policy"
+#: Where the previous action sits in the feature vector (agents/learned/features.py).
+PREV_ACTION = slice(7, 9)
 FORMAT_VERSION = 1
 
 
@@ -48,14 +50,21 @@ class PolicyBundle:
     algo: str
     activation: str = "tanh"
     summary: dict[str, Any] = field(default_factory=dict)
+    #: "absolute": action = tanh(net); "delta": action = prev_action + delta_scale tanh(net),
+    #: the network predicting the change of the command (as the incremental MPC does).
+    output: str = "absolute"
+    delta_scale: float = 0.25
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         """Features (..., F) -> actions (..., 2) in [-1, 1]."""
-        h = (np.asarray(x, dtype=np.float32) - self.feat_mean) / self.feat_std
+        x = np.asarray(x, dtype=np.float32)
+        h = (x - self.feat_mean) / self.feat_std
         for k, (w, b) in enumerate(zip(self.weights, self.biases)):
             h = h @ w + b
             if k < len(self.weights) - 1:
                 h = np.tanh(h) if self.activation == "tanh" else np.maximum(h, 0.0)
+        if self.output == "delta":
+            return np.clip(x[..., PREV_ACTION] + self.delta_scale * np.tanh(h), -1.0, 1.0)
         return np.tanh(h)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -68,6 +77,8 @@ class PolicyBundle:
             "obs_layout": self.obs_layout,
             "feature_spec": self.feature_spec.to_dict(),
             "activation": self.activation,
+            "output": self.output,
+            "delta_scale": self.delta_scale,
             "layers": [list(w.shape) for w in self.weights],
             "summary": self.summary,
         }
@@ -113,6 +124,8 @@ class PolicyBundle:
             algo=meta["algo"],
             activation=meta["activation"],
             summary=meta.get("summary", {}),
+            output=meta.get("output", "absolute"),
+            delta_scale=float(meta.get("delta_scale", 0.25)),
         )
 
 
