@@ -16,8 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import accompany_gym  # noqa: E402,F401
-from agents.learned.collect import collect  # noqa: E402
+import accompany_gym  # noqa: F401
+from agents.learned.collect import collect
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:

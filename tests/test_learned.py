@@ -193,3 +193,38 @@ def test_pretrained_bundle_is_small_and_loads():
     pol = make_policy("dagger", env)
     obs, _ = env.reset(seed=0)
     assert env.action_space.contains(pol.predict(obs)[0])
+
+
+def test_rl_script_smoke_and_exported_actor_matches_sb3(tmp_path):
+    from stable_baselines3 import PPO
+
+    from agents.learned.rl import FeatureObservation
+    from train.rl import Args, main
+
+    out = main(
+        Args(
+            algo="ppo",
+            env_id="SideBySideLine-v0",
+            total_timesteps=1024,
+            eval_env="SideBySideLine-v0",
+            eval_seeds=(100,),
+            out=str(tmp_path),
+        )
+    )
+    run = Path(out["path"])
+    for name in ("model.zip", "vecnormalize.npz", "policy.npz", "metrics.json"):
+        assert (run / name).exists(), name
+    assert list(run.rglob("events.out.tfevents.*"))
+    # The pickle-free export acts exactly like SB3's deterministic policy on normalised features.
+    model = PPO.load(run / "model.zip", device="cpu")
+    stats = np.load(run / "vecnormalize.npz")
+    bundle = PolicyBundle.load(run / "policy.npz")
+    env = FeatureObservation(gym.make("SideBySideLine-v0"))
+    x, _ = env.reset(seed=0)
+    for _ in range(20):
+        norm = np.clip((x - stats["mean"]) / np.sqrt(stats["var"] + 1e-8), -10, 10).astype(
+            np.float32
+        )
+        sb3_action, _ = model.predict(norm, deterministic=True)
+        assert np.allclose(bundle.forward(x), sb3_action, atol=1e-5)
+        x, *_ = env.step(sb3_action)

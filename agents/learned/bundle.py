@@ -54,17 +54,25 @@ class PolicyBundle:
     #: the network predicting the change of the command (as the incremental MPC does).
     output: str = "absolute"
     delta_scale: float = 0.25
+    #: RL bundles (SB3 VecNormalize): raw features and normalised inputs clipped to +-this.
+    clip_normalised: float | None = None
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         """Features (..., F) -> actions (..., 2) in [-1, 1]."""
         x = np.asarray(x, dtype=np.float32)
+        if self.clip_normalised is not None:
+            x = np.clip(x, -10.0, 10.0)
         h = (x - self.feat_mean) / self.feat_std
+        if self.clip_normalised is not None:
+            h = np.clip(h, -self.clip_normalised, self.clip_normalised)
         for k, (w, b) in enumerate(zip(self.weights, self.biases)):
             h = h @ w + b
             if k < len(self.weights) - 1:
                 h = np.tanh(h) if self.activation == "tanh" else np.maximum(h, 0.0)
         if self.output == "delta":
             return np.clip(x[..., PREV_ACTION] + self.delta_scale * np.tanh(h), -1.0, 1.0)
+        if self.output == "clip":  # a Gaussian policy's mean, clipped to the action box
+            return np.clip(h, -1.0, 1.0)
         return np.tanh(h)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -79,6 +87,7 @@ class PolicyBundle:
             "activation": self.activation,
             "output": self.output,
             "delta_scale": self.delta_scale,
+            "clip_normalised": self.clip_normalised,
             "layers": [list(w.shape) for w in self.weights],
             "summary": self.summary,
         }
@@ -126,6 +135,7 @@ class PolicyBundle:
             summary=meta.get("summary", {}),
             output=meta.get("output", "absolute"),
             delta_scale=float(meta.get("delta_scale", 0.25)),
+            clip_normalised=meta.get("clip_normalised"),
         )
 
 

@@ -1,0 +1,183 @@
+"""RL with stable-baselines3 (PPO or SAC) on the learned-policy features.
+
+Run:  python train/rl.py --algo ppo                      (budget from train/hyperparams/ppo.yaml)
+      python train/rl.py --algo sac --total-timesteps 50000
+
+Writes ``runs/<env>__<algo>__<seed>__<time>/`` with ``args.json``, ``hyperparams.json``,
+``model.zip`` (SB3's own format; it holds pickles, load it only if you trust it),
+``vecnormalize.npz`` (observation statistics, plain arrays), ``policy.npz`` (the actor exported
+into the pickle-free bundle that ``agents.make_policy(PATH, env)`` loads), ``metrics.json`` and
+tensorboard events (SB3's ``rollout/``, ``train/``; ours under ``eval/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import gymnasium as gym
+import numpy as np
+import yaml
+
+import accompany_gym  # noqa: F401
+from accompany_gym.observation import ObservationLayout
+from agents.learned.rl import FeatureObservation, export_actor
+from train.common import evaluate, run_dir, save_json
+
+HYPER = Path(__file__).resolve().parent / "hyperparams"
+
+
+@dataclass
+class Args:
+    """Arguments of an RL run (hyperparameters come from the YAML per env id).
+
+    Attributes:
+        algo: "ppo" or "sac".
+        env_id: the training env.
+        total_timesteps: overrides the YAML budget when given.
+        seed: master seed.
+        threads: torch threads (1 is fastest on this 2-core machine).
+        eval_env, eval_seeds: held-out evaluation of the exported policy.
+        out: root of the run folders.
+    """
+
+    algo: str = "ppo"
+    env_id: str = "SideBySide-v0"
+    total_timesteps: int | None = None
+    seed: int = 0
+    threads: int = 1
+    eval_env: str = "SideBySideFigure8-v0"
+    eval_seeds: tuple[int, ...] = (100, 101, 102)
+    out: str | None = None
+
+
+def hyperparams(algo: str, env_id: str) -> dict[str, Any]:
+    table = yaml.safe_load((HYPER / f"{algo}.yaml").read_text())
+    if env_id not in table:
+        raise KeyError(
+            f"no {algo} hyperparameters for {env_id!r} in {HYPER / (algo + '.yaml')}; known: {sorted(table)}"
+        )
+    return dict(table[env_id])
+
+
+def main(args: Args) -> dict[str, Any]:
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    torch.set_num_threads(args.threads)
+    hp = hyperparams(args.algo, args.env_id)
+    if args.total_timesteps is not None:
+        hp["total_timesteps"] = args.total_timesteps
+    path = run_dir(args.env_id, args.algo, args.seed, Path(args.out) if args.out else None)
+    save_json(path / "args.json", asdict(args))
+    save_json(path / "hyperparams.json", hp)
+    n_envs = int(hp.pop("n_envs"))
+    total = int(hp.pop("total_timesteps"))
+    net_arch = list(hp.pop("net_arch"))
+    venv = make_vec_env(
+        lambda: FeatureObservation(gym.make(args.env_id)),
+        n_envs=n_envs,
+        seed=args.seed,
+        vec_env_cls=DummyVecEnv,
+    )
+    venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
+    if args.algo == "ppo":
+        log_std_init = float(hp.pop("log_std_init", 0.0))
+        model: Any = PPO(
+            "MlpPolicy",
+            venv,
+            seed=args.seed,
+            verbose=0,
+            tensorboard_log=str(path),
+            policy_kwargs={
+                "net_arch": {"pi": net_arch, "vf": net_arch},
+                "log_std_init": log_std_init,
+            },
+            **hp,
+        )
+    elif args.algo == "sac":
+        model = SAC(
+            "MlpPolicy",
+            venv,
+            seed=args.seed,
+            verbose=0,
+            tensorboard_log=str(path),
+            policy_kwargs={"net_arch": net_arch},
+            **hp,
+        )
+    else:
+        raise ValueError(f"--algo must be ppo or sac, got {args.algo!r}")
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=total, tb_log_name="sb3", progress_bar=False)
+    seconds = time.perf_counter() - t0
+    model.save(path / "model.zip")
+    rms = venv.obs_rms
+    np.savez(path / "vecnormalize.npz", mean=rms.mean, var=rms.var, count=np.array(rms.count))
+    env = gym.make(args.env_id)
+    spec = FeatureObservation(env).feature_spec
+    bundle = export_actor(
+        model,
+        rms.mean,
+        rms.var,
+        spec,
+        args.env_id,
+        env.unwrapped.cfg.to_dict(),
+        ObservationLayout.from_config(env.unwrapped.cfg).to_dict(),
+        args.algo,
+        {"total_timesteps": total, "train_seconds": round(seconds, 1), "n_envs": n_envs},
+    )
+    policy_path = bundle.save(path / "policy.npz")
+    metrics = {
+        "learner": evaluate(str(policy_path), args.eval_env, list(args.eval_seeds)),
+        "expert": evaluate("mpc", args.eval_env, list(args.eval_seeds)),
+        "total_timesteps": total,
+        "train_seconds": round(seconds, 1),
+        "steps_per_s": round(total / seconds, 1),
+    }
+    save_json(path / "metrics.json", metrics)
+    lm, em = metrics["learner"], metrics["expert"]
+    print(
+        f"{args.algo}: {total} steps in {seconds:.0f} s ({total / seconds:.0f} steps/s); on {args.eval_env}: "
+        f"rho RMSE {lm['rmse_rho_m']:.3f} (MPC {em['rmse_rho_m']:.3f}), alpha {lm['rmse_alpha_rad']:.3f} "
+        f"(MPC {em['rmse_alpha_rad']:.3f}), in formation {lm['in_formation']:.2f}, collisions "
+        f"{lm['collisions']:.0f}, steps {lm['steps']:.0f}; run folder {path}"
+    )
+    return {"path": str(path), **metrics}
+
+
+def parse(argv: list[str] | None = None) -> Args:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    d = Args()
+    p.add_argument("--algo", default=d.algo, choices=("ppo", "sac"))
+    p.add_argument("--env-id", default=d.env_id)
+    p.add_argument("--total-timesteps", type=int, default=None)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--threads", type=int, default=d.threads)
+    p.add_argument("--eval-env", default=d.eval_env)
+    p.add_argument("--eval-seeds", type=int, nargs="+", default=list(d.eval_seeds))
+    p.add_argument("--out", default=None)
+    a = p.parse_args(argv)
+    return Args(
+        a.algo,
+        a.env_id,
+        a.total_timesteps,
+        a.seed,
+        a.threads,
+        a.eval_env,
+        tuple(a.eval_seeds),
+        a.out,
+    )
+
+
+if __name__ == "__main__":
+    main(parse())
