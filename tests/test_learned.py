@@ -209,6 +209,7 @@ def test_rl_script_smoke_and_exported_actor_matches_sb3(tmp_path):
             eval_env="SideBySideLine-v0",
             eval_seeds=(100,),
             out=str(tmp_path),
+            progress=False,
         )
     )
     run = Path(out["path"])

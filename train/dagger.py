@@ -44,6 +44,8 @@ class Args:
         steps_per_round: vector steps collected per DAgger round.
         epochs, hidden, lr, batch_size: the network and its training.
         eval_env, eval_seeds: held-out evaluation (seeds distinct from the training seeds).
+        action_noise: std of the noise on the executed expert action during expert collection
+            (DART; labels stay clean).
         seed: master seed.
         install: copy the final bundle to agents/learned/pretrained/<algo>.npz.
         out: root folder of the run directories (default runs/).
@@ -62,6 +64,7 @@ class Args:
     batch_size: int = 512
     eval_env: str = "SideBySideFigure8-v0"
     eval_seeds: tuple[int, ...] = (100, 101, 102)
+    action_noise: float = 0.05
     seed: int = 0
     install: bool = False
     out: str | None = None
@@ -85,6 +88,7 @@ def main(args: Args) -> dict:
         args.seed,
         expert=args.expert,
         progress=args.progress,
+        action_noise=args.action_noise,
     )
     t_collect = time.perf_counter() - t0
     bc_cfg = BcConfig(
@@ -151,28 +155,30 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--batch-size", type=int, default=d.batch_size)
     p.add_argument("--eval-env", default=d.eval_env)
     p.add_argument("--eval-seeds", type=int, nargs="+", default=list(d.eval_seeds))
+    p.add_argument("--action-noise", type=float, default=d.action_noise)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--install", action="store_true")
     p.add_argument("--out", default=None)
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     return Args(
-        a.env_ids,
-        a.expert,
-        a.expert_steps,
-        a.n_envs,
-        a.rounds,
-        a.steps_per_round,
-        a.epochs,
-        tuple(a.hidden),
-        a.lr,
-        a.batch_size,
-        a.eval_env,
-        tuple(a.eval_seeds),
-        a.seed,
-        a.install,
-        a.out,
-        not a.no_progress,
+        env_ids=a.env_ids,
+        expert=a.expert,
+        expert_steps=a.expert_steps,
+        n_envs=a.n_envs,
+        rounds=a.rounds,
+        steps_per_round=a.steps_per_round,
+        epochs=a.epochs,
+        hidden=tuple(a.hidden),
+        lr=a.lr,
+        batch_size=a.batch_size,
+        eval_env=a.eval_env,
+        eval_seeds=tuple(a.eval_seeds),
+        action_noise=a.action_noise,
+        seed=a.seed,
+        install=a.install,
+        out=a.out,
+        progress=not a.no_progress,
     )
 
 

@@ -55,6 +55,7 @@ class Args:
     eval_env: str = "SideBySideFigure8-v0"
     eval_seeds: tuple[int, ...] = (100, 101, 102)
     out: str | None = None
+    progress: bool = True
 
 
 def hyperparams(algo: str, env_id: str) -> dict[str, Any]:
@@ -64,6 +65,43 @@ def hyperparams(algo: str, env_id: str) -> dict[str, Any]:
             f"no {algo} hyperparameters for {env_id!r} in {HYPER / (algo + '.yaml')}; known: {sorted(table)}"
         )
     return dict(table[env_id])
+
+
+def metrics_callback() -> Any:
+    """Logs the reward terms and per-episode formation metrics to tensorboard."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class MetricsCallback(BaseCallback):
+        def _on_training_start(self) -> None:
+            n = self.training_env.num_envs
+            self._acc = [self._fresh() for _ in range(n)]
+
+        @staticmethod
+        def _fresh() -> dict[str, Any]:
+            return {"terms": {}, "abs_err": np.zeros(3), "in_formation": 0, "collision": 0, "steps": 0}
+
+        def _on_step(self) -> bool:
+            for i, (info, done) in enumerate(zip(self.locals["infos"], self.locals["dones"])):
+                acc = self._acc[i]
+                for k, v in info.get("reward_terms", {}).items():
+                    acc["terms"][k] = acc["terms"].get(k, 0.0) + v
+                if "zeta_error" in info:
+                    acc["abs_err"] += np.abs(info["zeta_error"])
+                    acc["in_formation"] += int(info["in_formation"])
+                    acc["collision"] |= int(info["collision"])
+                    acc["steps"] += 1
+                if done and acc["steps"]:
+                    n = acc["steps"]
+                    for k, v in acc["terms"].items():
+                        self.logger.record_mean(f"reward_terms/{k}", v / n)
+                    for j, name in enumerate(("rho", "alpha", "beta")):
+                        self.logger.record_mean(f"episode/mean_abs_error_{name}", acc["abs_err"][j] / n)
+                    self.logger.record_mean("episode/in_formation", acc["in_formation"] / n)
+                    self.logger.record_mean("episode/collision", acc["collision"])
+                    self._acc[i] = self._fresh()
+            return True
+
+    return MetricsCallback()
 
 
 def main(args: Args) -> dict[str, Any]:
@@ -116,7 +154,14 @@ def main(args: Args) -> dict[str, Any]:
     else:
         raise ValueError(f"--algo must be ppo or sac, got {args.algo!r}")
     t0 = time.perf_counter()
-    model.learn(total_timesteps=total, tb_log_name="sb3", progress_bar=False)
+    try:
+        import rich  # noqa: F401
+        import tqdm  # noqa: F401
+
+        bar = args.progress
+    except ImportError:
+        bar = False
+    model.learn(total_timesteps=total, tb_log_name="sb3", progress_bar=bar, callback=metrics_callback())
     seconds = time.perf_counter() - t0
     model.save(path / "model.zip")
     rms = venv.obs_rms

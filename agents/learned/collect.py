@@ -85,11 +85,15 @@ def collect(
     expert: str = "mpc",
     progress: bool = True,
     env_kwargs: dict[str, Any] | None = None,
+    action_noise: float = 0.0,
 ) -> Demonstrations:
     """Runs ``n_steps`` vector steps and returns every visited state with the expert's label.
 
     In each episode the expert drives with probability ``beta`` (decided per episode, seeded),
-    otherwise the learner. Sub-env ``i`` uses ``env_ids[i % len(env_ids)]``.
+    otherwise the learner. Sub-env ``i`` uses ``env_ids[i % len(env_ids)]``. With
+    ``action_noise`` > 0 the *executed* expert action gets Gaussian noise of that std (DART):
+    the data then covers the small deviations a learner makes and the expert's recoveries from
+    them, while the labels stay the clean expert actions.
     """
     fns = [
         make_labelled_env(env_ids[i % len(env_ids)], expert, **(env_kwargs or {}))
@@ -124,6 +128,8 @@ def collect(
             acts.append(label)
             eps.append(episode.copy())
             actions = label.copy()
+            if action_noise > 0:
+                actions = np.clip(actions + action_noise * rng.standard_normal(actions.shape), -1, 1).astype(np.float32)
             if learner is not None and not np.all(expert_drives):
                 learned = learner(f)
                 actions[~expert_drives] = learned[~expert_drives]
@@ -140,7 +146,8 @@ def collect(
         np.concatenate(feats),
         np.concatenate(acts),
         np.concatenate(eps).astype(np.int64),
-        {"env_ids": env_ids, "expert": expert, "seed": seed, "beta": beta, "n_envs": n_envs},
+        {"env_ids": env_ids, "expert": expert, "seed": seed, "beta": beta, "n_envs": n_envs,
+         "action_noise": action_noise},
     )
 
 
