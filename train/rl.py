@@ -78,7 +78,13 @@ def metrics_callback() -> Any:
 
         @staticmethod
         def _fresh() -> dict[str, Any]:
-            return {"terms": {}, "abs_err": np.zeros(3), "in_formation": 0, "collision": 0, "steps": 0}
+            return {
+                "terms": {},
+                "abs_err": np.zeros(3),
+                "in_formation": 0,
+                "collision": 0,
+                "steps": 0,
+            }
 
         def _on_step(self) -> bool:
             for i, (info, done) in enumerate(zip(self.locals["infos"], self.locals["dones"])):
@@ -95,7 +101,9 @@ def metrics_callback() -> Any:
                     for k, v in acc["terms"].items():
                         self.logger.record_mean(f"reward_terms/{k}", v / n)
                     for j, name in enumerate(("rho", "alpha", "beta")):
-                        self.logger.record_mean(f"episode/mean_abs_error_{name}", acc["abs_err"][j] / n)
+                        self.logger.record_mean(
+                            f"episode/mean_abs_error_{name}", acc["abs_err"][j] / n
+                        )
                     self.logger.record_mean("episode/in_formation", acc["in_formation"] / n)
                     self.logger.record_mean("episode/collision", acc["collision"])
                     self._acc[i] = self._fresh()
@@ -161,7 +169,9 @@ def main(args: Args) -> dict[str, Any]:
         bar = args.progress
     except ImportError:
         bar = False
-    model.learn(total_timesteps=total, tb_log_name="sb3", progress_bar=bar, callback=metrics_callback())
+    model.learn(
+        total_timesteps=total, tb_log_name="sb3", progress_bar=bar, callback=metrics_callback()
+    )
     seconds = time.perf_counter() - t0
     model.save(path / "model.zip")
     rms = venv.obs_rms
@@ -211,16 +221,18 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--eval-env", default=d.eval_env)
     p.add_argument("--eval-seeds", type=int, nargs="+", default=list(d.eval_seeds))
     p.add_argument("--out", default=None)
+    p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     return Args(
-        a.algo,
-        a.env_id,
-        a.total_timesteps,
-        a.seed,
-        a.threads,
-        a.eval_env,
-        tuple(a.eval_seeds),
-        a.out,
+        algo=a.algo,
+        env_id=a.env_id,
+        total_timesteps=a.total_timesteps,
+        seed=a.seed,
+        threads=a.threads,
+        eval_env=a.eval_env,
+        eval_seeds=tuple(a.eval_seeds),
+        out=a.out,
+        progress=not a.no_progress,
     )
 
 

@@ -129,7 +129,9 @@ def collect(
             eps.append(episode.copy())
             actions = label.copy()
             if action_noise > 0:
-                actions = np.clip(actions + action_noise * rng.standard_normal(actions.shape), -1, 1).astype(np.float32)
+                actions = np.clip(
+                    actions + action_noise * rng.standard_normal(actions.shape), -1, 1
+                ).astype(np.float32)
             if learner is not None and not np.all(expert_drives):
                 learned = learner(f)
                 actions[~expert_drives] = learned[~expert_drives]
@@ -146,8 +148,14 @@ def collect(
         np.concatenate(feats),
         np.concatenate(acts),
         np.concatenate(eps).astype(np.int64),
-        {"env_ids": env_ids, "expert": expert, "seed": seed, "beta": beta, "n_envs": n_envs,
-         "action_noise": action_noise},
+        {
+            "env_ids": env_ids,
+            "expert": expert,
+            "seed": seed,
+            "beta": beta,
+            "n_envs": n_envs,
+            "action_noise": action_noise,
+        },
     )
 
 
