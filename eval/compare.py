@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> dict:
             (axes[1], "rmse_alpha_rad", "alpha RMSE [rad]"),
         ):
             data = [[e.metrics[key] for e in eps if e.policy == pol] for pol in policies.values()]
-            ax.boxplot(data, labels=list(policies))
+            ax.boxplot(data, tick_labels=list(policies))
             ax.set_yscale("log")
             ax.set_ylabel(label)
             ax.set_title(f"per episode, {len(a.scenarios)} scenarios x {len(seeds)} seeds")

@@ -89,6 +89,7 @@ def main(args: Args) -> dict:
         expert=args.expert,
         progress=args.progress,
         action_noise=args.action_noise,
+        vectorization="pool",
     )
     t_collect = time.perf_counter() - t0
     bc_cfg = BcConfig(

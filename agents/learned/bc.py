@@ -148,7 +148,7 @@ class DaggerConfig:
     n_envs: int = 2
     beta0: float = 0.5
     beta_decay: float = 0.5
-    vectorization: str = "async"
+    vectorization: str = "pool"
 
 
 def dagger(

@@ -30,24 +30,31 @@ from agents.learned.features import FeatureSpec, Featurizer
 class ExpertLabelWrapper(gym.Wrapper):
     """Adds ``info["expert_action"]`` (2,) and ``info["features"]`` (F,) to every reset/step."""
 
-    def __init__(self, env: gym.Env, expert: str = "mpc", lidar_sectors: int = 16) -> None:
+    def __init__(
+        self, env: gym.Env, expert: str = "mpc", lidar_sectors: int = 16, slim_info: bool = False
+    ) -> None:
         super().__init__(env)
+        # slim_info: return only the labels (and collision/lost flags) in info; merging ~20 info
+        # keys across async workers every step costs more than the env step itself.
+        self.slim_info = slim_info
         from agents import make_policy
 
         self.expert = make_policy(expert, env)
         self.feature_spec = FeatureSpec.for_env(env, lidar_sectors)
         self.featurizer = Featurizer(self.feature_spec)
 
-    def _label(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> None:
+    def _label(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, Any]:
+        if self.slim_info:
+            info = {k: info[k] for k in ("collision", "person_lost", "is_success") if k in info}
         info["expert_action"] = self.expert.predict(obs)[0].astype(np.float32)
         info["features"] = self.featurizer(obs)
+        return info
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
         self.expert.reset()
         self.featurizer.reset()
-        self._label(obs, info)
-        return obs, info
+        return obs, self._label(obs, info)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         a = np.asarray(action, dtype=np.float32)
@@ -56,8 +63,7 @@ class ExpertLabelWrapper(gym.Wrapper):
         if observe is not None:
             observe(a)  # the expert's incremental state follows what was really applied
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self._label(obs, info)
-        return obs, float(reward), terminated, truncated, info
+        return obs, float(reward), terminated, truncated, self._label(obs, info)
 
 
 def make_labelled_env(
@@ -66,7 +72,9 @@ def make_labelled_env(
     def thunk() -> gym.Env:
         import accompany_gym  # noqa: F401  (registers the ids in a fresh worker)
 
-        return ExpertLabelWrapper(gym.make(env_id, **env_kwargs), expert, lidar_sectors)
+        return ExpertLabelWrapper(
+            gym.make(env_id, **env_kwargs), expert, lidar_sectors, slim_info=True
+        )
 
     return thunk
 
@@ -93,57 +101,92 @@ def collect(
     otherwise the learner. Sub-env ``i`` uses ``env_ids[i % len(env_ids)]``. With
     ``action_noise`` > 0 the *executed* expert action gets Gaussian noise of that std (DART):
     the data then covers the small deviations a learner makes and the expert's recoveries from
-    them, while the labels stay the clean expert actions.
+    them, while the labels stay the clean expert actions. ``vectorization="pool"`` runs whole
+    loops in worker processes instead (see :func:`_collect_pool`; the fastest here).
     """
+    if vectorization == "pool":
+        return _collect_pool(
+            env_ids, n_envs, n_steps, seed, learner, beta, expert, env_kwargs, action_noise
+        )
+    venv = make_vector_env(env_ids, n_envs, vectorization, expert, env_kwargs)
+    try:
+        return collect_from(
+            venv, env_ids, n_steps, seed, learner, beta, expert, progress, action_noise
+        )
+    finally:
+        venv.close()
+
+
+def make_vector_env(
+    env_ids: list[str],
+    n_envs: int,
+    vectorization: str = "async",
+    expert: str = "mpc",
+    env_kwargs: dict[str, Any] | None = None,
+) -> gym.vector.VectorEnv:
+    """A gymnasium vector env of :class:`ExpertLabelWrapper` sub-envs."""
     fns = [
         make_labelled_env(env_ids[i % len(env_ids)], expert, **(env_kwargs or {}))
         for i in range(n_envs)
     ]
     if vectorization == "async":
-        venv: gym.vector.VectorEnv = gym.vector.AsyncVectorEnv(fns)
-    elif vectorization == "sync":
-        venv = gym.vector.SyncVectorEnv(fns)
-    else:
-        raise ValueError(f"vectorization must be 'async' or 'sync', got {vectorization!r}")
+        return gym.vector.AsyncVectorEnv(fns)
+    if vectorization == "sync":
+        return gym.vector.SyncVectorEnv(fns)
+    raise ValueError(
+        f"vectorization must be 'async' or 'sync' (or 'pool' for collect), got {vectorization!r}"
+    )
+
+
+def collect_from(
+    venv: gym.vector.VectorEnv,
+    env_ids: list[str],
+    n_steps: int,
+    seed: int,
+    learner: Learner | None = None,
+    beta: float = 1.0,
+    expert: str = "mpc",
+    progress: bool = True,
+    action_noise: float = 0.0,
+) -> Demonstrations:
+    """The collection loop of :func:`collect` on an existing vector env (reset with ``seed``)."""
+    n_envs = venv.num_envs
     rng = np.random.default_rng(seed)
     feats, acts, eps = [], [], []
-    try:
-        _, infos = venv.reset(seed=seed)
-        episode = np.arange(n_envs)
-        next_episode = n_envs
-        expert_drives = rng.random(n_envs) < beta
-        autoreset = np.zeros(n_envs, dtype=bool)
-        it = range(n_steps)
-        if progress:
-            try:
-                from tqdm import tqdm
+    _, infos = venv.reset(seed=seed)
+    episode = np.arange(n_envs)
+    next_episode = n_envs
+    expert_drives = rng.random(n_envs) < beta
+    autoreset = np.zeros(n_envs, dtype=bool)
+    it: Any = range(n_steps)
+    if progress:
+        try:
+            from tqdm import tqdm
 
-                it = tqdm(it, desc=f"collect (beta={beta:.2f})", unit="step", leave=False)
-            except ImportError:  # pragma: no cover
-                pass
-        for _ in it:
-            f = np.asarray(infos["features"], dtype=np.float32)
-            label = np.asarray(infos["expert_action"], dtype=np.float32)
-            feats.append(f)
-            acts.append(label)
-            eps.append(episode.copy())
-            actions = label.copy()
-            if action_noise > 0:
-                actions = np.clip(
-                    actions + action_noise * rng.standard_normal(actions.shape), -1, 1
-                ).astype(np.float32)
-            if learner is not None and not np.all(expert_drives):
-                learned = learner(f)
-                actions[~expert_drives] = learned[~expert_drives]
-            _, _, term, trunc, infos = venv.step(actions)
-            # Sub-envs that ended last step were reset by this step: new episodes start here.
-            for i in np.flatnonzero(autoreset):
-                episode[i] = next_episode
-                next_episode += 1
-                expert_drives[i] = rng.random() < beta
-            autoreset = np.logical_or(term, trunc)
-    finally:
-        venv.close()
+            it = tqdm(it, desc=f"collect (beta={beta:.2f})", unit="step", leave=False)
+        except ImportError:  # pragma: no cover
+            pass
+    for _ in it:
+        f = np.asarray(infos["features"], dtype=np.float32)
+        label = np.asarray(infos["expert_action"], dtype=np.float32)
+        feats.append(f)
+        acts.append(label)
+        eps.append(episode.copy())
+        actions = label.copy()
+        if action_noise > 0:
+            actions = np.clip(
+                actions + action_noise * rng.standard_normal(actions.shape), -1, 1
+            ).astype(np.float32)
+        if learner is not None and not np.all(expert_drives):
+            learned = learner(f)
+            actions[~expert_drives] = learned[~expert_drives]
+        _, _, term, trunc, infos = venv.step(actions)
+        # Sub-envs that ended last step were reset by this step: new episodes start here.
+        for i in np.flatnonzero(autoreset):
+            episode[i] = next_episode
+            next_episode += 1
+            expert_drives[i] = rng.random() < beta
+        autoreset = np.logical_or(term, trunc)
     return Demonstrations(
         np.concatenate(feats),
         np.concatenate(acts),
@@ -194,3 +237,61 @@ def collect_sb3(venv: Any, n_steps: int) -> Demonstrations:
         np.concatenate(eps).astype(np.int64),
         {"collector": "sb3"},
     )
+
+
+def _pool_worker(job: tuple) -> Demonstrations:
+    env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise = job
+    venv = make_vector_env([env_id], 1, "sync", expert, env_kwargs)
+    try:
+        return collect_from(
+            venv, [env_id], n_steps, seed, learner, beta, expert, False, action_noise
+        )
+    finally:
+        venv.close()
+
+
+def _collect_pool(
+    env_ids: list[str],
+    n_envs: int,
+    n_steps: int,
+    seed: int,
+    learner: Learner | None,
+    beta: float,
+    expert: str,
+    env_kwargs: dict[str, Any] | None,
+    action_noise: float,
+) -> Demonstrations:
+    """Each worker process runs its own env, expert and learner for ``n_steps``: no per-step
+    inter-process traffic (gymnasium's AsyncVectorEnv spends more time merging infos and
+    passing messages than this env takes to step). The learner must pickle (a PolicyBundle's
+    ``forward`` does)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = [
+        (
+            env_ids[i % len(env_ids)],
+            n_steps,
+            seed + 7919 * i,
+            learner,
+            beta,
+            expert,
+            env_kwargs,
+            action_noise,
+        )
+        for i in range(n_envs)
+    ]
+    with ProcessPoolExecutor(max_workers=n_envs) as pool:
+        parts = list(pool.map(_pool_worker, jobs))
+    out = parts[0]
+    for part in parts[1:]:
+        out = out.concat(part)
+    meta = {
+        "env_ids": env_ids,
+        "expert": expert,
+        "seed": seed,
+        "beta": beta,
+        "n_envs": n_envs,
+        "action_noise": action_noise,
+        "vectorization": "pool",
+    }
+    return Demonstrations(out.features, out.actions, out.episode, meta)
