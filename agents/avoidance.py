@@ -15,12 +15,19 @@ and the contributions add up (eq. 12's superposition). Fixes (memo section 6):
 
 * **head-on tie-break**: ``psi_eff = psi - s psi_b`` with ``s = sin(alpha_d)``, so a dead-ahead
   obstacle is passed on the side away from the person;
-* **person/obstacle gap check**: an obstacle on the person's side with a gap to the person
-  below ``2 R_robot + squeeze_margin_m`` is mirrored, ``psi_eff = -s (|psi| + psi_b)``, so it is
-  passed on the far side instead of squeezing towards the person;
+* **person/obstacle gap check**: when eq. 11 would turn the robot towards the person (the
+  obstacle lies on the far side) and so pass between obstacle and person, and that gap is below
+  ``2 R_robot + squeeze_margin_m``, the obstacle is mirrored, ``psi_eff = -s (|psi| + psi_b)``,
+  and passed on the far side instead;
 * **damping** (Fajen-Warren): ``w_ob(k+1) = w_ob(k) + tau (-b w_ob(k) + sum theta_ddot)``,
   clamped to ``max_turn_rate_radps``; the paper's plain integral keeps turning after the pass;
 * the controller adds ``w_ob`` *after* the MPC and keeps it out of ``u~`` (anti-windup).
+
+Two additions of ours beyond the path-relative bearing below: the gap check measures the
+*lateral* room between obstacle and person (across the direction of travel), and a **person
+guard** fades out any avoidance turn towards the person once they are closer than
+``person_guard_m`` (surface to surface): with the plain law the repeller drove the robot into
+the person in 3 of 5 seeds of ``SideBySide-v0``.
 
 One addition of ours: **bearing relative to the path, not the heading.** Accompanying a person
 on a curve, the robot's path bends with curvature ``kappa = w_d / v_d``; an obstacle straight
@@ -56,6 +63,9 @@ class AvoidanceConfig(ConfigBase):
     squeeze_margin_m: float = 0.4
     cluster_gap_m: float = 0.3
     person_exclusion_m: float = 0.3
+    #: Avoidance turns towards the person fade out between these surface distances [m].
+    person_guard_m: float = 0.6
+    person_stop_m: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -165,9 +175,13 @@ class BehaviouralAvoidance:
                 out.append(0.0)
                 continue
             psi_eff = psi - self.s * c.tie_break_rad
-            on_person_side = self.s * psi < 0.0
-            if on_person_side and person_xy is not None:
-                gap = math.hypot(ob.x - person_xy[0], ob.y - person_xy[1]) - self.r_person
+            # Eq. 11 turns away from the obstacle; when that is *towards* the person (the
+            # obstacle on the far side, s psi_eff > 0) the robot would pass between obstacle and
+            # person: allowed only with room for it, otherwise mirrored to the far side.
+            squeezes = self.s * psi_eff > 0.0
+            if squeezes and person_xy is not None:
+                # Lateral room between obstacle and person, across the direction of travel.
+                gap = abs(ob.y - person_xy[1]) - self.r_person
                 if gap < 2 * self.r_robot + c.squeeze_margin_m:
                     psi_eff = -self.s * (abs(psi) + c.tie_break_rad)
             out.append(-c.k0 * psi_eff * math.exp(-c.c1 * abs(psi_eff)) * math.exp(-c.c2 * d_ob))
@@ -196,4 +210,19 @@ class BehaviouralAvoidance:
         acc = sum(self.accelerations(obstacles, person_xy, kappa))
         self.w_ob += dt * (-c.damping_per_s * self.w_ob + acc)
         self.w_ob = min(max(self.w_ob, -c.max_turn_rate_radps), c.max_turn_rate_radps)
-        return self.w_ob
+        return self.w_ob * self.person_guard(person_xy)
+
+    def person_guard(self, person_xy: tuple[float, float] | None) -> float:
+        """Factor in [0, 1] on a turn *towards* the person when close: 1 beyond
+        ``person_guard_m`` (surface distance), 0 at ``person_stop_m``. The repeller must never
+        be what drives the robot into the person (we saw it in SideBySide-v0)."""
+        c = self.cfg
+        if person_xy is None or self.w_ob == 0.0:
+            return 1.0
+        towards = math.copysign(1.0, self.w_ob) == math.copysign(
+            1.0, math.atan2(person_xy[1], person_xy[0])
+        )
+        if not towards:
+            return 1.0
+        d = math.hypot(*person_xy) - self.r_person - self.r_robot
+        return min(1.0, max(0.0, (d - c.person_stop_m) / (c.person_guard_m - c.person_stop_m)))

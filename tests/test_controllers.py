@@ -144,10 +144,24 @@ def test_avoidance_turns_away_and_superposes():
     # Head-on: the tie-break passes on the side away from the person (on the right): turn left.
     ahead = ScanObstacle(1.5, 0.0, 0.0, 1.5, 5)
     assert av.accelerations([ahead], (0.0, -1.0))[0] > 0
-    # An obstacle between robot and person with too small a gap is passed on the far side.
-    squeeze = ScanObstacle(1.5 * math.cos(-0.2), 1.5 * math.sin(-0.2), -0.2, 1.5, 5)
-    assert av.accelerations([squeeze], (0.0, -1.0))[0] > 0  # away from the person
-    assert av.accelerations([squeeze], (0.0, -6.0))[0] > 0  # plain eq. 11: also away (left)
+    # An obstacle on the far side: eq. 11 turns right, between obstacle and person. With the
+    # person 1 m away there is no room (gap < 2 R + 0.4): mirrored, the robot turns left round it.
+    far_side = ScanObstacle(1.5 * math.cos(0.2), 1.5 * math.sin(0.2), 0.2, 1.5, 5)  # y = 0.30
+    assert av.accelerations([far_side], (0.0, -1.0))[0] < 0  # 1.10 m of room: plain eq. 11
+    assert av.accelerations([far_side], (0.0, -0.5))[0] > 0  # 0.60 m: passed on the far side
+    # An obstacle on the person's side is passed away from the person anyway (turn left).
+    near_side = ScanObstacle(1.5 * math.cos(-0.4), 1.5 * math.sin(-0.4), -0.4, 1.5, 5)
+    assert av.accelerations([near_side], (0.0, -1.0))[0] > 0
+
+
+def test_person_guard_fades_turns_towards_a_close_person():
+    av = _avoid()
+    av.w_ob = -1.0  # turning right, towards a person on the right
+    assert av.person_guard((0.0, -1.5)) == 1.0
+    assert av.person_guard((0.0, -0.5)) == 0.0  # surface distance 0.05 m
+    assert 0.0 < av.person_guard((0.0, -0.9)) < 1.0
+    av.w_ob = 1.0  # turning away is never reduced
+    assert av.person_guard((0.0, -0.5)) == 1.0
 
 
 def test_avoidance_damping_decays_after_the_pass():
