@@ -31,6 +31,7 @@ import numpy as np
 from accompany_gym.config import ConfigBase
 from accompany_gym.interaction import equilibrium, zeta_error
 from accompany_gym.perception import PersonTracker
+from agents.base import controller_args, tracker_for_env
 
 
 @dataclass(frozen=True)
@@ -93,15 +94,8 @@ class PidPolicy:
     def for_env(cls, env: Any, **kwargs: Any) -> PidPolicy:
         cfg = env.unwrapped.cfg
         kwargs.setdefault("use_privileged", cfg.observation == "privileged")
-        return cls(
-            cfg.formation.rho_d_m,
-            cfg.formation.alpha_d_rad,
-            cfg.robot.control_point_offset_m,
-            cfg.ctrl_dt_s,
-            cfg.robot.max_speed_mps,
-            cfg.robot.max_turn_rate_radps,
-            **kwargs,
-        )
+        kwargs.setdefault("tracker", tracker_for_env(env))
+        return cls(**controller_args(env), **kwargs)
 
     def reset(self, seed: int | None = None) -> None:
         self.tracker.reset()

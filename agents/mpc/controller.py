@@ -20,6 +20,7 @@ import numpy as np
 
 from accompany_gym.interaction import zeta_error
 from accompany_gym.perception import PersonTracker
+from agents.base import controller_args, tracker_for_env
 from agents.mpc.model import augment, operating_point
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
 from agents.mpc.qp import DenseUpperQP
@@ -155,21 +156,8 @@ class MpcPolicy:
             kwargs.setdefault("lidar_max_range_m", cfg.lidar.max_range_m)
             kwargs.setdefault("robot_radius_m", cfg.robot.radius_m)
             kwargs.setdefault("person_radius_m", cfg.person.radius_m)
-        if "tracker" not in kwargs:
-            kwargs["tracker"] = PersonTracker(
-                cfg.ctrl_dt_s,
-                cfg.robot.control_point_offset_m,
-                sample_period_s=max(1.0 / cfg.emtm.rate_hz, cfg.sim_dt_s),
-            )
-        return cls(
-            cfg.formation.rho_d_m,
-            cfg.formation.alpha_d_rad,
-            cfg.robot.control_point_offset_m,
-            cfg.ctrl_dt_s,
-            cfg.robot.max_speed_mps,
-            cfg.robot.max_turn_rate_radps,
-            **kwargs,
-        )
+        kwargs.setdefault("tracker", tracker_for_env(env))
+        return cls(**controller_args(env), **kwargs)
 
     # ------------------------------------------------------------------ protocol
 
