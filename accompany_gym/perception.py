@@ -135,7 +135,7 @@ class PersonTracker:
             self.robot = unicycle_step(*self.robot, v_o, w_o, self.dt)
             self.t += self.dt
         status = obs["emtm_status"]
-        pose_ok = bool(np.all(np.isfinite(obs["emtm_pose"]))) and bool(np.all(np.isfinite(status)))
+        pose_ok = bool(np.isfinite(obs["emtm_pose"]).all()) and bool(np.isfinite(status).all())
         age = float(status[4]) if pose_ok else math.inf
         valid_now = pose_ok and status[2] < 0.5  # not LOST
         t_sample = self.t - age

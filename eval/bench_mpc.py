@@ -44,8 +44,10 @@ def bench(observations: list[dict], config: MpcConfig, repeats: int) -> dict[str
     pol = make_policy("mpc", env, config=config)
     parts = {"perception": [], "build": [], "qp": [], "osqp": [], "total": []}
     iters = []
+    rates = []
     for _ in range(repeats):
         pol.reset()
+        r0 = time.perf_counter()
         for obs in observations:
             t0 = time.perf_counter()
             pol.command(obs)
@@ -59,10 +61,12 @@ def bench(observations: list[dict], config: MpcConfig, repeats: int) -> dict[str
             parts["qp"].append(st.qp_s)
             parts["osqp"].append(st.solve_time_s)
             iters.append(st.iters)
+        rates.append(len(observations) / (time.perf_counter() - r0))
     tot = np.array(parts["total"])
     res = {f"{k}_us_median": 1e6 * float(np.median(v)) for k, v in parts.items()}
     res["total_us_p99"] = 1e6 * float(np.percentile(tot, 99))
     res["steps_per_s"] = 1.0 / float(np.mean(tot))
+    res["steps_per_s_best_repeat"] = float(np.max(rates))
     res["iters_median"] = float(np.median(iters))
     res["fallbacks"] = float(pol.stats.fallbacks)
     return res
@@ -74,7 +78,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     )
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args(argv)
-    n, repeats = (200, 1) if args.quick else (1540, 3)
+    n, repeats = (200, 1) if args.quick else (1540, 5)
     observations = record("SideBySideFigure8-v0", n)
     print(f"MPC benchmark on {n} recorded observations x {repeats} (one process, one core)")
     print(

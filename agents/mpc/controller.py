@@ -103,6 +103,7 @@ class MpcPolicy:
         self.avoidance = avoidance
         c = self.cfg
         self.condenser = Condenser(c.horizon_pred, c.horizon_ctrl)
+        self._aug: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.cost = CostBuilder(c)
         self.bounds = BoundsBuilder(c, self.u_min, self.u_max)
         self.safety = None
@@ -189,7 +190,7 @@ class MpcPolicy:
         """Tells the controller which normalised action was actually applied (when another
         policy drove, e.g. DAgger's learner), so its incremental state ``u~`` stays true."""
         u = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1, 1) * self.u_max
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             return
         self.u_prev = u
         if self.u_tilde is not None and self.u_d_prev is not None:
@@ -258,7 +259,8 @@ class MpcPolicy:
                 )
                 return self._finish(self._pursuit(zeta, u_h, op.u_d), op.u_d, w_ob, t0)
         delta = np.concatenate([e, self.u_tilde])
-        a_bar, b_bar, c_bar = augment(op.A, op.B, op.c)
+        self._aug = augment(op.A, op.B, op.c, self._aug)
+        a_bar, b_bar, c_bar = self._aug
         theta, phi, g = self.condenser.condense(a_bar, b_bar, c_bar)
         p, q = self.cost(theta, phi, g, delta)
         lo, hi = self.bounds(op.u_d, self.u_tilde, du_d)
@@ -372,7 +374,7 @@ class MpcPolicy:
         self, u: np.ndarray, u_d: tuple[float, float], w_ob: float, t0: float
     ) -> tuple[float, float]:
         u_cmd = np.array([u[0], u[1] + w_ob])
-        if not np.all(np.isfinite(u_cmd)):
+        if not np.isfinite(u_cmd).all():
             u_cmd = np.zeros(2)
             self.stats.mode = "non-finite-dropped"
         u_cmd = np.clip(u_cmd, self.u_min, self.u_max)

@@ -60,17 +60,27 @@ def operating_point(
 
 
 def augment(
-    A: np.ndarray, B: np.ndarray, c: np.ndarray
+    A: np.ndarray,
+    B: np.ndarray,
+    c: np.ndarray,
+    out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Eq. 6: ``delta = [e; u~(k-1)]``, ``delta(k+1) = A_bar delta + B_bar du + c_bar``.
 
     Returns ``A_bar`` (5, 5) = [[A, B], [0, I]], ``B_bar`` (5, 2) = [B; I], ``c_bar`` (5,) = [c; 0].
-    The output matrix is ``C_bar = [I_3, 0]`` (the memo's corrected dimensions).
+    The output matrix is ``C_bar = [I_3, 0]`` (the memo's corrected dimensions). ``out``: buffers
+    from a previous call to fill in place.
     """
-    a_bar = np.zeros((5, 5))
+    if out is None:
+        a_bar = np.zeros((5, 5))
+        a_bar[3, 3] = a_bar[4, 4] = 1.0
+        b_bar = np.zeros((5, 2))
+        b_bar[3, 0] = b_bar[4, 1] = 1.0
+        c_bar = np.zeros(5)
+    else:  # preallocated buffers, their constant parts already set
+        a_bar, b_bar, c_bar = out
     a_bar[:3, :3] = A
     a_bar[:3, 3:] = B
-    a_bar[3:, 3:] = np.eye(2)
-    b_bar = np.vstack([B, np.eye(2)])
-    c_bar = np.concatenate([c, np.zeros(2)])
+    b_bar[:3] = B
+    c_bar[:3] = c
     return a_bar, b_bar, c_bar

@@ -85,6 +85,11 @@ class DenseUpperQP:
             check_termination=5,
         )
         self.n_px = len(self._rows)
+        # The extension object behind osqp's Python wrapper: calling it directly skips the
+        # wrapper's per-call bookkeeping (derivative caches, an info namespace of ~20 fields),
+        # about a third of our per-step QP time. Fall back to the public API if it moves.
+        self._ext = getattr(self.solver, "_solver", None)
+        self._inf = float(self.solver.constant("OSQP_INFTY"))
 
     def solve(
         self,
@@ -105,24 +110,34 @@ class DenseUpperQP:
                 f"this problem has n = {self.n} variables and m = {self.m} constraints"
             )
         px = p[self._rows, self._cols]
-        if not (np.all(np.isfinite(px)) and np.all(np.isfinite(q))):
+        if not (np.isfinite(px).all() and np.isfinite(q).all()):
             return QpResult(None, "non-finite problem data", False, 0, 0.0)
+        ax = None
         if a is not None:
             if self._a_idx is None or a.shape != (self.m, self.n):
                 raise ValueError("this QP was set up with a constant A (or A has the wrong shape)")
             ax = a[self._a_idx]
-            if not np.all(np.isfinite(ax)):
+            if not np.isfinite(ax).all():
                 return QpResult(None, "non-finite constraint data", False, 0, 0.0)
-            self.solver.update(Px=px, q=q, l=lo, u=hi, Ax=ax)
+        ext = self._ext
+        if ext is None:
+            kw = {"Px": px, "q": q, "l": lo, "u": hi}
+            if ax is not None:
+                kw["Ax"] = ax
+            self.solver.update(**kw)
+            res = self.solver.solve(raise_error=False)
+            info, x = res.info, res.x
         else:
-            self.solver.update(Px=px, q=q, l=lo, u=hi)
-        res = self.solver.solve(raise_error=False)
-        status_val = int(res.info.status_val)
-        ok = status_val == SOLVED and res.x is not None and bool(np.all(np.isfinite(res.x)))
+            ext.update_data_vec(q=q, l=np.maximum(lo, -self._inf), u=np.minimum(hi, self._inf))
+            ext.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)
+            ext.solve()
+            info, x = ext.info, ext.solution.x
+        status_val = int(info.status_val)
+        ok = status_val == SOLVED and x is not None and bool(np.isfinite(x).all())
         return QpResult(
-            res.x if ok else None,
-            str(res.info.status),
+            np.array(x) if ok else None,
+            str(info.status),
             ok,
-            int(res.info.iter),
-            float(res.info.solve_time),
+            int(info.iter),
+            float(info.solve_time),
         )
