@@ -252,3 +252,20 @@ def test_printed_a13_sign_breaks_the_closed_loop():
         ctrl.operating_point = original
     rmse_alpha = float(np.sqrt(np.mean(np.square(np.array(errs)[:, 1]))))
     assert rmse_alpha > 0.3 or term
+
+
+def test_direct_extension_path_equals_the_public_osqp_api():
+    rng = np.random.default_rng(3)
+    cfg = MpcConfig(horizon_pred=12, horizon_ctrl=4)
+    fast = DenseUpperQP(constraint_matrix(4), 1e-9, 1e-9, 20000)
+    slow = DenseUpperQP(constraint_matrix(4), 1e-9, 1e-9, 20000)
+    assert fast._ext is not None
+    slow._ext = None  # force the wrapper's public update()/solve()
+    for _ in range(10):
+        op, a_bar, b_bar, c_bar, delta, cond = _random_problem(rng)
+        theta, phi, g = cond.condense(a_bar, b_bar, c_bar)
+        p, q = cost(cfg, theta, phi, g, delta)
+        lo, hi = bounds(cfg, op.u_d, delta[3:], -U_MAX, U_MAX)
+        a, b = fast.solve(p, q, lo, hi), slow.solve(p, q, lo, hi)
+        assert a.ok and b.ok and a.status == b.status
+        assert np.allclose(a.x, b.x, atol=1e-9)
