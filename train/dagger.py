@@ -1,7 +1,7 @@
 """Behavioural cloning and DAgger from the MPC expert.
 
-Run:  python train/dagger.py --install                                  (BC + 4 DAgger rounds, ~2 min)
-      python train/dagger.py --rounds 0 --expert-steps 40000 --install  (BC only, ~1.5 min)
+Run:  python train/dagger.py --install                                  (BC + 4 DAgger rounds, ~3 min)
+      python train/dagger.py --rounds 0 --expert-steps 32000 --install  (BC only, ~1.5 min)
       python train/dagger.py --install            (also copy the bundle to agents/learned/pretrained/)
 
 Writes ``runs/<env>__<algo>__<seed>__<time>/`` with ``args.json``, ``demos.npz`` (the aggregated
@@ -54,17 +54,19 @@ class Args:
 
     # The paper's scenarios: on SideBySide-v0 the MPC expert itself loses the formation after
     # large detours (README), so its labels there teach the learner its failures too.
+    # The paper's scenarios and the training distribution, one worker each.
     env_ids: list[str] = field(
         default_factory=lambda: [
             "SideBySideFigure8-v0",
             "SideBySideLine-v0",
             "SideBySideCircle-v0",
             "SideBySideSpeedSteps-v0",
+            "SideBySide-v0",
         ]
     )
     expert: str = "mpc"
-    expert_steps: int = 12000
-    n_envs: int = 4
+    expert_steps: int = 9600
+    n_envs: int = 5
     rounds: int = 4
     steps_per_round: int = 3000
     epochs: int = 40
