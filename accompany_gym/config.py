@@ -335,15 +335,18 @@ class EmtmConfig(ConfigBase):
     @classmethod
     def noise_free(cls, **kwargs: Any) -> EmtmConfig:
         """An ideal tracker: no noise, bias, dropouts or latency (the paper's simulation)."""
-        base: dict[str, Any] = dict(
+        return cls(**kwargs).without_noise()
+
+    def without_noise(self) -> EmtmConfig:
+        """This tracker's geometry and rates, with no noise, bias, dropouts or latency."""
+        return dataclasses.replace(
+            self,
             latency_s=0.0,
             pos_noise_std_m=0.0,
             yaw_noise_std_rad=0.0,
             bias_amplitude_m=0.0,
             dropout_start_prob=0.0,
         )
-        base.update(kwargs)
-        return cls(**base)
 
 
 @dataclass(frozen=True)
@@ -379,9 +382,11 @@ class LidarConfig(ConfigBase):
 
     @classmethod
     def noise_free(cls, **kwargs: Any) -> LidarConfig:
-        base: dict[str, Any] = dict(range_noise_std_m=0.0, dropout_prob=0.0, latency_s=0.0)
-        base.update(kwargs)
-        return cls(**base)
+        return cls(**kwargs).without_noise()
+
+    def without_noise(self) -> LidarConfig:
+        """This scanner's layout and rate, with no range noise, dropouts or latency."""
+        return dataclasses.replace(self, range_noise_std_m=0.0, dropout_prob=0.0, latency_s=0.0)
 
 
 @dataclass(frozen=True)

@@ -30,16 +30,6 @@ def wrap_angles(angles: ArrayLike) -> NDArray[np.float64]:
     return np.mod(a + math.pi, TWO_PI) - math.pi
 
 
-def angle_diff(a: float, b: float) -> float:
-    """The wrapped difference ``a - b`` in [-pi, pi)."""
-    return wrap_angle(a - b)
-
-
-def unwrap(angles: ArrayLike) -> NDArray[np.float64]:
-    """Removes 2*pi jumps from a sequence of angles (numpy's unwrap, float64)."""
-    return np.unwrap(np.asarray(angles, dtype=np.float64))
-
-
 def world_to_body(
     x_world: float, y_world: float, body_x: float, body_y: float, body_yaw: float
 ) -> tuple[float, float]:

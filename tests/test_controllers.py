@@ -185,13 +185,15 @@ def test_avoidance_damping_decays_after_the_pass():
 def test_scan_clustering_excludes_the_person_and_joins_the_seam():
     angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
     ranges = np.full(360, 10.0)
-    ranges[90:95] = 1.0  # person on the left at ~(0, 1)
-    ranges[0:3] = 2.0  # an obstacle behind, across the scan seam
+    ranges[90:95] = 1.0  # beams around -pi/2: returns at ~(0, -1), the person's side
+    ranges[0:3] = 2.0  # an obstacle behind, across the scan seam (beams -pi.. and ..pi)
     ranges[-3:] = 2.0
-    obs = scan_obstacles(ranges, angles, 10.0, (0.0, 1.2), 0.5, 0.3)
-    assert len(obs) == 2  # the seam obstacle and the group at 90:95 minus the person
-    obs = scan_obstacles(ranges, angles, 10.0, (0.08, -1.0), 0.5, 0.3)
-    assert len(obs) == 1 or len(obs) == 2
+    far_person = scan_obstacles(ranges, angles, 10.0, (0.0, 5.0), 0.5, 0.3)
+    assert len(far_person) == 2
+    seam = min(far_person, key=lambda o: abs(o.range_m - 2.0))
+    assert seam.n_returns == 6 and seam.range_m == 2.0  # one cluster, not two halves
+    at_person = scan_obstacles(ranges, angles, 10.0, (0.0, -1.05), 0.5, 0.3)
+    assert len(at_person) == 1 and at_person[0].range_m == 2.0  # the person's returns are gone
 
 
 def test_all_policies_follow_the_protocol():

@@ -124,18 +124,6 @@ def test_qp_rejects_wrong_sizes_instead_of_printing():
         qp.solve(np.eye(6), np.zeros(7), np.zeros(19), np.zeros(19))
 
 
-def _run(policy, env, n=200, seed=0):
-    obs, info = env.reset(seed=seed)
-    out = []
-    for _ in range(n):
-        action, _ = policy.predict(obs)
-        out.append((action, dict(policy.__dict__.get("stats").__dict__)))
-        obs, _, term, trunc, info = env.step(action)
-        if term or trunc:
-            break
-    return out
-
-
 def test_incremental_law_and_plan_respect_bounds():
     env = gym.make("SideBySideSpeedSteps-v0", noise_free=True)
     pol = make_policy("mpc", env)

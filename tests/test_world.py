@@ -56,6 +56,15 @@ def test_robot_cannot_drive_through_a_wall_and_the_contact_is_detected():
     )
 
 
+def _dense_distances(obs, x, y, radius):
+    """Independent reference: every circle and every segment, vectorised, no pruning."""
+    d = np.hypot(obs.centres[:, 0] - x, obs.centres[:, 1] - y) - obs.radii - radius
+    seg = obs.segments
+    ex, ey = seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]
+    t = np.clip(((x - seg[:, 0]) * ex + (y - seg[:, 1]) * ey) / (ex * ex + ey * ey), 0.0, 1.0)
+    return np.concatenate([d, np.hypot(seg[:, 0] + t * ex - x, seg[:, 1] + t * ey - y) - radius])
+
+
 def test_min_distance_matches_dense_computation():
     rng = np.random.default_rng(1)
     obs = ObstacleSet()
@@ -66,7 +75,7 @@ def test_min_distance_matches_dense_computation():
     obs.add_segment(-6, -6, 6, -6)
     for x, y in rng.uniform(-6, 6, (300, 2)):
         assert obs.min_distance(x, y, 0.25) == pytest.approx(
-            float(np.min(obs.distances(x, y, 0.25))), abs=1e-12
+            float(np.min(_dense_distances(obs, x, y, 0.25))), abs=1e-12
         )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -11,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from accompany_gym.config import ConfigError, EmtmConfig, EnvConfig, LidarConfig, OdometryConfig
+from accompany_gym.config import ConfigError, EnvConfig, OdometryConfig
 from accompany_gym.geometry import world_to_body
 from accompany_gym.humans import Walker, make_motion
 from accompany_gym.interaction import equilibrium, robot_pose_from_zeta, zeta_error, zeta_from_poses
@@ -114,14 +115,11 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             base["scenario"]["motion_params"] = {**base["scenario"]["motion_params"], **replay_kw}
         cfg = EnvConfig.from_dict(base)
         if noise_free:
-            cfg = cfg.merged(
-                {
-                    "emtm": EmtmConfig.noise_free(**_geometry_only(cfg.emtm.to_dict(), EmtmConfig)),
-                    "lidar": LidarConfig.noise_free(
-                        **_geometry_only(cfg.lidar.to_dict(), LidarConfig)
-                    ),
-                    "odometry": OdometryConfig(0.0, 0.0, 0.0),
-                }
+            cfg = dataclasses.replace(
+                cfg,
+                emtm=cfg.emtm.without_noise(),
+                lidar=cfg.lidar.without_noise(),
+                odometry=OdometryConfig(0.0, 0.0, 0.0),
             )
         self.cfg = cfg
         self.render_mode = render_mode
@@ -463,20 +461,6 @@ def _merge_plain(base: dict[str, Any], new: Mapping[str, Any]) -> dict[str, Any]
         else:
             out[k] = _plain(v)
     return out
-
-
-def _geometry_only(d: dict[str, Any], cls: type) -> dict[str, Any]:
-    """Keeps the non-noise fields of a sensor config (for noise_free)."""
-    noise = {
-        "latency_s",
-        "pos_noise_std_m",
-        "yaw_noise_std_rad",
-        "bias_amplitude_m",
-        "dropout_start_prob",
-        "range_noise_std_m",
-        "dropout_prob",
-    }
-    return {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k not in noise}
 
 
 def _nominal_path(walker: Walker, horizon_s: float) -> NominalPath:

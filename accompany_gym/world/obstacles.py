@@ -72,10 +72,6 @@ class ObstacleSet:
     def num_circles(self) -> int:
         return len(self.radii)
 
-    @property
-    def has_moving(self) -> bool:
-        return bool(np.any(self.moving))
-
     def add_circle(self, x: float, y: float, r: float) -> None:
         self.centres = np.vstack([self.centres, [x, y]])
         self.radii = np.append(self.radii, r)
@@ -135,16 +131,6 @@ class ObstacleSet:
             self.shuttle_dir[i, 1]
         )
 
-    def update(self, t: float) -> None:
-        """Moves the moving circles to their positions at time ``t``."""
-        if self._dirty:
-            self._rebuild()
-        for i in self._moving_idx:
-            x, y = self.shuttle_position(i, t)
-            self.centres[i, 0] = x
-            self.centres[i, 1] = y
-            self._circle_list[i] = (x, y, self._circle_list[i][2])
-
     def move_circle(self, i: int, x: float, y: float) -> None:
         """Puts circle ``i`` at (x, y) (moving obstacles)."""
         if self._dirty:
@@ -158,13 +144,6 @@ class ObstacleSet:
         if self._dirty:
             self._rebuild()
         return self._circle_list
-
-    def distances(self, x: float, y: float, radius: float) -> np.ndarray:
-        """Surface distances [m] from a disc at (x, y) to every circle and segment."""
-        out = np.hypot(self.centres[:, 0] - x, self.centres[:, 1] - y) - self.radii - radius
-        if len(self.segments):
-            out = np.concatenate([out, point_segment_distance(x, y, self.segments) - radius])
-        return out
 
     def push_out(
         self, x: float, y: float, radius: float, iterations: int = 3
@@ -248,15 +227,6 @@ class ObstacleSet:
             if d < best:
                 best = d
         return best - radius
-
-
-def point_segment_distance(x: float, y: float, seg: np.ndarray) -> np.ndarray:
-    """Distances from a point to segments ``(N, 4)`` [m]."""
-    ax, ay = seg[:, 0], seg[:, 1]
-    ex, ey = seg[:, 2] - ax, seg[:, 3] - ay
-    len2 = ex * ex + ey * ey
-    t = np.clip(((x - ax) * ex + (y - ay) * ey) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
-    return np.hypot(ax + t * ex - x, ay + t * ey - y)
 
 
 @dataclass(frozen=True)

@@ -46,8 +46,3 @@ class DiffDrive:
         self.v = min(max(v_cmd, self.v - dv), self.v + dv)
         self.w = min(max(w_cmd, self.w - dw), self.w + dw)
         return self.v, self.w
-
-    @staticmethod
-    def wheel_speeds(v: float, w: float, wheel_base_m: float) -> tuple[float, float]:
-        """Left and right wheel ground speeds [m/s]."""
-        return v - 0.5 * wheel_base_m * w, v + 0.5 * wheel_base_m * w

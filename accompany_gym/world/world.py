@@ -211,9 +211,6 @@ class World:
             _set(self.robot_body, "position", (x, y))
             self._robot_pose = (x, y, yaw)
 
-    def person_circle(self) -> tuple[float, float, float]:
-        return self.person.x, self.person.y, self.person_radius_m
-
     def lidar_circles(self) -> tuple[np.ndarray, np.ndarray]:
         """Every disc the LiDAR can see (obstacles and the person): centres (N, 2), radii (N,)."""
         obs = self.obstacles

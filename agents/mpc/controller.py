@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from accompany_gym.interaction import zeta_error
+from accompany_gym.geometry import compose_pose, relative_pose
+from accompany_gym.interaction import robot_pose_from_zeta, zeta_error
 from accompany_gym.perception import PersonTracker
 from agents.base import controller_args, tracker_for_env
 from agents.mpc.model import augment, operating_point
@@ -350,9 +351,6 @@ class MpcPolicy:
         self, zeta: tuple[float, float, float], u_h: tuple[float, float], u_d: tuple[float, float]
     ) -> np.ndarray:
         """Steer the controlled point towards a point 1 m ahead of the slot, in the robot frame."""
-        from accompany_gym.geometry import compose_pose, relative_pose
-        from accompany_gym.interaction import robot_pose_from_zeta
-
         robot_in_person = robot_pose_from_zeta((0.0, 0.0, 0.0), zeta, self.d)
         person = relative_pose((0.0, 0.0, 0.0), robot_in_person)
         slot = compose_pose(
