@@ -158,6 +158,7 @@ class BehaviouralAvoidance:
     def reset(self) -> None:
         self.w_ob = 0.0
         self.last_obstacles: list[ScanObstacle] = []
+        self._scan: np.ndarray | None = None
 
     def accelerations(
         self,
@@ -193,15 +194,20 @@ class BehaviouralAvoidance:
         person_xy = None
         if float(obs["emtm_status"][2]) < 0.5 or float(obs["emtm_status"][4]) < 1.0:
             person_xy = (float(obs["emtm_pose"][0]), float(obs["emtm_pose"][1]))
-        obstacles = scan_obstacles(
-            np.asarray(obs["lidar_ranges"], dtype=np.float64),
-            self.angles,
-            self.max_range,
-            person_xy,
-            self.r_person + c.person_exclusion_m,
-            c.cluster_gap_m,
-        )
-        self.last_obstacles = obstacles
+        ranges = obs["lidar_ranges"]
+        if self._scan is None or not np.array_equal(ranges, self._scan):
+            # A new scan (the LiDAR runs slower than control): cluster it once, with the person
+            # where the tracker puts them now; between scans the clusters are reused.
+            self._scan = np.array(ranges, copy=True)
+            self.last_obstacles = scan_obstacles(
+                np.asarray(ranges, dtype=np.float64),
+                self.angles,
+                self.max_range,
+                person_xy,
+                self.r_person + c.person_exclusion_m,
+                c.cluster_gap_m,
+            )
+        obstacles = self.last_obstacles
         # Curvature of the robot's path: the controller's feed-forward if it has one.
         u_ref = getattr(controller, "u_d_prev", None)
         if u_ref is None:
