@@ -6,6 +6,7 @@ import math
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import accompany_gym  # noqa: F401
 from accompany_gym.geometry import relative_pose, unicycle_step
@@ -56,10 +57,13 @@ def test_linearised_rows_match_finite_differences_of_the_predicted_position():
         e_j[j] = eps
         xp = _axle(op.zeta_op, (theta @ e_j + f)[27:30], person0, u_h, 10, tau, d)
         xm = _axle(op.zeta_op, (theta @ -e_j + f)[27:30], person0, u_h, 10, tau, d)
-        num[j] = 0.0 + ((xp - xm) / (2 * eps)) @ _side_normal(
+        num[j] = ((xp - xm) / (2 * eps)) @ _side_normal(
             op.zeta_op, (theta @ du0 + f)[27:30], person0, u_h, tau, d, q, x0
         )
     assert np.allclose(coeff, num, atol=1e-6)
+    # And the bound: n . (x0 - q) >= R_robot + margin, moved to the right-hand side at dU0 = 0.
+    n_side = _side_normal(op.zeta_op, (theta @ du0 + f)[27:30], person0, u_h, tau, d, q, x0)
+    assert lo[1] == pytest.approx(0.25 + cfg.margin_m - n_side @ (x0 - np.array(q)), abs=1e-12)
 
 
 def _side_normal(zeta_op, e, person0, u_h, tau, d, q, x0):
