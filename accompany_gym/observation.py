@@ -75,12 +75,18 @@ class ObservationLayout:
     def keys(self) -> tuple[str, ...]:
         return SENSOR_KEYS + (PRIVILEGED_KEYS if self.privileged else ())
 
+    @property
+    def twist_limits(self) -> tuple[float, float]:
+        """Bounds of ``odom_twist``: |v| [m/s] and |w| [rad/s] (twice the robot's limits + 1,
+        room for odometry noise and slip)."""
+        return 2 * self.max_speed_mps + 1.0, 2 * self.max_turn_rate_radps + 1.0
+
     def space(self) -> spaces.Dict:
         f32 = np.float32
         pi = math.pi
         # The EMTM may report a little beyond max range (noise); the box leaves room for it.
         r = self.emtm_max_range_m + 1.0
-        twist_hi = np.array([2 * self.max_speed_mps + 1.0, 2 * self.max_turn_rate_radps + 1.0], f32)
+        twist_hi = np.array(self.twist_limits, f32)
         d: dict[str, spaces.Space[Any]] = {
             "emtm_pose": spaces.Box(
                 np.array([-r, -r, -pi], f32), np.array([r, r, pi], f32), dtype=f32
@@ -146,3 +152,38 @@ def encode_emtm(
         ]
         st[4] = min(max(t - last_valid.t_sample_s, 0.0), layout.max_age_s)
     return np.array(xyz, np.float32), np.array(st, np.float32)
+
+
+def sensor_observation(
+    layout: ObservationLayout,
+    emtm_latest: EmtmReading | None,
+    emtm_last_valid: EmtmReading | None,
+    scan_ranges: np.ndarray,
+    scan_t: float,
+    odom_twist: tuple[float, float],
+    t: float,
+) -> dict[str, np.ndarray]:
+    """The sensor part of the observation at time ``t`` [s].
+
+    The simulator and the deployment pipeline both call this, so a policy sees the same
+    numbers from the same readings.
+
+    Args:
+        emtm_latest, emtm_last_valid: the newest EMTM sample and the newest valid one.
+        scan_ranges: the newest scan, already :func:`encode_scan`-ed (float32, (num_beams,)).
+        scan_t: when that scan was taken [s].
+        odom_twist: measured ``(v [m/s], w [rad/s])``.
+    """
+    pose, status = encode_emtm(emtm_latest, emtm_last_valid, t, layout)
+    age = min(max(t - scan_t, 0.0), layout.max_age_s)
+    v_lim, w_lim = layout.twist_limits
+    v, w = float(odom_twist[0]), float(odom_twist[1])
+    return {
+        "emtm_pose": pose,
+        "emtm_status": status,
+        "lidar_ranges": scan_ranges.copy(),
+        "lidar_age": np.array([age], np.float32),
+        "odom_twist": np.array(
+            [min(max(v, -v_lim), v_lim), min(max(w, -w_lim), w_lim)], np.float32
+        ),
+    }

@@ -19,8 +19,8 @@ from accompany_gym.interaction import equilibrium, robot_pose_from_zeta, zeta_er
 from accompany_gym.observation import (
     NUM_NEAREST_OBSTACLES,
     ObservationLayout,
-    encode_emtm,
     encode_scan,
+    sensor_observation,
 )
 from accompany_gym.scenarios import PRESETS
 from accompany_gym.sensors import EmtmSensor, LidarSensor, Odometry
@@ -126,8 +126,6 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.layout = ObservationLayout.from_config(cfg)
         self._obs_space = self.layout.space()
         self.observation_space = self._obs_space  # type: ignore[assignment]
-        twist: spaces.Box = self._obs_space["odom_twist"]  # type: ignore[assignment]
-        self._twist_lim = (float(twist.high[0]), float(twist.high[1]))
         self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self._motion = make_motion(cfg.scenario.motion, cfg.scenario.motion_params)
         self._alpha_d = cfg.formation.alpha_d_rad
@@ -347,24 +345,14 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     def _observation(self, truth: dict[str, Any]) -> dict[str, np.ndarray]:
         layout = self.layout
         latest, last_valid = self.emtm.read(self.t)
-        pose, status = encode_emtm(latest, last_valid, self.t, layout)
         scan, t_scan = self.lidar.read(self.t)
         if self._lidar_obs is None or t_scan != self._lidar_obs_t:
             assert scan is not None
             self._lidar_obs = encode_scan(scan.ranges, layout.lidar_max_range_m)
             self._lidar_obs_t = t_scan
-        age = min(max(self.t - t_scan, 0.0), layout.max_age_s)
-        v_lim, w_lim = self._twist_lim
-        obs = {
-            "emtm_pose": pose,
-            "emtm_status": status,
-            "lidar_ranges": self._lidar_obs.copy(),
-            "lidar_age": np.array([age], np.float32),
-            "odom_twist": np.array(
-                [min(max(self._odom[0], -v_lim), v_lim), min(max(self._odom[1], -w_lim), w_lim)],
-                np.float32,
-            ),
-        }
+        obs = sensor_observation(
+            layout, latest, last_valid, self._lidar_obs, t_scan, self._odom, self.t
+        )
         if layout.privileged:
             obs.update(self._privileged(truth))
         return obs

@@ -8,6 +8,7 @@ the sensor at time ``t`` gives the newest visible sample and its age ``t - t_s``
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from typing import Generic, TypeVar
 
 import numpy as np
@@ -28,6 +29,9 @@ class SampleClock(Generic[R]):
         self.pending: deque[tuple[float, float, R]] = deque()
         self.latest: R | None = None
         self.latest_t = -np.inf
+        #: Called with (sample time, reading) for every reading as it becomes visible (the
+        #: bag recorder listens here); None by default.
+        self.listener: Callable[[float, R], None] | None = None
 
     def due(self, t: float) -> bool:
         return t + _EPS_T >= self.next_sample_t
@@ -53,6 +57,8 @@ class SampleClock(Generic[R]):
             self.latest = reading
             self.latest_t = ts
             out.append(reading)
+            if self.listener is not None:
+                self.listener(ts, reading)
         return out
 
     def read(self, t: float) -> tuple[R | None, float]:

@@ -1,0 +1,372 @@
+"""ROS bags without ROS (``rosbags``): record a simulated episode, read a session back.
+
+Topics (configurable, :class:`TopicConfig`), all standard message types:
+
+=====================  ================================  ========================================
+topic                  type                              content
+=====================  ================================  ========================================
+``/scan``              ``sensor_msgs/msg/LaserScan``     the LiDAR scan (REP 117), stamp = sample
+``/emtm/pose``         ``geometry_msgs/msg/PoseStamped`` the receiver in the transmitter frame
+``/emtm/status``       ``diagnostic_msgs/msg/            per sample: ``status`` (tracking,
+                       DiagnosticArray``                 uncertain, lost) and ``quality``; same
+                                                         stamp as its pose (lost: no pose)
+``/odom``              ``nav_msgs/msg/Odometry``         the measured twist
+``/cmd_vel``           ``geometry_msgs/msg/Twist``       the command sent at each control tick
+=====================  ================================  ========================================
+
+A message's bag time is when it arrived (for a simulated episode: the control tick at which
+the reading became visible); its header stamp is when it was sampled. Reading a bag turns
+each message into the deployment pipeline's readings with ``arrival_s`` = bag time and
+``latency_s`` = bag time - stamp, so the pipeline sees the session as the robot saw it. The
+control ticks are the ``cmd_vel`` times (or a grid at the control rate if there are none).
+``rosbags`` reads ROS 1 bags too (``.bag`` files); their types come from the bag itself.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from accompany_gym.config import ConfigBase
+from accompany_gym.deploy.messages import (
+    EmtmPacket,
+    emtm_from_ros_pose,
+    quaternion_from_yaw,
+    scan_from_ros,
+    stamp_seconds,
+    twist_from_ros,
+)
+from accompany_gym.deploy.pipeline import Reading
+from accompany_gym.sensors.emtm import STATUS_NAMES
+
+#: Simulated bags start here, so samples taken before t = 0 (at reset) keep positive stamps.
+SIM_BASE_NS = 1_000_000_000
+CUSTOM_PREFIX = "accompany_gym."
+
+
+def _rosbags() -> Any:
+    try:
+        import rosbags
+    except ImportError as exc:
+        raise ImportError(
+            'bag recording and replay need rosbags: pip install "accompany-gym[deploy]"'
+        ) from exc
+    return rosbags
+
+
+@dataclass(frozen=True)
+class TopicConfig(ConfigBase):
+    scan: str = "/scan"
+    emtm_pose: str = "/emtm/pose"
+    emtm_status: str = "/emtm/status"
+    odom: str = "/odom"
+    cmd_vel: str = "/cmd_vel"
+    #: Frame names written into headers.
+    scan_frame: str = "laser"
+    emtm_frame: str = "emtm_transmitter"
+    odom_frame: str = "odom"
+    base_frame: str = "base_link"
+
+
+def _ns(t_s: float) -> int:
+    return SIM_BASE_NS + round(t_s * 1e9)
+
+
+class BagWriter:
+    """Writes the topics above into a ROS 2 bag (sqlite3, ROS 2 Humble message definitions)."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        topics: TopicConfig | None = None,
+        custom: dict[str, str] | None = None,
+    ) -> None:
+        _rosbags()
+        from rosbags.rosbag2 import Writer
+        from rosbags.typesys import Stores, get_typestore
+
+        self.topics = topics or TopicConfig()
+        self.ts = get_typestore(Stores.ROS2_HUMBLE)
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f"{self.path} exists; give a new bag directory or delete it")
+        self._w = Writer(self.path, version=8)
+        self._w.open()
+        if custom:
+            for k, v in custom.items():
+                self._w.set_custom_data(CUSTOM_PREFIX + k, v)
+        t = self.topics
+        types = {
+            t.scan: "sensor_msgs/msg/LaserScan",
+            t.emtm_pose: "geometry_msgs/msg/PoseStamped",
+            t.emtm_status: "diagnostic_msgs/msg/DiagnosticArray",
+            t.odom: "nav_msgs/msg/Odometry",
+            t.cmd_vel: "geometry_msgs/msg/Twist",
+        }
+        self._conn = {
+            topic: self._w.add_connection(topic, mt, typestore=self.ts)
+            for topic, mt in types.items()
+        }
+        self._types = types
+        T = self.ts.types
+        self._Time = T["builtin_interfaces/msg/Time"]
+        self._Header = T["std_msgs/msg/Header"]
+
+    def _header(self, t_s: float, frame: str) -> Any:
+        ns = _ns(t_s)
+        return self._Header(
+            stamp=self._Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame
+        )
+
+    def _write(self, topic: str, t_s: float, msg: Any) -> None:
+        self._w.write(self._conn[topic], _ns(t_s), self.ts.serialize_cdr(msg, self._types[topic]))
+
+    def scan(
+        self,
+        arrival_s: float,
+        sample_s: float,
+        ranges: np.ndarray,
+        angle_min: float,
+        increment: float,
+        range_min: float,
+        range_max: float,
+        scan_time_s: float,
+    ) -> None:
+        T = self.ts.types
+        r = np.asarray(ranges, dtype=np.float32)
+        msg = T["sensor_msgs/msg/LaserScan"](
+            header=self._header(sample_s, self.topics.scan_frame),
+            angle_min=float(angle_min),
+            angle_max=float(angle_min + increment * (len(r) - 1)),
+            angle_increment=float(increment),
+            time_increment=0.0,
+            scan_time=float(scan_time_s),
+            range_min=float(range_min),
+            range_max=float(range_max),
+            ranges=r,
+            intensities=np.zeros(0, np.float32),
+        )
+        self._write(self.topics.scan, arrival_s, msg)
+
+    def emtm(
+        self,
+        arrival_s: float,
+        sample_s: float,
+        pose: tuple[float, float, float] | None,
+        status: str,
+        quality: float,
+    ) -> None:
+        """One tracker sample; ``pose`` (receiver in the transmitter frame, x y yaw) is None
+        when lost."""
+        T = self.ts.types
+        KV = T["diagnostic_msgs/msg/KeyValue"]
+        st = T["diagnostic_msgs/msg/DiagnosticStatus"](
+            level={"tracking": 0, "uncertain": 1}.get(status, 2),
+            name="emtm",
+            message=status,
+            hardware_id="amfitrack",
+            values=[KV(key="status", value=status), KV(key="quality", value=repr(float(quality)))],
+        )
+        header = self._header(sample_s, self.topics.emtm_frame)
+        self._write(
+            self.topics.emtm_status,
+            arrival_s,
+            T["diagnostic_msgs/msg/DiagnosticArray"](header=header, status=[st]),
+        )
+        if pose is not None:
+            qx, qy, qz, qw = quaternion_from_yaw(pose[2])
+            msg = T["geometry_msgs/msg/PoseStamped"](
+                header=header,
+                pose=T["geometry_msgs/msg/Pose"](
+                    position=T["geometry_msgs/msg/Point"](
+                        x=float(pose[0]), y=float(pose[1]), z=0.0
+                    ),
+                    orientation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+                ),
+            )
+            self._write(self.topics.emtm_pose, arrival_s, msg)
+
+    def _twist(self, v: float, w: float) -> Any:
+        T = self.ts.types
+        V3 = T["geometry_msgs/msg/Vector3"]
+        return T["geometry_msgs/msg/Twist"](
+            linear=V3(x=float(v), y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=float(w))
+        )
+
+    def odom(self, arrival_s: float, v: float, w: float) -> None:
+        T = self.ts.types
+        cov = np.zeros(36, np.float64)
+        msg = T["nav_msgs/msg/Odometry"](
+            header=self._header(arrival_s, self.topics.odom_frame),
+            child_frame_id=self.topics.base_frame,
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                pose=T["geometry_msgs/msg/Pose"](
+                    position=T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                    orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                ),
+                covariance=cov,
+            ),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=self._twist(v, w), covariance=cov.copy()
+            ),
+        )
+        self._write(self.topics.odom, arrival_s, msg)
+
+    def cmd_vel(self, t_s: float, v: float, w: float) -> None:
+        self._write(self.topics.cmd_vel, t_s, self._twist(v, w))
+
+    def close(self) -> None:
+        self._w.close()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+@dataclass
+class BagSession:
+    """A recorded session as the pipeline consumes it (times in s from the bag's start)."""
+
+    readings: list[tuple[float, Reading]]
+    ticks: list[float]
+    commands: list[tuple[float, float]]
+    custom: dict[str, str] = field(default_factory=dict)
+    start_ns: int = 0
+
+    def sources(self) -> list[ReplaySource]:
+        return [ReplaySource(self.readings)]
+
+
+class ReplaySource:
+    """Hands out recorded readings whose arrival time has come (``poll(now)``)."""
+
+    def __init__(self, readings: Iterable[tuple[float, Reading]]) -> None:
+        self._items = sorted(readings, key=lambda x: x[0])
+        self._i = 0
+
+    def poll(self, now_s: float) -> list[Reading]:
+        out = []
+        items = self._items
+        while self._i < len(items) and items[self._i][0] <= now_s + 1e-9:
+            out.append(items[self._i][1])
+            self._i += 1
+        return out
+
+
+def read_bag(
+    path: str | Path, topics: TopicConfig | None = None, rate_hz: float = 30.0
+) -> BagSession:
+    """Reads a ROS 1 or ROS 2 bag into a :class:`BagSession`.
+
+    Raises FileNotFoundError for a missing bag and ValueError when it has neither a scan nor
+    an EMTM topic of the configured names (the message lists the bag's topics).
+    """
+    _rosbags()
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"no bag at {str(p)!r}")
+    t = topics or TopicConfig()
+    readings: list[tuple[float, Reading]] = []
+    ticks: list[float] = []
+    commands: list[tuple[float, float]] = []
+    pending: dict[int, tuple[str, float]] = {}
+    with AnyReader([p], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        names = {c.topic for c in reader.connections}
+        if t.scan not in names and t.emtm_pose not in names:
+            raise ValueError(
+                f"{p} has neither {t.scan!r} nor {t.emtm_pose!r}; its topics: {', '.join(sorted(names))}. "
+                "Set the topic names (deploy config 'topics')"
+            )
+        start = reader.start_time
+        wanted = [
+            c
+            for c in reader.connections
+            if c.topic in (t.scan, t.emtm_pose, t.emtm_status, t.odom, t.cmd_vel)
+        ]
+        for conn, ns, raw in reader.messages(connections=wanted):
+            msg = reader.deserialize(raw, conn.msgtype)
+            arrival = (ns - start) * 1e-9
+            topic = conn.topic
+            if topic == t.cmd_vel:
+                ticks.append(arrival)
+                commands.append((float(msg.linear.x), float(msg.angular.z)))
+                continue
+            if topic == t.odom:
+                readings.append((arrival, twist_from_ros(msg, arrival)))
+                continue
+            stamp_ns = _stamp_ns(msg.header.stamp)
+            latency = (ns - stamp_ns) * 1e-9
+            if topic == t.scan:
+                readings.append((arrival, scan_from_ros(msg, arrival, latency)))
+            elif topic == t.emtm_status:
+                st = msg.status[0] if len(msg.status) else None
+                if st is None:
+                    continue
+                kv = {v.key: v.value for v in st.values}
+                status = kv.get("status", st.message)
+                if status not in STATUS_NAMES:
+                    continue
+                quality = float(kv.get("quality", "nan"))
+                if status == "lost":
+                    readings.append(
+                        (
+                            arrival,
+                            EmtmPacket(
+                                (0.0, 0.0, 0.0),
+                                (0.0, 0.0, 0.0, 1.0),
+                                False,
+                                0.0,
+                                math.nan,
+                                -1,
+                                arrival,
+                                latency,
+                                "lost",
+                            ),
+                        )
+                    )
+                else:
+                    pending[stamp_ns] = (status, quality)
+            else:  # emtm pose
+                status, quality = pending.pop(stamp_ns, (None, math.nan))  # type: ignore[assignment]
+                readings.append(
+                    (arrival, emtm_from_ros_pose(msg, arrival, latency, status, quality))
+                )
+        custom = _custom_data(p)
+    if not ticks:
+        end = max((a for a, _ in readings), default=0.0)
+        ticks = list(np.arange(0.0, end + 1e-9, 1.0 / rate_hz))
+    return BagSession(readings, ticks, commands, custom, start)
+
+
+def _stamp_ns(stamp: Any) -> int:
+    if hasattr(stamp, "nanosec"):
+        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    return round(stamp_seconds(stamp) * 1e9)
+
+
+def _custom_data(p: Path) -> dict[str, str]:
+    meta = p / "metadata.yaml" if p.is_dir() else None
+    if meta is None or not meta.exists():
+        return {}
+    from ruamel.yaml import YAML  # a dependency of rosbags
+
+    data = YAML(typ="safe").load(meta.read_text())
+    custom = (data or {}).get("rosbag2_bagfile_information", {}).get("custom_data") or {}
+    return {
+        k[len(CUSTOM_PREFIX) :]: str(v) for k, v in custom.items() if k.startswith(CUSTOM_PREFIX)
+    }
+
+
+def env_config_json(cfg: Any) -> str:
+    return json.dumps(cfg.to_dict(), separators=(",", ":"))
