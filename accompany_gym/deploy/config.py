@@ -1,0 +1,123 @@
+"""The deployment config (``python -m accompany_gym.deploy run --config FILE``).
+
+A JSON (or YAML) file with these keys, all optional; unknown keys are refused with the list
+of allowed ones::
+
+    {
+      "env_id": "SideBySide-v0",          # the robot, formation and sensor layout the
+      "env_overrides": {},                 #   policy runs with (as in gym.make)
+      "policy": "mpc",                     # a make_policy name or a bundle path (.npz)
+      "rate_hz": 30.0,
+      "transport": "ros2",                 # "ros2" (rclpy) or "direct" (no ROS)
+      "topics": {...},                     # TopicConfig
+      "emtm": {...},                       # DeployEmtmConfig: extrinsics, units, gates
+      "lidar": {...},                      # DeployLidarConfig: scanner mount
+      "safety": {...},                     # SafetyConfig: limits, zones, watchdogs
+      "direct": {"lidar": "pkg.mod:make_lidar", "odom": "pkg.mod:make_odom",
+                 "actuator": "pkg.mod:make_base"},
+      "log_dir": "deploy_logs", "log_observations": true, "duration_s": 0
+    }
+
+With ``"transport": "direct"`` the EMTM is read over USB (:class:`AmfitrackSource`) and the
+LiDAR, odometry and wheels come from the factories named in ``direct`` (import paths of your
+drivers' adapters, each called with the DeployConfig; they return objects with
+``poll(now_s)`` or ``send(v_mps, w_radps)``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from accompany_gym.config import ConfigBase, ConfigError, EnvConfig, _choice, _positive
+from accompany_gym.deploy.bag import TopicConfig
+from accompany_gym.deploy.emtm import DeployEmtmConfig
+from accompany_gym.deploy.lidar import DeployLidarConfig
+from accompany_gym.deploy.safety import SafetyConfig
+from accompany_gym.observation import ObservationLayout
+
+
+@dataclass(frozen=True)
+class DeployConfig(ConfigBase):
+    env_id: str = "SideBySide-v0"
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    policy: str = "mpc"
+    rate_hz: float = 30.0
+    transport: str = "ros2"
+    topics: TopicConfig = field(default_factory=TopicConfig)
+    emtm: DeployEmtmConfig = field(default_factory=DeployEmtmConfig)
+    lidar: DeployLidarConfig = field(default_factory=DeployLidarConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    direct: dict[str, str] = field(default_factory=dict)
+    log_dir: str = "deploy_logs"
+    log_observations: bool = True
+    #: Stop after this long [s]; 0 runs until Ctrl-C.
+    duration_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "rate_hz")
+        _choice(self, "transport", ("ros2", "direct"))
+        unknown = set(self.direct) - {"lidar", "odom", "actuator"}
+        if unknown:
+            raise ConfigError(
+                f"DeployConfig.direct: unknown key(s) {sorted(unknown)}; allowed: lidar, odom, actuator"
+            )
+
+    @classmethod
+    def load(cls, path: str | Path) -> DeployConfig:
+        p = Path(path)
+        if not p.exists():
+            raise FileNotFoundError(f"no deploy config at {str(p)!r}")
+        text = p.read_text()
+        if p.suffix in (".yaml", ".yml"):
+            from ruamel.yaml import YAML
+
+            data = YAML(typ="safe").load(text)
+        else:
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ConfigError(f"{p}: not valid JSON ({exc})") from exc
+        return cls.from_dict(data or {})
+
+    def env_config(self) -> EnvConfig:
+        return env_config_for(self.env_id, self.env_overrides)
+
+
+def env_config_for(env_id: str, overrides: dict[str, Any] | None = None) -> EnvConfig:
+    """The EnvConfig that ``gym.make(env_id, **overrides)`` would use (no simulation built)."""
+    import gymnasium as gym
+
+    import accompany_gym  # noqa: F401  (registers the ids)
+
+    try:
+        spec = gym.spec(env_id)
+    except gym.error.Error as exc:
+        from accompany_gym.scenarios import ENV_IDS
+
+        raise ConfigError(f"unknown env id {env_id!r}; registered: {', '.join(ENV_IDS)}") from exc
+    from accompany_gym.envs.side_by_side import SideBySideEnv
+
+    kwargs = {**spec.kwargs, **(overrides or {})}
+    return SideBySideEnv(**kwargs).cfg
+
+
+class PolicyTarget:
+    """What policy builders read from an env (``unwrapped.cfg``, the spaces), without a
+    simulator: ``agents.make_policy(name, PolicyTarget(cfg))`` builds a policy for the robot."""
+
+    def __init__(self, cfg: EnvConfig, env_id: str = "") -> None:
+        self.cfg = cfg
+        self.env_id = env_id
+        self.layout = ObservationLayout.from_config(cfg)
+        self.observation_space = self.layout.space()
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+
+    @property
+    def unwrapped(self) -> PolicyTarget:
+        return self
