@@ -1,103 +1,18 @@
-"""A synthetic robot session for the deployment tests: what the drivers would deliver.
-
-The robot drives with odometry twist ``(v, w)``; the person walks beside it at a fixed pose in
-the robot frame; obstacles are discs whose robot-frame centre is a function of time. The EMTM
-samples at 30 Hz with 20 ms latency, the LiDAR at 10 Hz (ray-cast with the simulator's own
-caster, the person's disc included), odometry at 30 Hz. ``fault`` may drop or alter any
-reading (return None to drop it).
-"""
+"""Helpers for the deployment tests (the session itself lives in accompany_gym.deploy.synthetic)."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from accompany_gym.config import EnvConfig, LidarConfig
 from accompany_gym.deploy.bag import ReplaySource
-from accompany_gym.deploy.messages import EmtmPacket, ScanMsg, TwistMsg, quaternion_from_yaw
 from accompany_gym.deploy.pipeline import ObservationPipeline
 from accompany_gym.deploy.runner import DeployRunner, NullActuator, TickResult
 from accompany_gym.deploy.safety import SafetyConfig
-from accompany_gym.sensors.lidar import RayCaster, beam_angles
+from accompany_gym.deploy.synthetic import Session
 
-Obstacle = Callable[[float], tuple[float, float, float]]  # t -> (x, y, r) in the robot frame
-
-
-@dataclass
-class Session:
-    duration_s: float = 4.0
-    v_mps: float = 0.8
-    w_radps: float = 0.0
-    person_robot: tuple[float, float, float] = (0.0, 1.0, 0.0)
-    obstacles: list[Obstacle] = field(default_factory=list)
-    lidar: LidarConfig = field(default_factory=lambda: LidarConfig(num_beams=360))
-    emtm_hz: float = 30.0
-    lidar_hz: float = 10.0
-    ctrl_hz: float = 30.0
-    emtm_latency_s: float = 0.02
-    person_radius_m: float = 0.2
-    fault: Callable[[object], object | None] | None = None
-
-    def readings(self) -> list[tuple[float, object]]:
-        out: list[tuple[float, object]] = []
-        caster = RayCaster(beam_angles(self.lidar), self.lidar.max_range_m)
-        px, py, pyaw = self.person_robot
-        inc = self.lidar.fov_rad / self.lidar.num_beams
-        for k in range(int(self.duration_s * self.emtm_hz) + 1):
-            ts = k / self.emtm_hz
-            arrival = ts + self.emtm_latency_s
-            p = EmtmPacket(
-                (px, py, 0.0),
-                quaternion_from_yaw(pyaw),
-                True,
-                1.0,
-                0.0,
-                k,
-                arrival,
-                self.emtm_latency_s,
-            )
-            out.append((arrival, p))
-        for k in range(int(self.duration_s * self.lidar_hz) + 1):
-            ts = k / self.lidar_hz
-            discs = [o(ts) for o in self.obstacles] + [(px, py, self.person_radius_m)]
-            centres = np.array([[d[0], d[1]] for d in discs])
-            radii = np.array([d[2] for d in discs])
-            ranges = caster.cast((0.0, 0.0, 0.0), centres, radii, np.zeros((0, 4)))
-            out.append(
-                (
-                    ts,
-                    ScanMsg(
-                        self.lidar.angle_min_rad,
-                        inc,
-                        self.lidar.min_range_m,
-                        self.lidar.max_range_m,
-                        ranges,
-                        ts,
-                        0.0,
-                    ),
-                )
-            )
-        for k in range(int(self.duration_s * self.ctrl_hz) + 1):
-            ts = k / self.ctrl_hz
-            out.append((ts, TwistMsg(self.v_mps, self.w_radps, ts)))
-        if self.fault is not None:
-            kept = []
-            for t, r in out:
-                r2 = self.fault(r)
-                if r2 is not None:
-                    kept.append((getattr(r2, "arrival_s", t), r2))
-            out = kept
-        out.sort(key=lambda x: x[0])
-        return out
-
-    def env_config(self) -> EnvConfig:
-        return EnvConfig().merged({"lidar": self.lidar.to_dict()})
-
-    def ticks(self) -> list[float]:
-        return [k / self.ctrl_hz for k in range(int(self.duration_s * self.ctrl_hz) + 1)]
+__all__ = ["ConstPolicy", "Session", "assert_command_stream_safe", "first_time", "run_session"]
 
 
 class ConstPolicy:
