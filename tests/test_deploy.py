@@ -42,7 +42,8 @@ from agents import make_policy
 @pytest.mark.parametrize(
     "env_id, overrides",
     [
-        ("SideBySide-v0", {}),  # noisy sensors, dropouts, random obstacles, 10 Hz LiDAR
+        # noisy sensors, frequent EMTM dropouts, random obstacles, 10 Hz LiDAR
+        ("SideBySide-v0", {"emtm": {"dropout_start_prob": 0.03}}),
         (
             "SideBySideFigure8Obstacles-v0",
             {"emtm": {"transmitter_pose_robot": (0.1, -0.05, 0.3)}, "lidar": {"num_beams": 64}},
@@ -67,6 +68,8 @@ def test_sim_episode_recorded_and_replayed_gives_same_observations_and_commands(
         statuses.add(int(np.argmax(obs["emtm_status"][:3])))
     assert run.report.max_abs_dv_mps <= 1e-5 and run.report.within_tolerance_fraction == 1.0
     assert TRACKING in statuses
+    if env_id == "SideBySide-v0":
+        assert LOST in statuses  # lost samples travel as status-only messages
 
 
 def test_replay_of_the_run_loops_own_log_reproduces_it(tmp_path):

@@ -35,15 +35,15 @@ import numpy as np
 
 from accompany_gym.config import ConfigBase
 from accompany_gym.deploy.messages import (
-    EmtmPacket,
     emtm_from_ros_pose,
+    emtm_status_from_ros,
+    lost_emtm_packet,
     quaternion_from_yaw,
     scan_from_ros,
     stamp_seconds,
     twist_from_ros,
 )
 from accompany_gym.deploy.pipeline import Reading
-from accompany_gym.sensors.emtm import STATUS_NAMES
 
 #: Simulated bags start here, so samples taken before t = 0 (at reset) keep positive stamps.
 SIM_BASE_NS = 1_000_000_000
@@ -295,7 +295,7 @@ def read_bag(
             if c.topic in (t.scan, t.emtm_pose, t.emtm_status, t.odom, t.cmd_vel)
         ]
         for conn, ns, raw in reader.messages(connections=wanted):
-            msg = reader.deserialize(raw, conn.msgtype)
+            msg: Any = reader.deserialize(raw, conn.msgtype)
             arrival = (ns - start) * 1e-9
             topic = conn.topic
             if topic == t.cmd_vel:
@@ -310,38 +310,16 @@ def read_bag(
             if topic == t.scan:
                 readings.append((arrival, scan_from_ros(msg, arrival, latency)))
             elif topic == t.emtm_status:
-                st = msg.status[0] if len(msg.status) else None
-                if st is None:
+                parsed = emtm_status_from_ros(msg)
+                if parsed is None:
                     continue
-                kv = {v.key: v.value for v in st.values}
-                status = kv.get("status", st.message)
-                if status not in STATUS_NAMES:
-                    continue
-                quality = float(kv.get("quality", "nan"))
-                if status == "lost":
-                    readings.append(
-                        (
-                            arrival,
-                            EmtmPacket(
-                                (0.0, 0.0, 0.0),
-                                (0.0, 0.0, 0.0, 1.0),
-                                False,
-                                0.0,
-                                math.nan,
-                                -1,
-                                arrival,
-                                latency,
-                                "lost",
-                            ),
-                        )
-                    )
+                if parsed[0] == "lost":
+                    readings.append((arrival, lost_emtm_packet(arrival, latency)))
                 else:
-                    pending[stamp_ns] = (status, quality)
+                    pending[stamp_ns] = parsed
             else:  # emtm pose
-                status, quality = pending.pop(stamp_ns, (None, math.nan))  # type: ignore[assignment]
-                readings.append(
-                    (arrival, emtm_from_ros_pose(msg, arrival, latency, status, quality))
-                )
+                st: tuple[str | None, float] = pending.pop(stamp_ns, (None, math.nan))
+                readings.append((arrival, emtm_from_ros_pose(msg, arrival, latency, *st)))
         custom = _custom_data(p)
     if not ticks:
         end = max((a for a, _ in readings), default=0.0)

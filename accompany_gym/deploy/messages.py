@@ -158,3 +158,39 @@ def twist_from_ros(msg: Any, arrival_s: float) -> TwistMsg:
     """``nav_msgs/Odometry`` (its ``twist.twist``) or ``geometry_msgs/Twist`` -> TwistMsg."""
     tw = msg.twist.twist if hasattr(msg, "twist") else msg
     return TwistMsg(float(tw.linear.x), float(tw.angular.z), arrival_s)
+
+
+def emtm_status_from_ros(msg: Any) -> tuple[str, float] | None:
+    """A ``diagnostic_msgs/DiagnosticArray`` on the EMTM status topic -> (status, quality).
+
+    The first status entry's ``status`` value (else its ``message``) must be one of
+    "tracking", "uncertain", "lost"; ``quality`` is a float string (NaN when absent).
+    None for an empty or unknown status.
+    """
+    if not len(msg.status):
+        return None
+    st = msg.status[0]
+    kv = {v.key: v.value for v in st.values}
+    status = kv.get("status", st.message)
+    if status not in ("tracking", "uncertain", "lost"):
+        return None
+    try:
+        quality = float(kv.get("quality", "nan"))
+    except ValueError:
+        quality = math.nan
+    return status, quality
+
+
+def lost_emtm_packet(arrival_s: float, latency_s: float) -> EmtmPacket:
+    """A sample the tracker reported as lost (no pose)."""
+    return EmtmPacket(
+        (0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0, 1.0),
+        False,
+        0.0,
+        math.nan,
+        -1,
+        arrival_s,
+        latency_s,
+        "lost",
+    )

@@ -20,12 +20,13 @@ from accompany_gym.deploy.emtm import DeployEmtmConfig
 from accompany_gym.deploy.lidar import DeployLidarConfig
 from accompany_gym.deploy.messages import (
     emtm_from_ros_pose,
+    emtm_status_from_ros,
+    lost_emtm_packet,
     scan_from_ros,
     stamp_seconds,
     twist_from_ros,
 )
 from accompany_gym.deploy.pipeline import Reading
-from accompany_gym.sensors.emtm import STATUS_NAMES
 
 
 class RosInbox:
@@ -69,38 +70,16 @@ class RosInbox:
 
     def on_emtm_status(self, msg: Any) -> None:
         """``diagnostic_msgs/DiagnosticArray`` with ``status`` and ``quality`` values."""
-        if not len(msg.status):
+        parsed = emtm_status_from_ros(msg)
+        if parsed is None:
             return
-        st = msg.status[0]
-        kv = {v.key: v.value for v in st.values}
-        status = kv.get("status", st.message)
-        if status not in STATUS_NAMES:
-            return
-        try:
-            quality = float(kv.get("quality", "nan"))
-        except ValueError:
-            quality = math.nan
-        stamp = stamp_seconds(msg.header.stamp)
-        if status == "lost":
-            from accompany_gym.deploy.messages import EmtmPacket
-
+        if parsed[0] == "lost":
             lat = self._latency(msg.header, self.emtm_cfg.latency_s)
-            self._put(
-                EmtmPacket(
-                    (0.0, 0.0, 0.0),
-                    (0.0, 0.0, 0.0, 1.0),
-                    False,
-                    0.0,
-                    math.nan,
-                    -1,
-                    self.steady(),
-                    lat,
-                    "lost",
-                )
-            )
+            self._put(lost_emtm_packet(self.steady(), lat))
             return
+        stamp = stamp_seconds(msg.header.stamp)
         with self._lock:
-            self._status[stamp] = (status, quality)
+            self._status[stamp] = parsed
             if len(self._status) > 64:
                 self._status.pop(next(iter(self._status)))
 
