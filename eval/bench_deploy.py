@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> None:
                     if rep == 0:
                         health.append(pipe.health(t))
                         ranges.append(res.observation["lidar_ranges"])
-        safety = SafetyLayer(SafetyConfig(), cfg.lidar, cfg.ctrl_dt_s)
+        safety = SafetyLayer(SafetyConfig(), cfg.lidar, cfg.ctrl_dt_s, cfg.robot.radius_m)
         safe_ms = []
         for _ in range(repeats * 3):
             safety.reset()

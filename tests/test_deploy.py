@@ -315,3 +315,12 @@ def test_cli_record_sim_and_replay(tmp_path, capsys):
     assert cli(["replay", str(tmp_path / "missing"), "--policy", "mpc"]) == 2
     assert "no bag at" in capsys.readouterr().err
     assert cli(["record-sim", "--out", str(bag)]) == 2  # exists: not overwritten
+
+
+def test_the_shipped_example_config_is_valid():
+    from importlib.resources import files
+
+    path = files("accompany_gym.deploy") / "example_config.json"
+    cfg = DeployConfig.load(str(path))
+    assert cfg.transport == "ros2" and set(cfg.direct) == {"lidar", "odom", "actuator"}
+    assert cfg.env_config().lidar.num_beams == 360

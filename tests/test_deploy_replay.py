@@ -50,7 +50,7 @@ def test_replayed_crossing_obstacle_stops_holds_and_resumes(tmp_path, speed, see
     hazards = zone_hazard(
         cross,
         s.duration_s,
-        CFG.footprint_radius_m,
+        cfg.robot.radius_m,
         CFG.stop_margin_m,
         CFG.stop_length_m,
         CFG.stop_half_width_m,

@@ -110,7 +110,7 @@ class DeployRunner:
             self.safety = safety
         else:
             self.safety = SafetyLayer(
-                safety or SafetyConfig(), pipeline.env_cfg.lidar, self.period_s
+                safety or SafetyConfig(), pipeline.env_cfg.lidar, self.period_s, robot.radius_m
             )
         self.log = log
         self.clock = clock

@@ -66,7 +66,8 @@ class SafetyConfig(ConfigBase):
     max_angular_accel_radps2: float = 4.0
     stop_decel_mps2: float = 3.0
     stop_angular_decel_radps2: float = 6.0
-    footprint_radius_m: float = 0.25
+    #: The robot's footprint radius [m]; None: the policy's ``robot.radius_m``.
+    footprint_radius_m: float | None = None
     stop_margin_m: float = 0.05
     stop_length_m: float = 0.3
     stop_half_width_m: float = 0.35
@@ -158,10 +159,13 @@ class _Zone:
 class SafetyLayer:
     """See the module docstring. ``dt_s`` is the control period the rate limits use."""
 
-    def __init__(self, cfg: SafetyConfig, lidar: LidarConfig, dt_s: float) -> None:
+    def __init__(
+        self, cfg: SafetyConfig, lidar: LidarConfig, dt_s: float, robot_radius_m: float = 0.25
+    ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ConfigError(f"the control period must be > 0 s, got {dt_s!r}")
         self.cfg = cfg
+        self.footprint_m = robot_radius_m if cfg.footprint_radius_m is None else cfg.footprint_radius_m
         self.dt = dt_s
         mx, my, myaw = lidar.mount_pose_robot
         ang = beam_angles(lidar) + myaw
@@ -210,7 +214,7 @@ class SafetyLayer:
         z = self._stop if zone == "stop" else self._slow
         c = self.cfg
         x, y = pts[0], pts[1]
-        r = c.footprint_radius_m
+        r = self.footprint_m
         near = x * x + y * y <= (r + c.stop_margin_m) ** 2
         xs = x * (1.0 if direction >= 0 else -1.0)
         box = (xs >= 0.0) & (xs <= r + z.length) & (np.abs(y) <= z.half_width)
