@@ -30,8 +30,8 @@ def passing(x0, y, v=0.8, r=0.15):
     return lambda t: (x0 - v * t, y, r)
 
 
-@pytest.mark.parametrize("speed, seed", [(0.4, 0), (0.8, 1)])
-def test_replayed_crossing_obstacle_stops_holds_and_resumes(tmp_path, speed, seed):
+@pytest.mark.parametrize("speed, seed, ros1", [(0.4, 0, False), (0.8, 1, False), (0.4, 2, True)])
+def test_replayed_crossing_obstacle_stops_holds_and_resumes(tmp_path, speed, seed, ros1):
     cross = crossing(2.0, speed)
     s = Session(
         duration_s=16.0,
@@ -41,8 +41,9 @@ def test_replayed_crossing_obstacle_stops_holds_and_resumes(tmp_path, speed, see
         dropout_prob=0.01,
         seed=seed,
     )
-    s.write_bag(tmp_path / "session")
-    session = read_bag(tmp_path / "session")
+    path = tmp_path / ("session.bag" if ros1 else "session")
+    s.write_bag(path, ros1=ros1)
+    session = read_bag(path)
     lidar = LidarConfig(num_beams=360)
     cfg = s.env_config()
     assert cfg.lidar == lidar

@@ -79,28 +79,38 @@ def _ns(t_s: float) -> int:
 
 
 class BagWriter:
-    """Writes the topics above into a ROS 2 bag (sqlite3, ROS 2 Humble message definitions)."""
+    """Writes the topics above into a ROS 2 bag (a directory: sqlite3, ROS 2 Humble message
+    definitions) or, with ``ros1=True``, a ROS 1 ``.bag`` file (Noetic definitions)."""
 
     def __init__(
         self,
         path: str | Path,
         topics: TopicConfig | None = None,
         custom: dict[str, str] | None = None,
+        ros1: bool = False,
     ) -> None:
         _rosbags()
-        from rosbags.rosbag2 import Writer
         from rosbags.typesys import Stores, get_typestore
 
         self.topics = topics or TopicConfig()
-        self.ts = get_typestore(Stores.ROS2_HUMBLE)
+        self.ros1 = ros1
+        self.ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
         self.path = Path(path)
         if self.path.exists():
-            raise FileExistsError(f"{self.path} exists; give a new bag directory or delete it")
-        self._w = Writer(self.path, version=8)
-        self._w.open()
-        if custom:
-            for k, v in custom.items():
+            raise FileExistsError(f"{self.path} exists; give a new bag path or delete it")
+        if ros1:
+            from rosbags.rosbag1 import Writer as Writer1
+
+            self._w: Any = Writer1(self.path)
+            self._w.open()
+        else:
+            from rosbags.rosbag2 import Writer as Writer2
+
+            self._w = Writer2(self.path, version=8)
+            self._w.open()
+            for k, v in (custom or {}).items():
                 self._w.set_custom_data(CUSTOM_PREFIX + k, v)
+        self._seq = 0
         t = self.topics
         types = {
             t.scan: "sensor_msgs/msg/LaserScan",
@@ -120,12 +130,16 @@ class BagWriter:
 
     def _header(self, t_s: float, frame: str) -> Any:
         ns = _ns(t_s)
-        return self._Header(
-            stamp=self._Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame
-        )
+        stamp = self._Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        if self.ros1:
+            self._seq += 1
+            return self._Header(seq=self._seq, stamp=stamp, frame_id=frame)
+        return self._Header(stamp=stamp, frame_id=frame)
 
     def _write(self, topic: str, t_s: float, msg: Any) -> None:
-        self._w.write(self._conn[topic], _ns(t_s), self.ts.serialize_cdr(msg, self._types[topic]))
+        mt = self._types[topic]
+        data = self.ts.serialize_ros1(msg, mt) if self.ros1 else self.ts.serialize_cdr(msg, mt)
+        self._w.write(self._conn[topic], _ns(t_s), data)
 
     def scan(
         self,

@@ -165,7 +165,9 @@ class SafetyLayer:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ConfigError(f"the control period must be > 0 s, got {dt_s!r}")
         self.cfg = cfg
-        self.footprint_m = robot_radius_m if cfg.footprint_radius_m is None else cfg.footprint_radius_m
+        self.footprint_m = (
+            robot_radius_m if cfg.footprint_radius_m is None else cfg.footprint_radius_m
+        )
         self.dt = dt_s
         mx, my, myaw = lidar.mount_pose_robot
         ang = beam_angles(lidar) + myaw

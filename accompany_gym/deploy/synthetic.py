@@ -114,11 +114,11 @@ class Session:
     def ticks(self) -> list[float]:
         return [k / self.ctrl_hz for k in range(int(self.duration_s * self.ctrl_hz) + 1)]
 
-    def write_bag(self, path: str | Path) -> None:
-        """Writes the readings into a ROS 2 bag (no cmd_vel: replay ticks on a grid)."""
+    def write_bag(self, path: str | Path, ros1: bool = False) -> None:
+        """Writes the readings into a ROS 2 (or ROS 1) bag; no cmd_vel: replay ticks on a grid."""
         from accompany_gym.deploy.bag import BagWriter
 
-        with BagWriter(path) as w:
+        with BagWriter(path, ros1=ros1) as w:
             for t, r in self.readings():
                 if isinstance(r, EmtmPacket):
                     yaw = yaw_from_quaternion(*r.quaternion_xyzw)
