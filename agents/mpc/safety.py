@@ -135,9 +135,14 @@ class SafetyRows:
                 if j < len(obs):
                     qx, qy = obs[j]
                     along = tx * (qx - px) + ty * (qy - py)
-                    # Only where the robot would be alongside the obstacle.
-                    if abs(along) <= r_safe + cfg.alongside_m:
-                        lat = lx * (px - qx) + ly * (py - qy)
+                    lat = lx * (px - qx) + ly * (py - qy)
+                    if -r_safe - cfg.alongside_m <= along < -r_safe and abs(lat) < r_safe:
+                        # Passed, and in the robot's lane behind it: do not back into it.
+                        coeff = tx * jt[0] + ty * jt[1]
+                        rows[k] = coeff
+                        lo[k] = r_safe + along + coeff @ du0
+                    elif -r_safe <= along <= r_safe + cfg.alongside_m:
+                        # Alongside (or about to be): stay to one side of it.
                         side = math.copysign(1.0, lat) if abs(lat) > 0.05 else self.s
                         if side != self.s:
                             # Between obstacle and person: only with room to spare.
