@@ -23,30 +23,43 @@ POLICY_NAMES = (
 def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     """Builds a policy for ``env`` (its robot limits, formation and control period).
 
-    Names: ``"mpc"`` (exact feed-forward; with the behavioural-dynamics avoidance when the
-    scenario has obstacles), ``"mpc-paper"`` (the paper's operating point: beta_d = 0,
-    K_f = I), ``"mpc-bd"`` (exact MPC + the paper's eqs. 11-13 avoidance), ``"pid"`` (with
-    feed-forward), ``"pid-noff"`` (without), ``"scripted"`` (slot pursuit).
+    Names: ``"mpc"`` (exact feed-forward; when the scenario has obstacles, the robust variant:
+    obstacles and rho >= rho_min as soft constraints in the QP plus the braking shield),
+    ``"mpc-paper"`` (the paper's operating point: beta_d = 0, K_f = I), ``"mpc-bd"`` (exact
+    MPC + the paper's eqs. 11-13 avoidance), ``"mpc-soft"`` (the soft constraints alone,
+    without the shield), ``"pid"`` (with feed-forward), ``"pid-noff"`` (without),
+    ``"scripted"`` (slot pursuit); ``"bc"``, ``"dagger"`` (the shipped networks) or a bundle
+    path.
     """
     from agents.mpc import MpcConfig, MpcPolicy
 
-    if name in ("mpc", "mpc-bd"):
-        from agents.avoidance import BehaviouralAvoidance
+    if name == "mpc-bd" or (name == "mpc" and not _has_obstacles(env.unwrapped.cfg)):
+        if name == "mpc-bd":
+            from agents.avoidance import BehaviouralAvoidance
 
-        cfg = env.unwrapped.cfg
-        if name == "mpc-bd" or _has_obstacles(cfg):
             kwargs.setdefault("avoidance", BehaviouralAvoidance.for_env(env))
         return MpcPolicy.for_env(env, **kwargs)
-    if name == "mpc-soft":
+    if name in ("mpc", "mpc-soft"):
         from agents.mpc.safety import SafetyConfig
+        from agents.mpc.shield import ShieldConfig
 
         # Changing constraint rows slow OSQP down: a looser tolerance and a higher iteration cap
-        # cut its fallbacks from 172 to 8 in 30 episodes of the 8 with obstacles.
+        # cut its fallbacks from 172 to 8 in 30 episodes of the 8 with obstacles. The cap costs
+        # up to 80 ms in a rare step; lower caps (4,000 iterations, ~15 ms) or a time limit lost
+        # the person in up to 4 of 100 episodes (README).
         kwargs.setdefault(
             "config",
-            MpcConfig(horizon_pred=40, horizon_ctrl=10, eps_abs=1e-5, eps_rel=1e-5, max_iter=20000),
+            MpcConfig(
+                horizon_pred=40,
+                horizon_ctrl=10,
+                eps_abs=1e-5,
+                eps_rel=1e-5,
+                max_iter=20000,
+            ),
         )
         kwargs.setdefault("safety", SafetyConfig())
+        if name == "mpc":
+            kwargs.setdefault("shield", ShieldConfig())
         return MpcPolicy.for_env(env, **kwargs)
     if name == "mpc-paper":
         kwargs.setdefault("config", MpcConfig(operating_point="paper"))

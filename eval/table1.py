@@ -89,7 +89,7 @@ def obstacles(seeds: list[int], pool: ProcessPoolExecutor) -> dict:
         "| controller | collisions (obstacle / person) | min clearance [m] | min person distance [m] | max abs rho error [m] | re-convergence [s] median / max | rho RMSE [m] | solver fallbacks | policy ms/step |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for pol in ("mpc-bd", "mpc-soft"):
+    for pol in ("mpc-bd", "mpc-soft", "mpc"):
         eps = list(pool.map(_run, [("SideBySideFigure8Obstacles-v0", pol, s, {}) for s in seeds]))
         n_obs = sum(1 for e in eps if e.terminated and e.metrics["min_clearance_m"] <= 1e-3)
         n_per = sum(1 for e in eps if e.terminated and e.metrics["min_person_distance_m"] <= 1e-3)

@@ -26,6 +26,7 @@ from agents.mpc.model import augment, operating_point
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
 from agents.mpc.qp import DenseUpperQP
 from agents.mpc.safety import SafetyConfig, SafetyRows
+from agents.mpc.shield import BrakingShield, ShieldConfig
 
 
 @dataclass
@@ -41,6 +42,8 @@ class StepStats:
     qp_s: float = 0.0  # OSQP update + solve, wall time
     step_time_s: float = 0.0
     slack: float = 0.0
+    #: The braking shield reduced the speed this step.
+    shielded: bool = False
     fallbacks: int = 0
     steps: int = 0
     predicted_zeta: np.ndarray | None = field(default=None, repr=False)
@@ -88,6 +91,9 @@ class MpcPolicy:
         recovery: bool = False,
         recovery_enter: float = 0.8,
         recovery_exit: float = 0.3,
+        shield: ShieldConfig | None = None,
+        max_accel_mps2: float = 3.0,
+        max_angular_accel_radps2: float = 6.0,
     ) -> None:
         self.recovery = recovery
         self.recovery_enter = recovery_enter
@@ -110,7 +116,14 @@ class MpcPolicy:
         self.safety = None
         a_base = constraint_matrix(c.horizon_ctrl)
         if safety is None:
-            self.qp = DenseUpperQP(a_base, c.eps_abs, c.eps_rel, c.max_iter)
+            self.qp = DenseUpperQP(
+                a_base,
+                c.eps_abs,
+                c.eps_rel,
+                c.max_iter,
+                time_limit_s=c.time_limit_s,
+                accept_residual=c.accept_residual,
+            )
         else:
             if lidar_angles is None:
                 raise ValueError(
@@ -142,7 +155,32 @@ class MpcPolicy:
             mask[m0 : m0 + k, :n] = True
             self._a_full = a
             self._m0 = m0
-            self.qp = DenseUpperQP(a, c.eps_abs, c.eps_rel, c.max_iter, a_mask=mask)
+            self.qp = DenseUpperQP(
+                a,
+                c.eps_abs,
+                c.eps_rel,
+                c.max_iter,
+                a_mask=mask,
+                time_limit_s=c.time_limit_s,
+                accept_residual=c.accept_residual,
+            )
+        self.shield: BrakingShield | None = None
+        if shield is not None:
+            if lidar_angles is None:
+                raise ValueError("the shield needs the LiDAR beam angles (use MpcPolicy.for_env)")
+            self.shield = BrakingShield(
+                shield,
+                np.asarray(lidar_angles, dtype=np.float64),
+                lidar_max_range_m,
+                robot_radius_m,
+                person_radius_m,
+                ctrl_dt_s,
+                max_accel_mps2,
+                max_angular_accel_radps2,
+            )
+        self._shield_input: (
+            tuple[np.ndarray, tuple[float, float, float] | None, tuple[float, float]] | None
+        ) = None
         self.stats = StepStats()
         self.reset()
 
@@ -151,13 +189,15 @@ class MpcPolicy:
         """Reads the formation, limits, d and control period from a SideBySide env."""
         cfg = env.unwrapped.cfg
         kwargs.setdefault("use_privileged", cfg.observation == "privileged")
-        if kwargs.get("safety") is not None:
+        if kwargs.get("safety") is not None or kwargs.get("shield") is not None:
             from accompany_gym.sensors.lidar import beam_angles
 
             kwargs.setdefault("lidar_angles", beam_angles(cfg.lidar))
             kwargs.setdefault("lidar_max_range_m", cfg.lidar.max_range_m)
             kwargs.setdefault("robot_radius_m", cfg.robot.radius_m)
             kwargs.setdefault("person_radius_m", cfg.person.radius_m)
+            kwargs.setdefault("max_accel_mps2", cfg.robot.max_accel_mps2)
+            kwargs.setdefault("max_angular_accel_radps2", cfg.robot.max_angular_accel_radps2)
         kwargs.setdefault("tracker", tracker_for_env(env))
         return cls(**controller_args(env), **kwargs)
 
@@ -171,6 +211,9 @@ class MpcPolicy:
         self.last_plan: np.ndarray | None = None
         self.recovering = False
         self.stats = StepStats()
+        self._shield_input = None
+        if self.shield is not None:
+            self.shield.reset()
         if self.avoidance is not None and hasattr(self.avoidance, "reset"):
             self.avoidance.reset()
 
@@ -216,6 +259,9 @@ class MpcPolicy:
         else:
             est = self.tracker.update(obs)
             zeta, u_h, valid = est.zeta, est.person_velocity, est.valid
+            if self.shield is not None:
+                person = relative_pose(est.person_pose_odom, est.robot_pose_odom) if valid else None
+                self._shield_input = (obs["lidar_ranges"], person, u_h)
             st.perception_s = time.perf_counter() - t0
             if valid and not est.velocity_valid:
                 # One sample does not tell the person's velocity: hold the current motion.
@@ -376,6 +422,19 @@ class MpcPolicy:
             u_cmd = np.zeros(2)
             self.stats.mode = "non-finite-dropped"
         u_cmd = np.clip(u_cmd, self.u_min, self.u_max)
+        if self.shield is not None and self._shield_input is not None:
+            ranges, person, u_h = self._shield_input
+            v, w = self.shield.filter(
+                float(u_cmd[0]),
+                float(u_cmd[1]),
+                float(self.u_prev[0]),
+                float(self.u_prev[1]),
+                ranges,
+                person,
+                u_h,
+            )
+            u_cmd = np.clip(np.array([v, w]), self.u_min, self.u_max)
+            self.stats.shielded = self.shield.active
         # Anti-windup: store what was applied, without the avoidance term (memo section 6).
         self.u_tilde = u_cmd - np.asarray(u_d) - np.array([0.0, w_ob])
         self.u_d_prev = (float(u_d[0]), float(u_d[1]))

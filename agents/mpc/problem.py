@@ -22,6 +22,7 @@ Constraints (rows of the constant matrix ``A_con``)::
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,6 +47,13 @@ class MpcConfig(ConfigBase):
         operating_point: "exact" (equilibrium feed-forward and beta_d) or "paper".
         eps_abs, eps_rel: OSQP tolerances (the default 1e-3 is too loose for expert labels).
         max_iter: OSQP iteration cap.
+        time_limit_s: OSQP wall-time cap per solve (0: none); a solve that hits it counts as
+            failed and the controller falls back (agents/mpc/controller.py). It makes episodes
+            depend on the machine's speed, so simulations leave it off; ``max_iter`` bounds the
+            time deterministically.
+        accept_residual: a solve stopped by ``max_iter`` (or "solved inaccurate") is used when
+            its primal and dual residuals are below this (0: never); OSQP's iterate after a few
+            thousand warm-started iterations is usually a better command than the fallback.
     """
 
     horizon_pred: int = 20
@@ -60,6 +68,8 @@ class MpcConfig(ConfigBase):
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 4000
+    time_limit_s: float = 0.0
+    accept_residual: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.horizon_ctrl <= self.horizon_pred:
@@ -68,6 +78,8 @@ class MpcConfig(ConfigBase):
             )
         if min(self.q) < 0 or min(self.r) <= 0 or self.sigma <= 0 or self.slack_max <= 0:
             raise ConfigError("MpcConfig: q must be >= 0, r > 0, sigma > 0, slack_max > 0")
+        if not (math.isfinite(self.time_limit_s) and self.time_limit_s >= 0):
+            raise ConfigError(f"MpcConfig.time_limit_s must be >= 0, got {self.time_limit_s}")
         if min(self.du_max) <= 0:
             raise ConfigError(f"MpcConfig.du_max must be > 0, got {self.du_max}")
         if self.operating_point not in ("exact", "paper"):

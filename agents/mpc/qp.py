@@ -14,6 +14,11 @@ import osqp
 import scipy.sparse as sp
 
 SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+_INEXACT = {
+    int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED),
+    int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE),
+    int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED),
+}
 
 
 @dataclass
@@ -50,7 +55,10 @@ class DenseUpperQP:
         eps_rel: float,
         max_iter: int,
         a_mask: np.ndarray | None = None,
+        time_limit_s: float = 0.0,
+        accept_residual: float = 0.0,
     ) -> None:
+        self.accept_residual = accept_residual
         m, n = a_con.shape
         self.n, self.m = n, m
         self._rows, self._cols, indices, indptr = _upper_csc(n)
@@ -83,6 +91,11 @@ class DenseUpperQP:
             warm_starting=True,
             polishing=False,  # it prints even with verbose=False; eps 1e-6 is tight enough
             check_termination=5,
+            # OSQP's default (0) adapts rho on a schedule derived from the measured setup
+            # time, so the iterates depended on the machine's load; a fixed interval makes every
+            # solve, and so every episode, reproducible.
+            adaptive_rho_interval=25,
+            **({"time_limit": time_limit_s} if time_limit_s > 0 else {}),
         )
         self.n_px = len(self._rows)
         # The extension object behind osqp's Python wrapper: calling it directly skips the
@@ -133,10 +146,19 @@ class DenseUpperQP:
             ext.solve()
             info, x = ext.info, ext.solution.x
         status_val = int(info.status_val)
-        ok = status_val == SOLVED and x is not None and bool(np.isfinite(x).all())
+        finite = x is not None and bool(np.isfinite(x).all())
+        ok = status_val == SOLVED and finite
+        status = str(info.status)
+        if (
+            not ok
+            and finite
+            and status_val in _INEXACT
+            and max(float(info.prim_res), float(info.dual_res)) <= self.accept_residual
+        ):
+            ok, status = True, f"inexact ({status})"
         return QpResult(
             np.array(x) if ok else None,
-            str(info.status),
+            status,
             ok,
             int(info.iter),
             float(info.solve_time),

@@ -1,0 +1,173 @@
+"""A braking shield on the MPC's command: the last line of the robust variant.
+
+The soft constraints (agents/mpc/safety.py) are linearised around the formation's operating
+point, so after a large detour (a big beta, the robot heading across the person's path) their
+prediction of rho and of the robot's position is wrong, and the robot can close in on the
+person or an obstacle at speed while every row looks satisfied. The shield checks the command
+against the *exact* unicycle motion instead:
+
+for a command ``(v, w)`` (already limited to what the drive can reach in one step), the robot
+keeps it for one control period and then brakes at ``brake_decel_mps2`` (its turn rate decays
+at ``brake_angular_decel_radps2``) until it stops. Along that braking path the axle must stay
+``obstacle_margin_m`` clear of every LiDAR return (returns near the tracked person excluded)
+and ``person_margin_m`` clear of the person, whose path is predicted with the walk model at
+the estimated ``(v_h, w_h)``. The shield keeps the MPC's command if that holds, otherwise the
+fastest of a few slower speeds (down to the hardest reachable braking) that does; if none does,
+the one that keeps the most clearance. When the robot is already inside a margin, a candidate
+only has to not get closer than it is now, so the robot can still move away or along.
+
+Only the speed is changed (the turn rate is the MPC's): braking along the planned arc is
+always available, while a turn computed here would fight the MPC the way eqs. 11-13 do.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from accompany_gym.config import ConfigBase
+
+
+@dataclass(frozen=True)
+class ShieldConfig(ConfigBase):
+    """Parameters of the braking shield (SI units)."""
+
+    obstacle_margin_m: float = 0.08
+    person_margin_m: float = 0.08
+    #: Braking the shield plans with; at most the drive's acceleration limit.
+    brake_decel_mps2: float = 3.0
+    brake_angular_decel_radps2: float = 6.0
+    #: Slower speeds tried when the command is not safe (fractions of the way to the hardest
+    #: reachable braking).
+    candidates: int = 6
+    sim_dt_s: float = 0.05
+    #: LiDAR returns this close to the tracked person are the person's own [m].
+    person_exclusion_m: float = 0.5
+
+
+class BrakingShield:
+    """See the module docstring.
+
+    Args:
+        angles: LiDAR beam angles in the robot frame [rad], (B,).
+        max_range_m: the observation's "no return" value.
+        robot_radius_m, person_radius_m: body radii.
+        ctrl_dt_s: control period.
+        max_accel_mps2, max_angular_accel_radps2: the drive's limits (what one step can reach).
+    """
+
+    def __init__(
+        self,
+        cfg: ShieldConfig,
+        angles: np.ndarray,
+        max_range_m: float,
+        robot_radius_m: float,
+        person_radius_m: float,
+        ctrl_dt_s: float,
+        max_accel_mps2: float,
+        max_angular_accel_radps2: float,
+    ) -> None:
+        self.cfg = cfg
+        self.cos = np.cos(angles)
+        self.sin = np.sin(angles)
+        self.max_range = float(np.float32(max_range_m))
+        self.r_robot = robot_radius_m
+        self.r_person = person_radius_m
+        self.dt = ctrl_dt_s
+        self.a = max_accel_mps2
+        self.aw = max_angular_accel_radps2
+        self.brake = min(cfg.brake_decel_mps2, max_accel_mps2)
+        self.brake_w = min(cfg.brake_angular_decel_radps2, max_angular_accel_radps2)
+        self.active = False
+        self.activations = 0
+
+    def reset(self) -> None:
+        self.active = False
+        self.activations = 0
+
+    def _paths(self, v0: np.ndarray, w0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Braking paths of the candidate speeds ``v0`` (K,): positions (K, T, 2) and times (T,)."""
+        c = self.cfg
+        h = c.sim_dt_s
+        n_first = max(1, round(self.dt / h))
+        t_stop = float(np.max(np.abs(v0))) / self.brake if len(v0) else 0.0
+        n = n_first + math.ceil(t_stop / h) + 1
+        t = h * np.arange(1, n + 1)
+        k = len(v0)
+        v = np.empty((k, n))
+        tb = np.maximum(t - n_first * h, 0.0)  # time spent braking
+        v[:] = np.sign(v0)[:, None] * np.maximum(
+            np.abs(v0)[:, None] - self.brake * tb[None, :], 0.0
+        )
+        w = math.copysign(1.0, w0) * np.maximum(abs(w0) - self.brake_w * tb, 0.0)
+        yaw = np.cumsum(w) * h - w * h  # heading at the start of each sub-step
+        x = np.cumsum(v * np.cos(yaw)[None, :] * h, axis=1)
+        y = np.cumsum(v * np.sin(yaw)[None, :] * h, axis=1)
+        return np.stack([x, y], axis=-1), t, v
+
+    def filter(
+        self,
+        v_cmd: float,
+        w_cmd: float,
+        v_prev: float,
+        w_prev: float,
+        ranges: np.ndarray,
+        person_pose: tuple[float, float, float] | None,
+        person_velocity: tuple[float, float],
+    ) -> tuple[float, float]:
+        """The shielded command; :attr:`active` says whether the speed was reduced."""
+        c = self.cfg
+        v_lo, v_hi = v_prev - self.a * self.dt, v_prev + self.a * self.dt
+        v_t = min(max(v_cmd, v_lo), v_hi)
+        w_t = min(max(w_cmd, w_prev - self.aw * self.dt), w_prev + self.aw * self.dt)
+        r = np.asarray(ranges, dtype=np.float64)
+        keep = (r < self.max_range) & (r > 0.0)
+        px = r * self.cos
+        py = r * self.sin
+        if person_pose is not None:
+            keep &= np.hypot(px - person_pose[0], py - person_pose[1]) > c.person_exclusion_m
+        reach = (
+            abs(v_t) * self.dt
+            + v_t * v_t / (2 * self.brake)
+            + self.r_robot
+            + c.obstacle_margin_m
+            + 0.2
+        )
+        keep &= r < reach
+        pts = np.column_stack([px[keep], py[keep]])
+        stop = min(max(0.0, v_lo), v_hi)  # the hardest reachable braking
+        cands = np.linspace(v_t, stop, max(2, c.candidates))
+        paths, t, _ = self._paths(cands, w_t)
+        score = np.full(len(cands), np.inf)
+        if len(pts):
+            d_now = float(np.min(np.hypot(pts[:, 0], pts[:, 1]))) - self.r_robot
+            need = min(c.obstacle_margin_m, d_now)
+            diff = paths[:, :, None, :] - pts[None, None, :, :]
+            d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=(1, 2))) - self.r_robot
+            score = np.minimum(score, d - need)
+        if person_pose is not None:
+            hx, hy, hyaw = person_pose
+            vh, wh = person_velocity
+            if abs(wh) > 1e-6:
+                yaw = hyaw + wh * t
+                qx = hx + vh / wh * (np.sin(yaw) - math.sin(hyaw))
+                qy = hy - vh / wh * (np.cos(yaw) - math.cos(hyaw))
+            else:
+                qx = hx + vh * t * math.cos(hyaw)
+                qy = hy + vh * t * math.sin(hyaw)
+            gap = self.r_robot + self.r_person
+            d_now = math.hypot(hx, hy) - gap
+            need = min(c.person_margin_m, d_now)
+            dp = (
+                np.min(np.hypot(paths[:, :, 0] - qx[None, :], paths[:, :, 1] - qy[None, :]), axis=1)
+                - gap
+            )
+            score = np.minimum(score, dp - need)
+        ok = np.flatnonzero(score >= 0.0)
+        i = int(ok[0]) if len(ok) else int(np.argmax(score))
+        self.active = i != 0
+        if self.active:
+            self.activations += 1
+        return float(cands[i]), float(w_t)

@@ -1,0 +1,99 @@
+"""The braking shield against independent computations: stopping distances, closed loops."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from accompany_gym.config import LidarConfig
+from accompany_gym.sensors.lidar import RayCaster, beam_angles
+from agents.mpc.shield import BrakingShield, ShieldConfig
+
+LIDAR = LidarConfig(num_beams=360)
+ANGLES = beam_angles(LIDAR)
+DT = 1 / 30
+A = 3.0
+CFG = ShieldConfig()
+
+
+def _shield(**kw):
+    return BrakingShield(ShieldConfig(**kw), ANGLES, 10.0, 0.25, 0.2, DT, A, 6.0)
+
+
+def _wall_scan(x_wall, pose=(0.0, 0.0, 0.0)):
+    caster = RayCaster(ANGLES, 10.0)
+    seg = np.array([[x_wall, -5.0, x_wall, 5.0]])
+    r = caster.cast(pose, np.zeros((0, 2)), np.zeros(0), seg)
+    return np.where(np.isfinite(r), r, 10.0).astype(np.float32)
+
+
+def test_no_obstacle_no_person_keeps_the_command():
+    s = _shield()
+    v, w = s.filter(1.2, 0.3, 1.2, 0.3, np.full(360, 10.0, np.float32), None, (0.0, 0.0))
+    assert (v, w) == (1.2, 0.3) and not s.active
+
+
+@pytest.mark.parametrize("x_wall", [0.6, 0.8, 1.0, 1.3])
+def test_speed_towards_a_wall_respects_the_stopping_distance(x_wall):
+    s = _shield()
+    v, _ = s.filter(1.5, 0.0, 1.5, 0.0, _wall_scan(x_wall), None, (0.0, 0.0))
+    room = x_wall - 0.25 - CFG.obstacle_margin_m
+    # Independent: one period at v, then braking at A (sampled at sim_dt_s, so allow one slice).
+    def stop(u):
+        return u * DT + u * u / (2 * A)
+
+    hardest = 1.5 - A * DT  # it never brakes harder than the drive can in one step
+    assert v >= hardest - 1e-12
+    if stop(hardest) <= room:
+        assert stop(v) <= room + v * CFG.sim_dt_s + 1e-9
+    else:  # too late to stop in time: the hardest braking
+        assert v == pytest.approx(hardest)
+    assert s.active == (stop(1.5) > room)
+
+
+def test_closed_loop_drive_at_a_wall_never_touches_it():
+    s = _shield()
+    x, v_prev = 0.0, 0.0
+    for _ in range(300):
+        v, _ = s.filter(1.5, 0.0, v_prev, 0.0, _wall_scan(4.0, (x, 0.0, 0.0)), None, (0.0, 0.0))
+        v = min(max(v, v_prev - A * DT), v_prev + A * DT)  # the drive's limit
+        x += v * DT
+        v_prev = v
+        assert 4.0 - x - 0.25 > 0.0
+    assert 4.0 - x - 0.25 == pytest.approx(CFG.obstacle_margin_m, abs=0.06)  # stopped near it
+    assert v_prev == pytest.approx(0.0, abs=0.11)
+
+
+def test_inside_the_margin_it_may_move_away_but_not_closer():
+    s = _shield()
+    scan = _wall_scan(0.3)  # 0.05 m from the robot's surface, inside the margin
+    v_back, _ = s.filter(-0.3, 0.0, 0.0, 0.0, scan, None, (0.0, 0.0))
+    assert v_back == pytest.approx(-0.1)  # reverse, at the drive's one-step limit
+    v_fwd, _ = s.filter(0.5, 0.0, 0.0, 0.0, scan, None, (0.0, 0.0))
+    assert v_fwd == 0.0
+
+
+def test_person_crossing_ahead_makes_it_brake_and_a_person_beside_does_not():
+    s = _shield()
+    empty = np.full(360, 10.0, np.float32)
+    # The person 0.7 m ahead, walking across the robot's path (heading +y) from its right.
+    v, _ = s.filter(1.5, 0.0, 1.5, 0.0, empty, (0.7, -0.4, math.pi / 2), (0.8, 0.0))
+    assert s.active and v < 1.5
+    # The person 1 m to the left, walking alongside at the robot's speed: no reason to brake.
+    v2, _ = s.filter(1.0, 0.0, 1.0, 0.0, empty, (0.0, 1.0, 0.0), (1.0, 0.0))
+    assert not s.active and v2 == 1.0
+
+
+def test_returns_from_the_person_are_not_obstacles():
+    caster = RayCaster(ANGLES, 10.0)
+    r = caster.cast((0.0, 0.0, 0.0), np.array([[0.6, 0.0]]), np.array([0.2]), np.zeros((0, 4)))
+    scan = np.where(np.isfinite(r), r, 10.0).astype(np.float32)
+    s = _shield()
+    # Walking away ahead of the robot at its speed: the disc is the person, excluded.
+    v, _ = s.filter(1.0, 0.0, 1.0, 0.0, scan, (0.6, 0.0, 0.0), (1.0, 0.0))
+    assert v == 1.0
+    # The same disc unknown (no person estimate): an obstacle, so it brakes.
+    v, _ = s.filter(1.0, 0.0, 1.0, 0.0, scan, None, (0.0, 0.0))
+    assert v < 1.0
