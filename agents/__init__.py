@@ -3,6 +3,7 @@ a scripted pursuit, and (later) learned agents. All follow :class:`agents.base.P
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from agents.base import Policy
@@ -33,7 +34,15 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     """
     from agents.mpc import MpcConfig, MpcPolicy
 
-    if name == "mpc-bd" or (name == "mpc" and not _has_obstacles(env.unwrapped.cfg)):
+    # On a robot: cap every OSQP solve in wall time (its fallback then takes over); in
+    # simulation it stays off, since a time cap makes episodes depend on the machine's speed.
+    robust = name == "mpc-soft" or (name == "mpc" and _has_obstacles(env.unwrapped.cfg))
+    time_limit = float(kwargs.pop("solver_time_limit_s", 0.0))
+    if time_limit > 0 and name.startswith("mpc"):
+        base = kwargs.get("config") or _mpc_config(name, robust, MpcConfig)
+        kwargs = {**kwargs, "config": dataclasses.replace(base, time_limit_s=time_limit)}
+
+    if name == "mpc-bd" or (name == "mpc" and not robust):
         if name == "mpc-bd":
             from agents.avoidance import BehaviouralAvoidance
 
@@ -47,22 +56,13 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         # cut its fallbacks from 172 to 8 in 30 episodes of the 8 with obstacles. The cap costs
         # up to 80 ms in a rare step; lower caps (4,000 iterations, ~15 ms) or a time limit lost
         # the person in up to 4 of 100 episodes (README).
-        kwargs.setdefault(
-            "config",
-            MpcConfig(
-                horizon_pred=40,
-                horizon_ctrl=10,
-                eps_abs=1e-5,
-                eps_rel=1e-5,
-                max_iter=20000,
-            ),
-        )
+        kwargs.setdefault("config", _mpc_config(name, robust, MpcConfig))
         kwargs.setdefault("safety", SafetyConfig())
         if name == "mpc":
             kwargs.setdefault("shield", ShieldConfig())
         return MpcPolicy.for_env(env, **kwargs)
     if name == "mpc-paper":
-        kwargs.setdefault("config", MpcConfig(operating_point="paper"))
+        kwargs.setdefault("config", _mpc_config(name, robust, MpcConfig))
         return MpcPolicy.for_env(env, **kwargs)
     if name in ("pid", "pid-noff"):
         from agents.pid import PidPolicy
@@ -89,6 +89,17 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     raise ValueError(
         f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)} or give a bundle path (.npz)"
     )
+
+
+def _mpc_config(name: str, robust: bool, mpc_config: Any) -> Any:
+    """The MpcConfig a ``make_policy`` name uses (before any ``config=`` override)."""
+    if name == "mpc-paper":
+        return mpc_config(operating_point="paper")
+    if robust:
+        return mpc_config(
+            horizon_pred=40, horizon_ctrl=10, eps_abs=1e-5, eps_rel=1e-5, max_iter=20000
+        )
+    return mpc_config()
 
 
 def _has_obstacles(cfg: Any) -> bool:

@@ -26,7 +26,7 @@ import accompany_gym  # noqa: F401
 from accompany_gym.observation import ObservationLayout
 from agents.learned import PRETRAINED
 from agents.learned.bc import BcConfig, DaggerConfig, dagger, train_bc
-from agents.learned.collect import collect
+from agents.learned.collect import DEFAULT_EXPERT, collect
 from agents.learned.features import FeatureSpec
 from train.common import evaluate, run_dir, save_json, writer
 
@@ -64,7 +64,7 @@ class Args:
             "SideBySide-v0",
         ]
     )
-    expert: str = "mpc"
+    expert: str = DEFAULT_EXPERT
     expert_steps: int = 9600
     n_envs: int = 5
     rounds: int = 4

@@ -16,14 +16,14 @@ from pathlib import Path
 from typing import Any
 
 
-def _make_policy(name: str, target: Any) -> Any:
+def _make_policy(name: str, target: Any, **kwargs: Any) -> Any:
     try:
         agents = importlib.import_module("agents")
     except ImportError as exc:
         raise SystemExit(
             f"building a policy needs the agents package (pip install -e .): {exc}"
         ) from exc
-    return agents.make_policy(name, target)
+    return agents.make_policy(name, target, **kwargs)
 
 
 def _record_sim(args: argparse.Namespace) -> int:
@@ -97,7 +97,11 @@ def _run(args: argparse.Namespace) -> int:
     dcfg = DeployConfig.load(args.config)
     env_cfg = dcfg.env_config()
     target = PolicyTarget(env_cfg, dcfg.env_id)
-    policy = _make_policy(dcfg.policy, target)  # a bundle for another layout is refused here
+    # A bundle for another layout is refused here. On the robot, MPC solves are capped in wall
+    # time at half the policy budget (a capped solve falls back to the shifted plan).
+    policy = _make_policy(
+        dcfg.policy, target, solver_time_limit_s=0.5 * dcfg.safety.policy_budget_s
+    )
     duration = args.duration if args.duration is not None else dcfg.duration_s
     log_path = Path(dcfg.log_dir) / time.strftime("deploy_%Y%m%d_%H%M%S.jsonl")
     header = {

@@ -26,12 +26,20 @@ import numpy as np
 from agents.learned.data import Demonstrations
 from agents.learned.features import FeatureSpec, Featurizer
 
+#: The expert that labels demonstrations (and labelled the shipped networks): the MPC with the
+#: paper's avoidance. The robust default "mpc" labels ~4x slower on SideBySide-v0.
+DEFAULT_EXPERT = "mpc-bd"
+
 
 class ExpertLabelWrapper(gym.Wrapper):
     """Adds ``info["expert_action"]`` (2,) and ``info["features"]`` (F,) to every reset/step."""
 
     def __init__(
-        self, env: gym.Env, expert: str = "mpc", lidar_sectors: int = 16, slim_info: bool = False
+        self,
+        env: gym.Env,
+        expert: str = DEFAULT_EXPERT,
+        lidar_sectors: int = 16,
+        slim_info: bool = False,
     ) -> None:
         super().__init__(env)
         # slim_info: return only the labels (and collision/lost flags) in info; merging ~20 info
@@ -67,7 +75,7 @@ class ExpertLabelWrapper(gym.Wrapper):
 
 
 def make_labelled_env(
-    env_id: str, expert: str = "mpc", lidar_sectors: int = 16, **env_kwargs: Any
+    env_id: str, expert: str = DEFAULT_EXPERT, lidar_sectors: int = 16, **env_kwargs: Any
 ) -> Callable[[], gym.Env]:
     def thunk() -> gym.Env:
         import accompany_gym  # noqa: F401  (registers the ids in a fresh worker)
@@ -90,7 +98,7 @@ def collect(
     learner: Learner | None = None,
     beta: float = 1.0,
     vectorization: str = "async",
-    expert: str = "mpc",
+    expert: str = DEFAULT_EXPERT,
     progress: bool = True,
     env_kwargs: dict[str, Any] | None = None,
     action_noise: float = 0.0,
@@ -121,7 +129,7 @@ def make_vector_env(
     env_ids: list[str],
     n_envs: int,
     vectorization: str = "async",
-    expert: str = "mpc",
+    expert: str = DEFAULT_EXPERT,
     env_kwargs: dict[str, Any] | None = None,
 ) -> gym.vector.VectorEnv:
     """A gymnasium vector env of :class:`ExpertLabelWrapper` sub-envs."""
@@ -145,7 +153,7 @@ def collect_from(
     seed: int,
     learner: Learner | None = None,
     beta: float = 1.0,
-    expert: str = "mpc",
+    expert: str = DEFAULT_EXPERT,
     progress: bool = True,
     action_noise: float = 0.0,
 ) -> Demonstrations:
