@@ -5,8 +5,9 @@ Run:  python eval/bench_deploy.py          (about 30 s)
 
 A SideBySide-v0 episode (noisy sensors, random obstacles, 360-beam LiDAR at 10 Hz) is
 recorded as a ROS 2 bag with the MPC driving, read back, and replayed through the whole
-deployment tick: polling, the observation pipeline, the MPC, the safety layer and the tick
-log (JSON lines to a temporary file). The safety layer is then timed alone on the same ticks.
+deployment tick: polling, the observation pipeline, the MPC (the robust default, built as
+``python -m accompany_gym.deploy run`` builds it: OSQP capped at half the policy budget), the
+safety layer and the tick log (JSON lines to a temporary file). The safety layer is then timed alone on the same ticks.
 Targets: safety layer <= 1 ms per tick at 360 beams; the whole tick well inside the 33 ms
 control period.
 """
@@ -58,8 +59,13 @@ def main(argv: list[str] | None = None) -> None:
         for rep in range(repeats):
             pipe = ObservationPipeline(cfg)
             with TickLog(Path(tmp) / f"run{rep}.jsonl", {"policy": "mpc"}) as log:
+                policy = make_policy(
+                    "mpc",
+                    PolicyTarget(cfg),
+                    solver_time_limit_s=0.5 * SafetyConfig().policy_budget_s,
+                )
                 runner = DeployRunner(
-                    make_policy("mpc", PolicyTarget(cfg)),
+                    policy,
                     session.sources(),
                     NullActuator(),
                     30.0,
@@ -98,7 +104,9 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"  of which the MPC:      median {np.median(pm):7.3f} ms   p99 {np.percentile(pm, 99):7.3f} ms"
     )
-    print(f"  ratio budget / p99 tick: {33.333 / np.percentile(tk, 99):.0f}x")
+    print(
+        f"  ratio budget / p99 tick: {33.333 / np.percentile(tk, 99):.0f}x; ticks over the 20 ms policy budget: {int((pm > 20).sum())} of {len(pm)}"
+    )
 
 
 if __name__ == "__main__":
