@@ -115,7 +115,17 @@ def main(args: Args) -> dict:
             rounds=args.rounds, steps_per_round=args.steps_per_round, n_envs=args.n_envs
         )
         bundle, demos, history = dagger(
-            args.env_ids, demos, spec, env_config, layout, bc_cfg, cfg, args.seed, tb, args.progress
+            args.env_ids,
+            demos,
+            spec,
+            env_config,
+            layout,
+            bc_cfg,
+            cfg,
+            args.seed,
+            tb,
+            args.progress,
+            expert=args.expert,
         )
     else:
         bundle, _log = train_bc(demos, spec, args.env_ids[0], env_config, layout, bc_cfg, tb)

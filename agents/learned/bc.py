@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from agents.learned.bundle import PolicyBundle
-from agents.learned.collect import collect
+from agents.learned.collect import DEFAULT_EXPERT, collect
 from agents.learned.data import Demonstrations
 from agents.learned.features import FeatureSpec
 
@@ -162,7 +162,10 @@ def dagger(
     seed: int = 0,
     writer: Any = None,
     progress: bool = True,
+    expert: str | None = None,
 ) -> tuple[PolicyBundle, Demonstrations, list[dict[str, Any]]]:
+    """BC on ``initial``, then ``cfg.rounds`` rounds: the learner drives (mixed with the expert
+    with probability beta), ``expert`` (default: DEFAULT_EXPERT) labels, data aggregate."""
     data = initial
     bundle, log = train_bc(
         data, spec, env_ids[0], env_config, obs_layout, bc_cfg, writer, "dagger", 0
@@ -175,6 +178,7 @@ def dagger(
             cfg.n_envs,
             cfg.steps_per_round,
             seed + 1000 * r,
+            expert=expert or DEFAULT_EXPERT,
             learner=bundle.forward,
             beta=beta,
             vectorization=cfg.vectorization,
