@@ -68,7 +68,8 @@ class Args:
     expert_steps: int = 9600
     n_envs: int = 5
     rounds: int = 4
-    steps_per_round: int = 3000
+    #: 5,600 x 5 envs x 4 rounds + the 48,000 initial rows = 160,000: the BC command's budget.
+    steps_per_round: int = 5600
     epochs: int = 40
     hidden: tuple[int, ...] = (128, 128)
     lr: float = 1e-3
