@@ -95,3 +95,49 @@ def test_robust_mpc_passes_an_obstacle_on_its_path_on_the_far_side():
         y_at_pass is not None and y_at_pass > 1.0 + 0.3
     )  # left of the obstacle: away from the person
     assert abs(info["zeta_error"][0]) < 0.05  # back in formation at the end
+
+
+def test_lane_behind_row_keeps_the_robot_ahead_of_a_passed_obstacle():
+    """An obstacle just passed, in the robot's own lane: the row is t . (x(dU) - q) >= r with
+    t the predicted heading (checked against finite differences); farther behind, or off the
+    lane, it is no row at all."""
+    tau, d, n_p, n_c = 1 / 30, 0.2, 20, 5
+    u_h = (1.0, 0.0)
+    op = operating_point(1.0, math.pi / 2, u_h, d, tau)
+    a_bar, b_bar, c_bar = augment(op.A, op.B, op.c)
+    theta, phi, g = Condenser(n_p, n_c).condense(a_bar, b_bar, c_bar)
+    delta = np.array([0.05, 0.1, -0.05, 0.0, 0.0])
+    f = phi @ delta + g
+    zeta_now = tuple(np.array(op.zeta_op) + delta[:3])
+    cfg = SafetyConfig(check_steps=(10,), max_obstacles=1, alongside_m=0.3)
+    rows = SafetyRows(cfg, n_p, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
+    person0 = relative_pose((0.0, 0.0, 0.0), robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, d))
+    du0 = np.zeros(2 * n_c)
+    e0 = (theta @ du0 + f)[27:30]
+    x0 = _axle(op.zeta_op, e0, person0, u_h, 10, tau, d)
+    _hx, _hy, hyaw = unicycle_step(*person0, u_h[0], u_h[1], 10 * tau)
+    th_r = hyaw - (op.zeta_op[2] + e0[2])
+    t = np.array([math.cos(th_r), math.sin(th_r)])
+    r_safe = 0.25 + cfg.margin_m
+
+    def row_for(q):
+        g_rows, lo, _ = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [tuple(q)], du0)
+        return g_rows[1], lo[1]
+
+    q = x0 - t * (r_safe + 0.1)  # 0.1 m beyond the safety radius, behind, in the lane
+    coeff, lo = row_for(q)
+    eps = 1e-6
+    num = np.zeros(2 * n_c)
+    for j in range(2 * n_c):
+        e_j = np.zeros(2 * n_c)
+        e_j[j] = eps
+        xp = _axle(op.zeta_op, (theta @ e_j + f)[27:30], person0, u_h, 10, tau, d)
+        xm = _axle(op.zeta_op, (theta @ -e_j + f)[27:30], person0, u_h, 10, tau, d)
+        num[j] = t @ (xp - xm) / (2 * eps)
+    assert np.allclose(coeff, num, atol=1e-6) and np.any(coeff != 0)
+    assert lo == pytest.approx(r_safe - t @ (x0 - q), abs=1e-12)  # = -0.1: satisfied at dU0
+    # Far behind (beyond the alongside window) or off the lane: no constraint.
+    _, lo_far = row_for(x0 - t * (r_safe + cfg.alongside_m + 0.05))
+    left = np.array([-t[1], t[0]])
+    _, lo_off = row_for(x0 - t * (r_safe + 0.1) + left * (r_safe + 0.05))
+    assert lo_far == -np.inf and lo_off == -np.inf
