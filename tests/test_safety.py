@@ -29,19 +29,24 @@ def _axle(zeta_op, e, person0, u_h, i, tau, d):
     )
 
 
-def test_linearised_rows_match_finite_differences_of_the_predicted_position():
+def _problem(u_h, alongside_m):
+    """A condensed MPC problem at a perturbed state, and safety rows checking step 10."""
     tau, d, n_p, n_c = 1 / 30, 0.2, 20, 5
-    u_h = (1.0, 0.2)
     op = operating_point(1.0, math.pi / 2, u_h, d, tau)
     a_bar, b_bar, c_bar = augment(op.A, op.B, op.c)
     theta, phi, g = Condenser(n_p, n_c).condense(a_bar, b_bar, c_bar)
     delta = np.array([0.05, 0.1, -0.05, 0.0, 0.0])
     f = phi @ delta + g
     zeta_now = tuple(np.array(op.zeta_op) + delta[:3])
-    cfg = SafetyConfig(check_steps=(10,), max_obstacles=1, alongside_m=10.0)
+    cfg = SafetyConfig(check_steps=(10,), max_obstacles=1, alongside_m=alongside_m)
     rows = SafetyRows(cfg, n_p, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
     person0 = relative_pose((0.0, 0.0, 0.0), robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, d))
-    du0 = np.zeros(2 * n_c)
+    return tau, d, n_c, op, theta, f, zeta_now, cfg, rows, person0, np.zeros(2 * n_c)
+
+
+def test_linearised_rows_match_finite_differences_of_the_predicted_position():
+    u_h = (1.0, 0.2)
+    tau, d, n_c, op, theta, f, zeta_now, cfg, rows, person0, du0 = _problem(u_h, 10.0)
     x0 = _axle(op.zeta_op, (theta @ du0 + f)[27:30], person0, u_h, 10, tau, d)
     q = (x0[0] + 0.05, x0[1] - 0.4)  # an obstacle beside the predicted position
     g_rows, lo, _ = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [q], du0)
@@ -101,18 +106,8 @@ def test_lane_behind_row_keeps_the_robot_ahead_of_a_passed_obstacle():
     """An obstacle just passed, in the robot's own lane: the row is t . (x(dU) - q) >= r with
     t the predicted heading (checked against finite differences); farther behind, or off the
     lane, it is no row at all."""
-    tau, d, n_p, n_c = 1 / 30, 0.2, 20, 5
     u_h = (1.0, 0.0)
-    op = operating_point(1.0, math.pi / 2, u_h, d, tau)
-    a_bar, b_bar, c_bar = augment(op.A, op.B, op.c)
-    theta, phi, g = Condenser(n_p, n_c).condense(a_bar, b_bar, c_bar)
-    delta = np.array([0.05, 0.1, -0.05, 0.0, 0.0])
-    f = phi @ delta + g
-    zeta_now = tuple(np.array(op.zeta_op) + delta[:3])
-    cfg = SafetyConfig(check_steps=(10,), max_obstacles=1, alongside_m=0.3)
-    rows = SafetyRows(cfg, n_p, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
-    person0 = relative_pose((0.0, 0.0, 0.0), robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, d))
-    du0 = np.zeros(2 * n_c)
+    tau, d, n_c, op, theta, f, zeta_now, cfg, rows, person0, du0 = _problem(u_h, 0.3)
     e0 = (theta @ du0 + f)[27:30]
     x0 = _axle(op.zeta_op, e0, person0, u_h, 10, tau, d)
     _hx, _hy, hyaw = unicycle_step(*person0, u_h[0], u_h[1], 10 * tau)
