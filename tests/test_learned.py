@@ -229,3 +229,48 @@ def test_rl_script_smoke_and_exported_actor_matches_sb3(tmp_path):
         sb3_action, _ = model.predict(norm, deterministic=True)
         assert np.allclose(bundle.forward(x), sb3_action, atol=1e-5)
         x, *_ = env.step(sb3_action)
+
+
+def test_residual_policy_zero_correction_is_the_base_and_its_bundle_replays_the_wrapper(tmp_path):
+    from agents.learned.residual import ResidualAction
+    from agents.learned.rl import FeatureObservation
+    from train.rl import Args, main
+
+    # A zero correction drives exactly like the base MPC.
+    env = ResidualAction(FeatureObservation(gym.make("SideBySideFigure8-v0")), "mpc", 0.2)
+    ref_env = gym.make("SideBySideFigure8-v0")
+    ref = make_policy("mpc", ref_env)
+    env.reset(seed=3)
+    ref_obs, _ = ref_env.reset(seed=3)
+    for _ in range(60):
+        _, _, _, _, info = env.step(np.zeros(2))
+        a, _ = ref.predict(ref_obs)
+        ref_obs, *_ = ref_env.step(a)
+        assert np.allclose(info["applied_action"], a, atol=1e-5)  # float32 round trip
+    # A (tiny) residual PPO run; its bundle, loaded by path, applies base + scale * net.
+    out = main(
+        Args(
+            algo="ppo",
+            env_id="SideBySideLine-v0",
+            total_timesteps=1024,
+            eval_env="SideBySideLine-v0",
+            eval_seeds=(100,),
+            residual="mpc",
+            residual_scale=0.3,
+            out=str(tmp_path),
+            progress=False,
+        )
+    )
+    bundle = PolicyBundle.load(Path(out["path"]) / "policy.npz")
+    assert bundle.residual == {"base": "mpc", "scale": 0.3} and bundle.algo == "ppo-residual-mpc"
+    line = gym.make("SideBySideLine-v0")
+    pol = make_policy(str(Path(out["path"]) / "policy.npz"), line)
+    wrapped = ResidualAction(FeatureObservation(gym.make("SideBySideLine-v0")), "mpc", 0.3)
+    x, _ = wrapped.reset(seed=5)
+    obs, _ = line.reset(seed=5)
+    pol.reset()
+    for _ in range(40):
+        a, _ = pol.predict(obs)
+        x, _, _, _, info = wrapped.step(bundle.forward(x))
+        assert np.allclose(a, info["applied_action"], atol=1e-6)
+        obs, *_ = line.step(a)

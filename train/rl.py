@@ -27,6 +27,7 @@ import yaml
 
 import accompany_gym  # noqa: F401
 from accompany_gym.observation import ObservationLayout
+from agents.learned.residual import ResidualAction
 from agents.learned.rl import FeatureObservation, export_actor
 from train.common import evaluate, run_dir, save_json
 
@@ -44,6 +45,9 @@ class Args:
         seed: master seed.
         threads: torch threads (1 is fastest on this 2-core machine).
         eval_env, eval_seeds: held-out evaluation of the exported policy.
+        residual: a make_policy name: learn a correction on top of that policy (a residual
+            policy, agents/learned/residual.py) instead of the whole action.
+        residual_scale: the correction's range, a fraction of the action range.
         out: root of the run folders.
     """
 
@@ -54,6 +58,8 @@ class Args:
     threads: int = 1
     eval_env: str = "SideBySideFigure8-v0"
     eval_seeds: tuple[int, ...] = (100, 101, 102)
+    residual: str | None = None
+    residual_scale: float = 0.2
     out: str | None = None
     progress: bool = True
 
@@ -122,14 +128,22 @@ def main(args: Args) -> dict[str, Any]:
     hp = hyperparams(args.algo, args.env_id)
     if args.total_timesteps is not None:
         hp["total_timesteps"] = args.total_timesteps
-    path = run_dir(args.env_id, args.algo, args.seed, Path(args.out) if args.out else None)
+    algo_name = args.algo if args.residual is None else f"{args.algo}-residual-{args.residual}"
+    path = run_dir(args.env_id, algo_name, args.seed, Path(args.out) if args.out else None)
     save_json(path / "args.json", asdict(args))
     save_json(path / "hyperparams.json", hp)
     n_envs = int(hp.pop("n_envs"))
     total = int(hp.pop("total_timesteps"))
     net_arch = list(hp.pop("net_arch"))
+
+    def make_env() -> gym.Env:
+        env = FeatureObservation(gym.make(args.env_id))
+        if args.residual is not None:
+            env = ResidualAction(env, args.residual, args.residual_scale)  # type: ignore[assignment]
+        return env
+
     venv = make_vec_env(
-        lambda: FeatureObservation(gym.make(args.env_id)),
+        make_env,
         n_envs=n_envs,
         seed=args.seed,
         vec_env_cls=DummyVecEnv,
@@ -189,6 +203,9 @@ def main(args: Args) -> dict[str, Any]:
         args.algo,
         {"total_timesteps": total, "train_seconds": round(seconds, 1), "n_envs": n_envs},
     )
+    if args.residual is not None:
+        bundle.algo = algo_name
+        bundle.residual = {"base": args.residual, "scale": args.residual_scale}
     policy_path = bundle.save(path / "policy.npz")
     metrics = {
         "learner": evaluate(str(policy_path), args.eval_env, list(args.eval_seeds)),
@@ -200,7 +217,7 @@ def main(args: Args) -> dict[str, Any]:
     save_json(path / "metrics.json", metrics)
     lm, em = metrics["learner"], metrics["expert"]
     print(
-        f"{args.algo}: {total} steps in {seconds:.0f} s ({total / seconds:.0f} steps/s); on {args.eval_env}: "
+        f"{algo_name}: {total} steps in {seconds:.0f} s ({total / seconds:.0f} steps/s); on {args.eval_env}: "
         f"rho RMSE {lm['rmse_rho_m']:.3f} (MPC {em['rmse_rho_m']:.3f}), alpha {lm['rmse_alpha_rad']:.3f} "
         f"(MPC {em['rmse_alpha_rad']:.3f}), in formation {lm['in_formation']:.2f}, collisions "
         f"{lm['collisions']:.0f}, steps {lm['steps']:.0f}; run folder {path}"
@@ -220,6 +237,10 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--threads", type=int, default=d.threads)
     p.add_argument("--eval-env", default=d.eval_env)
     p.add_argument("--eval-seeds", type=int, nargs="+", default=list(d.eval_seeds))
+    p.add_argument(
+        "--residual", default=None, help="learn a correction on top of this policy (e.g. mpc)"
+    )
+    p.add_argument("--residual-scale", type=float, default=d.residual_scale)
     p.add_argument("--out", default=None)
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
@@ -231,6 +252,8 @@ def parse(argv: list[str] | None = None) -> Args:
         threads=a.threads,
         eval_env=a.eval_env,
         eval_seeds=tuple(a.eval_seeds),
+        residual=a.residual,
+        residual_scale=a.residual_scale,
         out=a.out,
         progress=not a.no_progress,
     )

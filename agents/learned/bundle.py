@@ -56,6 +56,9 @@ class PolicyBundle:
     delta_scale: float = 0.25
     #: RL bundles (SB3 VecNormalize): raw features and normalised inputs clipped to +-this.
     clip_normalised: float | None = None
+    #: A residual policy: ``{"base": make_policy name, "scale": s}``; the action applied is
+    #: ``clip(base(obs) + s * net(features), -1, 1)`` (agents/learned/residual.py).
+    residual: dict[str, Any] | None = None
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         """Features (..., F) -> actions (..., 2) in [-1, 1]."""
@@ -88,6 +91,7 @@ class PolicyBundle:
             "output": self.output,
             "delta_scale": self.delta_scale,
             "clip_normalised": self.clip_normalised,
+            "residual": self.residual,
             "layers": [list(w.shape) for w in self.weights],
             "summary": self.summary,
         }
@@ -136,6 +140,7 @@ class PolicyBundle:
             output=meta.get("output", "absolute"),
             delta_scale=float(meta.get("delta_scale", 0.25)),
             clip_normalised=meta.get("clip_normalised"),
+            residual=meta.get("residual"),
         )
 
 
@@ -157,9 +162,17 @@ class LearnedPolicy:
             )
         self.bundle = bundle
         self.featurizer = Featurizer(bundle.feature_spec)
+        self.base: Any = None
+        if bundle.residual is not None:
+            from agents import make_policy
+
+            self.base = make_policy(str(bundle.residual["base"]), env)
+            self.scale = float(bundle.residual["scale"])
 
     def reset(self, seed: int | None = None) -> None:
         self.featurizer.reset()
+        if self.base is not None:
+            self.base.reset(seed)
 
     def predict(
         self,
@@ -172,5 +185,11 @@ class LearnedPolicy:
             self.reset()
         action = self.bundle.forward(self.featurizer(observation)).astype(np.float32)
         action = np.where(np.isfinite(action), action, 0.0).astype(np.float32)
+        if self.base is not None:
+            base, _ = self.base.predict(observation)
+            action = np.clip(base + self.scale * action, -1.0, 1.0).astype(np.float32)
+            observe = getattr(self.base, "observe_action", None)
+            if observe is not None:
+                observe(action)
         self.featurizer.observe_action(action)
         return action, state

@@ -30,6 +30,7 @@ class FeatureObservation(gym.Wrapper):
         self.observation_space = spaces.Box(-10.0, 10.0, (n,), dtype=np.float32)
 
     def _features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        self.last_observation = obs  # the raw observation (a residual wrapper's base reads it)
         return np.clip(self.featurizer(obs), -10.0, 10.0).astype(np.float32)
 
     def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:

@@ -25,3 +25,16 @@ SideBySideLine-v0:
   ent_coef: 0.0
   net_arch: [128, 128]
   log_std_init: -1.0
+SideBySideFigure8-v0:
+  n_envs: 2
+  total_timesteps: 100000
+  n_steps: 1024
+  batch_size: 256
+  n_epochs: 10
+  learning_rate: 0.0003
+  gamma: 0.98
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  net_arch: [128, 128]
+  log_std_init: -1.0
