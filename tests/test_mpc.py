@@ -257,3 +257,49 @@ def test_direct_extension_path_equals_the_public_osqp_api():
         a, b = fast.solve(p, q, lo, hi), slow.solve(p, q, lo, hi)
         assert a.ok and b.ok and a.status == b.status
         assert np.allclose(a.x, b.x, atol=1e-9)
+
+
+def test_reachable_input_bounds():
+    """A previous command beyond a limit: the increments cannot bring it back faster than
+    du_max a step, so the memo's soft bound is violated by force. With the reachable bounds the
+    plan returns at the fastest rate with no slack, and the other channel keeps its own limit
+    (with the printed rows, one shared slack let it exceed its limit too)."""
+    rng = np.random.default_rng(5)
+    n_c, n = 4, 8
+    a_con = constraint_matrix(n_c)
+    iters_reach = iters_printed = 0
+    for _ in range(10):
+        op, a_bar, b_bar, c_bar, delta, cond = _random_problem(rng, n_c=n_c)
+        theta, phi, g = cond.condense(a_bar, b_bar, c_bar)
+        reach = MpcConfig(horizon_pred=12, horizon_ctrl=n_c)
+        printed = MpcConfig(horizon_pred=12, horizon_ctrl=n_c, reachable_input_bounds=False)
+        # Inside the limits the two formulations are the same rows.
+        lo_r, hi_r = bounds(reach, op.u_d, delta[3:], -U_MAX, U_MAX)
+        lo_p, hi_p = bounds(printed, op.u_d, delta[3:], -U_MAX, U_MAX)
+        assert np.array_equal(lo_r, lo_p) and np.array_equal(hi_r, hi_p)
+        # The turn-rate part of the previous command 0.3 rad/s beyond its limit.
+        u_tilde = np.array([0.0, U_MAX[1] + 0.3 - op.u_d[1]])
+        delta = np.concatenate([delta[:3], u_tilde])
+        p, q = cost(reach, theta, phi, g, delta)
+        lo_r, hi_r = bounds(reach, op.u_d, u_tilde, -U_MAX, U_MAX)
+        lo_p, hi_p = bounds(printed, op.u_d, u_tilde, -U_MAX, U_MAX)
+        # Loosened exactly to the reachable path plus the margin, and only in that channel.
+        reach_lo = np.cumsum(lo_r[2 * n : 3 * n].reshape(n_c, 2), axis=0)[:, 1]
+        assert np.allclose(hi_r[1:n:2], np.maximum(hi_p[1:n:2], reach_lo + 0.01))
+        assert np.array_equal(hi_r[0:n:2], hi_p[0:n:2])
+        qp = DenseUpperQP(a_con, 1e-9, 1e-9, 50000)
+        res = qp.solve(p, q, lo_r, hi_r)
+        # No forced slack; what is left is a violation the optimiser chooses (sigma = 1e5).
+        assert res.ok and res.x[n] < 1e-3
+        inputs = (np.asarray(op.u_d) + u_tilde) + np.cumsum(res.x[:n].reshape(n_c, 2), axis=0)
+        # The turn rate comes back at least as fast as the bounds allow, to within the margin.
+        limit = np.maximum(U_MAX[1], U_MAX[1] + 0.3 + reach_lo + 0.01)
+        assert np.all(inputs[:, 1] <= limit + res.x[n] + 1e-6)
+        assert np.all(np.abs(inputs[:, 0]) <= U_MAX[0] + res.x[n] + 1e-6)
+        iters_reach += res.iters
+        # The printed rows: the slack takes the forced violation, and OSQP struggles (two
+        # nearly opposite active rows with multipliers ~ 2 sigma eps).
+        res_p = DenseUpperQP(a_con, 1e-9, 1e-9, 50000).solve(p, q, lo_p, hi_p)
+        assert not res_p.ok or res_p.x[n] > 0.05
+        iters_printed += res_p.iters
+    assert iters_printed > 10 * iters_reach, (iters_printed, iters_reach)

@@ -18,6 +18,22 @@ Constraints (rows of the constant matrix ``A_con``)::
     0 <= eps <= M
 
 ``S = tril(ones(Nc)) (x) I_2`` sums the increments into inputs.
+
+**Reachable input bounds** (ours, ``MpcConfig.reachable_input_bounds``): when the previous
+command ``b`` is already beyond a limit (the person sped up, the feed-forward jumped, or the
+avoidance's share of the turn rate pushed the MPC's part out), the hard increment bounds allow
+no return faster than ``du_max`` a step, so the soft bound was violated by force and the slack
+took it. One slack serves every row, so that forced violation let the *other* channel exceed
+its limit for free, and OSQP needed thousands of iterations (multipliers ~ 2 sigma eps on two
+nearly opposite active rows; 10 % of the random-walk steps hit the iteration cap). Row j's
+bound is therefore loosened to what the increments can reach by step j, plus
+``reachable_bound_margin`` (which keeps the two rows from coinciding, a degenerate active set)::
+
+    upper_j = max(u_max - b, sum_{i<=j} du_lo_i + margin),  lower_j = min(u_min - b, sum_{i<=j} du_hi_i - margin)
+
+Inside the limits nothing changes; beyond them the plan returns at the fastest allowed rate
+(to within the margin) with no slack, and the slack is left for violations the optimiser
+chooses.
 """
 
 from __future__ import annotations
@@ -54,6 +70,10 @@ class MpcConfig(ConfigBase):
         accept_residual: a solve stopped by ``max_iter`` (or "solved inaccurate") is used when
             its primal and dual residuals are below this (0: never); OSQP's iterate after a few
             thousand warm-started iterations is usually a better command than the fallback.
+        reachable_input_bounds: loosen each soft input bound to what the increment bounds can
+            reach (module docstring); False gives the memo's rows as printed.
+        reachable_bound_margin: how far beyond the reachable return path [m/s, rad/s] a
+            loosened bound lies (> 0 avoids a degenerate active set).
     """
 
     horizon_pred: int = 20
@@ -70,6 +90,8 @@ class MpcConfig(ConfigBase):
     max_iter: int = 4000
     time_limit_s: float = 0.0
     accept_residual: float = 0.0
+    reachable_input_bounds: bool = True
+    reachable_bound_margin: float = 0.01
 
     def __post_init__(self) -> None:
         if not 1 <= self.horizon_ctrl <= self.horizon_pred:
@@ -80,6 +102,10 @@ class MpcConfig(ConfigBase):
             raise ConfigError("MpcConfig: q must be >= 0, r > 0, sigma > 0, slack_max > 0")
         if not (math.isfinite(self.time_limit_s) and self.time_limit_s >= 0):
             raise ConfigError(f"MpcConfig.time_limit_s must be >= 0, got {self.time_limit_s}")
+        if not (math.isfinite(self.reachable_bound_margin) and self.reachable_bound_margin >= 0):
+            raise ConfigError(
+                f"MpcConfig.reachable_bound_margin must be >= 0, got {self.reachable_bound_margin}"
+            )
         if min(self.du_max) <= 0:
             raise ConfigError(f"MpcConfig.du_max must be > 0, got {self.du_max}")
         if self.operating_point not in ("exact", "paper"):
@@ -172,6 +198,12 @@ class BoundsBuilder:
         if self.cfg.rate_limit_command:
             lo[2 * n : 2 * n + 2] = -self.du_max - du_d
             hi[2 * n : 2 * n + 2] = self.du_max - du_d
+        if self.cfg.reachable_input_bounds:
+            margin = self.cfg.reachable_bound_margin
+            reach_lo = np.cumsum(lo[2 * n : 3 * n].reshape(n_c, 2), axis=0).reshape(n)
+            reach_hi = np.cumsum(hi[2 * n : 3 * n].reshape(n_c, 2), axis=0).reshape(n)
+            np.maximum(hi[:n], reach_lo + margin, out=hi[:n])
+            np.minimum(lo[n : 2 * n], reach_hi - margin, out=lo[n : 2 * n])
         return lo.copy(), hi.copy()
 
 
