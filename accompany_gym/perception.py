@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -116,13 +117,35 @@ class PersonTracker:
         self._motion_heading: float | None = None
         self._first = True
         self.twist = (0.0, 0.0)
+        self.n_updates = 0
+        self.last_estimate: PersonEstimate | None = None
+
+    def config_key(self) -> tuple[Any, ...]:
+        """Everything that fixes the estimates: two trackers with equal keys fed the same
+        observations give the same estimates (so one can serve both, e.g. expert and features)."""
+        return (
+            self.dt,
+            self.d,
+            self.tau,
+            self.window,
+            self.heading,
+            self.hold_speed,
+            self.lost_after,
+            self.compensate,
+        )
 
     def update(self, obs: dict[str, np.ndarray]) -> PersonEstimate:
-        """Consumes one observation (one control step) and returns the estimate for now.
+        """Consumes one observation (one control step) and returns the estimate for now
+        (also kept as :attr:`last_estimate`; :attr:`n_updates` counts the calls).
 
         Non-finite readings are not used: a bad odometry twist is replaced by the last good
         one, a bad EMTM reading counts as no new sample.
         """
+        self.n_updates += 1
+        self.last_estimate = self._update(obs)
+        return self.last_estimate
+
+    def _update(self, obs: dict[str, np.ndarray]) -> PersonEstimate:
         twist = obs["odom_twist"]
         v_o, w_o = float(twist[0]), float(twist[1])
         if math.isfinite(v_o) and math.isfinite(w_o) and abs(v_o) < 1e3 and abs(w_o) < 1e3:

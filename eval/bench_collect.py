@@ -2,10 +2,11 @@
 
 Run:  python eval/bench_collect.py [--steps 3000] [--env SideBySide-v0]
 
-Serial: one sub-env in a SyncVectorEnv in this process. Parallel: 2 AsyncVectorEnv workers (the
-expert and the featurizer run inside each worker; the main process only steps the vector env).
-The vector env is built and warmed up before timing, so worker start-up is not counted.
-Target: >= 3,000 labelled steps/s per core.
+Serial: one sub-env in a SyncVectorEnv in this process, and the same loop without the vector env
+(``collect_single``, what the pool workers run). Parallel: 2 AsyncVectorEnv workers (the expert and
+the featurizer run inside each worker; the main process only steps the vector env; built and
+warmed up before timing), and 2 pool workers each running a whole loop (timed including process
+start-up, and by the workers' own loop time). Target: >= 3,000 labelled steps/s per core.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
 
 import accompany_gym  # noqa: F401
 from agents.learned.collect import collect_from, make_vector_env
@@ -43,8 +46,18 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             f"{a.env}: {n_envs} sub-env(s), {mode}: {len(d)} labelled steps in {dt:.1f} s = "
             f"{len(d) / dt:.0f} steps/s ({len(d) / dt / n_envs:.0f} per core)"
         )
-    # Worker processes that each run a whole loop (no per-step messages); includes start-up.
-    from agents.learned.collect import collect
+    from agents.learned.collect import collect, collect_single
+
+    collect_single(a.env, 50, 0)  # warm-up
+    t0 = time.perf_counter()
+    d = collect_single(a.env, a.steps, 1)
+    dt = time.perf_counter() - t0
+    out["single_1"] = len(d) / dt
+    print(
+        f"{a.env}: 1 env, no vector env: {len(d)} labelled steps in {dt:.1f} s = "
+        f"{len(d) / dt:.0f} steps/s"
+    )
+    # Worker processes that each run a whole loop (no per-step messages).
 
     t0 = time.perf_counter()
     d = collect([a.env], 2, a.steps, 1, vectorization="pool", progress=False)
@@ -53,6 +66,14 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(
         f"{a.env}: 2 pool workers: {len(d)} labelled steps in {dt:.1f} s = {len(d) / dt:.0f} steps/s "
         f"({len(d) / dt / 2:.0f} per core; includes ~1-2 s of worker start-up)"
+    )
+    loops = d.meta["worker_loop_s"]
+    per_core = [a.steps / s for s in loops]
+    out["pool_2_per_core"] = float(np.mean(per_core))
+    print(
+        f"{a.env}: 2 pool workers, each worker's own loop: "
+        + ", ".join(f"{r:.0f}" for r in per_core)
+        + f" steps/s per core (mean {np.mean(per_core):.0f}; both cores busy)"
     )
     return out
 

@@ -21,7 +21,15 @@ from agents.learned import (
     PolicyBundle,
 )
 from agents.learned.bc import BcConfig, train_bc
-from agents.learned.collect import ExpertLabelWrapper, collect, collect_sb3
+from agents.learned.collect import (
+    ExpertLabelWrapper,
+    collect,
+    collect_from,
+    collect_sb3,
+    collect_single,
+    make_vector_env,
+)
+from agents.learned.features import Featurizer
 
 pytest.importorskip("torch")
 
@@ -67,6 +75,43 @@ def test_sb3_same_step_autoreset_collects_the_same_way():
     assert np.all(
         counts[:-2] == 6
     )  # the terminal observation is kept from terminal_observation's info
+
+
+def test_single_env_loop_equals_the_one_env_vector_collection():
+    """The pool workers' loop without a vector env gives the same rows, bit for bit, as a
+    one-env SyncVectorEnv: resets, DART noise, and a learner driving some episodes."""
+
+    def learner(f):
+        return np.tile(np.float32([0.3, -0.2]), (len(f), 1))
+
+    kw = {"max_episode_steps": 7}
+    args = (40, 3, learner, 0.5, "mpc-bd")
+    venv = make_vector_env(["SideBySide-v0"], 1, "sync", "mpc-bd", kw)
+    try:
+        ref = collect_from(venv, ["SideBySide-v0"], *args[:4], "mpc-bd", False, 0.05)
+    finally:
+        venv.close()
+    d = collect_single("SideBySide-v0", *args, env_kwargs=kw, action_noise=0.05)
+    assert len(np.unique(d.episode)) >= 5  # several resets, both drivers
+    assert np.array_equal(d.features, ref.features)
+    assert np.array_equal(d.actions, ref.actions)
+    assert np.array_equal(d.episode, ref.episode)
+
+
+def test_shared_tracker_gives_the_standalone_features():
+    """The wrapper lets the featurizer read the expert's tracker; a standalone featurizer on
+    the same observations gives the same features, bit for bit."""
+    env = ExpertLabelWrapper(gym.make("SideBySide-v0"))
+    assert env.shared_tracker
+    alone = Featurizer(env.feature_spec)
+    obs, info = env.reset(seed=4)
+    alone.reset()
+    for _ in range(300):
+        assert np.array_equal(info["features"], alone(obs))
+        action = info["expert_action"]
+        alone.observe_action(action)
+        obs, _, term, trunc, info = env.step(action)
+        assert not (term or trunc)
 
 
 def test_bc_beats_random_with_a_clear_margin():

@@ -30,10 +30,11 @@ def _random_problem(rng, n_p=12, n_c=4):
     return op, a_bar, b_bar, c_bar, delta, Condenser(n_p, n_c)
 
 
-def test_condensed_prediction_equals_brute_force_rollout():
+@pytest.mark.parametrize(("n_p", "n_c"), [(1, 1), (7, 2), (12, 4), (40, 10)])
+def test_condensed_prediction_equals_brute_force_rollout(n_p, n_c):
     rng = np.random.default_rng(0)
     for _ in range(50):
-        op, a_bar, b_bar, c_bar, delta, cond = _random_problem(rng)
+        op, a_bar, b_bar, c_bar, delta, cond = _random_problem(rng, n_p, n_c)
         theta, phi, g = cond.condense(a_bar, b_bar, c_bar)
         du = rng.normal(scale=0.1, size=(cond.n_c, 2))
         x = delta.copy()

@@ -17,12 +17,14 @@ Autoreset conventions differ and both are handled:
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from accompany_gym.perception import PersonTracker
 from agents.learned.data import Demonstrations
 from agents.learned.features import FeatureSpec, Featurizer
 
@@ -50,12 +52,33 @@ class ExpertLabelWrapper(gym.Wrapper):
         self.expert = make_policy(expert, env)
         self.feature_spec = FeatureSpec.for_env(env, lidar_sectors)
         self.featurizer = Featurizer(self.feature_spec)
+        # The expert's perception is the featurizer's (same tracker, same observations): when
+        # their settings agree, run it once and let the featurizer read the expert's estimate.
+        tracker = getattr(self.expert, "tracker", None)
+        self.shared_tracker = (
+            isinstance(tracker, PersonTracker)
+            and not getattr(self.expert, "use_privileged", False)
+            and tracker.config_key() == self.featurizer.tracker.config_key()
+        )
+        if self.shared_tracker and isinstance(tracker, PersonTracker):
+            self.featurizer.tracker = tracker
 
     def _label(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, Any]:
         if self.slim_info:
             info = {k: info[k] for k in ("collision", "person_lost", "is_success") if k in info}
-        info["expert_action"] = self.expert.predict(obs)[0].astype(np.float32)
-        info["features"] = self.featurizer(obs)
+        if self.shared_tracker:
+            tracker = self.featurizer.tracker
+            before = tracker.n_updates
+            info["expert_action"] = self.expert.predict(obs)[0].astype(np.float32)
+            if tracker.n_updates != before + 1 or tracker.last_estimate is None:
+                raise RuntimeError(
+                    "the expert did not update its tracker exactly once this step; build the "
+                    "wrapper with an expert whose predict() runs its perception once"
+                )
+            info["features"] = self.featurizer.features(obs, tracker.last_estimate)
+        else:
+            info["expert_action"] = self.expert.predict(obs)[0].astype(np.float32)
+            info["features"] = self.featurizer(obs)
         return info
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
@@ -247,15 +270,75 @@ def collect_sb3(venv: Any, n_steps: int) -> Demonstrations:
     )
 
 
+def collect_single(
+    env_id: str,
+    n_steps: int,
+    seed: int,
+    learner: Learner | None = None,
+    beta: float = 1.0,
+    expert: str = DEFAULT_EXPERT,
+    env_kwargs: dict[str, Any] | None = None,
+    action_noise: float = 0.0,
+) -> Demonstrations:
+    """:func:`collect_from` on one env without a vector env around it (no per-step batching,
+    info merging or copies): the same rows, bit for bit, as a one-env ``SyncVectorEnv`` with
+    gymnasium's next-step autoreset, whose reset step (action ignored) is one iteration here
+    too, drawing the same random numbers."""
+    env = make_labelled_env(env_id, expert, **(env_kwargs or {}))()
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    feats = np.empty((n_steps, 0), np.float32)
+    acts = np.empty((n_steps, 2), np.float32)
+    eps = np.empty(n_steps, np.int64)
+    try:
+        _, info = env.reset(seed=seed)
+        episode, next_episode = 0, 1
+        expert_drives = bool(rng.random(1)[0] < beta)  # as collect_from's rng.random(n_envs)
+        pending_reset = False
+        for k in range(n_steps):
+            f = np.asarray(info["features"], dtype=np.float32)
+            if k == 0:
+                feats = np.empty((n_steps, f.size), np.float32)
+            feats[k] = f
+            label = np.asarray(info["expert_action"], dtype=np.float32)
+            acts[k] = label
+            eps[k] = episode
+            action = label.copy()
+            if action_noise > 0:
+                action = np.clip(
+                    action + action_noise * rng.standard_normal((1, 2))[0], -1, 1
+                ).astype(np.float32)
+            if learner is not None and not expert_drives:
+                action = learner(f[None])[0]
+            if pending_reset:
+                _, info = env.reset()
+                episode, next_episode = next_episode, next_episode + 1
+                expert_drives = bool(rng.random() < beta)
+                pending_reset = False
+                continue
+            _, _, term, trunc, info = env.step(action)
+            pending_reset = bool(term or trunc)
+    finally:
+        env.close()
+    return Demonstrations(
+        feats,
+        acts,
+        eps,
+        {
+            "env_ids": [env_id],
+            "expert": expert,
+            "seed": seed,
+            "beta": beta,
+            "n_envs": 1,
+            "action_noise": action_noise,
+            "loop_s": time.perf_counter() - t0,  # reset + loop, not the env's construction
+        },
+    )
+
+
 def _pool_worker(job: tuple) -> Demonstrations:
     env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise = job
-    venv = make_vector_env([env_id], 1, "sync", expert, env_kwargs)
-    try:
-        return collect_from(
-            venv, [env_id], n_steps, seed, learner, beta, expert, False, action_noise
-        )
-    finally:
-        venv.close()
+    return collect_single(env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise)
 
 
 def _collect_pool(
@@ -301,5 +384,6 @@ def _collect_pool(
         "n_envs": n_envs,
         "action_noise": action_noise,
         "vectorization": "pool",
+        "worker_loop_s": [float(p.meta.get("loop_s", float("nan"))) for p in parts],
     }
     return Demonstrations(out.features, out.actions, out.episode, meta)

@@ -31,7 +31,7 @@ import numpy as np
 from accompany_gym.config import ConfigBase
 from accompany_gym.interaction import equilibrium, zeta_error
 from accompany_gym.observation import ObservationLayout
-from accompany_gym.perception import PersonTracker
+from accompany_gym.perception import PersonEstimate, PersonTracker
 
 FEATURE_VERSION = 1
 
@@ -105,8 +105,12 @@ class Featurizer:
         self.prev_action = np.where(np.isfinite(a), np.clip(a, -1, 1), 0.0).astype(np.float32)
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return self.features(obs, self.tracker.update(obs))
+
+    def features(self, obs: dict[str, np.ndarray], est: PersonEstimate) -> np.ndarray:
+        """The feature vector from this step's estimate of :attr:`tracker` (already updated
+        with ``obs``): lets a caller whose controller runs the same tracker share it."""
         sp = self.spec
-        est = self.tracker.update(obs)
         out = np.zeros(sp.size, np.float32)
         if est.valid:
             eq = equilibrium(
@@ -129,4 +133,6 @@ class Featurizer:
         ranges = np.asarray(obs["lidar_ranges"], dtype=np.float32)
         ranges = np.where(np.isfinite(ranges), ranges, sp.lidar_max_range_m)
         out[12:] = np.minimum.reduceat(ranges, self._sector_starts) / sp.lidar_max_range_m
-        return np.nan_to_num(out, nan=0.0, posinf=1.0, neginf=-1.0)
+        if not np.isfinite(out).all():  # np.nan_to_num alone costs more than the rest here
+            np.nan_to_num(out, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
+        return out

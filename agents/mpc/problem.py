@@ -123,25 +123,28 @@ class Condenser:
         j = np.arange(n_c)[None, :]
         # Block (i, j) of Theta is M[i - j]; index n_p selects an all-zero block.
         self.block_index = np.where(i >= j, i - j, n_p)
-        self._rows = np.empty((n_p + 1, 3, 5))
-        self._c_bar = np.hstack([np.eye(3), np.zeros((3, 2))])
+        self._powers = np.empty((n_p + 1, 5, 5))
+        self._powers[0] = np.eye(5)
         self._m = np.zeros((n_p + 1, 3, 2))
 
     def condense(
         self, a_bar: np.ndarray, b_bar: np.ndarray, c_bar: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Returns ``Theta`` (3 Np, 2 Nc), ``Phi`` (3 Np, 5), ``G`` (3 Np,)."""
-        n_p, n_c = self.n_p, self.n_c
-        # Rows C_bar A_bar^k for k = 0..Np, by repeated right-multiplication (3x5 @ 5x5).
-        rows = self._rows
-        rows[0] = self._c_bar
-        r = rows[0]
-        for k in range(1, n_p + 1):
-            r = r @ a_bar
-            rows[k] = r
+        n_p = self.n_p
+        # Powers A_bar^k, k = 0..Np, by doubling: A^(k+1..k+j) = A^(1..j) @ A^k, so about
+        # log2(Np) batched products instead of Np small ones. C_bar = [I_3 0] keeps rows 0-2.
+        pw = self._powers
+        pw[1] = a_bar
+        k = 1
+        while k < n_p:
+            j = min(k, n_p - k)
+            np.matmul(pw[1 : j + 1], pw[k], out=pw[k + 1 : k + j + 1])
+            k += j
+        rows = pw[:, :3, :]
         m = self._m
         np.matmul(rows[:n_p], b_bar, out=m[:n_p])  # C_bar A_bar^i B_bar
-        theta = m[self.block_index].transpose(0, 2, 1, 3).reshape(3 * n_p, 2 * n_c)
+        theta = m[self.block_index].transpose(0, 2, 1, 3).reshape(3 * n_p, 2 * self.n_c)
         phi = rows[1:].reshape(3 * n_p, 5)
         g = np.cumsum(rows[:n_p] @ c_bar, axis=0).reshape(3 * n_p)
         return theta, phi, g
@@ -181,6 +184,11 @@ class BoundsBuilder:
         self.u_max_t = np.tile(np.asarray(u_max, dtype=np.float64), n_c)
         self.u_min_t = np.tile(np.asarray(u_min, dtype=np.float64), n_c)
         self.du_max = np.asarray(cfg.du_max, dtype=np.float64)
+        # What the increments can reach by step j without the first step's shift:
+        # -/+ (j + 1) du_max; the shift moves every cumulative sum by the same amount.
+        steps = np.repeat(np.arange(1, n_c + 1, dtype=np.float64), 2)
+        self._reach = steps * np.tile(self.du_max, n_c)
+        self._margin = cfg.reachable_bound_margin
 
     def __call__(
         self,
@@ -190,20 +198,25 @@ class BoundsBuilder:
     ) -> tuple[np.ndarray, np.ndarray]:
         """``du_d = u_d(k) - u_d(k-1)``; with ``rate_limit_command`` the first increment is
         bounded so that ``|u(k) - u(k-1)| <= du_max``. Returns fresh copies."""
-        n, n_c = self.n, self.n_c
+        n = self.n
         lo, hi = self.lo, self.hi
-        b = np.tile(np.asarray(u_d) + u_tilde_prev, n_c)
-        hi[:n] = self.u_max_t - b
-        lo[n : 2 * n] = self.u_min_t - b
+        b0, b1 = u_d[0] + u_tilde_prev[0], u_d[1] + u_tilde_prev[1]
+        hi[:n:2] = self.u_max_t[::2] - b0
+        hi[1:n:2] = self.u_max_t[1::2] - b1
+        lo[n : 2 * n : 2] = self.u_min_t[::2] - b0
+        lo[n + 1 : 2 * n : 2] = self.u_min_t[1::2] - b1
+        shift = (0.0, 0.0)
         if self.cfg.rate_limit_command:
-            lo[2 * n : 2 * n + 2] = -self.du_max - du_d
-            hi[2 * n : 2 * n + 2] = self.du_max - du_d
+            shift = (-du_d[0], -du_d[1])
+            lo[2 * n : 2 * n + 2] = -self.du_max + shift
+            hi[2 * n : 2 * n + 2] = self.du_max + shift
         if self.cfg.reachable_input_bounds:
-            margin = self.cfg.reachable_bound_margin
-            reach_lo = np.cumsum(lo[2 * n : 3 * n].reshape(n_c, 2), axis=0).reshape(n)
-            reach_hi = np.cumsum(hi[2 * n : 3 * n].reshape(n_c, 2), axis=0).reshape(n)
-            np.maximum(hi[:n], reach_lo + margin, out=hi[:n])
-            np.minimum(lo[n : 2 * n], reach_hi - margin, out=lo[n : 2 * n])
+            m = self._margin
+            reach = self._reach
+            np.maximum(hi[:n:2], shift[0] - reach[::2] + m, out=hi[:n:2])
+            np.maximum(hi[1:n:2], shift[1] - reach[1::2] + m, out=hi[1:n:2])
+            np.minimum(lo[n : 2 * n : 2], shift[0] + reach[::2] - m, out=lo[n : 2 * n : 2])
+            np.minimum(lo[n + 1 : 2 * n : 2], shift[1] + reach[1::2] - m, out=lo[n + 1 : 2 * n : 2])
         return lo.copy(), hi.copy()
 
 
