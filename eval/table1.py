@@ -1,6 +1,6 @@
 """The paper's evaluation, reproduced: Table I, the obstacle scenario, abrupt changes, figures.
 
-Run:  python eval/table1.py                 (the README's main job; a few minutes on 2 cores)
+Run:  python eval/table1.py                 (the README's main job; about 3.5 minutes on 2 cores)
       python eval/table1.py --obstacle-seeds 10 --noisy-seeds 2   (quicker)
 
 Conditions the paper leaves open are fixed as in the model memo section 5 (and the registered
