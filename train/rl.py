@@ -64,8 +64,12 @@ class Args:
     progress: bool = True
 
 
-def hyperparams(algo: str, env_id: str) -> dict[str, Any]:
+def hyperparams(algo: str, env_id: str, residual: bool = False) -> dict[str, Any]:
+    """The YAML entry for ``env_id``; for a residual policy ``"<env_id> residual"`` if present
+    (a correction on a working controller wants less exploration than learning from scratch)."""
     table = yaml.safe_load((HYPER / f"{algo}.yaml").read_text())
+    if residual and f"{env_id} residual" in table:
+        return dict(table[f"{env_id} residual"])
     if env_id not in table:
         raise KeyError(
             f"no {algo} hyperparameters for {env_id!r} in {HYPER / (algo + '.yaml')}; known: {sorted(table)}"
@@ -125,7 +129,7 @@ def main(args: Args) -> dict[str, Any]:
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     torch.set_num_threads(args.threads)
-    hp = hyperparams(args.algo, args.env_id)
+    hp = hyperparams(args.algo, args.env_id, args.residual is not None)
     if args.total_timesteps is not None:
         hp["total_timesteps"] = args.total_timesteps
     algo_name = args.algo if args.residual is None else f"{args.algo}-residual-{args.residual}"
