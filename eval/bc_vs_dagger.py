@@ -3,9 +3,10 @@
 Run:  python eval/bc_vs_dagger.py                 (the shipped networks, seeds 100-119, ~1 min)
       python eval/bc_vs_dagger.py --bc runs/.../policy.npz --dagger runs/.../policy.npz
 
-Prints each policy's mean RMSE of rho and alpha on SideBySideFigure8-v0 (noisy sensors) with
-its standard error and its gap to the MPC, then the paired per-seed difference BC - DAgger
-with a paired t-test and a Wilcoxon signed-rank test (scipy).
+Prints each policy's mean RMSE of rho and alpha on SideBySideFigure8-v0 (noisy sensors; another
+scenario with --env) with its standard error, its gap to the MPC, collisions and mean episode
+length, then the paired per-seed difference BC - DAgger with a paired t-test and a Wilcoxon
+signed-rank test (scipy).
 """
 
 from __future__ import annotations
@@ -21,10 +22,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from eval.common import rollout
 
 
-def _run(job: tuple[str, str, int]) -> tuple[float, float, float]:
+def _run(job: tuple[str, str, int]) -> tuple[float, float, float, float]:
     env_id, policy, seed = job
     m = rollout(env_id, policy, seed).metrics
-    return m["rmse_rho_m"], m["rmse_alpha_rad"], m["collisions"]
+    return m["rmse_rho_m"], m["rmse_alpha_rad"], m["collisions"], m["steps"]
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
@@ -46,8 +47,12 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             res[key] = np.array(list(pool.map(_run, [(a.env, pol, s) for s in seeds])))
     out: dict[str, dict[str, float]] = {}
     print(f"\n{a.env}, seeds {seeds[0]}..{seeds[-1]} (noisy sensors)\n")
-    print("| policy | rho RMSE [m] | vs MPC | alpha RMSE [rad] | vs MPC | collisions |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    # An episode ends at a collision: its RMSE then covers only the steps before it, so read the
+    # RMSE columns together with the collisions and the mean episode length.
+    print(
+        "| policy | rho RMSE [m] | vs MPC | alpha RMSE [rad] | vs MPC | collisions | mean steps |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     base = res["mpc"].mean(axis=0)
     for key, r in res.items():
         m, se = r.mean(axis=0), r.std(axis=0, ddof=1) / np.sqrt(len(r))
@@ -57,9 +62,11 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             "alpha": float(m[1]),
             "rho_gap_pct": float(gap[0]),
             "alpha_gap_pct": float(gap[1]),
+            "collisions": float(r[:, 2].sum()),
+            "mean_steps": float(m[3]),
         }
         print(
-            f"| {key} | {m[0]:.5f} ± {se[0]:.5f} | {gap[0]:+.1f} % | {m[1]:.5f} ± {se[1]:.5f} | {gap[1]:+.1f} % | {int(r[:, 2].sum())} |"
+            f"| {key} | {m[0]:.5f} ± {se[0]:.5f} | {gap[0]:+.1f} % | {m[1]:.5f} ± {se[1]:.5f} | {gap[1]:+.1f} % | {int(r[:, 2].sum())} | {m[3]:.0f} |"
         )
     from scipy import stats
 

@@ -52,15 +52,14 @@ class Args:
         progress: progress bars.
     """
 
-    # The paper's scenarios: on SideBySide-v0 the MPC expert itself loses the formation after
-    # large detours (README), so its labels there teach the learner its failures too.
-    # The paper's scenarios and the training distribution, one worker each.
+    # The paper's scenarios (with obstacles) and the training distribution, one worker each;
+    # the first names the bundle (its config and observation layout).
     env_ids: list[str] = field(
         default_factory=lambda: [
+            "SideBySideFigure8Obstacles-v0",
             "SideBySideFigure8-v0",
             "SideBySideLine-v0",
             "SideBySideCircle-v0",
-            "SideBySideSpeedSteps-v0",
             "SideBySide-v0",
         ]
     )

@@ -28,9 +28,12 @@ from accompany_gym.perception import PersonTracker
 from agents.learned.data import Demonstrations
 from agents.learned.features import FeatureSpec, Featurizer
 
-#: The expert that labels demonstrations (and labelled the shipped networks): the MPC with the
-#: paper's avoidance. The robust default "mpc" labels ~4x slower on SideBySide-v0.
-DEFAULT_EXPERT = "mpc-bd"
+#: The expert that labels demonstrations (and labelled the shipped networks): the default "mpc",
+#: whose avoidance (soft constraints in the QP, a braking shield) depends only on the current
+#: LiDAR scan and state, so a memoryless network can imitate it. "mpc-bd" (the paper's eqs.
+#: 11-13) is ~3x cheaper to run but integrates a turn-rate ODE the features do not show: its
+#: learners did not avoid obstacles.
+DEFAULT_EXPERT = "mpc"
 
 
 class ExpertLabelWrapper(gym.Wrapper):

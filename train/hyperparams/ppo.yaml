@@ -27,7 +27,7 @@ SideBySideLine-v0:
   log_std_init: -1.0
 SideBySideFigure8-v0:
   n_envs: 2
-  total_timesteps: 100000
+  total_timesteps: 300000
   n_steps: 1024
   batch_size: 256
   n_epochs: 10
