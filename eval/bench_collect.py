@@ -1,6 +1,6 @@
 """Benchmark: expert-labelled steps per second (env + MPC expert + features) for data collection.
 
-Run:  python eval/bench_collect.py [--steps 3000] [--env SideBySide-v0]
+Run:  python eval/bench_collect.py [--steps 3000] [--env SideBySide-v0] [--expert mpc-bd]
 
 Serial: one sub-env in a SyncVectorEnv in this process, and the same loop without the vector env
 (``collect_single``, what the pool workers run). Parallel: 2 AsyncVectorEnv workers (the expert and
@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 
 import accompany_gym  # noqa: F401
-from agents.learned.collect import collect_from, make_vector_env
+from agents.learned.collect import DEFAULT_EXPERT, collect_from, make_vector_env
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
@@ -30,14 +30,18 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     )
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--env", default="SideBySide-v0")
+    p.add_argument(
+        "--expert", default=DEFAULT_EXPERT, help="the labelling policy (default: %(default)s)"
+    )
     a = p.parse_args(argv)
+    print(f"expert: {a.expert}")
     out = {}
     for mode, n_envs in (("sync", 1), ("async", 2)):
-        venv = make_vector_env([a.env], n_envs, mode)
+        venv = make_vector_env([a.env], n_envs, mode, a.expert)
         try:
-            collect_from(venv, [a.env], 50, 0, progress=False)  # warm-up
+            collect_from(venv, [a.env], 50, 0, expert=a.expert, progress=False)  # warm-up
             t0 = time.perf_counter()
-            d = collect_from(venv, [a.env], a.steps, 1, progress=False)
+            d = collect_from(venv, [a.env], a.steps, 1, expert=a.expert, progress=False)
             dt = time.perf_counter() - t0
         finally:
             venv.close()
@@ -48,9 +52,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         )
     from agents.learned.collect import collect, collect_single
 
-    collect_single(a.env, 50, 0)  # warm-up
+    collect_single(a.env, 50, 0, expert=a.expert)  # warm-up
     t0 = time.perf_counter()
-    d = collect_single(a.env, a.steps, 1)
+    d = collect_single(a.env, a.steps, 1, expert=a.expert)
     dt = time.perf_counter() - t0
     out["single_1"] = len(d) / dt
     print(
@@ -60,7 +64,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     # Worker processes that each run a whole loop (no per-step messages).
 
     t0 = time.perf_counter()
-    d = collect([a.env], 2, a.steps, 1, vectorization="pool", progress=False)
+    d = collect(
+        [a.env], 2, a.steps, 1, vectorization="pool", expert=a.expert, progress=False
+    )
     dt = time.perf_counter() - t0
     out["pool_2"] = len(d) / dt
     print(
