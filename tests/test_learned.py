@@ -240,6 +240,17 @@ def test_pretrained_bundle_is_small_and_loads():
     assert env.action_space.contains(pol.predict(obs)[0])
 
 
+def test_shipped_dagger_passes_the_obstacles_and_holds_the_formation():
+    """The property the README claims for the shipped DAgger (labelled by the robust MPC):
+    no collision on held-out seeds of the figure-8 with obstacles, the formation kept."""
+    from eval.common import rollout
+
+    for seed in (100, 105, 110):
+        m = rollout("SideBySideFigure8Obstacles-v0", "dagger", seed).metrics
+        assert m["collisions"] == 0 and m["steps"] == 1540, (seed, m["collisions"], m["steps"])
+        assert m["rmse_rho_m"] < 0.25 and m["in_formation"] > 0.8
+
+
 def test_rl_script_smoke_and_exported_actor_matches_sb3(tmp_path):
     from stable_baselines3 import PPO
 
