@@ -236,6 +236,29 @@ def test_ethucy_replay_picks_longest_walking_track_and_stays_human():
         make_motion("replay", {"path": str(DATA / "biwi_hotel.txt"), "person_id": 999999})
 
 
+@needs_data
+def test_random_track_replay_never_fails_a_reset():
+    """Some ETH tracks are faster than the person's limit: a random pick sets them aside and
+    draws another (it used to raise on ~10 % of resets of biwi_eth), and stays seeded."""
+    m = make_motion("replay", {"path": str(DATA / "biwi_eth.txt"), "random_track": True})
+    ids = []
+    for seed in range(40):
+        m.reset(np.random.default_rng(seed), LIM, DT)
+        assert np.max(m.track.v) <= LIM.max_speed_mps + 1e-9
+        ids.append(m.track.person_id)
+    m.reset(np.random.default_rng(7), LIM, DT)
+    assert m.track.person_id == ids[7]
+
+
+def test_random_track_replay_with_only_fast_tracks_says_what_to_change(tmp_path):
+    t = np.arange(80) * 0.25
+    fast = tmp_path / "fast.csv"  # 2.5 m/s, above the default 2 m/s limit
+    fast.write_text("t,x,y\n" + "\n".join(f"{a:.6f},{2.5 * a:.6f},0" for a in t))
+    m = make_motion("replay", {"path": str(fast), "random_track": True})
+    with pytest.raises(ConfigError, match="every walking track .* is faster than"):
+        m.reset(np.random.default_rng(0), LIM, DT)
+
+
 @pytest.mark.parametrize("name", SCRIPTED)
 def test_preview_is_the_same_walk_as_stepping(name):
     m = make_motion(name)

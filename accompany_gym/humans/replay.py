@@ -280,9 +280,21 @@ class ReplayMotion(Motion):
                     f"and {c.min_distance_m} m; lower min_duration_s/min_distance_m or give person_id"
                 )
             if c.random_track:
-                candidates = [candidates[int(rng.integers(len(candidates)))]]
-            else:
-                candidates = [max(candidates, key=lambda tr: (tr.duration_s, tr.distance_m))]
+                # Draw among the tracks; one faster than the person's limit is set aside and
+                # another drawn, so a reset never fails half-way through training.
+                pool = list(candidates)
+                while pool:
+                    pick = pool.pop(int(rng.integers(len(pool))))
+                    track = _resample_cached(pick, dt, c.smoothing_s)
+                    if float(np.max(track.v)) <= limits.max_speed_mps + 1e-9:
+                        self.track = track
+                        return
+                raise ConfigError(
+                    f"replay: every walking track of {c.path!r} is faster than "
+                    f"PersonConfig.max_speed_mps={limits.max_speed_mps}; raise it "
+                    "(person={'max_speed_mps': ...})"
+                )
+            candidates = [max(candidates, key=lambda tr: (tr.duration_s, tr.distance_m))]
         track = _resample_cached(candidates[0], dt, c.smoothing_s)
         vmax = float(np.max(track.v))
         if vmax > limits.max_speed_mps + 1e-9:
