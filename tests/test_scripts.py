@@ -6,6 +6,7 @@ import math
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import accompany_gym  # noqa: F401
 from agents.scripted import SlotPursuitPolicy
@@ -85,3 +86,20 @@ def test_bc_vs_dagger_reports_gaps_collisions_and_paired_tests():
     for key in ("bc", "dagger"):
         assert math.isfinite(res[key]["rho"]) and res[key]["collisions"] == 0
     assert 0 <= res["paired_rho"]["dagger_better"] <= 3
+
+
+def test_real_walks_on_a_csv_recording_and_a_clear_error_without_data(tmp_path):
+    from eval import real_walks
+
+    t = np.arange(80) * 0.25
+    (tmp_path / "walk.csv").write_text(
+        "t,x,y\n" + "\n".join(f"{a:.6f},{1.1 * a:.6f},{0.5 * np.sin(0.3 * a):.6f}" for a in t)
+    )
+    res = real_walks.main(
+        ["--data", str(tmp_path), "--tracks", "1", "--policies", "mpc", "--workers", "1"]
+    )
+    row = res["all"]["mpc"]
+    assert row["episodes"] == 1 and row["collisions"] == 0
+    assert row["rho"] < 0.05 and row["in_formation"] > 0.9
+    with pytest.raises(SystemExit):
+        real_walks.main(["--data", str(tmp_path / "nothing")])
