@@ -304,3 +304,37 @@ def test_reachable_input_bounds():
         assert not res_p.ok or res_p.x[n] > 0.05
         iters_printed += res_p.iters
     assert iters_printed > 10 * iters_reach, (iters_printed, iters_reach)
+
+
+def test_relinearized_model_is_exact_at_the_current_state_and_better_far_away():
+    """linearize_at="current": the one-step prediction at the current (e, u~) is the Euler step
+    of eq. 3 itself, and over 10 steps from a far state it tracks the nonlinear rollout better
+    than the model linearised at the formation."""
+    from accompany_gym.interaction import zeta_dot, zeta_error
+    from agents.mpc.model import relinearize
+
+    rng = np.random.default_rng(11)
+    d = 0.2
+    better = 0
+    for _ in range(20):
+        u_h = (rng.uniform(0.6, 1.4), rng.uniform(-0.3, 0.3))
+        op = operating_point(1.0, math.pi / 2, u_h, d, TAU)
+        e = rng.uniform([-0.5, -0.8, -0.6], [0.8, 0.8, 0.6])
+        zeta = tuple(np.asarray(op.zeta_op) + e)
+        u_t = rng.normal(scale=0.3, size=2)
+        a, b, c = relinearize(op, zeta, e, u_t, u_h, d, TAU)
+        u = np.asarray(op.u_d) + u_t
+        euler = np.asarray(zeta) + TAU * np.asarray(zeta_dot(zeta, tuple(u), u_h, d))
+        assert np.allclose(a @ e + b @ u_t + c, zeta_error(tuple(euler), op.zeta_op), atol=1e-12)
+        # 10 steps at a constant command: nonlinear Euler rollout against both linear models.
+        z = np.asarray(zeta, dtype=np.float64)
+        e_ltv, e_op = e.copy(), e.copy()
+        for _k in range(10):
+            z = z + TAU * np.asarray(zeta_dot(tuple(z), tuple(u), u_h, d))
+            e_ltv = a @ e_ltv + b @ u_t + c
+            e_op = op.A @ e_op + op.B @ u_t + op.c
+        truth = np.asarray(zeta_error(tuple(z), op.zeta_op))
+        better += np.linalg.norm(e_ltv - truth) < np.linalg.norm(e_op - truth)
+    assert better >= 18, better
+    with pytest.raises(Exception, match="linearize_at"):
+        MpcConfig(linearize_at="somewhere")

@@ -22,7 +22,7 @@ from accompany_gym.geometry import compose_pose, relative_pose
 from accompany_gym.interaction import robot_pose_from_zeta, zeta_error
 from accompany_gym.perception import PersonTracker
 from agents.base import controller_args, tracker_for_env
-from agents.mpc.model import augment, operating_point
+from agents.mpc.model import augment, operating_point, relinearize
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
 from agents.mpc.qp import DenseUpperQP
 from agents.mpc.safety import SafetyConfig, SafetyRows
@@ -306,7 +306,12 @@ class MpcPolicy:
                 )
                 return self._finish(self._pursuit(zeta, u_h, op.u_d), op.u_d, w_ob, t0)
         delta = np.concatenate([e, self.u_tilde])
-        self._aug = augment(op.A, op.B, op.c, self._aug)
+        if c.linearize_at == "current":
+            self._aug = augment(
+                *relinearize(op, zeta, e, self.u_tilde, u_h, self.d, self.dt), self._aug
+            )
+        else:
+            self._aug = augment(op.A, op.B, op.c, self._aug)
         a_bar, b_bar, c_bar = self._aug
         theta, phi, g = self.condenser.condense(a_bar, b_bar, c_bar)
         p, q = self.cost(theta, phi, g, delta)

@@ -59,6 +59,28 @@ def operating_point(
     raise ValueError(f"operating point mode must be 'exact' or 'paper', got {mode!r}")
 
 
+def relinearize(
+    op: OperatingPoint,
+    zeta: tuple[float, float, float],
+    e: np.ndarray,
+    u_tilde: np.ndarray,
+    u_h: tuple[float, float],
+    d: float,
+    tau: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The error model linearised at the *current* state and command instead of ``zeta_op``.
+
+    Still in the coordinates ``e = zeta - zeta_op``, ``u~ = u - u_d`` (so the cost, bounds and
+    feed-forward are unchanged): with ``A, B, c_lin`` eq. 4 at ``(zeta, u_d + u~)``,
+    ``e(k+1) = A e + B u~ + c_lin - (A - I) e_now - B u~_now``, exact to first order around
+    where the pair *is* rather than where it should be. Returns ``(A, B, c)``.
+    """
+    u_lin = (op.u_d[0] + float(u_tilde[0]), op.u_d[1] + float(u_tilde[1]))
+    m = discretize(zeta, u_lin, u_h, d, tau)
+    c = m.c - (m.A - np.eye(3)) @ e - m.B @ u_tilde
+    return m.A, m.B, c
+
+
 def augment(
     A: np.ndarray,
     B: np.ndarray,

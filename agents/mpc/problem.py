@@ -61,6 +61,10 @@ class MpcConfig(ConfigBase):
         rate_limit_command: shift the first increment bounds by the feed-forward change so the
             *real* command changes by at most du_max per step (memo section 4).
         operating_point: "exact" (equilibrium feed-forward and beta_d) or "paper".
+        linearize_at: "operating_point" (the paper's: the model's Jacobians at zeta_op) or
+            "current" (at the current state and command, agents/mpc/model.py relinearize;
+            opt-in: on SideBySide-v0 it lost the person in 4 of 20 episodes against 11, but
+            lost it in figure-8-with-obstacles episodes the default keeps; README).
         eps_abs, eps_rel: OSQP tolerances (the default 1e-3 is too loose for expert labels).
         max_iter: OSQP iteration cap.
         time_limit_s: OSQP wall-time cap per solve (0: none); a solve that hits it counts as
@@ -85,6 +89,7 @@ class MpcConfig(ConfigBase):
     du_max: tuple[float, float] = (0.1, 0.1)
     rate_limit_command: bool = True
     operating_point: str = "exact"
+    linearize_at: str = "operating_point"
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 4000
@@ -108,6 +113,11 @@ class MpcConfig(ConfigBase):
             )
         if min(self.du_max) <= 0:
             raise ConfigError(f"MpcConfig.du_max must be > 0, got {self.du_max}")
+        if self.linearize_at not in ("operating_point", "current"):
+            raise ConfigError(
+                "MpcConfig.linearize_at must be 'operating_point' or 'current', got "
+                f"{self.linearize_at!r}"
+            )
         if self.operating_point not in ("exact", "paper"):
             raise ConfigError(
                 f"MpcConfig.operating_point must be 'exact' or 'paper', got {self.operating_point!r}"
