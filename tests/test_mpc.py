@@ -307,7 +307,7 @@ def test_reachable_input_bounds():
 
 
 def test_relinearized_model_is_exact_at_the_current_state_and_better_far_away():
-    """linearize_at="current": the one-step prediction at the current (e, u~) is the Euler step
+    """relinearize_beyond: the one-step prediction at the current (e, u~) is the Euler step
     of eq. 3 itself, and over 10 steps from a far state it tracks the nonlinear rollout better
     than the model linearised at the formation."""
     from accompany_gym.interaction import zeta_dot, zeta_error
@@ -336,5 +336,6 @@ def test_relinearized_model_is_exact_at_the_current_state_and_better_far_away():
         truth = np.asarray(zeta_error(tuple(z), op.zeta_op))
         better += np.linalg.norm(e_ltv - truth) < np.linalg.norm(e_op - truth)
     assert better >= 18, better
-    with pytest.raises(Exception, match="linearize_at"):
-        MpcConfig(linearize_at="somewhere")
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(Exception, match="relinearize_beyond"):
+            MpcConfig(relinearize_beyond=bad)

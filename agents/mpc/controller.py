@@ -306,7 +306,7 @@ class MpcPolicy:
                 )
                 return self._finish(self._pursuit(zeta, u_h, op.u_d), op.u_d, w_ob, t0)
         delta = np.concatenate([e, self.u_tilde])
-        if c.linearize_at == "current":
+        if max(abs(e[0]), abs(e[1])) > c.relinearize_beyond:
             self._aug = augment(
                 *relinearize(op, zeta, e, self.u_tilde, u_h, self.d, self.dt), self._aug
             )

@@ -61,10 +61,11 @@ class MpcConfig(ConfigBase):
         rate_limit_command: shift the first increment bounds by the feed-forward change so the
             *real* command changes by at most du_max per step (memo section 4).
         operating_point: "exact" (equilibrium feed-forward and beta_d) or "paper".
-        linearize_at: "operating_point" (the paper's: the model's Jacobians at zeta_op) or
-            "current" (at the current state and command, agents/mpc/model.py relinearize;
-            opt-in: on SideBySide-v0 it lost the person in 4 of 20 episodes against 11, but
-            lost it in figure-8-with-obstacles episodes the default keeps; README).
+        relinearize_beyond: linearise the model at the current state and command
+            (agents/mpc/model.py ``relinearize``) instead of at zeta_op when |e_rho| [m] or
+            |e_alpha| [rad] exceeds this; inf (default): never, as the paper; 0: always.
+            Opt-in; measured in the README (fewer lost persons on SideBySide-v0, more
+            collisions).
         eps_abs, eps_rel: OSQP tolerances (the default 1e-3 is too loose for expert labels).
         max_iter: OSQP iteration cap.
         time_limit_s: OSQP wall-time cap per solve (0: none); a solve that hits it counts as
@@ -89,7 +90,7 @@ class MpcConfig(ConfigBase):
     du_max: tuple[float, float] = (0.1, 0.1)
     rate_limit_command: bool = True
     operating_point: str = "exact"
-    linearize_at: str = "operating_point"
+    relinearize_beyond: float = math.inf
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 4000
@@ -113,10 +114,9 @@ class MpcConfig(ConfigBase):
             )
         if min(self.du_max) <= 0:
             raise ConfigError(f"MpcConfig.du_max must be > 0, got {self.du_max}")
-        if self.linearize_at not in ("operating_point", "current"):
+        if not self.relinearize_beyond >= 0:  # also rejects NaN
             raise ConfigError(
-                "MpcConfig.linearize_at must be 'operating_point' or 'current', got "
-                f"{self.linearize_at!r}"
+                f"MpcConfig.relinearize_beyond must be >= 0 (inf: never), got {self.relinearize_beyond}"
             )
         if self.operating_point not in ("exact", "paper"):
             raise ConfigError(
