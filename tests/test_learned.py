@@ -91,11 +91,23 @@ def test_single_env_loop_equals_the_one_env_vector_collection():
         ref = collect_from(venv, ["SideBySide-v0"], *args[:4], "mpc-bd", False, 0.05)
     finally:
         venv.close()
-    d = collect_single("SideBySide-v0", *args, env_kwargs=kw, action_noise=0.05)
+    reports: list[int] = []
+    d = collect_single(
+        "SideBySide-v0", *args, env_kwargs=kw, action_noise=0.05, report=reports.append
+    )
+    assert sum(reports) == 40  # the progress reports add up to the steps
     assert len(np.unique(d.episode)) >= 5  # several resets, both drivers
     assert np.array_equal(d.features, ref.features)
     assert np.array_equal(d.actions, ref.actions)
     assert np.array_equal(d.episode, ref.episode)
+
+
+def test_pool_collection_with_a_progress_bar_gives_every_row(capsys):
+    d = collect(
+        ["SideBySideLine-v0"], 2, 300, 0, vectorization="pool", progress=True, expert="mpc-bd"
+    )
+    assert len(d) == 600 and len(np.unique(d.episode)) == 2
+    assert "600/600" in capsys.readouterr().err  # the bar reached the total
 
 
 def test_shared_tracker_gives_the_standalone_features():

@@ -140,7 +140,16 @@ def collect(
     """
     if vectorization == "pool":
         return _collect_pool(
-            env_ids, n_envs, n_steps, seed, learner, beta, expert, env_kwargs, action_noise
+            env_ids,
+            n_envs,
+            n_steps,
+            seed,
+            learner,
+            beta,
+            expert,
+            env_kwargs,
+            action_noise,
+            progress,
         )
     venv = make_vector_env(env_ids, n_envs, vectorization, expert, env_kwargs)
     try:
@@ -282,11 +291,13 @@ def collect_single(
     expert: str = DEFAULT_EXPERT,
     env_kwargs: dict[str, Any] | None = None,
     action_noise: float = 0.0,
+    report: Callable[[int], None] | None = None,
 ) -> Demonstrations:
     """:func:`collect_from` on one env without a vector env around it (no per-step batching,
     info merging or copies): the same rows, bit for bit, as a one-env ``SyncVectorEnv`` with
     gymnasium's next-step autoreset, whose reset step (action ignored) is one iteration here
-    too, drawing the same random numbers."""
+    too, drawing the same random numbers. ``report(n)`` is called every 256 steps with the
+    steps done since the last call (progress bars across processes)."""
     env = make_labelled_env(env_id, expert, **(env_kwargs or {}))()
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -299,6 +310,8 @@ def collect_single(
         expert_drives = bool(rng.random(1)[0] < beta)  # as collect_from's rng.random(n_envs)
         pending_reset = False
         for k in range(n_steps):
+            if report is not None and k and k % 256 == 0:
+                report(256)
             f = np.asarray(info["features"], dtype=np.float32)
             if k == 0:
                 feats = np.empty((n_steps, f.size), np.float32)
@@ -323,6 +336,8 @@ def collect_single(
             pending_reset = bool(term or trunc)
     finally:
         env.close()
+    if report is not None and n_steps:
+        report(n_steps - 256 * ((n_steps - 1) // 256))
     return Demonstrations(
         feats,
         acts,
@@ -340,8 +355,11 @@ def collect_single(
 
 
 def _pool_worker(job: tuple) -> Demonstrations:
-    env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise = job
-    return collect_single(env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise)
+    env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise, queue = job
+    report = None if queue is None else queue.put
+    return collect_single(
+        env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise, report
+    )
 
 
 def _collect_pool(
@@ -354,12 +372,28 @@ def _collect_pool(
     expert: str,
     env_kwargs: dict[str, Any] | None,
     action_noise: float,
+    progress: bool = False,
 ) -> Demonstrations:
     """Each worker process runs its own env, expert and learner for ``n_steps``: no per-step
     inter-process traffic (gymnasium's AsyncVectorEnv spends more time merging infos and
     passing messages than this env takes to step). The learner must pickle (a PolicyBundle's
-    ``forward`` does)."""
+    ``forward`` does). With ``progress`` the workers report every 256 steps to a bar here."""
+    import multiprocessing
+    import queue as queue_mod
     from concurrent.futures import ProcessPoolExecutor
+
+    bar: Any = None
+    manager: Any = None
+    counts: Any = None
+    if progress:
+        try:
+            from tqdm import tqdm
+
+            manager = multiprocessing.Manager()
+            counts = manager.Queue()
+            bar = tqdm(total=n_steps * n_envs, desc=f"collect (beta={beta:.2f})", unit="step")
+        except ImportError:  # pragma: no cover
+            bar = None
 
     jobs = [
         (
@@ -371,11 +405,30 @@ def _collect_pool(
             expert,
             env_kwargs,
             action_noise,
+            counts,
         )
         for i in range(n_envs)
     ]
-    with ProcessPoolExecutor(max_workers=n_envs) as pool:
-        parts = list(pool.map(_pool_worker, jobs))
+    try:
+        with ProcessPoolExecutor(max_workers=n_envs) as pool:
+            futures = [pool.submit(_pool_worker, job) for job in jobs]
+            while bar is not None and not all(f.done() for f in futures):
+                try:
+                    bar.update(counts.get(timeout=0.2))
+                except queue_mod.Empty:
+                    pass
+            parts = [f.result() for f in futures]
+        if bar is not None:
+            while True:  # the last reports
+                try:
+                    bar.update(counts.get_nowait())
+                except queue_mod.Empty:
+                    break
+    finally:
+        if bar is not None:
+            bar.close()
+        if manager is not None:
+            manager.shutdown()
     out = parts[0]
     for part in parts[1:]:
         out = out.concat(part)
