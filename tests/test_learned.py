@@ -342,3 +342,17 @@ def test_residual_policy_zero_correction_is_the_base_and_its_bundle_replays_the_
         x, _, _, _, info = wrapped.step(bundle.forward(x))
         assert np.allclose(a, info["applied_action"], atol=1e-6)
         obs, *_ = line.step(a)
+
+
+def test_rl_hyperparameters_per_env_and_for_residuals():
+    from train.rl import hyperparams
+
+    plain = hyperparams("ppo", "SideBySide-v0")
+    residual = hyperparams("ppo", "SideBySide-v0", residual=True)
+    assert residual["log_std_init"] < plain["log_std_init"]  # a correction explores less
+    # Without a residual entry the env's own entry serves.
+    assert hyperparams("ppo", "SideBySideLine-v0", residual=True) == hyperparams(
+        "ppo", "SideBySideLine-v0"
+    )
+    with pytest.raises(KeyError, match="no ppo hyperparameters for 'Nope-v0'"):
+        hyperparams("ppo", "Nope-v0")

@@ -53,3 +53,16 @@ SideBySide-v0 residual:
   ent_coef: 0.0
   net_arch: [128, 128]
   log_std_init: -2.5
+SideBySideFigure8Obstacles-v0 residual:
+  n_envs: 2
+  total_timesteps: 200000
+  n_steps: 1024
+  batch_size: 256
+  n_epochs: 10
+  learning_rate: 0.0001
+  gamma: 0.98
+  gae_lambda: 0.95
+  clip_range: 0.1
+  ent_coef: 0.0
+  net_arch: [128, 128]
+  log_std_init: -2.5
