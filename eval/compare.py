@@ -5,7 +5,9 @@ Run:  python eval/compare.py                               (shipped bc/dagger, 3
 
 Columns: the Table I metrics (RMSE of rho, alpha, beta against the paper's nominal; RMSV of
 u - u_h), collisions, in-formation fraction and the policy's compute time per step. A box plot
-of the per-episode rho and alpha RMSE goes to eval/figures/compare.png.
+of the per-episode rho and alpha RMSE goes to eval/figures/compare.png, the paths of the
+person and of every policy's robot on the first seed of each scenario to
+eval/figures/compare_trajectories.png.
 """
 
 from __future__ import annotations
@@ -102,7 +104,41 @@ def main(argv: list[str] | None = None) -> dict:
         fig.tight_layout()
         FIGURES.mkdir(parents=True, exist_ok=True)
         fig.savefig(FIGURES / "compare.png", dpi=80)
-        print(f"\nfigure: {FIGURES / 'compare.png'}")
+        plt.close(fig)
+        # Trajectories: the first seed of each scenario, the person and every policy's robot.
+        n = len(a.scenarios)
+        cols = min(n, 4)
+        rows = (n + cols - 1) // cols
+        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
+        colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        for ax, env_id in zip(axes.flat, a.scenarios):
+            for i, (name, pol) in enumerate(policies.items()):
+                arr = by[(env_id, pol, seeds[0])].log.arrays()
+                if i == 0:
+                    ax.plot(
+                        arr["person_pose"][:, 0],
+                        arr["person_pose"][:, 1],
+                        "k-",
+                        lw=2.0,
+                        label="person",
+                    )
+                c = colours[i % len(colours)]
+                ax.plot(
+                    arr["robot_pose"][:, 0], arr["robot_pose"][:, 1], "-", c=c, lw=1.0, label=name
+                )
+                hit = np.flatnonzero(arr["collision"])
+                if len(hit):
+                    ax.plot(*arr["robot_pose"][hit[0], :2], "x", c=c, ms=10, mew=2)
+            ax.set_title(f"{env_id}, seed {seeds[0]}", fontsize=9)
+            ax.set_aspect("equal", adjustable="datalim")
+        for ax in list(axes.flat)[n:]:
+            ax.axis("off")
+        axes.flat[0].legend(fontsize=7, loc="best")
+        fig.suptitle("robot paths (x: first collision)", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(FIGURES / "compare_trajectories.png", dpi=70)
+        plt.close(fig)
+        print(f"\nfigures: {FIGURES / 'compare.png'}, {FIGURES / 'compare_trajectories.png'}")
     return table
 
 
