@@ -103,3 +103,27 @@ def test_real_walks_on_a_csv_recording_and_a_clear_error_without_data(tmp_path):
     assert row["rho"] < 0.05 and row["in_formation"] > 0.9
     with pytest.raises(SystemExit):
         real_walks.main(["--data", str(tmp_path / "nothing")])
+
+
+def test_compare_table_and_figures(tmp_path, monkeypatch):
+    from eval import compare
+
+    monkeypatch.setattr(compare, "FIGURES", tmp_path)
+    res = compare.main(
+        [
+            "--seeds",
+            "1",
+            "--scenarios",
+            "SideBySideLine-v0",
+            "--policies",
+            "pid",
+            "mpc",
+            "--workers",
+            "1",
+        ]
+    )
+    assert set(res) == {"SideBySideLine-v0/pid", "SideBySideLine-v0/mpc"}
+    assert res["SideBySideLine-v0/mpc"]["collisions"] == 0
+    assert res["SideBySideLine-v0/mpc"]["rmse_rho_m"] < 0.05
+    assert (tmp_path / "compare.png").stat().st_size > 0
+    assert (tmp_path / "compare_trajectories.png").stat().st_size > 0
