@@ -325,6 +325,7 @@ def test_residual_policy_zero_correction_is_the_base_and_its_bundle_replays_the_
             eval_seeds=(100,),
             residual="mpc",
             residual_scale=0.3,
+            also_env_ids=("SideBySideCircle-v0",),  # sub-env 1 (main checks the order)
             out=str(tmp_path),
             progress=False,
         )

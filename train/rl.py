@@ -40,7 +40,8 @@ class Args:
 
     Attributes:
         algo: "ppo" or "sac".
-        env_id: the training env.
+        env_id: the training env (names the bundle and picks the YAML entry).
+        also_env_ids: more training envs: sub-env i runs ``[env_id, *also_env_ids][i % n]``.
         total_timesteps: overrides the YAML budget when given.
         seed: master seed.
         threads: torch threads (1 is fastest on this 2-core machine).
@@ -53,6 +54,7 @@ class Args:
 
     algo: str = "ppo"
     env_id: str = "SideBySide-v0"
+    also_env_ids: tuple[str, ...] = ()
     total_timesteps: int | None = None
     seed: int = 0
     threads: int = 1
@@ -140,8 +142,14 @@ def main(args: Args) -> dict[str, Any]:
     total = int(hp.pop("total_timesteps"))
     net_arch = list(hp.pop("net_arch"))
 
+    env_ids = [args.env_id, *args.also_env_ids]
+    made = [0]
+
     def make_env() -> gym.Env:
-        env = FeatureObservation(gym.make(args.env_id))
+        # make_vec_env builds its sub-envs in rank order: the i-th call is sub-env i.
+        env_id = env_ids[made[0] % len(env_ids)]
+        made[0] += 1
+        env = FeatureObservation(gym.make(env_id))
         if args.residual is not None:
             env = ResidualAction(env, args.residual, args.residual_scale)  # type: ignore[assignment]
         return env
@@ -152,6 +160,9 @@ def main(args: Args) -> dict[str, Any]:
         seed=args.seed,
         vec_env_cls=DummyVecEnv,
     )
+    built = [e.unwrapped.spec.id if e.unwrapped.spec else "?" for e in venv.envs]
+    if built != [env_ids[i % len(env_ids)] for i in range(n_envs)]:
+        raise RuntimeError(f"sub-envs were built as {built}, expected env_ids in rank order")
     venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
     if args.algo == "ppo":
         log_std_init = float(hp.pop("log_std_init", 0.0))
@@ -236,6 +247,9 @@ def parse(argv: list[str] | None = None) -> Args:
     d = Args()
     p.add_argument("--algo", default=d.algo, choices=("ppo", "sac"))
     p.add_argument("--env-id", default=d.env_id)
+    p.add_argument(
+        "--also-env-ids", nargs="+", default=[], help="more training envs, one per sub-env"
+    )
     p.add_argument("--total-timesteps", type=int, default=None)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)
@@ -251,6 +265,7 @@ def parse(argv: list[str] | None = None) -> Args:
     return Args(
         algo=a.algo,
         env_id=a.env_id,
+        also_env_ids=tuple(a.also_env_ids),
         total_timesteps=a.total_timesteps,
         seed=a.seed,
         threads=a.threads,
