@@ -86,6 +86,10 @@ def test_bc_vs_dagger_reports_gaps_collisions_and_paired_tests():
     for key in ("bc", "dagger"):
         assert math.isfinite(res[key]["rho"]) and res[key]["collisions"] == 0
     assert 0 <= res["paired_rho"]["dagger_better"] <= 3
+    # The paired difference is the difference of the reported means.
+    for name in ("rho", "alpha"):
+        diff = res["bc"][name] - res["dagger"][name]
+        assert abs(res[f"paired_{name}"]["mean_diff"] - diff) < 1e-12
 
 
 def test_real_walks_on_a_csv_recording_and_a_clear_error_without_data(tmp_path):

@@ -236,6 +236,10 @@ class ReplayConfig(ConfigBase):
             raise ConfigError("replay: sample_period_s must be > 0 and smoothing_s >= 0")
 
 
+def _within_speed_limit(track: ResampledTrack, limits: PersonConfig) -> bool:
+    return float(np.max(track.v)) <= limits.max_speed_mps + 1e-9
+
+
 class ReplayMotion(Motion):
     """Plays a recorded track; the episode ends (``finished``) when the track does."""
 
@@ -286,7 +290,7 @@ class ReplayMotion(Motion):
                 while pool:
                     pick = pool.pop(int(rng.integers(len(pool))))
                     track = _resample_cached(pick, dt, c.smoothing_s)
-                    if float(np.max(track.v)) <= limits.max_speed_mps + 1e-9:
+                    if _within_speed_limit(track, limits):
                         self.track = track
                         return
                 raise ConfigError(
@@ -296,10 +300,9 @@ class ReplayMotion(Motion):
                 )
             candidates = [max(candidates, key=lambda tr: (tr.duration_s, tr.distance_m))]
         track = _resample_cached(candidates[0], dt, c.smoothing_s)
-        vmax = float(np.max(track.v))
-        if vmax > limits.max_speed_mps + 1e-9:
+        if not _within_speed_limit(track, limits):
             raise ConfigError(
-                f"replay: track {track.person_id} of {c.path!r} reaches {vmax:.2f} m/s, above "
+                f"replay: track {track.person_id} of {c.path!r} reaches {np.max(track.v):.2f} m/s, above "
                 f"PersonConfig.max_speed_mps={limits.max_speed_mps}; choose another person_id"
             )
         self.track = track

@@ -58,30 +58,30 @@ class ExpertLabelWrapper(gym.Wrapper):
         # The expert's perception is the featurizer's (same tracker, same observations): when
         # their settings agree, run it once and let the featurizer read the expert's estimate.
         tracker = getattr(self.expert, "tracker", None)
-        self.shared_tracker = (
+        self.shared_tracker = False
+        if (
             isinstance(tracker, PersonTracker)
             and not getattr(self.expert, "use_privileged", False)
             and tracker.config_key() == self.featurizer.tracker.config_key()
-        )
-        if self.shared_tracker and isinstance(tracker, PersonTracker):
+        ):
             self.featurizer.tracker = tracker
+            self.shared_tracker = True
 
     def _label(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, Any]:
         if self.slim_info:
             info = {k: info[k] for k in ("collision", "person_lost", "is_success") if k in info}
-        if self.shared_tracker:
-            tracker = self.featurizer.tracker
-            before = tracker.n_updates
-            info["expert_action"] = self.expert.predict(obs)[0].astype(np.float32)
-            if tracker.n_updates != before + 1 or tracker.last_estimate is None:
-                raise RuntimeError(
-                    "the expert did not update its tracker exactly once this step; build the "
-                    "wrapper with an expert whose predict() runs its perception once"
-                )
-            info["features"] = self.featurizer.features(obs, tracker.last_estimate)
-        else:
-            info["expert_action"] = self.expert.predict(obs)[0].astype(np.float32)
+        tracker = self.featurizer.tracker
+        before = tracker.n_updates
+        info["expert_action"] = self.expert.predict(obs)[0].astype(np.float32)
+        if not self.shared_tracker:
             info["features"] = self.featurizer(obs)
+            return info
+        if tracker.n_updates != before + 1 or tracker.last_estimate is None:
+            raise RuntimeError(
+                "the expert did not update its tracker exactly once this step; build the "
+                "wrapper with an expert whose predict() runs its perception once"
+            )
+        info["features"] = self.featurizer.features(obs, tracker.last_estimate)
         return info
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
@@ -181,6 +181,28 @@ def make_vector_env(
     )
 
 
+def _executed_actions(
+    labels: np.ndarray,
+    feats: np.ndarray,
+    expert_drives: np.ndarray,
+    rng: np.random.Generator,
+    action_noise: float,
+    learner: Learner | None,
+) -> np.ndarray:
+    """What the sub-envs execute (n, 2): the expert's labels with DART noise where the expert
+    drives, the learner's actions elsewhere. One definition for both collectors, so they draw
+    the same random numbers."""
+    actions = labels.copy()
+    if action_noise > 0:
+        actions = np.clip(
+            actions + action_noise * rng.standard_normal(actions.shape), -1, 1
+        ).astype(np.float32)
+    if learner is not None and not np.all(expert_drives):
+        learned = learner(feats)
+        actions[~expert_drives] = learned[~expert_drives]
+    return actions
+
+
 def collect_from(
     venv: gym.vector.VectorEnv,
     env_ids: list[str],
@@ -215,14 +237,7 @@ def collect_from(
         feats.append(f)
         acts.append(label)
         eps.append(episode.copy())
-        actions = label.copy()
-        if action_noise > 0:
-            actions = np.clip(
-                actions + action_noise * rng.standard_normal(actions.shape), -1, 1
-            ).astype(np.float32)
-        if learner is not None and not np.all(expert_drives):
-            learned = learner(f)
-            actions[~expert_drives] = learned[~expert_drives]
+        actions = _executed_actions(label, f, expert_drives, rng, action_noise, learner)
         _, _, term, trunc, infos = venv.step(actions)
         # Sub-envs that ended last step were reset by this step: new episodes start here.
         for i in np.flatnonzero(autoreset):
@@ -301,35 +316,27 @@ def collect_single(
     env = make_labelled_env(env_id, expert, **(env_kwargs or {}))()
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    feats = np.empty((n_steps, 0), np.float32)
+    feats = np.empty((n_steps, env.feature_spec.size), np.float32)  # type: ignore[attr-defined]
     acts = np.empty((n_steps, 2), np.float32)
     eps = np.empty(n_steps, np.int64)
     try:
         _, info = env.reset(seed=seed)
         episode, next_episode = 0, 1
-        expert_drives = bool(rng.random(1)[0] < beta)  # as collect_from's rng.random(n_envs)
+        expert_drives = rng.random(1) < beta  # (1,) as collect_from's rng.random(n_envs)
         pending_reset = False
         for k in range(n_steps):
             if report is not None and k and k % 256 == 0:
                 report(256)
-            f = np.asarray(info["features"], dtype=np.float32)
-            if k == 0:
-                feats = np.empty((n_steps, f.size), np.float32)
-            feats[k] = f
-            label = np.asarray(info["expert_action"], dtype=np.float32)
-            acts[k] = label
+            feats[k] = info["features"]
+            acts[k] = info["expert_action"]
             eps[k] = episode
-            action = label.copy()
-            if action_noise > 0:
-                action = np.clip(
-                    action + action_noise * rng.standard_normal((1, 2))[0], -1, 1
-                ).astype(np.float32)
-            if learner is not None and not expert_drives:
-                action = learner(f[None])[0]
+            action = _executed_actions(
+                acts[k : k + 1], feats[k : k + 1], expert_drives, rng, action_noise, learner
+            )[0]
             if pending_reset:
                 _, info = env.reset()
                 episode, next_episode = next_episode, next_episode + 1
-                expert_drives = bool(rng.random() < beta)
+                expert_drives[0] = rng.random() < beta
                 pending_reset = False
                 continue
             _, _, term, trunc, info = env.step(action)

@@ -25,7 +25,7 @@ avoidance's share of the turn rate pushed the MPC's part out), the hard incremen
 no return faster than ``du_max`` a step, so the soft bound was violated by force and the slack
 took it. One slack serves every row, so that forced violation let the *other* channel exceed
 its limit for free, and OSQP needed thousands of iterations (multipliers ~ 2 sigma eps on two
-nearly opposite active rows; 10 % of the random-walk steps hit the iteration cap). Row j's
+nearly opposite active rows; 5 % of the random-walk steps took 2,000-4,000). Row j's
 bound is therefore loosened to what the increments can reach by step j, plus
 ``reachable_bound_margin`` (which keeps the two rows from coinciding, a degenerate active set)::
 
