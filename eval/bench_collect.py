@@ -64,9 +64,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     # Worker processes that each run a whole loop (no per-step messages).
 
     t0 = time.perf_counter()
-    d = collect(
-        [a.env], 2, a.steps, 1, vectorization="pool", expert=a.expert, progress=False
-    )
+    d = collect([a.env], 2, a.steps, 1, vectorization="pool", expert=a.expert, progress=False)
     dt = time.perf_counter() - t0
     out["pool_2"] = len(d) / dt
     print(

@@ -40,6 +40,7 @@ def test_speed_towards_a_wall_respects_the_stopping_distance(x_wall):
     s = _shield()
     v, _ = s.filter(1.5, 0.0, 1.5, 0.0, _wall_scan(x_wall), None, (0.0, 0.0))
     room = x_wall - 0.25 - CFG.obstacle_margin_m
+
     # Independent: one period at v, then braking at A (sampled at sim_dt_s, so allow one slice).
     def stop(u):
         return u * DT + u * u / (2 * A)

@@ -24,7 +24,7 @@ from accompany_gym.perception import PersonTracker
 from agents.base import controller_args, tracker_for_env
 from agents.mpc.model import augment, operating_point, relinearize
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
-from agents.mpc.qp import DenseUpperQP
+from agents.mpc.qp import make_qp
 from agents.mpc.safety import SafetyConfig, SafetyRows
 from agents.mpc.shield import BrakingShield, ShieldConfig
 
@@ -116,14 +116,7 @@ class MpcPolicy:
         self.safety = None
         a_base = constraint_matrix(c.horizon_ctrl)
         if safety is None:
-            self.qp = DenseUpperQP(
-                a_base,
-                c.eps_abs,
-                c.eps_rel,
-                c.max_iter,
-                time_limit_s=c.time_limit_s,
-                accept_residual=c.accept_residual,
-            )
+            self.qp = make_qp(c, a_base)
         else:
             if lidar_angles is None:
                 raise ValueError(
@@ -155,15 +148,7 @@ class MpcPolicy:
             mask[m0 : m0 + k, :n] = True
             self._a_full = a
             self._m0 = m0
-            self.qp = DenseUpperQP(
-                a,
-                c.eps_abs,
-                c.eps_rel,
-                c.max_iter,
-                a_mask=mask,
-                time_limit_s=c.time_limit_s,
-                accept_residual=c.accept_residual,
-            )
+            self.qp = make_qp(c, a, a_mask=mask)
         self.shield: BrakingShield | None = None
         if shield is not None:
             if lidar_angles is None:

@@ -66,15 +66,20 @@ class MpcConfig(ConfigBase):
             |e_alpha| [rad] exceeds this; inf (default): never, as the paper; 0: always.
             Opt-in; measured in the README (fewer lost persons on SideBySide-v0, more
             collisions).
-        eps_abs, eps_rel: OSQP tolerances (the default 1e-3 is too loose for expert labels).
-        max_iter: OSQP iteration cap.
-        time_limit_s: OSQP wall-time cap per solve (0: none); a solve that hits it counts as
+        solver: the QP backend (agents/mpc/qp.py): "daqp" (default; a dense dual active-set
+            solver, exact to its feasibility tolerance 1e-6 and 8-40x faster on these problems)
+            or "osqp" (ADMM, the paper's solver; accurate to eps_abs/eps_rel).
+        eps_abs, eps_rel: OSQP tolerances (the default 1e-3 is too loose for expert labels);
+            not used by DAQP.
+        max_iter: iteration cap (OSQP: ADMM iterations; DAQP: active-set changes).
+        time_limit_s: wall-time cap per solve (0: none); a solve that hits it counts as
             failed and the controller falls back (agents/mpc/controller.py). It makes episodes
             depend on the machine's speed, so simulations leave it off; ``max_iter`` bounds the
             time deterministically.
-        accept_residual: a solve stopped by ``max_iter`` (or "solved inaccurate") is used when
-            its primal and dual residuals are below this (0: never); OSQP's iterate after a few
-            thousand warm-started iterations is usually a better command than the fallback.
+        accept_residual: OSQP only: a solve stopped by ``max_iter`` (or "solved inaccurate") is
+            used when its primal and dual residuals are below this (0: never); OSQP's iterate
+            after a few thousand warm-started iterations is usually a better command than the
+            fallback.
         reachable_input_bounds: loosen each soft input bound to what the increment bounds can
             reach (module docstring); False gives the memo's rows as printed.
         reachable_bound_margin: how far beyond the reachable return path [m/s, rad/s] a
@@ -91,6 +96,7 @@ class MpcConfig(ConfigBase):
     rate_limit_command: bool = True
     operating_point: str = "exact"
     relinearize_beyond: float = math.inf
+    solver: str = "daqp"
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 4000
@@ -118,6 +124,10 @@ class MpcConfig(ConfigBase):
             raise ConfigError(
                 f"MpcConfig.relinearize_beyond must be >= 0 (inf: never), got {self.relinearize_beyond}"
             )
+        if self.solver not in ("daqp", "osqp"):
+            raise ConfigError(f"MpcConfig.solver must be 'daqp' or 'osqp', got {self.solver!r}")
+        if self.max_iter < 1:
+            raise ConfigError(f"MpcConfig.max_iter must be >= 1, got {self.max_iter}")
         if self.operating_point not in ("exact", "paper"):
             raise ConfigError(
                 f"MpcConfig.operating_point must be 'exact' or 'paper', got {self.operating_point!r}"

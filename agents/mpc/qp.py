@@ -1,6 +1,16 @@
-"""One OSQP problem per controller: set up once, then only updated.
+"""The MPC's QP solvers: ``l <= A x <= u``, ``min 1/2 x'Px + q'x``, one instance per controller.
 
-``P`` is stored as a *full* upper triangle (every entry, zeros included) so its sparsity
+Two backends with one interface (``solve(p, q, lo, hi, a=None) -> QpResult``), chosen by
+``MpcConfig.solver`` through :func:`make_qp`:
+
+* :class:`DaqpQP` (default): DAQP, a dual active-set method for small dense QPs. It returns the
+  exact optimum of the active set it finds (feasible to ``primal_tol``), needs no warm start
+  and keeps no state between solves, so a problem always gives the same answer. On the
+  collection's problems it is 8-40x faster than OSQP (``python eval/bench_qp.py``).
+* :class:`DenseUpperQP`: OSQP (ADMM), the paper's solver. Its answer is accurate to
+  ``eps_abs``/``eps_rel`` and depends on the warm start (the previous solve).
+
+OSQP details: ``P`` is stored as a *full* upper triangle (every entry, zeros included) so its sparsity
 pattern never changes; each step passes the new values with ``update(Px=...)``. OSQP prints an
 error and does not raise when ``Px`` has the wrong length, so the length is checked here.
 """
@@ -8,10 +18,13 @@ error and does not raise when ``Px`` has the wrong length, so the length is chec
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
+
+from agents.mpc.problem import MpcConfig
 
 SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 _INEXACT = {
@@ -163,3 +176,123 @@ class DenseUpperQP:
             int(info.iter),
             float(info.solve_time),
         )
+
+
+# DAQP's exit flags (https://darnstrom.github.io/daqp/parameters).
+_DAQP_STATUS = {
+    1: "solved",
+    2: "solved (soft constraints violated)",
+    -1: "primal infeasible",
+    -2: "cycling detected",
+    -3: "unbounded",
+    -4: "iteration limit reached",
+    -5: "nonconvex problem",
+    -6: "initial active set overdetermined",
+    -7: "time limit reached",
+}
+
+
+class DaqpQP:
+    """The QP of :class:`DenseUpperQP` solved by DAQP (dense dual active set).
+
+    ``a_con`` is the constraint matrix; with ``a_mask`` the entries it marks may change and
+    every ``solve`` must pass the full new ``A`` (as for :class:`DenseUpperQP`). ``max_iter``
+    caps the active-set iterations; ``time_limit_s`` (0: none) caps the wall time, which makes
+    results depend on the machine's speed (simulations leave it off).
+    """
+
+    def __init__(
+        self,
+        a_con: np.ndarray,
+        max_iter: int,
+        a_mask: np.ndarray | None = None,
+        time_limit_s: float = 0.0,
+        primal_tol: float = 1e-6,
+    ) -> None:
+        import daqp  # a core dependency; imported here so OSQP-only users see the name
+
+        self._daqp = daqp
+        self.m, self.n = a_con.shape
+        self._a = np.ascontiguousarray(a_con, dtype=np.float64)
+        self._a_variable = a_mask is not None
+        self._sense = np.zeros(self.m, dtype=np.int32)
+        self._settings = {"iter_limit": int(max_iter), "primal_tol": float(primal_tol)}
+        if time_limit_s > 0:
+            self._settings["time_limit"] = float(time_limit_s)
+
+    def solve(
+        self,
+        p: np.ndarray,
+        q: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        a: np.ndarray | None = None,
+    ) -> QpResult:
+        if (
+            p.shape != (self.n, self.n)
+            or q.shape != (self.n,)
+            or lo.shape != (self.m,)
+            or hi.shape != (self.m,)
+        ):
+            raise ValueError(
+                f"QP update has the wrong size: P {p.shape}, q {q.shape}, l {lo.shape}, u {hi.shape}; "
+                f"this problem has n = {self.n} variables and m = {self.m} constraints"
+            )
+        if a is not None:
+            if not self._a_variable or a.shape != (self.m, self.n):
+                raise ValueError("this QP was set up with a constant A (or A has the wrong shape)")
+            if not np.isfinite(a).all():
+                return QpResult(None, "non-finite constraint data", False, 0, 0.0)
+        if not (np.isfinite(p).all() and np.isfinite(q).all()):
+            return QpResult(None, "non-finite problem data", False, 0, 0.0)
+        if np.isnan(lo).any() or np.isnan(hi).any():
+            return QpResult(None, "non-finite bounds", False, 0, 0.0)
+        x, _f, flag, info = self._daqp.solve(
+            p,
+            q,
+            self._a if a is None else np.ascontiguousarray(a, dtype=np.float64),
+            hi,
+            lo,
+            self._sense,
+            **self._settings,
+        )
+        flag = int(flag)
+        ok = flag in (1, 2) and bool(np.isfinite(x).all())
+        return QpResult(
+            np.array(x) if ok else None,
+            _DAQP_STATUS.get(flag, f"daqp exit flag {flag}"),
+            ok,
+            int(info["iterations"]),
+            float(info["solve_time"]),
+        )
+
+
+class QpSolver(Protocol):
+    n: int
+    m: int
+
+    def solve(
+        self,
+        p: np.ndarray,
+        q: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        a: np.ndarray | None = None,
+    ) -> QpResult: ...
+
+
+def make_qp(cfg: MpcConfig, a_con: np.ndarray, a_mask: np.ndarray | None = None) -> QpSolver:
+    """The backend ``cfg.solver`` names ("daqp" or "osqp")."""
+    if cfg.solver == "daqp":
+        return DaqpQP(a_con, cfg.max_iter, a_mask, cfg.time_limit_s)
+    if cfg.solver == "osqp":
+        return DenseUpperQP(
+            a_con,
+            cfg.eps_abs,
+            cfg.eps_rel,
+            cfg.max_iter,
+            a_mask=a_mask,
+            time_limit_s=cfg.time_limit_s,
+            accept_residual=cfg.accept_residual,
+        )
+    raise ValueError(f"unknown QP solver {cfg.solver!r}; choose 'daqp' or 'osqp'")
