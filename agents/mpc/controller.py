@@ -116,6 +116,7 @@ class MpcPolicy:
         self.safety = None
         a_base = constraint_matrix(c.horizon_ctrl)
         if safety is None:
+            self.qp_layout: tuple[np.ndarray, np.ndarray | None] = (a_base, None)
             self.qp = make_qp(c, a_base)
         else:
             if lidar_angles is None:
@@ -148,6 +149,7 @@ class MpcPolicy:
             mask[m0 : m0 + k, :n] = True
             self._a_full = a
             self._m0 = m0
+            self.qp_layout = (a.copy(), mask)  # A's constant part and what may change
             self.qp = make_qp(c, a, a_mask=mask)
         self.shield: BrakingShield | None = None
         if shield is not None:
