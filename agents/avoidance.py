@@ -79,6 +79,98 @@ class ScanObstacle:
     n_returns: int
 
 
+class ScanClusterer:
+    """Clusters LiDAR scans (observation ranges, max range = no return) into obstacles.
+
+    The beam directions are computed once. :meth:`cluster` always clusters; calling the object
+    reuses the previous result when neither the scan nor the set of returns left after
+    excluding the person changed (the LiDAR runs slower than control, and a walking person
+    moves across a beam only now and then), which gives the same clusters.
+
+    Args:
+        angles: beam angles in the robot frame [rad], (B,).
+        max_range_m: the observation's "no return" value.
+        person_clearance_m: returns within this of the person's position are the person's.
+        cluster_gap_m: neighbouring returns farther apart than this start a new cluster.
+    """
+
+    def __init__(
+        self,
+        angles: np.ndarray,
+        max_range_m: float,
+        person_clearance_m: float,
+        cluster_gap_m: float,
+    ) -> None:
+        self.angles = np.asarray(angles, dtype=np.float64)
+        self.cos = np.cos(self.angles)
+        self.sin = np.sin(self.angles)
+        self.max_range = max_range_m
+        self.clearance = person_clearance_m
+        self.gap = cluster_gap_m
+        a = self.angles
+        self.full_circle = len(a) > 1 and abs((a[-1] - a[0]) + (a[1] - a[0]) - 2 * math.pi) < 1e-6
+        self._key: tuple[bytes, bytes] | None = None
+        self._last: list[ScanObstacle] = []
+
+    def __call__(
+        self, ranges: np.ndarray, person_xy: tuple[float, float] | None
+    ) -> list[ScanObstacle]:
+        r = np.asarray(ranges, dtype=np.float64)
+        x, y, valid = self._points(r, person_xy)
+        key = (r.tobytes(), valid.tobytes())
+        if key != self._key:
+            self._last = self._cluster(r, x, y, valid)
+            self._key = key
+        return self._last
+
+    def cluster(
+        self, ranges: np.ndarray, person_xy: tuple[float, float] | None
+    ) -> list[ScanObstacle]:
+        r = np.asarray(ranges, dtype=np.float64)
+        return self._cluster(r, *self._points(r, person_xy))
+
+    def _points(
+        self, r: np.ndarray, person_xy: tuple[float, float] | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        valid = (r < self.max_range - 1e-6) & (r > 0.0)
+        x = r * self.cos
+        y = r * self.sin
+        if person_xy is not None:
+            valid &= np.hypot(x - person_xy[0], y - person_xy[1]) > self.clearance
+        return x, y, valid
+
+    def _cluster(
+        self, r: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray
+    ) -> list[ScanObstacle]:
+        idx = valid.nonzero()[0]
+        if len(idx) == 0:
+            return []
+        px, py = x[idx], y[idx]
+        jump = np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) > self.gap
+        jump |= (idx[1:] - idx[:-1]) > 1
+        starts = np.concatenate([[0], jump.nonzero()[0] + 1])
+        ends = np.concatenate([starts[1:], [len(idx)]])
+        groups = [list(range(s, e)) for s, e in zip(starts, ends)]
+        # A full-circle scan: the last and first clusters may be one obstacle across the seam.
+        if (
+            self.full_circle
+            and len(groups) > 1
+            and idx[0] == 0
+            and idx[-1] == len(r) - 1
+            and math.hypot(px[0] - px[-1], py[0] - py[-1]) <= self.gap
+        ):
+            groups[0] = groups[-1] + groups[0]
+            groups.pop()
+        out = []
+        for g in groups:
+            k = g[int(np.argmin(r[idx[g]]))]
+            i = idx[k]
+            out.append(
+                ScanObstacle(float(px[k]), float(py[k]), float(self.angles[i]), float(r[i]), len(g))
+            )
+        return out
+
+
 def scan_obstacles(
     ranges: np.ndarray,
     angles: np.ndarray,
@@ -87,40 +179,10 @@ def scan_obstacles(
     person_clearance_m: float,
     cluster_gap_m: float,
 ) -> list[ScanObstacle]:
-    """Clusters a scan (observation ranges, max range = no return) into obstacles."""
-    valid = (ranges < max_range_m - 1e-6) & (ranges > 0.0)
-    x = ranges * np.cos(angles)
-    y = ranges * np.sin(angles)
-    if person_xy is not None:
-        valid &= np.hypot(x - person_xy[0], y - person_xy[1]) > person_clearance_m
-    idx = np.flatnonzero(valid)
-    if len(idx) == 0:
-        return []
-    px, py = x[idx], y[idx]
-    jump = np.hypot(np.diff(px), np.diff(py)) > cluster_gap_m
-    jump |= np.diff(idx) > 1
-    starts = np.concatenate([[0], np.flatnonzero(jump) + 1])
-    ends = np.concatenate([starts[1:], [len(idx)]])
-    groups = [list(range(s, e)) for s, e in zip(starts, ends)]
-    # A full-circle scan: the last and first clusters may be one obstacle across the seam.
-    full = abs((angles[-1] - angles[0]) + (angles[1] - angles[0]) - 2 * math.pi) < 1e-6
-    if (
-        full
-        and len(groups) > 1
-        and idx[0] == 0
-        and idx[-1] == len(ranges) - 1
-        and math.hypot(px[0] - px[-1], py[0] - py[-1]) <= cluster_gap_m
-    ):
-        groups[0] = groups[-1] + groups[0]
-        groups.pop()
-    out = []
-    for g in groups:
-        k = g[int(np.argmin(ranges[idx[g]]))]
-        i = idx[k]
-        out.append(
-            ScanObstacle(float(px[k]), float(py[k]), float(angles[i]), float(ranges[i]), len(g))
-        )
-    return out
+    """Clusters one scan (see :class:`ScanClusterer`)."""
+    return ScanClusterer(angles, max_range_m, person_clearance_m, cluster_gap_m).cluster(
+        ranges, person_xy
+    )
 
 
 class BehaviouralAvoidance:
@@ -141,6 +203,12 @@ class BehaviouralAvoidance:
         self.r_robot = robot_radius_m
         self.r_person = person_radius_m
         self.s = math.sin(alpha_d_rad)
+        self._clusterer = ScanClusterer(
+            self.angles,
+            max_range_m,
+            person_radius_m + self.cfg.person_exclusion_m,
+            self.cfg.cluster_gap_m,
+        )
         self.reset()
 
     @classmethod
@@ -199,14 +267,7 @@ class BehaviouralAvoidance:
             # A new scan (the LiDAR runs slower than control): cluster it once, with the person
             # where the tracker puts them now; between scans the clusters are reused.
             self._scan = np.array(ranges, copy=True)
-            self.last_obstacles = scan_obstacles(
-                np.asarray(ranges, dtype=np.float64),
-                self.angles,
-                self.max_range,
-                person_xy,
-                self.r_person + c.person_exclusion_m,
-                c.cluster_gap_m,
-            )
+            self.last_obstacles = self._clusterer.cluster(ranges, person_xy)
         obstacles = self.last_obstacles
         # Curvature of the robot's path: the controller's feed-forward if it has one.
         u_ref = getattr(controller, "u_d_prev", None)

@@ -98,3 +98,38 @@ def test_returns_from_the_person_are_not_obstacles():
     # The same disc unknown (no person estimate): an obstacle, so it brakes.
     v, _ = s.filter(1.0, 0.0, 1.0, 0.0, scan, None, (0.0, 0.0))
     assert v < 1.0
+
+
+def test_early_exit_gives_the_choice_of_scoring_every_candidate():
+    """filter() scores the command alone first and stops when it is safe; the choice must be
+    the one made from all candidates' scores (first safe, else the most clearance)."""
+    rng = np.random.default_rng(7)
+    s = _shield()
+    caster = RayCaster(ANGLES, 10.0)
+    braked = kept = 0
+    for _ in range(200):
+        circles = rng.uniform([-1.5, -1.5], [3.0, 1.5], size=(3, 2))
+        r = caster.cast((0.0, 0.0, 0.0), circles, rng.uniform(0.1, 0.4, 3), np.zeros((0, 4)))
+        ranges = np.where(np.isfinite(r), r, 10.0).astype(np.float32)
+        person = (rng.uniform(-1, 2), rng.uniform(-1.5, 1.5), rng.uniform(-math.pi, math.pi))
+        vel = (rng.uniform(0, 1.5), rng.uniform(-0.5, 0.5))
+        v_prev, w_prev = rng.uniform(-0.3, 1.5), rng.uniform(-1, 1)
+        v_cmd, w_cmd = v_prev + rng.uniform(-0.2, 0.2), w_prev + rng.uniform(-0.3, 0.3)
+        v, w = s.filter(v_cmd, w_cmd, v_prev, w_prev, ranges, person, vel)
+        # The reference: every candidate scored, as before the early exit.
+        v_lo, v_hi = v_prev - A * DT, v_prev + A * DT
+        v_t = min(max(v_cmd, v_lo), v_hi)
+        w_t = min(max(w_cmd, w_prev - 6.0 * DT), w_prev + 6.0 * DT)
+        rr = ranges.astype(np.float64)
+        px, py = rr * np.cos(ANGLES), rr * np.sin(ANGLES)
+        keep = (rr < 10.0) & (rr > 0) & (np.hypot(px - person[0], py - person[1]) > 0.5)
+        keep &= rr < abs(v_t) * DT + v_t * v_t / (2 * s.brake) + 0.25 + CFG.obstacle_margin_m + 0.2
+        cands = np.linspace(v_t, min(max(0.0, v_lo), v_hi), CFG.candidates)
+        score = s.scores(cands, w_t, np.column_stack([px[keep], py[keep]]), person, vel)
+        ok = np.flatnonzero(score >= 0)
+        i = int(ok[0]) if len(ok) else int(np.argmax(score))
+        assert (v, w) == (float(cands[i]), float(w_t))
+        assert s.active == (i != 0)
+        braked += i != 0
+        kept += i == 0
+    assert braked >= 10 and kept >= 10  # both branches exercised

@@ -21,6 +21,7 @@ import numpy as np
 from accompany_gym.geometry import compose_pose, relative_pose
 from accompany_gym.interaction import robot_pose_from_zeta, zeta_error
 from accompany_gym.perception import PersonTracker
+from agents.avoidance import ScanClusterer
 from agents.base import controller_args, tracker_for_env
 from agents.mpc.model import augment, operating_point, relinearize
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
@@ -138,6 +139,10 @@ class MpcPolicy:
             self.lidar_angles = np.asarray(lidar_angles, dtype=np.float64)
             self.lidar_max_range = lidar_max_range_m
             self.r_person = person_radius_m
+            # Returns within 0.3 m of the person's surface are the person's; 0.3 m gaps split.
+            self._clusterer = ScanClusterer(
+                self.lidar_angles, lidar_max_range_m, person_radius_m + 0.3, 0.3
+            )
             n = 2 * c.horizon_ctrl
             m0 = a_base.shape[0]
             k = self.safety.n_rows
@@ -354,19 +359,10 @@ class MpcPolicy:
         hi: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Extends the QP by the safety slack and rows (see agents/mpc/safety.py)."""
-        from agents.avoidance import scan_obstacles
-
         assert self.safety is not None
         n = 2 * self.cfg.horizon_ctrl
         person_xy = (float(obs["emtm_pose"][0]), float(obs["emtm_pose"][1]))
-        clusters = scan_obstacles(
-            np.asarray(obs["lidar_ranges"], dtype=np.float64),
-            self.lidar_angles,
-            self.lidar_max_range,
-            person_xy,
-            self.r_person + 0.3,
-            0.3,
-        )
+        clusters = self._clusterer(obs["lidar_ranges"], person_xy)
         du0 = np.zeros(n)
         if self.last_plan is not None and len(self.last_plan) == n:
             du0[:-2] = self.last_plan[2:]

@@ -146,6 +146,11 @@ class Condenser:
         self._powers = np.empty((n_p + 1, 5, 5))
         self._powers[0] = np.eye(5)
         self._m = np.zeros((n_p + 1, 3, 2))
+        # Theta[3 i + r, 2 j + c] = M[i - j][r, c], as one gather from the flat M.
+        r = np.arange(3)[None, :, None, None]
+        c = np.arange(2)[None, None, None, :]
+        blk = self.block_index[:, None, :, None]
+        self._theta_index = (blk * 6 + r * 2 + c).reshape(3 * n_p, 2 * n_c)
 
     def condense(
         self, a_bar: np.ndarray, b_bar: np.ndarray, c_bar: np.ndarray
@@ -164,7 +169,7 @@ class Condenser:
         rows = pw[:, :3, :]
         m = self._m
         np.matmul(rows[:n_p], b_bar, out=m[:n_p])  # C_bar A_bar^i B_bar
-        theta = m[self.block_index].transpose(0, 2, 1, 3).reshape(3 * n_p, 2 * self.n_c)
+        theta = m.reshape(-1)[self._theta_index]
         phi = rows[1:].reshape(3 * n_p, 5)
         g = np.cumsum(rows[:n_p] @ c_bar, axis=0).reshape(3 * n_p)
         return theta, phi, g
@@ -196,18 +201,21 @@ class BoundsBuilder:
         self.hi = np.empty(3 * n + 1)
         self.lo[:n] = -np.inf
         self.hi[n : 2 * n] = np.inf
-        du = np.tile(np.asarray(cfg.du_max, dtype=np.float64), n_c)
-        self.lo[2 * n : 3 * n] = -du
-        self.hi[2 * n : 3 * n] = du
+        self.du_max = np.asarray(cfg.du_max, dtype=np.float64)
+        self.lo[2 * n : 3 * n] = np.tile(-self.du_max, n_c)
+        self.hi[2 * n : 3 * n] = np.tile(self.du_max, n_c)
         self.lo[3 * n] = 0.0
         self.hi[3 * n] = cfg.slack_max
-        self.u_max_t = np.tile(np.asarray(u_max, dtype=np.float64), n_c)
-        self.u_min_t = np.tile(np.asarray(u_min, dtype=np.float64), n_c)
-        self.du_max = np.asarray(cfg.du_max, dtype=np.float64)
+        # (Nc, 2) views of the soft input rows and of the first increment's bounds.
+        self._hi_u = self.hi[:n].reshape(n_c, 2)
+        self._lo_u = self.lo[n : 2 * n].reshape(n_c, 2)
+        self._lo_du0 = self.lo[2 * n : 2 * n + 2]
+        self._hi_du0 = self.hi[2 * n : 2 * n + 2]
+        self.u_max = np.asarray(u_max, dtype=np.float64)
+        self.u_min = np.asarray(u_min, dtype=np.float64)
         # What the increments can reach by step j without the first step's shift:
         # -/+ (j + 1) du_max; the shift moves every cumulative sum by the same amount.
-        steps = np.repeat(np.arange(1, n_c + 1, dtype=np.float64), 2)
-        self._reach = steps * np.tile(self.du_max, n_c)
+        self._reach = np.arange(1, n_c + 1, dtype=np.float64)[:, None] * self.du_max
         self._margin = cfg.reachable_bound_margin
 
     def __call__(
@@ -218,26 +226,19 @@ class BoundsBuilder:
     ) -> tuple[np.ndarray, np.ndarray]:
         """``du_d = u_d(k) - u_d(k-1)``; with ``rate_limit_command`` the first increment is
         bounded so that ``|u(k) - u(k-1)| <= du_max``. Returns fresh copies."""
-        n = self.n
-        lo, hi = self.lo, self.hi
-        b0, b1 = u_d[0] + u_tilde_prev[0], u_d[1] + u_tilde_prev[1]
-        hi[:n:2] = self.u_max_t[::2] - b0
-        hi[1:n:2] = self.u_max_t[1::2] - b1
-        lo[n : 2 * n : 2] = self.u_min_t[::2] - b0
-        lo[n + 1 : 2 * n : 2] = self.u_min_t[1::2] - b1
-        shift = (0.0, 0.0)
+        b = np.array((u_d[0] + u_tilde_prev[0], u_d[1] + u_tilde_prev[1]))
+        np.subtract(self.u_max, b, out=self._hi_u)
+        np.subtract(self.u_min, b, out=self._lo_u)
+        shift = np.zeros(2)
         if self.cfg.rate_limit_command:
-            shift = (-du_d[0], -du_d[1])
-            lo[2 * n : 2 * n + 2] = -self.du_max + shift
-            hi[2 * n : 2 * n + 2] = self.du_max + shift
+            shift = np.array((-du_d[0], -du_d[1]))
+            np.subtract(shift, self.du_max, out=self._lo_du0)
+            np.add(shift, self.du_max, out=self._hi_du0)
         if self.cfg.reachable_input_bounds:
             m = self._margin
-            reach = self._reach
-            np.maximum(hi[:n:2], shift[0] - reach[::2] + m, out=hi[:n:2])
-            np.maximum(hi[1:n:2], shift[1] - reach[1::2] + m, out=hi[1:n:2])
-            np.minimum(lo[n : 2 * n : 2], shift[0] + reach[::2] - m, out=lo[n : 2 * n : 2])
-            np.minimum(lo[n + 1 : 2 * n : 2], shift[1] + reach[1::2] - m, out=lo[n + 1 : 2 * n : 2])
-        return lo.copy(), hi.copy()
+            np.maximum(self._hi_u, shift - self._reach + m, out=self._hi_u)
+            np.minimum(self._lo_u, shift + self._reach - m, out=self._lo_u)
+        return self.lo.copy(), self.hi.copy()
 
 
 def bounds(
@@ -257,7 +258,8 @@ class CostBuilder:
 
     def __init__(self, cfg: MpcConfig) -> None:
         n_p, n_c = cfg.horizon_pred, cfg.horizon_ctrl
-        self.qd = np.tile(np.asarray(cfg.q, dtype=np.float64), n_p)
+        # The factor 2 of P and q folded into the weights (a power of two: the same numbers).
+        self.qd2 = 2.0 * np.tile(np.asarray(cfg.q, dtype=np.float64), n_p)
         self.n = 2 * n_c
         self.diag_r = 2.0 * np.tile(np.asarray(cfg.r, dtype=np.float64), n_c)
         self.sigma2 = 2.0 * cfg.sigma
@@ -267,15 +269,13 @@ class CostBuilder:
         self, theta: np.ndarray, phi: np.ndarray, g: np.ndarray, delta: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         n = self.n
-        qt = theta * self.qd[:, None]
+        qt = theta * self.qd2[:, None]
         p = np.zeros((n + 1, n + 1))
-        p[:n, :n] = theta.T @ qt
-        p[:n, :n] *= 2.0
+        np.matmul(theta.T, qt, out=p[:n, :n])
         p[self._idx, self._idx] += self.diag_r
         p[n, n] = self.sigma2
         qv = np.zeros(n + 1)
-        qv[:n] = qt.T @ (phi @ delta + g)
-        qv[:n] *= 2.0
+        np.matmul(qt.T, phi @ delta + g, out=qv[:n])
         return p, qv
 
 

@@ -107,6 +107,44 @@ class BrakingShield:
         y = np.cumsum(v * np.sin(yaw)[None, :] * h, axis=1)
         return np.stack([x, y], axis=-1), t, v
 
+    def scores(
+        self,
+        cands: np.ndarray,
+        w_t: float,
+        pts: np.ndarray,
+        person_pose: tuple[float, float, float] | None,
+        person_velocity: tuple[float, float],
+    ) -> np.ndarray:
+        """Clearance left along each candidate speed's braking path (>= 0: safe), (K,)."""
+        c = self.cfg
+        paths, t, _ = self._paths(cands, w_t)
+        score = np.full(len(cands), np.inf)
+        if len(pts):
+            d_now = float(np.min(np.hypot(pts[:, 0], pts[:, 1]))) - self.r_robot
+            need = min(c.obstacle_margin_m, d_now)
+            diff = paths[:, :, None, :] - pts[None, None, :, :]
+            d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=(1, 2))) - self.r_robot
+            score = np.minimum(score, d - need)
+        if person_pose is not None:
+            hx, hy, hyaw = person_pose
+            vh, wh = person_velocity
+            if abs(wh) > 1e-6:
+                yaw = hyaw + wh * t
+                qx = hx + vh / wh * (np.sin(yaw) - math.sin(hyaw))
+                qy = hy - vh / wh * (np.cos(yaw) - math.cos(hyaw))
+            else:
+                qx = hx + vh * t * math.cos(hyaw)
+                qy = hy + vh * t * math.sin(hyaw)
+            gap = self.r_robot + self.r_person
+            d_now = math.hypot(hx, hy) - gap
+            need = min(c.person_margin_m, d_now)
+            dp = (
+                np.min(np.hypot(paths[:, :, 0] - qx[None, :], paths[:, :, 1] - qy[None, :]), axis=1)
+                - gap
+            )
+            score = np.minimum(score, dp - need)
+        return score
+
     def filter(
         self,
         v_cmd: float,
@@ -139,32 +177,13 @@ class BrakingShield:
         pts = np.column_stack([px[keep], py[keep]])
         stop = min(max(0.0, v_lo), v_hi)  # the hardest reachable braking
         cands = np.linspace(v_t, stop, max(2, c.candidates))
-        paths, t, _ = self._paths(cands, w_t)
-        score = np.full(len(cands), np.inf)
-        if len(pts):
-            d_now = float(np.min(np.hypot(pts[:, 0], pts[:, 1]))) - self.r_robot
-            need = min(c.obstacle_margin_m, d_now)
-            diff = paths[:, :, None, :] - pts[None, None, :, :]
-            d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=(1, 2))) - self.r_robot
-            score = np.minimum(score, d - need)
-        if person_pose is not None:
-            hx, hy, hyaw = person_pose
-            vh, wh = person_velocity
-            if abs(wh) > 1e-6:
-                yaw = hyaw + wh * t
-                qx = hx + vh / wh * (np.sin(yaw) - math.sin(hyaw))
-                qy = hy - vh / wh * (np.cos(yaw) - math.cos(hyaw))
-            else:
-                qx = hx + vh * t * math.cos(hyaw)
-                qy = hy + vh * t * math.sin(hyaw)
-            gap = self.r_robot + self.r_person
-            d_now = math.hypot(hx, hy) - gap
-            need = min(c.person_margin_m, d_now)
-            dp = (
-                np.min(np.hypot(paths[:, :, 0] - qx[None, :], paths[:, :, 1] - qy[None, :]), axis=1)
-                - gap
-            )
-            score = np.minimum(score, dp - need)
+        # The command itself first: it is kept whenever it is safe, and the other candidates
+        # (slower, |v| <= |v_t|, so the same time grid) do not change that choice.
+        score = self.scores(cands[:1], w_t, pts, person_pose, person_velocity)
+        if score[0] >= 0.0:
+            self.active = False
+            return float(cands[0]), float(w_t)
+        score = self.scores(cands, w_t, pts, person_pose, person_velocity)
         ok = np.flatnonzero(score >= 0.0)
         i = int(ok[0]) if len(ok) else int(np.argmax(score))
         self.active = i != 0
