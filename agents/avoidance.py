@@ -226,7 +226,7 @@ class BehaviouralAvoidance:
     def reset(self) -> None:
         self.w_ob = 0.0
         self.last_obstacles: list[ScanObstacle] = []
-        self._scan: np.ndarray | None = None
+        self._scan: bytes | None = None
 
     def accelerations(
         self,
@@ -263,10 +263,11 @@ class BehaviouralAvoidance:
         if float(obs["emtm_status"][2]) < 0.5 or float(obs["emtm_status"][4]) < 1.0:
             person_xy = (float(obs["emtm_pose"][0]), float(obs["emtm_pose"][1]))
         ranges = obs["lidar_ranges"]
-        if self._scan is None or not np.array_equal(ranges, self._scan):
+        scan = np.asarray(ranges).tobytes()
+        if scan != self._scan:
             # A new scan (the LiDAR runs slower than control): cluster it once, with the person
             # where the tracker puts them now; between scans the clusters are reused.
-            self._scan = np.array(ranges, copy=True)
+            self._scan = scan
             self.last_obstacles = self._clusterer.cluster(ranges, person_xy)
         obstacles = self.last_obstacles
         # Curvature of the robot's path: the controller's feed-forward if it has one.

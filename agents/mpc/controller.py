@@ -37,17 +37,27 @@ class StepStats:
     status: str = "not run"
     mode: str = "none"  # "mpc", "fallback-plan", "fallback-stop", "person-lost", "warming-up"
     iters: int = 0
-    solve_time_s: float = 0.0  # OSQP's own solve time
+    solve_time_s: float = 0.0  # the QP solver's own solve time
     perception_s: float = 0.0  # wall time of the perception update
     build_s: float = 0.0  # operating point, condensing, cost and bounds
-    qp_s: float = 0.0  # OSQP update + solve, wall time
+    qp_s: float = 0.0  # QP update + solve, wall time
     step_time_s: float = 0.0
     slack: float = 0.0
     #: The braking shield reduced the speed this step.
     shielded: bool = False
     fallbacks: int = 0
     steps: int = 0
-    predicted_zeta: np.ndarray | None = field(default=None, repr=False)
+    #: (Theta, dU*, Phi, delta, G, zeta_op) of the last solved plan, for predicted_zeta.
+    prediction: tuple[np.ndarray, ...] | None = field(default=None, repr=False)
+
+    @property
+    def predicted_zeta(self) -> np.ndarray | None:
+        """The plan's predicted zeta over the horizon, (Np, 3) (None without a solved plan);
+        computed on access, not every step."""
+        if self.prediction is None:
+            return None
+        theta, du, phi, delta, g, zeta_op = self.prediction
+        return (theta @ du + phi @ delta + g).reshape(-1, 3) + zeta_op
 
 
 class MpcPolicy:
@@ -106,6 +116,7 @@ class MpcPolicy:
         self.dt = ctrl_dt_s
         self.u_max = np.array([max_speed_mps, max_turn_rate_radps])
         self.u_min = -self.u_max
+        self._u_max = (float(max_speed_mps), float(max_turn_rate_radps))
         self.use_privileged = use_privileged
         self.tracker = tracker or PersonTracker(ctrl_dt_s, control_point_offset_m)
         self.avoidance = avoidance
@@ -324,9 +335,7 @@ class MpcPolicy:
             self.last_plan = res.x[:n].copy()
             st.slack = float(res.x[n])
             st.mode = "mpc"
-            st.predicted_zeta = (theta @ res.x[:n] + phi @ delta + g).reshape(-1, 3) + np.asarray(
-                op.zeta_op
-            )
+            st.prediction = (theta, self.last_plan, phi, delta, g, np.asarray(op.zeta_op))
         elif self.last_plan is not None and len(self.last_plan) >= 4:
             # Fallback 1: the shifted previous plan, clipped to this step's increment bounds;
             # it lasts Nc - 1 steps, then fallback 2.
@@ -405,11 +414,13 @@ class MpcPolicy:
     def _finish(
         self, u: np.ndarray, u_d: tuple[float, float], w_ob: float, t0: float
     ) -> tuple[float, float]:
-        u_cmd = np.array([u[0], u[1] + w_ob])
-        if not np.isfinite(u_cmd).all():
-            u_cmd = np.zeros(2)
+        v, w = float(u[0]), float(u[1]) + w_ob
+        if not (math.isfinite(v) and math.isfinite(w)):
+            v = w = 0.0
             self.stats.mode = "non-finite-dropped"
-        u_cmd = np.clip(u_cmd, self.u_min, self.u_max)
+        # Clipped to the limits (u_min = -u_max) as floats: np.clip costs more than the rest.
+        v_max, w_max = self._u_max
+        u_cmd = np.array((min(max(v, -v_max), v_max), min(max(w, -w_max), w_max)))
         if self.shield is not None and self._shield_input is not None:
             ranges, person, u_h = self._shield_input
             v, w = self.shield.filter(
