@@ -102,7 +102,11 @@ class Featurizer:
 
     def observe_action(self, action: np.ndarray) -> None:
         a = np.asarray(action, dtype=np.float32).reshape(2)
-        self.prev_action = np.where(np.isfinite(a), np.clip(a, -1, 1), 0.0).astype(np.float32)
+        # Non-finite -> 0, else clipped to [-1, 1] (as floats: np.clip is slow on 2 numbers).
+        self.prev_action = np.array(
+            [min(max(x, -1.0), 1.0) if math.isfinite(x) else 0.0 for x in a.tolist()],
+            dtype=np.float32,
+        )
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         return self.features(obs, self.tracker.update(obs))

@@ -230,15 +230,20 @@ class MpcPolicy:
         if episode_start is not None and bool(np.any(episode_start)):
             self.reset()
         v, w = self.command(observation)
-        action = np.array([v / self.u_max[0], w / self.u_max[1]], dtype=np.float32)
-        return np.clip(action, -1.0, 1.0), state
+        a_v, a_w = v / self._u_max[0], w / self._u_max[1]
+        # Clipped as floats (np.clip costs more than the rest of this); +-1 are exact in
+        # float32, so clipping before the rounding gives the same numbers.
+        action = (min(max(a_v, -1.0), 1.0), min(max(a_w, -1.0), 1.0))
+        return np.array(action, dtype=np.float32), state
 
     def observe_action(self, action: np.ndarray) -> None:
         """Tells the controller which normalised action was actually applied (when another
         policy drove, e.g. DAgger's learner), so its incremental state ``u~`` stays true."""
-        u = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1, 1) * self.u_max
-        if not np.isfinite(u).all():
-            return
+        a = np.asarray(action, dtype=np.float64).reshape(2)
+        a_v, a_w = float(a[0]), float(a[1])
+        if math.isnan(a_v) or math.isnan(a_w):
+            return  # (an infinite action is clipped to the limit, as the env applies it)
+        u = np.array((min(max(a_v, -1.0), 1.0), min(max(a_w, -1.0), 1.0))) * self.u_max
         self.u_prev = u
         if self.u_tilde is not None and self.u_d_prev is not None:
             self.u_tilde = (
