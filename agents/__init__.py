@@ -34,7 +34,7 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     """
     from agents.mpc import MpcConfig, MpcPolicy
 
-    # On a robot: cap every OSQP solve in wall time (its fallback then takes over); in
+    # On a robot: cap every QP solve in wall time (its fallback then takes over); in
     # simulation it stays off, since a time cap makes episodes depend on the machine's speed.
     robust = name == "mpc-soft" or (name == "mpc" and _has_obstacles(env.unwrapped.cfg))
     time_limit = float(kwargs.pop("solver_time_limit_s", 0.0))
@@ -52,10 +52,9 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         from agents.mpc.safety import SafetyConfig
         from agents.mpc.shield import ShieldConfig
 
-        # Changing constraint rows slow OSQP down: a looser tolerance and a higher iteration cap
-        # cut its fallbacks from 172 to 8 in 30 episodes of the 8 with obstacles. The cap costs
-        # up to 80 ms in a rare step; lower caps (4,000 iterations, ~15 ms) or a time limit lost
-        # the person in up to 4 of 100 episodes (README).
+        # With solver="osqp", changing constraint rows slow OSQP down: a looser tolerance and a
+        # higher iteration cap cut its fallbacks from 172 to 8 in 30 episodes of the 8 with
+        # obstacles (README). DAQP (the default) ignores eps and solves these exactly.
         kwargs.setdefault("config", _mpc_config(name, robust, MpcConfig))
         kwargs.setdefault("safety", SafetyConfig())
         if name == "mpc":

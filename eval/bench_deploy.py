@@ -6,7 +6,7 @@ Run:  python eval/bench_deploy.py          (about 30 s)
 A SideBySide-v0 episode (noisy sensors, random obstacles, 360-beam LiDAR at 10 Hz) is
 recorded as a ROS 2 bag with the MPC driving, read back, and replayed through the whole
 deployment tick: polling, the observation pipeline, the MPC (the robust default, built as
-``python -m accompany_gym.deploy run`` builds it: OSQP capped at half the policy budget), the
+``python -m accompany_gym.deploy run`` builds it: each QP solve capped at half the policy budget), the
 safety layer and the tick log (JSON lines to a temporary file). The safety layer is then timed alone on the same ticks.
 Targets: safety layer <= 1 ms per tick at 360 beams; the whole tick well inside the 33 ms
 control period.

@@ -1,4 +1,4 @@
-"""Benchmark: MPC control steps per second (perception + build + OSQP update/solve) and the
+"""Benchmark: MPC control steps per second (perception + build + QP update/solve) and the
 breakdown, on observations recorded from real episodes.
 
 Run:  python eval/bench_mpc.py           (about 20 s)
@@ -6,7 +6,8 @@ Run:  python eval/bench_mpc.py           (about 20 s)
 
 Observations are recorded once from `SideBySideFigure8-v0` (noisy sensors) driven by the MPC;
 the controller is then timed alone on them, so the figures exclude the simulator. Target: at
-least 5,000 steps/s on one core (25x the paper's ~200 Hz), with the p99 step time.
+least 5,000 steps/s on one core (25x the paper's ~200 Hz), with the p99 step time; both QP
+backends (DAQP, the default, and OSQP).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ def record(env_id: str, n: int, seed: int = 0) -> list[dict]:
 def bench(observations: list[dict], config: MpcConfig, repeats: int) -> dict[str, float]:
     env = gym.make("SideBySideFigure8-v0")
     pol = make_policy("mpc", env, config=config)
-    parts = {"perception": [], "build": [], "qp": [], "osqp": [], "total": []}
+    parts = {"perception": [], "build": [], "qp": [], "solve": [], "total": []}
     iters = []
     rates = []
     for _ in range(repeats):
@@ -59,7 +60,7 @@ def bench(observations: list[dict], config: MpcConfig, repeats: int) -> dict[str
             parts["perception"].append(st.perception_s)
             parts["build"].append(st.build_s)
             parts["qp"].append(st.qp_s)
-            parts["osqp"].append(st.solve_time_s)
+            parts["solve"].append(st.solve_time_s)
             iters.append(st.iters)
         rates.append(len(observations) / (time.perf_counter() - r0))
     tot = np.array(parts["total"])
@@ -82,17 +83,20 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     observations = record("SideBySideFigure8-v0", n)
     print(f"MPC benchmark on {n} recorded observations x {repeats} (one process, one core)")
     print(
-        f"{'Np/Nc':>7} {'steps/s':>8} {'median us':>10} {'p99 us':>8} {'perception':>11} {'build':>7} {'OSQP upd+solve':>15} {'(OSQP solve)':>13} {'iters':>6}"
+        f"{'Np/Nc':>7} {'steps/s':>8} {'median us':>10} {'p99 us':>8} {'perception':>11} {'build':>7} {'QP upd+solve':>15} {'(QP solve)':>13} {'iters':>6}"
     )
     results = {}
-    for n_p, n_c in ((10, 3), (20, 5), (40, 10)):
-        r = bench(observations, MpcConfig(horizon_pred=n_p, horizon_ctrl=n_c), repeats)
-        results[f"{n_p}/{n_c}"] = r
-        print(
-            f"{n_p:>3}/{n_c:<3} {r['steps_per_s']:>8.0f} {r['total_us_median']:>10.0f} {r['total_us_p99']:>8.0f} "
-            f"{r['perception_us_median']:>11.0f} {r['build_us_median']:>7.0f} {r['qp_us_median']:>15.0f} "
-            f"{r['osqp_us_median']:>13.0f} {r['iters_median']:>6.0f}"
-        )
+    for solver in ("daqp", "osqp"):
+        print(f"solver {solver}:")
+        for n_p, n_c in ((10, 3), (20, 5), (40, 10)):
+            cfg = MpcConfig(horizon_pred=n_p, horizon_ctrl=n_c, solver=solver)
+            r = bench(observations, cfg, repeats)
+            results[f"{n_p}/{n_c}" + ("" if solver == "daqp" else " osqp")] = r
+            print(
+                f"{n_p:>3}/{n_c:<3} {r['steps_per_s']:>8.0f} {r['total_us_median']:>10.0f} {r['total_us_p99']:>8.0f} "
+                f"{r['perception_us_median']:>11.0f} {r['build_us_median']:>7.0f} {r['qp_us_median']:>15.0f} "
+                f"{r['solve_us_median']:>13.0f} {r['iters_median']:>6.0f}"
+            )
     r = results["20/5"]
     print(
         f"\ndefault (Np 20, Nc 5): {r['steps_per_s']:.0f} steps/s = {r['steps_per_s'] / 200:.1f}x the paper's ~200 Hz; target 5,000"

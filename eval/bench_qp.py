@@ -54,14 +54,16 @@ def record(env_id: str, expert: str, steps: int, seed: int = 1) -> tuple[list[Pr
     return problems, pol
 
 
-def run(backend: object, problems: list[Problem]) -> tuple[np.ndarray, list, int]:
-    times, xs, fails = [], [], 0
+def run(backend: object, problems: list[Problem]) -> tuple[np.ndarray, list, dict[str, int]]:
+    """Solve times [s], solutions (None when failed) and the failures counted by status."""
+    times, xs, fails = [], [], {}
     for p, q, lo, hi, a in problems:
         t0 = time.perf_counter()
         res = backend.solve(p, q, lo, hi, a)  # type: ignore[attr-defined]
         times.append(time.perf_counter() - t0)
         xs.append(res.x)
-        fails += not res.ok
+        if not res.ok:
+            fails[res.status] = fails.get(res.status, 0) + 1
     return np.array(times), xs, fails
 
 
@@ -86,8 +88,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         print(
             f"{expert} ({len(problems)} QPs, {daqp.n} variables, {daqp.m} rows): "
             f"DAQP median {med_d:.1f} us (p99 {np.quantile(t_d, 0.99) * 1e6:.0f}, mean "
-            f"{t_d.mean() * 1e6:.1f}), {f_d} failed; OSQP eps {cfg.eps_abs:g} median {med_o:.1f} us "
-            f"(p99 {np.quantile(t_o, 0.99) * 1e6:.0f}, mean {t_o.mean() * 1e6:.1f}), {f_o} failed; "
+            f"{t_d.mean() * 1e6:.1f}), failed: {f_d or 'none'}; OSQP eps {cfg.eps_abs:g} median {med_o:.1f} us "
+            f"(p99 {np.quantile(t_o, 0.99) * 1e6:.0f}, mean {t_o.mean() * 1e6:.1f}), failed: {f_o or 'none'}; "
             f"OSQP/DAQP mean time {t_o.mean() / t_d.mean():.1f}x; |x_osqp - x_daqp| median "
             f"{np.median(dx):.1e}, max {np.max(dx):.1e}"
         )

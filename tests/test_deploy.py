@@ -50,9 +50,9 @@ from agents import make_policy
             "pid",
             1e-5,
         ),
-        # The robust MPC solves to OSQP's 1e-5 tolerance with soft constraints: float32
-        # rounding of a sample age (one ulp, ~4e-9 s) moves its command by up to ~3e-3.
-        ("SideBySide-v0", {"emtm": {"dropout_start_prob": 0.03}}, "mpc", 1e-2),
+        # The robust MPC, exact with DAQP (measured <= 1.5e-7 over 600 ticks; with OSQP's
+        # 1e-5 tolerance a one-ulp sample age moved its command by up to 3e-3).
+        ("SideBySide-v0", {"emtm": {"dropout_start_prob": 0.03}}, "mpc", 1e-5),
     ],
 )
 def test_sim_episode_recorded_and_replayed_gives_same_observations_and_commands(

@@ -1,10 +1,10 @@
 """The paper's human-accompanying controller: feed-forward + incremental MPC (eqs. 5-10).
 
 Each control step: perception (EMTM + odometry -> zeta, u_h) -> operating point (feed-forward
-``u_d`` and ``zeta_op``) -> condensed QP -> OSQP -> the control law
+``u_d`` and ``zeta_op``) -> condensed QP -> DAQP (or OSQP, ``MpcConfig.solver``) -> the control law
 ``u(k) = u_d(k) + u~(k-1) + du*(k)`` -> saturation -> anti-windup ``u~(k) = u_applied - u_d - u_ob``.
 
-Failure handling, every step: OSQP's status is checked. If the solve fails, the controller uses
+Failure handling, every step: the solver's status is checked. If the solve fails, the controller uses
 the next increment of the previous plan (shifted, clipped to this step's bounds); if there is
 none, it decelerates to a stop at the increment bounds. It never returns a non-finite command.
 """

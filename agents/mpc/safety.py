@@ -100,12 +100,13 @@ class SafetyRows:
         n = 2 * self.n_c
         rows = np.zeros((self.n_rows, n))
         lo = np.full(self.n_rows, -np.inf)
-        # The person's pose in the robot frame now, and predicted with the walk model.
-        robot_in_person = robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, self.d)
-        person0 = relative_pose((0.0, 0.0, 0.0), robot_in_person)
-        e0 = theta @ du0 + f
         obs = sorted(obstacles_xy, key=lambda q: math.hypot(*q))
         obs = [q for q in obs if math.hypot(*q) < cfg.consider_within_m][: cfg.max_obstacles]
+        if obs:
+            # The person's pose in the robot frame now, and predicted with the walk model.
+            robot_in_person = robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, self.d)
+            person0 = relative_pose((0.0, 0.0, 0.0), robot_in_person)
+            e0 = theta @ du0 + f
         r_safe = self.r_robot + cfg.margin_m
         k = 0
         for i in self.steps:
@@ -114,6 +115,9 @@ class SafetyRows:
             rows[k] = th_i[0]
             lo[k] = cfg.rho_min_m - zeta_op[0] - f[3 * (i - 1)]
             k += 1
+            if not obs:  # no obstacle rows in use: they stay zero with no bound
+                k += cfg.max_obstacles
+                continue
             hx, hy, hyaw = unicycle_step(*person0, u_h[0], u_h[1], i * self.tau)
             rho = zeta_op[0] + e0[3 * (i - 1)]
             alpha = zeta_op[1] + e0[3 * (i - 1) + 1]
