@@ -109,18 +109,27 @@ class ScanClusterer:
         self.gap = cluster_gap_m
         a = self.angles
         self.full_circle = len(a) > 1 and abs((a[-1] - a[0]) + (a[1] - a[0]) - 2 * math.pi) < 1e-6
-        self._key: tuple[bytes, bytes] | None = None
+        self._scan_key: bytes | None = None
+        self._mask_key: bytes | None = None
         self._last: list[ScanObstacle] = []
 
     def __call__(
         self, ranges: np.ndarray, person_xy: tuple[float, float] | None
     ) -> list[ScanObstacle]:
-        r = np.asarray(ranges, dtype=np.float64)
-        x, y, valid = self._points(r, person_xy)
-        key = (r.tobytes(), valid.tobytes())
-        if key != self._key:
-            self._last = self._cluster(r, x, y, valid)
-            self._key = key
+        raw = np.asarray(ranges)
+        scan_key = raw.tobytes()
+        if scan_key != self._scan_key:  # a new scan: its points once
+            self._scan_key = scan_key
+            self._mask_key = None  # the clusters belong to the previous scan
+            self._r = raw.astype(np.float64)
+            self._x, self._y, self._valid = self._points(self._r, None)
+        valid = self._valid
+        if person_xy is not None:
+            valid = valid & self._outside_person(self._x, self._y, person_xy)
+        mask_key = valid.tobytes()
+        if mask_key != self._mask_key:
+            self._last = self._cluster(self._r, self._x, self._y, valid)
+            self._mask_key = mask_key
         return self._last
 
     def cluster(
@@ -129,6 +138,11 @@ class ScanClusterer:
         r = np.asarray(ranges, dtype=np.float64)
         return self._cluster(r, *self._points(r, person_xy))
 
+    def _outside_person(
+        self, x: np.ndarray, y: np.ndarray, person_xy: tuple[float, float]
+    ) -> np.ndarray:
+        return np.hypot(x - person_xy[0], y - person_xy[1]) > self.clearance
+
     def _points(
         self, r: np.ndarray, person_xy: tuple[float, float] | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -136,7 +150,7 @@ class ScanClusterer:
         x = r * self.cos
         y = r * self.sin
         if person_xy is not None:
-            valid &= np.hypot(x - person_xy[0], y - person_xy[1]) > self.clearance
+            valid &= self._outside_person(x, y, person_xy)
         return x, y, valid
 
     def _cluster(

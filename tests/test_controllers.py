@@ -196,6 +196,38 @@ def test_scan_clustering_excludes_the_person_and_joins_the_seam():
     assert len(at_person) == 1 and at_person[0].range_m == 2.0  # the person's returns are gone
 
 
+def test_cached_clustering_equals_clustering_every_call():
+    """ScanClusterer reuses clusters while the scan and the person mask are unchanged: over a
+    sequence of repeated and new scans with the person moving, each call equals a fresh one."""
+    from agents.avoidance import ScanClusterer
+
+    rng = np.random.default_rng(0)
+    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+    sc = ScanClusterer(angles, 10.0, 0.5, 0.3)
+    scan = np.full(360, 10.0, np.float32)
+    reused = 0
+    for k in range(300):
+        if k % 3 == 0:  # a new scan every third step, as a 10 Hz LiDAR at 30 Hz control
+            scan = np.full(360, 10.0, np.float32)
+            for _ in range(4):
+                i = int(rng.integers(0, 350))
+                scan[i : i + int(rng.integers(2, 10))] = rng.uniform(0.5, 6.0)
+            if k % 9 == 0:
+                scan[:3] = scan[-3:] = 2.0
+        person = None if k % 7 == 0 else (float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2)))
+        before = sc._last
+        got = sc(scan, person)
+        reused += got is before
+        assert got == sc.cluster(scan, person)
+    assert 50 < reused < 250  # both the cached and the fresh path ran
+    # A new scan with the same returns (mask) at other ranges is clustered anew.
+    a = np.full(360, 10.0, np.float32)
+    a[100:105] = 2.0
+    b = a.copy()
+    b[100:105] = 3.0
+    assert sc(a, (0.0, 5.0))[0].range_m == 2.0 and sc(b, (0.0, 5.0))[0].range_m == 3.0
+
+
 def test_all_policies_follow_the_protocol():
     env = gym.make("SideBySideLine-v0")
     obs, _ = env.reset(seed=0)

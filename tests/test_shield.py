@@ -125,7 +125,7 @@ def test_early_exit_gives_the_choice_of_scoring_every_candidate():
         keep = (rr < 10.0) & (rr > 0) & (np.hypot(px - person[0], py - person[1]) > 0.5)
         keep &= rr < abs(v_t) * DT + v_t * v_t / (2 * s.brake) + 0.25 + CFG.obstacle_margin_m + 0.2
         cands = np.linspace(v_t, min(max(0.0, v_lo), v_hi), CFG.candidates)
-        score = s.scores(cands, w_t, np.column_stack([px[keep], py[keep]]), person, vel)
+        score = s.scores(cands, w_t, px[keep], py[keep], person, vel)
         ok = np.flatnonzero(score >= 0)
         i = int(ok[0]) if len(ok) else int(np.argmax(score))
         assert (v, w) == (float(cands[i]), float(w_t))

@@ -88,42 +88,41 @@ class BrakingShield:
         self.activations = 0
 
     def _paths(self, v0: np.ndarray, w0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Braking paths of the candidate speeds ``v0`` (K,): positions (K, T, 2) and times (T,)."""
+        """Braking paths of the candidate speeds ``v0`` (K,): x and y (K, T) and times (T,)."""
         c = self.cfg
         h = c.sim_dt_s
         n_first = max(1, round(self.dt / h))
         t_stop = float(np.max(np.abs(v0))) / self.brake if len(v0) else 0.0
         n = n_first + math.ceil(t_stop / h) + 1
         t = h * np.arange(1, n + 1)
-        k = len(v0)
-        v = np.empty((k, n))
         tb = np.maximum(t - n_first * h, 0.0)  # time spent braking
-        v[:] = np.sign(v0)[:, None] * np.maximum(
-            np.abs(v0)[:, None] - self.brake * tb[None, :], 0.0
-        )
+        v = np.sign(v0)[:, None] * np.maximum(np.abs(v0)[:, None] - self.brake * tb[None, :], 0.0)
         w = math.copysign(1.0, w0) * np.maximum(abs(w0) - self.brake_w * tb, 0.0)
         yaw = np.cumsum(w) * h - w * h  # heading at the start of each sub-step
         x = np.cumsum(v * np.cos(yaw)[None, :] * h, axis=1)
         y = np.cumsum(v * np.sin(yaw)[None, :] * h, axis=1)
-        return np.stack([x, y], axis=-1), t, v
+        return x, y, t
 
     def scores(
         self,
         cands: np.ndarray,
         w_t: float,
-        pts: np.ndarray,
+        px: np.ndarray,
+        py: np.ndarray,
         person_pose: tuple[float, float, float] | None,
         person_velocity: tuple[float, float],
     ) -> np.ndarray:
-        """Clearance left along each candidate speed's braking path (>= 0: safe), (K,)."""
+        """Clearance left along each candidate speed's braking path (>= 0: safe), (K,);
+        ``px, py`` (P,) the LiDAR returns that count as obstacles, robot frame."""
         c = self.cfg
-        paths, t, _ = self._paths(cands, w_t)
+        x, y, t = self._paths(cands, w_t)
         score = np.full(len(cands), np.inf)
-        if len(pts):
-            d_now = float(np.min(np.hypot(pts[:, 0], pts[:, 1]))) - self.r_robot
+        if len(px):
+            d_now = float(np.min(np.hypot(px, py))) - self.r_robot
             need = min(c.obstacle_margin_m, d_now)
-            diff = paths[:, :, None, :] - pts[None, None, :, :]
-            d = np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=(1, 2))) - self.r_robot
+            dx = x[:, :, None] - px[None, None, :]
+            dy = y[:, :, None] - py[None, None, :]
+            d = np.sqrt(np.min(dx * dx + dy * dy, axis=(1, 2))) - self.r_robot
             score = np.minimum(score, d - need)
         if person_pose is not None:
             hx, hy, hyaw = person_pose
@@ -138,10 +137,7 @@ class BrakingShield:
             gap = self.r_robot + self.r_person
             d_now = math.hypot(hx, hy) - gap
             need = min(c.person_margin_m, d_now)
-            dp = (
-                np.min(np.hypot(paths[:, :, 0] - qx[None, :], paths[:, :, 1] - qy[None, :]), axis=1)
-                - gap
-            )
+            dp = np.min(np.hypot(x - qx[None, :], y - qy[None, :]), axis=1) - gap
             score = np.minimum(score, dp - need)
         return score
 
@@ -174,16 +170,16 @@ class BrakingShield:
             + 0.2
         )
         keep &= r < reach
-        pts = np.column_stack([px[keep], py[keep]])
-        stop = min(max(0.0, v_lo), v_hi)  # the hardest reachable braking
-        cands = np.linspace(v_t, stop, max(2, c.candidates))
+        ox, oy = px[keep], py[keep]
         # The command itself first: it is kept whenever it is safe, and the other candidates
         # (slower, |v| <= |v_t|, so the same time grid) do not change that choice.
-        score = self.scores(cands[:1], w_t, pts, person_pose, person_velocity)
+        score = self.scores(np.array([v_t]), w_t, ox, oy, person_pose, person_velocity)
         if score[0] >= 0.0:
             self.active = False
-            return float(cands[0]), float(w_t)
-        score = self.scores(cands, w_t, pts, person_pose, person_velocity)
+            return float(v_t), float(w_t)
+        stop = min(max(0.0, v_lo), v_hi)  # the hardest reachable braking
+        cands = np.linspace(v_t, stop, max(2, c.candidates))
+        score = self.scores(cands, w_t, ox, oy, person_pose, person_velocity)
         ok = np.flatnonzero(score >= 0.0)
         i = int(ok[0]) if len(ok) else int(np.argmax(score))
         self.active = i != 0
