@@ -126,13 +126,7 @@ class SafetyRows:
             th_r = hyaw - beta
             px = hx + rho * math.cos(phi) - self.d * math.cos(th_r)
             py = hy + rho * math.sin(phi) - self.d * math.sin(th_r)
-            jac = np.array(
-                [
-                    [math.cos(phi), -rho * math.sin(phi), -self.d * math.sin(th_r)],
-                    [math.sin(phi), rho * math.cos(phi), self.d * math.cos(th_r)],
-                ]
-            )
-            jt = jac @ th_i  # (2, 2 Nc): d position / d dU
+            jt = None  # (2, 2 Nc): d position / d dU, formed when a row needs it
             tx, ty = math.cos(th_r), math.sin(th_r)  # predicted heading
             lx, ly = -ty, tx  # its left normal
             for j in range(cfg.max_obstacles):
@@ -140,12 +134,24 @@ class SafetyRows:
                     qx, qy = obs[j]
                     along = tx * (qx - px) + ty * (qy - py)
                     lat = lx * (px - qx) + ly * (py - qy)
-                    if -r_safe - cfg.alongside_m <= along < -r_safe and abs(lat) < r_safe:
+                    behind = -r_safe - cfg.alongside_m <= along < -r_safe and abs(lat) < r_safe
+                    beside = -r_safe <= along <= r_safe + cfg.alongside_m
+                    if jt is None and (behind or beside):
+                        jac = np.array(
+                            [
+                                [math.cos(phi), -rho * math.sin(phi), -self.d * math.sin(th_r)],
+                                [math.sin(phi), rho * math.cos(phi), self.d * math.cos(th_r)],
+                            ]
+                        )
+                        jt = jac @ th_i
+                    if behind:
+                        assert jt is not None
                         # Passed, and in the robot's lane behind it: do not back into it.
                         coeff = tx * jt[0] + ty * jt[1]
                         rows[k] = coeff
                         lo[k] = r_safe + along + coeff @ du0
-                    elif -r_safe <= along <= r_safe + cfg.alongside_m:
+                    elif beside:
+                        assert jt is not None
                         # Alongside (or about to be): stay to one side of it.
                         side = math.copysign(1.0, lat) if abs(lat) > 0.05 else self.s
                         if side != self.s:
