@@ -1,7 +1,7 @@
 """Behavioural cloning and DAgger from the MPC expert.
 
-Run:  python train/dagger.py --install                                  (BC + 4 DAgger rounds, ~3 min)
-      python train/dagger.py --rounds 0 --expert-steps 32000 --install  (BC only, ~1.5 min)
+Run:  python train/dagger.py --install                                  (BC + 4 DAgger rounds, ~1.7 min)
+      python train/dagger.py --rounds 0 --expert-steps 32000 --install  (BC only, ~1 min)
       python train/dagger.py --install            (also copy the bundle to agents/learned/pretrained/)
 
 Writes ``runs/<env>__<algo>__<seed>__<time>/`` with ``args.json``, ``demos.npz`` (the aggregated

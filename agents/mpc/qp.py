@@ -18,6 +18,7 @@ error and does not raise when ``Px`` has the wrong length, so the length is chec
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -248,6 +249,7 @@ class DaqpQP:
             return QpResult(None, "non-finite problem data", False, 0, 0.0)
         if np.isnan(lo).any() or np.isnan(hi).any():
             return QpResult(None, "non-finite bounds", False, 0, 0.0)
+        t0 = time.perf_counter()  # the whole call: DAQP's solve_time leaves out its setup
         x, _f, flag, info = self._daqp.solve(
             p,
             q,
@@ -264,7 +266,7 @@ class DaqpQP:
             _DAQP_STATUS.get(flag, f"daqp exit flag {flag}"),
             ok,
             int(info["iterations"]),
-            float(info["solve_time"]),
+            time.perf_counter() - t0,
         )
 
 
