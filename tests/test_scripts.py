@@ -131,3 +131,13 @@ def test_compare_table_and_figures(tmp_path, monkeypatch):
     assert res["SideBySideLine-v0/mpc"]["rmse_rho_m"] < 0.05
     assert (tmp_path / "compare.png").stat().st_size > 0
     assert (tmp_path / "compare_trajectories.png").stat().st_size > 0
+
+
+def test_bench_collect_runs_every_collector_for_each_expert():
+    from eval import bench_collect
+
+    res = bench_collect.main(["--steps", "120", "--expert", "mpc-bd", "pid"])
+    assert set(res) == {"mpc-bd", "pid"}
+    for r in res.values():
+        assert set(r) == {"sync_1", "async_2", "single_1", "pool_2", "pool_2_per_core"}
+        assert all(v > 0 for v in r.values())
