@@ -55,6 +55,29 @@ def _upper_csc(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return rows, cols, rows.astype(np.int64), indptr.astype(np.int64)
 
 
+def _check_sizes(
+    p: np.ndarray,
+    q: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    a: np.ndarray | None,
+    n: int,
+    m: int,
+    variable_a: bool,
+) -> None:
+    """Raises on data that does not fit the problem (OSQP would print and go on)."""
+    if p.shape != (n, n) or q.shape != (n,) or lo.shape != (m,) or hi.shape != (m,):
+        raise ValueError(
+            f"QP update has the wrong size: P {p.shape}, q {q.shape}, l {lo.shape}, u {hi.shape}; "
+            f"this problem has n = {n} variables and m = {m} constraints"
+        )
+    if a is not None and (not variable_a or a.shape != (m, n)):
+        raise ValueError(
+            f"this QP was set up with a constant A, or A has the wrong shape ({a.shape}, "
+            f"expected ({m}, {n})): pass a only with a_mask set up"
+        )
+
+
 class DenseUpperQP:
     """``min 1/2 x'Px + q'x  s.t.  l <= A x <= u`` with a dense P pattern.
 
@@ -127,23 +150,12 @@ class DenseUpperQP:
         hi: np.ndarray,
         a: np.ndarray | None = None,
     ) -> QpResult:
-        if (
-            p.shape != (self.n, self.n)
-            or q.shape != (self.n,)
-            or lo.shape != (self.m,)
-            or hi.shape != (self.m,)
-        ):
-            raise ValueError(
-                f"QP update has the wrong size: P {p.shape}, q {q.shape}, l {lo.shape}, u {hi.shape}; "
-                f"this problem has n = {self.n} variables and m = {self.m} constraints"
-            )
+        _check_sizes(p, q, lo, hi, a, self.n, self.m, self._a_idx is not None)
         px = p[self._rows, self._cols]
         if not (np.isfinite(px).all() and np.isfinite(q).all()):
             return QpResult(None, "non-finite problem data", False, 0, 0.0)
         ax = None
         if a is not None:
-            if self._a_idx is None or a.shape != (self.m, self.n):
-                raise ValueError("this QP was set up with a constant A (or A has the wrong shape)")
             ax = a[self._a_idx]
             if not np.isfinite(ax).all():
                 return QpResult(None, "non-finite constraint data", False, 0, 0.0)
@@ -230,19 +242,8 @@ class DaqpQP:
         hi: np.ndarray,
         a: np.ndarray | None = None,
     ) -> QpResult:
-        if (
-            p.shape != (self.n, self.n)
-            or q.shape != (self.n,)
-            or lo.shape != (self.m,)
-            or hi.shape != (self.m,)
-        ):
-            raise ValueError(
-                f"QP update has the wrong size: P {p.shape}, q {q.shape}, l {lo.shape}, u {hi.shape}; "
-                f"this problem has n = {self.n} variables and m = {self.m} constraints"
-            )
+        _check_sizes(p, q, lo, hi, a, self.n, self.m, self._a_variable)
         if a is not None:
-            if not self._a_variable or a.shape != (self.m, self.n):
-                raise ValueError("this QP was set up with a constant A (or A has the wrong shape)")
             if not np.isfinite(a).all():
                 return QpResult(None, "non-finite constraint data", False, 0, 0.0)
         if not (np.isfinite(p).all() and np.isfinite(q).all()):
