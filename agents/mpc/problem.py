@@ -67,7 +67,7 @@ class MpcConfig(ConfigBase):
             Opt-in; measured in the README (fewer lost persons on SideBySide-v0, more
             collisions).
         solver: the QP backend (agents/mpc/qp.py): "daqp" (default; a dense dual active-set
-            solver, exact to its feasibility tolerance 1e-6; 5-27x faster on the experts' problems)
+            solver, exact to its feasibility tolerance 1e-6; 6-29x less solve time on the experts' QPs)
             or "osqp" (ADMM, the paper's solver; accurate to eps_abs/eps_rel).
         eps_abs, eps_rel: OSQP tolerances (the default 1e-3 is too loose for expert labels);
             not used by DAQP.
