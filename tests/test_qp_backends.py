@@ -170,3 +170,23 @@ def test_closed_loop_is_the_same_controller_with_either_backend(name, atol):
             break
     assert both >= 590
     assert worst < atol, worst
+
+
+def test_daqp_time_limit_stops_a_solve_and_reports_it():
+    """The deployment caps each solve in wall time. With a limit no solve can meet, every
+    solve that runs long enough for DAQP to check its clock stops and says so; the others are
+    the unlimited answer."""
+    rng = np.random.default_rng(0)
+    a_con = constraint_matrix(10)
+    stopped = 0
+    for _ in range(30):
+        p, q, lo, hi = _mpc_qp(rng, n_p=40, n_c=10, scale=6.0, du_max=0.02)
+        free = DaqpQP(a_con, 1000).solve(p, q, lo, hi)
+        capped = DaqpQP(a_con, 1000, time_limit_s=1e-12).solve(p, q, lo, hi)
+        assert free.ok
+        if capped.ok:
+            np.testing.assert_array_equal(capped.x, free.x)
+        else:
+            assert capped.status == "time limit reached" and capped.x is None
+            stopped += 1
+    assert stopped >= 5
