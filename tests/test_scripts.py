@@ -141,3 +141,11 @@ def test_bench_collect_runs_every_collector_for_each_expert():
     for r in res.values():
         assert set(r) == {"sync_1", "async_2", "single_1", "pool_2", "pool_2_per_core"}
         assert all(v > 0 for v in r.values())
+
+
+def test_bench_qp_solves_the_recorded_problems_with_both_backends():
+    from eval import bench_qp
+
+    res = bench_qp.main(["--steps", "100"])
+    assert set(res) == {"mpc-bd_ratio", "mpc_ratio"}
+    assert all(v > 0 for v in res.values())
