@@ -39,7 +39,7 @@ from accompany_gym.deploy.sim import record_sim
 from agents import make_policy
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> dict[str, float]:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--steps", type=int, default=None)
@@ -107,6 +107,13 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"  ratio budget / p99 tick: {33.333 / np.percentile(tk, 99):.0f}x; ticks over the 20 ms policy budget: {int((pm > 20).sum())} of {len(pm)}"
     )
+    return {
+        "safety_us_median": float(np.median(sm) * 1e3),
+        "tick_ms_median": float(np.median(tk)),
+        "tick_ms_p99": float(np.percentile(tk, 99)),
+        "policy_ms_median": float(np.median(pm)),
+        "ticks_over_budget": float((pm > 20).sum()),
+    }
 
 
 if __name__ == "__main__":

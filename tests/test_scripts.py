@@ -149,3 +149,11 @@ def test_bench_qp_solves_the_recorded_problems_with_both_backends():
     res = bench_qp.main(["--steps", "100"])
     assert set(res) == {"mpc-bd_ratio", "mpc_ratio"}
     assert all(v > 0 for v in res.values())
+
+
+def test_bench_deploy_quick():
+    from eval import bench_deploy
+
+    res = bench_deploy.main(["--quick"])
+    assert 0 < res["safety_us_median"] and 0 < res["tick_ms_median"] <= res["tick_ms_p99"]
+    assert res["ticks_over_budget"] >= 0
