@@ -212,13 +212,11 @@ class BehaviouralAvoidance:
         config: AvoidanceConfig | None = None,
     ) -> None:
         self.cfg = config or AvoidanceConfig()
-        self.angles = np.asarray(angles, dtype=np.float64)
-        self.max_range = max_range_m
         self.r_robot = robot_radius_m
         self.r_person = person_radius_m
         self.s = math.sin(alpha_d_rad)
         self._clusterer = ScanClusterer(
-            self.angles,
+            angles,
             max_range_m,
             person_radius_m + self.cfg.person_exclusion_m,
             self.cfg.cluster_gap_m,

@@ -94,6 +94,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             f"{np.median(dx):.1e}, max {np.max(dx):.1e}"
         )
         out[f"{expert}_ratio"] = float(t_o.mean() / t_d.mean())
+        out[f"{expert}_daqp_failed"] = float(sum(f_d.values()))
+        out[f"{expert}_osqp_failed"] = float(sum(f_o.values()))
+        out[f"{expert}_max_dx"] = float(np.max(dx)) if dx else float("nan")
     return out
 
 

@@ -147,8 +147,11 @@ def test_bench_qp_solves_the_recorded_problems_with_both_backends():
     from eval import bench_qp
 
     res = bench_qp.main(["--steps", "100"])
-    assert set(res) == {"mpc-bd_ratio", "mpc_ratio"}
-    assert all(v > 0 for v in res.values())
+    assert res["mpc-bd_ratio"] > 0 and res["mpc_ratio"] > 0
+    # Both backends solve the same problems: DAQP every one of the plain MPC's, and the
+    # answers agree to OSQP's tolerance.
+    assert res["mpc-bd_daqp_failed"] == 0
+    assert res["mpc-bd_max_dx"] < 1e-3 and res["mpc_max_dx"] < 0.1
 
 
 def test_bench_deploy_quick():
@@ -156,4 +159,5 @@ def test_bench_deploy_quick():
 
     res = bench_deploy.main(["--quick"])
     assert 0 < res["safety_us_median"] and 0 < res["tick_ms_median"] <= res["tick_ms_p99"]
-    assert res["ticks_over_budget"] >= 0
+    # The policy runs inside the tick: its time cannot exceed the whole tick's.
+    assert 0 < res["policy_ms_median"] <= res["tick_ms_median"]
