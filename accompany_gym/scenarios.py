@@ -138,7 +138,7 @@ def _presets() -> dict[str, Preset]:
                 }
             },
             600.0,
-            "A recorded walk (ETH/UCY or CSV): gym.make(..., path=FILE, person_id=None, "
+            "A recorded walk: gym.make(..., recording=NAME or path=FILE, person_id=None, "
             "random_track=False); ends with the track.",
         ),
         Preset(

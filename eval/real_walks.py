@@ -1,6 +1,6 @@
 """Policies on real walks: random ETH/UCY tracks replayed as the person (SideBySideReplay-v0).
 
-Run:  python eval/real_walks.py                      (../shared/data/ethucy, 10 tracks per file)
+Run:  python eval/real_walks.py                      (the shipped ETH/UCY recordings, 10 tracks each)
       python eval/real_walks.py --data DIR --tracks 20 --policies mpc pid dagger
 
 For each recording (``*.txt`` in ETH/UCY format, or ``*.csv``) and each seed, the env picks a
@@ -21,9 +21,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from accompany_gym.data import DATA_DIR
 from eval.common import rollout
 
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ethucy"
+DEFAULT_DATA = DATA_DIR / "ethucy"
 ENV_ID = "SideBySideReplay-v0"
 
 

@@ -6,7 +6,6 @@ import copy
 import math
 import pickle
 import warnings
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -15,9 +14,8 @@ from gymnasium.utils.env_checker import check_env
 
 import accompany_gym
 from accompany_gym.config import ConfigError, RewardConfig
+from accompany_gym.data import recording_path
 from accompany_gym.interaction import zeta_from_poses
-
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ethucy"
 
 
 def _csv(tmp_path_factory) -> str:
@@ -264,12 +262,16 @@ def test_time_limits_match_the_scenarios(replay_csv):
     assert trunc and n == pytest.approx(39.75 * 30, abs=2)  # the track's length
 
 
-@pytest.mark.skipif(not (DATA / "biwi_hotel.txt").exists(), reason=f"no ETH/UCY data at {DATA}")
-def test_replay_env_on_real_data():
-    env = gym.make("SideBySideReplay-v0", path=str(DATA / "biwi_hotel.txt"))
+def test_replay_env_on_a_shipped_recording():
+    env = gym.make("SideBySideReplay-v0", recording="biwi_hotel")
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)
-    assert "biwi_hotel.txt person" in env.unwrapped.walker.motion.describe()
+    assert "biwi_hotel person" in env.unwrapped.walker.motion.describe()
+    by_path = gym.make("SideBySideReplay-v0", path=str(recording_path("biwi_hotel")))
+    obs2, _ = by_path.reset(seed=0)
+    assert all(np.array_equal(obs[k], obs2[k]) for k in obs)
+    with pytest.raises(ConfigError, match="unknown recording 'nope'"):
+        gym.make("SideBySideReplay-v0", recording="nope")
 
 
 def test_bad_actions_get_clear_errors_or_clipping():
@@ -328,7 +330,7 @@ def test_config_errors_through_gym_make():
         gym.make("SideBySide-v0", person={"radius_m": -1.0})
     with pytest.raises(ConfigError, match="only apply to the replay scenario"):
         gym.make("SideBySideLine-v0", path="x.csv")
-    with pytest.raises(ConfigError, match="give the recording with path"):
+    with pytest.raises(ConfigError, match="give either recording=NAME"):
         gym.make("SideBySideReplay-v0")
     with pytest.raises(ValueError, match="render_mode"):
         gym.make("SideBySide-v0", render_mode="ascii")

@@ -3,18 +3,18 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from accompany_gym.config import ConfigError, PersonConfig
+from accompany_gym.data import DATA_DIR, RECORDINGS, recording_path
 from accompany_gym.geometry import wrap_angle
 from accompany_gym.humans import MOTIONS, Walker, make_motion
 from accompany_gym.humans.replay import ReplayMotion, load_tracks
 from accompany_gym.world.obstacles import ObstacleSet
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ethucy"
+DATA = DATA_DIR / "ethucy"
 DT = 1 / 30
 LIM = PersonConfig()
 
@@ -195,16 +195,21 @@ def test_replay_errors_are_clear(tmp_path):
     m = make_motion("replay", {"path": str(short)})
     with pytest.raises(ConfigError, match="no walking track"):
         m.reset(np.random.default_rng(0), LIM, DT)
-    with pytest.raises(ConfigError, match="give the recording with path"):
+    with pytest.raises(ConfigError, match="give either recording=NAME"):
         make_motion("replay", {})
+    with pytest.raises(ConfigError, match="not both"):
+        make_motion("replay", {"path": str(short), "recording": "biwi_hotel"})
 
 
-needs_data = pytest.mark.skipif(
-    not (DATA / "biwi_hotel.txt").exists(), reason=f"ETH/UCY data not found at {DATA}"
-)
+def test_shipped_recordings_are_named_and_unknown_names_list_them():
+    for name in RECORDINGS:
+        assert recording_path(name).stat().st_size > 100_000
+    m = make_motion("replay", {"recording": "biwi_hotel"})
+    assert m.tracks == load_tracks(DATA / "biwi_hotel.txt")
+    with pytest.raises(ConfigError, match="unknown recording 'hotel'.*biwi_hotel"):
+        make_motion("replay", {"recording": "hotel"})
 
 
-@needs_data
 def test_ethucy_tracks_load_with_detected_frame_step():
     hotel = load_tracks(DATA / "biwi_hotel.txt")
     eth = load_tracks(DATA / "biwi_eth.txt")
@@ -215,7 +220,6 @@ def test_ethucy_tracks_load_with_detected_frame_step():
         assert np.median(dts) == pytest.approx(0.4)
 
 
-@needs_data
 def test_ethucy_replay_picks_longest_walking_track_and_stays_human():
     m = make_motion("replay", {"path": str(DATA / "biwi_eth.txt")})
     m.reset(np.random.default_rng(0), LIM, DT)
@@ -236,7 +240,6 @@ def test_ethucy_replay_picks_longest_walking_track_and_stays_human():
         make_motion("replay", {"path": str(DATA / "biwi_hotel.txt"), "person_id": 999999})
 
 
-@needs_data
 def test_random_track_replay_never_fails_a_reset():
     """Some ETH tracks are faster than the person's limit: a random pick sets them aside and
     draws another (it used to raise on ~10 % of resets of biwi_eth), and stays seeded."""

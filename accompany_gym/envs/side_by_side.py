@@ -62,11 +62,12 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     Truncated by the registered time limit, or when a replayed track ends.
 
     ## Arguments
-    ``gym.make(id, render_mode=None, config=None, noise_free=False, path=None, person_id=None,
-    random_track=None, **overrides)``: ``config`` an :class:`~accompany_gym.config.EnvConfig`
+    ``gym.make(id, render_mode=None, config=None, noise_free=False, recording=None, path=None,
+    person_id=None, random_track=None, **overrides)``: ``config`` an :class:`~accompany_gym.config.EnvConfig`
     or dict; ``overrides`` deep-merge onto the preset (e.g. ``lidar={"num_beams": 64}``);
-    ``noise_free`` makes EMTM, LiDAR and odometry ideal (the paper's simulation); ``path``,
-    ``person_id``, ``random_track`` select the replayed recording (``SideBySideReplay-v0``).
+    ``noise_free`` makes EMTM, LiDAR and odometry ideal (the paper's simulation); ``recording``
+    (a shipped one, e.g. ``"biwi_hotel"``) or ``path`` (a file), ``person_id`` and
+    ``random_track`` select the replayed walk (``SideBySideReplay-v0``).
 
     ## Version History
     * v0: initial release.
@@ -82,6 +83,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         config: EnvConfig | Mapping[str, Any] | None = None,
         noise_free: bool = False,
         path: str | None = None,
+        recording: str | None = None,
         person_id: int | None = None,
         random_track: bool | None = None,
         **overrides: Any,
@@ -95,7 +97,12 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.preset = PRESETS[preset]
         replay_kw: dict[str, Any] = {
             k: v
-            for k, v in (("path", path), ("person_id", person_id), ("random_track", random_track))
+            for k, v in (
+                ("path", path),
+                ("recording", recording),
+                ("person_id", person_id),
+                ("random_track", random_track),
+            )
             if v is not None
         }
         if "path" in replay_kw:

@@ -1,6 +1,7 @@
 """Replay of recorded walks: the ETH/UCY text format and plain CSV.
 
-ETH/UCY files (see ``shared/data/ethucy/README.md``): whitespace-separated rows
+ETH/UCY files (the package ships five: ``accompany_gym/data/ethucy/``, named in
+:data:`accompany_gym.data.RECORDINGS`): whitespace-separated rows
 ``frame person_id x y [ignored...]``, one row per (frame, person), annotated every 0.4 s.
 The frame step per annotation differs between scenes (10, or 6 in biwi_eth); it is detected
 as the most common frame difference within the tracks.
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from accompany_gym.config import ConfigBase, ConfigError, PersonConfig
+from accompany_gym.data import RECORDINGS, recording_path
 from accompany_gym.humans.base import Motion, PersonState
 
 HEADING_HOLD_SPEED_MPS = 0.1
@@ -206,6 +208,8 @@ class ReplayConfig(ConfigBase):
 
     Args:
         path: an ETH/UCY text file or a CSV file (see module docs).
+        recording: instead of ``path``, the name of a shipped recording
+            (:data:`accompany_gym.data.RECORDINGS`, e.g. ``"biwi_hotel"``).
         person_id: the track to replay; None picks the longest walking track.
         random_track: pick a random qualifying track on every reset instead.
         fmt: "auto" (by suffix / header), "ethucy" or "csv".
@@ -215,6 +219,7 @@ class ReplayConfig(ConfigBase):
     """
 
     path: str = ""
+    recording: str = ""
     person_id: int | None = None
     random_track: bool = False
     fmt: str = "auto"
@@ -225,15 +230,32 @@ class ReplayConfig(ConfigBase):
     sample_period_s: float = 0.4
 
     def __post_init__(self) -> None:
-        if not self.path:
+        if bool(self.path) == bool(self.recording):
             raise ConfigError(
-                "replay: give the recording with path=FILE (an ETH/UCY .txt or a t,x,y[,yaw] CSV), "
-                "e.g. gym.make('SideBySideReplay-v0', path='biwi_hotel.txt')"
+                "replay: give either recording=NAME, one of the shipped recordings "
+                f"({', '.join(RECORDINGS)}), or path=FILE (an ETH/UCY .txt or a t,x,y[,yaw] CSV), "
+                "e.g. gym.make('SideBySideReplay-v0', recording='biwi_hotel')"
+                + (" — not both" if self.path else "")
             )
+        if self.recording:
+            recording_path(self.recording)  # unknown names list the known ones
         if self.fmt not in ("auto", "ethucy", "csv"):
             raise ConfigError(f"replay.fmt must be 'auto', 'ethucy' or 'csv', got {self.fmt!r}")
         if not self.sample_period_s > 0 or self.smoothing_s < 0:
             raise ConfigError("replay: sample_period_s must be > 0 and smoothing_s >= 0")
+
+
+    @property
+    def source(self) -> str:
+        """The file replayed: ``path``, or the shipped file of ``recording``."""
+        if self.recording:
+            return str(recording_path(self.recording))
+        return self.path
+
+    @property
+    def label(self) -> str:
+        """How messages name the recording."""
+        return self.recording or self.path
 
 
 def _within_speed_limit(track: ResampledTrack, limits: PersonConfig) -> bool:
@@ -247,12 +269,12 @@ class ReplayMotion(Motion):
 
     def __init__(self, cfg: ReplayConfig) -> None:
         self.cfg = cfg
-        self.tracks = load_tracks(cfg.path, cfg.fmt, cfg.sample_period_s)
+        self.tracks = load_tracks(cfg.source, cfg.fmt, cfg.sample_period_s)
         self.track: ResampledTrack | None = None
         if cfg.person_id is not None and cfg.person_id not in {tr.person_id for tr in self.tracks}:
             ids = sorted(tr.person_id for tr in self.tracks)
             raise ConfigError(
-                f"replay: person_id {cfg.person_id} is not in {cfg.path!r} "
+                f"replay: person_id {cfg.person_id} is not in {cfg.label!r} "
                 f"(it has {len(ids)} tracks, ids {ids[0]}..{ids[-1]})"
             )
 
@@ -273,14 +295,14 @@ class ReplayMotion(Motion):
             chosen = next(tr for tr in self.tracks if tr.person_id == c.person_id)
             if chosen.duration_s < 2 * dt or len(chosen.t) < 2:
                 raise ConfigError(
-                    f"replay: track {c.person_id} of {c.path!r} is too short to replay"
+                    f"replay: track {c.person_id} of {c.label!r} is too short to replay"
                 )
             candidates = [chosen]
         else:
             candidates = self._walking(limits)
             if not candidates:
                 raise ConfigError(
-                    f"replay: {c.path!r} has no walking track of at least {c.min_duration_s} s "
+                    f"replay: {c.label!r} has no walking track of at least {c.min_duration_s} s "
                     f"and {c.min_distance_m} m; lower min_duration_s/min_distance_m or give person_id"
                 )
             if c.random_track:
@@ -294,7 +316,7 @@ class ReplayMotion(Motion):
                         self.track = track
                         return
                 raise ConfigError(
-                    f"replay: every walking track of {c.path!r} is faster than "
+                    f"replay: every walking track of {c.label!r} is faster than "
                     f"PersonConfig.max_speed_mps={limits.max_speed_mps}; raise it "
                     "(person={'max_speed_mps': ...})"
                 )
@@ -302,7 +324,7 @@ class ReplayMotion(Motion):
         track = _resample_cached(candidates[0], dt, c.smoothing_s)
         if not _within_speed_limit(track, limits):
             raise ConfigError(
-                f"replay: track {track.person_id} of {c.path!r} reaches {np.max(track.v):.2f} m/s, above "
+                f"replay: track {track.person_id} of {c.label!r} reaches {np.max(track.v):.2f} m/s, above "
                 f"PersonConfig.max_speed_mps={limits.max_speed_mps}; choose another person_id"
             )
         self.track = track
@@ -329,8 +351,8 @@ class ReplayMotion(Motion):
     def describe(self) -> str:
         tr = self.track
         if tr is None:
-            return f"replay of {self.cfg.path}"
-        return f"replay of {os.path.basename(self.cfg.path)} person {tr.person_id} ({tr.duration_s:.1f} s)"
+            return f"replay of {self.cfg.label}"
+        return f"replay of {os.path.basename(self.cfg.label)} person {tr.person_id} ({tr.duration_s:.1f} s)"
 
 
 _RESAMPLE_CACHE: dict[tuple[int, int, float, float], ResampledTrack] = {}
