@@ -317,9 +317,14 @@ class EmtmConfig(ConfigBase):
     dropout_end_prob: float = 0.3
     #: Transmitter pose in the robot's base frame (axle midpoint) [m, m, rad].
     transmitter_pose_robot: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: A sample whose quality is below this is reported LOST: the gate the deployment's EMTM
+    #: driver applies (:mod:`accompany_gym.deploy.emtm`), applied in simulation too so that a
+    #: policy sees the same status from the same sample on both sides.
+    reject_quality: float = 0.1
 
     def __post_init__(self) -> None:
         _positive(self, "rate_hz", "max_range_m", "ref_range_m", "uncertain_range_m")
+        _probability(self, "reject_quality")
         _positive(self, "bias_wavelength_m")
         _non_negative(
             self,

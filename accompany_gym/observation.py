@@ -16,7 +16,9 @@ key                 shape       meaning
 ``odom_twist``      (2,)        measured forward speed [m/s] and turn rate [rad/s]
 ==================  ==========  =============================================================
 
-Ages saturate at ``EnvConfig.max_age_s``. The privileged variant adds the truth:
+Ages are rounded to whole microseconds and saturate at ``EnvConfig.max_age_s``: stamps that
+went through a nanosecond clock (ROS time, a bag) then give the very same observation as the
+simulator's float clock. The privileged variant adds the truth:
 ``zeta`` (rho, alpha, beta), ``zeta_desired``, ``person_velocity`` (v_h, w_h),
 ``robot_velocity`` (v, w) and ``nearest_obstacles`` (the K nearest obstacle surface points in
 the robot frame, flattened as ``x1, y1, x2, y2, ...``, padded with ``(lidar max range, 0)``).
@@ -115,6 +117,16 @@ class ObservationLayout:
         return spaces.Dict(d)
 
 
+#: Ages are rounded to this many decimals [s]: 1 us, far above the 1 ns of a ROS stamp.
+AGE_DECIMALS = 6
+
+
+def sample_age(t: float, t_sample: float, max_age_s: float) -> float:
+    """Age of a sample taken at ``t_sample`` seen at ``t`` [s]: in [0, ``max_age_s``],
+    rounded to 1 us (see the module docstring)."""
+    return min(max(round(t - t_sample, AGE_DECIMALS), 0.0), max_age_s)
+
+
 def encode_scan(ranges: np.ndarray, max_range_m: float) -> np.ndarray:
     """REP 117 ranges -> observation ranges (float32, finite, in [0, max_range_m]).
 
@@ -150,7 +162,7 @@ def encode_emtm(
             # float32 rounding of a yaw near pi could step just outside [-pi, pi].
             min(max(last_valid.yaw_rad, -_PI_F32), _PI_F32),
         ]
-        st[4] = min(max(t - last_valid.t_sample_s, 0.0), layout.max_age_s)
+        st[4] = sample_age(t, last_valid.t_sample_s, layout.max_age_s)
     return np.array(xyz, np.float32), np.array(st, np.float32)
 
 
@@ -175,7 +187,7 @@ def sensor_observation(
         odom_twist: measured ``(v [m/s], w [rad/s])``.
     """
     pose, status = encode_emtm(emtm_latest, emtm_last_valid, t, layout)
-    age = min(max(t - scan_t, 0.0), layout.max_age_s)
+    age = sample_age(t, scan_t, layout.max_age_s)
     v_lim, w_lim = layout.twist_limits
     v, w = float(odom_twist[0]), float(odom_twist[1])
     return {

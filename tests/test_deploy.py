@@ -78,6 +78,30 @@ def test_sim_episode_recorded_and_replayed_gives_same_observations_and_commands(
         assert LOST in statuses  # lost samples travel as status-only messages
 
 
+@pytest.mark.parametrize(
+    "env_id, seed",
+    [("SideBySide-v0", 0), ("SideBySide-v0", 1), ("SideBySide-v0", 2),
+     ("SideBySideFigure8Obstacles-v0", 0), ("SideBySideFigure8Obstacles-v0", 1)],
+)
+def test_whole_episode_record_sim_then_replay_agrees_on_every_tick(tmp_path, env_id, seed):
+    """The README's round trip on whole default episodes: record-sim with a policy, replay the
+    bag with the same policy. Every observation is bit-identical and every command equal
+    (a 240-tick test once hid an EMTM quality gate that only deploy applied, and bag stamps in
+    nanoseconds moved sample ages by 1e-9 s, enough to flip the MPC's choice after 1,600 ticks)."""
+    env = gym.make(env_id)
+    rec = record_sim(env, make_policy("mpc", env), tmp_path / "bag", seed=seed)
+    assert rec.infos[-1]["t_s"] > 20.0  # a whole episode, not a prefix
+    session = read_bag(tmp_path / "bag")
+    cfg = env.unwrapped.cfg
+    run = shadow(session, make_policy("mpc", PolicyTarget(cfg)), cfg)
+    assert len(run.results) == len(rec.observations)
+    for res, obs, cmd in zip(run.results, rec.observations, rec.commands):
+        for k, v in obs.items():
+            np.testing.assert_array_equal(res.observation[k], v, err_msg=f"{k} at {res.t_s}")
+        assert res.raw == pytest.approx(cmd, abs=1e-12, rel=0)
+    assert run.report.within_tolerance_fraction == 1.0
+
+
 def test_replay_of_the_run_loops_own_log_reproduces_it(tmp_path):
     env = gym.make("SideBySideFigure8-v0")
     record_sim(env, make_policy("mpc", env), tmp_path / "bag", seed=1, max_steps=150)

@@ -143,7 +143,7 @@ def test_solver_choice_and_validation():
 def test_closed_loop_is_the_same_controller_with_either_backend(name, atol):
     """Same states, both backends: the commands agree to OSQP's tolerance (eps 1e-6 for
     mpc-bd, 1e-5 for the robust mpc), and DAQP never fails where OSQP solves (OSQP hits its
-    iteration cap on a few of the robust problems DAQP solves)."""
+    iteration cap, or stops "inaccurate", on a few of the robust problems DAQP solves)."""
     import dataclasses
 
     from agents import make_policy
@@ -160,7 +160,11 @@ def test_closed_loop_is_the_same_controller_with_either_backend(name, atol):
         a_o = pols["osqp"].predict(obs)[0]
         m_d, m_o = pols["daqp"].stats.mode, pols["osqp"].stats.mode
         if m_d != m_o:
-            assert m_d == "mpc" and pols["osqp"].stats.status == "maximum iterations reached"
+            # OSQP failed (its iteration cap, or "solved inaccurate") where DAQP solved.
+            assert m_d == "mpc" and pols["osqp"].stats.status in (
+                "maximum iterations reached",
+                "solved inaccurate",
+            )
         elif m_d == "mpc":
             both += 1
             worst = max(worst, float(np.abs(a_d - a_o).max()))

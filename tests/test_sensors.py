@@ -21,6 +21,7 @@ from accompany_gym.sensors import (
     RayCaster,
 )
 from accompany_gym.sensors.base import SampleClock
+from accompany_gym.sensors.emtm import STATUS_NAMES
 
 
 def _emtm(seed=0, **kw):
@@ -31,7 +32,8 @@ def _emtm(seed=0, **kw):
 
 
 def test_emtm_zero_noise_equals_truth_in_robot_frame():
-    s = _emtm(**{**EmtmConfig.noise_free().to_dict(), "transmitter_pose_robot": (0.1, -0.05, 0.3)})
+    geometry_only = {"transmitter_pose_robot": (0.1, -0.05, 0.3), "reject_quality": 0.0}
+    s = _emtm(**{**EmtmConfig.noise_free().to_dict(), **geometry_only})
     rng = np.random.default_rng(1)
     for _ in range(200):
         robot = tuple(rng.uniform(-3, 3, 3))
@@ -74,7 +76,8 @@ def test_emtm_noise_is_capped_and_status_follows_range():
     assert s.noise_std(3.9)[0] == pytest.approx(min(0.005 * (3.9 / 1.5) ** 4, 0.3))
     assert s.noise_std(10.0) == (0.3, 0.5)
     assert s.measure(0.0, (0, 0, 0), (1.0, 0.0, 0.0)).status == TRACKING
-    assert s.measure(0.0, (0, 0, 0), (3.0, 0.0, 0.0)).status == UNCERTAIN
+    assert s.measure(0.0, (0, 0, 0), (2.6, 0.0, 0.0)).status == UNCERTAIN
+    assert s.measure(0.0, (0, 0, 0), (3.0, 0.0, 0.0)).status == LOST  # quality 0.06 < 0.1
     lost = s.measure(0.0, (0, 0, 0), (4.5, 0.0, 0.0))
     assert lost.status == LOST and lost.quality == 0.0
     assert s.quality(0.5) == 1.0 and s.quality(3.0) == pytest.approx((1.5 / 3.0) ** 4)
@@ -216,3 +219,29 @@ def test_odometry_noise_and_drift():
     assert abs(biases[-1]) > 0.0 and np.std(np.diff(biases)) == pytest.approx(
         0.05 * math.sqrt(1 / 30), rel=0.1
     )
+
+
+def test_emtm_reports_low_quality_samples_lost_as_the_deploy_gate_does():
+    """One gate on both sides: the simulated tracker reports a sample below
+    ``reject_quality`` LOST, and the deployment's converter (which reads the same field of the
+    env's config) turns the same packet into the same status."""
+    from accompany_gym.deploy.emtm import DeployEmtmConfig, EmtmConverter
+    from accompany_gym.deploy.messages import EmtmPacket
+
+    cfg = EmtmConfig.noise_free()
+    sensor = EmtmSensor(cfg, np.random.default_rng(0))
+    robot = (0.0, 0.0, 0.0)
+    conv = EmtmConverter(DeployEmtmConfig(position_unit_m=1.0), cfg)
+    for r, expected in ((1.0, TRACKING), (2.6, UNCERTAIN), (3.0, LOST), (3.9, LOST)):
+        q = sensor.quality(r)
+        assert (q < cfg.reject_quality) == (expected == LOST)
+        got = sensor.measure(0.0, robot, (0.0, r, 0.0))
+        assert got.status == expected, r
+        packet = EmtmPacket(
+            position_m=(0.0, r, 0.0), quaternion_xyzw=(0.0, 0.0, 0.0, 1.0), tracking=True,
+            quality=q, metal_distortion=float("nan"), frame_id=-1, arrival_s=0.0,
+            latency_s=0.0, status=STATUS_NAMES[got.status] if got.valid else None,
+        )
+        assert conv.convert(packet)[0].status == expected, r
+    loose = EmtmSensor(EmtmConfig.noise_free(reject_quality=0.0), np.random.default_rng(0))
+    assert loose.measure(0.0, robot, (0.0, 3.0, 0.0)).status == UNCERTAIN

@@ -7,7 +7,8 @@ Pipeline per packet (:class:`EmtmStream`):
    receiver->person extrinsic (the receiver is worn on the torso, not at the person's centre),
    the transmitter->robot extrinsic (the same ``transmitter_pose_robot`` the simulator uses),
    and the status: ``lost`` when the device is not tracking, the quality is below
-   ``reject_quality`` or the range is implausible; ``uncertain`` when the quality is below
+   ``EmtmConfig.reject_quality`` (the env's sensor config: the simulator applies the same
+   gate) or the range is implausible; ``uncertain`` when the quality is below
    ``uncertain_quality``, the metal distortion above ``max_metal_distortion`` or the range
    beyond ``uncertain_range_m``;
 3. a plausibility gate: a sample that moved farther than ``max_relative_speed_mps`` allows
@@ -53,7 +54,6 @@ class DeployEmtmConfig(ConfigBase):
     #: Latency used when the source has no sample stamp in the receiver's clock [s].
     latency_s: float = 0.02
     uncertain_quality: float = 0.5
-    reject_quality: float = 0.1
     max_metal_distortion: float = 0.5
     #: Receiver height above/below the transmitter beyond this is implausible (axes/units) [m].
     max_abs_z_m: float = 1.5
@@ -67,7 +67,7 @@ class DeployEmtmConfig(ConfigBase):
     def __post_init__(self) -> None:
         _positive(self, "position_unit_m", "max_abs_z_m", "max_relative_speed_mps")
         _non_negative(self, "latency_s", "jump_margin_m", "rebaseline_after_s")
-        for name in ("uncertain_quality", "reject_quality", "max_metal_distortion"):
+        for name in ("uncertain_quality", "max_metal_distortion"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"DeployEmtmConfig.{name} must be in [0, 1], got {v}")
@@ -100,7 +100,7 @@ class EmtmConverter:
         if abs(z) > cfg.max_abs_z_m or r > geo.max_range_m + 1.0:
             return lost, "implausible position (check position_unit_m and the axes)"
         q = p.quality
-        if math.isfinite(q) and q < cfg.reject_quality:
+        if math.isfinite(q) and q < geo.reject_quality:
             return lost, "quality too low"
         rx, ry, ryaw = compose_pose((x, y, yaw), self._person_in_receiver)
         px, py, pyaw = compose_pose(geo.transmitter_pose_robot, (rx, ry, ryaw))

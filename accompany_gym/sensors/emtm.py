@@ -10,7 +10,8 @@ person's torso. Each sample measures the receiver's planar pose in the transmitt
 * dropouts in bursts (a two-state Markov chain per sample) and total loss beyond
   ``max_range_m``;
 * a status like the device's frames: TRACKING, UNCERTAIN (beyond ``uncertain_range_m``) or
-  LOST, and a quality in [0, 1] that falls as the noise grows.
+  LOST, and a quality in [0, 1] that falls as the noise grows; a sample of quality below
+  ``reject_quality`` is LOST, as the deployment's driver gate makes it.
 
 The reading is then converted to the robot's base frame (the axle midpoint), which is what the
 observation carries.
@@ -137,8 +138,11 @@ class EmtmSensor:
         if self._tx_offset:
             mx, my, myaw = compose_pose(c.transmitter_pose_robot, (mx, my, myaw))
         x, y, yaw = mx, my, myaw
+        quality = self.quality(r)
+        if quality < c.reject_quality:  # the driver's gate (after the draws: same stream)
+            return EmtmReading(0.0, 0.0, 0.0, LOST, 0.0, t)
         status = TRACKING if r <= c.uncertain_range_m else UNCERTAIN
-        return EmtmReading(x, y, yaw, status, self.quality(r), t)
+        return EmtmReading(x, y, yaw, status, quality, t)
 
     def update(
         self,
