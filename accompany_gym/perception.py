@@ -9,10 +9,10 @@ Pipeline (paper Fig. 2, with the memo's corrections to eq. 1):
    heading (headings averaged as unit vectors). It delays by ``(window - 1)/2`` samples.
 3. **Walk model (eqs. 1-2), causal.** Eq. 1 is a centred difference that needs a future
    sample; here it is centred one sample back: ``v = |p(k) - p(k-2)| / (2 tau)`` is the speed
-   one sample ago, and ``w = wrap(th(k) - th(k-2)) / (2 tau)``. With ``heading="motion"`` the
-   heading is ``atan2`` of that velocity (held below ``hold_speed_mps``), as eq. 1 says; the
-   default ``"tracker"`` uses the EMTM's own orientation, which the non-holonomic model says is
-   the same and which is far less noisy than a differentiated position.
+   one sample ago, and ``w = wrap(th(k) - th(k-2)) / (2 tau)``. The heading is the EMTM's own
+   orientation, which the non-holonomic model says equals eq. 1's ``atan2`` of the velocity
+   and which is far less noisy than a differentiated position (eq. 1's heading was tried:
+   docs/experiments.md).
 4. **Latency compensation.** The filtered pose describes the person ``age + filter delay``
    ago; it is propagated to *now* with the walk model at the estimated ``(v, w)``.
 5. **Dropouts.** Without a new valid sample the estimate coasts on the walk model and is
@@ -75,8 +75,6 @@ class PersonTracker:
         control_point_offset_m: the robot's d (zeta is measured to the point ahead of the axle).
         sample_period_s: the tracker's sample period (the eq. 1 step ``tau``).
         window: moving-average length in samples (1 disables it).
-        heading: "tracker" (EMTM orientation) or "motion" (eq. 1: from the velocity).
-        hold_speed_mps: below this the motion heading is held.
         lost_after_s: coast this long on the walk model before declaring the person lost.
         compensate_latency: propagate the estimate by the sample age and filter delay.
     """
@@ -87,21 +85,15 @@ class PersonTracker:
         control_point_offset_m: float,
         sample_period_s: float | None = None,
         window: int = 5,
-        heading: str = "tracker",
-        hold_speed_mps: float = 0.1,
         lost_after_s: float = 0.5,
         compensate_latency: bool = True,
     ) -> None:
         if window < 1:
             raise ValueError(f"window must be >= 1 sample, got {window}")
-        if heading not in ("tracker", "motion"):
-            raise ValueError(f"heading must be 'tracker' or 'motion', got {heading!r}")
         self.dt = ctrl_dt_s
         self.d = control_point_offset_m
         self.tau = sample_period_s or ctrl_dt_s
         self.window = window
-        self.heading = heading
-        self.hold_speed = hold_speed_mps
         self.lost_after = lost_after_s
         self.compensate = compensate_latency
         self.reset()
@@ -114,7 +106,6 @@ class PersonTracker:
         self._last_sample_t = -math.inf
         self._v = 0.0
         self._w = 0.0
-        self._motion_heading: float | None = None
         self._first = True
         self.twist = (0.0, 0.0)
         self.n_updates = 0
@@ -128,8 +119,6 @@ class PersonTracker:
             self.d,
             self.tau,
             self.window,
-            self.heading,
-            self.hold_speed,
             self.lost_after,
             self.compensate,
         )
@@ -168,7 +157,6 @@ class PersonTracker:
             if t_sample - self._last_sample_t > self.lost_after:
                 self._raw.clear()
                 self._filt.clear()
-                self._motion_heading = None
             self._last_sample_t = t_sample
             px, py, pyaw = (float(v) for v in obs["emtm_pose"])
             # The robot pose at the sample time: step back along the current twist (exact for
@@ -230,19 +218,7 @@ class PersonTracker:
         if span <= 0:
             return
         vx, vy = (b[1] - a[1]) / span, (b[2] - a[2]) / span
-        speed = math.hypot(vx, vy)
-        if self.heading == "motion":
-            if speed >= self.hold_speed or self._motion_heading is None:
-                heading = math.atan2(vy, vx)
-                if self._motion_heading is not None:
-                    self._w = wrap_angle(heading - self._motion_heading) / (b[0] - f[-2][0] or span)
-                self._motion_heading = heading
-            else:
-                self._w = 0.0
-            h = self._motion_heading
-            self._filt[-1] = (b[0], b[1], b[2], h)
-        else:
-            self._w = wrap_angle(b[3] - a[3]) / span
-            h = b[3]
+        self._w = wrap_angle(b[3] - a[3]) / span
+        h = b[3]
         # Forward speed: the velocity's component along the heading (eq. 2: no side-slip).
         self._v = max(0.0, vx * math.cos(h) + vy * math.sin(h))

@@ -79,7 +79,7 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         path = PRETRAINED / f"{name}.npz" if name in ("bc", "dagger") else Path(name)
         if not path.exists():
             hint = (
-                "train one with python train/dagger.py"
+                "train one with python -m train.dagger"
                 if name in ("bc", "dagger")
                 else "check the path"
             )

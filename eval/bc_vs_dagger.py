@@ -1,7 +1,7 @@
 """BC against DAgger (and the MPC expert) on the same held-out seeds, with paired tests.
 
-Run:  python eval/bc_vs_dagger.py                 (the shipped networks, seeds 100-119, ~1 min)
-      python eval/bc_vs_dagger.py --bc runs/.../policy.npz --dagger runs/.../policy.npz
+Run:  python -m eval.bc_vs_dagger                 (the shipped networks, seeds 100-119, ~1 min)
+      python -m eval.bc_vs_dagger --bc runs/.../policy.npz --dagger runs/.../policy.npz
 
 Prints each policy's mean RMSE of rho and alpha on SideBySideFigure8-v0 (noisy sensors; another
 scenario with --env) with its standard error, its gap to the MPC, collisions and mean episode
@@ -12,14 +12,11 @@ signed-rank test (scipy).
 from __future__ import annotations
 
 import argparse
-import sys
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from eval.common import rollout
+from eval.common import cli, rollout
 
 
 def _run(job: tuple[str, str, int]) -> tuple[float, float, float, float]:
@@ -89,4 +86,4 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main, "eval.bc_vs_dagger")

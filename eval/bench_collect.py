@@ -1,6 +1,6 @@
 """Benchmark: expert-labelled steps per second (env + MPC expert + features) for data collection.
 
-Run:  python eval/bench_collect.py [--steps 3000] [--env SideBySide-v0] [--expert mpc-bd mpc]
+Run:  python -m eval.bench_collect [--steps 3000] [--env SideBySide-v0] [--expert mpc-bd mpc]
       (about 30 s; both experts by default: the paper's MPC ``mpc-bd`` and the robust ``mpc``
       that labels the shipped networks)
 
@@ -14,11 +14,7 @@ start-up, and by the workers' own loop time). Target: >= 3,000 labelled steps/s 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
@@ -30,6 +26,7 @@ from agents.learned.collect import (
     collect_single,
     make_vector_env,
 )
+from eval.common import cli
 
 TARGET_PER_CORE = 3000
 
@@ -101,4 +98,4 @@ def bench(env_id: str, expert: str, steps: int) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main, "eval.bench_collect")

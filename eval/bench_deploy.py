@@ -1,7 +1,7 @@
 """Benchmark: the deployment loop's time per tick, and the safety layer's alone, at 360 beams.
 
-Run:  python eval/bench_deploy.py          (about 30 s)
-      python eval/bench_deploy.py --quick
+Run:  python -m eval.bench_deploy          (about 30 s)
+      python -m eval.bench_deploy --quick
 
 A SideBySide-v0 episode (noisy sensors, random obstacles, 360-beam LiDAR at 10 Hz) is
 recorded as a ROS 2 bag with the MPC driving, read back, and replayed through the whole
@@ -15,7 +15,6 @@ control period.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -23,7 +22,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import accompany_gym  # noqa: F401
 from accompany_gym.deploy import (
     DeployRunner,
@@ -37,6 +35,7 @@ from accompany_gym.deploy.config import PolicyTarget
 from accompany_gym.deploy.log import TickLog
 from accompany_gym.deploy.sim import record_sim
 from agents import make_policy
+from eval.common import cli
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
@@ -117,4 +116,4 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main, "eval.bench_deploy")

@@ -1,7 +1,7 @@
 """Benchmark: environment steps per second through ``gym.make``, and our LiDAR against pymunk.
 
-Run:  python eval/bench_env.py            (about a minute on one core)
-      python eval/bench_env.py --quick    (a few seconds; what the smoke test runs)
+Run:  python -m eval.bench_env            (about a minute on one core)
+      python -m eval.bench_env --quick    (a few seconds; what the smoke test runs)
 
 It prints, for 64 and 360 beams with 10 obstacles (7 discs, 2 boxes, 1 moving disc):
 steps/s including resets (uniform random actions, so episodes end often), steps/s of the
@@ -14,17 +14,15 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import sys
 import time
 
 import gymnasium as gym
 import numpy as np
 import pymunk
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import accompany_gym  # noqa: F401
 from accompany_gym.sensors.lidar import beam_angles
+from eval.common import cli
 
 OBSTACLES = {"random_circles": 7, "random_boxes": 2, "random_moving": 1}
 
@@ -161,4 +159,4 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main, "eval.bench_env")

@@ -1,8 +1,8 @@
 """Benchmark: MPC control steps per second (perception + build + QP update/solve) and the
 breakdown, on observations recorded from real episodes.
 
-Run:  python eval/bench_mpc.py           (about 20 s)
-      python eval/bench_mpc.py --quick
+Run:  python -m eval.bench_mpc           (about 20 s)
+      python -m eval.bench_mpc --quick
 
 Observations are recorded once from `SideBySideFigure8-v0` (noisy sensors) driven by the MPC;
 the controller is then timed alone on them, so the figures exclude the simulator. Target: at
@@ -13,17 +13,15 @@ backends (DAQP, the default, and OSQP).
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import accompany_gym  # noqa: F401
 from agents import make_policy
 from agents.mpc import MpcConfig
+from eval.common import cli
 
 
 def record(env_id: str, n: int, seed: int = 0) -> list[dict]:
@@ -105,4 +103,4 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main, "eval.bench_mpc")

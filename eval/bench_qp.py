@@ -1,6 +1,6 @@
 """Benchmark: the MPC's QP backends, DAQP and OSQP, on the QPs the experts really solve.
 
-Run:  python eval/bench_qp.py [--steps 3000] [--env SideBySide-v0]   (about 30 s)
+Run:  python -m eval.bench_qp [--steps 3000] [--env SideBySide-v0]   (about 30 s)
 
 The QPs are recorded from one collection run of each expert (``mpc-bd``: 11 variables, 31
 rows; the robust ``mpc``: 22 variables, 94 rows whose safety rows change every step). Each
@@ -14,16 +14,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import accompany_gym  # noqa: F401
 from agents.learned.collect import make_labelled_env
 from agents.mpc.qp import make_qp
+from eval.common import cli
 
 Problem = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
 
@@ -101,4 +99,4 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main, "eval.bench_qp")

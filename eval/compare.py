@@ -1,7 +1,7 @@
 """MPC, PID and learned policies on the same seeded episodes of every scenario: one table.
 
-Run:  python eval/compare.py                               (shipped bc/dagger, 3 seeds)
-      python eval/compare.py --extra ppo=runs/<run>/policy.npz --seeds 5
+Run:  python -m eval.compare                               (shipped bc/dagger, 3 seeds)
+      python -m eval.compare --extra ppo=runs/<run>/policy.npz --seeds 5
 
 Columns: the Table I metrics (RMSE of rho, alpha, beta against the paper's nominal; RMSV of
 u - u_h), collisions, in-formation fraction and the policy's compute time per step. A box plot
@@ -13,14 +13,11 @@ eval/figures/compare_trajectories.png.
 from __future__ import annotations
 
 import argparse
-import sys
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from eval.common import FIGURES, Episode, fmt, rollout
+from eval.common import FIGURES, Episode, cli, fmt, rollout
 
 SCENARIOS = (
     "SideBySideLine-v0",
@@ -143,4 +140,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main, "eval.compare")

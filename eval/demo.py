@@ -1,6 +1,6 @@
 """Demo: roll out the scripted slot-pursuit policy on a paper scenario and write pictures.
 
-Run:  python eval/demo.py [--env SideBySideFigure8-v0] [--seed 0] [--out eval/figures]
+Run:  python -m eval.demo [--env SideBySideFigure8-v0] [--seed 0] [--out eval/figures]
 
 It drives the robot with :class:`agents.scripted.SlotPursuitPolicy` (sensor observation only,
 no model of the paper; the MPC arrives with issue 3), prints the paper's metrics for the
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -21,9 +20,9 @@ os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 import gymnasium as gym
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import accompany_gym  # noqa: F401
 from agents.scripted import SlotPursuitPolicy
+from eval.common import cli
 
 
 def run(env_id: str, seed: int, out_dir: Path, noise_free: bool = False) -> dict[str, float]:
@@ -89,4 +88,4 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main, "eval.demo")

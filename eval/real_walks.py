@@ -1,7 +1,7 @@
 """Policies on real walks: random ETH/UCY tracks replayed as the person (SideBySideReplay-v0).
 
-Run:  python eval/real_walks.py                      (the shipped ETH/UCY recordings, 10 tracks each)
-      python eval/real_walks.py --data DIR --tracks 20 --policies mpc pid dagger
+Run:  python -m eval.real_walks                      (the shipped ETH/UCY recordings, 10 tracks each)
+      python -m eval.real_walks --data DIR --tracks 20 --policies mpc pid dagger
 
 For each recording (``*.txt`` in ETH/UCY format, or ``*.csv``) and each seed, the env picks a
 random walking track (seeded) and every policy drives the same episode; default noisy sensors,
@@ -14,15 +14,13 @@ transients of real gait: speed changes, stops and turns.
 from __future__ import annotations
 
 import argparse
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from accompany_gym.data import DATA_DIR
-from eval.common import rollout
+from eval.common import cli, rollout
 
 DEFAULT_DATA = DATA_DIR / "ethucy"
 ENV_ID = "SideBySideReplay-v0"
@@ -95,4 +93,4 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, float]]
 
 
 if __name__ == "__main__":
-    main()
+    cli(main, "eval.real_walks")

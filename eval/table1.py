@@ -1,7 +1,7 @@
 """The paper's evaluation, reproduced: Table I, the obstacle scenario, abrupt changes, figures.
 
-Run:  python eval/table1.py                 (the README's main job; about 3.5 minutes on 2 cores)
-      python eval/table1.py --obstacle-seeds 10 --noisy-seeds 2   (quicker)
+Run:  python -m eval.table1                 (the README's main job; about 3.5 minutes on 2 cores)
+      python -m eval.table1 --obstacle-seeds 10 --noisy-seeds 2   (quicker)
 
 Conditions the paper leaves open are fixed as in the model memo section 5 (and the registered
 scenarios): robot on its slot circle 0.2 rad behind the slot at the equilibrium velocity,
@@ -21,15 +21,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from accompany_gym.metrics import reconvergence_times, recovery_time, settled
-from eval.common import FIGURES, Episode, fmt, rollout
+from eval.common import FIGURES, Episode, cli, fmt, rollout
 
 PAPER = {  # Table I: rho, alpha, beta RMSE; v, w RMSV
     ("SideBySideLine-v0", "MPC"): (0.00, 0.02, 0.00, 0.08, 0.00),
@@ -255,4 +253,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main, "eval.table1")

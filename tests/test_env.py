@@ -330,8 +330,8 @@ def test_config_errors_through_gym_make():
         gym.make("SideBySide-v0", person={"radius_m": -1.0})
     with pytest.raises(ConfigError, match="only apply to the replay scenario"):
         gym.make("SideBySideLine-v0", path="x.csv")
-    with pytest.raises(ConfigError, match="give either recording=NAME"):
-        gym.make("SideBySideReplay-v0")
+    with pytest.raises(ConfigError, match="recording=NAME or path=FILE, not both"):
+        gym.make("SideBySideReplay-v0", recording="biwi_eth", path="x.csv")
     with pytest.raises(ValueError, match="render_mode"):
         gym.make("SideBySide-v0", render_mode="ascii")
 

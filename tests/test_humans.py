@@ -195,8 +195,7 @@ def test_replay_errors_are_clear(tmp_path):
     m = make_motion("replay", {"path": str(short)})
     with pytest.raises(ConfigError, match="no walking track"):
         m.reset(np.random.default_rng(0), LIM, DT)
-    with pytest.raises(ConfigError, match="give either recording=NAME"):
-        make_motion("replay", {})
+    assert make_motion("replay", {}).cfg.recording == "crowds_zara02"  # the default
     with pytest.raises(ConfigError, match="not both"):
         make_motion("replay", {"path": str(short), "recording": "biwi_hotel"})
 

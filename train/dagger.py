@@ -1,8 +1,8 @@
 """Behavioural cloning and DAgger from the MPC expert.
 
-Run:  python train/dagger.py --install                                  (BC + 4 DAgger rounds, ~1.7 min)
-      python train/dagger.py --rounds 0 --expert-steps 32000 --install  (BC only, ~1 min)
-      python train/dagger.py --install            (also copy the bundle to agents/learned/pretrained/)
+Run:  python -m train.dagger --install                                  (BC + 4 DAgger rounds, ~1.7 min)
+      python -m train.dagger --rounds 0 --expert-steps 32000 --install  (BC only, ~1 min)
+      python -m train.dagger --install            (also copy the bundle to agents/learned/pretrained/)
 
 Writes ``runs/<env>__<algo>__<seed>__<time>/`` with ``args.json``, ``demos.npz`` (the aggregated
 data), ``policy.npz`` (the bundle), ``metrics.json`` and tensorboard events (``losses/``,
@@ -13,12 +13,9 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import gymnasium as gym
 

@@ -1,7 +1,7 @@
 """RL with stable-baselines3 (PPO or SAC) on the learned-policy features.
 
-Run:  python train/rl.py --algo ppo                      (budget from train/hyperparams/ppo.yaml)
-      python train/rl.py --algo sac --total-timesteps 50000
+Run:  python -m train.rl --algo ppo                      (budget from train/hyperparams/ppo.yaml)
+      python -m train.rl --algo sac --total-timesteps 50000
 
 Writes ``runs/<env>__<algo>__<seed>__<time>/`` with ``args.json``, ``hyperparams.json``,
 ``model.zip`` (SB3's own format; it holds pickles, load it only if you trust it),
@@ -13,13 +13,10 @@ tensorboard events (SB3's ``rollout/``, ``train/``; ours under ``eval/``).
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import gymnasium as gym
 import numpy as np

@@ -25,10 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from accompany_gym.config import ConfigBase, ConfigError, PersonConfig
-from accompany_gym.data import RECORDINGS, recording_path
+from accompany_gym.data import recording_path
 from accompany_gym.humans.base import Motion, PersonState
 
 HEADING_HOLD_SPEED_MPS = 0.1
+#: What ``SideBySideReplay-v0`` replays when given neither ``recording`` nor ``path``: the
+#: scene with the longest walking track (583 samples, 233 s).
+DEFAULT_RECORDING = "crowds_zara02"
 
 
 @dataclass(frozen=True)
@@ -209,7 +212,8 @@ class ReplayConfig(ConfigBase):
     Args:
         path: an ETH/UCY text file or a CSV file (see module docs).
         recording: instead of ``path``, the name of a shipped recording
-            (:data:`accompany_gym.data.RECORDINGS`, e.g. ``"biwi_hotel"``).
+            (:data:`accompany_gym.data.RECORDINGS`, e.g. ``"biwi_hotel"``); with neither,
+            :data:`DEFAULT_RECORDING`.
         person_id: the track to replay; None picks the longest walking track.
         random_track: pick a random qualifying track on every reset instead.
         fmt: "auto" (by suffix / header), "ethucy" or "csv".
@@ -230,13 +234,13 @@ class ReplayConfig(ConfigBase):
     sample_period_s: float = 0.4
 
     def __post_init__(self) -> None:
-        if bool(self.path) == bool(self.recording):
+        if self.path and self.recording:
             raise ConfigError(
-                "replay: give either recording=NAME, one of the shipped recordings "
-                f"({', '.join(RECORDINGS)}), or path=FILE (an ETH/UCY .txt or a t,x,y[,yaw] CSV), "
-                "e.g. gym.make('SideBySideReplay-v0', recording='biwi_hotel')"
-                + (" — not both" if self.path else "")
+                f"replay: give recording=NAME or path=FILE, not both (got recording="
+                f"{self.recording!r} and path={self.path!r})"
             )
+        if not self.path and not self.recording:
+            object.__setattr__(self, "recording", DEFAULT_RECORDING)
         if self.recording:
             recording_path(self.recording)  # unknown names list the known ones
         if self.fmt not in ("auto", "ethucy", "csv"):

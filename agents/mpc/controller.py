@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from accompany_gym.geometry import compose_pose, relative_pose
-from accompany_gym.interaction import robot_pose_from_zeta, zeta_error
+from accompany_gym.geometry import relative_pose
+from accompany_gym.interaction import zeta_error
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
 from agents.base import controller_args, tracker_for_env
@@ -74,12 +74,6 @@ class MpcPolicy:
         tracker: perception; built with defaults when None.
         avoidance: an optional object with ``turn_rate(obs, dt) -> w_ob`` added after the MPC
             (paper eqs. 11-13).
-        recovery: beyond ``recovery_enter`` (|e_rho| [m] or |e_alpha| [rad]) the linearised
-            model no longer describes the pair (memo: the linear MPC cannot recover from large
-            errors, it loops); the controller then pursues a point ahead of its slot at up to
-            full speed and hands back to the MPC below ``recovery_exit`` (bumpless: u~ is set
-            from the pursuit command). Off by default: on SideBySide-v0 it turned some
-            "person lost" endings into obstacle collisions (10 seeds).
     """
 
     def __init__(
@@ -99,16 +93,10 @@ class MpcPolicy:
         lidar_max_range_m: float = 10.0,
         robot_radius_m: float = 0.25,
         person_radius_m: float = 0.2,
-        recovery: bool = False,
-        recovery_enter: float = 0.8,
-        recovery_exit: float = 0.3,
         shield: ShieldConfig | None = None,
         max_accel_mps2: float = 3.0,
         max_angular_accel_radps2: float = 6.0,
     ) -> None:
-        self.recovery = recovery
-        self.recovery_enter = recovery_enter
-        self.recovery_exit = recovery_exit
         self.cfg = config or MpcConfig()
         self.rho_d = rho_d_m
         self.alpha_d = alpha_d_rad
@@ -212,7 +200,6 @@ class MpcPolicy:
         self.u_d_prev: tuple[float, float] | None = None
         self.u_prev = np.zeros(2)
         self.last_plan: np.ndarray | None = None
-        self.recovering = False
         self.stats = StepStats()
         self._shield_input = None
         if self.shield is not None:
@@ -298,21 +285,6 @@ class MpcPolicy:
             else (op.u_d[0] - self.u_d_prev[0], op.u_d[1] - self.u_d_prev[1])
         )
         e: np.ndarray = np.asarray(zeta_error(zeta, op.zeta_op), dtype=np.float64)
-        if self.recovery:
-            big = max(abs(e[0]), abs(e[1]))
-            if big > self.recovery_enter:
-                self.recovering = True
-            elif big < self.recovery_exit:
-                self.recovering = False
-            if self.recovering:
-                st.mode, st.status = "recovery", "pursuing the slot (error beyond the linear model)"
-                self.last_plan = None
-                w_ob = (
-                    float(self.avoidance.turn_rate(obs, self.dt, self))
-                    if self.avoidance is not None
-                    else 0.0
-                )
-                return self._finish(self._pursuit(zeta, u_h, op.u_d), op.u_d, w_ob, t0)
         delta = np.concatenate([e, self.u_tilde])
         if max(abs(e[0]), abs(e[1])) > c.relinearize_beyond:
             self._aug = augment(
@@ -394,23 +366,6 @@ class MpcPolicy:
         lo2 = np.concatenate([lo, lo_s, [0.0]])
         hi2 = np.concatenate([hi, hi_s, [self.safety_cfg.slack_max]])
         return p2, q2, lo2, hi2, a
-
-    def _pursuit(
-        self, zeta: tuple[float, float, float], u_h: tuple[float, float], u_d: tuple[float, float]
-    ) -> np.ndarray:
-        """Steer the controlled point towards a point 1 m ahead of the slot, in the robot frame."""
-        robot_in_person = robot_pose_from_zeta((0.0, 0.0, 0.0), zeta, self.d)
-        person = relative_pose((0.0, 0.0, 0.0), robot_in_person)
-        slot = compose_pose(
-            person, (self.rho_d * math.cos(self.alpha_d), self.rho_d * math.sin(self.alpha_d), 0.0)
-        )
-        look = 1.0
-        tx = slot[0] + look * math.cos(person[2]) - self.d
-        ty = slot[1] + look * math.sin(person[2])
-        bearing = math.atan2(ty, tx)
-        v = u_h[0] + 1.0 * (math.hypot(tx, ty) - look) if abs(bearing) < math.pi / 2 else 0.3
-        w = 2.0 * bearing
-        return np.array([v, w])
 
     def _decelerate(self) -> np.ndarray:
         dv = np.asarray(self.cfg.du_max)

@@ -7,7 +7,7 @@ Two backends with one interface (``solve(p, q, lo, hi, a=None) -> QpResult``), c
   exact optimum of the active set it finds (feasible to ``primal_tol``), needs no warm start
   and keeps no state between solves, so a problem always gives the same answer. On the
   collection's problems its mean solve time is 6x (mpc-bd) and 29x (the robust
-  mpc) below OSQP's (``python eval/bench_qp.py``).
+  mpc) below OSQP's (``python -m eval.bench_qp``).
 * :class:`DenseUpperQP`: OSQP (ADMM), the paper's solver. Its answer is accurate to
   ``eps_abs``/``eps_rel`` and depends on the warm start (the previous solve).
 

@@ -1,0 +1,85 @@
+"""The documentation stays true: links resolve, the README stays a README, nothing points at
+files a user does not have, and generated sections are rewritten in place."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from eval.common import cli, write_section
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = sorted((ROOT / "docs").glob("*.md"))
+LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
+
+
+def tracked_files() -> list[Path]:
+    out = subprocess.run(
+        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    return [ROOT / f for f in out]
+
+
+def test_the_docs_pages_exist():
+    names = {p.name for p in DOCS}
+    for page in (
+        "environment.md", "model.md", "controllers.md", "results.md", "performance.md",
+        "learning.md", "deployment.md", "experiments.md", "changelog.md",
+    ):
+        assert page in names, page
+
+
+@pytest.mark.parametrize("page", [ROOT / "README.md", *DOCS], ids=lambda p: p.name)
+def test_every_relative_link_resolves(page):
+    text = page.read_text()
+    for target in LINK.findall(text):
+        if re.match(r"^[a-z]+://|^mailto:", target):
+            continue
+        path = target.split("#", 1)[0]
+        if not path:
+            continue
+        assert (page.parent / path).exists(), f"{page.name}: broken link {target}"
+
+
+def test_the_readme_is_short():
+    size = len((ROOT / "README.md").read_bytes())
+    assert size <= 12 * 1024, f"README.md is {size} bytes; move detail into docs/"
+
+
+def test_nothing_refers_to_files_users_do_not_have():
+    offenders = []
+    for f in tracked_files():
+        if f.suffix in (".png", ".npz", ".txt") or not f.is_file():
+            continue
+        if "../shared" in f.read_text(errors="ignore"):
+            offenders.append(str(f.relative_to(ROOT)))
+    assert not offenders
+
+
+def test_scripts_import_the_installed_package():
+    for f in [*ROOT.glob("eval/*.py"), *ROOT.glob("train/*.py")]:
+        assert "sys.path.insert" not in f.read_text(), f
+
+
+def test_generated_sections_are_replaced_in_place_with_their_command(tmp_path, capsys):
+    page = tmp_path / "results.md"
+    page.write_text("# Results\n\nProse before.\n")
+
+    def main(argv):
+        print(f"| a | b |\n| --- | --- |\n| {argv[0]} | 2 |")
+        return 7
+
+    assert cli(main, "eval.fake", ["11", "--markdown", str(page)]) == 7
+    assert cli(main, "eval.fake", ["12", "--markdown", str(page)]) == 7
+    cli(main, "eval.fake", ["13", "--markdown", str(page), "--section", "other"])
+    text = page.read_text()
+    assert text.startswith("# Results\n\nProse before.\n")
+    assert text.count("<!-- begin fake -->") == 1 and "| 12 | 2 |" in text and "| 11 |" not in text
+    assert "`python -m eval.fake 12`" in text and "<!-- begin other -->" in text
+    write_section(page, "fake", "| x |", "python -m eval.fake")
+    assert "| 12 | 2 |" not in page.read_text() and "| 13 | 2 |" in page.read_text()
+    with pytest.raises(SystemExit, match="--markdown needs a value"):
+        cli(main, "eval.fake", ["--markdown"])
