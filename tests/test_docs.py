@@ -50,11 +50,12 @@ def test_the_readme_is_short():
 
 
 def test_nothing_refers_to_files_users_do_not_have():
+    needle = "../" + "shared"  # spelled apart so that this file does not match itself
     offenders = []
     for f in tracked_files():
         if f.suffix in (".png", ".npz", ".txt") or not f.is_file():
             continue
-        if "../shared" in f.read_text(errors="ignore"):
+        if needle in f.read_text(errors="ignore"):
             offenders.append(str(f.relative_to(ROOT)))
     assert not offenders
 
