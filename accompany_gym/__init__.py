@@ -8,7 +8,8 @@ Importing the package registers the environments (see :data:`accompany_gym.scena
     env = gym.make("SideBySide-v0")
 """
 
-from accompany_gym.config import ConfigError, EnvConfig
+from accompany_gym.config import EnvConfig
+from accompany_gym.config_base import ConfigError
 from accompany_gym.registration import register_envs
 from accompany_gym.scenarios import ENV_IDS, PRESETS
 

@@ -1,199 +1,43 @@
-"""Frozen, validated, JSON-safe configuration.
+"""The environment's configuration: frozen, validated, JSON-safe dataclasses.
 
-Every config is a frozen dataclass. :meth:`ConfigBase.from_dict` builds one from plain data
-and rejects unknown keys with the list of allowed ones; :meth:`ConfigBase.to_dict` returns
-plain JSON-safe data; :meth:`ConfigBase.merged` deep-merges a dict of overrides. Values are
-checked in ``__post_init__`` so that a bad value fails when the config is made, with a message
-that names the field, the value and what is allowed.
-
-Physical quantities carry SI units in their names.
+The machinery (strict ``from_dict``, ``to_dict``, ``merged``, the value checks) is in
+:mod:`accompany_gym.config_base`. Physical quantities carry SI units in their names. This
+module is a leaf of the package: it imports only :mod:`accompany_gym.config_base`; person
+motions register their parameter configs in :data:`MOTION_CONFIGS` (from
+:mod:`accompany_gym.humans`), so that a scenario can check its ``motion_params`` without an
+import back.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
-import types
-import typing
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, TypeVar, Union
+from typing import Any
 
-T = TypeVar("T", bound="ConfigBase")
+from accompany_gym.config_base import (
+    ConfigBase,
+    ConfigError,
+    _choice,
+    _non_negative,
+    _positive,
+    _probability,
+    _suggest,
+)
 
-
-class ConfigError(ValueError):
-    """A configuration value or key is not allowed."""
-
-
-def _suggest(key: str, allowed: list[str]) -> str:
-    close = difflib.get_close_matches(key, allowed, n=1)
-    return f" Did you mean {close[0]!r}?" if close else ""
-
-
-def _convert(value: Any, hint: Any, where: str) -> Any:
-    origin = typing.get_origin(hint)
-    if isinstance(hint, type) and issubclass(hint, ConfigBase):
-        if isinstance(value, hint):
-            return value
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{where}: expected a mapping for {hint.__name__}, got {value!r}")
-        return hint.from_dict(value, _where=where)
-    if origin in (Union, types.UnionType):
-        args = typing.get_args(hint)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _convert(value, arg, where)
-            except (ConfigError, TypeError, ValueError) as exc:
-                errors.append(str(exc))
-        raise ConfigError(f"{where}: {value!r} does not fit {hint}: {'; '.join(errors)}")
-    if origin is tuple:
-        args = typing.get_args(hint)
-        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-            raise ConfigError(f"{where}: expected a sequence, got {value!r}")
-        items = list(value)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(items))
-        if len(items) != len(args):
-            raise ConfigError(f"{where}: expected {len(args)} values, got {len(items)}: {value!r}")
-        return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(items, args)))
-    if origin in (dict, Mapping) or hint in (dict, Mapping):
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
-        return dict(value)
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        return float(value)
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
-        return value
-    return value
+#: Person motion name -> the config class of its parameters. Filled by accompany_gym.humans
+#: when it is imported (``import accompany_gym`` does that first).
+MOTION_CONFIGS: dict[str, type[ConfigBase]] = {}
 
 
-def _to_plain(value: Any) -> Any:
-    if isinstance(value, ConfigBase):
-        return value.to_dict()
-    if isinstance(value, tuple):
-        return [_to_plain(v) for v in value]
-    if isinstance(value, Mapping):
-        return {str(k): _to_plain(v) for k, v in value.items()}
-    return value
-
-
-@dataclass(frozen=True)
-class ConfigBase:
-    """Base of all configs: strict ``from_dict``, JSON-safe ``to_dict``, deep ``merged``."""
-
-    @classmethod
-    def from_dict(cls: type[T], data: Mapping[str, Any], _where: str | None = None) -> T:
-        where = _where or cls.__name__
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{where}: expected a mapping, got {data!r}")
-        hints = typing.get_type_hints(cls)
-        names = [f.name for f in dataclasses.fields(cls)]
-        unknown = [k for k in data if k not in names]
-        if unknown:
-            key = unknown[0]
-            raise ConfigError(
-                f"{where}: unknown key {key!r}.{_suggest(str(key), names)} "
-                f"Allowed keys: {', '.join(names)}."
-            )
-        kwargs = {k: _convert(v, hints[k], f"{where}.{k}") for k, v in data.items()}
-        return cls(**kwargs)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain, JSON-serialisable data that :meth:`from_dict` turns back into this config."""
-        return {f.name: _to_plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
-
-    def merged(self: T, overrides: Mapping[str, Any] | None) -> T:
-        """A copy with ``overrides`` deep-merged in (nested configs merge, other values replace)."""
-        if not overrides:
-            return self
-        data = self.to_dict()
-        _deep_update(data, overrides, type(self).__name__, type(self))
-        return type(self).from_dict(data)
-
-
-def _deep_update(base: dict[str, Any], new: Mapping[str, Any], where: str, cls: type) -> None:
-    if not isinstance(new, Mapping):
-        raise ConfigError(f"{where}: expected a mapping of overrides, got {new!r}")
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    for key, value in new.items():
-        if key not in names:
-            raise ConfigError(
-                f"{where}: unknown key {key!r}.{_suggest(str(key), names)} "
-                f"Allowed keys: {', '.join(names)}."
-            )
-        hint = hints[key]
-        if isinstance(value, ConfigBase):
-            value = value.to_dict()
-        if (
-            isinstance(hint, type)
-            and issubclass(hint, ConfigBase)
-            and isinstance(value, Mapping)
-            and isinstance(base.get(key), dict)
-        ):
-            _deep_update(base[key], value, f"{where}.{key}", hint)
-        else:
-            base[key] = _to_plain(value)
-
-
-# ----------------------------------------------------------------------------- checks
-
-
-def _positive(obj: Any, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if value is None:
-            continue
-        if not (math.isfinite(value) and value > 0):
-            raise ConfigError(
-                f"{type(obj).__name__}.{name} must be a finite number > 0, got {value!r}"
-            )
-
-
-def _non_negative(obj: Any, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not (math.isfinite(value) and value >= 0):
-            raise ConfigError(
-                f"{type(obj).__name__}.{name} must be a finite number >= 0, got {value!r}"
-            )
-
-
-def _probability(obj: Any, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not (0.0 <= value <= 1.0):
-            raise ConfigError(f"{type(obj).__name__}.{name} must lie in [0, 1], got {value!r}")
-
-
-def _choice(obj: Any, name: str, allowed: tuple[str, ...]) -> None:
-    value = getattr(obj, name)
-    if value not in allowed:
+def motion_config(name: str, params: Any = None) -> ConfigBase:
+    """The validated config of person motion ``name`` (unknown names and keys raise ConfigError)."""
+    if name not in MOTION_CONFIGS:
+        known = ", ".join(MOTION_CONFIGS) or "(none registered: import accompany_gym first)"
         raise ConfigError(
-            f"{type(obj).__name__}.{name} must be one of {', '.join(map(repr, allowed))}, "
-            f"got {value!r}.{_suggest(str(value), list(allowed))}"
+            f"unknown person motion {name!r}; choose one of {known}.{_suggest(name, list(MOTION_CONFIGS))}"
         )
+    return MOTION_CONFIGS[name].from_dict(dict(params or {}), _where=f"motion {name!r}")
 
 
 # ----------------------------------------------------------------------------- robot
@@ -506,14 +350,14 @@ class ScenarioConfig(ConfigBase):
     start_offset_high: tuple[float, float, float] = (0.3, 0.4, 0.3)
     start_moving: bool = True
     obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
-    #: How far ahead the nominal path (for placing obstacles) is rolled out [s].
-    nominal_horizon_s: float = 60.0
+    #: The episode's length [s]: truncated after ``round(duration_s / ctrl_dt_s)`` control
+    #: steps, whatever the rate; obstacles near the path are placed along this much of the
+    #: person's nominal walk.
+    duration_s: float = 60.0
 
     def __post_init__(self) -> None:
-        from accompany_gym.humans import motion_config  # local: humans imports config
-
         motion_config(self.motion, self.motion_params)  # raises ConfigError with details
-        _positive(self, "nominal_horizon_s")
+        _positive(self, "duration_s")
         for lo, hi in zip(self.start_offset_low, self.start_offset_high):
             if lo > hi:
                 raise ConfigError("ScenarioConfig.start_offset_low must be <= start_offset_high")
@@ -562,3 +406,8 @@ class EnvConfig(ConfigBase):
     @property
     def sim_dt_s(self) -> float:
         return self.ctrl_dt_s / self.sim_substeps
+
+    @property
+    def max_steps(self) -> int:
+        """Control steps in an episode: the scenario's duration at this control rate."""
+        return max(1, math.ceil(self.scenario.duration_s / self.ctrl_dt_s - 1e-6))

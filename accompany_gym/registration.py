@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from accompany_gym.scenarios import ENV_IDS, PRESETS
+from accompany_gym.scenarios import ENV_IDS
 
 ENTRY_POINT = "accompany_gym.envs.side_by_side:SideBySideEnv"
 
@@ -16,6 +16,7 @@ def register_envs() -> None:
         gym.register(
             id=env_id,
             entry_point=ENTRY_POINT,
-            max_episode_steps=PRESETS[preset].max_episode_steps,
+            # No step-count limit: the env truncates at its scenario's duration in seconds,
+            # whatever the control rate (ScenarioConfig.duration_s).
             kwargs={"preset": preset},
         )

@@ -114,8 +114,8 @@ class Renderer:
                 pg.draw.line(s, (255, 215, 200), px(rx, ry), end, 1)
                 pg.draw.circle(s, (220, 60, 30), end, 2)
         # Desired robot position (the slot) and the person-robot line.
-        truth = env._truth()
-        zd = truth["zeta_desired"]
+        state = env.state  # the last step's StepState
+        zd = state.zeta_desired
         d = env.cfg.robot.control_point_offset_m
         slot = robot_pose_from_zeta(person.pose, zd, d)
         sx, sy = controlled_point(*slot, d)
@@ -132,7 +132,7 @@ class Renderer:
             pg.draw.circle(s, col, px(bx, by), max(2, int(r * scale)))
             tip = px(bx + 1.6 * r * math.cos(byaw), by + 1.6 * r * math.sin(byaw))
             pg.draw.line(s, (20, 20, 20), px(bx, by), tip, 3)
-        z = truth["zeta"]
+        z = state.zeta
         text = (
             f"t={env.t:5.1f}s  rho={z[0]:.2f}m  alpha={z[1]:+.2f}  beta={z[2]:+.2f}  "
             f"v_h={person.v:.2f}m/s"

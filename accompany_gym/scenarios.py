@@ -8,11 +8,13 @@ velocity, 1.0 m/s for 20 s on the line, a Bernoulli 8 of a = 8 m at 0.8 +- 0.2 m
 
 from __future__ import annotations
 
-import math
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-CTRL_HZ = 30
+from accompany_gym.config import EnvConfig, OdometryConfig
+from accompany_gym.config_base import ConfigError
 
 # Robot starts 0.2 rad behind its slot, at the formation's distance and orientation.
 _LAG = {
@@ -39,10 +41,6 @@ class Preset:
     overrides: dict[str, Any]
     duration_s: float
     description: str
-
-    @property
-    def max_episode_steps(self) -> int:
-        return int(math.ceil(self.duration_s * CTRL_HZ))
 
 
 def _presets() -> dict[str, Preset]:
@@ -155,7 +153,7 @@ def _presets() -> dict[str, Preset]:
         ),
     ]
     for preset in p:
-        preset.overrides["scenario"]["nominal_horizon_s"] = preset.duration_s
+        preset.overrides["scenario"]["duration_s"] = preset.duration_s
     return {x.name: x for x in p}
 
 
@@ -174,3 +172,56 @@ ENV_IDS: dict[str, str] = {
     "SideBySideReplay-v0": "replay",
     "SideBySidePrivileged-v0": "privileged",
 }
+
+
+#: The arguments of ``gym.make(SideBySideReplay-v0, ...)`` that select the replayed walk.
+REPLAY_ARGS = ("recording", "path", "person_id", "random_track")
+
+
+def resolve_config(
+    preset: str = "default",
+    config: EnvConfig | Mapping[str, Any] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    replay: Mapping[str, Any] | None = None,
+    noise_free: bool = False,
+) -> EnvConfig:
+    """The EnvConfig of ``gym.make(id, config=..., noise_free=..., <replay args>, **overrides)``.
+
+    Layers, each deep-merged onto the one before (nested configs merge, other values replace;
+    unknown keys are refused with the allowed ones): the defaults, the preset's overrides, then
+    ``config`` (a mapping of overrides; a whole :class:`EnvConfig` replaces both instead), then
+    ``overrides``, then the replay arguments (``recording``, ``path``, ``person_id``,
+    ``random_track``; only for the replay motion), and finally ``noise_free`` (ideal EMTM,
+    LiDAR and odometry). Builds no simulator: deployment reads a policy's config through it.
+    """
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    if not isinstance(noise_free, bool):
+        raise ConfigError(f"noise_free must be True or False, got {noise_free!r}")
+    if isinstance(config, EnvConfig):
+        cfg = config
+    else:
+        cfg = EnvConfig().merged(PRESETS[preset].overrides).merged(config)
+    cfg = cfg.merged(overrides)
+    replay_kw = {k: v for k, v in (replay or {}).items() if v is not None}
+    unknown = sorted(set(replay_kw) - set(REPLAY_ARGS))
+    if unknown:
+        raise ConfigError(f"unknown replay argument(s) {unknown}; allowed: {', '.join(REPLAY_ARGS)}")
+    if replay_kw:
+        if cfg.scenario.motion != "replay":
+            raise ConfigError(
+                f"{', '.join(replay_kw)} only apply to the replay scenario (SideBySideReplay-v0); "
+                f"this env's person motion is {cfg.scenario.motion!r}"
+            )
+        if "path" in replay_kw:
+            replay_kw["path"] = str(replay_kw["path"])
+        params = {**cfg.scenario.motion_params, **replay_kw}
+        cfg = cfg.merged({"scenario": {"motion_params": params}})
+    if noise_free:
+        cfg = dataclasses.replace(
+            cfg,
+            emtm=cfg.emtm.without_noise(),
+            lidar=cfg.lidar.without_noise(),
+            odometry=OdometryConfig(0.0, 0.0, 0.0),
+        )
+    return cfg

@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from accompany_gym.config import ConfigBase
+from accompany_gym.config_base import ConfigBase
 from accompany_gym.sensors.lidar import beam_angles
 
 

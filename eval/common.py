@@ -98,8 +98,10 @@ def _provenance() -> str:
             ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
             check=True,
         ).stdout.strip()
+        # The scripts' own outputs (docs pages, figures) do not count as local changes.
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+             ":(exclude)docs", ":(exclude)eval/figures"], cwd=REPO,
             capture_output=True, text=True, check=True,
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
@@ -167,6 +169,7 @@ def cli(main: Callable[[list[str] | None], Any], module: str, argv: Sequence[str
         result = main(args)
     command = " ".join(["python -m", module, *map(shlex.quote, args)])
     section = opts.get("--section", module.rsplit(".", 1)[-1])
-    write_section(target, section, tee.buf.getvalue(), command)
+    body = tee.buf.getvalue().replace(f"{REPO}{os.sep}", "")  # paths relative to the checkout
+    write_section(target, section, body, command)
     print(f"wrote the tables into {target}")
     return result

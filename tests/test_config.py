@@ -2,7 +2,8 @@ import json
 
 import pytest
 
-from accompany_gym.config import ConfigError, EnvConfig, LidarConfig, RewardConfig
+from accompany_gym.config import EnvConfig, LidarConfig, RewardConfig
+from accompany_gym.config_base import ConfigError
 
 
 def test_round_trip_is_json_safe():

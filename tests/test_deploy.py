@@ -13,7 +13,8 @@ import pytest
 from deploy_session import ConstPolicy, Session
 
 import accompany_gym  # noqa: F401
-from accompany_gym.config import ConfigError, EmtmConfig
+from accompany_gym.config import EmtmConfig
+from accompany_gym.config_base import ConfigError
 from accompany_gym.deploy import (
     AmfitrackSource,
     DeployEmtmConfig,

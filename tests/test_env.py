@@ -13,7 +13,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import accompany_gym
-from accompany_gym.config import ConfigError, RewardConfig
+from accompany_gym.config import RewardConfig
+from accompany_gym.config_base import ConfigError
 from accompany_gym.data import recording_path
 from accompany_gym.interaction import zeta_from_poses
 
@@ -250,7 +251,7 @@ def test_person_lost_terminates():
 
 
 def test_time_limits_match_the_scenarios(replay_csv):
-    assert gym.spec("SideBySideLine-v0").max_episode_steps == 600
+    assert gym.make("SideBySideLine-v0").unwrapped.cfg.max_steps == 600
     env = make("SideBySideReplay-v0", replay_csv)
     env.reset(seed=0)
     n = 0
@@ -349,3 +350,35 @@ def test_render_rgb_array(monkeypatch):
     clone = copy.deepcopy(env)  # a rendering env still copies
     assert clone.render().shape == frame.shape
     env.close()
+
+
+@pytest.mark.parametrize("ctrl_hz", [30, 20])
+def test_episode_length_is_the_scenario_duration_at_any_control_rate(ctrl_hz):
+    """The line is 20 s long: 600 steps at 30 Hz, 400 at 20 Hz (a step count fixed at 30 Hz
+    made the 20 Hz episode 1.5 times longer)."""
+    env = gym.make("SideBySideLine-v0", ctrl_dt_s=1.0 / ctrl_hz)
+    env.reset(seed=0)
+    steps = 0
+    while True:
+        *_, term, trunc, info = env.step(np.array([0.66, 0.0], np.float32))
+        steps += 1
+        if term or trunc:
+            break
+    assert trunc and not term
+    assert steps == 20 * ctrl_hz and info["t_s"] == pytest.approx(20.0)
+
+
+def test_deploy_reads_the_same_config_as_gym_make_without_building_an_env(monkeypatch):
+    from accompany_gym.deploy.config import env_config_for
+    from accompany_gym.envs import side_by_side
+
+    kw = {"lidar": {"num_beams": 64}, "noise_free": True, "recording": "biwi_eth"}
+    made = gym.make("SideBySideReplay-v0", **kw).unwrapped.cfg
+
+    def no_env(*a, **k):
+        raise AssertionError("env_config_for built an env")
+
+    monkeypatch.setattr(side_by_side.SideBySideEnv, "__init__", no_env)
+    assert env_config_for("SideBySideReplay-v0", kw) == made
+    with pytest.raises(ConfigError, match="noise_free must be True or False"):
+        env_config_for("SideBySide-v0", {"noise_free": "yes"})

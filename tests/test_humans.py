@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from accompany_gym.config import ConfigError, PersonConfig
+from accompany_gym.config import PersonConfig
+from accompany_gym.config_base import ConfigError
 from accompany_gym.data import DATA_DIR, RECORDINGS, recording_path
 from accompany_gym.geometry import wrap_angle
 from accompany_gym.humans import MOTIONS, Walker, make_motion

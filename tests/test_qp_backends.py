@@ -11,7 +11,7 @@ import pytest
 from scipy.optimize import nnls
 
 import accompany_gym  # noqa: F401
-from accompany_gym.config import ConfigError
+from accompany_gym.config_base import ConfigError
 from agents.mpc import MpcConfig
 from agents.mpc.model import augment, operating_point
 from agents.mpc.problem import Condenser, bounds, constraint_matrix, cost

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from accompany_gym.config import ConfigError
+from accompany_gym.config_base import ConfigError
 
 DATA_DIR = Path(__file__).resolve().parent
 

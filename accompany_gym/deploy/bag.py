@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from accompany_gym.config import ConfigBase
+from accompany_gym.config_base import ConfigBase
 from accompany_gym.deploy.messages import (
     emtm_from_ros_pose,
     emtm_status_from_ros,

@@ -34,7 +34,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from accompany_gym.config import ConfigBase, ConfigError, EnvConfig, _choice, _positive
+from accompany_gym.config import EnvConfig
+from accompany_gym.config_base import ConfigBase, ConfigError, _choice, _positive
 from accompany_gym.deploy.bag import TopicConfig
 from accompany_gym.deploy.emtm import DeployEmtmConfig
 from accompany_gym.deploy.lidar import DeployLidarConfig
@@ -90,21 +91,23 @@ class DeployConfig(ConfigBase):
 
 
 def env_config_for(env_id: str, overrides: dict[str, Any] | None = None) -> EnvConfig:
-    """The EnvConfig that ``gym.make(env_id, **overrides)`` would use (no simulation built)."""
+    """The EnvConfig that ``gym.make(env_id, **overrides)`` would use (no simulator is built)."""
     import gymnasium as gym
 
     import accompany_gym  # noqa: F401  (registers the ids)
+    from accompany_gym.scenarios import ENV_IDS, REPLAY_ARGS, resolve_config
 
     try:
         spec = gym.spec(env_id)
     except gym.error.Error as exc:
-        from accompany_gym.scenarios import ENV_IDS
-
         raise ConfigError(f"unknown env id {env_id!r}; registered: {', '.join(ENV_IDS)}") from exc
-    from accompany_gym.envs.side_by_side import SideBySideEnv
-
     kwargs = {**spec.kwargs, **(overrides or {})}
-    return SideBySideEnv(**kwargs).cfg
+    kwargs.pop("render_mode", None)
+    preset = kwargs.pop("preset", "default")
+    config = kwargs.pop("config", None)
+    noise_free = kwargs.pop("noise_free", False)
+    replay = {k: kwargs.pop(k) for k in REPLAY_ARGS if k in kwargs}
+    return resolve_config(preset, config, kwargs, replay, noise_free)
 
 
 class PolicyTarget:

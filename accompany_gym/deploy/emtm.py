@@ -32,7 +32,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from accompany_gym.config import ConfigBase, ConfigError, EmtmConfig, _non_negative, _positive
+from accompany_gym.config import EmtmConfig
+from accompany_gym.config_base import ConfigBase, ConfigError, _non_negative, _positive
 from accompany_gym.deploy.messages import EmtmPacket, yaw_from_quaternion
 from accompany_gym.geometry import compose_pose, relative_pose
 from accompany_gym.sensors.emtm import LOST, STATUS_NAMES, TRACKING, UNCERTAIN, EmtmReading

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from accompany_gym.config import ConfigBase, LidarConfig
+from accompany_gym.config import LidarConfig
+from accompany_gym.config_base import ConfigBase
 from accompany_gym.deploy.messages import ScanMsg
 from accompany_gym.observation import encode_scan
 

@@ -41,7 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from accompany_gym.config import ConfigBase, ConfigError, LidarConfig, _non_negative, _positive
+from accompany_gym.config import LidarConfig
+from accompany_gym.config_base import ConfigBase, ConfigError, _non_negative, _positive
 from accompany_gym.sensors.lidar import beam_angles
 
 STATES = (

@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from accompany_gym.config import ConfigError, EnvConfig, OdometryConfig
+from accompany_gym.config import EnvConfig, RewardConfig
 from accompany_gym.geometry import world_to_body
-from accompany_gym.humans import Walker, make_motion
+from accompany_gym.humans import PersonState, Walker, make_motion
 from accompany_gym.interaction import equilibrium, robot_pose_from_zeta, zeta_error, zeta_from_poses
 from accompany_gym.observation import (
     NUM_NEAREST_OBSTACLES,
@@ -22,11 +21,60 @@ from accompany_gym.observation import (
     encode_scan,
     sensor_observation,
 )
-from accompany_gym.scenarios import PRESETS
+from accompany_gym.scenarios import PRESETS, resolve_config
 from accompany_gym.sensors import EmtmSensor, LidarSensor, Odometry
 from accompany_gym.world import CONTACT_TOLERANCE_M, DiffDrive, NominalPath, World, build_obstacles
 
 _STREAMS = ("motion", "obstacles", "start", "emtm", "lidar", "odometry")
+
+
+class StepState(NamedTuple):
+    """What one control step produced: the input of the reward, the termination and ``info``.
+
+    Poses are (x [m], y [m], yaw [rad]) in the world; ``zeta`` is (rho [m], alpha [rad],
+    beta [rad]); velocities and commands are (v [m/s], w [rad/s]).
+    """
+
+    zeta: tuple[float, float, float]
+    zeta_desired: tuple[float, float, float]
+    zeta_error: tuple[float, float, float]
+    u_desired: tuple[float, float]
+    robot_pose: tuple[float, float, float]
+    person: PersonState
+    min_obstacle_distance_m: float
+    person_distance_m: float
+    in_formation: bool
+    velocity: tuple[float, float]  # executed by the drive
+    command: tuple[float, float]  # commanded this step
+    last_command: tuple[float, float]  # commanded the step before
+    collision: str | None  # "obstacle", "person" or None
+    person_lost: bool  # rho beyond EnvConfig.rho_lost_m
+
+
+def reward_terms(state: StepState, weights: RewardConfig, robot: Any) -> dict[str, float]:
+    """The reward's terms (keys: the fields of RewardConfig; the reward is their sum)."""
+    e = state.zeta_error
+    u_err_v = state.velocity[0] - state.u_desired[0]
+    u_err_w = state.velocity[1] - state.u_desired[1]
+    dv = (state.command[0] - state.last_command[0]) / robot.max_speed_mps
+    dw = (state.command[1] - state.last_command[1]) / robot.max_turn_rate_radps
+    w = weights
+    return {
+        "alive": w.alive,
+        "rho": -w.rho * e[0] * e[0],
+        "alpha": -w.alpha * e[1] * e[1],
+        "beta": -w.beta * e[2] * e[2],
+        "v": -w.v * u_err_v * u_err_v,
+        "w": -w.w * u_err_w * u_err_w,
+        "smoothness": -w.smoothness * (dv * dv + dw * dw),
+        "collision": -w.collision if state.collision else 0.0,
+        "lost": -w.lost if state.person_lost else 0.0,
+    }
+
+
+def is_terminated(state: StepState) -> bool:
+    """An episode ends on a collision (obstacle or person) or when the person is lost."""
+    return bool(state.collision is not None or state.person_lost)
 
 
 class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
@@ -92,42 +140,14 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
             )
-        if preset not in PRESETS:
-            raise ConfigError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+        cfg = resolve_config(
+            preset,
+            config,
+            overrides,
+            {"recording": recording, "path": path, "person_id": person_id, "random_track": random_track},
+            noise_free,
+        )
         self.preset = PRESETS[preset]
-        replay_kw: dict[str, Any] = {
-            k: v
-            for k, v in (
-                ("path", path),
-                ("recording", recording),
-                ("person_id", person_id),
-                ("random_track", random_track),
-            )
-            if v is not None
-        }
-        if "path" in replay_kw:
-            replay_kw["path"] = str(replay_kw["path"])
-        if isinstance(config, EnvConfig):
-            base: dict[str, Any] = config.to_dict()
-        else:
-            base = _merge_plain(EnvConfig().to_dict(), self.preset.overrides)
-            base = _merge_plain(base, _plain(config or {}))
-        base = _merge_plain(base, _plain(overrides))
-        if replay_kw:
-            if base["scenario"]["motion"] != "replay":
-                raise ConfigError(
-                    f"{', '.join(replay_kw)} only apply to the replay scenario (SideBySideReplay-v0); "
-                    f"this env's person motion is {base['scenario']['motion']!r}"
-                )
-            base["scenario"]["motion_params"] = {**base["scenario"]["motion_params"], **replay_kw}
-        cfg = EnvConfig.from_dict(base)
-        if noise_free:
-            cfg = dataclasses.replace(
-                cfg,
-                emtm=cfg.emtm.without_noise(),
-                lidar=cfg.lidar.without_noise(),
-                odometry=OdometryConfig(0.0, 0.0, 0.0),
-            )
         self.cfg = cfg
         self.render_mode = render_mode
         self.layout = ObservationLayout.from_config(cfg)
@@ -164,7 +184,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             or obs_cfg.random_boxes
             or obs_cfg.random_moving
         ):
-            path = _nominal_path(walker, cfg.scenario.nominal_horizon_s)
+            path = _nominal_path(walker, cfg.scenario.duration_s)
 
         # Robot start: the formation plus an offset; +alpha offset = behind the slot.
         rho_d = cfg.formation.rho_d_m
@@ -213,13 +233,12 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._lidar_obs_t = math.nan
         self._odom = self.odometry.measure(v0, w0, cfg.ctrl_dt_s)
         self._ready = True
-        truth = self._truth()
-        info = self._info(
-            truth, reward_terms={k: 0.0 for k in cfg.reward.to_dict()}, collision=None
-        )
+        self._max_steps = cfg.max_steps
+        state = self.state = self._step_state((v0, w0), (v0, w0), (v0, w0))
+        info = self._info(state, {k: 0.0 for k in cfg.reward.to_dict()})
         if self.render_mode == "human":
             self.render()
-        return self._observation(truth), info
+        return self._observation(state), info
 
     # ------------------------------------------------------------------ step
 
@@ -227,12 +246,31 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         if not self._ready:
             raise RuntimeError("call reset() before step()")
         a = _validate_action(action)
-        cfg = self.cfg
-        rc = cfg.robot
-        v_cmd = a[0] * rc.max_speed_mps
-        w_cmd = a[1] * rc.max_turn_rate_radps
-        v, w = self.drive.apply(v_cmd, w_cmd)
+        rc = self.cfg.robot
+        command = (a[0] * rc.max_speed_mps, a[1] * rc.max_turn_rate_radps)
+        velocity = self._simulate(command)
+        state = self.state = self._step_state(velocity, command, self.last_cmd)
+        self.last_cmd = command
+        terms = reward_terms(state, self.cfg.reward, rc)
+        reward = float(sum(terms.values()))
+        if state.collision:
+            self.had_collision = True
+        if state.in_formation:
+            self.steps_in_formation += 1
+        terminated = is_terminated(state)
+        truncated = self.steps >= self._max_steps or bool(
+            self.walker.motion.finished(self.walker.t)
+        )
+        info = self._info(state, terms)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(state), reward, terminated, truncated, info
 
+    def _simulate(self, command: tuple[float, float]) -> tuple[float, float]:
+        """One control period: the drive, the person, physics and sensors; returns the
+        executed (v [m/s], w [rad/s])."""
+        cfg = self.cfg
+        v, w = self.drive.apply(*command)
         sim_dt = cfg.sim_dt_s
         world = self.world
         obstacles = world.obstacles
@@ -244,46 +282,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             self._lidar_update()
         self.steps += 1
         self._odom = self.odometry.measure(v, w, cfg.ctrl_dt_s)
-
-        truth = self._truth()
-        d_obs = truth["min_obstacle_distance_m"]
-        d_person = truth["person_distance_m"]
-        collision = None
-        if d_obs <= CONTACT_TOLERANCE_M:
-            collision = "obstacle"
-        elif d_person <= CONTACT_TOLERANCE_M:
-            collision = "person"
-        lost = truth["zeta"][0] > cfg.rho_lost_m
-        e = truth["zeta_error"]
-        u_err_v = v - truth["u_desired"][0]
-        u_err_w = w - truth["u_desired"][1]
-        dv = (v_cmd - self.last_cmd[0]) / rc.max_speed_mps
-        dw = (w_cmd - self.last_cmd[1]) / rc.max_turn_rate_radps
-        self.last_cmd = (v_cmd, w_cmd)
-        rw = cfg.reward
-        terms = {
-            "alive": rw.alive,
-            "rho": -rw.rho * e[0] * e[0],
-            "alpha": -rw.alpha * e[1] * e[1],
-            "beta": -rw.beta * e[2] * e[2],
-            "v": -rw.v * u_err_v * u_err_v,
-            "w": -rw.w * u_err_w * u_err_w,
-            "smoothness": -rw.smoothness * (dv * dv + dw * dw),
-            "collision": -rw.collision if collision else 0.0,
-            "lost": -rw.lost if lost else 0.0,
-        }
-        reward = float(sum(terms.values()))
-        if collision:
-            self.had_collision = True
-        if truth["in_formation"]:
-            self.steps_in_formation += 1
-        terminated = bool(collision is not None or lost)
-        truncated = bool(self.walker.motion.finished(self.walker.t))
-        info = self._info(truth, terms, collision)
-        info["person_lost"] = bool(lost)
-        if self.render_mode == "human":
-            self.render()
-        return self._observation(truth), reward, terminated, truncated, info
+        return v, w
 
     # ------------------------------------------------------------------ pieces
 
@@ -297,7 +296,12 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         else:
             self.lidar.update(self.t, world.robot_pose(), centres, radii, world.obstacles.segments)
 
-    def _truth(self) -> dict[str, Any]:
+    def _step_state(
+        self,
+        velocity: tuple[float, float],
+        command: tuple[float, float],
+        last_command: tuple[float, float],
+    ) -> StepState:
         world = self.world
         person = world.person
         robot_pose = world.robot_pose()
@@ -307,49 +311,57 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         zeta_d = (rho_d, self._alpha_d, eq.beta_d)
         err = zeta_error(zeta, zeta_d)
         tol = self.cfg.formation_tolerance
-        return {
-            "zeta": zeta,
-            "zeta_desired": zeta_d,
-            "zeta_error": err,
-            "u_desired": (eq.v_d, eq.w_d),
-            "robot_pose": robot_pose,
-            "person": person,
-            "min_obstacle_distance_m": world.robot_obstacle_distance(),
-            "person_distance_m": world.robot_person_distance(),
-            "in_formation": abs(err[0]) <= tol[0]
-            and abs(err[1]) <= tol[1]
-            and abs(err[2]) <= tol[2],
-        }
+        d_obs = world.robot_obstacle_distance()
+        d_person = world.robot_person_distance()
+        collision = None
+        if d_obs <= CONTACT_TOLERANCE_M:
+            collision = "obstacle"
+        elif d_person <= CONTACT_TOLERANCE_M:
+            collision = "person"
+        return StepState(
+            zeta=zeta,
+            zeta_desired=zeta_d,
+            zeta_error=err,
+            u_desired=(eq.v_d, eq.w_d),
+            robot_pose=robot_pose,
+            person=person,
+            min_obstacle_distance_m=d_obs,
+            person_distance_m=d_person,
+            in_formation=abs(err[0]) <= tol[0] and abs(err[1]) <= tol[1] and abs(err[2]) <= tol[2],
+            velocity=velocity,
+            command=command,
+            last_command=last_command,
+            collision=collision,
+            person_lost=zeta[0] > self.cfg.rho_lost_m,
+        )
 
-    def _info(
-        self, truth: dict[str, Any], reward_terms: dict[str, float], collision: str | None
-    ) -> dict[str, Any]:
-        person = truth["person"]
+    def _info(self, state: StepState, reward_terms: dict[str, float]) -> dict[str, Any]:
+        person = state.person
         steps = max(self.steps, 1)
         success = (
             not self.had_collision
         ) and self.steps_in_formation >= self.cfg.success_fraction * steps
         return {
-            "zeta": np.array(truth["zeta"]),
-            "zeta_desired": np.array(truth["zeta_desired"]),
-            "zeta_error": np.array(truth["zeta_error"]),
+            "zeta": np.array(state.zeta),
+            "zeta_desired": np.array(state.zeta_desired),
+            "zeta_error": np.array(state.zeta_error),
             "person_velocity": np.array((person.v, person.w)),
             "person_pose": np.array(person.pose),
             "robot_velocity": np.array((self.drive.v, self.drive.w)),
-            "robot_pose": np.array(truth["robot_pose"]),
-            "u_desired": np.array(truth["u_desired"]),
-            "min_obstacle_distance_m": float(truth["min_obstacle_distance_m"]),
-            "person_distance_m": float(truth["person_distance_m"]),
-            "collision": collision is not None,
-            "collision_with": collision,
-            "person_lost": False,
-            "in_formation": bool(truth["in_formation"]),
+            "robot_pose": np.array(state.robot_pose),
+            "u_desired": np.array(state.u_desired),
+            "min_obstacle_distance_m": float(state.min_obstacle_distance_m),
+            "person_distance_m": float(state.person_distance_m),
+            "collision": state.collision is not None,
+            "collision_with": state.collision,
+            "person_lost": bool(state.person_lost),
+            "in_formation": bool(state.in_formation),
             "reward_terms": reward_terms,
             "is_success": bool(success),
             "t_s": self.t,
         }
 
-    def _observation(self, truth: dict[str, Any]) -> dict[str, np.ndarray]:
+    def _observation(self, state: StepState) -> dict[str, np.ndarray]:
         layout = self.layout
         latest, last_valid = self.emtm.read(self.t)
         scan, t_scan = self.lidar.read(self.t)
@@ -361,18 +373,18 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             layout, latest, last_valid, self._lidar_obs, t_scan, self._odom, self.t
         )
         if layout.privileged:
-            obs.update(self._privileged(truth))
+            obs.update(self._privileged(state))
         return obs
 
-    def _privileged(self, truth: dict[str, Any]) -> dict[str, np.ndarray]:
+    def _privileged(self, state: StepState) -> dict[str, np.ndarray]:
         space = self._obs_space
-        person = truth["person"]
+        person = state.person
 
         def box(key: str, values: Any) -> np.ndarray:
             sp: spaces.Box = space[key]  # type: ignore[assignment]
             return np.clip(np.asarray(values, np.float32), sp.low, sp.high)
 
-        x, y, yaw = truth["robot_pose"]
+        x, y, yaw = state.robot_pose
         obs = self.world.obstacles
         near = np.tile(
             np.array([self.layout.lidar_max_range_m, 0.0], np.float32), (NUM_NEAREST_OBSTACLES, 1)
@@ -383,8 +395,8 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             for k, i in enumerate(order):
                 near[k] = world_to_body(float(pts[i, 0]), float(pts[i, 1]), x, y, yaw)
         return {
-            "zeta": box("zeta", truth["zeta"]),
-            "zeta_desired": box("zeta_desired", truth["zeta_desired"]),
+            "zeta": box("zeta", state.zeta),
+            "zeta_desired": box("zeta_desired", state.zeta_desired),
             "person_velocity": box("person_velocity", (person.v, person.w)),
             "robot_velocity": box("robot_velocity", (self.drive.v, self.drive.w)),
             "nearest_obstacles": box("nearest_obstacles", near.reshape(-1)),
@@ -432,30 +444,6 @@ def _validate_action(action: Any) -> tuple[float, float]:
     if a0 != a0 or a1 != a1:
         raise ValueError(f"action contains NaN: {a.tolist()}; give finite values in [-1, 1]")
     return min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
-
-
-def _plain(d: Any) -> Any:
-    if hasattr(d, "to_dict"):
-        return d.to_dict()
-    if isinstance(d, Mapping):
-        return {k: _plain(v) for k, v in d.items()}
-    return d
-
-
-def _merge_plain(base: dict[str, Any], new: Mapping[str, Any]) -> dict[str, Any]:
-    """Deep merge of plain dicts (nested dicts merge, everything else replaces).
-
-    Unknown keys are kept here and rejected by ``EnvConfig.from_dict`` with a clear message.
-    """
-    if not isinstance(new, Mapping):
-        raise ConfigError(f"expected a mapping of config overrides, got {new!r}")
-    out = dict(base)
-    for k, v in new.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), dict) and k != "motion_params":
-            out[k] = _merge_plain(out[k], v)
-        else:
-            out[k] = _plain(v)
-    return out
 
 
 def _nominal_path(walker: Walker, horizon_s: float) -> NominalPath:

@@ -8,7 +8,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from accompany_gym.config import ConfigBase, ConfigError
+from accompany_gym.config import MOTION_CONFIGS, motion_config
+from accompany_gym.config_base import ConfigBase
 from accompany_gym.humans.base import Motion, ObstacleView, PersonState, Walker
 from accompany_gym.humans.random_walk import RandomWalkConfig, RandomWalkMotion
 from accompany_gym.humans.replay import ReplayConfig, ReplayMotion, Track, load_tracks, resample
@@ -37,12 +38,8 @@ MOTIONS: dict[str, tuple[type[ConfigBase], type[Motion]]] = {
 }
 
 
-def motion_config(name: str, params: Mapping[str, Any] | None = None) -> ConfigBase:
-    """The validated config of motion ``name`` (unknown names and keys raise ConfigError)."""
-    if name not in MOTIONS:
-        raise ConfigError(f"unknown person motion {name!r}; choose one of {', '.join(MOTIONS)}")
-    cfg_cls, _ = MOTIONS[name]
-    return cfg_cls.from_dict(dict(params or {}), _where=f"motion {name!r}")
+# The scenario config checks motion parameters through this registry (config stays a leaf).
+MOTION_CONFIGS.update({name: cfg_cls for name, (cfg_cls, _) in MOTIONS.items()})
 
 
 def make_motion(name: str, params: Mapping[str, Any] | None = None) -> Motion:

@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from accompany_gym.config import ConfigBase, ConfigError, PersonConfig
+from accompany_gym.config import PersonConfig
+from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.data import recording_path
 from accompany_gym.humans.base import Motion, PersonState
 

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from accompany_gym.config import ConfigBase, ConfigError, PersonConfig
+from accompany_gym.config import PersonConfig
+from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.humans.base import Motion, PersonState
 
 

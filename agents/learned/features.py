@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from accompany_gym.config import ConfigBase
+from accompany_gym.config_base import ConfigBase
 from accompany_gym.interaction import equilibrium, zeta_error
 from accompany_gym.observation import ObservationLayout
 from accompany_gym.perception import PersonEstimate, PersonTracker

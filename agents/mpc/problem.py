@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from accompany_gym.config import ConfigBase, ConfigError
+from accompany_gym.config_base import ConfigBase, ConfigError
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from accompany_gym.config import ConfigBase
+from accompany_gym.config_base import ConfigBase
 from accompany_gym.geometry import relative_pose, unicycle_step
 from accompany_gym.interaction import robot_pose_from_zeta
 

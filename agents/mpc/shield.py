@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from accompany_gym.config import ConfigBase
+from accompany_gym.config_base import ConfigBase
 
 
 @dataclass(frozen=True)
