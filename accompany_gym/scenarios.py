@@ -225,3 +225,29 @@ def resolve_config(
             odometry=OdometryConfig(0.0, 0.0, 0.0),
         )
     return cfg
+
+
+def config_for_id(env_id: str, overrides: dict[str, Any] | None = None) -> EnvConfig:
+    """The EnvConfig that ``gym.make(env_id, **overrides)`` would use (no simulator is built).
+
+    ``env_id`` is one of :data:`ENV_IDS` or an id registered with this package's entry point.
+    """
+    if env_id in ENV_IDS:
+        spec_kwargs: dict[str, Any] = {"preset": ENV_IDS[env_id]}
+    else:
+        import gymnasium as gym
+
+        try:
+            spec = gym.spec(env_id)
+        except gym.error.Error as exc:
+            raise ConfigError(
+                f"unknown env id {env_id!r}; registered: {', '.join(ENV_IDS)}"
+            ) from exc
+        spec_kwargs = dict(spec.kwargs)
+    kwargs = {**spec_kwargs, **(overrides or {})}
+    kwargs.pop("render_mode", None)
+    preset = kwargs.pop("preset", "default")
+    config = kwargs.pop("config", None)
+    noise_free = kwargs.pop("noise_free", False)
+    replay = {k: kwargs.pop(k) for k in REPLAY_ARGS if k in kwargs}
+    return resolve_config(preset, config, kwargs, replay, noise_free)

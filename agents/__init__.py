@@ -24,6 +24,10 @@ POLICY_NAMES = (
 def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     """Builds a policy for ``env`` (its robot limits, formation and control period).
 
+    ``env`` is an env (``gym.make(...)``), a registered env id (``"SideBySide-v0"``: the
+    config ``gym.make`` would use, no simulator built) or an
+    :class:`accompany_gym.policy.PolicyTarget`.
+
     Names: ``"mpc"`` (exact feed-forward; when the scenario has obstacles, the robust variant:
     obstacles and rho >= rho_min as soft constraints in the QP plus the braking shield),
     ``"mpc-paper"`` (the paper's operating point: beta_d = 0, K_f = I), ``"mpc-bd"`` (exact
@@ -33,6 +37,15 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     path.
     """
     from agents.mpc import MpcConfig, MpcPolicy
+
+    if isinstance(env, str):
+        from accompany_gym.policy import PolicyTarget
+
+        env = PolicyTarget.for_id(env)
+    if not hasattr(env, "unwrapped") or not hasattr(env.unwrapped, "cfg"):
+        raise TypeError(
+            f"make_policy needs a SideBySide env, a registered env id or a PolicyTarget, got {env!r}"
+        )
 
     # On a robot: cap every QP solve in wall time (its fallback then takes over); in
     # simulation it stays off, since a time cap makes episodes depend on the machine's speed.
@@ -84,7 +97,7 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
                 else "check the path"
             )
             raise FileNotFoundError(f"no policy bundle at {str(path)!r}; {hint}")
-        return LearnedPolicy(PolicyBundle.load(path), env)
+        return LearnedPolicy(PolicyBundle.load(path), env, make_base=make_policy)
     raise ValueError(
         f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)} or give a bundle path (.npz)"
     )

@@ -31,9 +31,9 @@ from accompany_gym.deploy import (
     SafetyLayer,
 )
 from accompany_gym.deploy.bag import read_bag
-from accompany_gym.deploy.config import PolicyTarget
 from accompany_gym.deploy.log import TickLog
 from accompany_gym.deploy.sim import record_sim
+from accompany_gym.policy import PolicyTarget
 from agents import make_policy
 from eval.common import cli
 

@@ -27,13 +27,14 @@ from accompany_gym.deploy import (
 )
 from accompany_gym.deploy.__main__ import main as cli
 from accompany_gym.deploy.bag import read_bag
-from accompany_gym.deploy.config import DeployConfig, PolicyTarget, env_config_for
+from accompany_gym.deploy.config import DeployConfig, env_config_for
 from accompany_gym.deploy.emtm import packet_from_amfiprot
 from accompany_gym.deploy.log import LogError, TickLog, read_log
 from accompany_gym.deploy.messages import quaternion_from_yaw, yaw_from_quaternion
 from accompany_gym.deploy.replay import load_log_session, shadow
 from accompany_gym.deploy.ros2 import RosInbox
 from accompany_gym.deploy.sim import record_sim
+from accompany_gym.policy import PolicyTarget
 from accompany_gym.sensors.emtm import LOST, TRACKING, UNCERTAIN
 from agents import make_policy
 

@@ -26,7 +26,7 @@ from accompany_gym.deploy import (
     TwistMsg,
 )
 from accompany_gym.deploy.bag import ReplaySource
-from accompany_gym.deploy.config import PolicyTarget
+from accompany_gym.policy import PolicyTarget
 
 DT = 1.0 / 30.0
 CFG = SafetyConfig()

@@ -44,8 +44,9 @@ def _record_sim(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from accompany_gym.config import EnvConfig
     from accompany_gym.deploy.bag import read_bag
-    from accompany_gym.deploy.config import DeployConfig, PolicyTarget, env_config_for
+    from accompany_gym.deploy.config import DeployConfig, env_config_for
     from accompany_gym.deploy.replay import load_log_session, shadow
+    from accompany_gym.policy import PolicyTarget
 
     dcfg = DeployConfig.load(args.config) if args.config else DeployConfig()
     src = Path(args.session)
@@ -89,10 +90,11 @@ def _import(path: str, what: str) -> Any:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from accompany_gym.deploy.config import DeployConfig, PolicyTarget
+    from accompany_gym.deploy.config import DeployConfig
     from accompany_gym.deploy.log import TickLog
     from accompany_gym.deploy.pipeline import ObservationPipeline
     from accompany_gym.deploy.runner import DeployRunner
+    from accompany_gym.policy import PolicyTarget
 
     dcfg = DeployConfig.load(args.config)
     env_cfg = dcfg.env_config()

@@ -31,16 +31,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from gymnasium import spaces
-
 from accompany_gym.config import EnvConfig
 from accompany_gym.config_base import ConfigBase, ConfigError, _choice, _positive
 from accompany_gym.deploy.bag import TopicConfig
 from accompany_gym.deploy.emtm import DeployEmtmConfig
 from accompany_gym.deploy.lidar import DeployLidarConfig
 from accompany_gym.deploy.safety import SafetyConfig
-from accompany_gym.observation import ObservationLayout
+from accompany_gym.scenarios import config_for_id
 
 
 @dataclass(frozen=True)
@@ -92,35 +89,5 @@ class DeployConfig(ConfigBase):
 
 def env_config_for(env_id: str, overrides: dict[str, Any] | None = None) -> EnvConfig:
     """The EnvConfig that ``gym.make(env_id, **overrides)`` would use (no simulator is built)."""
-    import gymnasium as gym
+    return config_for_id(env_id, overrides)
 
-    import accompany_gym  # noqa: F401  (registers the ids)
-    from accompany_gym.scenarios import ENV_IDS, REPLAY_ARGS, resolve_config
-
-    try:
-        spec = gym.spec(env_id)
-    except gym.error.Error as exc:
-        raise ConfigError(f"unknown env id {env_id!r}; registered: {', '.join(ENV_IDS)}") from exc
-    kwargs = {**spec.kwargs, **(overrides or {})}
-    kwargs.pop("render_mode", None)
-    preset = kwargs.pop("preset", "default")
-    config = kwargs.pop("config", None)
-    noise_free = kwargs.pop("noise_free", False)
-    replay = {k: kwargs.pop(k) for k in REPLAY_ARGS if k in kwargs}
-    return resolve_config(preset, config, kwargs, replay, noise_free)
-
-
-class PolicyTarget:
-    """What policy builders read from an env (``unwrapped.cfg``, the spaces), without a
-    simulator: ``agents.make_policy(name, PolicyTarget(cfg))`` builds a policy for the robot."""
-
-    def __init__(self, cfg: EnvConfig, env_id: str = "") -> None:
-        self.cfg = cfg
-        self.env_id = env_id
-        self.layout = ObservationLayout.from_config(cfg)
-        self.observation_space = self.layout.space()
-        self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-
-    @property
-    def unwrapped(self) -> PolicyTarget:
-        return self

@@ -25,6 +25,7 @@ from accompany_gym.deploy.log import read_log
 from accompany_gym.deploy.pipeline import ObservationPipeline
 from accompany_gym.deploy.runner import DeployRunner, NullActuator, TickResult
 from accompany_gym.deploy.safety import SafetyConfig
+from accompany_gym.policy import Policy
 
 
 @dataclass
@@ -83,7 +84,7 @@ def load_log_session(path: str | Path) -> tuple[dict[str, Any], BagSession]:
 
 def shadow(
     session: BagSession,
-    policy: Any,
+    policy: Policy,
     env_cfg: EnvConfig,
     emtm: DeployEmtmConfig | None = None,
     lidar: DeployLidarConfig | None = None,

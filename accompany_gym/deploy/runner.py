@@ -21,13 +21,14 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from accompany_gym.deploy.log import TickLog
 from accompany_gym.deploy.pipeline import ObservationPipeline, Reading
 from accompany_gym.deploy.safety import SafeCommand, SafetyConfig, SafetyLayer
+from accompany_gym.policy import Policy
 
 
 class Source(Protocol):
@@ -77,7 +78,7 @@ class DeployRunner:
 
     def __init__(
         self,
-        policy: Any,
+        policy: Policy,
         sources: Sequence[Source],
         actuator: Actuator,
         rate_hz: float,

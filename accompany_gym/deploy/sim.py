@@ -16,6 +16,7 @@ import numpy as np
 
 from accompany_gym.deploy.bag import BagWriter, TopicConfig, env_config_json
 from accompany_gym.geometry import relative_pose
+from accompany_gym.policy import Policy
 from accompany_gym.sensors.emtm import STATUS_NAMES
 
 
@@ -31,7 +32,7 @@ class SimRecord:
 
 def record_sim(
     env: Any,
-    policy: Any,
+    policy: Policy,
     out: str | Path,
     seed: int = 0,
     max_steps: int | None = None,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -145,9 +146,18 @@ class PolicyBundle:
 
 
 class LearnedPolicy:
-    """A bundle bound to an env: checks the layout, keeps the featurizer's state."""
+    """A bundle bound to an env: checks the layout, keeps the featurizer's state.
 
-    def __init__(self, bundle: PolicyBundle, env: Any) -> None:
+    ``make_base(name, env)`` builds a residual bundle's base policy (``agents.make_policy``
+    passes itself; the bundle module does not import the registry back).
+    """
+
+    def __init__(
+        self,
+        bundle: PolicyBundle,
+        env: Any,
+        make_base: Callable[[str, Any], Any] | None = None,
+    ) -> None:
         layout = ObservationLayout.from_config(env.unwrapped.cfg).to_dict()
         spec = FeatureSpec.for_env(env, bundle.feature_spec.lidar_sectors)
         problems = [
@@ -164,9 +174,12 @@ class LearnedPolicy:
         self.featurizer = Featurizer(bundle.feature_spec)
         self.base: Any = None
         if bundle.residual is not None:
-            from agents import make_policy
-
-            self.base = make_policy(str(bundle.residual["base"]), env)
+            if make_base is None:
+                raise BundleError(
+                    f"this bundle is a residual on {bundle.residual['base']!r}: load it with "
+                    "agents.make_policy(path, env), which builds its base policy"
+                )
+            self.base = make_base(str(bundle.residual["base"]), env)
             self.scale = float(bundle.residual["scale"])
 
     def reset(self, seed: int | None = None) -> None:
