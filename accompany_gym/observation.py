@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -37,6 +37,50 @@ from accompany_gym.config import EnvConfig
 from accompany_gym.sensors.emtm import LOST, EmtmReading
 
 NUM_NEAREST_OBSTACLES = 4
+
+
+class EmtmStatus(NamedTuple):
+    """The fields of ``emtm_status``, in order: the one place that knows the positions."""
+
+    tracking: float  # 1 when the newest sample is TRACKING
+    uncertain: float  # 1 when it is UNCERTAIN
+    lost: float  # 1 when it is LOST
+    quality: float  # of the newest sample, [0, 1]
+    age_s: float  # age of ``emtm_pose`` (the newest *valid* sample) [s]
+
+    @classmethod
+    def decode(cls, vector: Any) -> EmtmStatus:
+        v = vector
+        return cls(float(v[0]), float(v[1]), float(v[2]), float(v[3]), float(v[4]))
+
+    @property
+    def newest_valid(self) -> bool:
+        """The newest sample is not LOST (False when the flag is NaN)."""
+        return self.lost < 0.5
+
+
+class EmtmPose(NamedTuple):
+    """The fields of ``emtm_pose``: the person in the robot's base frame."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+
+    @classmethod
+    def decode(cls, vector: Any) -> EmtmPose:
+        v = vector
+        return cls(float(v[0]), float(v[1]), float(v[2]))
+
+
+class OdomTwist(NamedTuple):
+    """The fields of ``odom_twist``."""
+
+    v_mps: float
+    w_radps: float
+
+    @classmethod
+    def decode(cls, vector: Any) -> OdomTwist:
+        return cls(float(vector[0]), float(vector[1]))
 _PI_F32 = float(np.nextafter(np.float32(math.pi), np.float32(0.0)))
 SENSOR_KEYS = ("emtm_pose", "emtm_status", "lidar_ranges", "lidar_age", "odom_twist")
 PRIVILEGED_KEYS = ("zeta", "zeta_desired", "person_velocity", "robot_velocity", "nearest_obstacles")
@@ -117,6 +161,58 @@ class ObservationLayout:
         return spaces.Dict(d)
 
 
+class ScanPoints:
+    """The one conversion of an observation scan into points in the robot's base frame, and
+    of which of them are obstacle returns: not "no return" (which reads ``max_range_m``) and not
+    the tracked person's own returns. A return reading 0 (closer than the scanner's minimum
+    range, REP 117's -inf) is an obstacle at the scanner. The beam directions are computed once.
+
+    Args:
+        angles: beam angles in the sensor frame [rad], (B,).
+        max_range_m: the scanner's maximum range (the observation's "no return" value).
+        mount_pose: the sensor's pose in the robot's base frame (x [m], y [m], yaw [rad]).
+    """
+
+    def __init__(
+        self,
+        angles: np.ndarray,
+        max_range_m: float,
+        mount_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
+        mx, my, myaw = (float(v) for v in mount_pose)
+        self.angles = np.asarray(angles, dtype=np.float64) + myaw  # in the robot frame
+        self.cos = np.cos(self.angles)
+        self.sin = np.sin(self.angles)
+        self.mount_xy = (mx, my)
+        self._offset = mx != 0.0 or my != 0.0
+        # "no return" is max range as float32 in the observation: returns lie below it.
+        self.no_return = float(np.float32(max_range_m))
+
+    def xy(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every beam's point (B,), (B,) [m] for ranges ``r`` (float64)."""
+        x = r * self.cos
+        y = r * self.sin
+        if self._offset:
+            x += self.mount_xy[0]
+            y += self.mount_xy[1]
+        return x, y
+
+    def returns(
+        self,
+        r: np.ndarray,
+        x: np.ndarray,
+        y: np.ndarray,
+        person_xy: tuple[float, float] | None = None,
+        person_exclusion_m: float = 0.0,
+    ) -> np.ndarray:
+        """Mask (B,) of the beams that hit an obstacle: a return, farther than
+        ``person_exclusion_m`` from ``person_xy`` (the person's position in the robot frame)."""
+        keep = r < self.no_return
+        if person_xy is not None:
+            keep &= np.hypot(x - person_xy[0], y - person_xy[1]) > person_exclusion_m
+        return keep
+
+
 #: Ages are rounded to this many decimals [s]: 1 us, far above the 1 ns of a ROS stamp.
 AGE_DECIMALS = 6
 
@@ -145,25 +241,24 @@ def encode_emtm(
     layout: ObservationLayout,
 ) -> tuple[np.ndarray, np.ndarray]:
     """EMTM readings -> (``emtm_pose``, ``emtm_status``) float32 arrays."""
-    st = [0.0, 0.0, 0.0, 0.0, 0.0]
-    if latest is None:
-        st[LOST] = 1.0
-    else:
-        st[latest.status] = 1.0
-        st[3] = latest.quality
+    # The one-hot flags sit at the status codes (TRACKING, UNCERTAIN, LOST = 0, 1, 2).
+    flags = [0.0, 0.0, 0.0]
+    flags[LOST if latest is None else latest.status] = 1.0
+    quality = 0.0 if latest is None else latest.quality
     r = layout.emtm_max_range_m + 1.0
     if last_valid is None:
-        xyz = [0.0, 0.0, 0.0]
-        st[4] = layout.max_age_s
+        pose = EmtmPose(0.0, 0.0, 0.0)
+        age = layout.max_age_s
     else:
-        xyz = [
+        pose = EmtmPose(
             min(max(last_valid.x_m, -r), r),
             min(max(last_valid.y_m, -r), r),
             # float32 rounding of a yaw near pi could step just outside [-pi, pi].
             min(max(last_valid.yaw_rad, -_PI_F32), _PI_F32),
-        ]
-        st[4] = sample_age(t, last_valid.t_sample_s, layout.max_age_s)
-    return np.array(xyz, np.float32), np.array(st, np.float32)
+        )
+        age = sample_age(t, last_valid.t_sample_s, layout.max_age_s)
+    status = EmtmStatus(flags[0], flags[1], flags[2], quality, age)
+    return np.array(pose, np.float32), np.array(status, np.float32)
 
 
 def sensor_observation(

@@ -35,6 +35,7 @@ import numpy as np
 
 from accompany_gym.geometry import compose_pose, unicycle_step, wrap_angle
 from accompany_gym.interaction import zeta_from_poses
+from accompany_gym.observation import EmtmPose, EmtmStatus
 
 Pose = tuple[float, float, float]
 
@@ -146,19 +147,19 @@ class PersonTracker:
         else:
             self.robot = unicycle_step(*self.robot, v_o, w_o, self.dt)
             self.t += self.dt
-        status = obs["emtm_status"]
-        pose_ok = bool(np.isfinite(obs["emtm_pose"]).all()) and bool(np.isfinite(status).all())
-        age = float(status[4]) if pose_ok else math.inf
-        valid_now = pose_ok and status[2] < 0.5  # not LOST
+        status = EmtmStatus.decode(obs["emtm_status"])
+        pose_ok = bool(np.isfinite(obs["emtm_pose"]).all()) and all(map(math.isfinite, status))
+        age = status.age_s if pose_ok else math.inf
+        valid_now = pose_ok and status.newest_valid
         t_sample = self.t - age
         new = pose_ok and 0.0 <= age < 1e3 and t_sample > self._last_sample_t + 1e-6
-        if new and (status[2] < 0.5 or age <= self.lost_after):
+        if new and (status.newest_valid or age <= self.lost_after):
             # The pose in the observation is from the newest *valid* sample, taken at t - age.
             if t_sample - self._last_sample_t > self.lost_after:
                 self._raw.clear()
                 self._filt.clear()
             self._last_sample_t = t_sample
-            px, py, pyaw = (float(v) for v in obs["emtm_pose"])
+            px, py, pyaw = EmtmPose.decode(obs["emtm_pose"])
             # The robot pose at the sample time: step back along the current twist (exact for
             # a constant twist over the age).
             robot_then = unicycle_step(*self.robot, v_o, w_o, -age) if age > 0 else self.robot

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from accompany_gym.config_base import ConfigBase
+from accompany_gym.observation import EmtmPose, EmtmStatus, OdomTwist, ScanPoints
 from accompany_gym.sensors.lidar import beam_angles
 
 
@@ -100,11 +101,10 @@ class ScanClusterer:
         max_range_m: float,
         person_clearance_m: float,
         cluster_gap_m: float,
+        mount_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ) -> None:
-        self.angles = np.asarray(angles, dtype=np.float64)
-        self.cos = np.cos(self.angles)
-        self.sin = np.sin(self.angles)
-        self.max_range = max_range_m
+        self.scan = ScanPoints(angles, max_range_m, mount_pose)
+        self.angles = self.scan.angles
         self.clearance = person_clearance_m
         self.gap = cluster_gap_m
         a = self.angles
@@ -125,7 +125,9 @@ class ScanClusterer:
             self._x, self._y, self._valid = self._points(self._r, None)
         valid = self._valid
         if person_xy is not None:
-            valid = valid & self._outside_person(self._x, self._y, person_xy)
+            valid = valid & (
+                np.hypot(self._x - person_xy[0], self._y - person_xy[1]) > self.clearance
+            )
         mask_key = valid.tobytes()
         if mask_key != self._mask_key:
             self._last = self._cluster(self._r, self._x, self._y, valid)
@@ -138,20 +140,11 @@ class ScanClusterer:
         r = np.asarray(ranges, dtype=np.float64)
         return self._cluster(r, *self._points(r, person_xy))
 
-    def _outside_person(
-        self, x: np.ndarray, y: np.ndarray, person_xy: tuple[float, float]
-    ) -> np.ndarray:
-        return np.hypot(x - person_xy[0], y - person_xy[1]) > self.clearance
-
     def _points(
         self, r: np.ndarray, person_xy: tuple[float, float] | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        valid = (r < self.max_range - 1e-6) & (r > 0.0)
-        x = r * self.cos
-        y = r * self.sin
-        if person_xy is not None:
-            valid &= self._outside_person(x, y, person_xy)
-        return x, y, valid
+        x, y = self.scan.xy(r)
+        return x, y, self.scan.returns(r, x, y, person_xy, self.clearance)
 
     def _cluster(
         self, r: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray
@@ -210,6 +203,7 @@ class BehaviouralAvoidance:
         person_radius_m: float,
         alpha_d_rad: float,
         config: AvoidanceConfig | None = None,
+        mount_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ) -> None:
         self.cfg = config or AvoidanceConfig()
         self.r_robot = robot_radius_m
@@ -220,6 +214,7 @@ class BehaviouralAvoidance:
             max_range_m,
             person_radius_m + self.cfg.person_exclusion_m,
             self.cfg.cluster_gap_m,
+            mount_pose,
         )
         self.reset()
 
@@ -232,7 +227,7 @@ class BehaviouralAvoidance:
             cfg.robot.radius_m,
             cfg.person.radius_m,
             cfg.formation.alpha_d_rad,
-            **kwargs,
+            **{"mount_pose": cfg.lidar.mount_pose_robot, **kwargs},
         )
 
     def reset(self) -> None:
@@ -272,8 +267,9 @@ class BehaviouralAvoidance:
         """Advances the damped avoidance turn rate by one step and returns ``w_ob``."""
         c = self.cfg
         person_xy = None
-        if float(obs["emtm_status"][2]) < 0.5 or float(obs["emtm_status"][4]) < 1.0:
-            person_xy = (float(obs["emtm_pose"][0]), float(obs["emtm_pose"][1]))
+        status = EmtmStatus.decode(obs["emtm_status"])
+        if status.newest_valid or status.age_s < 1.0:
+            person_xy = EmtmPose.decode(obs["emtm_pose"])[:2]
         ranges = obs["lidar_ranges"]
         scan = np.asarray(ranges).tobytes()
         if scan != self._scan:
@@ -285,7 +281,7 @@ class BehaviouralAvoidance:
         # Curvature of the robot's path: the controller's feed-forward if it has one.
         u_ref = getattr(controller, "u_d_prev", None)
         if u_ref is None:
-            u_ref = (float(obs["odom_twist"][0]), float(obs["odom_twist"][1]))
+            u_ref = tuple(OdomTwist.decode(obs["odom_twist"]))
         kappa = u_ref[1] / u_ref[0] if abs(u_ref[0]) > 0.1 else 0.0
         acc = sum(self.accelerations(obstacles, person_xy, kappa))
         self.w_ob += dt * (-c.damping_per_s * self.w_ob + acc)

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from accompany_gym.geometry import wrap_angle
+from accompany_gym.observation import EmtmPose, OdomTwist
 
 
 class SlotPursuitPolicy:
@@ -69,8 +70,8 @@ class SlotPursuitPolicy:
     ) -> tuple[np.ndarray, Any]:
         if episode_start is not None and bool(np.any(episode_start)):
             self.reset()
-        px, py, pyaw = (float(v) for v in observation["emtm_pose"])
-        v_odom, w_odom = (float(v) for v in observation["odom_twist"])
+        px, py, pyaw = EmtmPose.decode(observation["emtm_pose"])
+        v_odom, w_odom = OdomTwist.decode(observation["odom_twist"])
         # Person speed: their displacement in the robot frame plus the robot's own motion.
         if self._prev is not None:
             vx = (px - self._prev[0]) / self.dt + v_odom - w_odom * py

@@ -245,3 +245,20 @@ def test_emtm_reports_low_quality_samples_lost_as_the_deploy_gate_does():
         assert conv.convert(packet)[0].status == expected, r
     loose = EmtmSensor(EmtmConfig.noise_free(reject_quality=0.0), np.random.default_rng(0))
     assert loose.measure(0.0, robot, (0.0, 3.0, 0.0)).status == UNCERTAIN
+
+
+def test_scan_points_are_the_one_scan_to_obstacle_conversion():
+    """ScanPoints against a hand computation: the mount offset and yaw, "no return" at max
+    range (as float32), a 0 reading (too close) kept as an obstacle, the person's returns
+    excluded by distance; the safety layer, the shield and the clusterer all use it."""
+    from accompany_gym.observation import ScanPoints
+
+    angles = np.array([0.0, math.pi / 2, math.pi, -math.pi / 2])
+    sp = ScanPoints(angles, 5.6, mount_pose=(0.1, -0.2, math.pi / 2))
+    r = np.array([1.0, np.float32(5.6), 0.0, 2.0], dtype=np.float64)
+    x, y = sp.xy(r)
+    np.testing.assert_allclose(x, [0.1, 0.1 - 5.6, 0.1, 0.1 + 2.0], atol=1e-6)
+    np.testing.assert_allclose(y, [-0.2 + 1.0, -0.2, -0.2, -0.2], atol=1e-6)
+    assert sp.returns(r, x, y).tolist() == [True, False, True, True]
+    person = (0.1, 0.8)  # where beam 0's return lies
+    assert sp.returns(r, x, y, person, 0.45).tolist() == [False, False, True, True]

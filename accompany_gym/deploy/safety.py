@@ -43,6 +43,7 @@ import numpy as np
 
 from accompany_gym.config import LidarConfig
 from accompany_gym.config_base import ConfigBase, ConfigError, _non_negative, _positive
+from accompany_gym.observation import ScanPoints
 from accompany_gym.sensors.lidar import beam_angles
 
 STATES = (
@@ -170,12 +171,7 @@ class SafetyLayer:
             robot_radius_m if cfg.footprint_radius_m is None else cfg.footprint_radius_m
         )
         self.dt = dt_s
-        mx, my, myaw = lidar.mount_pose_robot
-        ang = beam_angles(lidar) + myaw
-        self._cos = np.cos(ang)
-        self._sin = np.sin(ang)
-        self._mount = (mx, my)
-        self._max_range = float(np.float32(lidar.max_range_m))
+        self._scan = ScanPoints(beam_angles(lidar), lidar.max_range_m, lidar.mount_pose_robot)
         self._stop = _Zone(cfg.stop_length_m, cfg.stop_half_width_m)
         self._slow = _Zone(cfg.slow_length_m, cfg.slow_half_width_m)
         self.reset()
@@ -204,12 +200,8 @@ class SafetyLayer:
     def points(self, ranges: np.ndarray, person_xy: tuple[float, float] | None) -> np.ndarray:
         """Scan returns as robot-frame points (2, K), the person's returns removed."""
         r = np.asarray(ranges, dtype=np.float64)
-        x = self._mount[0] + r * self._cos
-        y = self._mount[1] + r * self._sin
-        keep = r < self._max_range  # "no return" reads max range in the observation
-        if person_xy is not None:
-            px, py = person_xy
-            keep &= (x - px) ** 2 + (y - py) ** 2 > self.cfg.person_exclusion_m**2
+        x, y = self._scan.xy(r)
+        keep = self._scan.returns(r, x, y, person_xy, self.cfg.person_exclusion_m)
         return np.vstack([x[keep], y[keep]])
 
     def in_zone(self, pts: np.ndarray, zone: str, direction: float) -> int:

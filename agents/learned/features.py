@@ -30,7 +30,7 @@ import numpy as np
 
 from accompany_gym.config_base import ConfigBase
 from accompany_gym.interaction import equilibrium, zeta_error
-from accompany_gym.observation import ObservationLayout
+from accompany_gym.observation import EmtmStatus, ObservationLayout
 from accompany_gym.perception import PersonEstimate, PersonTracker
 
 FEATURE_VERSION = 1
@@ -132,7 +132,7 @@ class Featurizer:
         out[7:9] = self.prev_action
         out[9] = float(est.valid)
         out[10] = float(est.velocity_valid)
-        q = float(obs["emtm_status"][3])
+        q = EmtmStatus.decode(obs["emtm_status"]).quality
         out[11] = q if math.isfinite(q) else 0.0
         ranges = np.asarray(obs["lidar_ranges"], dtype=np.float32)
         ranges = np.where(np.isfinite(ranges), ranges, sp.lidar_max_range_m)

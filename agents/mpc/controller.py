@@ -20,6 +20,7 @@ import numpy as np
 
 from accompany_gym.geometry import relative_pose
 from accompany_gym.interaction import zeta_error
+from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
 from agents.base import controller_args, tracker_for_env
@@ -91,6 +92,7 @@ class MpcPolicy:
         safety: SafetyConfig | None = None,
         lidar_angles: np.ndarray | None = None,
         lidar_max_range_m: float = 10.0,
+        lidar_mount_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
         robot_radius_m: float = 0.25,
         person_radius_m: float = 0.2,
         shield: ShieldConfig | None = None,
@@ -140,7 +142,7 @@ class MpcPolicy:
             self.r_person = person_radius_m
             # Returns within 0.3 m of the person's surface are the person's; 0.3 m gaps split.
             self._clusterer = ScanClusterer(
-                self.lidar_angles, lidar_max_range_m, person_radius_m + 0.3, 0.3
+                self.lidar_angles, lidar_max_range_m, person_radius_m + 0.3, 0.3, lidar_mount_pose
             )
             n = 2 * c.horizon_ctrl
             m0 = a_base.shape[0]
@@ -168,6 +170,7 @@ class MpcPolicy:
                 ctrl_dt_s,
                 max_accel_mps2,
                 max_angular_accel_radps2,
+                lidar_mount_pose,
             )
         self._shield_input: (
             tuple[np.ndarray, tuple[float, float, float] | None, tuple[float, float]] | None
@@ -185,6 +188,7 @@ class MpcPolicy:
 
             kwargs.setdefault("lidar_angles", beam_angles(cfg.lidar))
             kwargs.setdefault("lidar_max_range_m", cfg.lidar.max_range_m)
+            kwargs.setdefault("lidar_mount_pose", cfg.lidar.mount_pose_robot)
             kwargs.setdefault("robot_radius_m", cfg.robot.radius_m)
             kwargs.setdefault("person_radius_m", cfg.person.radius_m)
             kwargs.setdefault("max_accel_mps2", cfg.robot.max_accel_mps2)
@@ -347,7 +351,7 @@ class MpcPolicy:
         """Extends the QP by the safety slack and rows (see agents/mpc/safety.py)."""
         assert self.safety is not None
         n = 2 * self.cfg.horizon_ctrl
-        person_xy = (float(obs["emtm_pose"][0]), float(obs["emtm_pose"][1]))
+        person_xy = EmtmPose.decode(obs["emtm_pose"])[:2]
         clusters = self._clusterer(obs["lidar_ranges"], person_xy)
         du0 = np.zeros(n)
         if self.last_plan is not None and len(self.last_plan) == n:

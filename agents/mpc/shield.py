@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from accompany_gym.config_base import ConfigBase
+from accompany_gym.observation import ScanPoints
 
 
 @dataclass(frozen=True)
@@ -68,11 +69,10 @@ class BrakingShield:
         ctrl_dt_s: float,
         max_accel_mps2: float,
         max_angular_accel_radps2: float,
+        mount_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ) -> None:
         self.cfg = cfg
-        self.cos = np.cos(angles)
-        self.sin = np.sin(angles)
-        self.max_range = float(np.float32(max_range_m))
+        self.scan = ScanPoints(angles, max_range_m, mount_pose)
         self.r_robot = robot_radius_m
         self.r_person = person_radius_m
         self.dt = ctrl_dt_s
@@ -157,11 +157,9 @@ class BrakingShield:
         v_t = min(max(v_cmd, v_lo), v_hi)
         w_t = min(max(w_cmd, w_prev - self.aw * self.dt), w_prev + self.aw * self.dt)
         r = np.asarray(ranges, dtype=np.float64)
-        keep = (r < self.max_range) & (r > 0.0)
-        px = r * self.cos
-        py = r * self.sin
-        if person_pose is not None:
-            keep &= np.hypot(px - person_pose[0], py - person_pose[1]) > c.person_exclusion_m
+        px, py = self.scan.xy(r)
+        person_xy = None if person_pose is None else (person_pose[0], person_pose[1])
+        keep = self.scan.returns(r, px, py, person_xy, c.person_exclusion_m)
         reach = (
             abs(v_t) * self.dt
             + v_t * v_t / (2 * self.brake)
