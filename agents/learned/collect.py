@@ -203,6 +203,161 @@ def _executed_actions(
     return actions
 
 
+class _Rows:
+    """The labelled rows of a collection, in the order they are visited."""
+
+    def __init__(self) -> None:
+        self.features: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.episode: list[np.ndarray] = []
+
+    def add(self, features: np.ndarray, actions: np.ndarray, episode: np.ndarray) -> None:
+        self.features.append(features)
+        self.actions.append(actions)
+        self.episode.append(episode)
+
+    def demonstrations(self, meta: dict[str, Any]) -> Demonstrations:
+        return Demonstrations(
+            np.concatenate(self.features).astype(np.float32, copy=False),
+            np.concatenate(self.actions).astype(np.float32, copy=False),
+            np.concatenate(self.episode).astype(np.int64),
+            meta,
+        )
+
+
+Step = tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, np.ndarray, np.ndarray]]]
+
+
+class _GymVectorStepper:
+    """A gymnasium vector env (next-step autoreset: the step after a terminal one resets that
+    sub-env, ignores its action and returns the new episode's first labels)."""
+
+    def __init__(self, venv: gym.vector.VectorEnv) -> None:
+        self.venv = venv
+        self.n = venv.num_envs
+        self._ended = np.zeros(self.n, dtype=bool)
+
+    def reset(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        _, infos = self.venv.reset(seed=seed)
+        return self._labels(infos)
+
+    def step(self, actions: np.ndarray) -> Step:
+        _, _, term, trunc, infos = self.venv.step(actions)
+        started = self._ended  # sub-envs that ended last step were reset by this one
+        self._ended = np.logical_or(term, trunc)
+        return (*self._labels(infos), started, [])
+
+    @staticmethod
+    def _labels(infos: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        return (
+            np.asarray(infos["features"], dtype=np.float32),
+            np.asarray(infos["expert_action"], dtype=np.float32),
+        )
+
+
+class _SingleEnvStepper:
+    """One env without a vector env around it, with the same next-step autoreset (no per-step
+    batching, info merging or copies beyond the two label rows)."""
+
+    n = 1
+
+    def __init__(self, env: gym.Env) -> None:
+        self.env = env
+        self._ended = False
+
+    def reset(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        _, info = self.env.reset(seed=seed)
+        return self._labels(info)
+
+    def step(self, actions: np.ndarray) -> Step:
+        if self._ended:
+            _, info = self.env.reset()
+            self._ended = False
+            return (*self._labels(info), np.ones(1, dtype=bool), [])
+        _, _, term, trunc, info = self.env.step(actions[0])
+        self._ended = bool(term or trunc)
+        return (*self._labels(info), np.zeros(1, dtype=bool), [])
+
+    @staticmethod
+    def _labels(info: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        return (
+            np.array(info["features"], dtype=np.float32)[None],
+            np.array(info["expert_action"], dtype=np.float32)[None],
+        )
+
+
+class _Sb3Stepper:
+    """An SB3 VecEnv (same-step autoreset): the returned observation of an ended sub-env is
+    already the next episode's first; the terminal one's labels are in that step's info, the
+    reset's in ``venv.reset_infos``. The terminal row is returned as an extra row."""
+
+    def __init__(self, venv: Any) -> None:
+        self.venv = venv
+        self.n = venv.num_envs
+
+    def reset(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        self.venv.reset()
+        return self._labels([dict(ri) for ri in self.venv.reset_infos])
+
+    def step(self, actions: np.ndarray) -> Step:
+        _, _, dones, step_infos = self.venv.step(actions)
+        infos, extra = [], []
+        for i in range(self.n):
+            if dones[i]:
+                extra.append(
+                    (i, step_infos[i]["features"][None], step_infos[i]["expert_action"][None])
+                )
+                infos.append(self.venv.reset_infos[i])
+            else:
+                infos.append(step_infos[i])
+        return (*self._labels(infos), np.asarray(dones, dtype=bool), extra)
+
+    @staticmethod
+    def _labels(infos: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+        return (
+            np.stack([inf["features"] for inf in infos]),
+            np.stack([inf["expert_action"] for inf in infos]),
+        )
+
+
+def _collect_loop(
+    stepper: Any,
+    n_steps: int,
+    seed: int,
+    learner: Learner | None,
+    beta: float,
+    action_noise: float,
+    steps: Any = None,
+    report: Callable[[int], None] | None = None,
+) -> _Rows:
+    """The one collection loop: every visited state with the expert's label, the expert
+    driving an episode with probability ``beta`` (drawn per episode from the seeded stream),
+    DART noise on the executed expert action. ``steps`` iterates ``n_steps`` times (a progress
+    bar); ``report(n)`` is called every 256 steps with the steps done since the last call."""
+    n = stepper.n
+    rng = np.random.default_rng(seed)
+    rows = _Rows()
+    f, a = stepper.reset(seed)
+    episode = np.arange(n)
+    next_episode = n
+    expert_drives = rng.random(n) < beta
+    for k in steps if steps is not None else range(n_steps):
+        if report is not None and k and k % 256 == 0:
+            report(256)
+        rows.add(f, a, episode.copy())
+        actions = _executed_actions(a, f, expert_drives, rng, action_noise, learner)
+        f, a, started, terminal_rows = stepper.step(actions)
+        for i, fi, ai in terminal_rows:  # the ended episode's last state (same-step autoreset)
+            rows.add(fi, ai, np.array([episode[i]]))
+        for i in np.flatnonzero(started):
+            episode[i] = next_episode
+            next_episode += 1
+            expert_drives[i] = rng.random() < beta
+    if report is not None and n_steps:
+        report(n_steps - 256 * ((n_steps - 1) // 256))
+    return rows
+
+
 def collect_from(
     venv: gym.vector.VectorEnv,
     env_ids: list[str],
@@ -214,87 +369,36 @@ def collect_from(
     progress: bool = True,
     action_noise: float = 0.0,
 ) -> Demonstrations:
-    """The collection loop of :func:`collect` on an existing vector env (reset with ``seed``)."""
-    n_envs = venv.num_envs
-    rng = np.random.default_rng(seed)
-    feats, acts, eps = [], [], []
-    _, infos = venv.reset(seed=seed)
-    episode = np.arange(n_envs)
-    next_episode = n_envs
-    expert_drives = rng.random(n_envs) < beta
-    autoreset = np.zeros(n_envs, dtype=bool)
-    it: Any = range(n_steps)
+    """The collection loop of :func:`collect` on an existing gymnasium vector env (reset with
+    ``seed``)."""
+    steps: Any = range(n_steps)
     if progress:
         try:
             from tqdm import tqdm
 
-            it = tqdm(it, desc=f"collect (beta={beta:.2f})", unit="step", leave=False)
+            steps = tqdm(steps, desc=f"collect (beta={beta:.2f})", unit="step", leave=False)
         except ImportError:  # pragma: no cover
             pass
-    for _ in it:
-        f = np.asarray(infos["features"], dtype=np.float32)
-        label = np.asarray(infos["expert_action"], dtype=np.float32)
-        feats.append(f)
-        acts.append(label)
-        eps.append(episode.copy())
-        actions = _executed_actions(label, f, expert_drives, rng, action_noise, learner)
-        _, _, term, trunc, infos = venv.step(actions)
-        # Sub-envs that ended last step were reset by this step: new episodes start here.
-        for i in np.flatnonzero(autoreset):
-            episode[i] = next_episode
-            next_episode += 1
-            expert_drives[i] = rng.random() < beta
-        autoreset = np.logical_or(term, trunc)
-    return Demonstrations(
-        np.concatenate(feats),
-        np.concatenate(acts),
-        np.concatenate(eps).astype(np.int64),
+    rows = _collect_loop(
+        _GymVectorStepper(venv), n_steps, seed, learner, beta, action_noise, steps
+    )
+    return rows.demonstrations(
         {
             "env_ids": env_ids,
             "expert": expert,
             "seed": seed,
             "beta": beta,
-            "n_envs": n_envs,
+            "n_envs": venv.num_envs,
             "action_noise": action_noise,
-        },
+        }
     )
 
 
-def collect_sb3(venv: Any, n_steps: int) -> Demonstrations:
-    """The same from an SB3 VecEnv of ExpertLabelWrapper envs (same-step autoreset), expert
-    driving. Labels of a reset observation come from ``venv.reset_infos``."""
-    n = venv.num_envs
-    venv.reset()
-    infos = [dict(ri) for ri in venv.reset_infos]
-    feats, acts, eps = [], [], []
-    episode = np.arange(n)
-    next_episode = n
-    for _ in range(n_steps):
-        f = np.stack([inf["features"] for inf in infos])
-        label = np.stack([inf["expert_action"] for inf in infos])
-        feats.append(f)
-        acts.append(label)
-        eps.append(episode.copy())
-        _, _, dones, step_infos = venv.step(label)
-        infos = []
-        for i in range(n):
-            if dones[i]:
-                # The returned observation is already the next episode's first; the terminal
-                # one is step_infos[i]["terminal_observation"] with its labels in step_infos[i].
-                feats.append(step_infos[i]["features"][None])
-                acts.append(step_infos[i]["expert_action"][None])
-                eps.append(np.array([episode[i]]))
-                infos.append(venv.reset_infos[i])
-                episode[i] = next_episode
-                next_episode += 1
-            else:
-                infos.append(step_infos[i])
-    return Demonstrations(
-        np.concatenate(feats).astype(np.float32),
-        np.concatenate(acts).astype(np.float32),
-        np.concatenate(eps).astype(np.int64),
-        {"collector": "sb3"},
-    )
+def collect_sb3(venv: Any, n_steps: int, seed: int = 0) -> Demonstrations:
+    """The same from an SB3 VecEnv of ExpertLabelWrapper envs (same-step autoreset), the
+    expert driving."""
+    rows = _collect_loop(_Sb3Stepper(venv), n_steps, seed, None, 1.0, 0.0)
+    return rows.demonstrations({"collector": "sb3"})
 
 
 def collect_single(
@@ -308,47 +412,19 @@ def collect_single(
     action_noise: float = 0.0,
     report: Callable[[int], None] | None = None,
 ) -> Demonstrations:
-    """:func:`collect_from` on one env without a vector env around it (no per-step batching,
-    info merging or copies): the same rows, bit for bit, as a one-env ``SyncVectorEnv`` with
-    gymnasium's next-step autoreset, whose reset step (action ignored) is one iteration here
-    too, drawing the same random numbers. ``report(n)`` is called every 256 steps with the
-    steps done since the last call (progress bars across processes)."""
+    """:func:`collect_from` on one env without a vector env around it: the same rows, bit for
+    bit, as a one-env ``SyncVectorEnv`` (the same loop; the reset step after an episode's end
+    is one iteration here too). ``report(n)`` is called every 256 steps with the steps done
+    since the last call (progress bars across processes)."""
     env = make_labelled_env(env_id, expert, **(env_kwargs or {}))()
     t0 = time.perf_counter()
-    rng = np.random.default_rng(seed)
-    feats = np.empty((n_steps, env.feature_spec.size), np.float32)  # type: ignore[attr-defined]
-    acts = np.empty((n_steps, 2), np.float32)
-    eps = np.empty(n_steps, np.int64)
     try:
-        _, info = env.reset(seed=seed)
-        episode, next_episode = 0, 1
-        expert_drives = rng.random(1) < beta  # (1,) as collect_from's rng.random(n_envs)
-        pending_reset = False
-        for k in range(n_steps):
-            if report is not None and k and k % 256 == 0:
-                report(256)
-            feats[k] = info["features"]
-            acts[k] = info["expert_action"]
-            eps[k] = episode
-            action = _executed_actions(
-                acts[k : k + 1], feats[k : k + 1], expert_drives, rng, action_noise, learner
-            )[0]
-            if pending_reset:
-                _, info = env.reset()
-                episode, next_episode = next_episode, next_episode + 1
-                expert_drives[0] = rng.random() < beta
-                pending_reset = False
-                continue
-            _, _, term, trunc, info = env.step(action)
-            pending_reset = bool(term or trunc)
+        rows = _collect_loop(
+            _SingleEnvStepper(env), n_steps, seed, learner, beta, action_noise, report=report
+        )
     finally:
         env.close()
-    if report is not None and n_steps:
-        report(n_steps - 256 * ((n_steps - 1) // 256))
-    return Demonstrations(
-        feats,
-        acts,
-        eps,
+    return rows.demonstrations(
         {
             "env_ids": [env_id],
             "expert": expert,
@@ -357,7 +433,7 @@ def collect_single(
             "n_envs": 1,
             "action_noise": action_noise,
             "loop_s": time.perf_counter() - t0,  # reset + loop, not the env's construction
-        },
+        }
     )
 
 
