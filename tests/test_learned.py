@@ -193,10 +193,66 @@ def test_bundle_with_another_layout_is_refused(tmp_path):
     with pytest.raises(BundleError, match="num_beams: bundle has 360, env gives 64"):
         make_policy(str(path), other)
     (tmp_path / "junk.npz").write_bytes(b"not a bundle")
-    with pytest.raises(BundleError, match="cannot read policy bundle"):
+    with pytest.raises(BundleError, match="is not an accompany-gym policy bundle"):
         make_policy(str(tmp_path / "junk.npz"), other)
     with pytest.raises(FileNotFoundError, match="no policy bundle"):
         make_policy(str(tmp_path / "missing.npz"), other)
+
+
+def test_damaged_bundles_are_refused_at_load_with_a_bundle_error(tmp_path):
+    """Truncated and byte-flipped files, a tampered meta, NaN weights and wrong shapes: every
+    one a BundleError naming the file, none a raw zip/EOF/KeyError, none loaded."""
+    import json
+    import zipfile
+
+    good = _tiny_bundle(gym.make("SideBySideLine-v0")).save(tmp_path / "good.npz")
+    raw = good.read_bytes()
+    rng = np.random.default_rng(0)
+    cases = {}
+    for k, cut in enumerate(np.linspace(0.05, 0.995, 20)):
+        cases[f"cut{k}"] = raw[: int(cut * len(raw))]
+    for k in range(20):
+        b = bytearray(raw)
+        for i in rng.integers(0, len(b), 8):
+            b[i] ^= 0xFF
+        cases[f"flip{k}"] = bytes(b)
+    with np.load(good) as data:
+        arrays = {key: data[key] for key in data.files}
+    meta = json.loads(arrays["meta"].tobytes())
+
+    def with_(**changes):
+        a = {**arrays, **changes}
+        p = tmp_path / "tmp.npz"
+        np.savez(p, **a)
+        return p.read_bytes()
+
+    def meta_bytes(m):
+        return np.frombuffer(json.dumps(m).encode(), np.uint8)
+
+    cases["nan_weight"] = with_(w0=np.full_like(arrays["w0"], np.nan))
+    cases["inf_std"] = with_(feat_std=np.full_like(arrays["feat_std"], np.inf))
+    cases["wrong_shape"] = with_(w1=arrays["w1"][:-1])
+    cases["no_layers"] = with_(meta=meta_bytes({k: v for k, v in meta.items() if k != "layers"}))
+    cases["deep_meta"] = with_(meta=np.frombuffer(b"[" * 100000 + b"]" * 100000, np.uint8))
+    cases["bad_activation"] = with_(meta=meta_bytes({**meta, "activation": "sigmoid"}))
+    cases["meta_list"] = with_(meta=meta_bytes([1, 2]))
+    cases["not_utf8"] = with_(meta=np.frombuffer(b"\xff\xfe", np.uint8))
+    refused = 0
+    for name, blob in cases.items():
+        p = tmp_path / f"{name}.npz"
+        p.write_bytes(blob)
+        try:
+            PolicyBundle.load(p)
+        except BundleError as exc:
+            assert str(p) in str(exc), (name, exc)
+            refused += 1
+        else:  # a flip inside compressed-away padding may leave the arrays intact
+            with zipfile.ZipFile(p) as z:
+                assert z.testzip() is None, name
+    assert refused >= len(cases) - 3, refused
+    for name in ("nan_weight", "inf_std", "wrong_shape", "no_layers", "deep_meta", "meta_list"):
+        with pytest.raises(BundleError):
+            PolicyBundle.load(tmp_path / f"{name}.npz")
 
 
 def test_demonstrations_save_load_and_split(tmp_path):
@@ -357,3 +413,26 @@ def test_rl_hyperparameters_per_env_and_for_residuals():
     )
     with pytest.raises(KeyError, match="no ppo hyperparameters for 'Nope-v0'"):
         hyperparams("ppo", "Nope-v0")
+
+
+def test_your_own_sb3_model_exports_as_a_bundle_that_acts_like_it(tmp_path):
+    """docs/learning.md's recipe: PPO on FeatureObservation(env), export_sb3, make_policy."""
+    from stable_baselines3 import PPO
+
+    from agents.learned import FeatureObservation, export_sb3
+
+    env = gym.make("SideBySideLine-v0")
+    fenv = FeatureObservation(env)
+    model = PPO("MlpPolicy", fenv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.learn(64)
+    path = export_sb3(model, env).save(tmp_path / "mine.npz")
+    policy = make_policy(str(path), gym.make("SideBySideLine-v0"))
+    x, _ = fenv.reset(seed=0)
+    policy.reset(0)
+    for _ in range(30):
+        ours, _ = policy.predict(fenv.last_observation)
+        theirs, _ = model.predict(x, deterministic=True)
+        np.testing.assert_allclose(ours, theirs, atol=1e-5)
+        x, *_ = fenv.step(theirs)
+    with pytest.raises(ValueError, match="exports PPO and SAC"):
+        export_sb3(object(), env)

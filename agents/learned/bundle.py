@@ -15,6 +15,7 @@ or feature spec does not match the env it is used with is refused with the diffe
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -23,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from accompany_gym.config_base import ConfigError
 from accompany_gym.observation import ObservationLayout
 from agents.learned.features import FeatureSpec, Featurizer
 
@@ -112,36 +114,127 @@ class PolicyBundle:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PolicyBundle:
+        """Reads and validates a bundle: every failure is a :class:`BundleError` naming the
+        file and what is wrong (unreadable or truncated file, another format, a malformed
+        ``meta``, missing or mis-shaped arrays, non-finite weights). Nothing in the file is
+        executed (``allow_pickle=False``)."""
+        name = str(path)
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError) as exc:
-            raise BundleError(f"cannot read policy bundle {str(path)!r}: {exc}") from exc
+        except FileNotFoundError as exc:
+            raise BundleError(f"no policy bundle at {name!r}") from exc
+        except ValueError as exc:
+            if "allow_pickle" in str(exc) or "pickle" in str(exc).lower():
+                raise BundleError(
+                    f"{name!r} is not an accompany-gym policy bundle: not an .npz of plain "
+                    "arrays (numpy would have to unpickle it, which a bundle never needs; "
+                    "export an SB3 model with agents.learned.export_sb3)"
+                ) from exc
+            raise BundleError(f"cannot read policy bundle {name!r}: {exc}") from exc
+        except Exception as exc:  # a truncated or corrupted zip: BadZipFile, EOFError, zlib
+            raise BundleError(
+                f"cannot read policy bundle {name!r} (truncated or corrupted?): "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
         if "meta" not in arrays:
-            raise BundleError(f"{str(path)!r} is not an accompany-gym policy bundle (no 'meta')")
-        meta = json.loads(arrays["meta"].tobytes().decode("utf-8"))
+            raise BundleError(f"{name!r} is not an accompany-gym policy bundle (no 'meta')")
+        try:
+            meta = json.loads(arrays["meta"].tobytes().decode("utf-8"))
+        except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+            raise BundleError(f"{name!r}: its meta is not valid JSON ({type(exc).__name__})") from exc
+        if not isinstance(meta, dict):
+            raise BundleError(f"{name!r}: its meta must be a JSON object, got {type(meta).__name__}")
         if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
             raise BundleError(
-                f"{str(path)!r}: format {meta.get('format')!r} v{meta.get('format_version')} is not "
+                f"{name!r}: format {meta.get('format')!r} v{meta.get('format_version')} is not "
                 f"{FORMAT!r} v{FORMAT_VERSION}"
             )
-        n = len(meta["layers"])
+        try:
+            bundle = cls._from_parts(meta, arrays)
+        except BundleError as exc:
+            raise BundleError(f"{name!r}: {exc}") from None
+        except (KeyError, TypeError, ValueError, RecursionError, ConfigError) as exc:
+            raise BundleError(f"{name!r}: malformed bundle ({type(exc).__name__}: {exc})") from exc
+        return bundle
+
+    @classmethod
+    def _from_parts(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> PolicyBundle:
+        def need(key: str, kind: type | tuple[type, ...]) -> Any:
+            if key not in meta:
+                raise BundleError(f"meta has no {key!r}")
+            if not isinstance(meta[key], kind):
+                raise BundleError(f"meta {key!r} has the wrong type ({type(meta[key]).__name__})")
+            return meta[key]
+
+        layers = need("layers", list)
+        spec = FeatureSpec.from_dict(need("feature_spec", dict))
+        activation = need("activation", str)
+        if activation not in ("tanh", "relu"):
+            raise BundleError(f"activation {activation!r}; allowed: tanh, relu")
+        output = meta.get("output", "absolute")
+        if output not in ("absolute", "delta", "clip"):
+            raise BundleError(f"output {output!r}; allowed: absolute, delta, clip")
+        delta_scale = meta.get("delta_scale", 0.25)
+        clip = meta.get("clip_normalised")
+        residual = meta.get("residual")
+        if not isinstance(delta_scale, (int, float)) or not math.isfinite(delta_scale):
+            raise BundleError(f"delta_scale must be a finite number, got {delta_scale!r}")
+        if clip is not None and not (isinstance(clip, (int, float)) and 0 < clip < math.inf):
+            raise BundleError(f"clip_normalised must be null or > 0, got {clip!r}")
+        if residual is not None and not (
+            isinstance(residual, dict)
+            and isinstance(residual.get("base"), str)
+            and isinstance(residual.get("scale"), (int, float))
+            and math.isfinite(residual["scale"])
+        ):
+            raise BundleError(f"residual must be {{'base': name, 'scale': number}}, got {residual!r}")
+        n = len(layers)
+        if n < 1:
+            raise BundleError("the network has no layer")
+        weights, biases = [], []
+        width = spec.size
+        for k in range(n):
+            for key in (f"w{k}", f"b{k}"):
+                if key not in arrays:
+                    raise BundleError(f"array {key!r} is missing")
+            w, b = arrays[f"w{k}"], arrays[f"b{k}"]
+            if w.ndim != 2 or w.shape[0] != width or b.shape != (w.shape[1],):
+                raise BundleError(
+                    f"layer {k}: weights {w.shape} and bias {b.shape} do not follow an input of "
+                    f"{width} (the feature spec has {spec.size} features)"
+                )
+            width = w.shape[1]
+            weights.append(w)
+            biases.append(b)
+        if width != 2:
+            raise BundleError(f"the network outputs {width} values, not 2 (speed, turn rate)")
+        for key in ("feat_mean", "feat_std"):
+            if key not in arrays or arrays[key].shape != (spec.size,):
+                got = arrays[key].shape if key in arrays else "nothing"
+                raise BundleError(f"{key} must have shape ({spec.size},), got {got}")
+        if not np.all(arrays["feat_std"] > 0):
+            raise BundleError("feat_std must be > 0 everywhere")
+        for key in ("feat_mean", "feat_std", *(f"{c}{k}" for k in range(n) for c in "wb")):
+            a = arrays[key]
+            if a.dtype.kind != "f" or not np.isfinite(a).all():
+                raise BundleError(f"array {key!r} is not all finite floats: refusing to run it")
         return cls(
-            weights=[arrays[f"w{k}"] for k in range(n)],
-            biases=[arrays[f"b{k}"] for k in range(n)],
+            weights=weights,
+            biases=biases,
             feat_mean=arrays["feat_mean"],
             feat_std=arrays["feat_std"],
-            feature_spec=FeatureSpec.from_dict(meta["feature_spec"]),
-            obs_layout=meta["obs_layout"],
-            env_id=meta["env_id"],
-            env_config=meta["env_config"],
-            algo=meta["algo"],
-            activation=meta["activation"],
+            feature_spec=spec,
+            obs_layout=need("obs_layout", dict),
+            env_id=need("env_id", str),
+            env_config=need("env_config", dict),
+            algo=need("algo", str),
+            activation=activation,
             summary=meta.get("summary", {}),
-            output=meta.get("output", "absolute"),
-            delta_scale=float(meta.get("delta_scale", 0.25)),
-            clip_normalised=meta.get("clip_normalised"),
-            residual=meta.get("residual"),
+            output=output,
+            delta_scale=float(delta_scale),
+            clip_normalised=clip,
+            residual=residual,
         )
 
 
@@ -196,8 +289,9 @@ class LearnedPolicy:
     ) -> tuple[np.ndarray, Any]:
         if episode_start is not None and bool(np.any(episode_start)):
             self.reset()
+        # A non-finite output is passed on, not hidden: the deployment runner latches a fault
+        # on it (a bundle with non-finite weights is refused at load).
         action = self.bundle.forward(self.featurizer(observation)).astype(np.float32)
-        action = np.where(np.isfinite(action), action, 0.0).astype(np.float32)
         if self.base is not None:
             base, _ = self.base.predict(observation)
             action = np.clip(base + self.scale * action, -1.0, 1.0).astype(np.float32)

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from accompany_gym.observation import ObservationLayout
 from agents.learned.bundle import PolicyBundle
 from agents.learned.features import FeatureSpec, Featurizer
 
@@ -90,4 +91,68 @@ def export_actor(
         summary=summary or {},
         output=output,
         clip_normalised=10.0,
+    )
+
+
+def export_sb3(
+    model: Any,
+    env: gym.Env,
+    vecnormalize: Any = None,
+    summary: dict[str, Any] | None = None,
+) -> PolicyBundle:
+    """Your own stable-baselines3 PPO or SAC model as a policy bundle.
+
+    Args:
+        model: a PPO or SAC model (``MlpPolicy``) trained on :class:`FeatureObservation` of
+            this env (the features every learned policy here reads).
+        env: the env it was trained on, bare or wrapped in FeatureObservation (its feature
+            spec, observation layout, id and config go into the bundle).
+        vecnormalize: the ``VecNormalize`` it was trained behind, or the path of a
+            ``vecnormalize.npz`` with ``mean`` and ``var`` (as ``train/rl.py`` writes), or None
+            when the features were not normalised.
+
+    Returns the bundle; ``bundle.save(path)`` writes it and ``agents.make_policy(path, env)``
+    loads it (numpy inference, nothing executed from the file).
+    """
+    algo = {"PPO": "ppo", "SAC": "sac"}.get(type(model).__name__)
+    if algo is None:
+        raise ValueError(
+            f"export_sb3 exports PPO and SAC models, got a {type(model).__name__}; "
+            "train one of those on FeatureObservation(env)"
+        )
+    spec = None
+    wrapped: Any = env
+    while wrapped is not None:
+        if isinstance(wrapped, FeatureObservation):
+            spec = wrapped.feature_spec
+            break
+        wrapped = getattr(wrapped, "env", None)
+    if spec is None:
+        spec = FeatureSpec.for_env(env)
+    n = spec.size
+    obs_shape = getattr(model.observation_space, "shape", None)
+    if obs_shape != (n,):
+        raise ValueError(
+            f"the model observes shape {obs_shape}, but this env's features have ({n},): "
+            "train it on FeatureObservation(env) of the same env and LiDAR sectors"
+        )
+    if vecnormalize is None:
+        mean, var = np.zeros(n), np.full(n, 1.0 - 1e-8)  # the bundle's std is sqrt(var + 1e-8)
+    elif isinstance(vecnormalize, (str, bytes)) or hasattr(vecnormalize, "__fspath__"):
+        stats = np.load(vecnormalize, allow_pickle=False)
+        mean, var = stats["mean"], stats["var"]
+    else:
+        mean, var = vecnormalize.obs_rms.mean, vecnormalize.obs_rms.var
+    cfg = env.unwrapped.cfg  # type: ignore[attr-defined]
+    env_id = env.spec.id if env.spec is not None else ""
+    return export_actor(
+        model,
+        mean,
+        var,
+        spec,
+        env_id,
+        cfg.to_dict(),
+        ObservationLayout.from_config(cfg).to_dict(),
+        algo,
+        summary,
     )
