@@ -65,9 +65,9 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         from agents.mpc.safety import SafetyConfig
         from agents.mpc.shield import ShieldConfig
 
-        # With solver="osqp", changing constraint rows slow OSQP down: a looser tolerance and a
-        # higher iteration cap cut its fallbacks from 172 to 8 in 30 episodes of the 8 with
-        # obstacles (README). DAQP (the default) ignores eps and solves these exactly.
+        # With solver="osqp", changing constraint rows slow OSQP down: the robust variant runs
+        # it at a looser tolerance and a higher iteration cap (docs/experiments.md). DAQP, the
+        # default, ignores eps and solves these exactly.
         kwargs.setdefault("config", _mpc_config(name, robust, MpcConfig))
         kwargs.setdefault("safety", SafetyConfig())
         if name == "mpc":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 from types import SimpleNamespace
 
@@ -342,11 +343,38 @@ def test_cli_record_sim_and_replay(tmp_path, capsys):
     assert cli(["replay", str(bag), "--policy", "mpc", "--report", str(report)]) == 0
     data = json.loads(report.read_text())
     assert data["compared"] == 90 and data["max_abs_dv_mps"] <= 1e-5
-    assert cli(["replay", str(bag), "--policy", "pid-noff", "--report", str(report)]) == 0
+    again = ["replay", str(bag), "--policy", "pid-noff", "--report", str(report)]
+    assert cli(again) == 2  # an earlier report is not overwritten silently
+    assert "exists" in capsys.readouterr().err and json.loads(report.read_text()) == data
+    assert cli([*again, "--force"]) == 0
     assert json.loads(report.read_text())["max_abs_dv_mps"] > 1e-3  # another policy diverges
     assert cli(["replay", str(tmp_path / "missing"), "--policy", "mpc"]) == 2
     assert "no bag at" in capsys.readouterr().err
     assert cli(["record-sim", "--out", str(bag)]) == 2  # exists: not overwritten
+    assert "exists" in capsys.readouterr().err
+
+
+def test_cli_errors_are_one_line_not_tracebacks(tmp_path, capsys):
+    """What a newcomer mistypes: an unknown env id, a file that is no bag, a negative seed,
+    a deploy config that is no JSON: each one "error:" line and exit code 2."""
+    junk = tmp_path / "notabag"
+    junk.write_text("hello")
+    bad_cfg = tmp_path / "robot.json"
+    bad_cfg.write_text("{not json")
+    cases = [
+        (["record-sim", "--env", "Nope-v0", "--out", str(tmp_path / "b")], "unknown env id"),
+        (["replay", str(junk), "--policy", "mpc"], "cannot read .* as a ROS 1 .bag"),
+        (["replay", str(tmp_path), "--policy", "mpc"], "cannot read .* as a ROS 1 .bag"),
+        (["run", "--config", str(bad_cfg)], "not valid JSON"),
+    ]
+    for argv, message in cases:
+        assert cli(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert re.search(message, err) and "Traceback" not in err, (argv, err)
+    with pytest.raises(SystemExit) as exit_info:
+        cli(["record-sim", "--seed", "-1", "--out", str(tmp_path / "c")])
+    assert exit_info.value.code == 2
+    assert "a seed is an integer >= 0" in capsys.readouterr().err
 
 
 def test_the_shipped_example_config_is_valid():

@@ -382,3 +382,21 @@ def test_deploy_reads_the_same_config_as_gym_make_without_building_an_env(monkey
     assert env_config_for("SideBySideReplay-v0", kw) == made
     with pytest.raises(ConfigError, match="noise_free must be True or False"):
         env_config_for("SideBySide-v0", {"noise_free": "yes"})
+
+
+def test_record_video_writes_an_episode(tmp_path):
+    """Gymnasium's RecordVideo works with the `video` extra (moviepy) on a headless machine."""
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(
+        gym.make("SideBySideLine-v0", render_mode="rgb_array", lidar={"num_beams": 16}),
+        str(tmp_path),
+        episode_trigger=lambda k: True,
+        disable_logger=True,
+    )
+    env.reset(seed=0)
+    for _ in range(30):
+        env.step(np.array([0.66, 0.0], np.float32))
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000

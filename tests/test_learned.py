@@ -270,9 +270,14 @@ def test_demonstrations_save_load_and_split(tmp_path):
         Demonstrations(np.zeros((3, 2)), np.zeros((2, 2)), np.zeros(3, np.int64))
 
 
-def test_training_script_smoke(tmp_path):
+def test_training_script_smoke(tmp_path, monkeypatch):
+    import train.dagger
     from train.dagger import Args, main
 
+    shipped = tmp_path / "pretrained"
+    shipped.mkdir()
+    (shipped / "dagger.npz").write_bytes(b"the previously shipped network")
+    monkeypatch.setattr(train.dagger, "PRETRAINED", shipped)
     out = main(
         Args(
             env_ids=["SideBySideLine-v0"],
@@ -285,9 +290,13 @@ def test_training_script_smoke(tmp_path):
             eval_seeds=(100,),
             out=str(tmp_path),
             progress=False,
+            install=True,
         )
     )
     run = Path(out["path"])
+    # --install keeps what it replaces in the run folder.
+    assert (run / "replaced_dagger.npz").read_bytes() == b"the previously shipped network"
+    assert (shipped / "dagger.npz").read_bytes() == (run / "policy.npz").read_bytes()
     assert (
         (run / "policy.npz").exists()
         and (run / "demos.npz").exists()
@@ -297,9 +306,6 @@ def test_training_script_smoke(tmp_path):
     assert out["history"][-1]["round"] == 1
 
 
-@pytest.mark.skipif(
-    not (PRETRAINED / "dagger.npz").exists(), reason="no pretrained bundle shipped yet"
-)
 def test_pretrained_bundle_is_small_and_loads():
     assert (PRETRAINED / "dagger.npz").stat().st_size < 1_000_000
     env = gym.make("SideBySideFigure8-v0")

@@ -44,7 +44,8 @@ class Args:
         action_noise: std of the noise on the executed expert action during expert collection
             (DART; labels stay clean).
         seed: master seed.
-        install: copy the final bundle to agents/learned/pretrained/<algo>.npz.
+        install: copy the final bundle to agents/learned/pretrained/<algo>.npz (the bundle it
+            replaces is kept in the run folder as ``replaced_<algo>.npz``).
         out: root folder of the run directories (default runs/).
         progress: progress bars.
     """
@@ -147,7 +148,13 @@ def main(args: Args) -> dict:
         tb.close()
     if args.install:
         PRETRAINED.mkdir(parents=True, exist_ok=True)
-        shutil.copy(policy_path, PRETRAINED / f"{algo}.npz")
+        shipped = PRETRAINED / f"{algo}.npz"
+        if shipped.exists():  # keep what is replaced, in this run's folder
+            backup = path / f"replaced_{algo}.npz"
+            shutil.copy(shipped, backup)
+            metrics["replaced"] = str(backup)
+            print(f"installing over {shipped}; the previous bundle is kept at {backup}")
+        shutil.copy(policy_path, shipped)
     lm, em = metrics["learner"], metrics["expert"]
     print(
         f"{algo}: {len(demos)} rows, {metrics['seconds']} s; on {args.eval_env} seeds {list(args.eval_seeds)}: "

@@ -16,6 +16,16 @@ from pathlib import Path
 from typing import Any
 
 
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a seed is an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a seed is an integer >= 0, got {value}")
+    return value
+
+
 def _make_policy(name: str, target: Any, **kwargs: Any) -> Any:
     try:
         agents = importlib.import_module("agents")
@@ -31,7 +41,15 @@ def _record_sim(args: argparse.Namespace) -> int:
 
     import accompany_gym  # noqa: F401
     from accompany_gym.deploy.sim import record_sim
+    from accompany_gym.scenarios import config_for_id
 
+    config_for_id(args.env)  # an unknown id: a ConfigError listing the registered ones
+    if Path(args.out).exists() and not args.force:
+        raise FileExistsError(f"{args.out} exists; choose another --out or pass --force")
+    if Path(args.out).exists():
+        import shutil
+
+        shutil.rmtree(args.out) if Path(args.out).is_dir() else Path(args.out).unlink()
     env = gym.make(args.env, noise_free=args.noise_free)
     policy = _make_policy(args.policy, env)
     rec = record_sim(env, policy, args.out, seed=args.seed, max_steps=args.steps, env_id=args.env)
@@ -77,6 +95,11 @@ def _replay(args: argparse.Namespace) -> int:
         if args.report
         else src.with_name(src.name.rstrip("/") + f".shadow-{Path(args.policy).stem}.json")
     )
+    if out.exists() and not args.force:
+        raise FileExistsError(
+            f"{out} exists (an earlier report); pass --report FILE for another one or --force "
+            "to overwrite it"
+        )
     run.report.save(out)
     print(f"saved the divergence report to {out}")
     return 0
@@ -164,11 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("record-sim", help="a simulated episode as a ROS 2 bag")
     r.add_argument("--env", default="SideBySide-v0", help="env id (default SideBySide-v0)")
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=_seed, default=0, help="episode seed (an integer >= 0)")
     r.add_argument("--out", required=True, help="the bag directory to create")
     r.add_argument("--policy", default="mpc", help="the policy that drives (default mpc)")
     r.add_argument("--steps", type=int, default=None, help="stop after this many control steps")
     r.add_argument("--noise-free", action="store_true", help="ideal sensors")
+    r.add_argument("--force", action="store_true", help="replace an existing --out")
     r.set_defaults(fn=_record_sim)
     s = sub.add_parser("replay", help="shadow mode: a policy on a recorded bag or deploy log")
     s.add_argument("session", help="a ROS 1/2 bag or a deploy log (.jsonl)")
@@ -178,16 +202,26 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--report", default=None, help="where to save the divergence report (JSON)")
     s.add_argument("--tol-v", type=float, default=0.01, help="speed tolerance [m/s]")
     s.add_argument("--tol-w", type=float, default=0.01, help="turn-rate tolerance [rad/s]")
+    s.add_argument("--force", action="store_true", help="overwrite an existing report")
     s.set_defaults(fn=_replay)
     u = sub.add_parser("run", help="run a policy on the robot")
     u.add_argument("--config", required=True, help="deploy config file (JSON or YAML)")
     u.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     u.set_defaults(fn=_run)
+    p.add_argument(
+        "--traceback", action="store_true", help="show the Python traceback of an error"
+    )
     args = p.parse_args(argv)
     try:
         return int(args.fn(args))
-    except (FileNotFoundError, FileExistsError, ValueError, ImportError, TimeoutError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # every failure is one "error:" line (--traceback for details)
+        if args.traceback:
+            raise
+        kind = "" if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: "
+        print(f"error: {kind}{exc}", file=sys.stderr)
         return 2
 
 

@@ -295,7 +295,16 @@ def read_bag(
     ticks: list[float] = []
     commands: list[tuple[float, float]] = []
     pending: dict[int, tuple[str, float]] = {}
-    with AnyReader([p], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+    try:
+        opened = AnyReader([p], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        opened.open()
+    except Exception as exc:  # rosbags raises its own error types for foreign files
+        raise ValueError(
+            f"cannot read {str(p)!r} as a ROS 1 .bag file or a ROS 2 bag folder "
+            f"({type(exc).__name__}: {exc})"
+        ) from exc
+    reader = opened
+    try:
         names = {c.topic for c in reader.connections}
         if t.scan not in names and t.emtm_pose not in names:
             raise ValueError(
@@ -335,6 +344,8 @@ def read_bag(
                 st: tuple[str | None, float] = pending.pop(stamp_ns, (None, math.nan))
                 readings.append((arrival, emtm_from_ros_pose(msg, arrival, latency, *st)))
         custom = _custom_data(p)
+    finally:
+        opened.close()
     if not ticks:
         end = max((a for a, _ in readings), default=0.0)
         ticks = list(np.arange(0.0, end + 1e-9, 1.0 / rate_hz))

@@ -27,7 +27,7 @@ from accompany_gym.world.obstacles import ObstacleSet
 #: Surface distance at or below which two bodies count as touching [m].
 CONTACT_TOLERANCE_M = 1e-3
 
-# pymunk 7 wraps attribute assignment in a typo check that costs ~1.5 us per call; the hot
+# pymunk 7 wraps attribute assignment in a typo check that costs time on every call; the hot
 # path assigns through the descriptors directly (same effect, no check).
 _set = object.__setattr__
 

@@ -47,7 +47,7 @@ class TrainLog:
 def _torch(threads: int) -> Any:
     import torch
 
-    torch.set_num_threads(threads)  # two threads on two busy cores ran 5-9x slower
+    torch.set_num_threads(threads)  # more threads than cores is much slower (docs/performance.md)
     return torch
 
 

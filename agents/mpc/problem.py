@@ -64,10 +64,10 @@ class MpcConfig(ConfigBase):
         relinearize_beyond: linearise the model at the current state and command
             (agents/mpc/model.py ``relinearize``) instead of at zeta_op when |e_rho| [m] or
             |e_alpha| [rad] exceeds this; inf (default): never, as the paper; 0: always.
-            Opt-in; measured in the README (fewer lost persons on SideBySide-v0, more
-            collisions).
+            Opt-in; measured in docs/experiments.md (fewer lost persons on SideBySide-v0,
+            more collisions).
         solver: the QP backend (agents/mpc/qp.py): "daqp" (default; a dense dual active-set
-            solver, exact to its feasibility tolerance 1e-6; 6-29x less solve time on the experts' QPs)
+            solver, exact to its feasibility tolerance 1e-6; faster on these small QPs: eval/bench_qp.py)
             or "osqp" (ADMM, the paper's solver; accurate to eps_abs/eps_rel).
         eps_abs, eps_rel: OSQP tolerances (the default 1e-3 is too loose for expert labels);
             not used by DAQP.
