@@ -1,6 +1,6 @@
 """The paper's evaluation, reproduced: Table I, the obstacle scenario, abrupt changes, figures.
 
-Run:  python -m eval.table1                 (the README's main job; about 3.5 minutes on 2 cores)
+Run:  python -m eval.table1                 (the README's main job; about 2 minutes on 2 cores)
       python -m eval.table1 --obstacle-seeds 10 --noisy-seeds 2   (quicker)
 
 Conditions the paper leaves open are fixed as in the model memo section 5 (and the registered

@@ -6,8 +6,8 @@ Two backends with one interface (``solve(p, q, lo, hi, a=None) -> QpResult``), c
 * :class:`DaqpQP` (default): DAQP, a dual active-set method for small dense QPs. It returns the
   exact optimum of the active set it finds (feasible to ``primal_tol``), needs no warm start
   and keeps no state between solves, so a problem always gives the same answer. On the
-  collection's problems its mean solve time is 6x (mpc-bd) and 29x (the robust
-  mpc) below OSQP's (``python -m eval.bench_qp``).
+  collection's problems it is several times faster than OSQP (``python -m eval.bench_qp``,
+  docs/performance.md).
 * :class:`DenseUpperQP`: OSQP (ADMM), the paper's solver. Its answer is accurate to
   ``eps_abs``/``eps_rel`` and depends on the warm start (the previous solve).
 
