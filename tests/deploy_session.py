@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import time
 
 import numpy as np
 
@@ -12,7 +14,16 @@ from accompany_gym.deploy.runner import DeployRunner, NullActuator, TickResult
 from accompany_gym.deploy.safety import SafetyConfig
 from accompany_gym.deploy.synthetic import Session
 
-__all__ = ["ConstPolicy", "Session", "assert_command_stream_safe", "first_time", "run_session"]
+__all__ = [
+    "ConstPolicy",
+    "LiveSource",
+    "Session",
+    "TimedActuator",
+    "assert_command_stream_safe",
+    "first_time",
+    "run_live",
+    "run_session",
+]
 
 
 class ConstPolicy:
@@ -71,3 +82,60 @@ def first_time(results: list[TickResult], pred, after: float = -math.inf) -> flo
         if r.t_s >= after and pred(r):
             return r.t_s
     return math.inf
+
+
+class LiveSource:
+    """A session's readings delivered on the real steady clock: polled at ``now``, it returns
+    the readings whose session arrival time has passed since :meth:`begin`, stamped with
+    their true arrival on the loop's clock. ``fault(t, reading)`` (t: session time) may change
+    or drop (None) a reading."""
+
+    def __init__(self, session: Session, kinds=None, fault=None) -> None:
+        self.items = [
+            (t, r) for t, r in session.readings() if kinds is None or isinstance(r, kinds)
+        ]
+        self.fault = fault
+        self.t0 = None
+        self.k = 0
+
+    def begin(self, t0: float) -> None:
+        self.t0 = t0
+
+    def poll(self, now_s: float):
+        out = []
+        while self.k < len(self.items) and self.t0 + self.items[self.k][0] <= now_s:
+            t, r = self.items[self.k]
+            self.k += 1
+            r = dataclasses.replace(r, arrival_s=self.t0 + t)
+            if self.fault is not None:
+                r = self.fault(t, r)
+            if r is not None:
+                out.append(r)
+        return out
+
+
+class TimedActuator:
+    """Records (steady time, v, w) of every command sent."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[float, float, float]] = []
+
+    def send(self, v_mps: float, w_radps: float) -> None:
+        self.sent.append((time.monotonic(), v_mps, w_radps))
+
+
+def run_live(session: Session, policy, sources, duration_s: float, safety=None):
+    """Runs the real loop (time.monotonic, real sleeps) for ``duration_s``: the actuator's
+    record, the runner, and the start time on the steady clock."""
+    cfg = session.env_config()
+    actuator = TimedActuator()
+    runner = DeployRunner(
+        policy, sources, actuator, session.ctrl_hz, ObservationPipeline(cfg),
+        safety or SafetyConfig(),
+    )
+    t0 = time.monotonic()
+    for s in sources:
+        s.begin(t0)
+    runner.start(timeout_s=2.0)
+    runner.run(duration_s=duration_s)
+    return actuator.sent, runner, t0

@@ -269,7 +269,7 @@ def test_policy_overrunning_its_budget_is_a_latched_fault():
     pol = ConstPolicy(action)
     res, runner = run_session(Session(duration_s=1.5), pol)
     assert runner.overruns == 1
-    assert "budget" in res[19].fault
+    assert "deadline" in res[19].fault
     assert all(r.safe.state == "fault" for r in res[19:])
     assert res[-1].safe.v_mps == 0.0
     assert_command_stream_safe(res, CFG, DT)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from accompany_gym.config import LidarConfig
-from accompany_gym.config_base import ConfigBase
+from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.deploy.messages import ScanMsg
 from accompany_gym.observation import encode_scan
 
@@ -42,6 +42,36 @@ class DeployLidarConfig(ConfigBase):
     upside_down: bool = False
     #: Latency used when the source has no sample stamp in the receiver's clock [s].
     latency_s: float = 0.0
+    #: A scan with more invalid (NaN) beams than this share is a sensor fault, like no scan.
+    max_invalid_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.max_invalid_fraction < 1.0:
+            raise ConfigError(
+                "DeployLidarConfig.max_invalid_fraction must be in [0, 1), got "
+                f"{self.max_invalid_fraction!r}"
+            )
+
+
+def scan_fault(scan: ScanMsg, max_invalid_fraction: float = 0.5) -> str | None:
+    """Why a raw scan cannot be trusted, or None. A scan that returns nothing valid must never
+    read as free space: impossible ``range_min``/``range_max``, more NaN (invalid) beams than
+    ``max_invalid_fraction``, or not a single return (no range inside the scanner's limits and
+    nothing "too close"; beside a person there is always one)."""
+    lo, hi = scan.range_min_m, scan.range_max_m
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi):
+        return f"impossible range limits range_min {lo!r} m, range_max {hi!r} m"
+    r = np.asarray(scan.ranges, dtype=np.float64)
+    if r.size == 0:
+        return "an empty scan"
+    invalid = float(np.isnan(r).mean())
+    if invalid > max_invalid_fraction:
+        return f"{100 * invalid:.0f} % of the beams are invalid (NaN)"
+    with np.errstate(invalid="ignore"):
+        returns = np.count_nonzero(((r >= lo) & (r <= hi)) | (r == -np.inf))
+    if returns == 0:
+        return "not a single return in the scan (all beams no-return or invalid)"
+    return None
 
 
 class ScanAdapter:

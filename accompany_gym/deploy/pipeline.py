@@ -21,7 +21,7 @@ import numpy as np
 
 from accompany_gym.config import EnvConfig
 from accompany_gym.deploy.emtm import DeployEmtmConfig, EmtmStream
-from accompany_gym.deploy.lidar import DeployLidarConfig, ScanAdapter
+from accompany_gym.deploy.lidar import DeployLidarConfig, ScanAdapter, scan_fault
 from accompany_gym.deploy.messages import EmtmPacket, ScanMsg, TwistMsg
 from accompany_gym.deploy.safety import Health
 from accompany_gym.observation import ObservationLayout, sensor_observation
@@ -62,6 +62,8 @@ class ObservationPipeline:
         self.scan_arrival_s = -math.inf
         self.odom: tuple[float, float] = (0.0, 0.0)
         self.odom_arrival_s = -math.inf
+        #: Why the newest scan was refused (None: it was fine); see deploy.lidar.scan_fault.
+        self.scan_fault: str | None = None
         self.clock_anomalies = 0
         self._anomalous = False
         self.rebaselined = False
@@ -93,6 +95,12 @@ class ObservationPipeline:
             if scan.sample_s < self.scan_sample_s:
                 self.rejected.append((scan.arrival_s, "scan out of order"))
                 return
+            why = scan_fault(scan, self.lidar_cfg.max_invalid_fraction)
+            if why is not None:  # like no scan at all: the policy keeps the last good one
+                self.scan_fault = why
+                self.rejected.append((scan.arrival_s, f"scan refused: {why}"))
+                return
+            self.scan_fault = None
             self.scan_obs = self.scans.adapt(scan)
             self.scan_sample_s = scan.sample_s
             self.scan_arrival_s = scan.arrival_s
@@ -151,4 +159,5 @@ class ObservationPipeline:
             lidar_age_s=now_s - self.scan_arrival_s,
             odom_age_s=now_s - self.odom_arrival_s,
             person_xy_m=fresh_xy,
+            lidar_fault=self.scan_fault,
         )

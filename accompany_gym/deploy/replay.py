@@ -76,6 +76,8 @@ def load_log_session(path: str | Path) -> tuple[dict[str, Any], BagSession]:
     for rec in ticks:
         for r in rec["inputs"]:
             readings.append((r.arrival_s, r))
+        if rec.get("phase") == "start":  # readings the run loop consumed before its first tick
+            continue
         times.append(float(rec["t_s"]))
         raw = rec.get("raw")
         commands.append((math.nan, math.nan) if raw is None else (float(raw[0]), float(raw[1])))

@@ -2,14 +2,23 @@
 
 A plain loop, not a gym.Env. Every tick:
 
-1. poll every source for readings that arrived (each stamped on the steady clock);
+1. poll every source for readings that arrived (each stamped on the steady clock; a reading
+   stamped in the future or with a non-finite time is refused, so a driver whose clock lies
+   reads as silent and its watchdog stops the robot; a source that returns something that is
+   not a reading, or raises, latches a fault);
 2. the :class:`~accompany_gym.deploy.pipeline.ObservationPipeline` turns them into the env's
    observation (when a wall clock jumped, the policy is reset so its filters re-baseline);
-3. the policy's ``predict`` runs under a time budget; it raising, returning NaN/inf or
-   overrunning the budget is a fault (the safety layer latches a stop);
+3. the policy's ``predict`` runs under a deadline (``safety.policy_budget_s``) in a worker
+   thread: when it has not answered by then, the tick goes on without it, a fault is latched
+   and the safety layer ramps the wheels down while the call hangs; it raising or returning
+   NaN/inf is a fault too;
 4. the normalised action becomes SI units with the robot's limits (the env's convention);
 5. the :class:`~accompany_gym.deploy.safety.SafetyLayer` filters it; the actuator gets the
-   result; the tick is logged.
+   result (an actuator that raises latches a fault; the next ticks keep sending the ramp);
+   the tick is logged.
+
+Every way out of :meth:`DeployRunner.run` (its duration, Ctrl-C, an error) ramps the command
+down at the stop deceleration before it returns; it never steps to zero.
 
 ``clock`` is the steady clock the watchdogs use (``time.monotonic``); a replay passes the
 recorded times to :meth:`DeployRunner.tick` instead.
@@ -20,12 +29,15 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from accompany_gym.deploy.log import TickLog
+from accompany_gym.deploy.messages import EmtmPacket, ScanMsg, TwistMsg
 from accompany_gym.deploy.pipeline import ObservationPipeline, Reading
 from accompany_gym.deploy.safety import SafeCommand, SafetyConfig, SafetyLayer
 from accompany_gym.policy import Policy
@@ -72,8 +84,9 @@ class DeployRunner:
         pipeline: the observation pipeline (its env config gives the robot limits).
         safety: the safety settings (or a built layer).
         log: a :class:`TickLog` (or None).
-        enforce_budget: a policy slower than ``safety.policy_budget_s`` is a fault (turn off
-            only for offline shadow runs on a slow machine; overruns are still counted).
+        enforce_budget: run the policy under its deadline ``safety.policy_budget_s`` in a
+            worker thread (turn off only for offline shadow runs: the policy is then called
+            inline and overruns are only counted).
     """
 
     def __init__(
@@ -118,6 +131,10 @@ class DeployRunner:
         self.enforce_budget = enforce_budget
         self.ticks = 0
         self.overruns = 0
+        self.refused: list[tuple[float, str]] = []  # readings refused by the runner, and why
+        self.actuator_failures = 0
+        self._worker: ThreadPoolExecutor | None = None
+        self._pending: Future[Any] | None = None  # a policy call past its deadline
         self.policy_resets = 0
         self._episode_start = True
 
@@ -126,13 +143,32 @@ class DeployRunner:
     def _call_policy(
         self, obs: dict[str, np.ndarray]
     ) -> tuple[tuple[float, float] | None, float, str | None]:
+        budget = self.safety.cfg.policy_budget_s
+        start = np.array([self._episode_start])
         t0 = time.perf_counter()
-        try:
-            action, _ = self.policy.predict(
-                obs, None, np.array([self._episode_start]), deterministic=True
-            )
-        except Exception as exc:  # any policy failure is a fault, never a crash
-            return None, time.perf_counter() - t0, f"policy raised {type(exc).__name__}: {exc}"
+        if self.enforce_budget:
+            if self._pending is not None:
+                if not self._pending.done():
+                    return None, 0.0, "the policy is still running a call past its deadline"
+                self._pending = None  # it came back late: its answer is stale, dropped
+            if self._worker is None:
+                self._worker = ThreadPoolExecutor(1, thread_name_prefix="policy")
+            future = self._worker.submit(self.policy.predict, obs, None, start, True)
+            try:
+                action, _ = future.result(timeout=budget)
+            except FutureTimeout:
+                self._pending = future
+                self.overruns += 1
+                return None, time.perf_counter() - t0, (
+                    f"policy did not answer within its {budget * 1e3:.1f} ms deadline"
+                )
+            except Exception as exc:  # any policy failure is a fault, never a crash
+                return None, time.perf_counter() - t0, f"policy raised {type(exc).__name__}: {exc}"
+        else:
+            try:
+                action, _ = self.policy.predict(obs, None, start, deterministic=True)
+            except Exception as exc:  # any policy failure is a fault, never a crash
+                return None, time.perf_counter() - t0, f"policy raised {type(exc).__name__}: {exc}"
         dt = time.perf_counter() - t0
         self._episode_start = False
         try:
@@ -141,34 +177,54 @@ class DeployRunner:
             return None, dt, f"policy returned {action!r}, not 2 numbers"
         if a.shape != (2,) or not np.isfinite(a).all():
             return None, dt, f"policy returned {a.tolist()!r}: not 2 finite numbers"
-        if dt > self.safety.cfg.policy_budget_s:
+        if dt > budget:
             self.overruns += 1
             if self.enforce_budget:
-                return (
-                    None,
-                    dt,
-                    f"policy took {dt * 1e3:.1f} ms > budget {self.safety.cfg.policy_budget_s * 1e3:.1f} ms",
-                )
+                return None, dt, f"policy took {dt * 1e3:.1f} ms > budget {budget * 1e3:.1f} ms"
         a = np.clip(a, -1.0, 1.0)
         return (float(a[0]) * self.max_speed_mps, float(a[1]) * self.max_turn_rate_radps), dt, None
 
-    def tick(self, now_s: float | None = None) -> TickResult:
-        """One control step at ``now_s`` (default: the clock)."""
-        now = self.clock() if now_s is None else now_s
+    def _poll(self, now: float) -> tuple[list[Reading], str | None]:
+        """Every source's new readings, checked: a reading stamped in the future or with a
+        non-finite time is refused (and remembered in :attr:`refused`); anything that is not
+        a reading, or a source that raises, is a fault."""
         inputs: list[Reading] = []
         fault = None
         for src in self.sources:
             try:
-                inputs.extend(src.poll(now))
+                got = list(src.poll(now))
             except Exception as exc:
-                fault = f"source {type(src).__name__} failed: {type(exc).__name__}: {exc}"
+                fault = fault or f"source {type(src).__name__} failed: {type(exc).__name__}: {exc}"
+                continue
+            for r in got:
+                if not isinstance(r, (EmtmPacket, ScanMsg, TwistMsg)):
+                    fault = fault or (
+                        f"source {type(src).__name__} returned a {type(r).__name__}, not a reading"
+                    )
+                    continue
+                t = r.arrival_s
+                if not (isinstance(t, (int, float)) and math.isfinite(t) and t <= now + 1e-6):
+                    why = (
+                        f"{type(r).__name__} stamped {t!r}, "
+                        f"{'not a finite time' if not math.isfinite(t) else 'in the future'} "
+                        f"(the loop's steady clock reads {now:.6f}): refused"
+                    )
+                    self.refused.append((now, why))
+                    continue
+                inputs.append(r)
+        return inputs, fault
+
+    def tick(self, now_s: float | None = None) -> TickResult:
+        """One control step at ``now_s`` (default: the clock)."""
+        now = self.clock() if now_s is None else now_s
+        inputs, fault = self._poll(now)
         pipe = self.pipeline
         for r in inputs:
             try:
                 pipe.push(r)
-            except ValueError as exc:  # a refused layout: stop, latched, with the reason
-                fault = f"input refused: {exc}"
-        if pipe.rebaselined:
+            except (ValueError, TypeError) as exc:  # a refused layout: stop, latched, the reason
+                fault = fault or f"input refused: {exc}"
+        if pipe.rebaselined and self._pending is None:  # never under a hung call's feet
             pipe.rebaselined = False
             self.policy.reset()
             self.policy_resets += 1
@@ -186,7 +242,7 @@ class DeployRunner:
         safe = self.safety.filter(
             raw, health, None if obs is None else obs["lidar_ranges"], now, fault
         )
-        self.actuator.send(safe.v_mps, safe.w_radps)
+        self._send(safe.v_mps, safe.w_radps)
         self.ticks += 1
         if self.log is not None:
             self.log.tick(
@@ -204,6 +260,37 @@ class DeployRunner:
             )
         return TickResult(now, obs, raw, safe, policy_s, fault)
 
+    def _send(self, v: float, w: float) -> None:
+        try:
+            self.actuator.send(v, w)
+        except Exception as exc:  # the next ticks keep sending the (ramping) command
+            self.actuator_failures += 1
+            self.safety.latch(f"actuator failed: {type(exc).__name__}: {exc}")
+
+    def ramp_down(self, sleep: Callable[[float], None] = time.sleep) -> None:
+        """Brings the command to zero at the stop deceleration, a period at a time (the way
+        every run ends; the layer stays latched until :meth:`SafetyLayer.resume`)."""
+        self.safety.latch("stopping")
+        c = self.safety.cfg
+        n = 2 + math.ceil(
+            max(abs(self.safety.v) / c.stop_decel_mps2, abs(self.safety.w) / c.stop_angular_decel_radps2)
+            / self.period_s
+        )
+        for _ in range(n):
+            if self.safety.v == 0.0 and self.safety.w == 0.0:
+                break
+            health = self.pipeline.health(self.clock())
+            safe = self.safety.filter(None, health, None, self.clock())
+            self._send(safe.v_mps, safe.w_radps)
+            sleep(self.period_s)
+        self._send(0.0, 0.0)
+
+    def close(self) -> None:
+        """Releases the policy worker (a call hung past its deadline is abandoned)."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=False, cancel_futures=True)
+            self._worker = None
+
     # ------------------------------------------------------------------ the loop
 
     def start(
@@ -219,9 +306,13 @@ class DeployRunner:
         pipe = self.pipeline
         while not pipe.ready:
             now = self.clock()
-            for src in self.sources:
-                for r in src.poll(now):
-                    pipe.push(r)  # a layout mismatch raises here, before any motion
+            inputs, fault = self._poll(now)
+            if fault is not None:
+                raise RuntimeError(f"cannot start: {fault}")
+            for r in inputs:
+                pipe.push(r)  # a layout mismatch raises here, before any motion
+            if self.log is not None and inputs:  # a replay of the log needs these too
+                self.log.tick({"t_s": now, "phase": "start", "inputs": inputs})
             self.actuator.send(0.0, 0.0)
             if pipe.ready:
                 break
@@ -239,9 +330,17 @@ class DeployRunner:
                     "the topic names in the deploy config"
                 )
             sleep(self.period_s)
-        self.policy.predict(
-            pipe.observation(self.clock()), None, np.array([True]), deterministic=True
-        )
+        # One untimed warm-up call (first calls allocate), bounded by the start-up timeout.
+        with ThreadPoolExecutor(1, thread_name_prefix="policy-warmup") as warm:
+            call = warm.submit(
+                self.policy.predict, pipe.observation(self.clock()), None, np.array([True]), True
+            )
+            try:
+                call.result(timeout=timeout)
+            except FutureTimeout:
+                raise TimeoutError(
+                    f"the policy's first call did not return within {timeout:.1f} s"
+                ) from None
         self.policy.reset()
         self._episode_start = True
 
@@ -270,6 +369,7 @@ class DeployRunner:
         except KeyboardInterrupt:
             pass
         finally:
-            self.actuator.send(0.0, 0.0)
+            self.ramp_down(sleep)
+            self.close()
             if self.log is not None:
                 self.log.close()

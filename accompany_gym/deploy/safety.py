@@ -13,7 +13,8 @@ state               when                                                  comman
                     budget; an input was refused                          latched until
                                                                           :meth:`resume`
 ``sensor_stale``    no scan for ``lidar_timeout_s`` or no odometry for    0 (stop ramp)
-                    ``odom_timeout_s`` (a protective stop)
+                    ``odom_timeout_s``, or the newest scan is invalid
+                    (no return, NaN beams, impossible limits)
 ``obstacle_stop``   ``stop_min_points`` returns inside the stop zone      0 (stop ramp),
                                                                           until clear for
                                                                           ``resume_clear_s``
@@ -134,6 +135,7 @@ class Health:
         emtm_uncertain: the newest sample is stale, rejected, lost or uncertain.
         lidar_age_s, odom_age_s: since the last scan / odometry message arrived.
         person_xy_m: the tracked person in the robot frame (None when unknown).
+        lidar_fault: why the newest scan was refused (None: it was valid).
     """
 
     emtm_age_s: float
@@ -141,6 +143,7 @@ class Health:
     lidar_age_s: float
     odom_age_s: float
     person_xy_m: tuple[float, float] | None = None
+    lidar_fault: str | None = None
 
 
 @dataclass(frozen=True)
@@ -244,11 +247,15 @@ class SafetyLayer:
         if self.latched_reason is not None:
             state, urgent = "fault", True
             reasons.append(self.latched_reason)
-        if health.lidar_age_s > c.lidar_timeout_s or ranges is None:
+        if not (health.lidar_age_s <= c.lidar_timeout_s) or ranges is None:  # NaN is stale
             reasons.append(f"no scan for {health.lidar_age_s:.2f} s")
             if state == "ok":
                 state, urgent = "sensor_stale", True
-        if health.odom_age_s > c.odom_timeout_s:
+        if health.lidar_fault is not None:
+            reasons.append(f"scan invalid: {health.lidar_fault}")
+            if state == "ok":
+                state, urgent = "sensor_stale", True
+        if not (health.odom_age_s <= c.odom_timeout_s):
             reasons.append(f"no odometry for {health.odom_age_s:.2f} s")
             if state == "ok":
                 state, urgent = "sensor_stale", True
@@ -270,7 +277,7 @@ class SafetyLayer:
             reasons.append(f"{n_stop} returns in the stop zone")
             if state == "ok":
                 state, urgent = "obstacle_stop", True
-        if health.emtm_age_s > c.emtm_hold_s:
+        if not (health.emtm_age_s <= c.emtm_hold_s):
             reasons.append(f"person not tracked for {health.emtm_age_s:.2f} s")
             if state == "ok":
                 state = "person_lost"
