@@ -8,6 +8,7 @@ clock as a driver would); at FAULT_S the fault starts.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
 
@@ -45,9 +46,9 @@ def _assert_ramped_to_zero(sent, t0, deadline_s):
     stopped = [t for t, v, w in after if v == 0.0 and w == 0.0]
     assert stopped and stopped[0] <= deadline_s, (stopped[:1], deadline_s)
     vs = [v for _, v, _ in after]
-    assert all(b <= a + 1e-12 for a, b in zip(vs, vs[1:])), "sped up after the fault"
+    assert all(b <= a + 1e-12 for a, b in itertools.pairwise(vs)), "sped up after the fault"
     step = CFG.stop_decel_mps2 / 30.0 + 1e-9
-    assert all(abs(b - a) <= step for a, b in zip(vs, vs[1:])), "a step, not a ramp"
+    assert all(abs(b - a) <= step for a, b in itertools.pairwise(vs)), "a step, not a ramp"
     times = [ts for ts, _, _ in sent]
     assert max(np.diff(times)) < 0.2, "a gap in the command stream"
 
@@ -64,7 +65,10 @@ def _assert_ramped_to_zero(sent, t0, deadline_s):
 )
 def test_a_lidar_that_returns_nothing_valid_is_a_protective_stop(corrupt):
     session = Session(duration_s=RUN_S + 1.0)
-    fault = (lambda t, r: corrupt(r) if t >= FAULT_S else r)
+
+    def fault(t, r):
+        return corrupt(r) if t >= FAULT_S else r
+
     policy = ConstPolicy((0.8 / 1.5, 0.0))
     sent, runner, t0 = run_live(session, policy, _sources(session, scan_fault=fault), RUN_S)
     # Scans come at 10 Hz: the first bad one arrives within 0.1 s of the fault.
