@@ -18,6 +18,8 @@ from typing import Any
 from accompany_gym.config_base import (
     ConfigBase,
     ConfigError,
+    _at_least,
+    _at_most,
     _choice,
     _non_negative,
     _positive,
@@ -168,6 +170,8 @@ class EmtmConfig(ConfigBase):
 
     def __post_init__(self) -> None:
         _positive(self, "rate_hz", "max_range_m", "ref_range_m", "uncertain_range_m")
+        _at_most(self, 1000.0, "rate_hz")
+        _at_most(self, 100.0, "max_range_m", "ref_range_m", "uncertain_range_m")
         _probability(self, "reject_quality")
         _positive(self, "bias_wavelength_m")
         _non_negative(
@@ -222,6 +226,8 @@ class LidarConfig(ConfigBase):
         if self.num_beams < 1 or self.num_beams > 8192:
             raise ConfigError(f"LidarConfig.num_beams must be in 1..8192, got {self.num_beams}")
         _positive(self, "fov_rad", "max_range_m", "rate_hz")
+        _at_most(self, 1000.0, "rate_hz")
+        _at_most(self, 200.0, "max_range_m")
         _non_negative(self, "min_range_m", "latency_s", "range_noise_std_m")
         _probability(self, "dropout_prob")
         if self.fov_rad > 2 * math.pi + 1e-9:
@@ -325,6 +331,11 @@ class ObstacleConfig(ConfigBase):
         for name in ("random_circles", "random_boxes", "random_moving"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"ObstacleConfig.{name} must be >= 0")
+        _at_most(self, 100, "random_circles", "random_boxes", "random_moving")
+        _at_most(self, 5.0, "moving_speed_mps")
+        n_fixed = len(self.circles_world) + len(self.segments_world) + len(self.boxes_world)
+        if n_fixed + len(self.on_path) > 10_000:
+            raise ConfigError("ObstacleConfig: at most 10,000 fixed obstacles")
         lo, hi = self.random_radius_m
         if not (0 < lo <= hi):
             raise ConfigError(
@@ -358,6 +369,7 @@ class ScenarioConfig(ConfigBase):
     def __post_init__(self) -> None:
         motion_config(self.motion, self.motion_params)  # raises ConfigError with details
         _positive(self, "duration_s")
+        _at_most(self, 3600.0, "duration_s", why="episodes of at most an hour")
         for lo, hi in zip(self.start_offset_low, self.start_offset_high):
             if lo > hi:
                 raise ConfigError("ScenarioConfig.start_offset_low must be <= start_offset_high")
@@ -396,12 +408,33 @@ class EnvConfig(ConfigBase):
 
     def __post_init__(self) -> None:
         _positive(self, "ctrl_dt_s", "rho_lost_m", "max_age_s")
+        _at_least(self, 1e-3, "ctrl_dt_s", why="a control rate of at most 1 kHz")
+        _at_most(self, 1.0, "ctrl_dt_s", why="a control rate of at least 1 Hz")
         if self.sim_substeps < 1:
             raise ConfigError(f"EnvConfig.sim_substeps must be >= 1, got {self.sim_substeps}")
+        _at_most(self, 100, "sim_substeps")
+        _at_most(self, 100.0, "rho_lost_m")
+        _at_most(self, 60.0, "max_age_s")
         _choice(self, "observation", ("sensors", "privileged"))
         _probability(self, "success_fraction")
         if self.rho_lost_m <= self.formation.rho_d_m:
             raise ConfigError("EnvConfig.rho_lost_m must exceed formation.rho_d_m")
+        # A body moving farther than its radius in one physics step can pass through a thin
+        # wall between two contact checks: refuse it, with the substeps that would do.
+        bodies = (
+            ("robot", self.robot.max_speed_mps, self.robot.radius_m),
+            ("person", self.person.max_speed_mps, self.person.radius_m),
+        )
+        fast = [(b, v, r) for b, v, r in bodies if v * self.sim_dt_s >= r]
+        if fast:
+            need = max(math.floor(v * self.ctrl_dt_s / r) + 1 for _, v, r in bodies)
+            body, speed, radius = fast[0]
+            raise ConfigError(
+                f"EnvConfig: the {body} can move {speed * self.sim_dt_s:.3f} m in one physics "
+                f"step (max speed {speed} m/s x {self.sim_dt_s:.4f} s), not less than its "
+                f"radius {radius} m, and could pass through walls: set sim_substeps to at "
+                f"least {need} (or a shorter ctrl_dt_s)"
+            )
 
     @property
     def sim_dt_s(self) -> float:

@@ -55,7 +55,7 @@ def _convert(value: Any, hint: Any, where: str) -> Any:
         raise ConfigError(f"{where}: {value!r} does not fit {hint}: {'; '.join(errors)}")
     if origin is tuple:
         args = typing.get_args(hint)
-        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+        if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__iter__"):
             raise ConfigError(f"{where}: expected a sequence, got {value!r}")
         items = list(value)
         if len(args) == 2 and args[1] is Ellipsis:
@@ -98,9 +98,93 @@ def _to_plain(value: Any) -> Any:
     return value
 
 
+#: Every number in every config is finite and at most this large in magnitude unless its field
+#: says otherwise (``field(metadata={"allow_inf": True})`` or ``{"max_abs": X}``): a value like
+#: 1e300 in a rate, a count or a horizon is a typo, and would hang the simulation.
+MAX_ABS = 1e6
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    hints = _HINTS.get(cls)
+    if hints is None:
+        hints = _HINTS[cls] = typing.get_type_hints(cls)
+    return hints
+
+
+def _check_leaf(value: Any, hint: Any, where: str, meta: Mapping[str, Any]) -> None:
+    origin = typing.get_origin(hint)
+    if origin in (Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return
+        kinds = [a for a in args if a is not type(None)]
+        if len(kinds) == 1:
+            _check_leaf(value, kinds[0], where, meta)
+        return
+    if origin is tuple:
+        if not isinstance(value, tuple):
+            raise ConfigError(f"{where}: expected a sequence, got {value!r}")
+        args = typing.get_args(hint)
+        for i, v in enumerate(value):
+            a = args[0] if len(args) == 2 and args[1] is Ellipsis else args[min(i, len(args) - 1)]
+            _check_leaf(v, a, f"{where}[{i}]", meta)
+        return
+    if hint is float or hint is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if hint is int and not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if value != value:
+            raise ConfigError(f"{where} must be a number, got NaN")
+        if math.isinf(value) and not meta.get("allow_inf"):
+            raise ConfigError(f"{where} must be finite, got {value!r}")
+        limit = meta.get("max_abs", MAX_ABS)
+        if math.isfinite(value) and abs(value) > limit:
+            raise ConfigError(f"{where} must be at most {limit:g} in magnitude, got {value!r}")
+        return
+    if hint is bool and not isinstance(value, bool):
+        raise ConfigError(f"{where}: expected true or false, got {value!r}")
+    if hint is str and not isinstance(value, str):
+        raise ConfigError(f"{where}: expected a string, got {value!r}")
+
+
+def check_values(obj: Any) -> None:
+    """Types, finiteness and magnitude of every number field of a config (see MAX_ABS)."""
+    cls = type(obj)
+    hints = _hints(cls)
+    for f in dataclasses.fields(obj):
+        _check_leaf(getattr(obj, f.name), hints[f.name], f"{cls.__name__}.{f.name}", f.metadata)
+
+
 @dataclass(frozen=True)
 class ConfigBase:
-    """Base of all configs: strict ``from_dict``, JSON-safe ``to_dict``, deep ``merged``."""
+    """Base of all configs: strict ``from_dict``, JSON-safe ``to_dict``, deep ``merged``.
+
+    Every config, however it is built (``from_dict``, keyword arguments, ``merged``), checks
+    the types, finiteness and magnitude of its numbers (:func:`check_values`) before its own
+    ``__post_init__`` checks.
+    """
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        own = cls.__dict__.get("__post_init__")
+        if own is None:
+            if hasattr(cls, "__post_init__"):
+                return  # it inherits a config parent's checked __post_init__
+
+            def post_init(self: Any) -> None:
+                check_values(self)
+
+        else:
+
+            def post_init(self: Any) -> None:
+                check_values(self)
+                own(self)
+
+        cls.__post_init__ = post_init  # type: ignore[attr-defined]
 
     @classmethod
     def from_dict(cls: type[T], data: Mapping[str, Any], _where: str | None = None) -> T:
@@ -185,6 +269,27 @@ def _probability(obj: Any, *names: str) -> None:
         value = getattr(obj, name)
         if not (0.0 <= value <= 1.0):
             raise ConfigError(f"{type(obj).__name__}.{name} must lie in [0, 1], got {value!r}")
+
+
+def _at_most(obj: Any, limit: float, *names: str, why: str = "") -> None:
+    """Upper bounds: a value beyond them is a typo or switches something off."""
+    for name in names:
+        value = getattr(obj, name)
+        if value is not None and value > limit:
+            raise ConfigError(
+                f"{type(obj).__name__}.{name} must be at most {limit:g}, got {value!r}"
+                + (f" ({why})" if why else "")
+            )
+
+
+def _at_least(obj: Any, limit: float, *names: str, why: str = "") -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if value is not None and value < limit:
+            raise ConfigError(
+                f"{type(obj).__name__}.{name} must be at least {limit:g}, got {value!r}"
+                + (f" ({why})" if why else "")
+            )
 
 
 def _choice(obj: Any, name: str, allowed: tuple[str, ...]) -> None:

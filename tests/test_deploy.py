@@ -384,3 +384,28 @@ def test_the_shipped_example_config_is_valid():
     cfg = DeployConfig.load(str(path))
     assert cfg.transport == "ros2" and set(cfg.direct) == {"lidar", "odom", "actuator"}
     assert cfg.env_config().lidar.num_beams == 360
+
+
+@pytest.mark.parametrize(
+    "text, suffix, message",
+    [
+        ("null", ".json", "a mapping of settings, got NoneType"),
+        ("[]", ".json", "a mapping of settings, got list"),
+        ("0", ".yaml", "a mapping of settings, got int"),
+        ("a: [1, 2", ".yaml", "not valid YAML"),
+        ('{"safety": {"stop_length_m": 0.0}}', ".json", "a smaller zone stops nothing"),
+        ('{"safety": {"person_exclusion_m": 50}}', ".json", "obstacles beside the person"),
+        ('{"safety": {"lidar_timeout_s": 100}}', ".json", "at most 2"),
+        ('{"env_id": "Nope-v0"}', ".json", "unknown env id"),
+    ],
+)
+def test_deploy_config_files_that_would_switch_protections_off_are_refused(
+    tmp_path, text, suffix, message
+):
+    path = tmp_path / f"robot{suffix}"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        DeployConfig.load(path)
+    (tmp_path / "bin.json").write_bytes(b"\xff\xfe\x00{")
+    with pytest.raises(ConfigError, match="not a UTF-8 text file"):
+        DeployConfig.load(tmp_path / "bin.json")

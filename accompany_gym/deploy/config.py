@@ -60,6 +60,7 @@ class DeployConfig(ConfigBase):
     def __post_init__(self) -> None:
         _positive(self, "rate_hz")
         _choice(self, "transport", ("ros2", "direct"))
+        config_for_id(self.env_id, self.env_overrides)  # an unknown id or override fails here
         unknown = set(self.direct) - {"lidar", "odom", "actuator"}
         if unknown:
             raise ConfigError(
@@ -71,17 +72,33 @@ class DeployConfig(ConfigBase):
         p = Path(path)
         if not p.exists():
             raise FileNotFoundError(f"no deploy config at {str(p)!r}")
-        text = p.read_text()
+        try:
+            text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{p}: not a UTF-8 text file ({exc.reason})") from exc
         if p.suffix in (".yaml", ".yml"):
-            from ruamel.yaml import YAML
-
-            data = YAML(typ="safe").load(text)
+            try:
+                import yaml
+            except ImportError as exc:
+                raise ConfigError(
+                    f"{p}: YAML configs need PyYAML (pip install 'accompany-gym[deploy]'), or "
+                    "write the config as JSON"
+                ) from exc
+            try:
+                data = yaml.safe_load(text)
+            except yaml.YAMLError as exc:
+                raise ConfigError(f"{p}: not valid YAML ({exc})") from exc
         else:
             try:
                 data = json.loads(text)
             except json.JSONDecodeError as exc:
                 raise ConfigError(f"{p}: not valid JSON ({exc})") from exc
-        return cls.from_dict(data or {})
+        if not isinstance(data, dict):
+            raise ConfigError(
+                f"{p}: a deploy config is a mapping of settings, got {type(data).__name__} "
+                f"{data!r}; write {{}} for all the defaults"
+            )
+        return cls.from_dict(data)
 
     def env_config(self) -> EnvConfig:
         return env_config_for(self.env_id, self.env_overrides)

@@ -43,7 +43,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from accompany_gym.config import LidarConfig
-from accompany_gym.config_base import ConfigBase, ConfigError, _non_negative, _positive
+from accompany_gym.config_base import (
+    ConfigBase,
+    ConfigError,
+    _at_least,
+    _at_most,
+    _non_negative,
+    _positive,
+)
 from accompany_gym.observation import ScanPoints
 from accompany_gym.sensors.lidar import beam_angles
 
@@ -115,6 +122,35 @@ class SafetyConfig(ConfigBase):
             "person_exclusion_m",
             "emtm_hold_s",
         )
+        _at_most(self, 5.0, "max_speed_mps")
+        _at_most(self, 2.0, "max_reverse_speed_mps")
+        _at_most(self, 6.0, "max_turn_rate_radps")
+        _at_most(self, 10.0, "max_accel_mps2", "stop_decel_mps2")
+        _at_most(self, 30.0, "max_angular_accel_radps2", "stop_angular_decel_radps2")
+        _at_least(self, 0.5, "stop_decel_mps2", why="a gentler deceleration is no stop")
+        _at_least(self, 1.0, "stop_angular_decel_radps2", why="a gentler deceleration is no stop")
+        _at_most(self, 2.0, "footprint_radius_m")
+        _at_most(self, 1.0, "stop_margin_m")
+        _at_least(self, 0.1, "stop_length_m", "stop_half_width_m", why="a smaller zone stops nothing")
+        _at_most(self, 5.0, "stop_length_m", "stop_half_width_m")
+        _at_most(self, 10.0, "slow_length_m", "slow_half_width_m")
+        _at_most(self, self.max_speed_mps, "slow_speed_mps")
+        _at_most(self, 50, "stop_min_points", why="more points than that ignores small obstacles")
+        _at_most(self, 5.0, "resume_clear_s", "emtm_hold_s")
+        _at_most(
+            self, 1.0, "person_exclusion_m", why="beyond, obstacles beside the person are ignored"
+        )
+        _at_most(self, 2.0, "lidar_timeout_s", "odom_timeout_s")
+        _at_most(self, 0.5, "policy_budget_s")
+        _at_most(self, 120.0, "startup_timeout_s")
+        braking = self.max_speed_mps**2 / (2 * self.stop_decel_mps2)
+        if braking > self.stop_length_m:
+            raise ConfigError(
+                f"SafetyConfig: from max_speed_mps {self.max_speed_mps} the robot brakes over "
+                f"{braking:.2f} m at stop_decel_mps2 {self.stop_decel_mps2}, beyond its stop zone "
+                f"(stop_length_m {self.stop_length_m}): lower the speed, raise the deceleration "
+                "or lengthen the zone"
+            )
         if self.stop_min_points < 1:
             raise ConfigError(
                 f"SafetyConfig.stop_min_points must be >= 1, got {self.stop_min_points}"

@@ -39,9 +39,14 @@ class SampleClock(Generic[R]):
     def push(self, t: float, reading: R) -> None:
         """Records a sample taken at ``t``; advances the grid past ``t``."""
         self.pending.append((t + self.latency_s, t, reading))
-        while self.next_sample_t <= t + _EPS_T:
-            self._k += 1
-            self.next_sample_t = self._k * self.period_s
+        if self.next_sample_t <= t + _EPS_T:
+            # The next grid point after t: jump close to it, then step (a rate far above the
+            # physics rate must not loop once per skipped grid point).
+            k = max(self._k + 1, int((t + _EPS_T) / self.period_s) - 1)
+            while k * self.period_s <= t + _EPS_T:
+                k += 1
+            self._k = k
+            self.next_sample_t = k * self.period_s
 
     def seed_history(self, t_sample: float, reading: R) -> None:
         """Makes ``reading`` (taken at ``t_sample``) visible right away: the state at reset."""

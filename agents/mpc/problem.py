@@ -39,7 +39,7 @@ chooses.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -95,7 +95,7 @@ class MpcConfig(ConfigBase):
     du_max: tuple[float, float] = (0.1, 0.1)
     rate_limit_command: bool = True
     operating_point: str = "exact"
-    relinearize_beyond: float = math.inf
+    relinearize_beyond: float = field(default=math.inf, metadata={"allow_inf": True})
     solver: str = "daqp"
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
