@@ -284,3 +284,39 @@ def test_random_walk_vectorised_preview_follows_the_walk():
         k = np.arange(0, len(walk), 3)[: len(x)]
         gap = np.hypot(walk[k, 0] - x[: len(k)], walk[k, 1] - y[: len(k)])
         assert gap.max() < 0.5
+
+
+def test_tiny_replay_files_cannot_ask_for_huge_walks_and_encodings_are_handled(tmp_path):
+    """A 22-byte CSV spanning 10^7 s used to ask for GiBs; an ETH frame gap became a
+    400,000 s walk; UTF-16, Latin-1 or binary files raised UnicodeDecodeError."""
+    huge = tmp_path / "huge.csv"
+    huge.write_text("t,x,y\n0,0,0\n1e7,1,1\n")
+    with pytest.raises(ConfigError, match="a gap of 10000000.0 s"):
+        load_tracks(huge)
+    long = tmp_path / "long.csv"
+    long.write_text("t,x,y\n" + "\n".join(f"{k},{0.5 * k},0" for k in range(4000)))
+    with pytest.raises(ConfigError, match="spans 3999 s, more than max_duration_s"):
+        load_tracks(long)
+    # ETH/UCY: person 1 walks 20 s, leaves for 40,000 s, comes back for 4 s.
+    rows = [(10 * k, 1, 0.5 * k * 0.4, 0.0) for k in range(51)]
+    rows += [(10 * (51 + 100_000 + k), 1, 100.0 + 0.4 * k, 0.0) for k in range(10)]
+    eth = tmp_path / "gap.txt"
+    eth.write_text("\n".join(" ".join(str(v) for v in r) for r in rows))
+    (track,) = load_tracks(eth)
+    assert track.gaps == 1 and track.duration_s == pytest.approx(20.0)
+    text = "t,x,y,yaw\n" + "\n".join(f"{0.25 * k},{0.3 * k},0,0" for k in range(40))
+    ref = load_tracks(_write(tmp_path / "plain.csv", text.encode()))[0]
+    for name, raw in (
+        ("utf16.csv", text.encode("utf-16")),
+        ("latin1.csv", ("# caf\u00e9 \u00e0 Z\u00fcrich\n" + text).encode("latin-1")),
+        ("bom.csv", text.encode("utf-8-sig")),
+    ):
+        got = load_tracks(_write(tmp_path / name, raw))[0]
+        assert np.array_equal(got.xy, ref.xy), name
+    with pytest.raises(ConfigError, match="is binary, not text"):
+        load_tracks(_write(tmp_path / "bin.csv", bytes(range(256))))
+
+
+def _write(path, raw: bytes):
+    path.write_bytes(raw)
+    return path

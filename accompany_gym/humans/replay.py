@@ -16,6 +16,7 @@ person walks slower than 0.1 m/s) unless the CSV gives one.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 from dataclasses import dataclass
@@ -44,6 +45,8 @@ class Track:
     t: np.ndarray
     xy: np.ndarray
     yaw: np.ndarray | None
+    #: Gaps longer than ``max_gap_s`` at which the recording was split (the longest part kept).
+    gaps: int = 0
 
     @property
     def duration_s(self) -> float:
@@ -54,9 +57,37 @@ class Track:
         return float(np.sum(np.hypot(*np.diff(self.xy, axis=0).T)))
 
 
+#: Replay files larger than this are refused (the shipped recordings are below 1 MB).
+MAX_FILE_BYTES = 100 * 1024 * 1024
+
+
+def _decode(raw: bytes, path: Path) -> str:
+    """UTF-8 (with or without BOM), UTF-16 with a BOM, else Latin-1; binary files refused."""
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        try:
+            return raw.decode("utf-16")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"replay file {str(path)!r}: broken UTF-16 ({exc.reason})") from exc
+    if b"\x00" in raw:
+        raise ConfigError(
+            f"replay file {str(path)!r} is binary, not text: give an ETH/UCY .txt or a "
+            "t,x,y[,yaw] CSV"
+        )
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")  # every byte decodes; a non-number fails below, clearly
+
+
 def _read_table(path: Path) -> tuple[np.ndarray, bool]:
     try:
-        text = path.read_text()
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ConfigError(
+                f"replay file {str(path)!r} is {size / 2**20:.0f} MiB; at most "
+                f"{MAX_FILE_BYTES / 2**20:.0f} MiB are read"
+            )
+        text = _decode(path.read_bytes(), path)
     except OSError as exc:
         raise ConfigError(f"cannot read replay file {str(path)!r}: {exc.strerror or exc}") from exc
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
@@ -89,15 +120,35 @@ def _read_table(path: Path) -> tuple[np.ndarray, bool]:
 
 
 @lru_cache(maxsize=16)
-def _load_cached(path: str, mtime: float, fmt: str, sample_period_s: float) -> tuple[Track, ...]:
+def _load_cached(
+    path: str,
+    mtime: float,
+    fmt: str,
+    sample_period_s: float,
+    max_gap_s: float = 2.0,
+    max_duration_s: float = 3600.0,
+) -> tuple[Track, ...]:
     p = Path(path)
     data, header = _read_table(p)
     if fmt == "auto":
         fmt = "csv" if (p.suffix.lower() == ".csv" or header) else "ethucy"
     if fmt == "csv":
         t = data[:, 0] - data[0, 0]
-        if np.any(np.diff(t) <= 0):
+        dt = np.diff(t)
+        if np.any(dt <= 0):
             raise ConfigError(f"replay CSV {path!r}: the time column must be strictly increasing")
+        if len(dt) and dt.max() > max_gap_s:
+            k = int(np.argmax(dt))
+            raise ConfigError(
+                f"replay CSV {path!r}: a gap of {dt[k]:.1f} s after t = {t[k]:.1f} s (at most "
+                f"max_gap_s = {max_gap_s} s between rows); split the file there or raise "
+                "replay max_gap_s"
+            )
+        if t[-1] > max_duration_s:
+            raise ConfigError(
+                f"replay CSV {path!r} spans {t[-1]:.0f} s, more than max_duration_s = "
+                f"{max_duration_s:.0f} s"
+            )
         yaw = np.unwrap(data[:, 3]) if data.shape[1] >= 4 else None
         return (Track(0, t, data[:, 1:3].copy(), yaw),)
     if fmt != "ethucy":
@@ -121,20 +172,40 @@ def _load_cached(path: str, mtime: float, fmt: str, sample_period_s: float) -> t
             continue
         t = (f - f[0]) / frame_step * sample_period_s
         keep = np.concatenate([[True], np.diff(t) > 0])
-        tracks.append(Track(int(pid), t[keep], xy[sel][keep], None))
+        t, pts = t[keep], xy[sel][keep]
+        # A person who leaves the scene and comes back is two walks: split at gaps, keep the
+        # longest part (a gap is never interpolated into a long straight walk).
+        cuts = np.flatnonzero(np.diff(t) > max_gap_s) + 1
+        gaps = len(cuts)
+        if gaps:
+            bounds = np.concatenate([[0], cuts, [len(t)]])
+            a, b = max(itertools.pairwise(bounds), key=lambda ab: t[ab[1] - 1] - t[ab[0]])
+            t, pts = t[a:b] - t[a], pts[a:b]
+        if len(t) < 2:
+            continue
+        if t[-1] > max_duration_s:
+            n = int(np.searchsorted(t, max_duration_s, side="right"))
+            t, pts = t[:n], pts[:n]
+        tracks.append(Track(int(pid), t, pts, None, gaps))
     return tuple(tracks)
 
 
 def load_tracks(
-    path: str | os.PathLike[str], fmt: str = "auto", sample_period_s: float = 0.4
+    path: str | os.PathLike[str],
+    fmt: str = "auto",
+    sample_period_s: float = 0.4,
+    max_gap_s: float = 2.0,
+    max_duration_s: float = 3600.0,
 ) -> tuple[Track, ...]:
-    """All tracks of a recording (cached per path and modification time)."""
+    """All tracks of a recording (cached per path and modification time). ETH/UCY tracks are
+    split at gaps longer than ``max_gap_s`` (the longest part kept, :attr:`Track.gaps`
+    counts the splits); a CSV with such a gap, or longer than ``max_duration_s``, is refused."""
     p = Path(path)
     try:
         mtime = p.stat().st_mtime
     except OSError as exc:
         raise ConfigError(f"cannot read replay file {str(p)!r}: {exc.strerror or exc}") from exc
-    return _load_cached(str(p.resolve()), mtime, fmt, sample_period_s)
+    return _load_cached(str(p.resolve()), mtime, fmt, sample_period_s, max_gap_s, max_duration_s)
 
 
 def _catmull_rom(t: np.ndarray, y: np.ndarray, t_new: np.ndarray) -> np.ndarray:
@@ -221,6 +292,9 @@ class ReplayConfig(ConfigBase):
         min_duration_s, min_distance_m, min_mean_speed_mps: what counts as a walking track.
         smoothing_s: standard deviation of the Gaussian smoothing [s].
         sample_period_s: annotation period of ETH/UCY files [s].
+        max_gap_s: a longer gap between samples splits an ETH/UCY track (the longest part
+            is replayed) and is refused in a CSV [s].
+        max_duration_s: longer tracks are cut (ETH/UCY) or refused (CSV) [s].
     """
 
     path: str = ""
@@ -233,6 +307,8 @@ class ReplayConfig(ConfigBase):
     min_mean_speed_mps: float = 0.4
     smoothing_s: float = 0.4
     sample_period_s: float = 0.4
+    max_gap_s: float = 2.0
+    max_duration_s: float = 3600.0
 
     def __post_init__(self) -> None:
         if self.path and self.recording:
@@ -248,6 +324,10 @@ class ReplayConfig(ConfigBase):
             raise ConfigError(f"replay.fmt must be 'auto', 'ethucy' or 'csv', got {self.fmt!r}")
         if not self.sample_period_s > 0 or self.smoothing_s < 0:
             raise ConfigError("replay: sample_period_s must be > 0 and smoothing_s >= 0")
+        if not (self.max_gap_s > 0 and 0 < self.max_duration_s <= 3600.0):
+            raise ConfigError("replay: max_gap_s must be > 0 and max_duration_s in (0, 3600] s")
+        if self.sample_period_s > self.max_gap_s:
+            raise ConfigError("replay: sample_period_s must not exceed max_gap_s")
 
 
     @property
@@ -274,7 +354,9 @@ class ReplayMotion(Motion):
 
     def __init__(self, cfg: ReplayConfig) -> None:
         self.cfg = cfg
-        self.tracks = load_tracks(cfg.source, cfg.fmt, cfg.sample_period_s)
+        self.tracks = load_tracks(
+            cfg.source, cfg.fmt, cfg.sample_period_s, cfg.max_gap_s, cfg.max_duration_s
+        )
         self.track: ResampledTrack | None = None
         if cfg.person_id is not None and cfg.person_id not in {tr.person_id for tr in self.tracks}:
             ids = sorted(tr.person_id for tr in self.tracks)
