@@ -31,7 +31,7 @@ from accompany_gym.deploy.bag import read_bag
 from accompany_gym.deploy.config import DeployConfig, env_config_for
 from accompany_gym.deploy.emtm import packet_from_amfiprot
 from accompany_gym.deploy.log import LogError, TickLog, read_log
-from accompany_gym.deploy.messages import quaternion_from_yaw, yaw_from_quaternion
+from accompany_gym.deploy.messages import TwistMsg, quaternion_from_yaw, yaw_from_quaternion
 from accompany_gym.deploy.replay import load_log_session, shadow
 from accompany_gym.deploy.ros2 import RosInbox
 from accompany_gym.deploy.sim import record_sim
@@ -409,3 +409,51 @@ def test_deploy_config_files_that_would_switch_protections_off_are_refused(
     (tmp_path / "bin.json").write_bytes(b"\xff\xfe\x00{")
     with pytest.raises(ConfigError, match="not a UTF-8 text file"):
         DeployConfig.load(tmp_path / "bin.json")
+
+
+@pytest.mark.parametrize("ros1", [False, True], ids=["ros2", "ros1"])
+def test_a_damaged_bag_keeps_what_it_holds_and_says_what_was_lost(tmp_path, ros1):
+    """After a power cut the truncated bag is exactly the file one needs: cut anywhere from
+    5 % to 99.4 %, it reads as the readings stored before the cut (none invented, each one the
+    whole bag's), with a note of the damage; never a traceback."""
+    from accompany_gym.deploy.synthetic import Session
+
+    whole_path = tmp_path / ("whole.bag" if ros1 else "whole")
+    Session(duration_s=8.0).write_bag(whole_path, ros1=ros1)
+    whole = read_bag(whole_path)
+    assert whole.damage is None
+    blob_path = whole_path if ros1 else next(whole_path.glob("*.db3"))
+    blob = blob_path.read_bytes()
+    everything = {(round(t, 9), type(r).__name__) for t, r in whole.readings}
+    kept = []
+    for k, frac in enumerate(np.linspace(0.05, 0.994, 12)):
+        cut = tmp_path / f"cut{k}"
+        if ros1:
+            cut = cut.with_suffix(".bag")
+            cut.write_bytes(blob[: int(frac * len(blob))])
+        else:  # the folder as a power cut leaves it: no metadata.yaml, the database cut
+            cut.mkdir()
+            (cut / blob_path.name).write_bytes(blob[: int(frac * len(blob))])
+        s = read_bag(cut)
+        assert s.damage, frac
+        n = len(s.readings)
+        kept.append(n)
+        got = {(round(t, 9), type(r).__name__) for t, r in s.readings}
+        assert got <= everything and len(got) == n, frac  # nothing invented, nothing twice
+    assert kept == sorted(kept) and kept[-1] >= 0.95 * len(whole.readings), kept
+    assert kept[len(kept) // 2] >= 0.3 * len(whole.readings), kept
+
+
+def test_a_bag_with_one_very_late_message_ends_at_the_silence(tmp_path):
+    """One message 10^6 s after the rest used to ask for 3e7 replay ticks (out of memory)."""
+    from accompany_gym.deploy.bag import BagWriter
+    from accompany_gym.deploy.synthetic import Session
+
+    s = Session(duration_s=2.0)
+    with BagWriter(tmp_path / "late") as w:
+        for t, r in s.readings():
+            if isinstance(r, TwistMsg):
+                w.odom(t, r.v_mps, r.w_radps)
+        w.odom(1e6, 0.0, 0.0)
+    session = read_bag(tmp_path / "late")
+    assert "silence of" in session.damage and len(session.ticks) < 100

@@ -73,6 +73,8 @@ def _replay(args: argparse.Namespace) -> int:
         env_cfg = EnvConfig.from_dict(header["env_config"])
     else:
         session = read_bag(src, dcfg.topics, dcfg.rate_hz)
+        if session.damage:
+            print(f"warning: {src} is damaged; {session.damage}", file=sys.stderr)
         if args.env:
             env_cfg = env_config_for(args.env, dcfg.env_overrides)
         elif "env_config" in session.custom:

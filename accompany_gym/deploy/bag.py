@@ -254,6 +254,8 @@ class BagSession:
     commands: list[tuple[float, float]]
     custom: dict[str, str] = field(default_factory=dict)
     start_ns: int = 0
+    #: What was lost reading a damaged bag (None: read whole).
+    damage: str | None = None
 
     def sources(self) -> list[ReplaySource]:
         return [ReplaySource(self.readings)]
@@ -275,81 +277,285 @@ class ReplaySource:
         return out
 
 
+#: A session longer than this, or with a silence longer than MAX_GAP_S, is cut there: a single
+#: late message must not turn a minute's recording into days of replay ticks.
+MAX_SESSION_S = 6 * 3600.0
+MAX_GAP_S = 60.0
+
+_Raw = tuple[str, str, int, Any]  # topic, message type, log time [ns], deserialised message
+
+
 def read_bag(
     path: str | Path, topics: TopicConfig | None = None, rate_hz: float = 30.0
 ) -> BagSession:
-    """Reads a ROS 1 or ROS 2 bag into a :class:`BagSession`.
+    """Reads a ROS 1 or ROS 2 bag into a :class:`BagSession`, message by message.
 
-    Raises FileNotFoundError for a missing bag and ValueError when it has neither a scan nor
-    an EMTM topic of the configured names (the message lists the bag's topics).
+    A damaged bag (cut by a power loss, a truncated copy) keeps what it holds: when rosbags
+    cannot open or finish it, the file is read again record by record (ROS 2: the sqlite
+    rows; ROS 1: the chunks) up to the damage, and :attr:`BagSession.damage` says what was
+    lost. A silence longer than :data:`MAX_GAP_S` or a session longer than
+    :data:`MAX_SESSION_S` ends the session there (also noted).
+
+    Raises FileNotFoundError for a missing bag and ValueError for a file that is no bag, a
+    bag with nothing readable, or one with neither a scan nor an EMTM topic of the configured
+    names (the message lists the bag's topics).
     """
     _rosbags()
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"no bag at {str(p)!r}")
     t = topics or TopicConfig()
+    wanted = {t.scan, t.emtm_pose, t.emtm_status, t.odom, t.cmd_vel}
+    raw: list[_Raw] = []
+    names: set[str] = set()
+    damage = None
+    try:
+        damage = _read_with_rosbags(p, wanted, raw, names)
+    except Exception as first:  # rosbags cannot open it: read what the records hold
+        raw.clear()
+        names.clear()
+        try:
+            damage = _recover(p, wanted, raw, names)
+        except Exception as exc:
+            raise ValueError(
+                f"cannot read {str(p)!r} as a ROS 1 .bag file or a ROS 2 bag folder "
+                f"({type(first).__name__}: {first})"
+            ) from exc
+        if not raw and not names:
+            raise ValueError(
+                f"cannot read {str(p)!r} as a ROS 1 .bag file or a ROS 2 bag folder "
+                f"({type(first).__name__}: {first})"
+            ) from first
+        damage = damage or f"rosbags could not open it ({type(first).__name__}: {first})"
+    if t.scan not in names and t.emtm_pose not in names:
+        raise ValueError(
+            f"{p} has neither {t.scan!r} nor {t.emtm_pose!r}; its topics: {', '.join(sorted(names))}. "
+            "Set the topic names (deploy config 'topics')"
+        )
+    raw.sort(key=lambda m: m[2])
+    start = raw[0][2] if raw else 0
+    cut = _cut_at_gap(raw, start)
+    if cut is not None:
+        raw, note = cut
+        damage = f"{damage}; {note}" if damage else note
     readings: list[tuple[float, Reading]] = []
     ticks: list[float] = []
     commands: list[tuple[float, float]] = []
     pending: dict[int, tuple[str, float]] = {}
-    try:
-        opened = AnyReader([p], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
-        opened.open()
-    except Exception as exc:  # rosbags raises its own error types for foreign files
-        raise ValueError(
-            f"cannot read {str(p)!r} as a ROS 1 .bag file or a ROS 2 bag folder "
-            f"({type(exc).__name__}: {exc})"
-        ) from exc
-    reader = opened
-    try:
-        names = {c.topic for c in reader.connections}
-        if t.scan not in names and t.emtm_pose not in names:
-            raise ValueError(
-                f"{p} has neither {t.scan!r} nor {t.emtm_pose!r}; its topics: {', '.join(sorted(names))}. "
-                "Set the topic names (deploy config 'topics')"
-            )
-        start = reader.start_time
-        wanted = [
-            c
-            for c in reader.connections
-            if c.topic in (t.scan, t.emtm_pose, t.emtm_status, t.odom, t.cmd_vel)
-        ]
-        for conn, ns, raw in reader.messages(connections=wanted):
-            msg: Any = reader.deserialize(raw, conn.msgtype)
-            arrival = (ns - start) * 1e-9
-            topic = conn.topic
-            if topic == t.cmd_vel:
-                ticks.append(arrival)
-                commands.append((float(msg.linear.x), float(msg.angular.z)))
+    for topic, _, ns, msg in raw:
+        arrival = (ns - start) * 1e-9
+        if topic == t.cmd_vel:
+            ticks.append(arrival)
+            commands.append((float(msg.linear.x), float(msg.angular.z)))
+            continue
+        if topic == t.odom:
+            readings.append((arrival, twist_from_ros(msg, arrival)))
+            continue
+        stamp_ns = _stamp_ns(msg.header.stamp)
+        latency = (ns - stamp_ns) * 1e-9
+        if topic == t.scan:
+            readings.append((arrival, scan_from_ros(msg, arrival, latency)))
+        elif topic == t.emtm_status:
+            parsed = emtm_status_from_ros(msg)
+            if parsed is None:
                 continue
-            if topic == t.odom:
-                readings.append((arrival, twist_from_ros(msg, arrival)))
-                continue
-            stamp_ns = _stamp_ns(msg.header.stamp)
-            latency = (ns - stamp_ns) * 1e-9
-            if topic == t.scan:
-                readings.append((arrival, scan_from_ros(msg, arrival, latency)))
-            elif topic == t.emtm_status:
-                parsed = emtm_status_from_ros(msg)
-                if parsed is None:
-                    continue
-                if parsed[0] == "lost":
-                    readings.append((arrival, lost_emtm_packet(arrival, latency)))
-                else:
-                    pending[stamp_ns] = parsed
-            else:  # emtm pose
-                st: tuple[str | None, float] = pending.pop(stamp_ns, (None, math.nan))
-                readings.append((arrival, emtm_from_ros_pose(msg, arrival, latency, *st)))
+            if parsed[0] == "lost":
+                readings.append((arrival, lost_emtm_packet(arrival, latency)))
+            else:
+                pending[stamp_ns] = parsed
+        else:  # emtm pose
+            st: tuple[str | None, float] = pending.pop(stamp_ns, (None, math.nan))
+            readings.append((arrival, emtm_from_ros_pose(msg, arrival, latency, *st)))
+    try:
         custom = _custom_data(p)
-    finally:
-        opened.close()
+    except Exception:  # a damaged metadata.yaml: the session without its notes
+        custom = {}
     if not ticks:
         end = max((a for a, _ in readings), default=0.0)
         ticks = list(np.arange(0.0, end + 1e-9, 1.0 / rate_hz))
-    return BagSession(readings, ticks, commands, custom, start)
+    return BagSession(readings, ticks, commands, custom, start, damage)
+
+
+def _read_with_rosbags(p: Path, wanted: set[str], out: list[_Raw], names: set[str]) -> str | None:
+    """rosbags' reader; a failure while iterating keeps the messages read so far."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    reader = AnyReader([p], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+    reader.open()
+    try:
+        names.update(c.topic for c in reader.connections)
+        conns = [c for c in reader.connections if c.topic in wanted]
+        try:
+            for conn, ns, data in reader.messages(connections=conns):
+                out.append((conn.topic, conn.msgtype, ns, reader.deserialize(data, conn.msgtype)))
+        except Exception as exc:
+            return f"read {len(out)} messages, then the bag is damaged ({type(exc).__name__}: {exc})"
+    finally:
+        reader.close()
+    return None
+
+
+def _recover(p: Path, wanted: set[str], out: list[_Raw], names: set[str]) -> str | None:
+    if p.is_dir() or p.suffix == ".db3":
+        dbs = sorted(p.glob("*.db3")) if p.is_dir() else [p]
+        if not dbs:
+            raise ValueError("no .db3 file in the folder")
+        notes = [n for db in dbs if (n := _recover_sqlite(db, wanted, out, names))]
+        return "; ".join(notes) or None
+    return _recover_ros1(p, wanted, out, names)
+
+
+def _recover_sqlite(db: Path, wanted: set[str], out: list[_Raw], names: set[str]) -> str | None:
+    """The rows of a ROS 2 sqlite3 bag in storage order, up to the first unreadable page."""
+    import sqlite3
+
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    raw = db.read_bytes()
+    if len(raw) < 100 or not raw.startswith(b"SQLite format 3\x00"):
+        raise ValueError(f"{db.name} is not an sqlite3 file (or is cut before its header)")
+    page = int.from_bytes(raw[16:18], "big")
+    page = 65536 if page == 1 else page
+    pages = int.from_bytes(raw[28:32], "big")
+    source = db
+    tmp = None
+    if page and pages and len(raw) < page * pages:
+        # A cut file: sqlite refuses it whole, but with the missing pages zero-filled it reads
+        # every row stored before the cut and stops at the first missing page.
+        import tempfile
+
+        tmp = tempfile.NamedTemporaryFile(suffix=".db3", delete=False)
+        tmp.write(raw + bytes(page * pages - len(raw)))
+        tmp.close()
+        source = Path(tmp.name)
+    con = sqlite3.connect(f"file:{source}?mode=ro", uri=True)
+    try:
+        topics = {i: (n, ty) for i, n, ty in con.execute("SELECT id, name, type FROM topics")}
+        names.update(n for n, _ in topics.values())
+        n0 = len(out)
+        try:
+            for topic_id, ns, data in con.execute("SELECT topic_id, timestamp, data FROM messages"):
+                name, ty = topics.get(topic_id, ("", ""))
+                if name in wanted:
+                    out.append((name, ty, int(ns), ts.deserialize_cdr(bytes(data), ty)))
+        except Exception as exc:
+            return (
+                f"{db.name}: kept {len(out) - n0} messages before the damage "
+                f"({type(exc).__name__}: {exc})"
+            )
+    finally:
+        con.close()
+        if tmp is not None:
+            Path(tmp.name).unlink(missing_ok=True)
+    if source is not db:
+        return f"{db.name} is cut short: kept the {len(out) - n0} messages it holds"
+    return None
+
+
+def _recover_ros1(p: Path, wanted: set[str], out: list[_Raw], names: set[str]) -> str | None:
+    """A ROS 1 bag read record by record from the start (its index, at the end, may be
+    lost): connection and message records, inside uncompressed or bz2 chunks."""
+    import bz2
+    import struct
+
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    blob = p.read_bytes()
+    magic = b"#ROSBAG V2.0\n"
+    if not blob.startswith(magic):
+        raise ValueError("not a ROS 1 bag (no '#ROSBAG V2.0' header)")
+    conns: dict[int, tuple[str, str]] = {}
+
+    def fields(head: bytes) -> dict[str, bytes]:
+        f, k = {}, 0
+        while k + 4 <= len(head):
+            (n,) = struct.unpack_from("<I", head, k)
+            item = head[k + 4 : k + 4 + n]
+            if len(item) < n or b"=" not in item:
+                raise ValueError("a broken record header")
+            key, _, value = item.partition(b"=")
+            f[key.decode()] = value
+            k += 4 + n
+        return f
+
+    def records(buf: bytes, pos: int, end: int, partial_chunks: bool = False):
+        """Yields (fields, data, complete); stops at damage. With ``partial_chunks`` a cut
+        uncompressed chunk is yielded with the bytes that are there (complete=False)."""
+        while pos + 4 <= end:
+            (hl,) = struct.unpack_from("<I", buf, pos)
+            if pos + 4 + hl + 4 > end:
+                raise EOFError(f"a record cut at byte {pos}")
+            head = fields(buf[pos + 4 : pos + 4 + hl])
+            (dl,) = struct.unpack_from("<I", buf, pos + 4 + hl)
+            start = pos + 8 + hl
+            if start + dl > end:
+                if partial_chunks and head.get("op", b"")[:1] == b"\x05":
+                    yield head, buf[start:end], False
+                    return
+                raise EOFError(f"a record cut at byte {pos}")
+            yield head, buf[start : start + dl], True
+            pos = start + dl
+
+    def handle(head: dict[str, bytes], data: bytes) -> None:
+        op = head.get("op", b"\x00")[:1]
+        if op == b"\x07":  # connection
+            cid = struct.unpack("<I", head["conn"])[0]
+            info = fields(data)
+            topic = head.get("topic", info.get("topic", b"")).decode()
+            ty = info["type"].decode()
+            conns[cid] = (topic, ty if "/msg/" in ty else ty.replace("/", "/msg/", 1))
+            names.add(topic)
+        elif op == b"\x02":  # message data
+            cid = struct.unpack("<I", head["conn"])[0]
+            sec, nsec = struct.unpack("<II", head["time"])
+            topic, ty = conns.get(cid, ("", ""))
+            if topic in wanted:
+                out.append((topic, ty, sec * 10**9 + nsec, ts.deserialize_ros1(data, ty)))
+
+    cut = None
+    try:
+        for head, data, complete in records(blob, len(magic), len(blob), partial_chunks=True):
+            op = head.get("op", b"\x00")[:1]
+            if op == b"\x05":  # chunk
+                kind = head.get("compression", b"none")
+                if kind == b"bz2":
+                    data = bz2.decompress(data)  # a cut bz2 chunk raises: nothing of it kept
+                elif kind != b"none":
+                    raise ValueError(f"chunks compressed with {kind.decode()!r} cannot be recovered")
+                if not complete:
+                    cut = f"the last chunk is cut after {len(data)} of its bytes"
+                for inner, payload, _ in records(data, 0, len(data)):
+                    handle(inner, payload)
+            else:
+                handle(head, data)
+    except Exception as exc:
+        why = f"{cut}: " if cut else ""
+        return f"kept {len(out)} messages before the damage ({why}{type(exc).__name__}: {exc})"
+    return f"kept {len(out)} messages ({cut})" if cut else None
+
+
+def _cut_at_gap(raw: list[_Raw], start: int) -> tuple[list[_Raw], str] | None:
+    if not raw:
+        return None
+    times = np.array([m[2] for m in raw], dtype=np.int64)
+    gaps = np.diff(times) * 1e-9
+    long_gap = np.flatnonzero(gaps > MAX_GAP_S)
+    end = len(raw)
+    note = None
+    if len(long_gap):
+        end = int(long_gap[0]) + 1
+        note = (
+            f"a silence of {gaps[long_gap[0]]:.0f} s after {(times[end - 1] - start) * 1e-9:.1f} s: "
+            f"the session ends there ({len(raw) - end} later messages dropped)"
+        )
+    over = np.flatnonzero((times[:end] - start) * 1e-9 > MAX_SESSION_S)
+    if len(over):
+        end = int(over[0])
+        note = f"the session is cut at {MAX_SESSION_S:.0f} s ({len(raw) - end} messages dropped)"
+    return (raw[:end], note) if note else None
 
 
 def _stamp_ns(stamp: Any) -> int:
