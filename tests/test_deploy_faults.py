@@ -329,3 +329,49 @@ def test_bundle_for_another_layout_is_refused_at_start():
     cfg = Session(lidar=LidarConfig(num_beams=64)).env_config()
     with pytest.raises(BundleError, match="layout"):
         make_policy("dagger", PolicyTarget(cfg))
+
+
+class _Flaky:
+    """An actuator that raises on cue, recording what it was asked to send."""
+
+    def __init__(self, fail_from: int) -> None:
+        self.fail_from = fail_from
+        self.sent: list[tuple[float, float]] = []
+
+    def send(self, v_mps: float, w_radps: float) -> None:
+        self.sent.append((v_mps, w_radps))
+        if len(self.sent) >= self.fail_from:
+            raise OSError("CAN bus error")
+
+
+@pytest.mark.parametrize("kind", ["non-reading", "source raises", "actuator raises"])
+def test_a_broken_driver_latches_a_fault_and_ramps_down(kind):
+    """A source that returns something that is not a reading, or raises, and an actuator that
+    raises: a latched fault and a ramp to zero (the loop goes on); the tick never raises."""
+    s = Session(duration_s=3.0)
+    replay = ReplaySource(s.readings())
+
+    class Source:
+        calls = 0
+
+        def poll(self, now_s):
+            Source.calls += 1
+            got = replay.poll(now_s)
+            if Source.calls > 30 and kind == "non-reading":
+                return [*got, {"ranges": [1.0]}]
+            if Source.calls > 30 and kind == "source raises":
+                raise RuntimeError("driver crashed")
+            return got
+
+    actuator = _Flaky(31 if kind == "actuator raises" else 10**9)
+    runner = DeployRunner(
+        ConstPolicy((0.5, 0.0)), [Source()], actuator, 30.0, ObservationPipeline(s.env_config()),
+        CFG,
+    )
+    res = [runner.tick(t) for t in s.ticks()]
+    assert res[25].safe.state == "ok" and res[25].safe.v_mps > 0.5
+    assert all(r.safe.state == "fault" for r in res[32:])
+    assert res[-1].safe.v_mps == 0.0
+    assert_command_stream_safe(res, CFG, DT)
+    if kind == "actuator raises":
+        assert runner.actuator_failures > 0 and actuator.sent[-1] == (0.0, 0.0)

@@ -71,8 +71,12 @@ def test_a_lidar_that_returns_nothing_valid_is_a_protective_stop(corrupt):
 
     policy = ConstPolicy((0.8 / 1.5, 0.0))
     sent, runner, t0 = run_live(session, policy, _sources(session, scan_fault=fault), RUN_S)
-    # Scans come at 10 Hz: the first bad one arrives within 0.1 s of the fault.
+    # Scans come at 10 Hz: the first bad one arrives within 0.1 s of the fault, and the stop
+    # starts then, not only when the last good scan has aged past lidar_timeout_s (0.35 s).
     _assert_ramped_to_zero(sent, t0, FAULT_S + 0.1 + STOP_S)
+    after = _after(t0, sent, FAULT_S)
+    braking = [t for (t, v, _), (_, v_next, _) in itertools.pairwise(after) if v_next < v - 1e-9]
+    assert braking and braking[0] <= FAULT_S + 0.1 + 0.12, braking[:1]
     assert runner.safety.counts["sensor_stale"] > 0
     assert any("scan refused" in why for _, why in runner.pipeline.rejected)
 

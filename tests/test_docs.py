@@ -84,3 +84,27 @@ def test_generated_sections_are_replaced_in_place_with_their_command(tmp_path, c
     assert "| 12 | 2 |" not in page.read_text() and "| 13 | 2 |" in page.read_text()
     with pytest.raises(SystemExit, match="--markdown needs a value"):
         cli(main, "eval.fake", ["--markdown"])
+
+
+def test_every_test_the_docs_name_exists():
+    """The fault table and the model page cite tests by name: each one must exist."""
+    cited = set()
+    for page in DOCS:
+        text = page.read_text()
+        cited |= set(re.findall(r"(test_\w+\.py)::(test_\w+)", text))
+        for name in re.findall(r"`(test_[a-z0-9_]+)`", text):
+            cited.add(("", name))
+    assert cited
+    sources = {f.name: f.read_text() for f in (ROOT / "tests").glob("test_*.py")}
+    everything = "\n".join(sources.values())
+    for file, name in sorted(cited):
+        where = sources.get(file, "") if file else everything
+        assert f"def {name}(" in where, f"{file}::{name} is cited in docs/ but does not exist"
+
+
+def test_the_readme_quickstart_runs(capsys):
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"## Quickstart\s+```python\n(.*?)```", text, re.S)
+    assert block, "README.md has no Quickstart python block"
+    exec(compile(block.group(1), "README.md quickstart", "exec"), {})
+    assert "True" in capsys.readouterr().out  # the episode is a success
