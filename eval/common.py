@@ -170,6 +170,8 @@ def cli(main: Callable[[list[str] | None], Any], module: str, argv: Sequence[str
     command = " ".join(["python -m", module, *map(shlex.quote, args)])
     section = opts.get("--section", module.rsplit(".", 1)[-1])
     body = tee.buf.getvalue().replace(f"{REPO}{os.sep}", "")  # paths relative to the checkout
+    if not any(line.startswith("|") for line in body.splitlines()):  # aligned text, not tables
+        body = "```text\n" + body.strip("\n") + "\n```"
     write_section(target, section, body, command)
     print(f"wrote the tables into {target}")
     return result

@@ -375,3 +375,36 @@ def test_a_broken_driver_latches_a_fault_and_ramps_down(kind):
     assert_command_stream_safe(res, CFG, DT)
     if kind == "actuator raises":
         assert runner.actuator_failures > 0 and actuator.sent[-1] == (0.0, 0.0)
+
+
+def test_a_policy_asking_for_more_than_the_limits_gets_exactly_the_limits():
+    """Full speed and full turn (1.5 m/s, 2 rad/s at the env's scale) held for 3 s against the
+    safety limits 1.2 m/s and 1.5 rad/s (forward and reverse): the command settles on the
+    limits, never beyond."""
+    for sign in (1.0, -1.0):
+        pol = ConstPolicy((sign, sign))
+        res, _ = run_session(Session(duration_s=3.0, v_mps=0.0), pol)
+        assert_command_stream_safe(res, CFG, DT)
+        v_lim = CFG.max_speed_mps if sign > 0 else CFG.max_reverse_speed_mps
+        assert res[-1].safe.v_mps == pytest.approx(sign * v_lim, abs=1e-12)
+        assert res[-1].safe.w_radps == pytest.approx(sign * CFG.max_turn_rate_radps, abs=1e-12)
+
+
+def test_the_safety_layer_alone_never_passes_a_non_finite_command():
+    """Defence in depth: whoever calls the layer (not only the runner, which checks first), a
+    NaN or infinite command latches a fault and the output stays finite and ramps down."""
+    from accompany_gym.deploy.safety import Health, SafetyLayer
+
+    layer = SafetyLayer(CFG, LidarConfig(num_beams=360), DT)
+    healthy = Health(0.0, False, 0.0, 0.0)
+    ranges = np.full(360, 10.0, np.float32)
+    for _ in range(30):
+        out = layer.filter((0.8, 0.3), healthy, ranges, 0.0)
+    assert out.state == "ok" and out.v_mps > 0.7
+    for bad in ((math.nan, 0.0), (0.5, math.inf), (-math.inf, math.nan)):
+        out = layer.filter(bad, healthy, ranges, 0.0)
+        assert math.isfinite(out.v_mps) and math.isfinite(out.w_radps)
+        assert out.state == "fault" and out.latched
+    for _ in range(30):
+        out = layer.filter((0.8, 0.3), healthy, ranges, 0.0)
+    assert out.v_mps == 0.0 and out.w_radps == 0.0  # latched until resume()

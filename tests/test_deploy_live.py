@@ -137,3 +137,19 @@ def test_a_hung_policy_is_ramped_down_without_a_gap_in_the_commands():
     _assert_ramped_to_zero(sent, t0, FAULT_S + CFG.policy_budget_s + 1 / 30 + STOP_S)
     assert runner.safety.counts["fault"] > 0
     assert "deadline" in (runner.safety.latched_reason or "") or runner.overruns >= 1
+
+
+def test_every_run_ends_with_a_ramp_not_a_step():
+    """A run that simply reaches its duration at 0.8 m/s ramps down at the stop deceleration
+    before it returns; the last command is 0 and no step is larger than the ramp allows."""
+    session = Session(duration_s=RUN_S + 1.0)
+    policy = ConstPolicy((0.8 / 1.5, 0.0))
+    sent, runner, t0 = run_live(session, policy, _sources(session), 1.0)
+    vs = [v for _, v, _ in sent]
+    assert max(vs) > 0.7 and vs[-1] == 0.0
+    step = CFG.stop_decel_mps2 / 30.0 + 1e-9
+    assert all(abs(b - a) <= max(step, CFG.max_accel_mps2 / 30.0 + 1e-9)
+               for a, b in itertools.pairwise(vs))
+    last_peak = max(i for i, v in enumerate(vs) if v >= max(vs) - 1e-9)
+    ramp = [v for v in vs[last_peak:] if 0.0 < v < max(vs) - 0.05]
+    assert len(ramp) >= 5  # it went down through the speeds in between

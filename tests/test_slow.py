@@ -22,3 +22,14 @@ def test_default_mpc_passes_the_obstacle_scenario_without_collisions():
     assert sum(r[0] for r in results) == 0
     assert min(r[1] for r in results) > 0.05
     assert min(r[2] for r in results) > 0.05
+
+
+@pytest.mark.slow
+def test_every_deployment_protection_is_guarded_by_a_test():
+    """The mutation check: each watchdog, gate and limit switched off in turn makes a
+    deployment test fail (python -m eval.mutate_deploy; about 8 minutes)."""
+    from eval.mutate_deploy import main
+
+    caught = main([])
+    missed = [name for name, ok in caught.items() if not ok]
+    assert not missed, f"mutations no test catches: {missed}"
