@@ -43,6 +43,11 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--repeats", type=int, default=None)
+    p.add_argument(
+        "--inline",
+        action="store_true",
+        help="call the policy inline (as replay does) instead of under its deadline in a worker",
+    )
     args = p.parse_args(argv)
     steps = args.steps or (300 if args.quick else 1800)
     repeats = args.repeats or (1 if args.quick else 3)
@@ -71,7 +76,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                     pipe,
                     SafetyConfig(),
                     log,
-                    enforce_budget=False,
+                    enforce_budget=not args.inline,
                 )
                 for t in session.ticks:
                     t0 = time.perf_counter()
@@ -81,6 +86,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                     if rep == 0:
                         health.append(pipe.health(t))
                         ranges.append(res.observation["lidar_ranges"])
+                runner.close()
         safety = SafetyLayer(SafetyConfig(), cfg.lidar, cfg.ctrl_dt_s, cfg.robot.radius_m)
         safe_ms = []
         for _ in range(repeats * 3):
@@ -91,8 +97,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                 safe_ms.append((time.perf_counter() - t0) * 1e3)
     n_beams = cfg.lidar.num_beams
     tk, pm, sm = np.array(ticks_ms), np.array(policy_ms), np.array(safe_ms)
+    how = "inline" if args.inline else "in a worker thread under its deadline, as `run` does"
     print(
-        f"session: {len(session.ticks)} ticks of SideBySide-v0, {n_beams} beams, x{repeats} repeats"
+        f"session: {len(session.ticks)} ticks of SideBySide-v0, {n_beams} beams, x{repeats} repeats; "
+        f"policy called {how}"
     )
     print(
         f"safety layer alone:      median {np.median(sm) * 1e3:7.1f} us   p99 {np.percentile(sm, 99) * 1e3:7.1f} us   (target <= 1000 us)"
