@@ -1,6 +1,6 @@
 """The separation-bearing-orientation interaction model between a person and a robot.
 
-State ``zeta = (rho, alpha, beta)`` (paper section III-B, corrected per the model memo):
+State ``zeta = (rho, alpha, beta)`` (paper section III-B, corrected per docs/model.md):
 
 * The robot is a unicycle whose wheel-axle midpoint is ``(x_r, y_r)`` with heading ``yaw_r``.
   The *controlled point* ``P = (x_r + d cos yaw_r, y_r + d sin yaw_r)`` lies a distance
@@ -19,7 +19,7 @@ Dynamics (paper eq. 3, which is exact under these conventions)::
     beta'  = w_h - w_r
 
 The discrete linearisation (paper eq. 4) is computed here at *any* operating point with its
-affine term; the paper's printed ``a13`` has the wrong sign (memo section 3). The exact
+affine term; the paper's printed ``a13`` has the wrong sign (docs/model.md section 3-4). The exact
 side-by-side equilibrium for the person's current velocity is :func:`equilibrium`.
 """
 
@@ -102,7 +102,7 @@ def jacobians(
     """Continuous Jacobians ``A_c = df/dzeta`` (3x3) and ``B_c = df/du`` (3x2) of eq. 3.
 
     Evaluated at one common operating point ``(zeta_op, u_op)`` and the current person
-    velocity ``u_person`` (memo section 3).
+    velocity ``u_person`` (docs/model.md section 3-4).
     """
     rho, alpha, beta = zeta_op
     v, w = u_op
@@ -149,7 +149,7 @@ def discretize(
     d: float,
     tau: float,
 ) -> DiscreteModel:
-    """Paper eq. 4 with the memo's corrections (a13 sign, affine term kept) at any point."""
+    """Paper eq. 4 with the corrections of docs/model.md (a13 sign, affine term kept) at any point."""
     a_c, b_c = jacobians(zeta_op, u_op, u_person, d)
     f = zeta_dot(zeta_op, u_op, u_person, d)
     return DiscreteModel(
@@ -182,7 +182,7 @@ def equilibrium(rho_d: float, alpha_d: float, v_h: float, w_h: float, d: float) 
 
     ``zeta' = 0`` requires ``w_r = w_h`` and ``R(-gamma) [v_r, d w_h] = T`` with
     ``T = [v_h cos(alpha_d), rho_d w_h - v_h sin(alpha_d)]``, so ``v_r = +-sqrt(|T|^2 - d^2 w_h^2)``
-    and ``gamma = atan2(d w_h, v_r) - atan2(T_2, T_1)`` (memo section 3). Of the two roots the
+    and ``gamma = atan2(d w_h, v_r) - atan2(T_2, T_1)`` (docs/model.md section 3-4). Of the two roots the
     one with ``beta_d`` nearest zero (the robot facing the person's way) is returned.
     For a person at rest the formation is ``beta_d = 0``, ``v_d = w_d = 0``.
     """

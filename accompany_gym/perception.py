@@ -1,6 +1,6 @@
 """From the robot's own sensors to the person's state: what every controller consumes.
 
-Pipeline (paper Fig. 2, with the memo's corrections to eq. 1):
+Pipeline (paper Fig. 2, with the corrections of docs/model.md to eq. 1):
 
 1. **Odometry frame.** The robot's pose is dead-reckoned from the odometry twist (exact
    zero-order-hold unicycle); the EMTM reading (person in the robot frame) is converted into

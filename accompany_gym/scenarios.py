@@ -1,7 +1,7 @@
 """Named scenarios (presets): the paper's walks and the training distribution.
 
 Each preset is a dict of :class:`~accompany_gym.config.EnvConfig` overrides plus the episode
-length. The conditions the paper leaves open are fixed as in the model memo (section 5):
+length. The conditions the paper leaves open are fixed as in the docs/model.md (section 7):
 robot starting on its slot circle 0.2 rad behind the slot and moving at the equilibrium
 velocity, 1.0 m/s for 20 s on the line, a Bernoulli 8 of a = 8 m at 0.8 +- 0.2 m/s for one lap.
 """

@@ -1,4 +1,4 @@
-"""Behavioural-dynamics obstacle avoidance (paper eqs. 11-13, with the memo's fixes).
+"""Behavioural-dynamics obstacle avoidance (paper eqs. 11-13, with the fixes of docs/model.md).
 
 Obstacles come from the LiDAR scan: returns are clustered along the scan (a gap of more than
 ``cluster_gap_m`` between neighbouring returns splits clusters), the person's own returns are
@@ -11,7 +11,7 @@ turns the robot *away*)::
 
     theta_ddot = -k0 psi_eff exp(-c1 |psi_eff|) exp(-c2 d_ob)
 
-and the contributions add up (eq. 12's superposition). Fixes (memo section 6):
+and the contributions add up (eq. 12's superposition). Fixes (docs/model.md section 6):
 
 * **head-on tie-break**: ``psi_eff = psi - s psi_b`` with ``s = sin(alpha_d)``, so a dead-ahead
   obstacle is passed on the side away from the person;
@@ -52,7 +52,7 @@ from accompany_gym.sensors.lidar import beam_angles
 
 @dataclass(frozen=True)
 class AvoidanceConfig(ConfigBase):
-    """Parameters (memo's recommended window; it is narrow)."""
+    """Parameters (the recommended window; it is narrow)."""
 
     k0: float = 300.0
     c1: float = 3.0

@@ -1,6 +1,6 @@
 """The PID baseline on the interaction errors, with and without velocity feed-forward.
 
-Decoupled loops (memo section 5), with ``s = sin(alpha_d)`` so either side works:
+Decoupled loops (docs/model.md section 7), with ``s = sin(alpha_d)`` so either side works:
 
 * speed: ``v~ = s rho_d (kp_a e_a + ki_a int e_a + kd_a de_a)`` -- lagging behind the slot
   (alpha beyond alpha_d) speeds the robot up;
@@ -9,14 +9,14 @@ Decoupled loops (memo section 5), with ``s = sin(alpha_d)`` so either side works
 
 ``feedforward=True`` adds the same exact-equilibrium feed-forward as the MPC,
 ``u = u_d + u~``; ``False`` commands ``u = u~`` alone, so the integrators must supply the
-walking speed. The memo found the second matches the size of the paper's PID row and the first
+walking speed. docs/model.md (section 7) notes the second matches the size of the paper's PID row and the first
 nearly matches the MPC: the paper's MPC/PID gap is mostly the feed-forward.
 
 Anti-windup: the integrators stop when the output saturates in the direction that would make
 it worse, and are clamped to ``integral_limit``. Derivatives are taken on the error with a
 first-order low-pass of ``derivative_tau_s``.
 
-How the gains were chosen: the memo's grid search on the line and the figure-8 (noise-free,
+How the gains were chosen: a grid search on the line and the figure-8 (noise-free,
 true person velocity), kept as they are; ``eval/table1.py`` reports both variants.
 """
 
@@ -48,7 +48,7 @@ class PidGains(ConfigBase):
 
     @classmethod
     def no_feedforward(cls) -> PidGains:
-        """The memo's gains for the variant without feed-forward."""
+        """The gains (docs/model.md) for the variant without feed-forward."""
         return cls(
             kp_a=1.0,
             ki_a=0.3,

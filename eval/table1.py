@@ -3,7 +3,7 @@
 Run:  python -m eval.table1                 (the README's main job; about 2 minutes on 2 cores)
       python -m eval.table1 --obstacle-seeds 10 --noisy-seeds 2   (quicker)
 
-Conditions the paper leaves open are fixed as in the model memo section 5 (and the registered
+Conditions the paper leaves open are fixed as in the docs/model.md section 7 (and the registered
 scenarios): robot on its slot circle 0.2 rad behind the slot at the equilibrium velocity,
 1.0 m/s for 20 s on the line, the a = 8 m Bernoulli 8 at 0.8 +- 0.2 m/s (period 15 s) for one
 lap, 30 Hz, |v| <= 1.5 m/s, |w| <= 2 rad/s, rho_d = 1 m, alpha_d = +pi/2, d = 0.2 m,

@@ -113,7 +113,7 @@ def test_pid_converges_on_a_known_plant():
     assert abs(pol.i_a) < pol.gains.integral_limit and abs(pol.i_r) < pol.gains.integral_limit
 
 
-def test_pid_without_feedforward_is_worse_as_the_memo_found():
+def test_pid_without_feedforward_is_as_bad_as_the_papers_pid():
     from eval.common import rollout
 
     ff = rollout("SideBySideLine-v0", "pid", 0, {"noise_free": True}).metrics

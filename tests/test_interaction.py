@@ -188,7 +188,7 @@ def test_equilibrium_is_a_fixed_point_of_eq3(alpha_d):
         assert np.allclose(f, 0.0, atol=1e-12)
 
 
-def test_equilibrium_closed_forms_from_the_memo():
+def test_equilibrium_closed_forms():
     # d = 0, left side: v_d = v_h - rho_d w_h sin(alpha_d); beta_d = 0.
     eq = equilibrium(1.0, math.pi / 2, 1.0, 0.3, 0.0)
     assert eq.v_d == pytest.approx(1.0 - 0.3)
@@ -196,7 +196,7 @@ def test_equilibrium_closed_forms_from_the_memo():
     # The outer partner walks faster: person turning right (w < 0), robot on the left.
     eq = equilibrium(1.0, math.pi / 2, 1.0, -1 / 3, 0.0)
     assert eq.v_d == pytest.approx(1.0 * (3 + 1) / 3)
-    # d > 0: beta_d = atan(d w_h / v_d) with v_d = sqrt(c^2 - d^2 w_h^2); memo example.
+    # d > 0: beta_d = atan(d w_h / v_d) with v_d = sqrt(c^2 - d^2 w_h^2); docs/model.md example.
     eq = equilibrium(1.0, math.pi / 2, 1.0, 0.3, 0.2)
     c = 1.0 - 1.0 * 0.3
     assert eq.v_d == pytest.approx(math.sqrt(c**2 - (0.2 * 0.3) ** 2))

@@ -202,7 +202,7 @@ def test_never_returns_non_finite_commands_on_hostile_observations():
     [("SideBySideLine-v0", 0.005, 0.0215), ("SideBySideFigure8-v0", 0.005, 0.02)],
 )
 def test_table1_mpc_exact_feedforward_noise_free(env_id, rho_max, alpha_max):
-    """Table I conditions (memo section 5): our MPC with the exact feed-forward on ideal
+    """Table I conditions (docs/model.md section 7): our MPC with the exact feed-forward on ideal
     sensors. Paper row: rho 0.00 / 0.03 m, alpha 0.02 / 0.04 rad (line / 8)."""
     from eval.common import rollout
 
@@ -213,7 +213,7 @@ def test_table1_mpc_exact_feedforward_noise_free(env_id, rho_max, alpha_max):
 
 
 def test_printed_a13_sign_breaks_the_closed_loop():
-    """With the paper's printed a13 the same MPC loses the formation (memo: alpha RMSE ~2.4)."""
+    """With the paper's printed a13 the same MPC loses the formation (alpha RMSE of about 2.4 rad on the line)."""
     import agents.mpc.model as model
 
     env = gym.make("SideBySideLine-v0", noise_free=True)
@@ -262,7 +262,7 @@ def test_direct_extension_path_equals_the_public_osqp_api():
 
 def test_reachable_input_bounds():
     """A previous command beyond a limit: the increments cannot bring it back faster than
-    du_max a step, so the memo's soft bound is violated by force. With the reachable bounds the
+    du_max a step, so the corrected soft bound is violated by force. With the reachable bounds the
     plan returns at the fastest rate with no slack, and the other channel keeps its own limit
     (with the printed rows, one shared slack let it exceed its limit too)."""
     rng = np.random.default_rng(5)

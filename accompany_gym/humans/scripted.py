@@ -114,7 +114,7 @@ class Figure8Config(ConfigBase):
     """Bernoulli lemniscate ``x = a cos p/(1+sin^2 p), y = a sin p cos p/(1+sin^2 p)``.
 
     Walked at ``v(t) = speed_mean_mps + speed_amplitude_mps sin(2 pi t / speed_period_s)``
-    (memo section 5: a = 8 m gives a minimum turning radius of a/3 = 2.7 m).
+    (docs/model.md section 7: a = 8 m gives a minimum turning radius of a/3 = 2.7 m).
     """
 
     a_m: float = 8.0

@@ -398,7 +398,7 @@ class MpcPolicy:
             )
             u_cmd = np.clip(np.array([v, w]), self.u_min, self.u_max)
             self.stats.shielded = self.shield.active
-        # Anti-windup: store what was applied, without the avoidance term (memo section 6).
+        # Anti-windup: store what was applied, without the avoidance term (docs/model.md section 6).
         self.u_tilde = u_cmd - np.asarray(u_d) - np.array([0.0, w_ob])
         self.u_d_prev = (float(u_d[0]), float(u_d[1]))
         self.u_prev = u_cmd

@@ -1,7 +1,7 @@
 """The MPC's prediction model: the linearised interaction model at an operating point, in the
 paper's incremental form (eq. 6).
 
-Two operating points (memo section 3):
+Two operating points (docs/model.md section 3-4):
 
 * ``"exact"`` (default): the exact side-by-side equilibrium for the person's current velocity,
   ``zeta_op = (rho_d, alpha_d, beta_d*)`` and ``u_d = (v_d*, w_d*)``; the affine term is ~0.
@@ -90,7 +90,7 @@ def augment(
     """Eq. 6: ``delta = [e; u~(k-1)]``, ``delta(k+1) = A_bar delta + B_bar du + c_bar``.
 
     Returns ``A_bar`` (5, 5) = [[A, B], [0, I]], ``B_bar`` (5, 2) = [B; I], ``c_bar`` (5,) = [c; 0].
-    The output matrix is ``C_bar = [I_3, 0]`` (the memo's corrected dimensions). ``out``: buffers
+    The output matrix is ``C_bar = [I_3, 0]`` (the corrected dimensions, docs/model.md). ``out``: buffers
     from a previous call to fill in place.
     """
     if out is None:

@@ -1,4 +1,4 @@
-"""The condensed MPC problem (paper eqs. 7-8, corrected per memo section 4).
+"""The condensed MPC problem (paper eqs. 7-8, corrected per docs/model.md section 5).
 
 Decision ``x = [dU; eps]`` with ``dU = [du_0; ...; du_{Nc-1}]`` (each du in R^2) and the slack
 ``eps``. Predictions over ``Np`` steps::
@@ -48,7 +48,7 @@ from accompany_gym.config_base import ConfigBase, ConfigError
 
 @dataclass(frozen=True)
 class MpcConfig(ConfigBase):
-    """MPC parameters (defaults: memo section 7).
+    """MPC parameters (defaults: docs/model.md section 5).
 
     Attributes:
         horizon_pred: prediction horizon Np [steps].
@@ -59,7 +59,7 @@ class MpcConfig(ConfigBase):
         slack_max: M, the upper bound of the slack.
         du_max: increment bounds |du| per step (v [m/s], w [rad/s]).
         rate_limit_command: shift the first increment bounds by the feed-forward change so the
-            *real* command changes by at most du_max per step (memo section 4).
+            *real* command changes by at most du_max per step (docs/model.md section 5).
         operating_point: "exact" (equilibrium feed-forward and beta_d) or "paper".
         relinearize_beyond: linearise the model at the current state and command
             (agents/mpc/model.py ``relinearize``) instead of at zeta_op when |e_rho| [m] or
@@ -81,7 +81,7 @@ class MpcConfig(ConfigBase):
             after a few thousand warm-started iterations is usually a better command than the
             fallback.
         reachable_input_bounds: loosen each soft input bound to what the increment bounds can
-            reach (module docstring); False gives the memo's rows as printed.
+            reach (module docstring); False gives the corrected rows as first written.
         reachable_bound_margin: how far beyond the reachable return path [m/s, rad/s] a
             loosened bound lies (> 0 avoids a degenerate active set).
     """

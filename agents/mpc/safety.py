@@ -1,6 +1,6 @@
 """Safety as soft constraints inside the MPC: the robust alternative to eqs. 11-13.
 
-Instead of adding a turn rate after the MPC (which the MPC's feedback then fights, memo
+Instead of adding a turn rate after the MPC (which the MPC's feedback then fights, docs/model.md
 section 6), obstacles and the person enter the QP as linear constraints on the increments,
 relaxed by one heavily weighted safety slack ``eps_s``:
 
@@ -11,7 +11,7 @@ relaxed by one heavily weighted safety slack ``eps_s``:
   predicted heading. ``x_i`` is linearised around the nominal prediction (the shifted previous
   plan): ``x_i ~ x_i0 + J_i Theta_i (dU - dU0)`` with ``J_i = d x / d zeta`` from the person's
   predicted pose. The side is the one the nominal already passes on, except between obstacle
-  and person with too small a gap, or head-on: then the far side from the person (the memo's
+  and person with too small a gap, or head-on: then the far side from the person (docs/model.md's
   gap check and tie-break, inside the optimisation). A normal pointing back at the robot (the
   usual linearisation) makes the MPC brake behind the obstacle instead of steering round it.
 * **the person**: ``rho_i >= rho_min`` at the checked steps.
