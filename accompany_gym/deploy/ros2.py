@@ -164,14 +164,16 @@ def spin(
     # motion); the callbacks run inside spin_once.
     runner.start(sleep=lambda dt: rclpy.spin_once(node, timeout_sec=dt))
     t_end = math.inf if duration_s <= 0 else time.monotonic() + duration_s
-    node.create_timer(1.0 / rate_hz, lambda: runner.tick())
+    timer = node.create_timer(1.0 / rate_hz, lambda: runner.tick())
     try:
         while rclpy.ok() and time.monotonic() < t_end:
             rclpy.spin_once(node, timeout_sec=0.1)
     except KeyboardInterrupt:
         pass
     finally:
-        _Publisher().send(0.0, 0.0)
+        node.destroy_timer(timer)  # no more ticks: the ramp below is the last command stream
+        runner.ramp_down(time.sleep)
+        runner.close()
         if runner.log is not None:
             runner.log.close()
         node.destroy_node()
