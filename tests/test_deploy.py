@@ -457,3 +457,39 @@ def test_a_bag_with_one_very_late_message_ends_at_the_silence(tmp_path):
         w.odom(1e6, 0.0, 0.0)
     session = read_bag(tmp_path / "late")
     assert "silence of" in session.damage and len(session.ticks) < 100
+
+
+def test_a_live_log_with_its_start_phase_replays_exactly(tmp_path):
+    """The readings start() consumes while waiting for the first scan are logged too (as a
+    "start" record), so replaying a real run's log gives its commands on every tick (it used
+    to diverge on the first ticks)."""
+    env = gym.make("SideBySideFigure8-v0")
+    record_sim(env, make_policy("mpc", env), tmp_path / "bag", seed=2, max_steps=120)
+    session = read_bag(tmp_path / "bag")
+    cfg = env.unwrapped.cfg
+    now = [0.0]
+
+    def sleep(dt):
+        now[0] += dt
+
+    with TickLog(tmp_path / "run.jsonl", {"env_config": cfg.to_dict()}) as log:
+        runner = DeployRunner(
+            make_policy("mpc", PolicyTarget(cfg)),
+            session.sources(),
+            NullActuator(),
+            30.0,
+            ObservationPipeline(cfg),
+            log=log,
+            clock=lambda: now[0],
+            enforce_budget=False,
+        )
+        now[0] = -0.05  # the loop starts before the first scan arrives
+        runner.start(timeout_s=2.0, sleep=sleep)
+        live = []
+        for t in session.ticks[1:]:  # the first tick after start: the scan came during start
+            now[0] = t
+            live.append(runner.tick(t))
+    _, again = load_log_session(tmp_path / "run.jsonl")
+    assert len(again.ticks) == len(live)
+    run = shadow(again, make_policy("mpc", PolicyTarget(cfg)), cfg)
+    assert [r.raw for r in run.results] == [r.raw for r in live]
