@@ -375,6 +375,72 @@ class ScenarioConfig(ConfigBase):
                 raise ConfigError("ScenarioConfig.start_offset_low must be <= start_offset_high")
 
 
+# ----------------------------------------------------------------------------- crowd
+
+CROWD_GOALS = ("crossing", "streams", "random", "mixed")
+BEHAVIORS = {"ORCA": "ORCABehavior", "HRVO": "HRVOBehavior", "HL": "HLBehavior",
+             "SocialForce": "SocialForceBehavior"}
+
+
+@dataclass(frozen=True)
+class CrowdConfig(ConfigBase):
+    """Bystanders around the pair (``count`` 0: none).
+
+    Args:
+        count: number of bystanders.
+        speed_mean_mps, speed_std_mps: their preferred walking speeds, drawn per bystander
+            (about 1.3 +- 0.25 m/s for pedestrians), clipped to [speed_min_mps, speed_max_mps].
+        radius_m: body radius.
+        goals: "crossing", "streams", "random" or "mixed" (see the module docstring).
+        margin_m: the crowd's area is the person's nominal path inflated by this much.
+        see_robot: bystanders avoid the robot (False: it is invisible to them).
+        behavior: the navground behaviour ("ORCA", "HRVO", "HL", "SocialForce").
+        horizon_s: how far ahead the behaviour looks [s].
+        safety_margin_m: extra clearance the behaviour keeps [m].
+        stall_s: a bystander slower than 0.05 m/s for this long gets a new destination [s].
+        keep_clear_m: no bystander starts closer than this to the person or the robot [m].
+        external_margin_m: the person and the robot are larger by this much to the crowd:
+            ORCA-like behaviours expect every neighbour to take half of an avoidance, which a
+            person or a robot driven by the simulator does not, so bystanders would otherwise
+            pass a standing robot in contact [m].
+    """
+
+    count: int = 0
+    speed_mean_mps: float = 1.3
+    speed_std_mps: float = 0.25
+    speed_min_mps: float = 0.5
+    speed_max_mps: float = 2.0
+    radius_m: float = 0.25
+    goals: str = "mixed"
+    margin_m: float = 5.0
+    see_robot: bool = True
+    behavior: str = "ORCA"
+    horizon_s: float = 5.0
+    safety_margin_m: float = 0.05
+    stall_s: float = 3.0
+    keep_clear_m: float = 1.5
+    external_margin_m: float = 0.15
+
+    def __post_init__(self) -> None:
+        if self.count < 0:
+            raise ConfigError(f"CrowdConfig.count must be >= 0, got {self.count}")
+        _at_most(self, 200, "count")
+        _positive(self, "speed_mean_mps", "speed_min_mps", "speed_max_mps", "radius_m")
+        _positive(self, "horizon_s", "stall_s")
+        _non_negative(
+            self, "speed_std_mps", "margin_m", "safety_margin_m", "keep_clear_m", "external_margin_m"
+        )
+        _at_most(self, 1.0, "external_margin_m")
+        _at_most(self, 3.0, "speed_mean_mps", "speed_min_mps", "speed_max_mps")
+        _at_most(self, 1.0, "radius_m")
+        _at_most(self, 50.0, "margin_m")
+        if self.speed_min_mps > self.speed_max_mps:
+            raise ConfigError("CrowdConfig.speed_min_mps must not exceed speed_max_mps")
+        _choice(self, "goals", CROWD_GOALS)
+        _choice(self, "behavior", tuple(BEHAVIORS))
+
+
+
 # ----------------------------------------------------------------------------- env
 
 
@@ -405,6 +471,7 @@ class EnvConfig(ConfigBase):
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    crowd: CrowdConfig = field(default_factory=CrowdConfig)
 
     def __post_init__(self) -> None:
         _positive(self, "ctrl_dt_s", "rho_lost_m", "max_age_s")

@@ -140,6 +140,25 @@ def _presets() -> dict[str, Preset]:
             "random_track=False); ends with the track.",
         ),
         Preset(
+            "crowd",
+            {
+                "scenario": {"motion": "random_walk"},
+                "crowd": {"count": 20, "goals": "mixed"},
+            },
+            60.0,
+            "An open plaza: the random walk among 20 bystanders walking across, along and at "
+            "random (crowd={'count': N} sets the density; see_robot=False hides the robot).",
+        ),
+        Preset(
+            "crossing",
+            {
+                "scenario": {"motion": "line", "motion_params": {"speed_mps": 1.0}, **_LAG},
+                "crowd": {"count": 16, "goals": "crossing", "margin_m": 4.0},
+            },
+            30.0,
+            "A straight walk at 1.0 m/s through a stream of 16 people crossing the path.",
+        ),
+        Preset(
             "privileged",
             {
                 "observation": "privileged",
@@ -153,7 +172,7 @@ def _presets() -> dict[str, Preset]:
         ),
     ]
     for preset in p:
-        preset.overrides["scenario"]["duration_s"] = preset.duration_s
+        preset.overrides.setdefault("scenario", {})["duration_s"] = preset.duration_s
     return {x.name: x for x in p}
 
 
@@ -171,6 +190,8 @@ ENV_IDS: dict[str, str] = {
     "SideBySideStopAndGo-v0": "stop_and_go",
     "SideBySideReplay-v0": "replay",
     "SideBySidePrivileged-v0": "privileged",
+    "SideBySideCrowd-v0": "crowd",
+    "SideBySideCrossing-v0": "crossing",
 }
 
 

@@ -52,7 +52,8 @@ def test_gymnasium_check_env_with_warnings_as_errors(env_id, replay_csv):
 
 
 @pytest.mark.parametrize(
-    "env_id", ["SideBySide-v0", "SideBySideFigure8Obstacles-v0", "SideBySidePrivileged-v0"]
+    "env_id",
+    ["SideBySide-v0", "SideBySideFigure8Obstacles-v0", "SideBySidePrivileged-v0", "SideBySideCrowd-v0"],
 )
 def test_sb3_check_env(env_id):
     sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
@@ -115,7 +116,14 @@ def _equal(a, b) -> bool:
 
 
 @pytest.mark.parametrize(
-    "env_id", ["SideBySide-v0", "SideBySideFigure8Obstacles-v0", "SideBySideReplay-v0"]
+    "env_id",
+    [
+        "SideBySide-v0",
+        "SideBySideFigure8Obstacles-v0",
+        "SideBySideReplay-v0",
+        "SideBySideCrowd-v0",
+        "SideBySideCrossing-v0",
+    ],
 )
 def test_same_seed_gives_bit_identical_episodes(env_id, replay_csv):
     a = _rollout(make(env_id, replay_csv), seed=7)
@@ -138,8 +146,9 @@ def test_sensor_noise_stream_does_not_change_the_walk():
     assert np.array_equal(i1["person_pose"], i2["person_pose"])
 
 
-def test_pickle_after_reset_and_deepcopy_mid_episode_continue_identically():
-    env = make("SideBySideFigure8Obstacles-v0")
+@pytest.mark.parametrize("env_id", ["SideBySideFigure8Obstacles-v0", "SideBySideCrowd-v0"])
+def test_pickle_after_reset_and_deepcopy_mid_episode_continue_identically(env_id):
+    env = make(env_id)
     env.reset(seed=1)
     clone = pickle.loads(pickle.dumps(env))
     actions = np.random.default_rng(0).uniform(-1, 1, (150, 2)).astype(np.float32)

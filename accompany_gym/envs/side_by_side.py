@@ -14,6 +14,7 @@ from gymnasium import spaces
 from accompany_gym.config import EnvConfig, RewardConfig
 from accompany_gym.geometry import world_to_body
 from accompany_gym.humans import PersonState, Walker, make_motion
+from accompany_gym.humans.crowd import Crowd
 from accompany_gym.interaction import equilibrium, robot_pose_from_zeta, zeta_error, zeta_from_poses
 from accompany_gym.observation import (
     NUM_NEAREST_OBSTACLES,
@@ -25,7 +26,8 @@ from accompany_gym.scenarios import PRESETS, resolve_config
 from accompany_gym.sensors import EmtmSensor, LidarSensor, Odometry
 from accompany_gym.world import CONTACT_TOLERANCE_M, DiffDrive, NominalPath, World, build_obstacles
 
-_STREAMS = ("motion", "obstacles", "start", "emtm", "lidar", "odometry")
+# Appending a stream keeps the others as they were (SeedSequence children are indexed).
+_STREAMS = ("motion", "obstacles", "start", "emtm", "lidar", "odometry", "crowd")
 
 
 class StepState(NamedTuple):
@@ -43,11 +45,12 @@ class StepState(NamedTuple):
     person: PersonState
     min_obstacle_distance_m: float
     person_distance_m: float
+    bystander_distance_m: float  # to the nearest bystander, surface to surface (inf: none)
     in_formation: bool
     velocity: tuple[float, float]  # executed by the drive
     command: tuple[float, float]  # commanded this step
     last_command: tuple[float, float]  # commanded the step before
-    collision: str | None  # "obstacle", "person" or None
+    collision: str | None  # "obstacle", "bystander", "person" or None
     person_lost: bool  # rho beyond EnvConfig.rho_lost_m
 
 
@@ -183,6 +186,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             or obs_cfg.random_circles
             or obs_cfg.random_boxes
             or obs_cfg.random_moving
+            or cfg.crowd.count
         ):
             path = _nominal_path(walker, cfg.scenario.duration_s)
 
@@ -207,6 +211,24 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         obstacles = build_obstacles(
             obs_cfg, path, rngs["obstacles"], keep_clear, cfg.person.radius_m
         )
+        self.crowd: Crowd | None = None
+        if cfg.crowd.count:
+            assert path is not None
+            self.crowd = Crowd(
+                cfg.crowd,
+                rngs["crowd"],
+                np.column_stack([path.x, path.y]),
+                obstacles,
+                (person.x, person.y, cfg.person.radius_m),
+                (robot_pose[0], robot_pose[1], cfg.robot.radius_m),
+                sim_dt,
+            )
+            # Bystanders are driven circles: physics, LiDAR, distances and the person's own
+            # avoidance see them like any moving obstacle.
+            self._bystanders = np.array(
+                [obstacles.add_driven_circle(x, y, cfg.crowd.radius_m) for x, y in self.crowd.positions],
+                dtype=np.int64,
+            )
 
         self.world = World(
             obstacles,
@@ -274,9 +296,19 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         sim_dt = cfg.sim_dt_s
         world = self.world
         obstacles = world.obstacles
+        crowd = self.crowd
         for _ in range(cfg.sim_substeps):
+            person = world.person
             person_next = self.walker.step(obstacles)
-            world.step(v, w, person_next, sim_dt)
+            driven = None
+            if crowd is not None:
+                rx, ry, ryaw = world.robot_pose()
+                driven = crowd.step(
+                    sim_dt,
+                    (person.x, person.y, person.v * math.cos(person.yaw), person.v * math.sin(person.yaw)),
+                    (rx, ry, v * math.cos(ryaw), v * math.sin(ryaw)),
+                )
+            world.step(v, w, person_next, sim_dt, driven)
             self.t = world.t
             self.emtm.update(self.t, world.robot_pose(), person_next.pose)
             self._lidar_update()
@@ -313,9 +345,17 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         tol = self.cfg.formation_tolerance
         d_obs = world.robot_obstacle_distance()
         d_person = world.robot_person_distance()
+        d_by = math.inf
+        if self.crowd is not None:
+            c = world.obstacles.centres[self._bystanders]
+            d_by = float(
+                np.min(np.hypot(c[:, 0] - robot_pose[0], c[:, 1] - robot_pose[1]))
+                - self.cfg.crowd.radius_m
+                - self.cfg.robot.radius_m
+            )
         collision = None
         if d_obs <= CONTACT_TOLERANCE_M:
-            collision = "obstacle"
+            collision = "bystander" if d_by <= d_obs + 1e-12 else "obstacle"
         elif d_person <= CONTACT_TOLERANCE_M:
             collision = "person"
         return StepState(
@@ -327,6 +367,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             person=person,
             min_obstacle_distance_m=d_obs,
             person_distance_m=d_person,
+            bystander_distance_m=d_by,
             in_formation=abs(err[0]) <= tol[0] and abs(err[1]) <= tol[1] and abs(err[2]) <= tol[2],
             velocity=velocity,
             command=command,
@@ -352,6 +393,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "u_desired": np.array(state.u_desired),
             "min_obstacle_distance_m": float(state.min_obstacle_distance_m),
             "person_distance_m": float(state.person_distance_m),
+            "bystander_distance_m": float(state.bystander_distance_m),
             "collision": state.collision is not None,
             "collision_with": state.collision,
             "person_lost": bool(state.person_lost),

@@ -21,7 +21,7 @@ class ObstacleSet:
     Attributes:
         centres: (Nc, 2) circle centres [m], updated in place for moving circles.
         radii: (Nc,) circle radii [m].
-        moving: (Nc,) bool, True for circles that shuttle.
+        moving: (Nc,) bool, True for circles that move (shuttle, or are driven).
         shuttle_origin, shuttle_dir: (Nc, 2) centre of the shuttle and its unit direction.
         shuttle_amp_m: (Nc,) half-length of the shuttle [m]; shuttle_speed_mps (Nc,).
         shuttle_phase_m: (Nc,) initial position along the shuttle in [0, 4 amp).
@@ -42,6 +42,8 @@ class ObstacleSet:
     box_circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     #: Per segment: the index of the box it belongs to, or -1 for a wall.
     segment_groups: list[int] = field(default_factory=list)
+    #: (Nc,) bool, True for moving circles driven from outside (bystanders), not shuttling.
+    driven: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __post_init__(self) -> None:
         self._refresh_bounding()
@@ -76,6 +78,7 @@ class ObstacleSet:
         self.centres = np.vstack([self.centres, [x, y]])
         self.radii = np.append(self.radii, r)
         self.moving = np.append(self.moving, False)
+        self.driven = np.append(self.driven, False)
         self.shuttle_origin = np.vstack([self.shuttle_origin, [x, y]])
         self.shuttle_dir = np.vstack([self.shuttle_dir, [1.0, 0.0]])
         self.shuttle_amp_m = np.append(self.shuttle_amp_m, 0.0)
@@ -101,6 +104,15 @@ class ObstacleSet:
         self.shuttle_phase_m[-1] = phase_m
         self.centres[-1] = self.shuttle_position(len(self.radii) - 1, 0.0)
         self._refresh_bounding()
+
+    def add_driven_circle(self, x: float, y: float, r: float) -> int:
+        """A moving circle whose position is set from outside every step (a bystander);
+        returns its index."""
+        self.add_circle(x, y, r)
+        self.moving[-1] = True
+        self.driven[-1] = True
+        self._refresh_bounding()
+        return len(self.radii) - 1
 
     def add_segment(self, x0: float, y0: float, x1: float, y1: float, group: int = -1) -> None:
         self.segments = np.vstack([self.segments, [x0, y0, x1, y1]])

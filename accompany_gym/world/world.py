@@ -102,6 +102,7 @@ class World:
         self.person = person
 
         self.moving_bodies: list[tuple[int, pymunk.Body]] = []
+        self._driven = [bool(d) for d in obstacles.driven]
         static = space.static_body
         for i in range(obstacles.num_circles):
             c = obstacles.centres[i]
@@ -150,9 +151,17 @@ class World:
 
     # ------------------------------------------------------------------ step
 
-    def step(self, v: float, w: float, person_next: PersonState, dt: float) -> None:
-        """Advances the world by ``dt`` with the wheels at ``(v, w)`` and the person moving to
-        ``person_next``."""
+    def step(
+        self,
+        v: float,
+        w: float,
+        person_next: PersonState,
+        dt: float,
+        driven_next: np.ndarray | None = None,
+    ) -> None:
+        """Advances the world by ``dt`` with the wheels at ``(v, w)``, the person moving to
+        ``person_next`` and the driven circles (bystanders, in index order) to
+        ``driven_next`` (K, 2)."""
         b = self.robot_body
         chord, mid = unicycle_chord(self._robot_pose[2], v, w, dt)
         _set(b, "velocity", (chord / dt * math.cos(mid), chord / dt * math.sin(mid)))
@@ -166,9 +175,16 @@ class World:
         t_next = self.t + dt
         if self.moving_bodies:
             obs = self.obstacles
+            k = 0
             for i, mb in self.moving_bodies:
                 x0, y0 = float(obs.centres[i, 0]), float(obs.centres[i, 1])
-                x1, y1 = obs.shuttle_position(i, t_next)
+                if self._driven[i]:
+                    if driven_next is None:
+                        raise ValueError("this world has driven circles: pass driven_next")
+                    x1, y1 = float(driven_next[k, 0]), float(driven_next[k, 1])
+                    k += 1
+                else:
+                    x1, y1 = obs.shuttle_position(i, t_next)
                 _set(mb, "position", (x0, y0))
                 _set(mb, "velocity", ((x1 - x0) / dt, (y1 - y0) / dt))
                 obs.move_circle(i, x1, y1)

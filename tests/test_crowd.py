@@ -1,0 +1,119 @@
+"""Bystanders on navground: they avoid the robot only when they see it, never overlap walls
+or obstacles, never stay frozen, are seen by the LiDAR and not by the EMTM, and the crowd
+scenes are reproducible."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import accompany_gym  # noqa: F401
+from accompany_gym.config import CrowdConfig
+from accompany_gym.config_base import ConfigError
+from accompany_gym.humans.crowd import Crowd
+from accompany_gym.world.obstacles import ObstacleSet
+
+DT = 1 / 30
+
+
+def _stream_through(robot_xy, see_robot, steps=420):
+    """Six bystanders walking along a 12 m line through a standing robot at its middle."""
+    cfg = CrowdConfig(count=6, goals="streams", margin_m=0.3, see_robot=see_robot,
+                      speed_std_mps=0.0, keep_clear_m=0.0)
+    path = np.array([[0.0, 0.0], [12.0, 0.0]])
+    crowd = Crowd(cfg, np.random.default_rng(3), path, ObstacleSet(), (0.0, 30.0, 0.2),
+                  (*robot_xy, 0.25), DT)
+    nearest = math.inf
+    for _ in range(steps):
+        pos = crowd.step(DT, (0.0, 30.0, 0.0, 0.0), (*robot_xy, 0.0, 0.0))
+        nearest = min(nearest, float(np.min(np.hypot(*(pos - robot_xy).T))))
+    return nearest
+
+
+def test_bystanders_avoid_a_standing_robot_only_when_they_see_it():
+    robot = (6.0, 0.0)
+    seen = _stream_through(robot, see_robot=True)
+    unseen = _stream_through(robot, see_robot=False)
+    contact = 0.25 + 0.25
+    assert seen >= contact - 0.02, seen  # they walk around it
+    assert unseen < 0.5 * contact, unseen  # they walk through where it stands
+
+
+def test_bystanders_keep_off_walls_and_obstacles_and_never_freeze():
+    walls = ((-2.0, 3.5, 30.0, 3.5), (-2.0, -3.5, 30.0, -3.5))
+    env = gym.make(
+        "SideBySideCrossing-v0",
+        scenario={"obstacles": {"segments_world": walls, "circles_world": ((12.0, 2.0, 0.5),)}},
+        crowd={"count": 12, "goals": "mixed", "margin_m": 3.0, "stall_s": 2.0},
+    )
+    env.reset(seed=0)
+    u = env.unwrapped
+    crowd, obstacles = u.crowd, u.world.obstacles
+    r = crowd.cfg.radius_m
+    still = np.zeros(crowd.cfg.count)
+    worst_still = worst_overlap = 0.0
+    for _ in range(600):
+        *_, term, trunc, _ = env.step(np.zeros(2, np.float32))
+        pos, vel = crowd.positions, crowd.velocities
+        for x, y in pos:  # static geometry only: the ObstacleSet also holds the bystanders
+            for x0, y0, x1, y1 in walls:
+                t = np.clip(((x - x0) * (x1 - x0) + (y - y0) * (y1 - y0)) / ((x1 - x0) ** 2 + (y1 - y0) ** 2), 0, 1)
+                d = math.hypot(x - (x0 + t * (x1 - x0)), y - (y0 + t * (y1 - y0))) - r
+                worst_overlap = max(worst_overlap, -d)
+            worst_overlap = max(worst_overlap, -(math.hypot(x - 12.0, y - 2.0) - 0.5 - r))
+        still = np.where(np.hypot(vel[:, 0], vel[:, 1]) < 0.05, still + DT, 0.0)
+        worst_still = max(worst_still, float(still.max()))
+        if term or trunc:
+            break
+    assert worst_overlap < 0.02, worst_overlap
+    assert worst_still <= crowd.cfg.stall_s + 1.0, worst_still  # the stall detector acts
+    assert obstacles.driven.sum() == crowd.cfg.count
+
+
+def test_the_lidar_sees_bystanders_and_the_emtm_only_the_person():
+    env = gym.make("SideBySideCrowd-v0", noise_free=True)
+    obs, _ = env.reset(seed=2)
+    u = env.unwrapped
+    for _ in range(6):  # a fresh scan
+        obs, *_ = env.step(np.zeros(2, np.float32))
+    x, y, yaw = u.world.robot_pose()
+    angles = u.cfg.lidar.angle_min_rad + u.cfg.lidar.fov_rad / u.cfg.lidar.num_beams * np.arange(u.cfg.lidar.num_beams)
+    seen = 0
+    for bx, by in u.crowd.positions:
+        d = math.hypot(bx - x, by - y)
+        if d > 8.0:
+            continue
+        bearing = math.atan2(by - y, bx - x) - yaw
+        k = int(np.argmin(np.abs(np.angle(np.exp(1j * (angles - bearing))))))
+        seen += abs(float(obs["lidar_ranges"][k]) - (d - u.cfg.crowd.radius_m)) < 0.15
+    assert seen >= 1
+    p = u.world.person
+    rel = obs["emtm_pose"]
+    assert math.hypot(rel[0], rel[1]) == pytest.approx(math.hypot(p.x - x, p.y - y), abs=0.05)
+
+
+def test_collisions_with_bystanders_are_named():
+    """A robot that pursues its slot with no avoidance, through 40 people who do not see it."""
+    from agents import make_policy
+
+    env = gym.make("SideBySideCrossing-v0", crowd={"count": 40, "see_robot": False})
+    policy = make_policy("scripted", env)
+    obs, _ = env.reset(seed=0)
+    for _ in range(900):
+        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
+        if term or trunc:
+            break
+    assert term and info["collision_with"] == "bystander"
+    assert info["bystander_distance_m"] <= 1e-3
+
+
+def test_crowd_config_is_checked():
+    with pytest.raises(ConfigError, match="goals"):
+        CrowdConfig(goals="chaos")
+    with pytest.raises(ConfigError, match="count must be at most 200"):
+        gym.make("SideBySideCrowd-v0", crowd={"count": 10_000})
+    with pytest.raises(ConfigError, match="no free place"):
+        gym.make("SideBySideCrossing-v0", crowd={"count": 200, "margin_m": 0.1}).reset(seed=0)
