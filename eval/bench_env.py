@@ -27,7 +27,9 @@ from eval.common import cli
 OBSTACLES = {"random_circles": 7, "random_boxes": 2, "random_moving": 1}
 
 
-def make_env(num_beams: int) -> gym.Env:
+def make_env(num_beams: int, env_id: str = "SideBySide-v0") -> gym.Env:
+    if env_id != "SideBySide-v0":  # a crowd scene as registered (20 bystanders)
+        return gym.make(env_id, lidar={"num_beams": num_beams})
     return gym.make(
         "SideBySide-v0",
         lidar={"num_beams": num_beams},
@@ -35,13 +37,15 @@ def make_env(num_beams: int) -> gym.Env:
     )
 
 
-def bench_steps(num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5) -> dict[str, float]:
+def bench_steps(
+    num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5, env_id: str = "SideBySide-v0"
+) -> dict[str, float]:
     """Steps/s over ``repeats`` equal chunks; reports the median and the best chunk.
 
     Shared VMs are noisy (we have seen 40 % between identical runs); the best chunk is the
     machine's capability, the median what a run typically gets.
     """
-    env = make_env(num_beams)
+    env = make_env(num_beams, env_id)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, size=(n_steps, 2)).astype(np.float32)
     env.reset(seed=seed)
@@ -144,6 +148,19 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         print(
             f"{beams:>6} {r['steps_per_s']:>9.0f} {r['steps_per_s_best']:>7.0f} "
             f"{r['steps_per_s_no_reset']:>11.0f} {r['resets']:>7.0f} {r['reset_ms']:>9.2f}"
+        )
+    print()
+    print("Crowd scenes at 64 beams (bystanders on navground, one decision per physics step),")
+    print("as a ratio to SideBySide-v0 at 64 beams in this run (target >= 0.5x and 4,000 steps/s):")
+    print(f"{'env':>22} {'bystanders':>10} {'steps/s':>9} {'w/o resets':>11} {'ratio':>6}")
+    base = results["env_64"]["steps_per_s"]
+    for env_id in ("SideBySideCrowd-v0", "SideBySideCrossing-v0"):
+        r = bench_steps(64, n_steps, env_id=env_id)
+        results[f"crowd_{env_id}"] = r
+        n = make_env(64, env_id).unwrapped.cfg.crowd.count
+        print(
+            f"{env_id:>22} {n:>10} {r['steps_per_s']:>9.0f} {r['steps_per_s_no_reset']:>11.0f} "
+            f"{r['steps_per_s'] / base:>5.2f}x"
         )
     print()
     print(f"LiDAR scan time on {n_scenes} scenes: ours vs pymunk segment_query_first per beam")
