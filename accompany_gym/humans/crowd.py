@@ -210,7 +210,6 @@ class Crowd:
         self._world = w
         self._core = core
         self.positions = positions.astype(np.float64).copy()
-        self.velocities = velocities.astype(np.float64).copy()
 
     # ------------------------------------------------------------------ stepping
 
@@ -233,11 +232,11 @@ class Crowd:
         self._world.update(dt)
         self.time_s += dt
         agents = self._agents
+        prev = self.positions
         pos = np.array([a.position for a in agents], dtype=np.float64).reshape(-1, 2)
-        vel = np.array([a.velocity for a in agents], dtype=np.float64).reshape(-1, 2)
-        self.positions, self.velocities = pos, vel
+        self.positions = pos
         arrived = np.hypot(*(pos - self.goals).T) < 0.6
-        slow = np.hypot(vel[:, 0], vel[:, 1]) < 0.05
+        slow = np.hypot(*(pos - prev).T) < 0.05 * dt  # slower than 5 cm/s
         self.stalled_s = np.where(slow & ~arrived, self.stalled_s + dt, 0.0)
         for k in np.flatnonzero(arrived | (self.stalled_s > self.cfg.stall_s)):
             mode = "random" if self.stalled_s[k] > self.cfg.stall_s else self.modes[k]
@@ -248,11 +247,17 @@ class Crowd:
             )
         return pos
 
+    @property
+    def velocities(self) -> np.ndarray:
+        """The bystanders' velocities (n, 2) [m/s] (read from the engine on access)."""
+        return np.array([a.velocity for a in self._agents], dtype=np.float64).reshape(-1, 2)
+
     # ------------------------------------------------------------------ pickling
 
     def __getstate__(self) -> dict[str, Any]:
         state = {k: v for k, v in self.__dict__.items() if k not in ("_world", "_agents", "_behaviors", "_person", "_robot", "_core")}
         state["_plain"] = {
+            "velocities": self.velocities,
             "orientations": np.array([a.orientation for a in self._agents]),
             "world_time": self._world.time,
             "world_step": self._world.step,
@@ -270,7 +275,7 @@ class Crowd:
         self._build(
             positions=self.positions,
             orientations=plain["orientations"],
-            velocities=self.velocities,
+            velocities=plain["velocities"],
             world_time=plain["world_time"],
             world_step=plain["world_step"],
             person=plain["person"],

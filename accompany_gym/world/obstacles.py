@@ -151,6 +151,15 @@ class ObstacleSet:
         self.centres[i, 1] = y
         self._circle_list[i] = (x, y, self._circle_list[i][2])
 
+    def move_driven(self, idx: np.ndarray, positions: np.ndarray) -> None:
+        """Puts the driven circles ``idx`` (K,) at ``positions`` (K, 2) [m]."""
+        if self._dirty:
+            self._rebuild()
+        self.centres[idx] = positions
+        lst = self._circle_list
+        for i, (x, y) in zip(idx.tolist(), positions.tolist()):
+            lst[i] = (x, y, lst[i][2])
+
     def circle_list(self) -> list[tuple[float, float, float]]:
         """``(x, y, r)`` of a circle around every obstacle but walls (boxes: circumcircle)."""
         if self._dirty:

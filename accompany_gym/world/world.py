@@ -102,11 +102,16 @@ class World:
         self.person = person
 
         self.moving_bodies: list[tuple[int, pymunk.Body]] = []
-        self._driven = [bool(d) for d in obstacles.driven]
+        driven = np.flatnonzero(obstacles.driven)
+        self._driven_idx = driven if len(driven) else None
         static = space.static_body
         for i in range(obstacles.num_circles):
             c = obstacles.centres[i]
             r = float(obstacles.radii[i])
+            if obstacles.driven[i]:
+                # Bystanders live in the numpy geometry only: a contact with one ends the
+                # episode, so pymunk has no impulse to resolve for them.
+                continue
             if obstacles.moving[i]:
                 mb = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
                 mb.position = float(c[0]), float(c[1])
@@ -173,18 +178,15 @@ class World:
         _set(pb, "velocity", ((person_next.x - cur.x) / dt, (person_next.y - cur.y) / dt))
 
         t_next = self.t + dt
+        if self._driven_idx is not None:
+            if driven_next is None:
+                raise ValueError("this world has driven circles (bystanders): pass driven_next")
+            self.obstacles.move_driven(self._driven_idx, driven_next)
         if self.moving_bodies:
             obs = self.obstacles
-            k = 0
             for i, mb in self.moving_bodies:
                 x0, y0 = float(obs.centres[i, 0]), float(obs.centres[i, 1])
-                if self._driven[i]:
-                    if driven_next is None:
-                        raise ValueError("this world has driven circles: pass driven_next")
-                    x1, y1 = float(driven_next[k, 0]), float(driven_next[k, 1])
-                    k += 1
-                else:
-                    x1, y1 = obs.shuttle_position(i, t_next)
+                x1, y1 = obs.shuttle_position(i, t_next)
                 _set(mb, "position", (x0, y0))
                 _set(mb, "velocity", ((x1 - x0) / dt, (y1 - y0) / dt))
                 obs.move_circle(i, x1, y1)
