@@ -58,5 +58,5 @@ for rec in RECORDINGS:
         n += 1
         if term or trunc or n >= 60:
             break
-    print(f"ok  replay of {env.unwrapped.walker.motion.describe()}")
+    print(f"ok  {env.unwrapped.walker.motion.describe()}")
 print("wheel smoke test passed")
