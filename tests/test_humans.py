@@ -320,3 +320,33 @@ def test_tiny_replay_files_cannot_ask_for_huge_walks_and_encodings_are_handled(t
 def _write(path, raw: bytes):
     path.write_bytes(raw)
     return path
+
+
+def test_every_replayed_track_obeys_the_walk_model_limits():
+    """Every track of every shipped recording, as the replay motion plays it: the turn rate
+    within 3 rad/s and the turn acceleration within 12 rad/s^2 (a walker who stood and walked
+    off used to turn at up to 12 rad/s); tracks a reset may pick are also within the speed and
+    acceleration limits (the others are set aside, and refused by person_id)."""
+    from accompany_gym.humans.replay import _resample_cached, _within_speed_limit
+
+    worst_w = worst_dw = 0.0
+    usable = 0
+    for name in RECORDINGS:
+        for tr in load_tracks(recording_path(name)):
+            if tr.duration_s < 2 * DT:
+                continue
+            r = _resample_cached(tr, DT, 0.4, LIM)
+            worst_w = max(worst_w, float(np.abs(r.w).max()))
+            worst_dw = max(worst_dw, float(np.abs(np.diff(r.w)).max() / DT) if len(r.w) > 1 else 0.0)
+            if _within_speed_limit(r, LIM):
+                usable += 1
+                assert r.v.max() <= LIM.max_speed_mps + 1e-9
+                assert np.abs(np.gradient(r.v, DT)).max() <= LIM.max_accel_mps2 + 1e-9
+            # The heading follows the motion: within 0.3 rad whenever the person walks steadily.
+            steady = r.v > 0.5
+            if steady.sum() > 60:
+                err = np.abs(np.angle(np.exp(1j * (np.unwrap(r.yaw) - np.unwrap(np.arctan2(np.gradient(r.y), np.gradient(r.x)))))))
+                assert np.median(err[steady]) < 0.3, (name, tr.person_id)
+    assert worst_w <= LIM.max_turn_rate_radps + 1e-9, worst_w
+    assert worst_dw <= LIM.max_turn_accel_radps2 + 1e-6, worst_dw
+    assert usable > 1000

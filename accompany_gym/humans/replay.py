@@ -248,8 +248,45 @@ class ResampledTrack:
         return (len(self.x) - 1) * self.dt
 
 
-def resample(track: Track, dt: float, smoothing_s: float = 0.4) -> ResampledTrack:
-    """Resamples smoothly to step ``dt`` and derives speed, heading and turn rate."""
+def limit_heading(
+    target: np.ndarray, dt: float, max_turn_rate_radps: float, max_turn_accel_radps2: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A heading (N,) [rad, unwrapped] that follows ``target`` as fast as the walk model
+    allows, and its turn rate (N,) [rad/s]: |w| <= max_turn_rate, |dw/dt| <= max_turn_accel.
+
+    Each step turns towards the target at the rate that can still stop on it
+    (``sqrt(2 a |e|)``), capped at the turn-rate limit, reached within the turn-acceleration
+    limit, and never past the target.
+    """
+    n = len(target)
+    yaw = np.empty(n)
+    w = np.empty(n)
+    th = float(target[0])
+    om = 0.0
+    dw = max_turn_accel_radps2 * dt
+    for k in range(n):
+        e = float(target[k]) - th
+        want = math.copysign(min(max_turn_rate_radps, math.sqrt(2 * max_turn_accel_radps2 * abs(e)), abs(e) / dt), e)
+        om = min(max(want, om - dw), om + dw)
+        th += om * dt
+        yaw[k] = th
+        w[k] = om
+    return yaw, w
+
+
+def resample(
+    track: Track,
+    dt: float,
+    smoothing_s: float = 0.4,
+    max_turn_rate_radps: float = 3.0,
+    max_turn_accel_radps2: float = 12.0,
+) -> ResampledTrack:
+    """Resamples smoothly to step ``dt`` and derives speed, heading and turn rate.
+
+    Without a recorded heading, the heading follows the direction of motion (held while the
+    person nearly stands) within the walk model's turn-rate and turn-acceleration limits
+    (:func:`limit_heading`): a person who stands and then walks off turns at most that fast.
+    """
     n = int(math.floor(track.duration_s / dt)) + 1
     t_new = track.t[0] + dt * np.arange(n)
     xy = _catmull_rom(track.t, track.xy, t_new)
@@ -270,8 +307,12 @@ def resample(track: Track, dt: float, smoothing_s: float = 0.4) -> ResampledTrac
             first = int(np.argmax(moving))
             idx[:first] = first
             raw = raw[idx]
-        yaw = np.unwrap(raw)
-        yaw = _gaussian_smooth(yaw[:, None], 0.1 / dt)[:, 0]
+        target = _gaussian_smooth(np.unwrap(raw)[:, None], 0.1 / dt)[:, 0]
+        yaw, w = limit_heading(target, dt, max_turn_rate_radps, max_turn_accel_radps2)
+        wrapped = np.mod(yaw + math.pi, 2 * math.pi) - math.pi
+        return ResampledTrack(
+            track.person_id, dt, xy[:, 0].copy(), xy[:, 1].copy(), wrapped, speed, w
+        )
     w = np.gradient(yaw, dt)
     wrapped = np.mod(yaw + math.pi, 2 * math.pi) - math.pi
     return ResampledTrack(track.person_id, dt, xy[:, 0].copy(), xy[:, 1].copy(), wrapped, speed, w)
@@ -344,7 +385,12 @@ class ReplayConfig(ConfigBase):
 
 
 def _within_speed_limit(track: ResampledTrack, limits: PersonConfig) -> bool:
-    return float(np.max(track.v)) <= limits.max_speed_mps + 1e-9
+    """Speed and acceleration within the person's limits (turning is limited by resample)."""
+    accel = np.abs(np.gradient(track.v, track.dt)) if len(track.v) > 1 else np.zeros(1)
+    return (
+        float(np.max(track.v)) <= limits.max_speed_mps + 1e-9
+        and float(np.max(accel)) <= limits.max_accel_mps2 + 1e-9
+    )
 
 
 class ReplayMotion(Motion):
@@ -398,7 +444,7 @@ class ReplayMotion(Motion):
                 pool = list(candidates)
                 while pool:
                     pick = pool.pop(int(rng.integers(len(pool))))
-                    track = _resample_cached(pick, dt, c.smoothing_s)
+                    track = _resample_cached(pick, dt, c.smoothing_s, limits)
                     if _within_speed_limit(track, limits):
                         self.track = track
                         return
@@ -408,11 +454,12 @@ class ReplayMotion(Motion):
                     "(person={'max_speed_mps': ...})"
                 )
             candidates = [max(candidates, key=lambda tr: (tr.duration_s, tr.distance_m))]
-        track = _resample_cached(candidates[0], dt, c.smoothing_s)
+        track = _resample_cached(candidates[0], dt, c.smoothing_s, limits)
         if not _within_speed_limit(track, limits):
             raise ConfigError(
-                f"replay: track {track.person_id} of {c.label!r} reaches {np.max(track.v):.2f} m/s, above "
-                f"PersonConfig.max_speed_mps={limits.max_speed_mps}; choose another person_id"
+                f"replay: track {track.person_id} of {c.label!r} reaches {np.max(track.v):.2f} m/s "
+                f"or accelerates faster than PersonConfig.max_accel_mps2={limits.max_accel_mps2} "
+                f"(max_speed_mps={limits.max_speed_mps}); choose another person_id"
             )
         self.track = track
 
@@ -442,16 +489,19 @@ class ReplayMotion(Motion):
         return f"replay of {os.path.basename(self.cfg.label)} person {tr.person_id} ({tr.duration_s:.1f} s)"
 
 
-_RESAMPLE_CACHE: dict[tuple[int, int, float, float], ResampledTrack] = {}
+_RESAMPLE_CACHE: dict[tuple[int, int, float, float, tuple[float, float]], ResampledTrack] = {}
 
 
-def _resample_cached(track: Track, dt: float, smoothing_s: float) -> ResampledTrack:
+def _resample_cached(
+    track: Track, dt: float, smoothing_s: float, limits: PersonConfig
+) -> ResampledTrack:
     yaw = b"" if track.yaw is None else track.yaw.tobytes()
-    key = (hash((track.t.tobytes(), track.xy.tobytes(), yaw)), track.person_id, dt, smoothing_s)
+    turn = (limits.max_turn_rate_radps, limits.max_turn_accel_radps2)
+    key = (hash((track.t.tobytes(), track.xy.tobytes(), yaw)), track.person_id, dt, smoothing_s, turn)
     hit = _RESAMPLE_CACHE.get(key)
     if hit is None:
         if len(_RESAMPLE_CACHE) > 256:
             _RESAMPLE_CACHE.clear()
-        hit = resample(track, dt, smoothing_s)
+        hit = resample(track, dt, smoothing_s, *turn)
         _RESAMPLE_CACHE[key] = hit
     return hit
