@@ -159,6 +159,38 @@ def _presets() -> dict[str, Preset]:
             "A straight walk at 1.0 m/s through a stream of 16 people crossing the path.",
         ),
         Preset(
+            "corridor",
+            {
+                "scenario": {
+                    "motion": "line",
+                    "motion_params": {"speed_mps": 1.0},
+                    **_LAG,
+                    # A 2.4 m hallway, 60 m long, the person walking 0.6 m right of its axis.
+                    "obstacles": {"segments_world": ((-10.0, 1.8, 50.0, 1.8), (-10.0, -0.6, 50.0, -0.6))},
+                },
+                "crowd": {"count": 8, "goals": "streams", "margin_m": 0.9},
+            },
+            40.0,
+            "A 2.4 m wide hallway with 8 people walking along it both ways (counter-flow).",
+        ),
+        Preset(
+            "doorway",
+            {
+                "scenario": {
+                    "motion": "line",
+                    "motion_params": {"speed_mps": 1.0},
+                    **_LAG,
+                    # A wall across the way at 12 m with a 1.0 m door on the person's line:
+                    # narrower than the formation (person, 1 m, robot: 1.45 m).
+                    "obstacles": {
+                        "segments_world": ((12.0, -20.0, 12.0, -0.5), (12.0, 0.5, 12.0, 20.0))
+                    },
+                },
+            },
+            25.0,
+            "A wall across the way with a 1.0 m doorway, narrower than the side-by-side pair.",
+        ),
+        Preset(
             "privileged",
             {
                 "observation": "privileged",
@@ -192,6 +224,8 @@ ENV_IDS: dict[str, str] = {
     "SideBySidePrivileged-v0": "privileged",
     "SideBySideCrowd-v0": "crowd",
     "SideBySideCrossing-v0": "crossing",
+    "SideBySideCorridor-v0": "corridor",
+    "SideBySideDoorway-v0": "doorway",
 }
 
 

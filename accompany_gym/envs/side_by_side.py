@@ -24,10 +24,17 @@ from accompany_gym.observation import (
 )
 from accompany_gym.scenarios import PRESETS, resolve_config
 from accompany_gym.sensors import EmtmSensor, LidarSensor, Odometry
+from accompany_gym.sensors.lidar import RayCaster
 from accompany_gym.world import CONTACT_TOLERANCE_M, DiffDrive, NominalPath, World, build_obstacles
 
 # Appending a stream keeps the others as they were (SeedSequence children are indexed).
 _STREAMS = ("motion", "obstacles", "start", "emtm", "lidar", "odometry", "crowd")
+#: Walls farther than this across the person's heading do not narrow the way [m].
+WALL_RAY_M = 10.0
+#: Clearance the formation needs between the robot (or the person) and a wall [m].
+FIT_MARGIN_M = 0.1
+_NO_CENTRES = np.zeros((0, 2))
+_NO_RADII = np.zeros(0)
 
 
 class StepState(NamedTuple):
@@ -46,6 +53,8 @@ class StepState(NamedTuple):
     min_obstacle_distance_m: float
     person_distance_m: float
     bystander_distance_m: float  # to the nearest bystander, surface to surface (inf: none)
+    free_width_m: float  # wall to wall across the person's heading, through the person
+    formation_fits: bool  # the slot beside the person is clear of walls
     in_formation: bool
     velocity: tuple[float, float]  # executed by the drive
     command: tuple[float, float]  # commanded this step
@@ -211,6 +220,13 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         obstacles = build_obstacles(
             obs_cfg, path, rngs["obstacles"], keep_clear, cfg.person.radius_m
         )
+        # Where the formation fits: rays across the person's heading against the walls.
+        self._wall_caster = (
+            RayCaster(np.array([0.5 * math.pi, -0.5 * math.pi]), WALL_RAY_M)
+            if obs_cfg.segments_world
+            else None
+        )
+        self._walls = np.asarray(obs_cfg.segments_world, dtype=np.float64).reshape(-1, 4)
         self.crowd: Crowd | None = None
         if cfg.crowd.count:
             assert path is not None
@@ -353,6 +369,18 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                 - self.cfg.crowd.radius_m
                 - self.cfg.robot.radius_m
             )
+        width, fits = math.inf, True
+        if self._wall_caster is not None:
+            left, right = self._wall_caster.cast(person.pose, _NO_CENTRES, _NO_RADII, self._walls)
+            width = float(min(left, WALL_RAY_M) + min(right, WALL_RAY_M))
+            robot_side = left if self._alpha_d > 0 else right
+            slot = robot_pose_from_zeta(person.pose, zeta_d, self._d)
+            fits = bool(
+                robot_side >= rho_d + self.cfg.robot.radius_m + FIT_MARGIN_M
+                and _clear_of_walls(
+                    self._walls, (person.x, person.y), slot[:2], self.cfg.robot.radius_m + FIT_MARGIN_M
+                )
+            )
         collision = None
         if d_obs <= CONTACT_TOLERANCE_M:
             collision = "bystander" if d_by <= d_obs + 1e-12 else "obstacle"
@@ -368,6 +396,8 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             min_obstacle_distance_m=d_obs,
             person_distance_m=d_person,
             bystander_distance_m=d_by,
+            free_width_m=width,
+            formation_fits=fits,
             in_formation=abs(err[0]) <= tol[0] and abs(err[1]) <= tol[1] and abs(err[2]) <= tol[2],
             velocity=velocity,
             command=command,
@@ -394,6 +424,8 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "min_obstacle_distance_m": float(state.min_obstacle_distance_m),
             "person_distance_m": float(state.person_distance_m),
             "bystander_distance_m": float(state.bystander_distance_m),
+            "free_width_m": float(state.free_width_m),
+            "formation_fits": bool(state.formation_fits),
             "collision": state.collision is not None,
             "collision_with": state.collision,
             "person_lost": bool(state.person_lost),
@@ -516,3 +548,27 @@ def _surface_points(obs: Any, x: float, y: float) -> np.ndarray:
         t = np.clip(((x - seg[:, 0]) * ex + (y - seg[:, 1]) * ey) / len2, 0, 1)
         pts.append(np.column_stack([seg[:, 0] + t * ex, seg[:, 1] + t * ey]))
     return np.concatenate(pts) if pts else np.zeros((0, 2))
+
+
+def _clear_of_walls(
+    walls: np.ndarray, a: tuple[float, float], b: Any, clearance_m: float
+) -> bool:
+    """Point ``b`` (the slot) is ``clearance_m`` from every wall and the segment a -> b (the
+    person to the slot) crosses none."""
+    x0, y0, x1, y1 = walls[:, 0], walls[:, 1], walls[:, 2], walls[:, 3]
+    ex, ey = x1 - x0, y1 - y0
+    bx, by = float(b[0]), float(b[1])
+    t = np.clip(((bx - x0) * ex + (by - y0) * ey) / np.maximum(ex * ex + ey * ey, 1e-12), 0.0, 1.0)
+    if np.min(np.hypot(bx - (x0 + t * ex), by - (y0 + t * ey))) < clearance_m:
+        return False
+    ax, ay = a
+
+    def side(px: Any, py: Any, qx: Any, qy: Any, rx: Any, ry: Any) -> Any:
+        return (qx - px) * (ry - py) - (qy - py) * (rx - px)
+
+    d1 = side(x0, y0, x1, y1, ax, ay)
+    d2 = side(x0, y0, x1, y1, bx, by)
+    d3 = side(ax, ay, bx, by, x0, y0)
+    d4 = side(ax, ay, bx, by, x1, y1)
+    return not bool(np.any((d1 * d2 <= 0) & (d3 * d4 <= 0)))
+

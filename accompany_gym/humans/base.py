@@ -42,6 +42,10 @@ class ObstacleView(Protocol):
         """``(x, y, radius)`` [m] of a circle around every obstacle (walls excluded)."""
         ...
 
+    def push_out_of_walls(self, x: float, y: float, radius: float) -> tuple[float, float]:
+        """The position moved out of any wall it overlaps."""
+        ...
+
 
 class Motion:
     """Base class of person motions. Subclasses implement :meth:`start` and :meth:`intent`."""
@@ -121,6 +125,8 @@ class Walker:
         v = min(max(v_cmd, st.v - dv), st.v + dv)
         w = min(max(w_cmd, st.w - dw), st.w + dw)
         x, y, yaw = unicycle_step(st.x, st.y, st.yaw, v, w, dt)
+        if obstacles is not None:  # a person slides along a wall, never through it
+            x, y = obstacles.push_out_of_walls(x, y, lim.radius_m)
         self.t += dt
         self.s += v * dt
         self.state = PersonState(x, y, yaw, v, w)

@@ -166,8 +166,18 @@ class ObstacleSet:
             self._rebuild()
         return self._circle_list
 
+    def push_out_of_walls(self, x: float, y: float, radius: float) -> tuple[float, float]:
+        """Moves a disc out of the walls and box edges it overlaps (not out of circles): how
+        the person slides along a wall instead of walking through it."""
+        if self._dirty:
+            self._rebuild()
+        if not self._seg_list:
+            return x, y
+        x, y, _ = self.push_out(x, y, radius, circles=False)
+        return x, y
+
     def push_out(
-        self, x: float, y: float, radius: float, iterations: int = 3
+        self, x: float, y: float, radius: float, iterations: int = 3, circles: bool = True
     ) -> tuple[float, float, float]:
         """Moves a disc at (x, y) out of every obstacle it overlaps, along the contact normals.
 
@@ -181,7 +191,7 @@ class ObstacleSet:
         first = math.inf
         for sweep in range(iterations):
             changed = False
-            for cx, cy, r in self._circle_list[: len(self.radii)]:
+            for cx, cy, r in self._circle_list[: len(self.radii)] if circles else ():
                 dx, dy = x - cx, y - cy
                 dist = hypot(dx, dy)
                 pen = r + radius - dist
