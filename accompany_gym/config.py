@@ -96,6 +96,13 @@ class PersonConfig(ConfigBase):
     avoid_clearance_m: float = 0.35
     #: Gain pulling the heading back to the intended heading after an avoidance [1/s].
     heading_gain_per_s: float = 1.5
+    #: Walk *with* the robot as with a partner: slow down when it falls behind the person's
+    #: shoulder line by more than companion_slow_lag_m, stand and wait beyond
+    #: companion_wait_lag_m, resume as it rejoins; and step around it like an obstacle.
+    #: False: the indifferent walker of the paper's scenarios.
+    companion: bool = False
+    companion_slow_lag_m: float = 0.5
+    companion_wait_lag_m: float = 2.0
 
     def __post_init__(self) -> None:
         _positive(
@@ -107,7 +114,12 @@ class PersonConfig(ConfigBase):
             "max_turn_accel_radps2",
             "avoid_lookahead_m",
         )
-        _non_negative(self, "avoid_clearance_m", "heading_gain_per_s")
+        _non_negative(self, "avoid_clearance_m", "heading_gain_per_s", "companion_slow_lag_m")
+        _at_most(self, 10.0, "companion_slow_lag_m", "companion_wait_lag_m")
+        if self.companion_wait_lag_m <= self.companion_slow_lag_m:
+            raise ConfigError(
+                "PersonConfig.companion_wait_lag_m must exceed companion_slow_lag_m"
+            )
         if self.max_speed_mps > 2.0 + 1e-9:
             raise ConfigError(
                 f"PersonConfig.max_speed_mps must be <= 2.0 (a brisk human walk), got {self.max_speed_mps}"

@@ -350,3 +350,42 @@ def test_every_replayed_track_obeys_the_walk_model_limits():
     assert worst_w <= LIM.max_turn_rate_radps + 1e-9, worst_w
     assert worst_dw <= LIM.max_turn_accel_radps2 + 1e-6, worst_dw
     assert usable > 1000
+
+
+def test_a_companion_waits_for_a_robot_held_back_and_resumes_when_it_rejoins():
+    import gymnasium as gym
+
+    import accompany_gym  # noqa: F401
+
+    def walk(companion):
+        env = gym.make(
+            "SideBySideLine-v0", person={"companion": companion}, scenario={"start_moving": False}
+        )
+        env.reset(seed=0)
+        xs, paces = [], []
+        for k in range(360):
+            action = (0.0, 0.0) if k < 180 else (0.7, 0.0)  # held back 6 s, then catching up
+            *_, info = env.step(np.array(action, np.float32))
+            xs.append(info["person_pose"][0])
+            paces.append(env.unwrapped.walker.pace)
+        return np.array(xs), np.array(paces)
+
+    xs, paces = walk(True)
+    alone, _ = walk(False)
+    # Held back: the companion slows to a stop as the robot falls 2 m behind, and waits.
+    assert 1.2 < xs[179] < 3.0 and abs(xs[179] - xs[120]) < 0.1 and paces[179] < 0.05
+    assert alone[179] > 5.0  # the indifferent walker walks on
+    # The robot comes back: the companion walks again.
+    assert xs[-1] > xs[179] + 1.0 and paces[-1] > 0.5
+
+
+def test_a_companion_steps_around_a_robot_in_its_way():
+    walker_cfg = PersonConfig(companion=True)
+    m = make_motion("line", {"speed_mps": 1.0})
+    m.reset(np.random.default_rng(0), walker_cfg, DT)
+    w = Walker(m, walker_cfg, DT)
+    w.companion = (3.0, 0.05, 0.25)  # a robot standing on the person's line, ahead
+    closest = min(
+        math.hypot(w.step().x - 3.0, w.state.y - 0.05) for _ in range(180)
+    )
+    assert closest > 0.25 + walker_cfg.radius_m  # passed without touching

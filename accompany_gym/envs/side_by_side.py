@@ -313,8 +313,12 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         world = self.world
         obstacles = world.obstacles
         crowd = self.crowd
+        companion = cfg.person.companion
         for _ in range(cfg.sim_substeps):
             person = world.person
+            if companion:
+                rx, ry, _ = world.robot_pose()
+                self.walker.companion = (rx, ry, cfg.robot.radius_m)
             person_next = self.walker.step(obstacles)
             driven = None
             if crowd is not None:

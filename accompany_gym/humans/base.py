@@ -94,25 +94,45 @@ class Walker:
         self.state = motion.start()
         self.intended_yaw = self.state.yaw
         self.avoiding = False
+        #: The robot (x, y, radius) for a companion person; the env sets it every step.
+        self.companion: tuple[float, float, float] | None = None
+        #: The companion's pace: 1 walking as the motion says, 0 waiting.
+        self.pace = 1.0
+
+    def _companion_pace(self) -> float:
+        """How fast a companion walks: 1 while the robot keeps up, down to 0 (waiting) as it
+        falls behind the shoulder line between the slow and the wait lag."""
+        lim = self.limits
+        if self.companion is None or not lim.companion:
+            return 1.0
+        st = self.state
+        rx, ry, _ = self.companion
+        lag = -((rx - st.x) * math.cos(st.yaw) + (ry - st.y) * math.sin(st.yaw))
+        span = lim.companion_wait_lag_m - lim.companion_slow_lag_m
+        return min(max(1.0 - (lag - lim.companion_slow_lag_m) / span, 0.0), 1.0)
 
     def step(self, obstacles: ObstacleView | None = None) -> PersonState:
         """Advances the person by one step ``dt`` and returns the new state."""
         dt = self.dt
         lim = self.limits
         st = self.state
-        if self.motion.kinematic:
-            self.t += dt
-            self.state = self.motion.state_at(self.t)
+        pace = self.pace = self._companion_pace()
+        if self.motion.kinematic:  # a recording: its clock slows with the pace
+            self.t += dt * pace
+            rec = self.motion.state_at(self.t)
+            self.state = PersonState(rec.x, rec.y, rec.yaw, rec.v * pace, rec.w * pace)
             self.s += self.state.v * dt
             return self.state
         v_i, w_ff, yaw_i = self.motion.intent(self.t, self.s, st)
+        v_i *= pace
         if yaw_i is None:
             self.intended_yaw = wrap_angle(self.intended_yaw + w_ff * dt)
         else:
             self.intended_yaw = yaw_i
         w_avoid = 0.0
         self.avoiding = False
-        if obstacles is not None and lim.avoid_obstacles:
+        partner = self.companion is not None and lim.companion
+        if (obstacles is not None or partner) and lim.avoid_obstacles:
             w_avoid = self._avoidance(obstacles)
         if self.avoiding:
             w_cmd = w_ff + w_avoid
@@ -177,7 +197,7 @@ class Walker:
                 break
         return ss, xs, ys, yaws
 
-    def _avoidance(self, obstacles: ObstacleView) -> float:
+    def _avoidance(self, obstacles: ObstacleView | None) -> float:
         """Turn rate that makes the person pass every obstacle ahead with a clearance.
 
         For each bounding circle within the look-ahead and in front, the heading must make an
@@ -191,7 +211,10 @@ class Walker:
         reach = lim.avoid_lookahead_m
         c, s = math.cos(st.yaw), math.sin(st.yaw)
         w_total = 0.0
-        for ox, oy, r in obstacles.circle_list():
+        circles = obstacles.circle_list() if obstacles is not None else []
+        if self.companion is not None and lim.companion:  # a partner steps around the robot
+            circles = [*circles, self.companion]
+        for ox, oy, r in circles:
             dx, dy = ox - st.x, oy - st.y
             fwd = dx * c + dy * s
             if fwd <= 0.0:
