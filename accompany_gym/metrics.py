@@ -12,6 +12,17 @@ Definitions:
 * ``speed_sync_mps``: mean ``|v_robot - v_d|``.
 * ``min_clearance_m`` / ``min_person_distance_m``: smallest surface distances.
 * recovery and re-convergence times: :func:`recovery_time`, :func:`reconvergence_times`.
+
+Scenes with bystanders and narrow places:
+
+* ``min_bystander_distance_m``: the smallest surface distance to a bystander (inf: none);
+* ``intimate_fraction`` / ``personal_fraction``: share of the steps with a bystander within
+  0.45 m / 1.2 m of the robot, surface to surface (Hall's intimate and personal distances;
+  the partner is not a bystander);
+* ``fits_fraction``: share of the steps where the formation fits (``info["formation_fits"]``),
+  ``in_formation_where_fits``: the in-formation share over those steps only;
+* :func:`episode_outcome`: "success", "collision:<with what>", "person_lost" or "timeout"
+  (CrowdNav's outcome classes).
 """
 
 from __future__ import annotations
@@ -39,6 +50,11 @@ class EpisodeLog:
     person_distance_m: list[float] = field(default_factory=list)
     collision: list[bool] = field(default_factory=list)
     in_formation: list[bool] = field(default_factory=list)
+    bystander_distance_m: list[float] = field(default_factory=list)
+    formation_fits: list[bool] = field(default_factory=list)
+    collision_with: list[str] = field(default_factory=list)
+    person_lost: list[bool] = field(default_factory=list)
+    is_success: list[bool] = field(default_factory=list)
 
     def append(self, info: dict[str, Any]) -> None:
         self.t.append(float(info["t_s"]))
@@ -56,6 +72,11 @@ class EpisodeLog:
         self.person_distance_m.append(float(info["person_distance_m"]))
         self.collision.append(bool(info["collision"]))
         self.in_formation.append(bool(info["in_formation"]))
+        self.bystander_distance_m.append(float(info.get("bystander_distance_m", math.inf)))
+        self.formation_fits.append(bool(info.get("formation_fits", True)))
+        self.collision_with.append(str(info.get("collision_with") or ""))
+        self.person_lost.append(bool(info.get("person_lost", False)))
+        self.is_success.append(bool(info.get("is_success", False)))
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(v) for k, v in self.__dict__.items()}
@@ -102,7 +123,39 @@ def episode_metrics(log: EpisodeLog, rho_d: float, alpha_d: float) -> dict[str, 
         else math.inf,
         "min_person_distance_m": float(np.min(a["person_distance_m"])),
         "max_abs_rho_error_m": float(np.max(np.abs(ex[:, 0]))),
+        **_scene_metrics(a),
     }
+
+
+#: Hall's intimate and personal distances [m], here surface to surface.
+INTIMATE_M = 0.45
+PERSONAL_M = 1.2
+
+
+def _scene_metrics(a: dict[str, np.ndarray]) -> dict[str, float]:
+    by = a["bystander_distance_m"]
+    fits = a["formation_fits"].astype(bool)
+    inf = a["in_formation"].astype(bool)
+    return {
+        "min_bystander_distance_m": float(np.min(by)) if len(by) else math.inf,
+        "intimate_fraction": float(np.mean(by < INTIMATE_M)) if len(by) else 0.0,
+        "personal_fraction": float(np.mean(by < PERSONAL_M)) if len(by) else 0.0,
+        "fits_fraction": float(np.mean(fits)) if len(fits) else 1.0,
+        "in_formation_where_fits": float(np.mean(inf[fits])) if fits.any() else math.nan,
+    }
+
+
+def episode_outcome(log: EpisodeLog) -> str:
+    """How the episode ended: "collision:<obstacle|bystander|person>", "person_lost",
+    "success" (``info["is_success"]`` at the end) or "timeout"."""
+    if not log.t:
+        return "timeout"
+    for hit, what in zip(log.collision, log.collision_with):
+        if hit:
+            return f"collision:{what or 'obstacle'}"
+    if log.person_lost[-1]:
+        return "person_lost"
+    return "success" if log.is_success[-1] else "timeout"
 
 
 def settled(err: np.ndarray, tol: np.ndarray) -> np.ndarray:

@@ -269,3 +269,28 @@ def test_metrics_match_a_hand_computation():
     assert recovery_time(t, np.zeros_like(ok), 1.0) == math.inf
     clearance = np.where(np.abs(t - 1.2) < 0.35, 0.5 + np.abs(t - 1.2), 5.0)  # closest at 1.2 s
     assert reconvergence_times(t, clearance, ok, engage_m=2.0) == [pytest.approx(0.9, abs=1e-9)]
+
+
+def test_scene_metrics_and_outcome_from_a_hand_made_log():
+    from accompany_gym.metrics import EpisodeLog, episode_metrics, episode_outcome
+
+    log = EpisodeLog()
+    for k in range(10):
+        log.append(
+            {
+                "t_s": k / 30, "zeta": [1.0, 1.5708, 0.0], "zeta_desired": [1.0, 1.5708, 0.0],
+                "robot_velocity": [1.0, 0.0], "person_velocity": [1.0, 0.0],
+                "u_desired": [1.0, 0.0], "robot_pose": [0, 1, 0], "person_pose": [0, 0, 0],
+                "min_obstacle_distance_m": 2.0, "person_distance_m": 0.55,
+                "collision": k == 9, "collision_with": "bystander" if k == 9 else None,
+                "in_formation": k < 5, "bystander_distance_m": [2.0, 1.0, 0.3, 0.0][min(k, 3)],
+                "formation_fits": k % 2 == 0, "person_lost": False, "is_success": False,
+            }
+        )
+    m = episode_metrics(log, 1.0, 1.5708)
+    assert m["min_bystander_distance_m"] == 0.0
+    assert m["intimate_fraction"] == pytest.approx(8 / 10)  # 0.3 and the 7 zeros
+    assert m["personal_fraction"] == pytest.approx(9 / 10)
+    assert m["fits_fraction"] == pytest.approx(0.5)
+    assert m["in_formation_where_fits"] == pytest.approx(3 / 5)  # steps 0, 2, 4 of 0..8
+    assert episode_outcome(log) == "collision:bystander"

@@ -161,3 +161,17 @@ def test_bench_deploy_quick():
     assert 0 < res["safety_us_median"] and 0 < res["tick_ms_median"] <= res["tick_ms_p99"]
     # The policy runs inside the tick: its time cannot exceed the whole tick's.
     assert 0 < res["policy_ms_median"] <= res["tick_ms_median"]
+
+
+def test_scenes_script_reports_outcomes_that_add_up():
+    from eval import scenes
+
+    res = scenes.main(
+        ["--policies", "scripted", "--scenes", "SideBySideDoorway-v0", "SideBySideCrossing-v0",
+         "--seeds", "1", "--workers", "1"]
+    )
+    for key, row in res.items():
+        total = sum(row[f"n_{o}"] for o in scenes.OUTCOMES)
+        assert total == 1, key
+    # Driving straight at its slot, the scripted pursuit hits the doorway's wall.
+    assert res["SideBySideDoorway-v0/scripted"]["fits_fraction"] < 1.0
