@@ -173,5 +173,5 @@ def test_scenes_script_reports_outcomes_that_add_up():
     for key, row in res.items():
         total = sum(row[f"n_{o}"] for o in scenes.OUTCOMES)
         assert total == 1, key
-    # Driving straight at its slot, the scripted pursuit hits the doorway's wall.
-    assert res["SideBySideDoorway-v0/scripted"]["fits_fraction"] < 1.0
+    # Keeping to its slot beside the person, the scripted pursuit hits the wall beside the door.
+    assert res["SideBySideDoorway-v0/scripted"]["n_collision:obstacle"] == 1
