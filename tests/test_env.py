@@ -78,18 +78,21 @@ def test_vector_envs_sync_async_and_sb3_subproc():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     # Subprocesses start fresh: "module:id" makes gym.make import the package there first.
-    venv = vec_env.make_vec_env(
-        "accompany_gym:SideBySide-v0",
-        n_envs=2,
-        seed=0,
-        vec_env_cls=SubprocVecEnv,
-        env_kwargs={"lidar": {"num_beams": 16}},
-    )
-    obs = venv.reset()
-    for _ in range(5):
-        obs, rew, done, info = venv.step(np.zeros((2, 2), np.float32))
-    assert obs["lidar_ranges"].shape == (2, 16)
-    venv.close()
+    # The crowd scene pickles its navground world as plain state to get there.
+    for env_id in ("accompany_gym:SideBySide-v0", "accompany_gym:SideBySideCrowd-v0"):
+        venv = vec_env.make_vec_env(
+            env_id,
+            n_envs=2,
+            seed=0,
+            vec_env_cls=SubprocVecEnv,
+            env_kwargs={"lidar": {"num_beams": 16}},
+        )
+        obs = venv.reset()
+        for _ in range(5):
+            obs, rew, done, info = venv.step(np.zeros((2, 2), np.float32))
+        assert obs["lidar_ranges"].shape == (2, 16)
+        assert all(np.isfinite(i["bystander_distance_m"]) == ("Crowd" in env_id) for i in info)
+        venv.close()
 
 
 def _rollout(env, seed, n=200, actions=None):
