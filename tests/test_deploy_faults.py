@@ -408,3 +408,29 @@ def test_the_safety_layer_alone_never_passes_a_non_finite_command():
     for _ in range(30):
         out = layer.filter((0.8, 0.3), healthy, ranges, 0.0)
     assert out.v_mps == 0.0 and out.w_radps == 0.0  # latched until resume()
+
+
+def test_readings_stamped_with_no_time_are_refused_not_a_crash():
+    """A driver that stamps None, text or a numpy scalar: the first two are refused like a
+    future stamp, the numpy one is a time like any other; the tick never raises."""
+    s = Session(duration_s=1.0)
+    good = ReplaySource(s.readings())
+
+    class Source:
+        def poll(self, now_s):
+            out = good.poll(now_s)
+            return [
+                *out,
+                TwistMsg(0.5, 0.0, None),
+                TwistMsg(0.5, 0.0, "soon"),
+                TwistMsg(0.5, 0.0, np.float32(now_s)),
+            ]
+
+    runner = DeployRunner(
+        ConstPolicy((0.5, 0.0)), [Source()], NullActuator(), 30.0,
+        ObservationPipeline(s.env_config()), CFG,
+    )
+    res = [runner.tick(t) for t in s.ticks()]
+    assert all(r.fault is None for r in res[1:])
+    assert len(runner.refused) == 2 * len(res)
+    assert "not a finite time" in runner.refused[0][1]

@@ -34,7 +34,7 @@ def test_the_formation_does_not_fit_in_the_doorway_and_fits_before_it():
 def test_the_corridor_reports_its_width_and_the_person_never_crosses_a_wall():
     infos = _walk("SideBySideCorridor-v0", 900)
     widths = [i["free_width_m"] for i in infos]
-    assert np.median(widths) == np.float64(2.4) or abs(np.median(widths) - 2.4) < 1e-6
+    assert abs(np.median(widths) - 2.4) < 1e-6  # the hallway, wall to wall
     ys = np.array([i["person_pose"][1] for i in infos])
     r = 0.2
     assert ys.min() >= -0.6 + r - 1e-6 and ys.max() <= 1.8 - r + 1e-6  # inside the hallway

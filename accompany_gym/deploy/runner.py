@@ -202,10 +202,13 @@ class DeployRunner:
                         f"source {type(src).__name__} returned a {type(r).__name__}, not a reading"
                     )
                     continue
-                t = r.arrival_s
-                if not (isinstance(t, (int, float)) and math.isfinite(t) and t <= now + 1e-6):
+                try:
+                    t = float(r.arrival_s)  # numpy scalars too; None or text is no time
+                except (TypeError, ValueError):
+                    t = math.nan
+                if not (math.isfinite(t) and t <= now + 1e-6):
                     why = (
-                        f"{type(r).__name__} stamped {t!r}, "
+                        f"{type(r).__name__} stamped {r.arrival_s!r}, "
                         f"{'not a finite time' if not math.isfinite(t) else 'in the future'} "
                         f"(the loop's steady clock reads {now:.6f}): refused"
                     )

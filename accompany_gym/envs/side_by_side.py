@@ -85,7 +85,8 @@ def reward_terms(state: StepState, weights: RewardConfig, robot: Any) -> dict[st
 
 
 def is_terminated(state: StepState) -> bool:
-    """An episode ends on a collision (obstacle or person) or when the person is lost."""
+    """An episode ends on a collision (obstacle, bystander or person) or when the person is
+    lost."""
     return bool(state.collision is not None or state.person_lost)
 
 
@@ -239,8 +240,10 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                 (robot_pose[0], robot_pose[1], cfg.robot.radius_m),
                 sim_dt,
             )
-            # Bystanders are driven circles: physics, LiDAR, distances and the person's own
-            # avoidance see them like any moving obstacle.
+            # Bystanders are driven circles of the obstacle geometry: the LiDAR, the distances
+            # (and so collisions and the robot's push-out) and the person's own avoidance see
+            # them like any moving obstacle; pymunk does not need them (a contact ends the
+            # episode).
             self._bystanders = np.array(
                 [obstacles.add_driven_circle(x, y, cfg.crowd.radius_m) for x, y in self.crowd.positions],
                 dtype=np.int64,

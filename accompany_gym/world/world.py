@@ -6,7 +6,8 @@
   Shapes are frictionless, so a contact never spins the robot.
 * The person is a kinematic disc that follows its motion: it pushes the robot and is never
   pushed (it can be bumped into).
-* Static obstacles are static shapes; moving ones kinematic discs.
+* Static obstacles are static shapes; shuttling ones kinematic discs. Driven circles
+  (bystanders) live in the numpy geometry only and are moved there every step.
 
 Distances and collisions are computed from the same numpy geometry the LiDAR uses
 (:class:`~accompany_gym.world.obstacles.ObstacleSet`), so they do not depend on pymunk's
