@@ -19,8 +19,23 @@ Scenes with bystanders and narrow places:
 * ``intimate_fraction`` / ``personal_fraction``: share of the steps with a bystander within
   0.45 m / 1.2 m of the robot, surface to surface (Hall's intimate and personal distances;
   the partner is not a bystander);
+* intrusions counted both ways: ``intimate_entries_robot`` / ``intimate_entries_bystander``
+  (and ``personal_*``) count the times a bystander's distance fell below the threshold,
+  charged to the robot when it was closing in on that bystander at least as fast as the
+  bystander on it (``info["bystander_closing_mps"]``), else to the bystander;
+* ``collisions_robot_caused`` / ``collisions_other_caused``: contacts split by who moved
+  into whom (``info["collision_mover"]``; walls and static obstacles never move);
+* ``cut_throughs``: the times a bystander walked between the robot and the person
+  (``info["bystander_between"]`` turning on);
 * ``fits_fraction``: share of the steps where the formation fits (``info["formation_fits"]``),
   ``in_formation_where_fits``: the in-formation share over those steps only;
+* ``rejoin_time_s`` / ``rejoin_time_max_s``: median and largest time from the end of a narrow
+  place (the formation fits again) until the robot is in formation for 0.5 s (inf: never; nan:
+  no narrow place);
+* ``formation_score``: a Repiso-style score in [0, 1] over the steps where the formation
+  fits: per step 1 when the controlled point is within ``SCORE_INNER_M`` of its slot, falling
+  linearly to 0 at ``SCORE_OUTER_M`` (Repiso et al. grade a side-by-side robot by zones around
+  its ideal position; the radii here are ours);
 * :func:`episode_outcome`: "success", "collision:<with what>", "person_lost" or "timeout"
   (CrowdNav's outcome classes).
 """
@@ -55,6 +70,9 @@ class EpisodeLog:
     collision_with: list[str] = field(default_factory=list)
     person_lost: list[bool] = field(default_factory=list)
     is_success: list[bool] = field(default_factory=list)
+    collision_mover: list[str] = field(default_factory=list)
+    bystander_between: list[bool] = field(default_factory=list)
+    bystander_closing_mps: list[np.ndarray] = field(default_factory=list)
 
     def append(self, info: dict[str, Any]) -> None:
         self.t.append(float(info["t_s"]))
@@ -77,6 +95,11 @@ class EpisodeLog:
         self.collision_with.append(str(info.get("collision_with") or ""))
         self.person_lost.append(bool(info.get("person_lost", False)))
         self.is_success.append(bool(info.get("is_success", False)))
+        self.collision_mover.append(str(info.get("collision_mover") or ""))
+        self.bystander_between.append(bool(info.get("bystander_between", False)))
+        self.bystander_closing_mps.append(
+            np.asarray(info.get("bystander_closing_mps", (0.0, 0.0)), dtype=np.float64)
+        )
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(v) for k, v in self.__dict__.items()}
@@ -123,7 +146,7 @@ def episode_metrics(log: EpisodeLog, rho_d: float, alpha_d: float) -> dict[str, 
         else math.inf,
         "min_person_distance_m": float(np.min(a["person_distance_m"])),
         "max_abs_rho_error_m": float(np.max(np.abs(ex[:, 0]))),
-        **_scene_metrics(a),
+        **_scene_metrics(a, ex),
     }
 
 
@@ -132,17 +155,70 @@ INTIMATE_M = 0.45
 PERSONAL_M = 1.2
 
 
-def _scene_metrics(a: dict[str, np.ndarray]) -> dict[str, float]:
+#: Repiso-style score: full inside this distance of the slot, none beyond the outer one [m].
+SCORE_INNER_M = 0.25
+SCORE_OUTER_M = 1.0
+
+
+def _onsets(flag: np.ndarray) -> np.ndarray:
+    """Indices where a boolean series turns on (the first step counts when it starts on)."""
+    f = flag.astype(bool)
+    return np.flatnonzero(f & ~np.concatenate([[False], f[:-1]]))
+
+
+def slot_distance(zeta: np.ndarray, zeta_desired: np.ndarray) -> np.ndarray:
+    """Distance [m] of the controlled point from its slot, (T,) from zeta and zeta_d (T, 3):
+    both are polar positions (rho, alpha) in the person's frame."""
+    r, a = zeta[:, 0], zeta[:, 1]
+    rd, ad = zeta_desired[:, 0], zeta_desired[:, 1]
+    return np.sqrt(np.maximum(r * r + rd * rd - 2 * r * rd * np.cos(a - ad), 0.0))
+
+
+def formation_score(dist_m: np.ndarray) -> np.ndarray:
+    """Per-step Repiso-style score in [0, 1] from the slot distance [m]."""
+    return np.clip((SCORE_OUTER_M - dist_m) / (SCORE_OUTER_M - SCORE_INNER_M), 0.0, 1.0)
+
+
+def rejoin_times(t: np.ndarray, fits: np.ndarray, ok: np.ndarray, hold_s: float = 0.5) -> list[float]:
+    """For every narrow place passed (``fits`` turning on again after being off), the time
+    until ``ok`` (in formation) holds for ``hold_s`` (inf if never)."""
+    f = fits.astype(bool)
+    back = np.flatnonzero(f[1:] & ~f[:-1]) + 1
+    return [recovery_time(t, ok, float(t[k]), hold_s) for k in back]
+
+
+def _scene_metrics(a: dict[str, np.ndarray], ex: np.ndarray) -> dict[str, float]:
     by = a["bystander_distance_m"]
     fits = a["formation_fits"].astype(bool)
     inf = a["in_formation"].astype(bool)
-    return {
-        "min_bystander_distance_m": float(np.min(by)) if len(by) else math.inf,
-        "intimate_fraction": float(np.mean(by < INTIMATE_M)) if len(by) else 0.0,
-        "personal_fraction": float(np.mean(by < PERSONAL_M)) if len(by) else 0.0,
+    n = len(by)
+    out = {
+        "min_bystander_distance_m": float(np.min(by)) if n else math.inf,
+        "intimate_fraction": float(np.mean(by < INTIMATE_M)) if n else 0.0,
+        "personal_fraction": float(np.mean(by < PERSONAL_M)) if n else 0.0,
         "fits_fraction": float(np.mean(fits)) if len(fits) else 1.0,
         "in_formation_where_fits": float(np.mean(inf[fits])) if fits.any() else math.nan,
     }
+    closing = a["bystander_closing_mps"].reshape(-1, 2) if n else np.zeros((0, 2))
+    robot_first = closing[:, 0] >= closing[:, 1]
+    for name, limit in (("intimate", INTIMATE_M), ("personal", PERSONAL_M)):
+        on = _onsets(by < limit) if n else np.zeros(0, dtype=np.int64)
+        out[f"{name}_entries_robot"] = float(np.sum(robot_first[on]))
+        out[f"{name}_entries_bystander"] = float(np.sum(~robot_first[on]))
+    hits = _onsets(a["collision"]) if n else np.zeros(0, dtype=np.int64)
+    movers = a["collision_mover"][hits] if len(hits) else np.zeros(0, dtype=str)
+    out["collisions_robot_caused"] = float(np.sum(movers == "robot"))
+    out["collisions_other_caused"] = float(len(hits) - np.sum(movers == "robot"))
+    out["cut_throughs"] = float(len(_onsets(a["bystander_between"]))) if n else 0.0
+    rejoin = rejoin_times(a["t"], fits, inf) if n else []
+    out["rejoin_time_s"] = float(np.median(rejoin)) if rejoin else math.nan
+    out["rejoin_time_max_s"] = float(np.max(rejoin)) if rejoin else math.nan
+    if n and fits.any():
+        score = formation_score(slot_distance(a["zeta"], a["zeta_desired"]))
+        out["formation_score"] = float(np.mean(score[fits]))
+    else:
+        out["formation_score"] = math.nan
+    return out
 
 
 def episode_outcome(log: EpisodeLog) -> str:

@@ -61,6 +61,14 @@ class StepState(NamedTuple):
     last_command: tuple[float, float]  # commanded the step before
     collision: str | None  # "obstacle", "bystander", "person" or None
     person_lost: bool  # rho beyond EnvConfig.rho_lost_m
+    #: Who moved into whom on a collision: "robot" when the robot closed in faster than the
+    #: other (always against a wall or a static obstacle), else what hit it; None: no contact.
+    collision_mover: str | None = None
+    #: A bystander's disc crosses the line from the person to the robot.
+    bystander_between: bool = False
+    #: (robot towards the nearest bystander, that bystander towards the robot) [m/s], the
+    #: speeds of approach along the line between them over the last step (0: no bystanders).
+    bystander_closing_mps: tuple[float, float] = (0.0, 0.0)
 
 
 def reward_terms(state: StepState, weights: RewardConfig, robot: Any) -> dict[str, float]:
@@ -275,6 +283,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._odom = self.odometry.measure(v0, w0, cfg.ctrl_dt_s)
         self._ready = True
         self._max_steps = cfg.max_steps
+        self._centres_before: np.ndarray | None = None
         state = self.state = self._step_state((v0, w0), (v0, w0), (v0, w0))
         info = self._info(state, {k: 0.0 for k in cfg.reward.to_dict()})
         if self.render_mode == "human":
@@ -315,6 +324,8 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         sim_dt = cfg.sim_dt_s
         world = self.world
         obstacles = world.obstacles
+        # Where the circles were: their displacement over the step tells who moved into whom.
+        self._centres_before = obstacles.centres.copy()
         crowd = self.crowd
         companion = cfg.person.companion
         for _ in range(cfg.sim_substeps):
@@ -368,14 +379,9 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         tol = self.cfg.formation_tolerance
         d_obs = world.robot_obstacle_distance()
         d_person = world.robot_person_distance()
-        d_by = math.inf
+        d_by, between, closing = math.inf, False, (0.0, 0.0)
         if self.crowd is not None:
-            c = world.obstacles.centres[self._bystanders]
-            d_by = float(
-                np.min(np.hypot(c[:, 0] - robot_pose[0], c[:, 1] - robot_pose[1]))
-                - self.cfg.crowd.radius_m
-                - self.cfg.robot.radius_m
-            )
+            d_by, between, closing = self._bystander_terms(robot_pose, person, velocity[0])
         width, fits = math.inf, True
         if self._wall_caster is not None:
             left, right = self._wall_caster.cast(person.pose, _NO_CENTRES, _NO_RADII, self._walls)
@@ -393,6 +399,9 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             collision = "bystander" if d_by <= d_obs + 1e-12 else "obstacle"
         elif d_person <= CONTACT_TOLERANCE_M:
             collision = "person"
+        mover = None
+        if collision is not None:
+            mover = self._collision_mover(collision, robot_pose, person, velocity[0])
         return StepState(
             zeta=zeta,
             zeta_desired=zeta_d,
@@ -411,7 +420,77 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             last_command=last_command,
             collision=collision,
             person_lost=zeta[0] > self.cfg.rho_lost_m,
+            collision_mover=mover,
+            bystander_between=between,
+            bystander_closing_mps=closing,
         )
+
+    def _circle_velocities(self, idx: np.ndarray) -> np.ndarray:
+        """Velocities (K, 2) [m/s] of circles ``idx`` over the last control step (0 at reset)."""
+        before = getattr(self, "_centres_before", None)
+        now = self.world.obstacles.centres
+        if before is None or before.shape != now.shape:
+            return np.zeros((len(idx), 2))
+        return (now[idx] - before[idx]) / self.cfg.ctrl_dt_s
+
+    def _bystander_terms(
+        self, robot_pose: tuple[float, float, float], person: PersonState, v_robot: float
+    ) -> tuple[float, bool, tuple[float, float]]:
+        """Distance to the nearest bystander (surface to surface), whether one stands between
+        the person and the robot, and the two speeds of approach with the nearest."""
+        r_by = self.cfg.crowd.radius_m
+        idx = self._bystanders
+        c = self.world.obstacles.centres[idx]
+        dx = c[:, 0] - robot_pose[0]
+        dy = c[:, 1] - robot_pose[1]
+        dist = np.hypot(dx, dy)
+        k = int(np.argmin(dist))
+        d_by = float(dist[k]) - r_by - self.cfg.robot.radius_m
+        # Between: the disc meets the segment person -> robot.
+        ax, ay = person.x, person.y
+        ex, ey = robot_pose[0] - ax, robot_pose[1] - ay
+        len2 = max(ex * ex + ey * ey, 1e-12)
+        t = np.clip(((c[:, 0] - ax) * ex + (c[:, 1] - ay) * ey) / len2, 0.0, 1.0)
+        gap = np.hypot(c[:, 0] - (ax + t * ex), c[:, 1] - (ay + t * ey))
+        between = bool(np.any(gap < r_by))
+        n = max(float(dist[k]), 1e-9)
+        nx, ny = float(dx[k]) / n, float(dy[k]) / n
+        yaw = robot_pose[2]
+        robot_app = v_robot * (math.cos(yaw) * nx + math.sin(yaw) * ny)
+        vb = self._circle_velocities(idx[k : k + 1])[0]
+        by_app = -(float(vb[0]) * nx + float(vb[1]) * ny)
+        return d_by, between, (robot_app, by_app)
+
+    def _collision_mover(
+        self,
+        collision: str,
+        robot_pose: tuple[float, float, float],
+        person: PersonState,
+        v_robot: float,
+    ) -> str:
+        """Who moved into whom: "robot" when its speed of approach along the line of centres
+        is at least the other's (walls and static obstacles never move), else ``collision``."""
+        x, y, yaw = robot_pose
+        if collision == "person":
+            other = (person.x, person.y)
+            vo = (person.v * math.cos(person.yaw), person.v * math.sin(person.yaw))
+        else:
+            obs = self.world.obstacles
+            if not obs.num_circles:
+                return "robot"
+            d_c = np.hypot(obs.centres[:, 0] - x, obs.centres[:, 1] - y) - obs.radii
+            i = int(np.argmin(d_c))
+            if not obs.moving[i] or obs.min_distance(x, y, 0.0) < float(d_c[i]) - 1e-9:
+                return "robot"  # a static circle, or a wall or box nearer than any circle
+            other = (float(obs.centres[i, 0]), float(obs.centres[i, 1]))
+            v = self._circle_velocities(np.array([i]))[0]
+            vo = (float(v[0]), float(v[1]))
+        dx, dy = other[0] - x, other[1] - y
+        n = max(math.hypot(dx, dy), 1e-9)
+        nx, ny = dx / n, dy / n
+        robot_app = v_robot * (math.cos(yaw) * nx + math.sin(yaw) * ny)
+        other_app = -(vo[0] * nx + vo[1] * ny)
+        return "robot" if robot_app >= other_app else collision
 
     def _info(self, state: StepState, reward_terms: dict[str, float]) -> dict[str, Any]:
         person = state.person
@@ -435,6 +514,9 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "formation_fits": bool(state.formation_fits),
             "collision": state.collision is not None,
             "collision_with": state.collision,
+            "collision_mover": state.collision_mover,
+            "bystander_between": bool(state.bystander_between),
+            "bystander_closing_mps": np.array(state.bystander_closing_mps),
             "person_lost": bool(state.person_lost),
             "in_formation": bool(state.in_formation),
             "reward_terms": reward_terms,
