@@ -389,7 +389,9 @@ class ScenarioConfig(ConfigBase):
 
 # ----------------------------------------------------------------------------- crowd
 
-CROWD_GOALS = ("crossing", "streams", "random", "mixed")
+CROWD_GOALS = (
+    "crossing", "streams", "random", "mixed", "oncoming", "overtaking", "standing", "routes"
+)
 BEHAVIORS = {"ORCA": "ORCABehavior", "HRVO": "HRVOBehavior", "HL": "HLBehavior",
              "SocialForce": "SocialForceBehavior"}
 
@@ -403,8 +405,19 @@ class CrowdConfig(ConfigBase):
         speed_mean_mps, speed_std_mps: their preferred walking speeds, drawn per bystander
             (about 1.3 +- 0.25 m/s for pedestrians), clipped to [speed_min_mps, speed_max_mps].
         radius_m: body radius.
-        goals: "crossing", "streams", "random" or "mixed" (see the module docstring).
+        goals: "crossing", "streams", "random", "mixed", "oncoming", "overtaking",
+            "standing" or "routes" (see :mod:`accompany_gym.humans.crowd`).
         margin_m: the crowd's area is the person's nominal path inflated by this much.
+        area_world: instead, an axis-aligned box (x_lo, y_lo, x_hi, y_hi) [m] in the world
+            (a room): where bystanders start and find their destinations.
+        routes: for ``goals="routes"``: polylines ((x, y), ...) [m] in the world; bystander k
+            walks route k modulo their number from a random point along it, waypoint by
+            waypoint, and back again at its end (a way around a corner).
+        stubborn: the first ``stubborn`` bystanders do not give way to anyone (navground's
+            Dummy behaviour: straight to their destination); with ``goals="oncoming"`` they
+            come head-on along the robot's line.
+        slow_speed_mps, fast_speed_mps: ``goals="overtaking"``: half the bystanders walk
+            ahead of the pair at the slow speed, half come from behind at the fast one.
         see_robot: bystanders avoid the robot (False: it is invisible to them).
         behavior: the navground behaviour ("ORCA", "HRVO", "HL", "SocialForce").
         horizon_s: how far ahead the behaviour looks [s].
@@ -432,6 +445,11 @@ class CrowdConfig(ConfigBase):
     stall_s: float = 3.0
     keep_clear_m: float = 1.5
     external_margin_m: float = 0.15
+    area_world: tuple[float, float, float, float] | None = None
+    routes: tuple[tuple[tuple[float, float], ...], ...] = ()
+    stubborn: int = 0
+    slow_speed_mps: float = 0.6
+    fast_speed_mps: float = 1.7
 
     def __post_init__(self) -> None:
         if self.count < 0:
@@ -450,6 +468,24 @@ class CrowdConfig(ConfigBase):
             raise ConfigError("CrowdConfig.speed_min_mps must not exceed speed_max_mps")
         _choice(self, "goals", CROWD_GOALS)
         _choice(self, "behavior", tuple(BEHAVIORS))
+        if not 0 <= self.stubborn <= self.count:
+            raise ConfigError(
+                f"CrowdConfig.stubborn must be in [0, count={self.count}], got {self.stubborn}"
+            )
+        _positive(self, "slow_speed_mps", "fast_speed_mps")
+        _at_most(self, 3.0, "slow_speed_mps", "fast_speed_mps")
+        if self.area_world is not None:
+            x0, y0, x1, y1 = self.area_world
+            if not (x1 - x0 >= 1.0 and y1 - y0 >= 1.0):
+                raise ConfigError(
+                    "CrowdConfig.area_world must be (x_lo, y_lo, x_hi, y_hi) with each side at "
+                    f"least 1 m, got {self.area_world}"
+                )
+        if self.goals == "routes" and not self.routes:
+            raise ConfigError('CrowdConfig: goals="routes" needs routes=((x, y), ...) polylines')
+        for i, route in enumerate(self.routes):
+            if len(route) < 2:
+                raise ConfigError(f"CrowdConfig.routes[{i}] needs at least 2 points, got {route}")
 
 
 

@@ -23,6 +23,23 @@ _LAG = {
     "start_moving": True,
 }
 
+#: The blind corner: outer walls 0.9 m right of the person's line, inner ones 2.1 m left.
+_CORNER_WALLS = (
+    (-10.0, -0.9, 12.9, -0.9),
+    (12.9, -0.9, 12.9, 30.0),
+    (-10.0, 2.1, 9.9, 2.1),
+    (9.9, 2.1, 9.9, 30.0),
+)
+#: The room entrance: the hallway (y -1.2 .. 1.8) with a door x 11.4 .. 12.6 into the room.
+_ROOM_WALLS = (
+    (-10.0, -1.2, 30.0, -1.2),
+    (-10.0, 1.8, 11.4, 1.8),
+    (12.6, 1.8, 30.0, 1.8),
+    (6.0, 1.8, 6.0, 10.0),
+    (18.0, 1.8, 18.0, 10.0),
+    (6.0, 10.0, 18.0, 10.0),
+)
+
 _FIG8 = {"a_m": 8.0, "speed_mean_mps": 0.8, "speed_amplitude_mps": 0.2, "speed_period_s": 15.0}
 
 
@@ -191,6 +208,69 @@ def _presets() -> dict[str, Preset]:
             "A wall across the way with a 1.0 m doorway, narrower than the side-by-side pair.",
         ),
         Preset(
+            "frontal",
+            {
+                "scenario": {"motion": "line", "motion_params": {"speed_mps": 1.0}, **_LAG},
+                "crowd": {"count": 6, "goals": "oncoming", "stubborn": 1, "margin_m": 3.0},
+            },
+            30.0,
+            "A straight walk at 1.0 m/s against 6 people coming head-on; one of them walks "
+            "straight down the robot's line and gives way to nobody.",
+        ),
+        Preset(
+            "overtaking",
+            {
+                "scenario": {"motion": "line", "motion_params": {"speed_mps": 1.0}, **_LAG},
+                "crowd": {"count": 8, "goals": "overtaking", "margin_m": 8.0},
+            },
+            40.0,
+            "A straight walk at 1.0 m/s: the pair overtakes 4 people walking the same way at "
+            "0.6 m/s and is overtaken by 4 at 1.7 m/s.",
+        ),
+        Preset(
+            "corner",
+            {
+                "scenario": {
+                    "motion": "waypoints",
+                    "motion_params": {"points": ((0.0, 0.0), (12.0, 0.0), (12.0, 24.0))},
+                    **_LAG,
+                    # An L-shaped 3.0 m hallway turning left at 12 m: the robot walks on the
+                    # inside, and the inner corner hides the second leg from its LiDAR.
+                    "obstacles": {"segments_world": _CORNER_WALLS},
+                },
+                "crowd": {
+                    "count": 4,
+                    "goals": "routes",
+                    "routes": (((11.4, 28.0), (11.4, 0.6), (-8.0, 0.6)),),
+                    "margin_m": 1.0,
+                },
+            },
+            35.0,
+            "A blind corner: an L-shaped 3.0 m hallway turning left, with 4 people walking it "
+            "the other way round the corner.",
+        ),
+        Preset(
+            "room_entrance",
+            {
+                "scenario": {
+                    "motion": "waypoints",
+                    "motion_params": {"points": ((0.0, 0.0), (12.0, 0.0), (12.0, 5.0), (15.0, 7.5))},
+                    **_LAG,
+                    # A 3.0 m hallway with a 1.2 m door in its left wall into a 12 x 8.2 m room.
+                    "obstacles": {"segments_world": _ROOM_WALLS},
+                },
+                "crowd": {
+                    "count": 6,
+                    "goals": "standing",
+                    "area_world": (7.0, 3.0, 17.5, 9.5),
+                    "keep_clear_m": 1.0,
+                },
+            },
+            30.0,
+            "Along a hallway, left through a 1.2 m door (narrower than the pair) into a room "
+            "where two groups of three people stand.",
+        ),
+        Preset(
             "privileged",
             {
                 "observation": "privileged",
@@ -226,6 +306,10 @@ ENV_IDS: dict[str, str] = {
     "SideBySideCrossing-v0": "crossing",
     "SideBySideCorridor-v0": "corridor",
     "SideBySideDoorway-v0": "doorway",
+    "SideBySideFrontal-v0": "frontal",
+    "SideBySideOvertaking-v0": "overtaking",
+    "SideBySideCorner-v0": "corner",
+    "SideBySideRoomEntrance-v0": "room_entrance",
 }
 
 

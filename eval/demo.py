@@ -1,11 +1,13 @@
-"""Demo: roll out the scripted slot-pursuit policy on a paper scenario and write pictures.
+"""Demo: roll out a policy on a scenario and write a picture of the episode.
 
-Run:  python -m eval.demo [--env SideBySideFigure8-v0] [--seed 0] [--out eval/figures]
+Run:  python -m eval.demo [--env SideBySideFigure8-v0] [--policy scripted] [--seed 0]
+                          [--out eval/figures]
 
-It drives the robot with :class:`agents.scripted.SlotPursuitPolicy` (sensor observation only,
-no model of the paper; the MPC arrives with issue 3), prints the paper's metrics for the
-episode (RMSE of rho, alpha, beta against the desired formation; RMS of the velocity
-perturbation u - u_d) and writes a rendered frame with the trails of both walkers.
+It drives the robot with ``--policy`` (default the scripted slot pursuit,
+:class:`agents.scripted.SlotPursuitPolicy`: sensor observation only, no model; any name
+:func:`agents.make_policy` knows, e.g. ``mpc``), prints the paper's metrics for the episode
+(RMSE of rho, alpha, beta against the desired formation; RMS of the velocity perturbation
+u - u_d) and writes a rendered frame with the trails of both walkers.
 """
 
 from __future__ import annotations
@@ -21,14 +23,17 @@ import gymnasium as gym
 import numpy as np
 
 import accompany_gym  # noqa: F401
-from agents.scripted import SlotPursuitPolicy
+from agents import make_policy
 from eval.common import cli
 
 
-def run(env_id: str, seed: int, out_dir: Path, noise_free: bool = False) -> dict[str, float]:
+def run(
+    env_id: str, seed: int, out_dir: Path, noise_free: bool = False, policy_name: str = "scripted"
+) -> dict[str, float]:
     env = gym.make(env_id, render_mode="rgb_array", noise_free=noise_free)
-    policy = SlotPursuitPolicy.for_env(env)
+    policy = make_policy(policy_name, env)
     obs, info = env.reset(seed=seed)
+    policy.reset(seed)
     errs, u_err = [], []
     frame = env.render()
     steps = 0
@@ -78,13 +83,14 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--env", default="SideBySideFigure8-v0", help="a registered env id")
+    parser.add_argument("--policy", default="scripted", help="a name agents.make_policy knows")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "figures")
     parser.add_argument(
         "--noise-free", action="store_true", help="ideal sensors (the paper's simulation)"
     )
     args = parser.parse_args(argv)
-    return run(args.env, args.seed, args.out, args.noise_free)
+    return run(args.env, args.seed, args.out, args.noise_free, args.policy)
 
 
 if __name__ == "__main__":

@@ -117,3 +117,84 @@ def test_crowd_config_is_checked():
         gym.make("SideBySideCrowd-v0", crowd={"count": 10_000})
     with pytest.raises(ConfigError, match="no free place"):
         gym.make("SideBySideCrossing-v0", crowd={"count": 200, "margin_m": 0.1}).reset(seed=0)
+
+
+def _run_crowd(env_id, steps, action=(0.0, 0.0), **kw):
+    env = gym.make(env_id, rho_lost_m=100.0, **kw)
+    env.reset(seed=2)
+    crowd = env.unwrapped.crowd
+    start = crowd.positions.copy()
+    track = [start]
+    for _ in range(steps):
+        *_, term, trunc, _ = env.step(np.array(action, np.float32))
+        track.append(crowd.positions.copy())
+        if term or trunc:
+            break
+    return env.unwrapped, np.array(track)
+
+
+def test_the_stubborn_oncoming_bystander_keeps_its_line_and_the_others_give_way():
+    env, track = _run_crowd("SideBySideFrontal-v0", 600, scenario={"start_moving": False})
+    area = env.crowd.area
+    lat = np.array([[area.local(*p)[1] for p in step] for step in track])  # (T, n)
+    s0 = np.array([area.local(*p)[0] for p in track[0]])
+    # Bystander 0 comes down the robot's line and never leaves it until it meets the robot
+    # (navground then separates the overlapping discs).
+    rx, ry = env.world.robot_pose()[:2]
+    robot_lat = area.local(rx, ry)[1]
+    assert abs(lat[0, 0] - robot_lat) < 1e-9
+    near = np.hypot(track[:, 0, 0] - rx, track[:, 0, 1] - ry) < 1.0
+    meet = int(np.argmax(near)) if near.any() else len(track)
+    assert meet > 100 and np.ptp(lat[:meet, 0]) < 0.1  # (others brushing it shift it a little)
+    assert near.any()  # it comes within 1 m of the robot's centre: it did not give way
+    others = np.hypot(track[:, 1:, 0] - rx, track[:, 1:, 1] - ry)
+    assert others.min() > 0.25 + 0.25  # the others never touch the standing robot
+    assert s0.min() > 0.0  # everybody starts ahead of the pair
+    s_5 = np.array([area.local(*p)[0] for p in track[150]])
+    assert np.all(s_5 < s0 - 3.0)  # and walks towards it (5 s in)
+    assert np.max(np.ptp(lat[:, 1:], axis=0)) > 0.1  # the others step aside somewhere
+
+
+def test_overtaking_slow_walkers_ahead_and_fast_ones_from_behind():
+    env, track = _run_crowd("SideBySideOvertaking-v0", 1200, scenario={"start_moving": False})
+    crowd = env.crowd
+    area = crowd.area
+    s = np.array([[area.local(*p)[0] for p in step] for step in track])
+    slow, fast = np.arange(0, crowd.cfg.count, 2), np.arange(1, crowd.cfg.count, 2)
+    assert np.all(s[0, slow] > 0.0) and np.all(s[0, fast] < 0.0)
+    v = (s[-1] - s[0]) / (env.t)
+    assert np.all(v[slow] < 0.9) and np.all(v[fast] > 1.2)  # along the way, m/s
+    person_s = area.local(*env.world.person.pose[:2])[0]
+    assert np.all(s[-1, slow] < person_s)  # the person has passed every slow walker
+
+
+def test_standing_groups_stand_in_groups_and_stay():
+    env, track = _run_crowd("SideBySideRoomEntrance-v0", 300, scenario={"start_moving": False})
+    moved = np.hypot(*(track[-1] - track[0]).T)
+    assert np.all(moved < 0.2)
+    p = track[0]
+    d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1]) + 10 * np.eye(len(p))
+    assert np.all(d.min(axis=1) < 1.2)  # each has a group-mate within 1.2 m
+    x0, y0, x1, y1 = env.cfg.crowd.area_world
+    assert np.all((p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1))
+
+
+def test_route_walkers_go_round_the_corner_without_touching_a_wall():
+    env, track = _run_crowd("SideBySideCorner-v0", 900, crowd={"count": 3})
+    obstacles = env.world.obstacles
+    r = env.cfg.crowd.radius_m
+    walls = obstacles.segments
+    worst = min(
+        _segment_distance(walls, x, y) - r for step in track for x, y in step
+    )
+    assert worst > -0.02
+    # Someone who started in the second leg (y > 3) reaches the first leg (x < 8).
+    started_up = track[0, :, 1] > 3.0
+    reached = (track[:, :, 0] < 8.0).any(axis=0)
+    assert np.any(started_up & reached)
+
+
+def _segment_distance(seg, x, y):
+    ex, ey = seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]
+    t = np.clip(((x - seg[:, 0]) * ex + (y - seg[:, 1]) * ey) / (ex * ex + ey * ey), 0, 1)
+    return float(np.min(np.hypot(x - seg[:, 0] - t * ex, y - seg[:, 1] - t * ey)))

@@ -53,7 +53,14 @@ def test_gymnasium_check_env_with_warnings_as_errors(env_id, replay_csv):
 
 @pytest.mark.parametrize(
     "env_id",
-    ["SideBySide-v0", "SideBySideFigure8Obstacles-v0", "SideBySidePrivileged-v0", "SideBySideCrowd-v0"],
+    [
+        "SideBySide-v0",
+        "SideBySideFigure8Obstacles-v0",
+        "SideBySidePrivileged-v0",
+        "SideBySideCrowd-v0",
+        "SideBySideFrontal-v0",
+        "SideBySideCorner-v0",
+    ],
 )
 def test_sb3_check_env(env_id):
     sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
@@ -126,6 +133,9 @@ def _equal(a, b) -> bool:
         "SideBySideReplay-v0",
         "SideBySideCrowd-v0",
         "SideBySideCrossing-v0",
+        "SideBySideFrontal-v0",
+        "SideBySideCorner-v0",
+        "SideBySideRoomEntrance-v0",
     ],
 )
 def test_same_seed_gives_bit_identical_episodes(env_id, replay_csv):
@@ -149,7 +159,10 @@ def test_sensor_noise_stream_does_not_change_the_walk():
     assert np.array_equal(i1["person_pose"], i2["person_pose"])
 
 
-@pytest.mark.parametrize("env_id", ["SideBySideFigure8Obstacles-v0", "SideBySideCrowd-v0"])
+@pytest.mark.parametrize(
+    "env_id",
+    ["SideBySideFigure8Obstacles-v0", "SideBySideCrowd-v0", "SideBySideFrontal-v0", "SideBySideCorner-v0"],
+)
 def test_pickle_after_reset_and_deepcopy_mid_episode_continue_identically(env_id):
     env = make(env_id)
     env.reset(seed=1)

@@ -44,3 +44,58 @@ def test_the_corridor_reports_its_width_and_the_person_never_crosses_a_wall():
 def test_without_walls_the_formation_always_fits():
     infos = _walk("SideBySideLine-v0", 60)
     assert all(i["formation_fits"] and i["free_width_m"] == float("inf") for i in infos)
+
+
+def _person_track(env_id, steps, **kw):
+    """The person's poses with the robot held still (the person is indifferent to it)."""
+    env = gym.make(env_id, rho_lost_m=100.0, crowd={"count": 0}, **kw)
+    env.reset(seed=0)
+    poses = []
+    for _ in range(steps):
+        *_, term, trunc, info = env.step(np.zeros(2, np.float32))
+        poses.append(info["person_pose"])
+        if term or trunc:
+            break
+    return np.array(poses), env.unwrapped
+
+
+def test_the_person_walks_round_the_blind_corner_inside_the_hallway():
+    poses, env = _person_track("SideBySideCorner-v0", 1050)
+    x, y = poses[:, 0], poses[:, 1]
+    r = env.cfg.person.radius_m
+    first = x < 9.9 - r  # in the first leg: between its walls
+    assert np.all((y[first] >= -0.9 + r - 1e-6) & (y[first] <= 2.1 - r + 1e-6))
+    second = y > 2.1 + r  # in the second leg
+    assert second.any()
+    assert np.all((x[second] >= 9.9 + r - 1e-6) & (x[second] <= 12.9 - r + 1e-6))
+    # It keeps to the polyline (0,0) -> (12,0) -> (12,24) within the rounding of the corner.
+    motion = env.walker.motion
+    off = [
+        np.hypot(px - motion.point_at(motion.progress(px, py))[0], py - motion.point_at(motion.progress(px, py))[1])
+        for px, py in zip(x, y)
+    ]
+    assert max(off) < 0.5
+    assert y[-1] > 20.0  # round the corner and up the second leg
+
+
+def test_the_person_enters_the_room_through_the_door_and_stops_at_the_end():
+    poses, env = _person_track("SideBySideRoomEntrance-v0", 900)
+    x, y = poses[:, 0], poses[:, 1]
+    r = env.cfg.person.radius_m
+    crossing = (y > 1.3) & (y < 2.3)  # through the wall's line: only within the door
+    assert crossing.any()
+    assert np.all((x[crossing] >= 11.4 + r - 1e-6) & (x[crossing] <= 12.6 - r + 1e-6))
+    end = np.array(env.walker.motion.cfg.points[-1])
+    assert np.hypot(x[-1] - end[0], y[-1] - end[1]) < 0.3  # stands at its destination
+    assert env.walker.state.v < 0.05
+
+
+def test_the_formation_does_not_fit_in_the_room_door():
+    env = gym.make("SideBySideRoomEntrance-v0", rho_lost_m=100.0)
+    env.reset(seed=0)
+    infos = [env.step(np.zeros(2, np.float32))[-1] for _ in range(600)]
+    # The person in the door (centre just past the wall's line): the robot cannot be beside.
+    in_door = [i["formation_fits"] for i in infos if 1.85 <= i["person_pose"][1] <= 2.1]
+    hallway = [i["formation_fits"] for i in infos if i["person_pose"][0] < 9.0]
+    assert in_door and not any(in_door)
+    assert hallway and all(hallway)

@@ -24,6 +24,8 @@ from accompany_gym.humans.scripted import (
     StopAndGoMotion,
     TurnsConfig,
     TurnsMotion,
+    WaypointsConfig,
+    WaypointsMotion,
 )
 
 #: name -> (config class, motion class)
@@ -35,6 +37,7 @@ MOTIONS: dict[str, tuple[type[ConfigBase], type[Motion]]] = {
     "stop_and_go": (StopAndGoConfig, StopAndGoMotion),
     "random_walk": (RandomWalkConfig, RandomWalkMotion),
     "replay": (ReplayConfig, ReplayMotion),
+    "waypoints": (WaypointsConfig, WaypointsMotion),
 }
 
 

@@ -179,7 +179,7 @@ class Walker:
         dv, dw = lim.max_accel_mps2 * dt, lim.max_turn_accel_radps2 * dt
         ss, xs, ys, yaws = [0.0], [x], [y], [yaw]
         for _ in range(int(math.ceil(horizon_s / dt))):
-            v_i, w_ff, yaw_i = motion.intent(t, s_walk, st)
+            v_i, w_ff, yaw_i = motion.intent(t, s_walk, PersonState(x, y, yaw, v, w))
             intended = wrap_angle(intended + w_ff * dt) if yaw_i is None else yaw_i
             w_cmd = w_ff + gain * wrap_angle(intended - yaw)
             v_cmd = min(max(v_i, 0.0), vmax)

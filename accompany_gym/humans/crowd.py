@@ -14,7 +14,15 @@ left) over the crowd's area:
 * ``"crossing"``: from one side of the path to the other and back;
 * ``"streams"``: along the path in both directions (counter-flow), turning at its ends;
 * ``"random"``: random destinations in the area;
-* ``"mixed"``: a third of each.
+* ``"mixed"``: a third of each of those three;
+* ``"oncoming"``: starting ahead of the pair and walking towards it, along the path (with
+  ``stubborn`` bystanders coming straight down the robot's line without giving way);
+* ``"overtaking"``: along the path in the person's direction, half of them ahead and slower
+  (``slow_speed_mps``), half behind and faster (``fast_speed_mps``);
+* ``"standing"``: standing in groups of up to three (they step aside when pushed, and stay);
+* ``"routes"``: along the given polylines, waypoint by waypoint (around a corner).
+
+``area_world`` replaces the path's area by a box in the world (a room).
 
 A bystander that has not moved for ``stall_s`` gets a new random destination, so nobody
 freezes for good. The crowd is reproducible from the seed (navground's ORCA is
@@ -82,7 +90,13 @@ class Crowd:
         self.cfg = cfg
         self.rng = rng
         self.dt = dt
-        self.area = _area(np.asarray(path_xy, dtype=np.float64).reshape(-1, 2), cfg.margin_m)
+        if cfg.area_world is not None:
+            x0, y0, x1, y1 = cfg.area_world
+            self.area = _Area(
+                np.array([x0, y0]), np.array([1.0, 0.0]), np.array([0.0, 1.0]), 0.0, x1 - x0, 0.0, y1 - y0
+            )
+        else:
+            self.area = _area(np.asarray(path_xy, dtype=np.float64).reshape(-1, 2), cfg.margin_m)
         self._static = _static_geometry(obstacles)
         self.person_radius_m = person[2]
         self.robot_radius_m = robot[2]
@@ -91,11 +105,23 @@ class Crowd:
             rng.normal(cfg.speed_mean_mps, cfg.speed_std_mps, n), cfg.speed_min_mps, cfg.speed_max_mps
         )
         modes = [self._mode(k) for k in range(n)]
-        starts = self._place(n, obstacles, person, robot)
+        if cfg.goals == "overtaking":  # slower ahead (even k), faster from behind (odd k)
+            spread = rng.normal(0.0, 0.1, n)
+            speeds = np.where(
+                np.arange(n) % 2 == 0, cfg.slow_speed_mps + spread, cfg.fast_speed_mps + spread
+            )
+            speeds = np.clip(speeds, 0.2, cfg.speed_max_mps)
         self.speeds = speeds
         self.modes = modes
+        self._robot_lateral = self.area.local(robot[0], robot[1])[1]
+        #: Per bystander on a route: its route and the index of its next waypoint.
+        self.route_of = np.zeros(n, dtype=np.int64)
+        self.route_next = np.zeros(n, dtype=np.int64)
+        self.route_dir = np.ones(n, dtype=np.int64)
+        starts = self._place(n, obstacles, person, robot)
         self.goals = np.array([self._goal(k, starts[k], modes[k]) for k in range(n)]).reshape(n, 2)
         self.stalled_s = np.zeros(n)
+        self._walking = np.array([m != "standing" for m in modes], dtype=bool)
         self.time_s = 0.0
         self._build(
             positions=starts,
@@ -114,6 +140,41 @@ class Crowd:
             return self.cfg.goals
         return ("crossing", "streams", "random")[k % 3]
 
+    def _candidate(self, k: int, mode: str, placed: list[tuple[float, float]]) -> tuple[float, float]:
+        """A random start for bystander ``k`` in ``mode`` (checked by :meth:`_place`)."""
+        a, rng, c = self.area, self.rng, self.cfg
+        span = a.s_hi - a.s_lo
+        if mode == "routes":
+            r = k % len(c.routes)
+            pts = np.asarray(c.routes[r], dtype=np.float64)
+            seg = np.hypot(*np.diff(pts, axis=0).T)
+            u = float(rng.uniform(0.0, float(seg.sum())))
+            i = min(int(np.searchsorted(np.cumsum(seg), u)), len(seg) - 1)
+            f = (u - float(np.sum(seg[:i]))) / max(float(seg[i]), 1e-9)
+            p = pts[i] + f * (pts[i + 1] - pts[i])
+            jitter = rng.normal(0.0, 0.3, 2)
+            self.route_of[k], self.route_next[k], self.route_dir[k] = r, i + 1, 1
+            return float(p[0] + jitter[0]), float(p[1] + jitter[1])
+        if mode == "oncoming":
+            lat = (
+                self._robot_lateral
+                if k < c.stubborn
+                else float(np.clip(rng.normal(0.0, 1.2), a.l_lo, a.l_hi))
+            )
+            return a.world(float(rng.uniform(a.s_lo + 0.4 * span, a.s_hi)), lat)
+        if mode == "overtaking":
+            lat = float(np.clip(rng.normal(0.0, 1.2), a.l_lo, a.l_hi))
+            if k % 2 == 0:  # ahead, slower
+                return a.world(float(rng.uniform(3.0, max(3.5, min(12.0, 0.5 * a.s_hi)))), lat)
+            behind = -3.0 if a.s_lo < -3.5 else 0.5 * a.s_lo  # behind, faster
+            return a.world(float(rng.uniform(a.s_lo, behind)), lat)
+        if mode == "standing" and k % 3 and placed:  # next to the group's first member
+            ox, oy = placed[-1]
+            ang = float(rng.uniform(-math.pi, math.pi))
+            dist = 2 * c.radius_m + 0.35
+            return ox + dist * math.cos(ang), oy + dist * math.sin(ang)
+        return a.world(float(rng.uniform(a.s_lo, a.s_hi)), float(rng.uniform(a.l_lo, a.l_hi)))
+
     def _place(
         self,
         n: int,
@@ -121,13 +182,11 @@ class Crowd:
         person: tuple[float, float, float],
         robot: tuple[float, float, float],
     ) -> np.ndarray:
-        a, r, c = self.area, self.cfg.radius_m, self.cfg
+        r, c = self.cfg.radius_m, self.cfg
         out: list[tuple[float, float]] = []
-        for _ in range(n):
+        for k in range(n):
             for _try in range(200):
-                x, y = a.world(
-                    float(self.rng.uniform(a.s_lo, a.s_hi)), float(self.rng.uniform(a.l_lo, a.l_hi))
-                )
+                x, y = self._candidate(k, self.modes[k], out)
                 if obstacles is not None and obstacles.min_distance(x, y, r) < 0.1:
                     continue
                 if any(math.hypot(x - px, y - py) < pr + r + c.keep_clear_m for px, py, pr in (person, robot)):
@@ -154,6 +213,22 @@ class Crowd:
         if mode == "streams":  # along the path, to the far end
             end = a.s_lo if s > 0.5 * (a.s_lo + a.s_hi) else a.s_hi
             return a.world(end, float(np.clip(lat + rng.normal(0.0, 0.5), a.l_lo, a.l_hi)))
+        if mode == "oncoming":  # towards the pair's start, keeping to its line; then back
+            end = a.s_hi if s < a.s_lo + 1.0 else a.s_lo
+            return a.world(end, lat)
+        if mode == "overtaking":  # the person's way, to the far end
+            return a.world(a.s_hi, lat)
+        if mode == "standing":
+            return float(at[0]), float(at[1])
+        if mode == "routes":
+            route = self.cfg.routes[int(self.route_of[k])]
+            i = int(self.route_next[k])
+            if not 0 <= i < len(route):  # at an end: walk it back
+                self.route_dir[k] = -self.route_dir[k]
+                i = len(route) - 2 if i >= len(route) else 1
+            self.route_next[k] = i + self.route_dir[k]
+            x, y = route[i]
+            return float(x), float(y)
         return a.world(float(rng.uniform(a.s_lo, a.s_hi)), float(rng.uniform(a.l_lo, a.l_hi)))
 
     def _build(
@@ -180,7 +255,8 @@ class Crowd:
         self._agents: list[Any] = []
         self._behaviors: list[Any] = []
         for k in range(c.count):
-            beh = behavior_cls()
+            # A stubborn bystander heads straight for its destination, giving way to nobody.
+            beh = core.behaviors.DummyBehavior() if k < c.stubborn else behavior_cls()
             beh.optimal_speed = float(self.speeds[k])
             beh.horizon = c.horizon_s
             beh.safety_margin = c.safety_margin_m
@@ -236,8 +312,9 @@ class Crowd:
         pos = np.array([a.position for a in agents], dtype=np.float64).reshape(-1, 2)
         self.positions = pos
         arrived = np.hypot(*(pos - self.goals).T) < 0.6
+        arrived &= self._walking
         slow = np.hypot(*(pos - prev).T) < 0.05 * dt  # slower than 5 cm/s
-        self.stalled_s = np.where(slow & ~arrived, self.stalled_s + dt, 0.0)
+        self.stalled_s = np.where(slow & ~arrived & self._walking, self.stalled_s + dt, 0.0)
         for k in np.flatnonzero(arrived | (self.stalled_s > self.cfg.stall_s)):
             mode = "random" if self.stalled_s[k] > self.cfg.stall_s else self.modes[k]
             self.goals[k] = self._goal(int(k), pos[k], mode)

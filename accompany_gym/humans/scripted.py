@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from accompany_gym.config import PersonConfig
-from accompany_gym.config_base import ConfigBase, ConfigError
+from accompany_gym.config_base import ConfigBase, ConfigError, _positive
 from accompany_gym.humans.base import Motion, PersonState
 
 
@@ -299,3 +299,72 @@ class StopAndGoMotion(Motion):
         phase = t % (c.go_s + c.stop_s)
         moving = phase < c.go_s
         return (c.speed_mps if moving else 0.0), (c.turn_rate_radps if moving else 0.0), None
+
+
+# ----------------------------------------------------------------------------- waypoints
+
+
+@dataclass(frozen=True)
+class WaypointsConfig(ConfigBase):
+    """Walk along the polyline ``points`` ((x, y) [m], at least two) at ``speed_mps``, aiming
+    ``lookahead_m`` ahead along it (corners are rounded, a detour rejoins it), slowing to stand
+    at its end."""
+
+    points: tuple[tuple[float, float], ...] = ((0.0, 0.0), (10.0, 0.0))
+    speed_mps: float = 1.0
+    lookahead_m: float = 1.0
+    stop_decel_mps2: float = 0.5
+
+    def __post_init__(self) -> None:
+        if len(self.points) < 2:
+            raise ConfigError(f"waypoints: need at least 2 points, got {self.points}")
+        for a, b in zip(self.points, self.points[1:]):
+            if math.hypot(b[0] - a[0], b[1] - a[1]) < 1e-6:
+                raise ConfigError(f"waypoints: two consecutive points coincide at {a}")
+        _positive(self, "speed_mps", "lookahead_m", "stop_decel_mps2")
+
+
+class WaypointsMotion(Motion):
+    """Pure pursuit of a polyline: heading towards the point ``lookahead_m`` beyond the
+    person's projection on it (a corner, a room entrance)."""
+
+    def __init__(self, cfg: WaypointsConfig) -> None:
+        self.cfg = cfg
+        self._pts = np.asarray(cfg.points, dtype=np.float64)
+        seg = np.diff(self._pts, axis=0)
+        self._len = np.hypot(seg[:, 0], seg[:, 1])
+        self._cum = np.concatenate([[0.0], np.cumsum(self._len)])
+        self.length_m = float(self._cum[-1])
+
+    def reset(self, rng: np.random.Generator, limits: PersonConfig, dt: float) -> None:
+        _check_speed("waypoints", self.cfg.speed_mps, limits)
+
+    def start(self) -> PersonState:
+        (x0, y0), (x1, y1) = self.cfg.points[0], self.cfg.points[1]
+        return PersonState(x0, y0, math.atan2(y1 - y0, x1 - x0), self.cfg.speed_mps, 0.0)
+
+    def progress(self, x: float, y: float) -> float:
+        """Arc length [m] of the point of the polyline nearest to (x, y)."""
+        a = self._pts[:-1]
+        e = self._pts[1:] - a
+        f = np.clip(((x - a[:, 0]) * e[:, 0] + (y - a[:, 1]) * e[:, 1]) / (self._len**2), 0.0, 1.0)
+        d = np.hypot(a[:, 0] + f * e[:, 0] - x, a[:, 1] + f * e[:, 1] - y)
+        i = int(np.argmin(d))
+        return float(self._cum[i] + f[i] * self._len[i])
+
+    def point_at(self, s: float) -> tuple[float, float]:
+        s = min(max(s, 0.0), self.length_m)
+        i = min(int(np.searchsorted(self._cum, s, side="right")) - 1, len(self._len) - 1)
+        f = (s - self._cum[i]) / self._len[i]
+        p = self._pts[i] + f * (self._pts[i + 1] - self._pts[i])
+        return float(p[0]), float(p[1])
+
+    def intent(self, t: float, s: float, state: PersonState) -> tuple[float, float, float | None]:
+        c = self.cfg
+        here = self.progress(state.x, state.y)
+        left = self.length_m - here
+        speed = min(c.speed_mps, math.sqrt(2.0 * c.stop_decel_mps2 * max(left - 0.05, 0.0)))
+        if left < 0.1:
+            return 0.0, 0.0, state.yaw
+        tx, ty = self.point_at(here + c.lookahead_m)
+        return speed, 0.0, math.atan2(ty - state.y, tx - state.x)
