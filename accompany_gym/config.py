@@ -418,6 +418,10 @@ class CrowdConfig(ConfigBase):
             come head-on along the robot's line.
         slow_speed_mps, fast_speed_mps: ``goals="overtaking"``: half the bystanders walk
             ahead of the pair at the slow speed, half come from behind at the fast one.
+        replay: the bystanders are the other pedestrians of the person's recording (the
+            replay motion), walking as recorded and reacting to nobody
+            (:mod:`accompany_gym.humans.replay_crowd`); ``count`` and the fields above about
+            goals and speeds do not apply, ``radius_m`` does.
         see_robot: bystanders avoid the robot (False: it is invisible to them).
         behavior: the navground behaviour ("ORCA", "HRVO", "HL", "SocialForce").
         horizon_s: how far ahead the behaviour looks [s].
@@ -450,6 +454,12 @@ class CrowdConfig(ConfigBase):
     stubborn: int = 0
     slow_speed_mps: float = 0.6
     fast_speed_mps: float = 1.7
+    replay: bool = False
+
+    @property
+    def enabled(self) -> bool:
+        """Whether the scene has bystanders (engine-driven or replayed)."""
+        return self.replay or self.count > 0
 
     def __post_init__(self) -> None:
         if self.count < 0:
@@ -534,6 +544,12 @@ class EnvConfig(ConfigBase):
         _probability(self, "success_fraction")
         if self.rho_lost_m <= self.formation.rho_d_m:
             raise ConfigError("EnvConfig.rho_lost_m must exceed formation.rho_d_m")
+        if self.crowd.replay and self.scenario.motion != "replay":
+            raise ConfigError(
+                "crowd.replay replays the other pedestrians of the person's recording, so the "
+                f"person must replay one too (scenario.motion 'replay', not "
+                f"{self.scenario.motion!r}): use SideBySideCrowdReplay-v0"
+            )
         # A body moving farther than its radius in one physics step can pass through a thin
         # wall between two contact checks: refuse it, with the substeps that would do.
         bodies = (

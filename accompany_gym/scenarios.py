@@ -271,6 +271,20 @@ def _presets() -> dict[str, Preset]:
             "where two groups of three people stand.",
         ),
         Preset(
+            "crowd_replay",
+            {
+                "scenario": {
+                    "motion": "replay",
+                    "start_offset_low": (0.0, 0.0, 0.0),
+                    "start_offset_high": (0.0, 0.0, 0.0),
+                },
+                "crowd": {"replay": True, "keep_clear_m": 0.2},
+            },
+            600.0,
+            "A recorded walk among everybody else recorded at the time, replayed as they walked "
+            "(not reactive); the same arguments as SideBySideReplay-v0.",
+        ),
+        Preset(
             "privileged",
             {
                 "observation": "privileged",
@@ -310,6 +324,7 @@ ENV_IDS: dict[str, str] = {
     "SideBySideOvertaking-v0": "overtaking",
     "SideBySideCorner-v0": "corner",
     "SideBySideRoomEntrance-v0": "room_entrance",
+    "SideBySideCrowdReplay-v0": "crowd_replay",
 }
 
 
@@ -349,7 +364,8 @@ def resolve_config(
     if replay_kw:
         if cfg.scenario.motion != "replay":
             raise ConfigError(
-                f"{', '.join(replay_kw)} only apply to the replay scenario (SideBySideReplay-v0); "
+                f"{', '.join(replay_kw)} only apply to the replay scenarios (SideBySideReplay-v0, "
+                "SideBySideCrowdReplay-v0); "
                 f"this env's person motion is {cfg.scenario.motion!r}"
             )
         if "path" in replay_kw:

@@ -198,3 +198,61 @@ def _segment_distance(seg, x, y):
     ex, ey = seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]
     t = np.clip(((x - seg[:, 0]) * ex + (y - seg[:, 1]) * ey) / (ex * ex + ey * ey), 0, 1)
     return float(np.min(np.hypot(x - seg[:, 0] - t * ex, y - seg[:, 1] - t * ey)))
+
+
+def test_replayed_bystanders_are_where_the_recording_says_at_its_timestamps():
+    from accompany_gym.humans.replay import load_tracks
+
+    env = gym.make("SideBySideCrowdReplay-v0", recording="students003", rho_lost_m=100.0)
+    env.reset(seed=0)
+    u = env.unwrapped
+    crowd = u.crowd
+    dt = u.cfg.sim_dt_s
+    seen = {}
+    for k in range(450):
+        seen[k] = crowd.positions.copy()
+        env.step(np.zeros(2, np.float32))
+    rc = u.walker.motion.cfg
+    tracks = load_tracks(rc.source, all_parts=True)
+    checked = 0
+    for tr in tracks:
+        if tr.person_id not in crowd.person_ids:
+            continue
+        j = [i for i, pid in enumerate(crowd.person_ids) if pid == tr.person_id]
+        for t, xy in zip(tr.t0_s + tr.t, tr.xy):
+            k = (t - crowd.t0_s) / dt
+            if abs(k - round(k)) > 1e-6 or not 0 <= round(k) < 450:
+                continue
+            pos = seen[int(round(k))][j]
+            assert np.min(np.hypot(*(pos - xy).T)) < 1e-9, (tr.person_id, t)
+            checked += 1
+    assert checked > 100
+    assert crowd.count > 10 and set(crowd.companions).isdisjoint(crowd.person_ids)
+    assert u.walker.motion.track.person_id not in crowd.person_ids
+
+
+def test_replayed_bystanders_react_to_nobody_and_are_parked_when_absent():
+    from accompany_gym.humans.replay_crowd import PARK_M
+
+    runs = []
+    for action in ((0.0, 0.0), (0.5, 0.3)):
+        env = gym.make("SideBySideCrowdReplay-v0", recording="students003", rho_lost_m=100.0)
+        env.reset(seed=0)
+        crowd = env.unwrapped.crowd
+        pos = []
+        for _ in range(60):
+            *_, term, trunc, _ = env.step(np.array(action, np.float32))
+            pos.append(crowd.positions.copy())
+            if term or trunc:
+                break
+        runs.append(np.array(pos))
+    n = min(len(runs[0]), len(runs[1]))
+    assert n > 30 and np.array_equal(runs[0][:n], runs[1][:n])
+    on = crowd.active()
+    assert not on.all() and on.any()
+    assert np.all(crowd.positions[~on, 0] == PARK_M)
+
+
+def test_a_replayed_crowd_needs_a_replayed_person():
+    with pytest.raises(ConfigError, match="SideBySideCrowdReplay-v0"):
+        gym.make("SideBySideLine-v0", crowd={"replay": True})

@@ -136,6 +136,7 @@ def _equal(a, b) -> bool:
         "SideBySideFrontal-v0",
         "SideBySideCorner-v0",
         "SideBySideRoomEntrance-v0",
+        "SideBySideCrowdReplay-v0",
     ],
 )
 def test_same_seed_gives_bit_identical_episodes(env_id, replay_csv):
@@ -143,7 +144,7 @@ def test_same_seed_gives_bit_identical_episodes(env_id, replay_csv):
     b = _rollout(make(env_id, replay_csv), seed=7)
     assert _equal(a, b)
     c = _rollout(make(env_id, replay_csv), seed=8)
-    if env_id != "SideBySideReplay-v0":  # a single replayed track differs only in sensor noise
+    if "Replay" not in env_id:  # a single replayed track differs only in sensor noise
         assert not _equal(a[1][0], c[1][0])
     assert not np.array_equal(a[50][0]["lidar_ranges"], c[50][0]["lidar_ranges"])
 
@@ -161,7 +162,13 @@ def test_sensor_noise_stream_does_not_change_the_walk():
 
 @pytest.mark.parametrize(
     "env_id",
-    ["SideBySideFigure8Obstacles-v0", "SideBySideCrowd-v0", "SideBySideFrontal-v0", "SideBySideCorner-v0"],
+    [
+        "SideBySideFigure8Obstacles-v0",
+        "SideBySideCrowd-v0",
+        "SideBySideFrontal-v0",
+        "SideBySideCorner-v0",
+        "SideBySideCrowdReplay-v0",
+    ],
 )
 def test_pickle_after_reset_and_deepcopy_mid_episode_continue_identically(env_id):
     env = make(env_id)

@@ -32,7 +32,7 @@ def _roll(name, params=None, seconds=40.0, seed=0, obstacles=None, dt=DT):
     return np.array([(s.x, s.y, s.yaw, s.v, s.w) for s in states])
 
 
-SCRIPTED = ["line", "circle", "figure8", "turns", "stop_and_go", "random_walk"]
+SCRIPTED = ["line", "circle", "figure8", "turns", "stop_and_go", "random_walk", "waypoints"]
 
 
 @pytest.mark.parametrize("name", SCRIPTED)

@@ -15,6 +15,7 @@ from accompany_gym.config import EnvConfig, RewardConfig
 from accompany_gym.geometry import world_to_body
 from accompany_gym.humans import PersonState, Walker, make_motion
 from accompany_gym.humans.crowd import Crowd
+from accompany_gym.humans.replay_crowd import ReplayCrowd
 from accompany_gym.interaction import equilibrium, robot_pose_from_zeta, zeta_error, zeta_from_poses
 from accompany_gym.observation import (
     NUM_NEAREST_OBSTACLES,
@@ -204,7 +205,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             or obs_cfg.random_circles
             or obs_cfg.random_boxes
             or obs_cfg.random_moving
-            or cfg.crowd.count
+            or (cfg.crowd.count and not cfg.crowd.replay)
         ):
             path = _nominal_path(walker, cfg.scenario.duration_s)
 
@@ -236,8 +237,21 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             else None
         )
         self._walls = np.asarray(obs_cfg.segments_world, dtype=np.float64).reshape(-1, 4)
-        self.crowd: Crowd | None = None
-        if cfg.crowd.count:
+        self.crowd: Crowd | ReplayCrowd | None = None
+        if cfg.crowd.replay:
+            track = getattr(motion, "track", None)
+            assert track is not None  # EnvConfig checks the motion is a replay
+            self.crowd = ReplayCrowd(
+                cfg.crowd,
+                motion.cfg,  # type: ignore[attr-defined]
+                track,
+                sim_dt,
+                cfg.scenario.duration_s,
+                (robot_pose[0], robot_pose[1], cfg.robot.radius_m),
+            )
+            if not self.crowd.count:  # nobody else in the recording's window
+                self.crowd = None
+        elif cfg.crowd.count:
             assert path is not None
             self.crowd = Crowd(
                 cfg.crowd,
@@ -248,6 +262,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                 (robot_pose[0], robot_pose[1], cfg.robot.radius_m),
                 sim_dt,
             )
+        if self.crowd is not None:
             # Bystanders are driven circles of the obstacle geometry: the LiDAR, the distances
             # (and so collisions and the robot's push-out) and the person's own avoidance see
             # them like any moving obstacle; pymunk does not need them (a contact ends the

@@ -47,6 +47,8 @@ class Track:
     yaw: np.ndarray | None
     #: Gaps longer than ``max_gap_s`` at which the recording was split (the longest part kept).
     gaps: int = 0
+    #: When the track starts on the recording's clock [s] (its ``t`` counts from there).
+    t0_s: float = 0.0
 
     @property
     def duration_s(self) -> float:
@@ -127,6 +129,7 @@ def _load_cached(
     sample_period_s: float,
     max_gap_s: float = 2.0,
     max_duration_s: float = 3600.0,
+    all_parts: bool = False,
 ) -> tuple[Track, ...]:
     p = Path(path)
     data, header = _read_table(p)
@@ -150,7 +153,7 @@ def _load_cached(
                 f"{max_duration_s:.0f} s"
             )
         yaw = np.unwrap(data[:, 3]) if data.shape[1] >= 4 else None
-        return (Track(0, t, data[:, 1:3].copy(), yaw),)
+        return (Track(0, t, data[:, 1:3].copy(), yaw, 0, float(data[0, 0])),)
     if fmt != "ethucy":
         raise ConfigError(f"replay format must be 'auto', 'ethucy' or 'csv', got {fmt!r}")
     if data.shape[1] < 4:
@@ -170,23 +173,27 @@ def _load_cached(
         f = frames[sel]
         if len(f) < 2:
             continue
-        t = (f - f[0]) / frame_step * sample_period_s
-        keep = np.concatenate([[True], np.diff(t) > 0])
-        t, pts = t[keep], xy[sel][keep]
+        # Relative times as they always were (bit for bit); the start on the recording's clock.
+        t_rel = (f - f[0]) / frame_step * sample_period_s
+        start_s = float(f[0]) / frame_step * sample_period_s
+        keep = np.concatenate([[True], np.diff(t_rel) > 0])
+        t_rel, pts = t_rel[keep], xy[sel][keep]
         # A person who leaves the scene and comes back is two walks: split at gaps, keep the
-        # longest part (a gap is never interpolated into a long straight walk).
-        cuts = np.flatnonzero(np.diff(t) > max_gap_s) + 1
+        # longest part (a gap is never interpolated into a long straight walk), or every part.
+        cuts = np.flatnonzero(np.diff(t_rel) > max_gap_s) + 1
         gaps = len(cuts)
-        if gaps:
-            bounds = np.concatenate([[0], cuts, [len(t)]])
-            a, b = max(itertools.pairwise(bounds), key=lambda ab: t[ab[1] - 1] - t[ab[0]])
-            t, pts = t[a:b] - t[a], pts[a:b]
-        if len(t) < 2:
-            continue
-        if t[-1] > max_duration_s:
-            n = int(np.searchsorted(t, max_duration_s, side="right"))
-            t, pts = t[:n], pts[:n]
-        tracks.append(Track(int(pid), t, pts, None, gaps))
+        bounds = np.concatenate([[0], cuts, [len(t_rel)]])
+        parts = list(itertools.pairwise(bounds))
+        if not all_parts:
+            parts = [max(parts, key=lambda ab: t_rel[ab[1] - 1] - t_rel[ab[0]])]
+        for a, b in parts:
+            t, part = (t_rel[a:b] - t_rel[a] if a else t_rel[a:b]), pts[a:b]
+            if len(t) < 2:
+                continue
+            if t[-1] > max_duration_s:
+                n = int(np.searchsorted(t, max_duration_s, side="right"))
+                t, part = t[:n], part[:n]
+            tracks.append(Track(int(pid), t, part, None, gaps, start_s + float(t_rel[a])))
     return tuple(tracks)
 
 
@@ -196,19 +203,23 @@ def load_tracks(
     sample_period_s: float = 0.4,
     max_gap_s: float = 2.0,
     max_duration_s: float = 3600.0,
+    all_parts: bool = False,
 ) -> tuple[Track, ...]:
     """All tracks of a recording (cached per path and modification time). ETH/UCY tracks are
-    split at gaps longer than ``max_gap_s`` (the longest part kept, :attr:`Track.gaps`
-    counts the splits); a CSV with such a gap, or longer than ``max_duration_s``, is refused."""
+    split at gaps longer than ``max_gap_s`` (the longest part kept, or with ``all_parts``
+    every part as a track of the same id; :attr:`Track.gaps` counts the splits); a CSV with
+    such a gap, or longer than ``max_duration_s``, is refused."""
     p = Path(path)
     try:
         mtime = p.stat().st_mtime
     except OSError as exc:
         raise ConfigError(f"cannot read replay file {str(p)!r}: {exc.strerror or exc}") from exc
-    return _load_cached(str(p.resolve()), mtime, fmt, sample_period_s, max_gap_s, max_duration_s)
+    return _load_cached(
+        str(p.resolve()), mtime, fmt, sample_period_s, max_gap_s, max_duration_s, all_parts
+    )
 
 
-def _catmull_rom(t: np.ndarray, y: np.ndarray, t_new: np.ndarray) -> np.ndarray:
+def catmull_rom(t: np.ndarray, y: np.ndarray, t_new: np.ndarray) -> np.ndarray:
     """C1 cubic Hermite interpolation with Catmull-Rom (finite-difference) tangents."""
     m = np.gradient(y, t, axis=0)
     idx = np.clip(np.searchsorted(t, t_new, side="right") - 1, 0, len(t) - 2)
@@ -242,6 +253,8 @@ class ResampledTrack:
     yaw: np.ndarray
     v: np.ndarray
     w: np.ndarray
+    #: When the track starts on the recording's clock [s].
+    t0_s: float = 0.0
 
     @property
     def duration_s(self) -> float:
@@ -289,12 +302,12 @@ def resample(
     """
     n = int(math.floor(track.duration_s / dt)) + 1
     t_new = track.t[0] + dt * np.arange(n)
-    xy = _catmull_rom(track.t, track.xy, t_new)
+    xy = catmull_rom(track.t, track.xy, t_new)
     xy = _gaussian_smooth(xy, smoothing_s / dt)
     vel = np.gradient(xy, dt, axis=0)
     speed = np.hypot(vel[:, 0], vel[:, 1])
     if track.yaw is not None:
-        yaw = _catmull_rom(track.t, track.yaw[:, None], t_new)[:, 0]
+        yaw = catmull_rom(track.t, track.yaw[:, None], t_new)[:, 0]
     else:
         raw = np.arctan2(vel[:, 1], vel[:, 0])
         moving = speed >= HEADING_HOLD_SPEED_MPS
@@ -311,11 +324,13 @@ def resample(
         yaw, w = limit_heading(target, dt, max_turn_rate_radps, max_turn_accel_radps2)
         wrapped = np.mod(yaw + math.pi, 2 * math.pi) - math.pi
         return ResampledTrack(
-            track.person_id, dt, xy[:, 0].copy(), xy[:, 1].copy(), wrapped, speed, w
+            track.person_id, dt, xy[:, 0].copy(), xy[:, 1].copy(), wrapped, speed, w, track.t0_s
         )
     w = np.gradient(yaw, dt)
     wrapped = np.mod(yaw + math.pi, 2 * math.pi) - math.pi
-    return ResampledTrack(track.person_id, dt, xy[:, 0].copy(), xy[:, 1].copy(), wrapped, speed, w)
+    return ResampledTrack(
+        track.person_id, dt, xy[:, 0].copy(), xy[:, 1].copy(), wrapped, speed, w, track.t0_s
+    )
 
 
 @dataclass(frozen=True)
@@ -497,7 +512,13 @@ def _resample_cached(
 ) -> ResampledTrack:
     yaw = b"" if track.yaw is None else track.yaw.tobytes()
     turn = (limits.max_turn_rate_radps, limits.max_turn_accel_radps2)
-    key = (hash((track.t.tobytes(), track.xy.tobytes(), yaw)), track.person_id, dt, smoothing_s, turn)
+    key = (
+        hash((track.t.tobytes(), track.xy.tobytes(), yaw, track.t0_s)),
+        track.person_id,
+        dt,
+        smoothing_s,
+        turn,
+    )
     hit = _RESAMPLE_CACHE.get(key)
     if hit is None:
         if len(_RESAMPLE_CACHE) > 256:

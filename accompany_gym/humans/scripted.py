@@ -310,7 +310,7 @@ class WaypointsConfig(ConfigBase):
     ``lookahead_m`` ahead along it (corners are rounded, a detour rejoins it), slowing to stand
     at its end."""
 
-    points: tuple[tuple[float, float], ...] = ((0.0, 0.0), (10.0, 0.0))
+    points: tuple[tuple[float, float], ...] = ((0.0, 0.0), (10.0, 0.0), (10.0, 10.0))
     speed_mps: float = 1.0
     lookahead_m: float = 1.0
     stop_decel_mps2: float = 0.5
