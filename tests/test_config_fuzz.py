@@ -54,7 +54,8 @@ def _accepts_none(hint) -> bool:
 
 def test_every_env_config_field_refuses_hostile_values_cleanly():
     signal.signal(signal.SIGALRM, _alarm)
-    refused = accepted = 0
+    refused = 0
+    accepted: list[tuple[str, object]] = []
     for path, hint in leaf_paths(EnvConfig):
         if path[-1] == "motion_params":  # checked by each motion's own config
             continue
@@ -68,15 +69,18 @@ def test_every_env_config_field_refuses_hostile_values_cleanly():
                     obs, reward, *_ = env.step(np.zeros(2, np.float32))
                     assert np.isfinite(reward), (path, value)
                     assert all(np.isfinite(v).all() for v in obs.values()), (path, value)
-                accepted += 1
+                accepted.append((".".join(path), value))
             except ConfigError:
                 refused += 1
             except Hang:
                 pytest.fail(f"{'.'.join(path)} = {value!r} hangs")
             finally:
                 signal.alarm(0)
-    # Only an empty tuple ([]) for an obstacle list is a legal hostile value.
-    assert accepted <= 4, accepted
+    # Only an empty list for a list field (obstacles, crowd routes) is a legal hostile value.
+    assert accepted and all(
+        value == [] and typing.get_origin(dict(leaf_paths(EnvConfig))[tuple(p.split("."))]) is tuple
+        for p, value in accepted
+    ), accepted
     assert refused > 600
 
 
