@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -103,6 +104,9 @@ class PersonConfig(ConfigBase):
     companion: bool = False
     companion_slow_lag_m: float = 0.5
     companion_wait_lag_m: float = 2.0
+    #: Multiplies every motion's walking speed (a replayed recording plays this much faster);
+    #: the domain randomisation draws it per episode.
+    speed_scale: float = 1.0
 
     def __post_init__(self) -> None:
         _positive(
@@ -116,6 +120,8 @@ class PersonConfig(ConfigBase):
         )
         _non_negative(self, "avoid_clearance_m", "heading_gain_per_s", "companion_slow_lag_m")
         _at_most(self, 10.0, "companion_slow_lag_m", "companion_wait_lag_m")
+        _positive(self, "speed_scale")
+        _at_most(self, 3.0, "speed_scale")
         if self.companion_wait_lag_m <= self.companion_slow_lag_m:
             raise ConfigError(
                 "PersonConfig.companion_wait_lag_m must exceed companion_slow_lag_m"
@@ -499,6 +505,132 @@ class CrowdConfig(ConfigBase):
 
 
 
+# ----------------------------------------------------------------------------- randomisation
+
+Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class RandomizeConfig(ConfigBase):
+    """Domain randomisation: each range ``(low, high)`` is drawn uniformly at every reset from
+    the episode's seed (its own stream: the walk, the obstacles and the noise draws stay as
+    they were); ``None`` keeps the configured value. Factors (``*_scale``) multiply the
+    configured values. The observation layout and the action's scale (fractions of the
+    configured ``robot.max_speed_mps`` and ``max_turn_rate_radps``) never change; the drive
+    saturates at the episode's limits. The drawn config of the episode is
+    ``env.unwrapped.episode_cfg``; :meth:`apply` makes it from one uniform number per field.
+
+    Args:
+        emtm_latency_s, lidar_latency_s: sensor latencies [s].
+        emtm_noise_scale: factor on the EMTM position and yaw noise.
+        lidar_noise_scale: factor on the LiDAR range noise and dropout probability.
+        odometry_noise_scale: factor on the odometry noise.
+        robot_max_speed_scale: factor on the robot's speed and turn-rate limits.
+        robot_accel_scale: factor on its acceleration limits.
+        actuation_delay_s: the drive's delay [s].
+        person_speed_scale: factor on the person's walking speed (``person.speed_scale``).
+        crowd_count: the number of bystanders, integers ``(low, high)`` inclusive.
+    """
+
+    emtm_latency_s: Range | None = None
+    lidar_latency_s: Range | None = None
+    emtm_noise_scale: Range | None = None
+    lidar_noise_scale: Range | None = None
+    odometry_noise_scale: Range | None = None
+    robot_max_speed_scale: Range | None = None
+    robot_accel_scale: Range | None = None
+    actuation_delay_s: Range | None = None
+    person_speed_scale: Range | None = None
+    crowd_count: tuple[int, int] | None = None
+
+    #: Largest value allowed for each range's high end.
+    LIMITS: typing.ClassVar[dict[str, float]] = {
+        "emtm_latency_s": 1.0,
+        "lidar_latency_s": 1.0,
+        "emtm_noise_scale": 10.0,
+        "lidar_noise_scale": 10.0,
+        "odometry_noise_scale": 10.0,
+        "robot_max_speed_scale": 2.0,
+        "robot_accel_scale": 5.0,
+        "actuation_delay_s": 0.5,
+        "person_speed_scale": 2.0,
+        "crowd_count": 200,
+    }
+
+    def __post_init__(self) -> None:
+        for name, limit in self.LIMITS.items():
+            rng = getattr(self, name)
+            if rng is None:
+                continue
+            lo, hi = rng
+            scale = name.endswith("_scale")
+            if not (0 <= lo <= hi <= limit) or (scale and lo <= 0):
+                raise ConfigError(
+                    f"RandomizeConfig.{name} must be (low, high) with "
+                    f"{'0 <' if scale else '0 <='} low <= high <= {limit}, got {rng}"
+                )
+
+    @property
+    def enabled(self) -> bool:
+        return any(getattr(self, name) is not None for name in self.LIMITS)
+
+    def apply(self, cfg: EnvConfig, unit: typing.Sequence[float]) -> EnvConfig:
+        """The episode's config: ``cfg`` with each range set at ``low + u (high - low)``,
+        ``u`` from ``unit`` (one number in [0, 1] per field of :attr:`LIMITS`, in order)."""
+        if len(unit) != len(self.LIMITS):
+            raise ValueError(f"apply needs {len(self.LIMITS)} numbers in [0, 1], got {len(unit)}")
+        at = dict(zip(self.LIMITS, unit))
+
+        def value(name: str, default: float) -> float:
+            rng = getattr(self, name)
+            if rng is None:
+                return default
+            return rng[0] + float(at[name]) * (rng[1] - rng[0])
+
+        rep = dataclasses.replace
+        e, li, o, r = cfg.emtm, cfg.lidar, cfg.odometry, cfg.robot
+        f_emtm = value("emtm_noise_scale", 1.0)
+        f_lidar = value("lidar_noise_scale", 1.0)
+        f_odom = value("odometry_noise_scale", 1.0)
+        f_speed = value("robot_max_speed_scale", 1.0)
+        f_acc = value("robot_accel_scale", 1.0)
+        count = cfg.crowd.count
+        if self.crowd_count is not None:
+            lo, hi = self.crowd_count
+            count = min(int(lo + math.floor(float(at["crowd_count"]) * (hi - lo + 1))), hi)
+        return rep(
+            cfg,
+            emtm=rep(
+                e,
+                latency_s=value("emtm_latency_s", e.latency_s),
+                pos_noise_std_m=e.pos_noise_std_m * f_emtm,
+                yaw_noise_std_rad=e.yaw_noise_std_rad * f_emtm,
+            ),
+            lidar=rep(
+                li,
+                latency_s=value("lidar_latency_s", li.latency_s),
+                range_noise_std_m=li.range_noise_std_m * f_lidar,
+                dropout_prob=min(li.dropout_prob * f_lidar, 1.0),
+            ),
+            odometry=rep(
+                o,
+                speed_noise_std_mps=o.speed_noise_std_mps * f_odom,
+                turn_rate_noise_std_radps=o.turn_rate_noise_std_radps * f_odom,
+            ),
+            robot=rep(
+                r,
+                max_speed_mps=r.max_speed_mps * f_speed,
+                max_turn_rate_radps=r.max_turn_rate_radps * f_speed,
+                max_accel_mps2=r.max_accel_mps2 * f_acc,
+                max_angular_accel_radps2=r.max_angular_accel_radps2 * f_acc,
+                actuation_delay_s=value("actuation_delay_s", r.actuation_delay_s),
+            ),
+            person=rep(cfg.person, speed_scale=value("person_speed_scale", cfg.person.speed_scale)),
+            crowd=rep(cfg.crowd, count=count),
+            randomize=RandomizeConfig(),
+        )
+
+
 # ----------------------------------------------------------------------------- env
 
 
@@ -530,6 +662,7 @@ class EnvConfig(ConfigBase):
     reward: RewardConfig = field(default_factory=RewardConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     crowd: CrowdConfig = field(default_factory=CrowdConfig)
+    randomize: RandomizeConfig = field(default_factory=RandomizeConfig)
 
     def __post_init__(self) -> None:
         _positive(self, "ctrl_dt_s", "rho_lost_m", "max_age_s")
@@ -544,6 +677,15 @@ class EnvConfig(ConfigBase):
         _probability(self, "success_fraction")
         if self.rho_lost_m <= self.formation.rho_d_m:
             raise ConfigError("EnvConfig.rho_lost_m must exceed formation.rho_d_m")
+        if self.randomize.enabled:  # every draw must be a valid config: check both ends now
+            for end in (0.0, 1.0):
+                try:
+                    self.randomize.apply(self, [end] * len(self.randomize.LIMITS))
+                except ConfigError as exc:
+                    raise ConfigError(
+                        f"randomize: at the {'low' if end == 0 else 'high'} end of its ranges "
+                        f"the config is invalid: {exc}"
+                    ) from exc
         if self.crowd.replay and self.scenario.motion != "replay":
             raise ConfigError(
                 "crowd.replay replays the other pedestrians of the person's recording, so the "

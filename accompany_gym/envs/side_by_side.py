@@ -29,7 +29,7 @@ from accompany_gym.sensors.lidar import RayCaster
 from accompany_gym.world import CONTACT_TOLERANCE_M, DiffDrive, NominalPath, World, build_obstacles
 
 # Appending a stream keeps the others as they were (SeedSequence children are indexed).
-_STREAMS = ("motion", "obstacles", "start", "emtm", "lidar", "odometry", "crowd")
+_STREAMS = ("motion", "obstacles", "start", "emtm", "lidar", "odometry", "crowd", "randomize")
 #: Walls farther than this across the person's heading do not narrow the way [m].
 WALL_RAY_M = 10.0
 #: Clearance the formation needs between the robot (or the person) and a wall [m].
@@ -188,10 +188,16 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
-        cfg = self.cfg
-        sim_dt = cfg.sim_dt_s
+        sim_dt = self.cfg.sim_dt_s
         root = np.random.SeedSequence(int(self.np_random.integers(2**63)))
         rngs = dict(zip(_STREAMS, (np.random.default_rng(s) for s in root.spawn(len(_STREAMS)))))
+        # Domain randomisation: this episode's sensors, drive, walking speed and crowd size.
+        rand = self.cfg.randomize
+        cfg = self.episode_cfg = (
+            rand.apply(self.cfg, rngs["randomize"].uniform(size=len(rand.LIMITS)).tolist())
+            if rand.enabled
+            else self.cfg
+        )
 
         motion = copy.deepcopy(self._motion)
         motion.reset(rngs["motion"], cfg.person, sim_dt)
@@ -631,7 +637,7 @@ def _nominal_path(walker: Walker, horizon_s: float) -> NominalPath:
     within about 0.2 m over 20 s; it only serves to place obstacles near the path.
     """
     fast = getattr(walker.motion, "nominal_path", None)
-    if fast is not None:  # a motion that can preview itself vectorised
+    if fast is not None and walker.limits.speed_scale == 1.0:  # a vectorised preview
         s, x, y, yaw = fast(horizon_s)
     else:
         s, x, y, yaw = walker.preview(horizon_s, 0.1)

@@ -117,14 +117,15 @@ class Walker:
         lim = self.limits
         st = self.state
         pace = self.pace = self._companion_pace()
+        rate = pace * lim.speed_scale
         if self.motion.kinematic:  # a recording: its clock slows with the pace
-            self.t += dt * pace
+            self.t += dt * rate
             rec = self.motion.state_at(self.t)
-            self.state = PersonState(rec.x, rec.y, rec.yaw, rec.v * pace, rec.w * pace)
+            self.state = PersonState(rec.x, rec.y, rec.yaw, rec.v * rate, rec.w * rate)
             self.s += self.state.v * dt
             return self.state
         v_i, w_ff, yaw_i = self.motion.intent(self.t, self.s, st)
-        v_i *= pace
+        v_i *= rate
         if yaw_i is None:
             self.intended_yaw = wrap_angle(self.intended_yaw + w_ff * dt)
         else:
@@ -159,16 +160,17 @@ class Walker:
         motion = self.motion
         lim = self.limits
         st = motion.start()
+        scale = lim.speed_scale
         if motion.kinematic:
             n = int(math.ceil(horizon_s / dt))
             out: tuple[list[float], ...] = ([0.0], [st.x], [st.y], [st.yaw])
             s_acc = 0.0
             for k in range(1, n + 1):
-                st = motion.state_at(k * dt)
-                s_acc += st.v * dt
+                st = motion.state_at(k * dt * scale)
+                s_acc += st.v * scale * dt
                 for lst, val in zip(out, (s_acc, st.x, st.y, st.yaw)):
                     lst.append(val)
-                if motion.finished(k * dt):
+                if motion.finished(k * dt * scale):
                     break
             return out
         x, y, yaw, v, w = st.x, st.y, st.yaw, st.v, st.w
@@ -180,6 +182,7 @@ class Walker:
         ss, xs, ys, yaws = [0.0], [x], [y], [yaw]
         for _ in range(int(math.ceil(horizon_s / dt))):
             v_i, w_ff, yaw_i = motion.intent(t, s_walk, PersonState(x, y, yaw, v, w))
+            v_i *= scale
             intended = wrap_angle(intended + w_ff * dt) if yaw_i is None else yaw_i
             w_cmd = w_ff + gain * wrap_angle(intended - yaw)
             v_cmd = min(max(v_i, 0.0), vmax)
