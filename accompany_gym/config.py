@@ -424,6 +424,10 @@ class CrowdConfig(ConfigBase):
             come head-on along the robot's line.
         slow_speed_mps, fast_speed_mps: ``goals="overtaking"``: half the bystanders walk
             ahead of the pair at the slow speed, half come from behind at the fast one.
+        legs: the LiDAR sees each bystander as two legs (discs of ``leg_radius_m``,
+            ``leg_spacing_m`` apart across the walking direction, swinging fore and aft by up
+            to ``leg_swing_m`` once per ``stride_m`` walked) instead of one body disc; bodies
+            still collide. Real 2-D LiDARs at shin height see legs.
         replay: the bystanders are the other pedestrians of the person's recording (the
             replay motion), walking as recorded and reacting to nobody
             (:mod:`accompany_gym.humans.replay_crowd`); ``count`` and the fields above about
@@ -461,6 +465,11 @@ class CrowdConfig(ConfigBase):
     slow_speed_mps: float = 0.6
     fast_speed_mps: float = 1.7
     replay: bool = False
+    legs: bool = False
+    leg_radius_m: float = 0.06
+    leg_spacing_m: float = 0.2
+    leg_swing_m: float = 0.15
+    stride_m: float = 1.4
 
     @property
     def enabled(self) -> bool:
@@ -490,6 +499,16 @@ class CrowdConfig(ConfigBase):
             )
         _positive(self, "slow_speed_mps", "fast_speed_mps")
         _at_most(self, 3.0, "slow_speed_mps", "fast_speed_mps")
+        _positive(self, "leg_radius_m", "stride_m")
+        _non_negative(self, "leg_spacing_m", "leg_swing_m")
+        _at_most(self, 5.0, "stride_m")
+        if self.leg_radius_m + 0.5 * self.leg_spacing_m > self.radius_m + 1e-9:
+            raise ConfigError(
+                "CrowdConfig: the legs must fit in the body: leg_radius_m + leg_spacing_m / 2 "
+                f"= {self.leg_radius_m + 0.5 * self.leg_spacing_m:.3f} m > radius_m = {self.radius_m} m"
+            )
+        if self.leg_swing_m > self.radius_m:
+            raise ConfigError(f"CrowdConfig.leg_swing_m must be <= radius_m = {self.radius_m} m")
         if self.area_world is not None:
             x0, y0, x1, y1 = self.area_world
             if not (x1 - x0 >= 1.0 and y1 - y0 >= 1.0):

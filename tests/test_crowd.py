@@ -256,3 +256,45 @@ def test_replayed_bystanders_react_to_nobody_and_are_parked_when_absent():
 def test_a_replayed_crowd_needs_a_replayed_person():
     with pytest.raises(ConfigError, match="SideBySideCrowdReplay-v0"):
         gym.make("SideBySideLine-v0", crowd={"replay": True})
+
+
+def test_with_legs_the_lidar_sees_two_legs_per_bystander_where_the_gait_puts_them():
+    kw = dict(
+        crowd={"legs": True, "count": 12},
+        lidar={"num_beams": 720, "range_noise_std_m": 0.0, "dropout_prob": 0.0, "rate_hz": 30.0},
+        rho_lost_m=100.0,
+    )
+    env = gym.make("SideBySideCrossing-v0", **kw)
+    env.reset(seed=1)
+    u = env.unwrapped
+    cfg = u.cfg
+    angles = cfg.lidar.angle_min_rad + np.arange(720) * cfg.lidar.fov_rad / 720
+    on_leg = 0
+    for _ in range(150):
+        obs, *_ = env.step(np.zeros(2, np.float32))
+        centres, radii = u.scan_circles()
+        body = u.world.obstacles.centres[u._bystanders]
+        n = len(body)
+        legs = centres[-2 * n :]
+        assert np.allclose(radii[-2 * n :], cfg.crowd.leg_radius_m)
+        # The pair is symmetric about the body's centre, spacing apart across, within the swing.
+        np.testing.assert_allclose(0.5 * (legs[:n] + legs[n:]), body, atol=1e-12)
+        gap = np.hypot(*(legs[:n] - legs[n:]).T)
+        c = cfg.crowd
+        assert np.all(gap >= c.leg_spacing_m - 1e-12)
+        assert np.all(gap <= np.hypot(c.leg_spacing_m, 2 * c.leg_swing_m) + 1e-12)
+        # Every return near a bystander lies on a leg, none on its body's outline.
+        scan, _ = u.lidar.read(u.t)
+        x, y, yaw = u.world.robot_pose()
+        r = scan.ranges
+        hit = r < cfg.lidar.max_range_m - 1e-9
+        px = x + r[hit] * np.cos(yaw + angles[hit])
+        py = y + r[hit] * np.sin(yaw + angles[hit])
+        d_body = np.min(np.hypot(px[:, None] - body[None, :, 0], py[:, None] - body[None, :, 1]), axis=1)
+        near = d_body < c.radius_m + 0.01
+        d_leg = np.min(np.hypot(px[near, None] - legs[None, :, 0], py[near, None] - legs[None, :, 1]), axis=1)
+        np.testing.assert_allclose(d_leg, c.leg_radius_m, atol=1e-6)
+        on_leg += int(near.sum())
+    assert on_leg > 50
+    # Walking bystanders swing their legs: the pairs are not always side by side.
+    assert np.max(gap) > c.leg_spacing_m + 0.05

@@ -14,7 +14,7 @@ from gymnasium import spaces
 from accompany_gym.config import EnvConfig, RewardConfig
 from accompany_gym.geometry import world_to_body
 from accompany_gym.humans import PersonState, Walker, make_motion
-from accompany_gym.humans.crowd import Crowd
+from accompany_gym.humans.crowd import Crowd, Legs
 from accompany_gym.humans.replay_crowd import ReplayCrowd
 from accompany_gym.interaction import equilibrium, robot_pose_from_zeta, zeta_error, zeta_from_poses
 from accompany_gym.observation import (
@@ -277,6 +277,11 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                 [obstacles.add_driven_circle(x, y, cfg.crowd.radius_m) for x, y in self.crowd.positions],
                 dtype=np.int64,
             )
+        self._legs = (
+            Legs(cfg.crowd, self.crowd.positions)
+            if self.crowd is not None and cfg.crowd.legs
+            else None
+        )
 
         self.world = World(
             obstacles,
@@ -364,6 +369,8 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                     (rx, ry, v * math.cos(ryaw), v * math.sin(ryaw)),
                 )
             world.step(v, w, person_next, sim_dt, driven)
+            if self._legs is not None:
+                self._legs.step(driven, sim_dt)
             self.t = world.t
             self.emtm.update(self.t, world.robot_pose(), person_next.pose)
             self._lidar_update()
@@ -373,11 +380,22 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
     # ------------------------------------------------------------------ pieces
 
+    def scan_circles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every disc the LiDAR sees now: centres (N, 2) [m], radii (N,) [m] (obstacles, the
+        person, and the bystanders' bodies or, with ``crowd.legs``, their legs)."""
+        centres, radii = self.world.lidar_circles()
+        if self._legs is None:
+            return centres, radii
+        keep = np.ones(len(radii), dtype=bool)
+        keep[self._bystanders] = False
+        legs, leg_r = self._legs.circles(centres[self._bystanders])
+        return np.concatenate([centres[keep], legs]), np.concatenate([radii[keep], leg_r])
+
     def _lidar_update(self, warm: bool = False) -> None:
         world = self.world
         if not warm and not self.lidar.clock.due(self.t):
             return
-        centres, radii = world.lidar_circles()
+        centres, radii = self.scan_circles()
         if warm:
             self.lidar.warm_start(world.robot_pose(), centres, radii, world.obstacles.segments)
         else:

@@ -392,3 +392,43 @@ def _static_geometry(obstacles: Any) -> dict[str, list[tuple[float, ...]]]:
     ]
     segments = [tuple(float(v) for v in seg) for seg in obstacles.segments]
     return {"segments": segments, "circles": circles}
+
+
+class Legs:
+    """What a shin-height LiDAR sees of walking bystanders: two legs each.
+
+    Each leg is a disc of ``leg_radius_m``, ``leg_spacing_m / 2`` to either side of the body's
+    centre across its walking direction, and swinging along it in antiphase by
+    ``leg_swing_m * sin(phase)`` (scaled by the speed up to 1.3 m/s; side by side when
+    standing); the phase advances by 2 pi per ``stride_m`` walked. The heading is the
+    direction of motion, held while nearly standing.
+    """
+
+    def __init__(self, cfg: CrowdConfig, positions: np.ndarray) -> None:
+        self.cfg = cfg
+        n = len(positions)
+        self.heading = np.zeros(n)
+        self.phase = np.zeros(n)
+        self.speed = np.zeros(n)
+        self._last = positions.copy()
+
+    def step(self, positions: np.ndarray, dt: float) -> None:
+        d = positions - self._last
+        dist = np.hypot(d[:, 0], d[:, 1])
+        moving = dist > 0.1 * dt  # faster than 0.1 m/s
+        self.heading = np.where(moving, np.arctan2(d[:, 1], d[:, 0]), self.heading)
+        self.phase = np.mod(self.phase + 2 * math.pi * dist / self.cfg.stride_m, 2 * math.pi)
+        self.speed = dist / dt
+        self._last = positions.copy()
+
+    def circles(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Leg centres (2n, 2) (left legs, then right legs) and radii (2n,)."""
+        c = self.cfg
+        f = np.column_stack([np.cos(self.heading), np.sin(self.heading)])
+        lat = np.column_stack([-f[:, 1], f[:, 0]])
+        swing = c.leg_swing_m * np.minimum(self.speed / 1.3, 1.0) * np.sin(self.phase)
+        half = 0.5 * c.leg_spacing_m
+        left = positions + half * lat + swing[:, None] * f
+        right = positions - half * lat - swing[:, None] * f
+        centres = np.concatenate([left, right])
+        return centres, np.full(len(centres), c.leg_radius_m)
