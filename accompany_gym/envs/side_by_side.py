@@ -369,7 +369,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                     (rx, ry, v * math.cos(ryaw), v * math.sin(ryaw)),
                 )
             world.step(v, w, person_next, sim_dt, driven)
-            if self._legs is not None:
+            if self._legs is not None and driven is not None:
                 self._legs.step(driven, sim_dt)
             self.t = world.t
             self.emtm.update(self.t, world.robot_pose(), person_next.pose)
