@@ -124,6 +124,16 @@ def bench_lidar(num_beams: int, n_scenes: int, seed: int = 0) -> dict[str, float
     }
 
 
+#: The crowd scenes timed against SideBySide-v0 (the replay: everybody in its first window).
+CROWD_SCENES = (
+    "SideBySideCrowd-v0",
+    "SideBySideCrossing-v0",
+    "SideBySideFrontal-v0",
+    "SideBySideCorner-v0",
+    "SideBySideCrowdReplay-v0",
+)
+
+
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -152,14 +162,17 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     print()
     print("Crowd scenes at 64 beams (bystanders on navground, one decision per physics step),")
     print("as a ratio to SideBySide-v0 at 64 beams in this run (target >= 0.5x and 4,000 steps/s):")
-    print(f"{'env':>22} {'bystanders':>10} {'steps/s':>9} {'w/o resets':>11} {'ratio':>6}")
+    print(f"{'env':>25} {'bystanders':>10} {'steps/s':>9} {'w/o resets':>11} {'ratio':>6}")
     base = results["env_64"]["steps_per_s"]
-    for env_id in ("SideBySideCrowd-v0", "SideBySideCrossing-v0"):
+    for env_id in CROWD_SCENES:
         r = bench_steps(64, n_steps, env_id=env_id)
         results[f"crowd_{env_id}"] = r
-        n = make_env(64, env_id).unwrapped.cfg.crowd.count
+        probe = make_env(64, env_id)
+        probe.reset(seed=0)
+        crowd = probe.unwrapped.crowd
+        n = 0 if crowd is None else len(crowd.positions)
         print(
-            f"{env_id:>22} {n:>10} {r['steps_per_s']:>9.0f} {r['steps_per_s_no_reset']:>11.0f} "
+            f"{env_id:>25} {n:>10} {r['steps_per_s']:>9.0f} {r['steps_per_s_no_reset']:>11.0f} "
             f"{r['steps_per_s'] / base:>5.2f}x"
         )
     print()

@@ -1,14 +1,19 @@
-"""Policies in the real-world scenes: bystanders, a corridor, a doorway. Outcomes and social
+"""Policies in the real-world scenes: crowds, crossing, head-on and same-way traffic, a
+corridor, a doorway, a blind corner, a room entrance, replayed real crowds. Outcomes and social
 metrics over seeded episodes (the baseline the next expert must beat).
 
 Run:  python -m eval.scenes                          (scripted, mpc, pid; 10 seeds each)
       python -m eval.scenes --policies mpc dagger --seeds 20 --markdown docs/results.md
 
-For each scene and policy: the outcomes (CrowdNav's classes: success, collision with what,
-person lost, timeout), the smallest distance to a bystander, the share of steps with a
-bystander inside the robot's intimate (0.45 m) and personal (1.2 m) space, the share of steps
-where the formation fits, and the in-formation share over those steps
-(:mod:`accompany_gym.metrics`).
+Two tables per run (:mod:`accompany_gym.metrics` defines every figure):
+
+* outcomes, in CrowdNav's classes (success, collision with what, person lost, timeout), with
+  the collisions split by who moved into whom (robot / other);
+* social and formation figures: the smallest distance to a bystander, the share of steps with
+  a bystander inside the robot's intimate (0.45 m) and personal (1.2 m) space, intimate-space
+  entries charged to the robot / to the bystander, bystanders cutting between the robot and
+  the person, where the formation fits and the in-formation share there, the Repiso-style
+  formation score, and the median time to rejoin after a narrow place.
 """
 
 from __future__ import annotations
@@ -25,14 +30,27 @@ from eval.common import Episode, cli, fmt, rollout
 SCENES = (
     "SideBySideCrowd-v0",
     "SideBySideCrossing-v0",
+    "SideBySideFrontal-v0",
+    "SideBySideOvertaking-v0",
     "SideBySideCorridor-v0",
     "SideBySideDoorway-v0",
+    "SideBySideCorner-v0",
+    "SideBySideRoomEntrance-v0",
+    "SideBySideCrowdReplay-v0",
 )
 OUTCOMES = ("success", "collision:obstacle", "collision:bystander", "collision:person", "person_lost", "timeout")
 
 
 def _run(job: tuple[str, str, int]) -> Episode:
-    return rollout(*job)
+    env, policy, seed = job
+    # The replayed crowd draws its walk among the recording's tracks: one per seed.
+    kwargs = {"random_track": True} if "Replay" in env else None
+    return rollout(env, policy, seed, kwargs)
+
+
+def _nanmedian(values: list[float]) -> float:
+    finite = [v for v in values if v == v]
+    return float(np.median(finite)) if finite else float("nan")
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
@@ -51,14 +69,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     jobs = [(env, pol, s) for env in a.scenes for pol in a.policies for s in seeds]
     with ProcessPoolExecutor(max_workers=a.workers) as pool:
         eps = list(pool.map(_run, jobs))
-    print(f"\n### Scenes: seeds {seeds[0]}..{seeds[-1]}, default noisy sensors\n")
-    print(
-        "| scene | policy | success | collision obstacle / bystander / person | person lost | "
-        "timeout | min bystander distance [m] | intimate | personal | formation fits | "
-        "in formation where it fits |"
-    )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     out: dict[str, dict[str, float]] = {}
+    rows_outcome, rows_social = [], []
     k = 0
     for env in a.scenes:
         for pol in a.policies:
@@ -69,17 +81,43 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             m["min_bystander_distance_m"] = float(
                 np.min([e.metrics["min_bystander_distance_m"] for e in group])
             )
+            for key in ("collisions_robot_caused", "collisions_other_caused", "intimate_entries_robot",
+                        "intimate_entries_bystander", "cut_throughs"):
+                m[key] = float(np.sum([e.metrics[key] for e in group]))
+            m["rejoin_time_s"] = _nanmedian([e.metrics["rejoin_time_s"] for e in group])
+            m["formation_score"] = _nanmedian([e.metrics["formation_score"] for e in group])
             m.update({f"n_{o}": float(counts[o]) for o in OUTCOMES})
             out[f"{env}/{pol}"] = m
             n = len(group)
-            print(
+            rows_outcome.append(
                 f"| {env} | {pol} | {counts['success']}/{n} | "
                 f"{counts['collision:obstacle']} / {counts['collision:bystander']} / "
-                f"{counts['collision:person']} | {counts['person_lost']} | {counts['timeout']} | "
-                f"{fmt(m['min_bystander_distance_m'], 2)} | {fmt(100 * m['intimate_fraction'], 1)} % | "
-                f"{fmt(100 * m['personal_fraction'], 1)} % | {fmt(100 * m['fits_fraction'], 0)} % | "
-                f"{fmt(100 * m['in_formation_where_fits'], 0)} % |"
+                f"{counts['collision:person']} | {int(m['collisions_robot_caused'])} / "
+                f"{int(m['collisions_other_caused'])} | {counts['person_lost']} | {counts['timeout']} |"
             )
+            rows_social.append(
+                f"| {env} | {pol} | {fmt(m['min_bystander_distance_m'], 2)} | "
+                f"{fmt(100 * m['intimate_fraction'], 1)} % | {fmt(100 * m['personal_fraction'], 1)} % | "
+                f"{int(m['intimate_entries_robot'])} / {int(m['intimate_entries_bystander'])} | "
+                f"{int(m['cut_throughs'])} | {fmt(100 * m['fits_fraction'], 0)} % | "
+                f"{fmt(100 * m['in_formation_where_fits'], 0)} % | {fmt(m['formation_score'], 2)} | "
+                f"{fmt(m['rejoin_time_s'], 1)} |"
+            )
+    print(f"\n### Outcomes: seeds {seeds[0]}..{seeds[-1]}, default noisy sensors\n")
+    print(
+        "| scene | policy | success | collision obstacle / bystander / person | "
+        "collisions caused by robot / other | person lost | timeout |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("\n".join(rows_outcome))
+    print(f"\n### Social and formation figures: seeds {seeds[0]}..{seeds[-1]}\n")
+    print(
+        "| scene | policy | min bystander distance [m] | intimate | personal | "
+        "intimate entries robot / bystander | cut-throughs | formation fits | "
+        "in formation where it fits | formation score (median) | rejoin [s] (median) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("\n".join(rows_social))
     return out
 
 

@@ -51,20 +51,10 @@ def test_gymnasium_check_env_with_warnings_as_errors(env_id, replay_csv):
     env.close()
 
 
-@pytest.mark.parametrize(
-    "env_id",
-    [
-        "SideBySide-v0",
-        "SideBySideFigure8Obstacles-v0",
-        "SideBySidePrivileged-v0",
-        "SideBySideCrowd-v0",
-        "SideBySideFrontal-v0",
-        "SideBySideCorner-v0",
-    ],
-)
-def test_sb3_check_env(env_id):
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_sb3_check_env(env_id, replay_csv):
     sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
-    env = make(env_id, lidar={"num_beams": 32})
+    env = make(env_id, replay_csv, lidar={"num_beams": 32})
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         sb3.check_env(env.unwrapped, warn=True)
@@ -86,7 +76,11 @@ def test_vector_envs_sync_async_and_sb3_subproc():
 
     # Subprocesses start fresh: "module:id" makes gym.make import the package there first.
     # The crowd scene pickles its navground world as plain state to get there.
-    for env_id in ("accompany_gym:SideBySide-v0", "accompany_gym:SideBySideCrowd-v0"):
+    for env_id in (
+        "accompany_gym:SideBySide-v0",
+        "accompany_gym:SideBySideCrowd-v0",
+        "accompany_gym:SideBySideCrowdReplay-v0",
+    ):
         venv = vec_env.make_vec_env(
             env_id,
             n_envs=2,
@@ -99,6 +93,7 @@ def test_vector_envs_sync_async_and_sb3_subproc():
             obs, rew, done, info = venv.step(np.zeros((2, 2), np.float32))
         assert obs["lidar_ranges"].shape == (2, 16)
         assert all(np.isfinite(i["bystander_distance_m"]) == ("Crowd" in env_id) for i in info)
+        assert all("collision_mover" in i and "bystander_between" in i for i in info)
         venv.close()
 
 
@@ -134,6 +129,9 @@ def _equal(a, b) -> bool:
         "SideBySideCrowd-v0",
         "SideBySideCrossing-v0",
         "SideBySideFrontal-v0",
+        "SideBySideOvertaking-v0",
+        "SideBySideCorridor-v0",
+        "SideBySideDoorway-v0",
         "SideBySideCorner-v0",
         "SideBySideRoomEntrance-v0",
         "SideBySideCrowdReplay-v0",

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import accompany_gym  # noqa: F401
 
@@ -99,3 +100,41 @@ def test_the_formation_does_not_fit_in_the_room_door():
     hallway = [i["formation_fits"] for i in infos if i["person_pose"][0] < 9.0]
     assert in_door and not any(in_door)
     assert hallway and all(hallway)
+
+
+def test_walls_agree_with_the_lidar_ray_caster_and_the_obstacle_distances():
+    """Walls.across and Walls.clear against independent computations: the LiDAR's ray caster
+    and ObstacleSet.min_distance, on random walls and points."""
+    import math
+
+    from accompany_gym.sensors.lidar import RayCaster
+    from accompany_gym.world.obstacles import ObstacleSet
+    from accompany_gym.world.walls import Walls
+
+    rng = np.random.default_rng(0)
+    none_c, none_r = np.zeros((0, 2)), np.zeros(0)
+    side_rays = RayCaster(np.array([0.5 * math.pi, -0.5 * math.pi]), 10.0)
+    checked_clear = checked_blocked = 0
+    for _ in range(300):
+        seg = rng.uniform(-5, 5, (6, 4))
+        walls = Walls(seg)
+        obs = ObstacleSet()
+        for s in seg:
+            obs.add_segment(*s)
+        x, y, yaw = *rng.uniform(-3, 3, 2), float(rng.uniform(-math.pi, math.pi))
+        left, right = walls.across(x, y, yaw, 10.0)
+        want = side_rays.cast((x, y, yaw), none_c, none_r, seg)
+        assert left == pytest.approx(min(want[0], 10.0), abs=1e-9)
+        assert right == pytest.approx(min(want[1], 10.0), abs=1e-9)
+        b = (x + rng.uniform(-2, 2), y + rng.uniform(-2, 2))
+        clearance = 0.3
+        far_enough = obs.min_distance(b[0], b[1], 0.0) >= clearance
+        length = math.hypot(b[0] - x, b[1] - y)
+        to_b = RayCaster(np.array([0.0]), length + 1.0).cast(
+            (x, y, math.atan2(b[1] - y, b[0] - x)), none_c, none_r, seg
+        )[0]
+        crosses = to_b <= length
+        assert walls.clear((x, y), b, clearance) == (far_enough and not crosses)
+        checked_clear += far_enough and not crosses
+        checked_blocked += not (far_enough and not crosses)
+    assert checked_clear > 20 and checked_blocked > 20

@@ -25,8 +25,8 @@ from accompany_gym.observation import (
 )
 from accompany_gym.scenarios import PRESETS, resolve_config
 from accompany_gym.sensors import EmtmSensor, LidarSensor, Odometry
-from accompany_gym.sensors.lidar import RayCaster
 from accompany_gym.world import CONTACT_TOLERANCE_M, DiffDrive, NominalPath, World, build_obstacles
+from accompany_gym.world.walls import Walls
 
 # Appending a stream keeps the others as they were (SeedSequence children are indexed).
 _STREAMS = ("motion", "obstacles", "start", "emtm", "lidar", "odometry", "crowd", "randomize")
@@ -34,8 +34,6 @@ _STREAMS = ("motion", "obstacles", "start", "emtm", "lidar", "odometry", "crowd"
 WALL_RAY_M = 10.0
 #: Clearance the formation needs between the robot (or the person) and a wall [m].
 FIT_MARGIN_M = 0.1
-_NO_CENTRES = np.zeros((0, 2))
-_NO_RADII = np.zeros(0)
 
 
 class StepState(NamedTuple):
@@ -236,13 +234,8 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         obstacles = build_obstacles(
             obs_cfg, path, rngs["obstacles"], keep_clear, cfg.person.radius_m
         )
-        # Where the formation fits: rays across the person's heading against the walls.
-        self._wall_caster = (
-            RayCaster(np.array([0.5 * math.pi, -0.5 * math.pi]), WALL_RAY_M)
-            if obs_cfg.segments_world
-            else None
-        )
-        self._walls = np.asarray(obs_cfg.segments_world, dtype=np.float64).reshape(-1, 4)
+        # Where the formation fits: the map's walls across the person's heading.
+        self._walls = Walls(np.asarray(obs_cfg.segments_world, dtype=np.float64))
         self.crowd: Crowd | ReplayCrowd | None = None
         if cfg.crowd.replay:
             track = getattr(motion, "track", None)
@@ -277,6 +270,8 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                 [obstacles.add_driven_circle(x, y, cfg.crowd.radius_m) for x, y in self.crowd.positions],
                 dtype=np.int64,
             )
+            # Added last and together: a slice of the circles.
+            self._bystander_span = (int(self._bystanders[0]), int(self._bystanders[-1]) + 1)
         self._legs = (
             Legs(cfg.crowd, self.crowd.positions)
             if self.crowd is not None and cfg.crowd.legs
@@ -422,15 +417,15 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         if self.crowd is not None:
             d_by, between, closing = self._bystander_terms(robot_pose, person, velocity[0])
         width, fits = math.inf, True
-        if self._wall_caster is not None:
-            left, right = self._wall_caster.cast(person.pose, _NO_CENTRES, _NO_RADII, self._walls)
-            width = float(min(left, WALL_RAY_M) + min(right, WALL_RAY_M))
+        if len(self._walls):
+            left, right = self._walls.across(person.x, person.y, person.yaw, WALL_RAY_M)
+            width = left + right
             robot_side = left if self._alpha_d > 0 else right
             slot = robot_pose_from_zeta(person.pose, zeta_d, self._d)
             fits = bool(
                 robot_side >= rho_d + self.cfg.robot.radius_m + FIT_MARGIN_M
-                and _clear_of_walls(
-                    self._walls, (person.x, person.y), slot[:2], self.cfg.robot.radius_m + FIT_MARGIN_M
+                and self._walls.clear(
+                    (person.x, person.y), (slot[0], slot[1]), self.cfg.robot.radius_m + FIT_MARGIN_M
                 )
             )
         collision = None
@@ -478,26 +473,40 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         """Distance to the nearest bystander (surface to surface), whether one stands between
         the person and the robot, and the two speeds of approach with the nearest."""
         r_by = self.cfg.crowd.radius_m
-        idx = self._bystanders
-        c = self.world.obstacles.centres[idx]
-        dx = c[:, 0] - robot_pose[0]
-        dy = c[:, 1] - robot_pose[1]
-        dist = np.hypot(dx, dy)
-        k = int(np.argmin(dist))
-        d_by = float(dist[k]) - r_by - self.cfg.robot.radius_m
-        # Between: the disc meets the segment person -> robot.
-        ax, ay = person.x, person.y
-        ex, ey = robot_pose[0] - ax, robot_pose[1] - ay
-        len2 = max(ex * ex + ey * ey, 1e-12)
-        t = np.clip(((c[:, 0] - ax) * ex + (c[:, 1] - ay) * ey) / len2, 0.0, 1.0)
-        gap = np.hypot(c[:, 0] - (ax + t * ex), c[:, 1] - (ay + t * ey))
-        between = bool(np.any(gap < r_by))
-        n = max(float(dist[k]), 1e-9)
-        nx, ny = float(dx[k]) / n, float(dy[k]) / n
-        yaw = robot_pose[2]
+        lo, hi = self._bystander_span
+        c = self.world.obstacles.centres[lo:hi]
+        rx, ry, yaw = robot_pose
+        # One pass in plain Python (faster than numpy for tens of discs): the nearest, and
+        # whether a disc meets the segment person -> robot.
+        ex, ey = rx - person.x, ry - person.y
+        inv = 1.0 / max(ex * ex + ey * ey, 1e-12)
+        r2 = r_by * r_by
+        best, k, between = math.inf, 0, False
+        for i, (x, y) in enumerate(c.tolist()):
+            dx, dy = x - rx, y - ry
+            d2 = dx * dx + dy * dy
+            if d2 < best:
+                best, k = d2, i
+            if not between:
+                wx, wy = x - person.x, y - person.y
+                t = (wx * ex + wy * ey) * inv
+                t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+                gx, gy = wx - t * ex, wy - t * ey
+                between = gx * gx + gy * gy < r2
+        dxk, dyk = float(c[k, 0]) - rx, float(c[k, 1]) - ry
+        dist_k = float(np.hypot(dxk, dyk))
+        d_by = dist_k - r_by - self.cfg.robot.radius_m
+        n = max(dist_k, 1e-9)
+        nx, ny = dxk / n, dyk / n
         robot_app = v_robot * (math.cos(yaw) * nx + math.sin(yaw) * ny)
-        vb = self._circle_velocities(idx[k : k + 1])[0]
-        by_app = -(float(vb[0]) * nx + float(vb[1]) * ny)
+        before = self._centres_before
+        if before is None or before.shape != self.world.obstacles.centres.shape:
+            by_app = 0.0
+        else:
+            dt = self.cfg.ctrl_dt_s
+            vbx = (float(c[k, 0]) - float(before[lo + k, 0])) / dt
+            vby = (float(c[k, 1]) - float(before[lo + k, 1])) / dt
+            by_app = -(vbx * nx + vby * ny)
         return d_by, between, (robot_app, by_app)
 
     def _collision_mover(
@@ -676,27 +685,4 @@ def _surface_points(obs: Any, x: float, y: float) -> np.ndarray:
         t = np.clip(((x - seg[:, 0]) * ex + (y - seg[:, 1]) * ey) / len2, 0, 1)
         pts.append(np.column_stack([seg[:, 0] + t * ex, seg[:, 1] + t * ey]))
     return np.concatenate(pts) if pts else np.zeros((0, 2))
-
-
-def _clear_of_walls(
-    walls: np.ndarray, a: tuple[float, float], b: Any, clearance_m: float
-) -> bool:
-    """Point ``b`` (the slot) is ``clearance_m`` from every wall and the segment a -> b (the
-    person to the slot) crosses none."""
-    x0, y0, x1, y1 = walls[:, 0], walls[:, 1], walls[:, 2], walls[:, 3]
-    ex, ey = x1 - x0, y1 - y0
-    bx, by = float(b[0]), float(b[1])
-    t = np.clip(((bx - x0) * ex + (by - y0) * ey) / np.maximum(ex * ex + ey * ey, 1e-12), 0.0, 1.0)
-    if np.min(np.hypot(bx - (x0 + t * ex), by - (y0 + t * ey))) < clearance_m:
-        return False
-    ax, ay = a
-
-    def side(px: Any, py: Any, qx: Any, qy: Any, rx: Any, ry: Any) -> Any:
-        return (qx - px) * (ry - py) - (qy - py) * (rx - px)
-
-    d1 = side(x0, y0, x1, y1, ax, ay)
-    d2 = side(x0, y0, x1, y1, bx, by)
-    d3 = side(ax, ay, bx, by, x0, y0)
-    d4 = side(ax, ay, bx, by, x1, y1)
-    return not bool(np.any((d1 * d2 <= 0) & (d3 * d4 <= 0)))
 

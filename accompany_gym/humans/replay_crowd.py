@@ -9,10 +9,11 @@ C1 Catmull-Rom spline as the person's track but not smoothed, so a bystander is 
 annotated point at every annotation time. Before a pedestrian enters the scene and after they
 leave, their disc is parked far away (:data:`PARK_M`), where nothing senses it.
 
-The person's own companions in the recording (pedestrians who stay within
-:data:`GROUP_DISTANCE_M` of them for at least half of the time they share) are left out: the
-robot takes their place beside the person (:attr:`ReplayCrowd.companions` lists them); so is
-anyone who stands within ``keep_clear_m`` of the robot's starting disc at the start.
+The person's own companions in the recording are left out: pedestrians who walk with them
+(over the time they share, a median distance below :data:`GROUP_DISTANCE_M` and a median
+velocity difference below :data:`GROUP_VELOCITY_MPS`, or within 1.5 m half of the time). The
+robot takes their place beside the person (:attr:`ReplayCrowd.companions` lists them); so
+is anyone who stands within ``keep_clear_m`` of the robot's starting disc at the start.
 
 Everything is precomputed at reset into one flat table; a step is a few array operations. The
 crowd pickles as plain arrays.
@@ -29,8 +30,10 @@ from accompany_gym.humans.replay import ReplayConfig, ResampledTrack, catmull_ro
 
 #: Where a bystander waits before entering and after leaving the recording [m].
 PARK_M = 1.0e5
-#: Closer than this to the person for half the shared time: walking with them [m].
-GROUP_DISTANCE_M = 1.5
+#: A median distance below this to the person, at a median velocity difference below
+#: GROUP_VELOCITY_MPS, over the time they share: walking with them [m], [m/s].
+GROUP_DISTANCE_M = 3.0
+GROUP_VELOCITY_MPS = 0.4
 
 
 class ReplayCrowd:
@@ -84,14 +87,23 @@ class ReplayCrowd:
             local = self.t0_s + dt * np.arange(k0, k1 + 1) - a
             xy = catmull_rom(tr.t, tr.xy, np.clip(local, 0.0, tr.duration_s))
             kp = np.minimum(np.arange(k0, k1 + 1), len(person.x) - 1)
-            near = np.hypot(xy[:, 0] - person.x[kp], xy[:, 1] - person.y[kp]) < GROUP_DISTANCE_M
+            dist = np.hypot(xy[:, 0] - person.x[kp], xy[:, 1] - person.y[kp])
+            vel = np.gradient(xy, dt, axis=0) if len(xy) > 1 else np.zeros_like(xy)
+            dv = np.hypot(
+                vel[:, 0] - person.v[kp] * np.cos(person.yaw[kp]),
+                vel[:, 1] - person.v[kp] * np.sin(person.yaw[kp]),
+            )
+            walks_with = (
+                float(np.median(dist)) < GROUP_DISTANCE_M
+                and float(np.median(dv)) < GROUP_VELOCITY_MPS
+            ) or float(np.mean(dist < 1.5)) >= 0.5
             in_the_way = (
                 robot is not None
                 and k0 == 0
                 and math.hypot(xy[0, 0] - robot[0], xy[0, 1] - robot[1])
                 < robot[2] + cfg.radius_m + cfg.keep_clear_m
             )
-            if np.mean(near) >= 0.5 or in_the_way:
+            if walks_with or in_the_way:
                 companions.append(tr.person_id)
                 continue
             starts.append(k0)

@@ -335,6 +335,11 @@ class WaypointsMotion(Motion):
         self._len = np.hypot(seg[:, 0], seg[:, 1])
         self._cum = np.concatenate([[0.0], np.cumsum(self._len)])
         self.length_m = float(self._cum[-1])
+        #: Per segment: start, direction, 1/length^2, arc length at its start, length.
+        self._segs = [
+            (float(a[0]), float(a[1]), float(e[0]), float(e[1]), 1.0 / float(n * n), float(s0), float(n))
+            for a, e, n, s0 in zip(self._pts[:-1], seg, self._len, self._cum[:-1])
+        ]
 
     def reset(self, rng: np.random.Generator, limits: PersonConfig, dt: float) -> None:
         _check_speed("waypoints", self.cfg.speed_mps, limits)
@@ -345,19 +350,24 @@ class WaypointsMotion(Motion):
 
     def progress(self, x: float, y: float) -> float:
         """Arc length [m] of the point of the polyline nearest to (x, y)."""
-        a = self._pts[:-1]
-        e = self._pts[1:] - a
-        f = np.clip(((x - a[:, 0]) * e[:, 0] + (y - a[:, 1]) * e[:, 1]) / (self._len**2), 0.0, 1.0)
-        d = np.hypot(a[:, 0] + f * e[:, 0] - x, a[:, 1] + f * e[:, 1] - y)
-        i = int(np.argmin(d))
-        return float(self._cum[i] + f[i] * self._len[i])
+        best, best_s = math.inf, 0.0
+        for (ax, ay, ex, ey, inv, s0, length) in self._segs:
+            f = ((x - ax) * ex + (y - ay) * ey) * inv
+            f = 0.0 if f < 0.0 else (1.0 if f > 1.0 else f)
+            d = math.hypot(ax + f * ex - x, ay + f * ey - y)
+            if d < best:
+                best, best_s = d, s0 + f * length
+        return best_s
 
     def point_at(self, s: float) -> tuple[float, float]:
+        """The polyline's point at arc length ``s`` [m] (clamped to its ends)."""
         s = min(max(s, 0.0), self.length_m)
-        i = min(int(np.searchsorted(self._cum, s, side="right")) - 1, len(self._len) - 1)
-        f = (s - self._cum[i]) / self._len[i]
-        p = self._pts[i] + f * (self._pts[i + 1] - self._pts[i])
-        return float(p[0]), float(p[1])
+        for (ax, ay, ex, ey, _inv, s0, length) in self._segs:
+            if s <= s0 + length:
+                f = (s - s0) / length
+                return ax + f * ex, ay + f * ey
+        ax, ay, ex, ey, *_ = self._segs[-1]
+        return ax + ex, ay + ey
 
     def intent(self, t: float, s: float, state: PersonState) -> tuple[float, float, float | None]:
         c = self.cfg
