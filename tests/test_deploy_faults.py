@@ -290,8 +290,11 @@ def test_command_beyond_limits_or_abrupt_is_clamped_and_rate_limited():
 
 
 @pytest.mark.parametrize("jump_s", [-10.0, +10.0])
-def test_clock_jump_uses_the_steady_clock_and_rebaselines_filters(jump_s):
-    # From t = 1 s the sender's clock is off by jump_s: stamps jump, arrivals do not.
+def test_a_sender_clock_jump_is_refused_and_stops_the_robot(jump_s):
+    """From t = 1 s the sender's stamps are off by jump_s: the data says it was sampled 10 s in
+    the future or 10 s before it arrived, which the loop cannot tell from a lying clock or a
+    queue of old messages: refused (with why), and the watchdogs stop the robot."""
+
     def change(r):
         if isinstance(r, (EmtmPacket, ScanMsg)) and r.arrival_s > 1.0:
             return dataclasses.replace(r, latency_s=r.latency_s - jump_s)
@@ -301,13 +304,33 @@ def test_clock_jump_uses_the_steady_clock_and_rebaselines_filters(jump_s):
     s = Session(duration_s=3.0, fault=change)
     res, runner = run_session(s, pol)
     assert_command_stream_safe(res, CFG, DT)
-    assert runner.pipeline.clock_anomalies > 0
-    assert runner.policy_resets == 1  # re-baselined once, at the jump
-    # Watchdogs see the steady arrivals: no stop, the person stays tracked.
-    assert all(r.safe.state in ("ok", "person_uncertain") for r in res if r.t_s > 0.2)
-    assert all(r.safe.v_mps == pytest.approx(0.75) for r in res if r.t_s > 1.3)
-    # Ages in the observation stay sane (configured latency used instead of the stamps).
-    assert all(0.0 <= r.observation["emtm_status"][4] < 0.2 for r in res if r.t_s > 1.3)
+    assert all(r.safe.v_mps == pytest.approx(0.75) for r in res if 0.6 < r.t_s < 1.0)
+    word = "future" if jump_s > 0 else "before it arrived"
+    assert runner.refused and all(word in why for _, why in runner.refused)
+    late = [r for r in res if r.t_s > 1.0 + CFG.lidar_timeout_s + 0.8 / CFG.stop_decel_mps2 + 0.05]
+    assert late and all(r.safe.v_mps == 0.0 and r.safe.w_radps == 0.0 for r in late)
+    assert all(r.safe.state in ("sensor_stale", "person_lost") for r in late)
+
+
+def test_a_late_burst_after_a_silence_does_not_restart_the_robot():
+    """The scan link stalls from 1.0 s to 2.6 s; then everything queued arrives at once, each
+    scan as old as it is. The ones sampled more than max_input_latency_s before they arrived
+    are refused (the watchdogs count from arrival, so they would look fresh): the robot stays
+    stopped through the stall and goes on with the recent ones."""
+
+    def change(r):
+        if isinstance(r, ScanMsg) and 1.0 < r.sample_s < 2.6:
+            return dataclasses.replace(r, arrival_s=2.6, latency_s=2.6 - r.sample_s)
+        return r
+
+    s = Session(duration_s=4.0, fault=change)
+    res, runner = run_session(s, ConstPolicy((0.5, 0.0)))
+    assert_command_stream_safe(res, CFG, DT)
+    late = [why for _, why in runner.refused if "before it arrived" in why]
+    assert len(late) >= 9  # the scans sampled 1.1 .. 2.0 s
+    assert all(r.safe.v_mps == 0.0 for r in res if 1.0 + CFG.lidar_timeout_s + 0.3 <= r.t_s < 2.6)
+    assert _state_at(res, 2.3).state == "sensor_stale"
+    assert _state_at(res, 3.9).state == "ok"
 
 
 def test_loop_stall_forward_trips_the_watchdogs():

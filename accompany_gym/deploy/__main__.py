@@ -139,24 +139,19 @@ def _run(args: argparse.Namespace) -> int:
         "layout": target.layout.to_dict(),
     }
 
-    def build(sources: list[Any], actuator: Any) -> DeployRunner:
-        log = TickLog(log_path, header, dcfg.log_observations)
-        pipe = ObservationPipeline(env_cfg, dcfg.emtm, dcfg.lidar)
-        return DeployRunner(policy, sources, actuator, dcfg.rate_hz, pipe, dcfg.safety, log)
+    def build(sources: list[Any], actuator: Any, cfg: DeployConfig = dcfg) -> DeployRunner:
+        log = TickLog(log_path, {**header, "deploy_config": cfg.to_dict()}, cfg.log_observations)
+        pipe = ObservationPipeline(env_cfg, cfg.emtm, cfg.lidar)
+        return DeployRunner(policy, sources, actuator, cfg.rate_hz, pipe, cfg.safety, log)
 
-    print(f"logging every tick to {log_path}")
+    print(f"logging every tick to {log_path}", flush=True)
     if dcfg.transport == "ros2":
         from accompany_gym.deploy.ros2 import spin
 
-        spin(
-            lambda inbox, act: build([inbox], act),
-            dcfg.topics,
-            dcfg.rate_hz,
-            dcfg.emtm,
-            dcfg.lidar,
-            duration,
-        )
+        spin(lambda inbox, act, cfg: build([inbox], act, cfg), dcfg, duration or 0.0, args.ros_args)
         return 0
+    if args.ros_args:
+        raise SystemExit("--ros-args only apply to transport 'ros2'")
     from accompany_gym.deploy.emtm import AmfitrackSource
 
     for key in ("lidar", "odom", "actuator"):
@@ -209,11 +204,21 @@ def main(argv: list[str] | None = None) -> int:
     u = sub.add_parser("run", help="run a policy on the robot")
     u.add_argument("--config", required=True, help="deploy config file (JSON or YAML)")
     u.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    u.epilog = (
+        "Anything after --ros-args goes to the ROS 2 node (transport 'ros2'), e.g. "
+        "--ros-args -p rate_hz:=30 -p scan_topic:=/front/scan -r __node:=deploy"
+    )
     u.set_defaults(fn=_run)
     p.add_argument(
         "--traceback", action="store_true", help="show the Python traceback of an error"
     )
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args: list[str] = []
+    if "--ros-args" in argv:  # ROS 2's own arguments, passed through to rclpy untouched
+        k = argv.index("--ros-args")
+        argv, ros_args = argv[:k], argv[k:]
     args = p.parse_args(argv)
+    args.ros_args = ros_args
     try:
         return int(args.fn(args))
     except KeyboardInterrupt:

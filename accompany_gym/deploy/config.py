@@ -10,6 +10,7 @@ of allowed ones::
       "rate_hz": 30.0,
       "transport": "ros2",                 # "ros2" (rclpy) or "direct" (no ROS)
       "topics": {...},                     # TopicConfig
+      "ros2": {...},                       # Ros2Config: node name, QoS
       "emtm": {...},                       # DeployEmtmConfig: extrinsics, units, gates
       "lidar": {...},                      # DeployLidarConfig: scanner mount
       "safety": {...},                     # SafetyConfig: limits, zones, watchdogs
@@ -39,6 +40,38 @@ from accompany_gym.deploy.lidar import DeployLidarConfig
 from accompany_gym.deploy.safety import SafetyConfig
 from accompany_gym.scenarios import config_for_id
 
+QOS_PROFILES = ("sensor_data", "reliable", "best_effort")
+
+
+@dataclass(frozen=True)
+class Ros2Config(ConfigBase):
+    """The rclpy node's own settings (``"transport": "ros2"``). Each is also a ROS parameter of
+    the node, as are the topics, the frames and ``rate_hz`` (see docs/deployment.md).
+
+    Args:
+        node_name: the node's name.
+        sensor_qos: the subscriptions' QoS: "sensor_data" (best effort, depth 5: accepts both
+            best-effort and reliable publishers), "reliable" (refuses best-effort
+            publishers: nothing arrives and the node says so) or "best_effort".
+        cmd_vel_qos: the ``cmd_vel`` publisher's QoS ("reliable" reaches every subscriber).
+        depth: history depth of every queue.
+    """
+
+    node_name: str = "accompany_gym_deploy"
+    sensor_qos: str = "sensor_data"
+    cmd_vel_qos: str = "reliable"
+    depth: int = 10
+
+    def __post_init__(self) -> None:
+        _choice(self, "sensor_qos", QOS_PROFILES)
+        _choice(self, "cmd_vel_qos", QOS_PROFILES)
+        if not 1 <= self.depth <= 1000:
+            raise ConfigError(f"Ros2Config.depth must be in [1, 1000], got {self.depth}")
+        if not self.node_name or not self.node_name.replace("_", "a").isalnum():
+            raise ConfigError(
+                f"Ros2Config.node_name must be letters, digits and underscores, got {self.node_name!r}"
+            )
+
 
 @dataclass(frozen=True)
 class DeployConfig(ConfigBase):
@@ -48,6 +81,7 @@ class DeployConfig(ConfigBase):
     rate_hz: float = 30.0
     transport: str = "ros2"
     topics: TopicConfig = field(default_factory=TopicConfig)
+    ros2: Ros2Config = field(default_factory=Ros2Config)
     emtm: DeployEmtmConfig = field(default_factory=DeployEmtmConfig)
     lidar: DeployLidarConfig = field(default_factory=DeployLidarConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)

@@ -3,9 +3,11 @@
 A plain loop, not a gym.Env. Every tick:
 
 1. poll every source for readings that arrived (each stamped on the steady clock; a reading
-   stamped in the future or with a non-finite time is refused, so a driver whose clock lies
-   reads as silent and its watchdog stops the robot; a source that returns something that is
-   not a reading, or raises, latches a fault);
+   that arrived in the future, with a non-finite time, sampled in the future beyond
+   ``safety.max_clock_skew_s`` or longer ago than ``safety.max_input_latency_s`` is refused,
+   so a driver whose clock lies, or a burst of queued old messages, reads as silent and its
+   watchdog stops the robot; a source that returns something that is not a reading, or
+   raises, latches a fault);
 2. the :class:`~accompany_gym.deploy.pipeline.ObservationPipeline` turns them into the env's
    observation (when a wall clock jumped, the policy is reset so its filters re-baseline);
 3. the policy's ``predict`` runs under a deadline (``safety.policy_budget_s``) in a worker
@@ -214,8 +216,35 @@ class DeployRunner:
                     )
                     self.refused.append((now, why))
                     continue
+                why_late = self._latency_refusal(r)
+                if why_late is not None:
+                    self.refused.append((now, why_late))
+                    continue
                 inputs.append(r)
         return inputs, fault
+
+    def _latency_refusal(self, r: Reading) -> str | None:
+        """Why a reading's sample time is refused: sampled too long before it arrived (a
+        late burst) or stamped in the future beyond the allowed clock skew; None if fine."""
+        if isinstance(r, TwistMsg):
+            return None
+        try:
+            lat = float(r.latency_s)
+        except (TypeError, ValueError):
+            lat = math.nan
+        c = self.safety.cfg
+        if math.isfinite(lat) and -c.max_clock_skew_s <= lat <= c.max_input_latency_s:
+            return None
+        if not math.isfinite(lat):
+            what = f"with latency {r.latency_s!r}, not a finite time"
+        elif lat < 0:
+            what = (
+                f"sampled {-lat:.3f} s in the future (more than max_clock_skew_s "
+                f"{c.max_clock_skew_s} s: check the driver's clock)"
+            )
+        else:
+            what = f"sampled {lat:.3f} s before it arrived (more than max_input_latency_s {c.max_input_latency_s} s)"
+        return f"{type(r).__name__} {what}: refused"
 
     def tick(self, now_s: float | None = None) -> TickResult:
         """One control step at ``now_s`` (default: the clock)."""

@@ -93,6 +93,12 @@ class SafetyConfig(ConfigBase):
     policy_budget_s: float = 0.02
     #: Give up on an input stream at start if nothing arrived after this long [s].
     startup_timeout_s: float = 5.0
+    #: A reading sampled longer than this before it arrived is refused as late [s] (a burst
+    #: of queued messages must not look fresh to the watchdogs, which count from arrival).
+    max_input_latency_s: float = 0.5
+    #: A reading stamped up to this far in the future is accepted (clock offset between a
+    #: driver and the run loop); beyond, it is refused [s].
+    max_clock_skew_s: float = 0.05
 
     def __post_init__(self) -> None:
         _positive(
@@ -143,6 +149,10 @@ class SafetyConfig(ConfigBase):
         _at_most(self, 2.0, "lidar_timeout_s", "odom_timeout_s")
         _at_most(self, 0.5, "policy_budget_s")
         _at_most(self, 120.0, "startup_timeout_s")
+        _positive(self, "max_input_latency_s")
+        _non_negative(self, "max_clock_skew_s")
+        _at_most(self, 2.0, "max_input_latency_s", why="older data is no basis to move on")
+        _at_most(self, 0.5, "max_clock_skew_s")
         braking = self.max_speed_mps**2 / (2 * self.stop_decel_mps2)
         if braking > self.stop_length_m:
             raise ConfigError(
