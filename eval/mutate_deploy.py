@@ -101,6 +101,11 @@ MUTATIONS = [
         "readings stamped in the future or NaN are trusted",
     ),
     Mutation(
+        "latency-gate", R,
+        "if math.isfinite(lat) and -c.max_clock_skew_s <= lat <= c.max_input_latency_s:",
+        "if True:", "readings sampled in the future or long before arrival are trusted",
+    ),
+    Mutation(
         "deadline", R, "action, _ = future.result(timeout=budget)",
         "action, _ = future.result()", "a hung policy is waited for",
     ),

@@ -33,7 +33,7 @@ from accompany_gym.deploy.emtm import packet_from_amfiprot
 from accompany_gym.deploy.log import LogError, TickLog, read_log
 from accompany_gym.deploy.messages import TwistMsg, quaternion_from_yaw, yaw_from_quaternion
 from accompany_gym.deploy.replay import load_log_session, shadow
-from accompany_gym.deploy.ros2 import RosInbox
+from accompany_gym.deploy.ros2 import PAIR_WAIT_S, RosInbox
 from accompany_gym.deploy.sim import record_sim
 from accompany_gym.policy import PolicyTarget
 from accompany_gym.sensors.emtm import LOST, TRACKING, UNCERTAIN
@@ -288,6 +288,43 @@ def test_ros_inbox_turns_messages_into_readings_with_latency():
     assert s.ranges.shape == (4,) and np.isinf(s.ranges[1]) and np.isnan(s.ranges[2])
     assert (o.v_mps, o.w_radps) == (0.4, -0.1)
     assert inbox.poll(7.0) == []
+
+
+def test_ros_inbox_pairs_pose_and_status_in_either_order_and_never_holds_a_pose_back():
+    steady = [7.0]
+    inbox = RosInbox(lambda: 100.05, steady=lambda: steady[0])
+    q = quaternion_from_yaw(0.2)
+    pose = SimpleNamespace(
+        position=SimpleNamespace(x=0.3, y=1.0, z=0.0),
+        orientation=SimpleNamespace(x=q[0], y=q[1], z=q[2], w=q[3]),
+    )
+
+    def status(t, name, quality):
+        kv = [SimpleNamespace(key="status", value=name), SimpleNamespace(key="quality", value=quality)]
+        return SimpleNamespace(
+            header=SimpleNamespace(stamp=_stamp(t)), status=[SimpleNamespace(values=kv, message=name)]
+        )
+
+    def pose_at(t):
+        return SimpleNamespace(header=SimpleNamespace(stamp=_stamp(t)), pose=pose)
+
+    # The pose first, its status 3 ms later: paired, with the pose's arrival time.
+    inbox.on_emtm_pose(pose_at(100.0))
+    assert inbox.poll(7.0) == []  # waiting for its status
+    steady[0] = 7.003
+    inbox.on_emtm_status(status(100.0, "uncertain", "0.4"))
+    (e,) = inbox.poll(7.003)
+    assert e.status == "uncertain" and e.quality == pytest.approx(0.4) and e.arrival_s == 7.0
+    # A pose whose status never comes goes on without it after PAIR_WAIT_S.
+    inbox.on_emtm_pose(pose_at(100.1))
+    assert inbox.poll(7.003 + 0.5 * PAIR_WAIT_S) == []
+    (e,) = inbox.poll(7.003 + 1.01 * PAIR_WAIT_S)
+    assert e.status is None and math.isnan(e.quality)
+    # The status first: paired at once.
+    inbox.on_emtm_status(status(100.2, "tracking", "0.9"))
+    inbox.on_emtm_pose(pose_at(100.2))
+    (e,) = inbox.poll(7.003)
+    assert e.status == "tracking" and e.quality == pytest.approx(0.9)
 
 
 # ----------------------------------------------------------------------------- config, runner, CLI

@@ -29,6 +29,10 @@ from accompany_gym.deploy.messages import (
 )
 from accompany_gym.deploy.pipeline import Reading
 
+#: How long an EMTM pose waits for the status message of its stamp [s] (both are published
+#: together; over DDS they come on two topics, in either order, a few ms apart).
+PAIR_WAIT_S = 0.01
+
 
 class RosInbox:
     """Thread-safe queue of readings from ROS callbacks (a Source for the run loop).
@@ -52,6 +56,7 @@ class RosInbox:
         self._lock = threading.Lock()
         self._queue: list[Reading] = []
         self._status: dict[float, tuple[str, float]] = {}
+        self._poses: dict[float, tuple[Any, float, float]] = {}
 
     def _latency(self, header: Any, fallback: float) -> float:
         try:
@@ -70,7 +75,8 @@ class RosInbox:
         )
 
     def on_emtm_status(self, msg: Any) -> None:
-        """``diagnostic_msgs/DiagnosticArray`` with ``status`` and ``quality`` values."""
+        """``diagnostic_msgs/DiagnosticArray`` with ``status`` and ``quality`` values, paired
+        with the pose of the same header stamp, whichever of the two arrives first."""
         parsed = emtm_status_from_ros(msg)
         if parsed is None:
             return
@@ -80,23 +86,39 @@ class RosInbox:
             return
         stamp = stamp_seconds(msg.header.stamp)
         with self._lock:
-            self._status[stamp] = parsed
-            if len(self._status) > 64:
-                self._status.pop(next(iter(self._status)))
+            waiting = self._poses.pop(stamp, None)
+            if waiting is None:
+                self._status[stamp] = parsed
+                if len(self._status) > 64:
+                    self._status.pop(next(iter(self._status)))
+                return
+        pose, arrival, lat = waiting
+        self._put(emtm_from_ros_pose(pose, arrival, lat, *parsed))
 
     def on_emtm_pose(self, msg: Any) -> None:
-        """``geometry_msgs/PoseStamped``: the receiver in the transmitter frame [m]."""
+        """``geometry_msgs/PoseStamped``: the receiver in the transmitter frame [m]. Without
+        its status yet, it waits up to :data:`PAIR_WAIT_S` for it (the two topics arrive in
+        any order), then goes on without."""
         stamp = stamp_seconds(msg.header.stamp)
-        with self._lock:
-            status, quality = self._status.pop(stamp, (None, math.nan))
         lat = self._latency(msg.header, self.emtm_cfg.latency_s)
-        self._put(emtm_from_ros_pose(msg, self.steady(), lat, status, quality))
+        arrival = self.steady()
+        with self._lock:
+            paired = self._status.pop(stamp, None)
+            if paired is None:
+                self._poses[stamp] = (msg, arrival, lat)
+                return
+        self._put(emtm_from_ros_pose(msg, arrival, lat, *paired))
 
     def on_odom(self, msg: Any) -> None:
         self._put(twist_from_ros(msg, self.steady()))
 
     def poll(self, now_s: float) -> list[Reading]:
         with self._lock:
+            # Poses whose status did not come within PAIR_WAIT_S go on without one.
+            late = [k for k, (_, arrival, _) in self._poses.items() if now_s - arrival >= PAIR_WAIT_S]
+            for k in late:
+                pose, arrival, lat = self._poses.pop(k)
+                self._queue.append(emtm_from_ros_pose(pose, arrival, lat))
             out, self._queue = self._queue, []
         return out
 
