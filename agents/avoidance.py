@@ -146,12 +146,24 @@ class ScanClusterer:
         x, y = self.scan.xy(r)
         return x, y, self.scan.returns(r, x, y, person_xy, self.clearance)
 
-    def _cluster(
+    def segments(
+        self, ranges: np.ndarray, person_xy: tuple[float, float] | None
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The clusters of one scan as their points: a list of (x, y) arrays in the robot
+        frame, in scan order (the person's returns excluded)."""
+        r = np.asarray(ranges, dtype=np.float64)
+        x, y, valid = self._points(r, person_xy)
+        idx, groups = self._groups(r, x, y, valid)
+        return [(x[idx[g]], y[idx[g]]) for g in groups]
+
+    def _groups(
         self, r: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray
-    ) -> list[ScanObstacle]:
+    ) -> tuple[np.ndarray, list[list[int]]]:
+        """Indices of the valid beams and the clusters as positions into them: a gap of more
+        than ``cluster_gap_m`` between neighbouring returns, or a missing beam, splits."""
         idx = valid.nonzero()[0]
         if len(idx) == 0:
-            return []
+            return idx, []
         px, py = x[idx], y[idx]
         jump = np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) > self.gap
         jump |= (idx[1:] - idx[:-1]) > 1
@@ -168,12 +180,18 @@ class ScanClusterer:
         ):
             groups[0] = groups[-1] + groups[0]
             groups.pop()
+        return idx, groups
+
+    def _cluster(
+        self, r: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray
+    ) -> list[ScanObstacle]:
+        idx, groups = self._groups(r, x, y, valid)
         out = []
         for g in groups:
             k = g[int(np.argmin(r[idx[g]]))]
             i = idx[k]
             out.append(
-                ScanObstacle(float(px[k]), float(py[k]), float(self.angles[i]), float(r[i]), len(g))
+                ScanObstacle(float(x[i]), float(y[i]), float(self.angles[i]), float(r[i]), len(g))
             )
         return out
 

@@ -1,0 +1,292 @@
+"""Moving obstacles from the LiDAR: a multi-target tracker of scan clusters.
+
+Per new scan:
+
+1. **Detections.** The scan's clusters (:meth:`agents.avoidance.ScanClusterer.segments`, the
+   person's own returns excluded) narrower than ``max_width_m`` (walls and long boxes are
+   structure, not targets) become detections: the centre of a disc seen from the sensor is
+   the cluster's nearest point pushed back along its ray by the radius, estimated as half the
+   cluster's chord (clamped to ``[min_radius_m, max_radius_m]``). With ``pair_legs`` two narrow
+   detections closer than ``leg_pair_m`` are one person between them (a shin-height LiDAR sees
+   legs).
+2. **Prediction.** Each track is a constant-velocity Kalman filter on (x, y, vx, vy) in the
+   frame of the robot pose given (odometry or world), with white acceleration noise
+   ``accel_std_mps2``; it is predicted to the scan's time.
+3. **Association.** Track-detection pairs whose Mahalanobis distance under the innovation
+   covariance is inside the ``gate_chi2`` gate (2 degrees of freedom) are assigned greedily,
+   nearest first (deterministic; with gated, sparse targets it matches the optimal assignment
+   nearly always, and costs no solver).
+4. **Management.** An unassigned detection starts a tentative track; it is confirmed after
+   ``confirm_hits`` updates; a track not updated for ``delete_after_s`` (a tentative one: one
+   scan) is deleted. Ids are never reused within an episode.
+
+The tracks' positions, velocities and covariances are what a controller needs to predict
+moving obstacles (``Track.predict(dt)``, with a position uncertainty that grows with time).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from accompany_gym.config_base import ConfigBase, _at_most, _positive
+from agents.avoidance import ScanClusterer
+
+
+@dataclass(frozen=True)
+class TrackerConfig(ConfigBase):
+    """The tracker's settings (SI units)."""
+
+    cluster_gap_m: float = 0.3
+    person_exclusion_m: float = 0.45
+    max_width_m: float = 1.0
+    min_radius_m: float = 0.05
+    max_radius_m: float = 0.4
+    pair_legs: bool = False
+    leg_pair_m: float = 0.45
+    # Tuned on SideBySideCrowd-v0 / SideBySideCrossing-v0 (python -m eval.tracking): coasting
+    # longer than 0.3 s made most false tracks; a walker's centre jitters by ~0.1 m scan to scan.
+    measurement_std_m: float = 0.1
+    accel_std_mps2: float = 0.7
+    initial_speed_std_mps: float = 2.0
+    gate_chi2: float = 13.8  # 99.9 % for 2 degrees of freedom
+    confirm_hits: int = 3
+    delete_after_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        _positive(
+            self,
+            "cluster_gap_m",
+            "max_width_m",
+            "min_radius_m",
+            "max_radius_m",
+            "leg_pair_m",
+            "measurement_std_m",
+            "accel_std_mps2",
+            "initial_speed_std_mps",
+            "gate_chi2",
+            "delete_after_s",
+        )
+        _at_most(self, 5.0, "delete_after_s")
+        if self.confirm_hits < 1:
+            raise ValueError(f"TrackerConfig.confirm_hits must be >= 1, got {self.confirm_hits}")
+
+
+@dataclass
+class Track:
+    """One tracked target: state (x, y, vx, vy) [m, m/s], its covariance, and bookkeeping."""
+
+    id: int
+    x: np.ndarray  # (4,)
+    P: np.ndarray  # (4, 4)
+    t_s: float  # time of the state
+    radius_m: float
+    hits: int = 1
+    confirmed: bool = False
+    last_update_s: float = 0.0
+
+    @property
+    def position(self) -> tuple[float, float]:
+        return float(self.x[0]), float(self.x[1])
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        return float(self.x[2]), float(self.x[3])
+
+    def predict(self, dt: float, accel_std_mps2: float) -> tuple[np.ndarray, np.ndarray]:
+        """The state and covariance ``dt`` ahead under the constant-velocity model."""
+        F, Q = _cv(dt, accel_std_mps2)
+        return F @ self.x, F @ self.P @ F.T + Q
+
+    def position_std_m(self, dt: float = 0.0, accel_std_mps2: float = 2.0) -> float:
+        """The larger standard deviation of the position ``dt`` ahead [m]."""
+        _, P = self.predict(dt, accel_std_mps2)
+        return float(math.sqrt(max(np.linalg.eigvalsh(P[:2, :2]).max(), 0.0)))
+
+
+def _cv(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """Constant-velocity transition and white-acceleration process noise over ``dt``."""
+    F = np.eye(4)
+    F[0, 2] = F[1, 3] = dt
+    g = np.array([[0.5 * dt * dt, 0.0], [0.0, 0.5 * dt * dt], [dt, 0.0], [0.0, dt]])
+    return F, (q * q) * (g @ g.T)
+
+
+_H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+
+
+@dataclass
+class Detection:
+    """A target's centre (x, y) in the tracking frame and its radius estimate [m]."""
+
+    x: float
+    y: float
+    radius_m: float
+
+
+@dataclass
+class MultiTargetTracker:
+    """Tracks scan clusters (see the module docstring).
+
+    Args:
+        angles: beam angles of the scan in the sensor frame [rad].
+        max_range_m: the scan's "no return" value.
+        cfg: the settings.
+        mount_pose: the LiDAR's pose in the robot frame.
+    """
+
+    angles: np.ndarray
+    max_range_m: float
+    cfg: TrackerConfig = field(default_factory=TrackerConfig)
+    mount_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        c = self.cfg
+        self._clusterer = ScanClusterer(
+            self.angles, self.max_range_m, c.person_exclusion_m, c.cluster_gap_m, self.mount_pose
+        )
+        self.reset()
+
+    def reset(self) -> None:
+        self.tracks: list[Track] = []
+        self._next_id = 0
+        self._last_scan: bytes | None = None
+
+    @property
+    def confirmed(self) -> list[Track]:
+        return [t for t in self.tracks if t.confirmed]
+
+    # ------------------------------------------------------------------ detections
+
+    def detect(
+        self,
+        ranges: np.ndarray,
+        robot_pose: tuple[float, float, float],
+        person_xy_robot: tuple[float, float] | None = None,
+    ) -> list[Detection]:
+        """The scan's compact clusters as target centres in the frame of ``robot_pose``."""
+        c = self.cfg
+        rx, ry, ryaw = robot_pose
+        cy, sy = math.cos(ryaw), math.sin(ryaw)
+        mx, my = self.mount_pose[0], self.mount_pose[1]
+        out: list[tuple[float, float, float]] = []
+        for px, py in self._clusterer.segments(ranges, person_xy_robot):
+            width = math.hypot(float(px[-1] - px[0]), float(py[-1] - py[0]))
+            if width > c.max_width_m:
+                continue
+            radius = min(max(0.5 * width, c.min_radius_m), c.max_radius_m)
+            d = np.hypot(px - mx, py - my)
+            k = int(np.argmin(d))
+            ux, uy = (float(px[k]) - mx) / max(float(d[k]), 1e-9), (float(py[k]) - my) / max(float(d[k]), 1e-9)
+            out.append((float(px[k]) + radius * ux, float(py[k]) + radius * uy, radius))
+        if c.pair_legs:
+            out = _pair_legs(out, c.leg_pair_m)
+        return [Detection(rx + cy * x - sy * y, ry + sy * x + cy * y, r) for x, y, r in out]
+
+    # ------------------------------------------------------------------ tracking
+
+    def update(
+        self,
+        t_s: float,
+        ranges: np.ndarray,
+        robot_pose: tuple[float, float, float],
+        person_xy_robot: tuple[float, float] | None = None,
+    ) -> list[Track]:
+        """One scan taken at ``t_s`` with the robot at ``robot_pose``; returns the confirmed
+        tracks. A scan already seen (the same ranges) only predicts nothing and returns."""
+        key = np.asarray(ranges).tobytes()
+        if key == self._last_scan:
+            return self.confirmed
+        self._last_scan = key
+        c = self.cfg
+        dets = self.detect(ranges, robot_pose, person_xy_robot)
+        R = (c.measurement_std_m**2) * np.eye(2)
+        # Predict every track to the scan's time.
+        for tr in self.tracks:
+            dt = t_s - tr.t_s
+            if dt > 0:
+                tr.x, tr.P = tr.predict(dt, c.accel_std_mps2)
+                tr.t_s = t_s
+        # Gated pairs, nearest (Mahalanobis) first.
+        pairs = []
+        for i, tr in enumerate(self.tracks):
+            S = _H @ tr.P @ _H.T + R
+            S_inv = np.linalg.inv(S)
+            for j, d in enumerate(dets):
+                nu = np.array([d.x - tr.x[0], d.y - tr.x[1]])
+                m2 = float(nu @ S_inv @ nu)
+                if m2 <= c.gate_chi2:
+                    pairs.append((m2, i, j))
+        pairs.sort()
+        used_t: set[int] = set()
+        used_d: set[int] = set()
+        for _, i, j in pairs:
+            if i in used_t or j in used_d:
+                continue
+            used_t.add(i)
+            used_d.add(j)
+            self._correct(self.tracks[i], dets[j], R, t_s)
+        # Births and deaths.
+        for j, d in enumerate(dets):
+            if j not in used_d:
+                self._birth(d, t_s)
+        self.tracks = [
+            tr
+            for tr in self.tracks
+            if (t_s - tr.last_update_s) <= (c.delete_after_s if tr.confirmed else 1e-9)
+        ]
+        return self.confirmed
+
+    def _correct(self, tr: Track, d: Detection, R: np.ndarray, t_s: float) -> None:
+        S = _H @ tr.P @ _H.T + R
+        K = tr.P @ _H.T @ np.linalg.inv(S)
+        nu = np.array([d.x - tr.x[0], d.y - tr.x[1]])
+        tr.x = tr.x + K @ nu
+        IKH = np.eye(4) - K @ _H
+        tr.P = IKH @ tr.P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive
+        tr.radius_m = 0.8 * tr.radius_m + 0.2 * d.radius_m
+        tr.hits += 1
+        tr.last_update_s = t_s
+        if tr.hits >= self.cfg.confirm_hits:
+            tr.confirmed = True
+
+    def _birth(self, d: Detection, t_s: float) -> None:
+        c = self.cfg
+        s2 = c.measurement_std_m**2
+        v2 = c.initial_speed_std_mps**2
+        tr = Track(
+            id=self._next_id,
+            x=np.array([d.x, d.y, 0.0, 0.0]),
+            P=np.diag([s2, s2, v2, v2]),
+            t_s=t_s,
+            radius_m=d.radius_m,
+            confirmed=c.confirm_hits <= 1,
+            last_update_s=t_s,
+        )
+        self._next_id += 1
+        self.tracks.append(tr)
+
+
+def _pair_legs(
+    dets: list[tuple[float, float, float]], max_gap_m: float
+) -> list[tuple[float, float, float]]:
+    """Narrow detections closer than ``max_gap_m`` merged in pairs (closest first) into one
+    at their midpoint, with the radius of the pair."""
+    narrow = [i for i, (_, _, r) in enumerate(dets) if r <= 0.12]
+    pairs = sorted(
+        (math.hypot(dets[i][0] - dets[j][0], dets[i][1] - dets[j][1]), i, j)
+        for a, i in enumerate(narrow)
+        for j in narrow[a + 1 :]
+    )
+    used: set[int] = set()
+    out = []
+    for gap, i, j in pairs:
+        if gap > max_gap_m or i in used or j in used:
+            continue
+        used |= {i, j}
+        (xi, yi, ri), (xj, yj, rj) = dets[i], dets[j]
+        out.append((0.5 * (xi + xj), 0.5 * (yi + yj), 0.5 * gap + max(ri, rj)))
+    out += [d for k, d in enumerate(dets) if k not in used]
+    return out

@@ -1,0 +1,135 @@
+"""The LiDAR multi-target tracker (agents.tracking) against the env's ground truth.
+
+Run:  python -m eval.tracking [--seeds 3] [--markdown docs/controllers.md]
+
+For each crowd scene (bodies, and legs at scan height with leg pairing), a robot driven by the
+scripted pursuit, default noisy LiDAR at 10 Hz, the tracker fed the true robot pose (so the
+figures are the tracker's, not the odometry's): per scan, each bystander within 8 m is matched
+to the nearest confirmed track within 0.5 m (one track per bystander). Figures: the velocity
+error of matched tracks with at least 5 updates (RMS and 90th percentile), identity switches
+per bystander-minute matched, false tracks per minute (confirmed tracks 0.4 m or more from
+every disc of the world, for 3 scans or more), and the share of bystander-scans matched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import accompany_gym  # noqa: F401
+from accompany_gym.sensors.lidar import beam_angles
+from agents import make_policy
+from agents.tracking import MultiTargetTracker, TrackerConfig
+from eval.common import cli, fmt
+
+SCENES = ("SideBySideCrowd-v0", "SideBySideCrossing-v0", "SideBySideFrontal-v0")
+
+
+def evaluate(env_id: str, seed: int, legs: bool = False, steps: int = 900) -> dict[str, float]:
+    env = gym.make(env_id, rho_lost_m=100.0, **({"crowd": {"legs": True}} if legs else {}))
+    u: Any = env.unwrapped
+    obs, _ = env.reset(seed=seed)
+    policy = make_policy("scripted", env)
+    policy.reset(seed)
+    cfg = u.cfg
+    trk = MultiTargetTracker(
+        beam_angles(cfg.lidar), cfg.lidar.max_range_m, TrackerConfig(pair_legs=legs),
+        cfg.lidar.mount_pose_robot,
+    )
+    last_t = None
+    verr: list[float] = []
+    switches = matched = seen = scans = 0
+    owner: dict[int, int] = {}
+    false_run: dict[int, int] = {}
+    for _ in range(steps):
+        obs, _, term, trunc, _ = env.step(policy.predict(obs)[0])
+        scan, t_scan = u.lidar.read(u.t)
+        if t_scan == last_t:
+            continue
+        last_t = t_scan
+        scans += 1
+        pose = u.world.robot_pose()
+        p = u.world.person
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        dx, dy = p.x - pose[0], p.y - pose[1]
+        tracks = trk.update(t_scan, obs["lidar_ranges"], pose, (c * dx + s * dy, -s * dx + c * dy))
+        if scans < 10:  # the tracker's warm-up
+            continue
+        by = u.world.obstacles.centres[u._bystanders]
+        vb = u._circle_velocities(u._bystanders)
+        used: set[int] = set()
+        for b in range(len(by)):
+            if math.hypot(by[b, 0] - pose[0], by[b, 1] - pose[1]) > 8.0:
+                continue
+            seen += 1
+            best, best_d = None, 0.5
+            for t in tracks:
+                d = math.hypot(t.x[0] - by[b, 0], t.x[1] - by[b, 1])
+                if t.id not in used and d < best_d:
+                    best, best_d = t, d
+            if best is None:
+                continue
+            used.add(best.id)
+            matched += 1
+            if best.hits >= 5:
+                verr.append(math.hypot(best.x[2] - vb[b, 0], best.x[3] - vb[b, 1]))
+            if b in owner and owner[b] != best.id:
+                switches += 1
+            owner[b] = best.id
+        obs_c = u.world.obstacles
+        discs = np.vstack([obs_c.centres, [[p.x, p.y]]])
+        radii = np.append(obs_c.radii, cfg.person.radius_m)
+        for t in tracks:
+            if t.id in used:
+                continue
+            if np.min(np.hypot(discs[:, 0] - t.x[0], discs[:, 1] - t.x[1]) - radii) > 0.4:
+                false_run[t.id] = false_run.get(t.id, 0) + 1
+        if term or trunc:
+            break
+    minutes = max(scans - 10, 1) * (1.0 / cfg.lidar.rate_hz) / 60.0
+    matched_minutes = matched * (1.0 / cfg.lidar.rate_hz) / 60.0
+    v = np.array(verr) if verr else np.array([math.nan])
+    return {
+        "scans": float(scans),
+        "vel_rmse_mps": float(np.sqrt(np.mean(v**2))),
+        "vel_p90_mps": float(np.percentile(v, 90)),
+        "switches_per_min": switches / max(matched_minutes, 1e-9),
+        "false_per_min": sum(1 for n in false_run.values() if n >= 3) / minutes,
+        "matched_fraction": matched / max(seen, 1),
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--scenes", nargs="+", default=list(SCENES))
+    a = p.parse_args(argv)
+    if a.seeds < 1:
+        p.error("--seeds must be >= 1")
+    out: dict[str, dict[str, float]] = {}
+    print(f"\n### Tracker against ground truth: seeds 1..{a.seeds}, 30 s each, default noisy LiDAR\n")
+    print(
+        "| scene | seen as | velocity error RMS / p90 [m/s] | identity switches per target-minute | "
+        "false tracks per minute | bystander-scans matched |"
+    )
+    print("| --- | --- | --- | --- | --- | --- |")
+    for env_id in a.scenes:
+        for legs in (False, True):
+            runs = [evaluate(env_id, seed, legs) for seed in range(1, a.seeds + 1)]
+            m = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
+            out[f"{env_id}/{'legs' if legs else 'bodies'}"] = m
+            print(
+                f"| {env_id} | {'two legs (paired)' if legs else 'bodies'} | "
+                f"{fmt(m['vel_rmse_mps'], 2)} / {fmt(m['vel_p90_mps'], 2)} | "
+                f"{fmt(m['switches_per_min'], 2)} | {fmt(m['false_per_min'], 1)} | "
+                f"{fmt(100 * m['matched_fraction'], 0)} % |"
+            )
+    return out
+
+
+if __name__ == "__main__":
+    cli(main, "eval.tracking")
