@@ -337,3 +337,28 @@ def test_stop_hold_resume_through_real_topics(session, tmp_path):
     t_go = first(peer.commands_after(hazard_end), lambda v, w: v > 0.05)
     assert t_go - hazard_end < 1.0  # resumed
     assert any(t["state"] == "obstacle_stop" for t in _log_states(node))
+
+
+def test_ros_parameters_override_the_config(session, tmp_path):
+    """``--ros-args -p scan_topic:=/front/scan -p rate_hz:=30.0``: the node listens there."""
+    from accompany_gym.deploy.bag import TopicConfig
+
+    peer = Peer(topics=TopicConfig(scan="/front/scan"))
+    node = DeployNode(
+        BASE_CONFIG,
+        tmp_path,
+        duration_s=2.5,
+        ros_args=["--ros-args", "-p", "scan_topic:=/front/scan", "-p", "rate_hz:=30.0"],
+    )
+    try:
+        peer.wait_for_node(node)
+        peer.play([(t, r) for t, r in session if t < 3.5])
+        assert node.wait() == 0, node.stderr()[-2000:]
+    finally:
+        peer.close()
+    assert "scan /front/scan" in (tmp_path / "node.out").read_text()
+    assert max(v for _, v, _ in peer.commands) > 0.3
+    # A parameter the config refuses is refused the same way, before any node spins.
+    (tmp_path / "bad").mkdir()
+    bad = DeployNode(BASE_CONFIG, tmp_path / "bad", 1.0, ["--ros-args", "-p", "sensor_qos:=fast"])
+    assert bad.wait() == 2 and "sensor_qos" in bad.stderr()
