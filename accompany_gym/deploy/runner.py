@@ -28,6 +28,7 @@ recorded times to :meth:`DeployRunner.tick` instead.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -329,7 +330,8 @@ class DeployRunner:
         self, timeout_s: float | None = None, sleep: Callable[[float], None] = time.sleep
     ) -> None:
         """Waits for the first scan and odometry (checking the scan layout), sending zero
-        commands meanwhile, then warms the policy up (one untimed call) and resets it.
+        commands meanwhile, then warms the policy up (one untimed call), resets it, and
+        freezes the garbage collector's view of everything allocated so far (``gc.freeze``).
 
         Raises TimeoutError (naming the silent inputs) or ScanLayoutError.
         """
@@ -375,6 +377,12 @@ class DeployRunner:
                 ) from None
         self.policy.reset()
         self._episode_start = True
+        # Everything allocated so far (libraries, the policy, the warm-up) leaves the
+        # collector's reach: a full collection in a process with torch and rclpy loaded takes
+        # ~100 ms here (it broke a real-clock test's 0.2 s command gap), which the loop cannot
+        # afford mid-run; afterwards a collection scans only what the loop itself allocates.
+        gc.collect()
+        gc.freeze()
 
     def run(
         self,
