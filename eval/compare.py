@@ -2,6 +2,7 @@
 
 Run:  python -m eval.compare                               (shipped bc/dagger, 3 seeds)
       python -m eval.compare --extra ppo=runs/<run>/policy.npz --seeds 5
+      python -m eval.compare --backend ray [--address HEAD:6379]   (on Ray; the same table)
 
 Columns: the Table I metrics (RMSE of rho, alpha, beta against the paper's nominal; RMSV of
 u - u_h), collisions, in-formation fraction and the policy's compute time per step. A box plot
@@ -13,10 +14,10 @@ eval/figures/compare_trajectories.png.
 from __future__ import annotations
 
 import argparse
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from eval.backends import add_arguments, map_jobs
 from eval.common import FIGURES, Episode, cli, fmt, rollout
 
 SCENARIOS = (
@@ -52,6 +53,11 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--no-figure", action="store_true")
+    p.add_argument(
+        "--no-timing", action="store_true",
+        help="leave out the ms/step column (a measurement: the rest is a function of the seeds)",
+    )
+    add_arguments(p)
     a = p.parse_args(argv)
     policies = {name: name for name in a.policies}
     for item in a.extra:
@@ -59,16 +65,17 @@ def main(argv: list[str] | None = None) -> dict:
         policies[name] = path
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     jobs = [(env_id, pol, s) for env_id in a.scenarios for pol in policies.values() for s in seeds]
-    with ProcessPoolExecutor(max_workers=a.workers) as pool:
-        eps = list(pool.map(_run, jobs))
+    eps = map_jobs(_run, jobs, a.backend, a.workers, a.address)
     by = {(e.env_id, e.policy, e.seed): e for e in eps}
     print(
         f"\n### Policies on the same seeded episodes (seeds {seeds[0]}..{seeds[-1]}, default noisy sensors)\n"
     )
+    timing = not a.no_timing
     print(
-        "| scenario | policy | rho [m] | alpha [rad] | beta [rad] | v [m/s] | w [rad/s] | collisions | in formation | steps | ms/step |"
+        "| scenario | policy | rho [m] | alpha [rad] | beta [rad] | v [m/s] | w [rad/s] | collisions | in formation | steps |"
+        + (" ms/step |" if timing else "")
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |" + (" --- |" if timing else ""))
     table: dict = {}
     for env_id in a.scenarios:
         for name, pol in policies.items():
@@ -79,8 +86,8 @@ def main(argv: list[str] | None = None) -> dict:
             print(
                 f"| {env_id} | {name} | {fmt(mean['rmse_rho_m'])} | {fmt(mean['rmse_alpha_rad'])} | "
                 f"{fmt(mean['rmse_beta_rad'])} | {fmt(mean['rmsv_v_mps'])} | {fmt(mean['rmsv_w_radps'])} | "
-                f"{int(mean['collisions'])} | {fmt(mean['in_formation'], 2)} | {mean['steps']:.0f} | "
-                f"{fmt(mean['policy_ms_mean'], 3)} |"
+                f"{int(mean['collisions'])} | {fmt(mean['in_formation'], 2)} | {mean['steps']:.0f} |"
+                + (f" {fmt(mean['policy_ms_mean'], 3)} |" if timing else "")
             )
     if not a.no_figure:
         import matplotlib

@@ -14,12 +14,12 @@ transients of real gait: speed changes, stops and turns.
 from __future__ import annotations
 
 import argparse
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from accompany_gym.data import DATA_DIR
+from eval.backends import add_arguments, map_jobs
 from eval.common import cli, rollout
 
 DEFAULT_DATA = DATA_DIR / "ethucy"
@@ -47,6 +47,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, float]]
     p.add_argument("--policies", nargs="+", default=["mpc", "pid", "bc", "dagger"])
     p.add_argument("--tracks", type=int, default=10, help="random tracks (seeds) per recording")
     p.add_argument("--workers", type=int, default=2)
+    add_arguments(p)
     a = p.parse_args(argv)
     if a.tracks < 1:
         p.error(f"--tracks must be >= 1, got {a.tracks}")
@@ -59,8 +60,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, float]]
             "give the folder with --data"
         )
     jobs = [(str(f), pol, s) for f in files for pol in a.policies for s in range(a.tracks)]
-    with ProcessPoolExecutor(a.workers) as pool:
-        results = list(pool.map(_run, jobs))
+    results = map_jobs(_run, jobs, a.backend, a.workers, a.address)
     table: dict[tuple[str, str], list[tuple[float, ...]]] = {}
     for (path, pol, _seed), r in zip(jobs, results):
         table.setdefault((Path(path).name, pol), []).append(r)

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import argparse
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 from accompany_gym.metrics import episode_outcome
+from eval.backends import add_arguments, map_jobs
 from eval.common import Episode, cli, fmt, rollout
 
 SCENES = (
@@ -62,13 +62,13 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--first-seed", type=int, default=100)
     p.add_argument("--workers", type=int, default=2)
+    add_arguments(p)
     a = p.parse_args(argv)
     if a.seeds < 1:
         p.error(f"--seeds must be >= 1, got {a.seeds}")
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     jobs = [(env, pol, s) for env in a.scenes for pol in a.policies for s in seeds]
-    with ProcessPoolExecutor(max_workers=a.workers) as pool:
-        eps = list(pool.map(_run, jobs))
+    eps = map_jobs(_run, jobs, a.backend, a.workers, a.address)
     out: dict[str, dict[str, float]] = {}
     rows_outcome, rows_social = [], []
     k = 0
