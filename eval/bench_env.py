@@ -5,7 +5,8 @@ Run:  python -m eval.bench_env            (about a minute on one core)
 
 It prints, for 64 and 360 beams with 10 obstacles (7 discs, 2 boxes, 1 moving disc):
 steps/s including resets (uniform random actions, so episodes end often), steps/s of the
-steps alone, and the time per reset; then the LiDAR scan time of our vectorised caster and of
+steps alone, and the time per reset; the floor (a bare pymunk + numpy loop doing the same
+physics and ray casts, :func:`bench_floor`) and our ratio to it; the crowd scenes; then the LiDAR scan time of our vectorised caster and of
 pymunk's per-beam ``segment_query_first`` on the same scenes, with their ratio and the largest
 range difference between the two. Everything runs in this one process (one core).
 """
@@ -124,6 +125,63 @@ def bench_lidar(num_beams: int, n_scenes: int, seed: int = 0) -> dict[str, float
     }
 
 
+def bench_floor(num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5) -> dict[str, float]:
+    """The floor: a bare pymunk + numpy loop doing the env's physics and ray casts.
+
+    The same scene as ``make_env(num_beams)`` after ``reset(seed)``: a pymunk space with the
+    obstacles as static shapes, the robot a dynamic disc driven by unicycle velocities from
+    uniform random actions, the person a kinematic disc walking straight at 1 m/s, the moving
+    disc shuttled; the LiDAR (our vectorised caster) every third step (10 Hz at 30 Hz); the
+    scan and the pose into a float32 vector. No person model, sensors' noise, reward, info or
+    resets: what any env doing this physics and sensing must at least spend."""
+    env = make_env(num_beams).unwrapped
+    env.reset(seed=seed)
+    cfg = env.cfg
+    obs = env.world.obstacles
+    caster = env.lidar.caster
+    space = pymunk.Space()
+    for (x, y), r in zip(obs.centres, obs.radii):
+        space.add(pymunk.Circle(space.static_body, float(r), (float(x), float(y))))
+    for x0, y0, x1, y1 in obs.segments:
+        space.add(pymunk.Segment(space.static_body, (x0, y0), (x1, y1), 0.0))
+    robot = pymunk.Body(30.0, pymunk.moment_for_circle(30.0, 0, 0.25))
+    robot.position = env.world.robot_pose()[:2]
+    space.add(robot, pymunk.Circle(robot, 0.25))
+    person = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+    person.position = (env.world.person.x, env.world.person.y)
+    space.add(person, pymunk.Circle(person, 0.2))
+    moving = int(np.flatnonzero(obs.moving)[0]) if obs.moving.any() else None
+    dt = cfg.ctrl_dt_s
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1, 1, size=(n_steps, 2))
+    centres = np.vstack([obs.centres, [[0.0, 0.0]]])
+    radii = np.append(obs.radii, 0.2)
+    segments = obs.segments
+    yaw = 0.0
+    chunk = max(1, n_steps // repeats)
+    rates = []
+    out = np.zeros(num_beams + 3, np.float32)
+    for rep in range(repeats):
+        t0 = time.perf_counter()
+        for k in range(rep * chunk, (rep + 1) * chunk):
+            v, w = 1.5 * actions[k, 0], 2.0 * actions[k, 1]
+            robot.velocity = (v * math.cos(yaw), v * math.sin(yaw))
+            robot.angular_velocity = w
+            person.velocity = (1.0, 0.0)
+            if moving is not None:
+                centres[moving] = obs.shuttle_position(moving, k * dt)
+            space.step(dt)
+            x, y = robot.position
+            yaw = robot.angle
+            if k % 3 == 0:
+                centres[-1] = person.position
+                ranges = caster.cast((x, y, yaw), centres, radii, segments)
+                out[:num_beams] = np.minimum(ranges, cfg.lidar.max_range_m)
+            out[-3:] = (x, y, yaw)
+        rates.append(chunk / (time.perf_counter() - t0))
+    return {"steps_per_s": float(np.median(rates)), "steps_per_s_best": float(np.max(rates))}
+
+
 #: The crowd scenes timed against SideBySide-v0 (the replay: everybody in its first window).
 CROWD_SCENES = (
     "SideBySideCrowd-v0",
@@ -159,6 +217,15 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             f"{beams:>6} {r['steps_per_s']:>9.0f} {r['steps_per_s_best']:>7.0f} "
             f"{r['steps_per_s_no_reset']:>11.0f} {r['resets']:>7.0f} {r['reset_ms']:>9.2f}"
         )
+    print()
+    print("The floor: a bare pymunk + numpy loop with the same physics and ray casts (no resets),")
+    print("against the env's steps without resets, in this run:")
+    print(f"{'beams':>6} {'floor steps/s':>14} {'env w/o resets':>15} {'ratio':>6}")
+    for beams in (64, 360):
+        f = bench_floor(beams, n_steps)
+        results[f"floor_{beams}"] = f
+        ours = results[f"env_{beams}"]["steps_per_s_no_reset"]
+        print(f"{beams:>6} {f['steps_per_s']:>14.0f} {ours:>15.0f} {ours / f['steps_per_s']:>5.2f}x")
     print()
     print("Crowd scenes at 64 beams (bystanders on navground, one decision per physics step),")
     print("as a ratio to SideBySide-v0 at 64 beams in this run (target >= 0.5x and 4,000 steps/s):")
