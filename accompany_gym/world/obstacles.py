@@ -204,10 +204,13 @@ class ObstacleSet:
                     y += dy / dist * pen
                     changed = True
             for ax, ay, ex, ey, inv, group in self._seg_list:
-                if sweep == 0 and group >= 0:
+                if group >= 0:
                     bx, by, br = self._box_bounds[group]
-                    if hypot(bx - x, by - y) - br - radius >= first:
-                        continue  # this box is farther than the nearest obstacle so far
+                    gap = hypot(bx - x, by - y) - br - radius
+                    # A box whose bounding circle is clear of the disc cannot push it; in the
+                    # first sweep it also cannot be nearer than the nearest obstacle so far.
+                    if gap >= (first if sweep == 0 and circles else 0.0) or (sweep > 0 and gap >= 0.0):
+                        continue
                 px, py = x - ax, y - ay
                 t = (px * ex + py * ey) * inv
                 t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
