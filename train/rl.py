@@ -13,6 +13,7 @@ tensorboard events (SB3's ``rollout/``, ``train/``; ours under ``eval/``).
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -47,6 +48,8 @@ class Args:
             policy, agents/learned/residual.py) instead of the whole action.
         residual_scale: the correction's range, a fraction of the action range.
         out: root of the run folders.
+        vec_env: "dummy" (the sub-envs in this process, the recorded runs) or "subproc" (one
+            process per sub-env: both cores busy while the learner waits).
     """
 
     algo: str = "ppo"
@@ -61,6 +64,7 @@ class Args:
     residual_scale: float = 0.2
     out: str | None = None
     progress: bool = True
+    vec_env: str = "dummy"
 
 
 def hyperparams(algo: str, env_id: str, residual: bool = False) -> dict[str, Any]:
@@ -121,6 +125,19 @@ def metrics_callback() -> Any:
     return MetricsCallback()
 
 
+def _make_sub_env(
+    env_id: str, residual: str | None, residual_scale: float, action_seed: int
+) -> gym.Env:
+    """One sub-env, built in its own process (``--vec-env subproc``), as make_vec_env would."""
+    from stable_baselines3.common.monitor import Monitor
+
+    env: gym.Env = FeatureObservation(gym.make(env_id))
+    if residual is not None:
+        env = ResidualAction(env, residual, residual_scale)
+    env.action_space.seed(action_seed)
+    return Monitor(env)
+
+
 def main(args: Args) -> dict[str, Any]:
     import torch
     from stable_baselines3 import PPO, SAC
@@ -151,13 +168,28 @@ def main(args: Args) -> dict[str, Any]:
             env = ResidualAction(env, args.residual, args.residual_scale)  # type: ignore[assignment]
         return env
 
-    venv = make_vec_env(
-        make_env,
-        n_envs=n_envs,
-        seed=args.seed,
-        vec_env_cls=DummyVecEnv,
-    )
-    built = [e.unwrapped.spec.id if e.unwrapped.spec else "?" for e in venv.envs]
+    if args.vec_env == "subproc":
+        from stable_baselines3.common.vec_env import SubprocVecEnv
+
+        venv = SubprocVecEnv(
+            [
+                functools.partial(
+                    _make_sub_env, env_ids[i % len(env_ids)], args.residual,
+                    args.residual_scale, args.seed + i,
+                )
+                for i in range(n_envs)
+            ]
+        )
+        venv.seed(args.seed)  # as make_vec_env: sub-env i resets first with seed + i
+        built = [spec.id if spec else "?" for spec in venv.get_attr("spec")]
+    else:
+        venv = make_vec_env(
+            make_env,
+            n_envs=n_envs,
+            seed=args.seed,
+            vec_env_cls=DummyVecEnv,
+        )
+        built = [e.unwrapped.spec.id if e.unwrapped.spec else "?" for e in venv.envs]
     if built != [env_ids[i % len(env_ids)] for i in range(n_envs)]:
         raise RuntimeError(f"sub-envs were built as {built}, expected env_ids in rank order")
     venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
@@ -258,6 +290,10 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--residual-scale", type=float, default=d.residual_scale)
     p.add_argument("--out", default=None)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--vec-env", default=d.vec_env, choices=("dummy", "subproc"),
+        help="sub-envs in this process (dummy) or one process each (subproc)",
+    )
     a = p.parse_args(argv)
     return Args(
         algo=a.algo,
@@ -272,6 +308,7 @@ def parse(argv: list[str] | None = None) -> Args:
         residual_scale=a.residual_scale,
         out=a.out,
         progress=not a.no_progress,
+        vec_env=a.vec_env,
     )
 
 
