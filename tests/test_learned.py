@@ -361,6 +361,31 @@ def test_rl_script_smoke_and_exported_actor_matches_sb3(tmp_path):
         x, *_ = env.step(sb3_action)
 
 
+def test_rl_with_subprocess_envs_learns_the_same_policy_as_in_process(tmp_path):
+    """``--vec-env subproc`` seeds its sub-envs as make_vec_env does and feeds float32
+    rewards as DummyVecEnv does: the same weights, bit for bit."""
+    from train.rl import Args, main
+
+    weights = []
+    for vec in ("dummy", "subproc"):
+        out = main(
+            Args(
+                algo="ppo",
+                env_id="SideBySideLine-v0",
+                total_timesteps=512,
+                eval_env="SideBySideLine-v0",
+                eval_seeds=(100,),
+                out=str(tmp_path / vec),
+                progress=False,
+                vec_env=vec,
+            )
+        )
+        weights.append(PolicyBundle.load(Path(out["path"]) / "policy.npz"))
+    a, b = weights
+    assert all(np.array_equal(u, v) for u, v in zip(a.weights + a.biases, b.weights + b.biases))
+    assert np.array_equal(a.feat_mean, b.feat_mean) and np.array_equal(a.feat_std, b.feat_std)
+
+
 def test_residual_policy_zero_correction_is_the_base_and_its_bundle_replays_the_wrapper(tmp_path):
     from agents.learned.residual import ResidualAction
     from agents.learned.rl import FeatureObservation

@@ -125,6 +125,22 @@ def metrics_callback() -> Any:
     return MetricsCallback()
 
 
+def _float32_rewards(venv: Any) -> Any:
+    """SB3's DummyVecEnv keeps rewards in a float32 buffer, its SubprocVecEnv passes float64:
+    cast, so both feed VecNormalize (and the learner) the same numbers."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class Float32Rewards(VecEnvWrapper):
+        def reset(self) -> Any:
+            return self.venv.reset()
+
+        def step_wait(self) -> Any:
+            obs, rewards, dones, infos = self.venv.step_wait()
+            return obs, np.asarray(rewards, dtype=np.float32), dones, infos
+
+    return Float32Rewards(venv)
+
+
 def _make_sub_env(
     env_id: str, residual: str | None, residual_scale: float, action_seed: int
 ) -> gym.Env:
@@ -182,6 +198,7 @@ def main(args: Args) -> dict[str, Any]:
         )
         venv.seed(args.seed)  # as make_vec_env: sub-env i resets first with seed + i
         built = [spec.id if spec else "?" for spec in venv.get_attr("spec")]
+        venv = _float32_rewards(venv)
     else:
         venv = make_vec_env(
             make_env,
