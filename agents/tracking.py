@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from accompany_gym.config_base import ConfigBase, _at_most, _positive
+from accompany_gym.config_base import ConfigBase, ConfigError, _at_most, _positive
 from agents.avoidance import ScanClusterer
 
 
@@ -71,7 +71,7 @@ class TrackerConfig(ConfigBase):
         )
         _at_most(self, 5.0, "delete_after_s")
         if self.confirm_hits < 1:
-            raise ValueError(f"TrackerConfig.confirm_hits must be >= 1, got {self.confirm_hits}")
+            raise ConfigError(f"TrackerConfig.confirm_hits must be >= 1, got {self.confirm_hits}")
 
 
 @dataclass

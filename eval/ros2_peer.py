@@ -119,7 +119,7 @@ class Peer:
 
     # ------------------------------------------------------------------ publishing
 
-    def publish(self, reading: Any, stamp_shift_s: float = 0.0, kinds: Iterable[str] | None = None) -> None:
+    def publish(self, reading: Any, stamp_shift_s: float = 0.0) -> None:
         """One reading as its ROS message(s), stamped now minus its latency (plus a shift)."""
         now = self.ros_now()
         t = self.topics

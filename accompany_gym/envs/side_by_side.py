@@ -305,6 +305,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._ready = True
         self._max_steps = cfg.max_steps
         self._centres_before: np.ndarray | None = None
+        self._moving_circles = bool(np.any(self.world.obstacles.moving))
         state = self.state = self._step_state((v0, w0), (v0, w0), (v0, w0))
         info = self._info(state, {k: 0.0 for k in cfg.reward.to_dict()})
         if self.render_mode == "human":
@@ -345,8 +346,10 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         sim_dt = cfg.sim_dt_s
         world = self.world
         obstacles = world.obstacles
-        # Where the circles were: their displacement over the step tells who moved into whom.
-        self._centres_before = obstacles.centres.copy()
+        # Where the moving circles were: their displacement over the step tells who moved into
+        # whom (a scene without them keeps None: nothing there moves).
+        if self._moving_circles:
+            self._centres_before = obstacles.centres.copy()
         crowd = self.crowd
         companion = cfg.person.companion
         for _ in range(cfg.sim_substeps):
@@ -461,7 +464,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
     def _circle_velocities(self, idx: np.ndarray) -> np.ndarray:
         """Velocities (K, 2) [m/s] of circles ``idx`` over the last control step (0 at reset)."""
-        before = getattr(self, "_centres_before", None)
+        before = self._centres_before
         now = self.world.obstacles.centres
         if before is None or before.shape != now.shape:
             return np.zeros((len(idx), 2))
@@ -499,14 +502,8 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         n = max(dist_k, 1e-9)
         nx, ny = dxk / n, dyk / n
         robot_app = v_robot * (math.cos(yaw) * nx + math.sin(yaw) * ny)
-        before = self._centres_before
-        if before is None or before.shape != self.world.obstacles.centres.shape:
-            by_app = 0.0
-        else:
-            dt = self.cfg.ctrl_dt_s
-            vbx = (float(c[k, 0]) - float(before[lo + k, 0])) / dt
-            vby = (float(c[k, 1]) - float(before[lo + k, 1])) / dt
-            by_app = -(vbx * nx + vby * ny)
+        vbx, vby = self._circle_velocities(np.array([lo + k]))[0]
+        by_app = -(float(vbx) * nx + float(vby) * ny)
         return d_by, between, (robot_app, by_app)
 
     def _collision_mover(
