@@ -17,7 +17,7 @@ import argparse
 
 import numpy as np
 
-from eval.backends import add_arguments, map_jobs
+from accompany_gym.backends import add_arguments, map_jobs
 from eval.common import FIGURES, Episode, cli, fmt, rollout
 
 SCENARIOS = (

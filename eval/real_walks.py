@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from accompany_gym.backends import add_arguments, map_jobs
 from accompany_gym.data import DATA_DIR
-from eval.backends import add_arguments, map_jobs
 from eval.common import cli, rollout
 
 DEFAULT_DATA = DATA_DIR / "ethucy"

@@ -23,8 +23,8 @@ from collections import Counter
 
 import numpy as np
 
+from accompany_gym.backends import add_arguments, map_jobs
 from accompany_gym.metrics import episode_outcome
-from eval.backends import add_arguments, map_jobs
 from eval.common import Episode, cli, fmt, rollout
 
 SCENES = (

@@ -3,6 +3,8 @@
 Run:  python -m train.dagger --install                                  (BC + 4 DAgger rounds, ~1.7 min)
       python -m train.dagger --rounds 0 --expert-steps 32000 --install  (BC only, ~1 min)
       python -m train.dagger --install            (also copy the bundle to agents/learned/pretrained/)
+      python -m train.dagger --backend ray --n-envs 32 [--address HEAD:6379]
+                                    (collection as 32 tasks on Ray; the same rows as locally)
 
 Writes ``runs/<env>__<algo>__<seed>__<time>/`` with ``args.json``, ``demos.npz`` (the aggregated
 data), ``policy.npz`` (the bundle), ``metrics.json`` and tensorboard events (``losses/``,
@@ -20,6 +22,7 @@ from pathlib import Path
 import gymnasium as gym
 
 import accompany_gym  # noqa: F401
+from accompany_gym.backends import add_arguments
 from accompany_gym.observation import ObservationLayout
 from agents.learned import PRETRAINED
 from agents.learned.bc import BcConfig, DaggerConfig, dagger, train_bc
@@ -48,6 +51,8 @@ class Args:
             replaces is kept in the run folder as ``replaced_<algo>.npz``).
         out: root folder of the run directories (default runs/).
         progress: progress bars.
+        backend, address: where the collection parts run ("local" or "ray"; see
+            accompany_gym.backends); the rows are the same either way.
     """
 
     # The paper's scenarios (with obstacles) and the training distribution, one worker each;
@@ -78,6 +83,8 @@ class Args:
     install: bool = False
     out: str | None = None
     progress: bool = True
+    backend: str = "local"
+    address: str | None = None
 
 
 def main(args: Args) -> dict:
@@ -99,6 +106,8 @@ def main(args: Args) -> dict:
         progress=args.progress,
         action_noise=args.action_noise,
         vectorization="pool",
+        backend=args.backend,
+        address=args.address,
     )
     t_collect = time.perf_counter() - t0
     bc_cfg = BcConfig(
@@ -110,7 +119,11 @@ def main(args: Args) -> dict:
     )
     if args.rounds > 0:
         cfg = DaggerConfig(
-            rounds=args.rounds, steps_per_round=args.steps_per_round, n_envs=args.n_envs
+            rounds=args.rounds,
+            steps_per_round=args.steps_per_round,
+            n_envs=args.n_envs,
+            backend=args.backend,
+            address=args.address,
         )
         bundle, demos, history = dagger(
             args.env_ids,
@@ -186,6 +199,7 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--install", action="store_true")
     p.add_argument("--out", default=None)
     p.add_argument("--no-progress", action="store_true")
+    add_arguments(p)
     a = p.parse_args(argv)
     return Args(
         env_ids=a.env_ids,
@@ -205,6 +219,8 @@ def parse(argv: list[str] | None = None) -> Args:
         install=a.install,
         out=a.out,
         progress=not a.no_progress,
+        backend=a.backend,
+        address=a.address,
     )
 
 

@@ -154,23 +154,11 @@ def _make_sub_env(
     return Monitor(env)
 
 
-def main(args: Args) -> dict[str, Any]:
-    import torch
-    from stable_baselines3 import PPO, SAC
+def make_venv(args: Args, n_envs: int) -> Any:
+    """The normalised SB3 VecEnv of ``n_envs`` feature-observation sub-envs (sub-env i runs
+    ``[env_id, *also_env_ids][i % n]``), in this process or one process each."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    torch.set_num_threads(args.threads)
-    hp = hyperparams(args.algo, args.env_id, args.residual is not None)
-    if args.total_timesteps is not None:
-        hp["total_timesteps"] = args.total_timesteps
-    algo_name = args.algo if args.residual is None else f"{args.algo}-residual-{args.residual}"
-    path = run_dir(args.env_id, algo_name, args.seed, Path(args.out) if args.out else None)
-    save_json(path / "args.json", asdict(args))
-    save_json(path / "hyperparams.json", hp)
-    n_envs = int(hp.pop("n_envs"))
-    total = int(hp.pop("total_timesteps"))
-    net_arch = list(hp.pop("net_arch"))
 
     env_ids = [args.env_id, *args.also_env_ids]
     made = [0]
@@ -199,7 +187,7 @@ def main(args: Args) -> dict[str, Any]:
         venv.seed(args.seed)  # as make_vec_env: sub-env i resets first with seed + i
         built = [spec.id if spec else "?" for spec in venv.get_attr("spec")]
         venv = _float32_rewards(venv)
-    else:
+    elif args.vec_env == "dummy":
         venv = make_vec_env(
             make_env,
             n_envs=n_envs,
@@ -207,12 +195,23 @@ def main(args: Args) -> dict[str, Any]:
             vec_env_cls=DummyVecEnv,
         )
         built = [e.unwrapped.spec.id if e.unwrapped.spec else "?" for e in venv.envs]
+    else:
+        raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {args.vec_env!r}")
     if built != [env_ids[i % len(env_ids)] for i in range(n_envs)]:
         raise RuntimeError(f"sub-envs were built as {built}, expected env_ids in rank order")
-    venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
+    return VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
+
+
+def make_model(args: Args, hp: dict[str, Any], venv: Any, path: Path) -> Any:
+    """The SB3 learner from the hyperparameters left in ``hp`` once ``n_envs`` and
+    ``total_timesteps`` are taken out; tensorboard events go to ``path``."""
+    from stable_baselines3 import PPO, SAC
+
+    hp = dict(hp)
+    net_arch = list(hp.pop("net_arch"))
     if args.algo == "ppo":
         log_std_init = float(hp.pop("log_std_init", 0.0))
-        model: Any = PPO(
+        return PPO(
             "MlpPolicy",
             venv,
             seed=args.seed,
@@ -224,8 +223,8 @@ def main(args: Args) -> dict[str, Any]:
             },
             **hp,
         )
-    elif args.algo == "sac":
-        model = SAC(
+    if args.algo == "sac":
+        return SAC(
             "MlpPolicy",
             venv,
             seed=args.seed,
@@ -234,8 +233,51 @@ def main(args: Args) -> dict[str, Any]:
             policy_kwargs={"net_arch": net_arch},
             **hp,
         )
-    else:
-        raise ValueError(f"--algo must be ppo or sac, got {args.algo!r}")
+    raise ValueError(f"--algo must be ppo or sac, got {args.algo!r}")
+
+
+def algo_name(args: Args) -> str:
+    return args.algo if args.residual is None else f"{args.algo}-residual-{args.residual}"
+
+
+def export_bundle(model: Any, venv: Any, args: Args, summary: dict[str, Any], path: Path) -> Path:
+    """The actor and the observation statistics as ``path/policy.npz`` (the pickle-free
+    bundle ``agents.make_policy(PATH, env)`` loads)."""
+    rms = venv.obs_rms
+    env = gym.make(args.env_id)
+    spec = FeatureObservation(env).feature_spec
+    bundle = export_actor(
+        model,
+        rms.mean,
+        rms.var,
+        spec,
+        args.env_id,
+        env.unwrapped.cfg.to_dict(),
+        ObservationLayout.from_config(env.unwrapped.cfg).to_dict(),
+        args.algo,
+        summary,
+    )
+    if args.residual is not None:
+        bundle.algo = algo_name(args)
+        bundle.residual = {"base": args.residual, "scale": args.residual_scale}
+    return Path(bundle.save(path / "policy.npz"))
+
+
+def main(args: Args) -> dict[str, Any]:
+    import torch
+
+    torch.set_num_threads(args.threads)
+    hp = hyperparams(args.algo, args.env_id, args.residual is not None)
+    if args.total_timesteps is not None:
+        hp["total_timesteps"] = args.total_timesteps
+    name = algo_name(args)
+    path = run_dir(args.env_id, name, args.seed, Path(args.out) if args.out else None)
+    save_json(path / "args.json", asdict(args))
+    save_json(path / "hyperparams.json", hp)
+    n_envs = int(hp.pop("n_envs"))
+    total = int(hp.pop("total_timesteps"))
+    venv = make_venv(args, n_envs)
+    model = make_model(args, hp, venv, path)
     t0 = time.perf_counter()
     try:
         import rich  # noqa: F401
@@ -251,23 +293,13 @@ def main(args: Args) -> dict[str, Any]:
     model.save(path / "model.zip")
     rms = venv.obs_rms
     np.savez(path / "vecnormalize.npz", mean=rms.mean, var=rms.var, count=np.array(rms.count))
-    env = gym.make(args.env_id)
-    spec = FeatureObservation(env).feature_spec
-    bundle = export_actor(
+    policy_path = export_bundle(
         model,
-        rms.mean,
-        rms.var,
-        spec,
-        args.env_id,
-        env.unwrapped.cfg.to_dict(),
-        ObservationLayout.from_config(env.unwrapped.cfg).to_dict(),
-        args.algo,
+        venv,
+        args,
         {"total_timesteps": total, "train_seconds": round(seconds, 1), "n_envs": n_envs},
+        path,
     )
-    if args.residual is not None:
-        bundle.algo = algo_name
-        bundle.residual = {"base": args.residual, "scale": args.residual_scale}
-    policy_path = bundle.save(path / "policy.npz")
     metrics = {
         "learner": evaluate(str(policy_path), args.eval_env, list(args.eval_seeds)),
         "expert": evaluate("mpc", args.eval_env, list(args.eval_seeds)),
@@ -278,7 +310,7 @@ def main(args: Args) -> dict[str, Any]:
     save_json(path / "metrics.json", metrics)
     lm, em = metrics["learner"], metrics["expert"]
     print(
-        f"{algo_name}: {total} steps in {seconds:.0f} s ({total / seconds:.0f} steps/s); on {args.eval_env}: "
+        f"{name}: {total} steps in {seconds:.0f} s ({total / seconds:.0f} steps/s); on {args.eval_env}: "
         f"rho RMSE {lm['rmse_rho_m']:.3f} (MPC {em['rmse_rho_m']:.3f}), alpha {lm['rmse_alpha_rad']:.3f} "
         f"(MPC {em['rmse_alpha_rad']:.3f}), in formation {lm['in_formation']:.2f}, collisions "
         f"{lm['collisions']:.0f}, steps {lm['steps']:.0f}; run folder {path}"

@@ -149,6 +149,9 @@ class DaggerConfig:
     beta0: float = 0.5
     beta_decay: float = 0.5
     vectorization: str = "pool"
+    #: where the pool's parts run: "local" (this machine) or "ray" (address: a cluster).
+    backend: str = "local"
+    address: str | None = None
 
 
 def dagger(
@@ -183,6 +186,8 @@ def dagger(
             beta=beta,
             vectorization=cfg.vectorization,
             progress=progress,
+            backend=cfg.backend,
+            address=cfg.address,
         )
         # How far the learner's actions are from the expert's on the states it visits itself.
         on_policy_mse = float(np.mean((bundle.forward(new.features) - new.actions) ** 2))

@@ -128,6 +128,8 @@ def collect(
     progress: bool = True,
     env_kwargs: dict[str, Any] | None = None,
     action_noise: float = 0.0,
+    backend: str = "local",
+    address: str | None = None,
 ) -> Demonstrations:
     """Runs ``n_steps`` vector steps and returns every visited state with the expert's label.
 
@@ -136,8 +138,17 @@ def collect(
     ``action_noise`` > 0 the *executed* expert action gets Gaussian noise of that std (DART):
     the data then covers the small deviations a learner makes and the expert's recoveries from
     them, while the labels stay the clean expert actions. ``vectorization="pool"`` runs whole
-    loops in worker processes instead (see :func:`_collect_pool`; the fastest here).
+    loops in worker processes instead (see :func:`_collect_pool`; the fastest here), on this
+    machine (``backend="local"``) or on a Ray cluster (``backend="ray"``, ``address`` to join
+    one): the same rows, bit for bit, either way.
     """
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if backend == "ray" and vectorization != "pool":
+        raise ValueError(
+            f"backend='ray' runs whole collection loops as tasks: use vectorization='pool', "
+            f"got {vectorization!r}"
+        )
     if vectorization == "pool":
         return _collect_pool(
             env_ids,
@@ -150,6 +161,8 @@ def collect(
             env_kwargs,
             action_noise,
             progress,
+            backend,
+            address,
         )
     venv = make_vector_env(env_ids, n_envs, vectorization, expert, env_kwargs)
     try:
@@ -445,6 +458,12 @@ def _pool_worker(job: tuple) -> Demonstrations:
     )
 
 
+def _task_worker(job: tuple, learner: Learner | None) -> Demonstrations:
+    """A pool job as a backend task: the learner comes once per worker (``shared``)."""
+    env_id, n_steps, seed, beta, expert, env_kwargs, action_noise = job
+    return collect_single(env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise)
+
+
 def _collect_pool(
     env_ids: list[str],
     n_envs: int,
@@ -456,11 +475,29 @@ def _collect_pool(
     env_kwargs: dict[str, Any] | None,
     action_noise: float,
     progress: bool = False,
+    backend: str = "local",
+    address: str | None = None,
 ) -> Demonstrations:
     """Each worker process runs its own env, expert and learner for ``n_steps``: no per-step
     inter-process traffic (gymnasium's AsyncVectorEnv spends more time merging infos and
     passing messages than this env takes to step). The learner must pickle (a PolicyBundle's
-    ``forward`` does). With ``progress`` the workers report every 256 steps to a bar here."""
+    ``forward`` does). With ``progress`` the workers report every 256 steps to a bar here.
+
+    Part ``i`` runs ``env_ids[i % len]`` from seed ``seed + 7919 i``; on Ray each part is a
+    task (``n_envs`` of them, on as many workers as the cluster has), the learner sent once
+    per worker: the parts, and so the rows, are the same as here."""
+    if backend == "ray":
+        from accompany_gym.backends import map_jobs
+
+        tasks = [
+            (env_ids[i % len(env_ids)], n_steps, seed + 7919 * i, beta, expert, env_kwargs,
+             action_noise)
+            for i in range(n_envs)
+        ]
+        parts = map_jobs(
+            _task_worker, tasks, "ray", n_envs, address, progress, shared=learner
+        )
+        return _merge_parts(parts, env_ids, expert, seed, beta, n_envs, action_noise)
     import multiprocessing
     import queue as queue_mod
     from concurrent.futures import ProcessPoolExecutor
@@ -512,6 +549,18 @@ def _collect_pool(
             bar.close()
         if manager is not None:
             manager.shutdown()
+    return _merge_parts(parts, env_ids, expert, seed, beta, n_envs, action_noise)
+
+
+def _merge_parts(
+    parts: list[Demonstrations],
+    env_ids: list[str],
+    expert: str,
+    seed: int,
+    beta: float,
+    n_envs: int,
+    action_noise: float,
+) -> Demonstrations:
     out = parts[0]
     for part in parts[1:]:
         out = out.concat(part)
