@@ -8,17 +8,37 @@ from typing import Any
 
 from agents.base import Policy
 
-POLICY_NAMES = (
-    "mpc",
-    "mpc-paper",
-    "mpc-bd",
-    "mpc-soft",
-    "pid",
-    "pid-noff",
-    "scripted",
-    "bc",
-    "dagger",
-)
+#: Each name is one controller (``make_policy``); "mpc" is the one alias (see ``resolve``).
+POLICIES: dict[str, str] = {
+    "mpc": "the expert: mpc-robust when the scenario has obstacles, else mpc-exact",
+    "mpc-exact": "feed-forward + incremental MPC at the exact operating point (no avoidance)",
+    "mpc-robust": "mpc-exact with obstacles and rho >= rho_min as soft QP constraints, the "
+    "braking shield, a 40-step horizon",
+    "mpc-ltv": "mpc-robust linearised along its own plan (LTV-MPC, agents/mpc/ltv.py)",
+    "mpc-paper": "the paper's MPC: operating point beta_d = 0, K_f = I",
+    "mpc-bd": "mpc-exact + the paper's behavioural-dynamics avoidance (eqs. 11-13)",
+    "mpc-soft": "mpc-robust without the braking shield",
+    "pid": "PID on zeta with feed-forward",
+    "pid-noff": "PID on zeta without feed-forward",
+    "scripted": "pursuit of the formation slot",
+    "bc": "the shipped behavioural-cloning network",
+    "dagger": "the shipped DAgger network",
+}
+POLICY_NAMES = tuple(POLICIES)
+#: The names that build an MpcPolicy (a solver time cap applies to them).
+_MPC = ("mpc-exact", "mpc-robust", "mpc-ltv", "mpc-paper", "mpc-bd", "mpc-soft")
+
+
+def resolve(name: str, env: Any) -> str:
+    """The controller a name builds for ``env``: the alias ``"mpc"`` becomes ``"mpc-robust"``
+    when the scenario has obstacles, else ``"mpc-exact"``; every other name is itself."""
+    if name != "mpc":
+        return name
+    if isinstance(env, str):
+        from accompany_gym.policy import PolicyTarget
+
+        env = PolicyTarget.for_id(env)
+    return "mpc-robust" if _has_obstacles(env.unwrapped.cfg) else "mpc-exact"
 
 
 def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
@@ -28,13 +48,9 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     config ``gym.make`` would use, no simulator built) or an
     :class:`accompany_gym.policy.PolicyTarget`.
 
-    Names: ``"mpc"`` (exact feed-forward; when the scenario has obstacles, the robust variant:
-    obstacles and rho >= rho_min as soft constraints in the QP plus the braking shield),
-    ``"mpc-paper"`` (the paper's operating point: beta_d = 0, K_f = I), ``"mpc-bd"`` (exact
-    MPC + the paper's eqs. 11-13 avoidance), ``"mpc-soft"`` (the soft constraints alone,
-    without the shield), ``"pid"`` (with feed-forward), ``"pid-noff"`` (without),
-    ``"scripted"`` (slot pursuit); ``"bc"``, ``"dagger"`` (the shipped networks) or a bundle
-    path.
+    ``name`` is one of :data:`POLICIES` (each one controller; the alias ``"mpc"`` resolves per
+    scenario, :func:`resolve`; the built policy's ``policy_name`` says which) or a bundle path
+    (.npz). ``solver_time_limit_s`` caps each QP solve of an MPC in wall time (on a robot).
     """
     from agents.mpc import MpcConfig, MpcPolicy
 
@@ -46,70 +62,76 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         raise TypeError(
             f"make_policy needs a SideBySide env, a registered env id or a PolicyTarget, got {env!r}"
         )
+    resolved = resolve(name, env)
 
     # On a robot: cap every QP solve in wall time (its fallback then takes over); in
     # simulation it stays off, since a time cap makes episodes depend on the machine's speed.
-    robust = name == "mpc-soft" or (name == "mpc" and _has_obstacles(env.unwrapped.cfg))
     time_limit = float(kwargs.pop("solver_time_limit_s", 0.0))
-    if time_limit > 0 and name.startswith("mpc"):
-        base = kwargs.get("config") or _mpc_config(name, robust, MpcConfig)
+    if time_limit > 0 and resolved in _MPC:
+        base = kwargs.get("config") or _mpc_config(resolved, MpcConfig)
         kwargs = {**kwargs, "config": dataclasses.replace(base, time_limit_s=time_limit)}
 
-    if name == "mpc-bd" or (name == "mpc" and not robust):
-        if name == "mpc-bd":
+    policy: Any
+    if resolved in ("mpc-exact", "mpc-bd"):
+        if resolved == "mpc-bd":
             from agents.avoidance import BehaviouralAvoidance
 
             kwargs.setdefault("avoidance", BehaviouralAvoidance.for_env(env))
-        return MpcPolicy.for_env(env, **kwargs)
-    if name in ("mpc", "mpc-soft"):
+        policy = MpcPolicy.for_env(env, **kwargs)
+    elif resolved in ("mpc-robust", "mpc-ltv", "mpc-soft"):
         from agents.mpc.safety import SafetyConfig
         from agents.mpc.shield import ShieldConfig
 
         # With solver="osqp", changing constraint rows slow OSQP down: the robust variant runs
         # it at a looser tolerance and a higher iteration cap (docs/experiments.md). DAQP, the
         # default, ignores eps and solves these exactly.
-        kwargs.setdefault("config", _mpc_config(name, robust, MpcConfig))
+        kwargs.setdefault("config", _mpc_config(resolved, MpcConfig))
         kwargs.setdefault("safety", SafetyConfig())
-        if name == "mpc":
+        if resolved != "mpc-soft":
             kwargs.setdefault("shield", ShieldConfig())
-        return MpcPolicy.for_env(env, **kwargs)
-    if name == "mpc-paper":
-        kwargs.setdefault("config", _mpc_config(name, robust, MpcConfig))
-        return MpcPolicy.for_env(env, **kwargs)
-    if name in ("pid", "pid-noff"):
+        policy = MpcPolicy.for_env(env, **kwargs)
+    elif resolved == "mpc-paper":
+        kwargs.setdefault("config", _mpc_config(resolved, MpcConfig))
+        policy = MpcPolicy.for_env(env, **kwargs)
+    elif resolved in ("pid", "pid-noff"):
         from agents.pid import PidPolicy
 
-        return PidPolicy.for_env(env, feedforward=name == "pid", **kwargs)
-    if name == "scripted":
+        policy = PidPolicy.for_env(env, feedforward=resolved == "pid", **kwargs)
+    elif resolved == "scripted":
         from agents.scripted import SlotPursuitPolicy
 
-        return SlotPursuitPolicy.for_env(env, **kwargs)
-    if name in ("bc", "dagger") or name.endswith(".npz"):
+        policy = SlotPursuitPolicy.for_env(env, **kwargs)
+    elif resolved in ("bc", "dagger") or resolved.endswith(".npz"):
         from pathlib import Path
 
         from agents.learned import PRETRAINED, LearnedPolicy, PolicyBundle
 
-        path = PRETRAINED / f"{name}.npz" if name in ("bc", "dagger") else Path(name)
+        path = PRETRAINED / f"{resolved}.npz" if resolved in ("bc", "dagger") else Path(resolved)
         if not path.exists():
             hint = (
                 "train one with python -m train.dagger"
-                if name in ("bc", "dagger")
+                if resolved in ("bc", "dagger")
                 else "check the path"
             )
             raise FileNotFoundError(f"no policy bundle at {str(path)!r}; {hint}")
-        return LearnedPolicy(PolicyBundle.load(path), env, make_base=make_policy)
-    raise ValueError(
-        f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)} or give a bundle path (.npz)"
-    )
+        policy = LearnedPolicy(PolicyBundle.load(path), env, make_base=make_policy)
+    else:
+        raise ValueError(
+            f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)} or give a bundle "
+            "path (.npz)"
+        )
+    policy.policy_name = resolved
+    return policy  # type: ignore[no-any-return]
 
 
-def _mpc_config(name: str, robust: bool, mpc_config: Any) -> Any:
+def _mpc_config(name: str, mpc_config: Any) -> Any:
     """The MpcConfig a ``make_policy`` name uses (before any ``config=`` override)."""
     if name == "mpc-paper":
         return mpc_config(operating_point="paper")
-    if robust:
+    if name in ("mpc-robust", "mpc-ltv", "mpc-soft"):
         return mpc_config(
-            horizon_pred=40, horizon_ctrl=10, eps_abs=1e-5, eps_rel=1e-5, max_iter=20000
+            horizon_pred=40, horizon_ctrl=10, eps_abs=1e-5, eps_rel=1e-5, max_iter=20000,
+            linearization="plan" if name == "mpc-ltv" else "operating-point",
         )
     return mpc_config()
 
@@ -127,4 +149,4 @@ def _has_obstacles(cfg: Any) -> bool:
     )
 
 
-__all__ = ["POLICY_NAMES", "Policy", "make_policy"]
+__all__ = ["POLICIES", "POLICY_NAMES", "Policy", "make_policy", "resolve"]

@@ -24,6 +24,7 @@ from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
 from agents.base import controller_args, tracker_for_env
+from agents.mpc.ltv import PlanLinearizer, shifted_plan
 from agents.mpc.model import augment, operating_point, relinearize
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
 from agents.mpc.qp import make_qp
@@ -50,6 +51,9 @@ class StepStats:
     steps: int = 0
     #: (Theta, dU*, Phi, delta, G, zeta_op) of the last solved plan, for predicted_zeta.
     prediction: tuple[np.ndarray, ...] | None = field(default=None, repr=False)
+    #: The feed-forward u_d and the person velocity u_h the last plan was made with.
+    u_d: tuple[float, float] = (0.0, 0.0)
+    u_h: tuple[float, float] = (0.0, 0.0)
 
     @property
     def predicted_zeta(self) -> np.ndarray | None:
@@ -112,6 +116,11 @@ class MpcPolicy:
         self.avoidance = avoidance
         c = self.cfg
         self.condenser = Condenser(c.horizon_pred, c.horizon_ctrl)
+        self.ltv = (
+            PlanLinearizer(c.horizon_pred, c.horizon_ctrl, control_point_offset_m, ctrl_dt_s)
+            if c.linearization == "plan"
+            else None
+        )
         self._aug: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.cost = CostBuilder(c)
         self.bounds = BoundsBuilder(c, self.u_min, self.u_max)
@@ -290,14 +299,20 @@ class MpcPolicy:
         )
         e: np.ndarray = np.asarray(zeta_error(zeta, op.zeta_op), dtype=np.float64)
         delta = np.concatenate([e, self.u_tilde])
-        if max(abs(e[0]), abs(e[1])) > c.relinearize_beyond:
-            self._aug = augment(
-                *relinearize(op, zeta, e, self.u_tilde, u_h, self.d, self.dt), self._aug
+        if self.ltv is not None:
+            theta, phi, g = self.ltv.condense(
+                e, self.u_tilde, shifted_plan(self.last_plan, c.horizon_ctrl), op.zeta_op,
+                op.u_d, u_h,
             )
         else:
-            self._aug = augment(op.A, op.B, op.c, self._aug)
-        a_bar, b_bar, c_bar = self._aug
-        theta, phi, g = self.condenser.condense(a_bar, b_bar, c_bar)
+            if max(abs(e[0]), abs(e[1])) > c.relinearize_beyond:
+                self._aug = augment(
+                    *relinearize(op, zeta, e, self.u_tilde, u_h, self.d, self.dt), self._aug
+                )
+            else:
+                self._aug = augment(op.A, op.B, op.c, self._aug)
+            a_bar, b_bar, c_bar = self._aug
+            theta, phi, g = self.condenser.condense(a_bar, b_bar, c_bar)
         p, q = self.cost(theta, phi, g, delta)
         lo, hi = self.bounds(op.u_d, self.u_tilde, du_d)
         a_full = None
@@ -317,6 +332,7 @@ class MpcPolicy:
             st.slack = float(res.x[n])
             st.mode = "mpc"
             st.prediction = (theta, self.last_plan, phi, delta, g, np.asarray(op.zeta_op))
+            st.u_d, st.u_h = op.u_d, u_h
         elif self.last_plan is not None and len(self.last_plan) >= 4:
             # Fallback 1: the shifted previous plan, clipped to this step's increment bounds;
             # it lasts Nc - 1 steps, then fallback 2.

@@ -45,6 +45,9 @@ import numpy as np
 
 from accompany_gym.config_base import ConfigBase, ConfigError
 
+#: Where the MPC's prediction model is linearised (MpcConfig.linearization).
+LINEARIZATIONS = ("operating-point", "plan")
+
 
 @dataclass(frozen=True)
 class MpcConfig(ConfigBase):
@@ -66,6 +69,10 @@ class MpcConfig(ConfigBase):
             |e_alpha| [rad] exceeds this; inf (default): never, as the paper; 0: always.
             Opt-in; measured in docs/experiments.md (fewer lost persons on SideBySide-v0,
             more collisions).
+        linearization: where the prediction model is linearised: "operating-point" (the paper:
+            one model at the formation for the whole horizon) or "plan" (LTV-MPC: along the
+            previous plan shifted by a step, agents/mpc/ltv.py; valid far from the formation).
+            "plan" takes the place of ``relinearize_beyond``.
         solver: the QP backend (agents/mpc/qp.py): "daqp" (default; a dense dual active-set
             solver, exact to its feasibility tolerance 1e-6; faster on these small QPs: eval/bench_qp.py)
             or "osqp" (ADMM, the paper's solver; accurate to eps_abs/eps_rel).
@@ -96,6 +103,7 @@ class MpcConfig(ConfigBase):
     rate_limit_command: bool = True
     operating_point: str = "exact"
     relinearize_beyond: float = field(default=math.inf, metadata={"allow_inf": True})
+    linearization: str = "operating-point"
     solver: str = "daqp"
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
@@ -123,6 +131,16 @@ class MpcConfig(ConfigBase):
         if not self.relinearize_beyond >= 0:  # also rejects NaN
             raise ConfigError(
                 f"MpcConfig.relinearize_beyond must be >= 0 (inf: never), got {self.relinearize_beyond}"
+            )
+        if self.linearization not in LINEARIZATIONS:
+            raise ConfigError(
+                f"MpcConfig.linearization must be one of {', '.join(LINEARIZATIONS)}, got "
+                f"{self.linearization!r}"
+            )
+        if self.linearization == "plan" and self.relinearize_beyond != math.inf:
+            raise ConfigError(
+                "MpcConfig: linearization='plan' linearises along the plan at every state; "
+                "leave relinearize_beyond at inf"
             )
         if self.solver not in ("daqp", "osqp"):
             raise ConfigError(f"MpcConfig.solver must be 'daqp' or 'osqp', got {self.solver!r}")

@@ -1,0 +1,209 @@
+"""The MPC linearised along its own plan (agents/mpc/ltv.py), against independent computations:
+a brute-force rollout of the time-varying system, the LTI condenser, finite differences of the
+nonlinear Euler rollout, and an RK4 rollout of eq. 3 far from the formation."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import accompany_gym  # noqa: F401
+from accompany_gym.interaction import zeta_dot
+from agents import make_policy
+from agents.mpc import MpcConfig
+from agents.mpc.ltv import PlanLinearizer, condense_ltv, nonlinear_rollout, shifted_plan
+from agents.mpc.model import augment, operating_point
+from agents.mpc.problem import Condenser
+
+TAU = 1 / 30
+D = 0.15
+RHO_D, ALPHA_D = 1.0, math.pi / 2
+
+
+def _augmented_ltv(rng, n_p):
+    a = np.zeros((n_p, 5, 5))
+    b = np.zeros((n_p, 5, 2))
+    c = np.zeros((n_p, 5))
+    for i in range(n_p):
+        a[i], b[i], c[i] = augment(
+            np.eye(3) + 0.1 * rng.standard_normal((3, 3)),
+            0.1 * rng.standard_normal((3, 2)),
+            0.05 * rng.standard_normal(3),
+        )
+    return a, b, c
+
+
+def test_ltv_condensing_equals_a_brute_force_rollout():
+    rng = np.random.default_rng(0)
+    n_p, n_c = 12, 4
+    a, b, c = _augmented_ltv(rng, n_p)
+    theta, phi, g = condense_ltv(a, b, c, n_c)
+    for _ in range(5):
+        du = rng.standard_normal(2 * n_c)
+        delta0 = rng.standard_normal(5)
+        x = delta0.copy()
+        want = []
+        for i in range(n_p):
+            u = du[2 * i : 2 * i + 2] if i < n_c else np.zeros(2)
+            x = a[i] @ x + b[i] @ u + c[i]
+            want.append(x[:3])
+        assert np.allclose(theta @ du + phi @ delta0 + g, np.concatenate(want), atol=1e-12)
+
+
+def test_ltv_condensing_of_one_repeated_model_is_the_lti_condenser():
+    rng = np.random.default_rng(1)
+    n_p, n_c = 20, 5
+    a, b, c = _augmented_ltv(rng, 1)
+    lti = Condenser(n_p, n_c).condense(a[0], b[0], c[0])
+    ltv = condense_ltv(np.repeat(a, n_p, 0), np.repeat(b, n_p, 0), np.repeat(c, n_p, 0), n_c)
+    for x, y in zip(lti, ltv):
+        assert np.allclose(x, y, atol=1e-12)
+
+
+def _euler_rollout(e0, ut, zeta_op, u_d, u_h):
+    """The nominal by its definition: Euler steps of eq. 3 in error coordinates."""
+    e = [np.asarray(e0, dtype=np.float64)]
+    for u_t in ut:
+        z = tuple(np.asarray(zeta_op) + e[-1])
+        u = (u_d[0] + u_t[0], u_d[1] + u_t[1])
+        e.append(e[-1] + TAU * np.asarray(zeta_dot(z, u, u_h, D)))
+    return np.array(e[1:])
+
+
+def _far_case(rng):
+    """A state far from the formation and a walking person."""
+    u_h = (rng.uniform(0.6, 1.4), rng.uniform(-0.4, 0.4))
+    op = operating_point(RHO_D, ALPHA_D, u_h, D, TAU)
+    e0 = np.array([rng.uniform(0.8, 2.0), rng.uniform(-1.2, 1.2), rng.uniform(-1.0, 1.0)])
+    u_tilde = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5)])
+    return u_h, op, e0, u_tilde
+
+
+def test_the_plan_model_is_exact_on_its_nominal_and_its_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(2)
+    n_p, n_c = 20, 5
+    lin = PlanLinearizer(n_p, n_c, D, TAU)
+    for _ in range(5):
+        u_h, op, e0, u_tilde = _far_case(rng)
+        du_nom = 0.05 * rng.standard_normal((n_c, 2))
+        theta, phi, g = lin.condense(e0, u_tilde, du_nom, op.zeta_op, op.u_d, u_h)
+        delta = np.concatenate([e0, u_tilde])
+
+        def predicted(du):
+            return theta @ du.reshape(-1) + phi @ delta + g
+
+        def nonlinear(du):
+            ut = lin.nominal_inputs(u_tilde, du.reshape(n_c, 2))
+            return _euler_rollout(e0, ut, op.zeta_op, op.u_d, u_h).reshape(-1)
+
+        # On the nominal the linear model is the nonlinear Euler rollout itself.
+        assert np.allclose(predicted(du_nom), nonlinear(du_nom), atol=1e-10)
+        # Theta is the derivative of the nonlinear rollout with respect to the increments.
+        h = 1e-6
+        fd = np.empty_like(theta)
+        flat = du_nom.reshape(-1)
+        for j in range(flat.size):
+            step = np.zeros_like(flat)
+            step[j] = h
+            fd[:, j] = (nonlinear(flat + step) - nonlinear(flat - step)) / (2 * h)
+        assert np.allclose(theta, fd, atol=1e-6)
+
+
+def test_far_from_the_formation_the_plan_model_predicts_the_motion_far_better():
+    """The prediction of a plan near the nominal (what the QP returns a step after the last
+    one) against an RK4 rollout of eq. 3: the operating-point model's error, the plan model's
+    error and their ratio over 50 states 0.8-2 m, up to 1.2 rad off the formation."""
+    rng = np.random.default_rng(3)
+    n_p, n_c = 20, 5
+    lin = PlanLinearizer(n_p, n_c, D, TAU)
+    lti = Condenser(n_p, n_c)
+    err_lti, err_ltv = [], []
+    for _ in range(50):
+        u_h, op, e0, u_tilde = _far_case(rng)
+        du_nom = 0.05 * rng.standard_normal((n_c, 2))
+        du = du_nom + 0.02 * rng.standard_normal((n_c, 2))  # the new plan, near the shifted one
+        delta = np.concatenate([e0, u_tilde])
+        ut = lin.nominal_inputs(u_tilde, du)
+        truth = nonlinear_rollout(
+            tuple(np.asarray(op.zeta_op) + e0),
+            np.asarray(op.u_d) + ut, u_h, D, TAU,
+        ) - np.asarray(op.zeta_op)
+        theta, phi, g = lin.condense(e0, u_tilde, du_nom, op.zeta_op, op.u_d, u_h)
+        pred_ltv = (theta @ du.reshape(-1) + phi @ delta + g).reshape(-1, 3)
+        t2, p2, g2 = lti.condense(*augment(op.A, op.B, op.c))
+        pred_lti = (t2 @ du.reshape(-1) + p2 @ delta + g2).reshape(-1, 3)
+        err_ltv.append(np.sqrt(np.mean((pred_ltv - truth)[:, :2] ** 2)))
+        err_lti.append(np.sqrt(np.mean((pred_lti - truth)[:, :2] ** 2)))
+    m_lti, m_ltv = float(np.mean(err_lti)), float(np.mean(err_ltv))
+    # Measured (this seed): operating point 0.088, plan 0.0013 (mean over the states of the
+    # rho [m] / alpha [rad] RMS over the 20-step horizon), 69x; worst state 0.24 vs 0.0038.
+    assert m_ltv < 0.005
+    assert m_lti > 20 * m_ltv, (m_lti, m_ltv)
+
+
+def test_shifted_plan_and_the_controller_option():
+    plan = np.arange(10, dtype=float)
+    assert np.array_equal(shifted_plan(plan, 5), [[2, 3], [4, 5], [6, 7], [8, 9], [0, 0]])
+    assert np.array_equal(shifted_plan(None, 5), np.zeros((5, 2)))
+    assert np.array_equal(shifted_plan(plan[:4], 5), np.zeros((5, 2)))  # a fallback's remnant
+    with pytest.raises(Exception, match="linearization must be one of"):
+        MpcConfig(linearization="somewhere")
+    with pytest.raises(Exception, match="leave relinearize_beyond"):
+        MpcConfig(linearization="plan", relinearize_beyond=0.5)
+    with pytest.raises(ValueError, match="rho_min_m must be > 0"):
+        PlanLinearizer(20, 5, D, TAU, rho_min_m=0.0)
+
+
+def test_the_plan_mpc_drives_an_episode_and_its_prediction_follows_the_motion():
+    """In closed loop on SideBySideLine-v0 (privileged state, so only the model is judged): the
+    plan's predicted zeta, 10 steps ahead, against the zeta the env then reached."""
+    env = gym.make("SideBySideLine-v0", observation="privileged")
+    policy = make_policy("mpc", env, config=MpcConfig(linearization="plan"))
+    obs, _ = env.reset(seed=5)
+    preds, zetas = {}, []
+    for k in range(300):
+        action, _ = policy.predict(obs)
+        if policy.stats.mode == "mpc":
+            preds[k] = policy.stats.predicted_zeta
+        obs, _, term, trunc, info = env.step(action)
+        zetas.append(np.asarray(info["zeta"]))
+        assert not info["collision"]
+        if term or trunc:
+            break
+    assert len(zetas) == 300
+    errs = [
+        abs(preds[k][9, 0] - zetas[k + 9][0]) for k in preds if k + 9 < len(zetas)
+    ]
+    assert len(errs) > 250 and float(np.median(errs)) < 0.02
+
+
+@pytest.mark.parametrize(
+    "env_id, resolved", [("SideBySide-v0", "mpc-robust"), ("SideBySideLine-v0", "mpc-exact")]
+)
+def test_each_name_is_one_controller_and_the_mpc_alias_says_which(env_id, resolved):
+    from agents import POLICIES, resolve
+
+    assert resolve("mpc", env_id) == resolved
+    runs = {}
+    for name in ("mpc", resolved):
+        env = gym.make(env_id)
+        policy = make_policy(name, env)
+        assert policy.policy_name == resolved
+        obs, _ = env.reset(seed=7)
+        actions = []
+        for _ in range(120):
+            action, _ = policy.predict(obs)
+            actions.append(action)
+            obs, *_ = env.step(action)
+        runs[name] = np.array(actions)
+    assert np.array_equal(runs["mpc"], runs[resolved])  # the alias is that controller, bit for bit
+    for name in POLICIES:
+        if name not in ("bc", "dagger"):
+            assert make_policy(name, env_id).policy_name == resolve(name, env_id)
+    ltv = make_policy("mpc-ltv", env_id)
+    assert ltv.cfg.linearization == "plan" and ltv.shield is not None and ltv.safety is not None
+    with pytest.raises(ValueError, match="mpc-exact, mpc-robust, mpc-ltv"):
+        make_policy("mpc-fancy", env_id)
