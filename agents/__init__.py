@@ -121,7 +121,7 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
             "path (.npz)"
         )
     policy.policy_name = resolved
-    return policy  # type: ignore[no-any-return]
+    return policy
 
 
 def _mpc_config(name: str, mpc_config: Any) -> Any:

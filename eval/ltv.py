@@ -16,6 +16,7 @@ step. Then the outcomes of the two controllers on the same seeds.
 from __future__ import annotations
 
 import argparse
+import itertools
 from collections import Counter
 
 import gymnasium as gym
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             a.workers, a.address, progress=False,
         )
         rows = np.concatenate(parts)
-        for lo, hi in zip(BINS_M[:-1], BINS_M[1:]):
+        for lo, hi in itertools.pairwise(BINS_M):
             sel = rows[(rows[:, 0] >= lo) & (rows[:, 0] < hi)]
             label = f"{lo:.2f}-{hi:.2f} m" if np.isfinite(hi) else f"> {lo:.2f} m"
             if len(sel) == 0:

@@ -92,10 +92,10 @@ def test_the_plan_model_is_exact_on_its_nominal_and_its_jacobian_matches_finite_
         theta, phi, g = lin.condense(e0, u_tilde, du_nom, op.zeta_op, op.u_d, u_h)
         delta = np.concatenate([e0, u_tilde])
 
-        def predicted(du):
+        def predicted(du, theta=theta, phi=phi, delta=delta, g=g):
             return theta @ du.reshape(-1) + phi @ delta + g
 
-        def nonlinear(du):
+        def nonlinear(du, u_tilde=u_tilde, e0=e0, op=op, u_h=u_h):
             ut = lin.nominal_inputs(u_tilde, du.reshape(n_c, 2))
             return _euler_rollout(e0, ut, op.zeta_op, op.u_d, u_h).reshape(-1)
 
