@@ -15,6 +15,8 @@ POLICIES: dict[str, str] = {
     "mpc-robust": "mpc-exact with obstacles and rho >= rho_min as soft QP constraints, the "
     "braking shield, a 40-step horizon",
     "mpc-ltv": "mpc-robust linearised along its own plan (LTV-MPC, agents/mpc/ltv.py)",
+    "mpc-track": "mpc-ltv with LiDAR tracks (agents/tracking.py) predicted over the horizon in "
+    "its soft constraints",
     "mpc-paper": "the paper's MPC: operating point beta_d = 0, K_f = I",
     "mpc-bd": "mpc-exact + the paper's behavioural-dynamics avoidance (eqs. 11-13)",
     "mpc-soft": "mpc-robust without the braking shield",
@@ -26,7 +28,9 @@ POLICIES: dict[str, str] = {
 }
 POLICY_NAMES = tuple(POLICIES)
 #: The names that build an MpcPolicy (a solver time cap applies to them).
-_MPC = ("mpc-exact", "mpc-robust", "mpc-ltv", "mpc-paper", "mpc-bd", "mpc-soft")
+_MPC = ("mpc-exact", "mpc-robust", "mpc-ltv", "mpc-track", "mpc-paper", "mpc-bd", "mpc-soft")
+#: The names with soft safety constraints in the QP.
+_ROBUST = ("mpc-robust", "mpc-ltv", "mpc-track", "mpc-soft")
 
 
 def resolve(name: str, env: Any) -> str:
@@ -78,7 +82,7 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
 
             kwargs.setdefault("avoidance", BehaviouralAvoidance.for_env(env))
         policy = MpcPolicy.for_env(env, **kwargs)
-    elif resolved in ("mpc-robust", "mpc-ltv", "mpc-soft"):
+    elif resolved in _ROBUST:
         from agents.mpc.safety import SafetyConfig
         from agents.mpc.shield import ShieldConfig
 
@@ -86,7 +90,7 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         # it at a looser tolerance and a higher iteration cap (docs/experiments.md). DAQP, the
         # default, ignores eps and solves these exactly.
         kwargs.setdefault("config", _mpc_config(resolved, MpcConfig))
-        kwargs.setdefault("safety", SafetyConfig())
+        kwargs.setdefault("safety", SafetyConfig(predict_motion=resolved == "mpc-track"))
         if resolved != "mpc-soft":
             kwargs.setdefault("shield", ShieldConfig())
         policy = MpcPolicy.for_env(env, **kwargs)
@@ -128,10 +132,10 @@ def _mpc_config(name: str, mpc_config: Any) -> Any:
     """The MpcConfig a ``make_policy`` name uses (before any ``config=`` override)."""
     if name == "mpc-paper":
         return mpc_config(operating_point="paper")
-    if name in ("mpc-robust", "mpc-ltv", "mpc-soft"):
+    if name in _ROBUST:
         return mpc_config(
             horizon_pred=40, horizon_ctrl=10, eps_abs=1e-5, eps_rel=1e-5, max_iter=20000,
-            linearization="plan" if name == "mpc-ltv" else "operating-point",
+            linearization="plan" if name in ("mpc-ltv", "mpc-track") else "operating-point",
         )
     return mpc_config()
 

@@ -10,7 +10,8 @@ estimate and person velocity, and compared with an RK4 rollout of eq. 3 under th
 (the person walking on at the estimated velocity): the error of the controlled point's position
 relative to the person (rho, alpha as a point, metres), RMS over the horizon. Both models judge
 the same plan, so the comparison is paired; the states are binned by the slot distance at the
-step. Then the outcomes of the two controllers on the same seeds.
+step. Then the outcomes of the robust, the LTV and the tracking MPC on the same seeds in three
+scenes (random obstacles with one moving; a crossing crowd; oncoming people).
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ from eval.common import cli, fmt, rollout
 
 BINS_M = (0.0, 0.25, 0.75, np.inf)
 CONTROLLERS = ("mpc-robust", "mpc-ltv")
+#: The outcome table's controllers and scenes.
+OUTCOME_CONTROLLERS = ("mpc-robust", "mpc-ltv", "mpc-track")
+OUTCOME_ENVS = ("SideBySide-v0", "SideBySideCrossing-v0", "SideBySideFrontal-v0")
 
 
 def _points(zeta: np.ndarray) -> np.ndarray:
@@ -101,7 +105,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     p.add_argument("--env", default="SideBySide-v0")
     p.add_argument("--seeds", type=int, default=8)
     p.add_argument("--first-seed", type=int, default=300)
-    p.add_argument("--outcome-seeds", type=int, default=60, help="episodes per controller for the outcome counts")
+    p.add_argument("--outcome-seeds", type=int, default=40, help="episodes per controller and scene")
+    p.add_argument("--outcome-envs", nargs="+", default=list(OUTCOME_ENVS))
     p.add_argument("--max-steps", type=int, default=1500)
     p.add_argument("--workers", type=int, default=2)
     add_arguments(p)
@@ -129,19 +134,22 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             print(f"| {name} | {label} | {len(sel)} | {fmt(m_lti, 4)} | {fmt(m_ltv, 4)} | "
                   f"{m_lti / m_ltv:.1f}x |")
     outcome_seeds = range(a.first_seed, a.first_seed + a.outcome_seeds)
-    print(f"\n### Outcomes, {a.env} seeds {outcome_seeds[0]}..{outcome_seeds[-1]}\n")
-    print("| controller | success | person lost | collisions | timeout | in formation |")
-    print("| --- | --- | --- | --- | --- | --- |")
-    for name in CONTROLLERS:
-        res = map_jobs(_outcome, [(a.env, name, s) for s in outcome_seeds], a.backend, a.workers,
-                       a.address, progress=False)
-        c = Counter(r[0] for r in res)
-        coll = sum(v for k, v in c.items() if k.startswith("collision"))
-        inf = float(np.mean([r[1] for r in res]))
-        out[f"{name}/outcomes"] = {"success": c["success"], "person_lost": c["person_lost"],
-                                   "collisions": coll, "timeout": c["timeout"], "in_formation": inf}
-        print(f"| {name} | {c['success']} | {c['person_lost']} | {coll} | {c['timeout']} | "
-              f"{100 * inf:.1f} % |")
+    print(f"\n### Outcomes, seeds {outcome_seeds[0]}..{outcome_seeds[-1]}\n")
+    print("| scene | controller | success | person lost | collisions | timeout | in formation |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for env_id in a.outcome_envs:
+        for name in OUTCOME_CONTROLLERS:
+            res = map_jobs(_outcome, [(env_id, name, s) for s in outcome_seeds], a.backend,
+                           a.workers, a.address, progress=False)
+            c = Counter(r[0] for r in res)
+            coll = sum(v for k, v in c.items() if k.startswith("collision"))
+            inf = float(np.mean([r[1] for r in res]))
+            out[f"{env_id}/{name}/outcomes"] = {
+                "success": c["success"], "person_lost": c["person_lost"], "collisions": coll,
+                "timeout": c["timeout"], "in_formation": inf,
+            }
+            print(f"| {env_id} | {name} | {c['success']} | {c['person_lost']} | {coll} | "
+                  f"{c['timeout']} | {100 * inf:.1f} % |")
     return out
 
 

@@ -136,3 +136,74 @@ def test_lane_behind_row_keeps_the_robot_ahead_of_a_passed_obstacle():
     left = np.array([-t[1], t[0]])
     _, lo_off = row_for(x0 - t * (r_safe + 0.1) + left * (r_safe + 0.05))
     assert lo_far == -np.inf and lo_off == -np.inf
+
+
+def test_a_moving_obstacle_constrains_where_it_will_be_with_a_growing_radius():
+    """With ``motion`` an obstacle at q moving at v gives, at check step i, the rows of a
+    static obstacle at q + v t_i (the prediction), its safety radius grown by
+    min(k sigma_v t_i, max_inflation); without motion the rows are the static ones."""
+    u_h = (1.0, 0.2)
+    tau, d, n_c, op, theta, f, zeta_now, cfg, rows, person0, du0 = _problem(u_h, 10.0)
+    x0 = _axle(op.zeta_op, (theta @ du0 + f)[27:30], person0, u_h, 10, tau, d)
+    v = (-0.9, 0.3)
+    t10 = 10 * tau
+    q_later = (x0[0] + 0.05, x0[1] - 0.4)  # beside the predicted position at step 10
+    q_now = (q_later[0] - v[0] * t10, q_later[1] - v[1] * t10)
+    moving = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [q_now], du0, [(*v, 0.0)])
+    static = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [q_later], du0)
+    assert np.allclose(moving[0], static[0], atol=1e-12) and np.any(moving[0][1] != 0)
+    assert np.allclose(moving[1], static[1], atol=1e-12)
+    # Where it is now (no motion given) is a different constraint.
+    now = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [q_now], du0)
+    assert not np.allclose(now[1][1], static[1][1])
+    # Uncertainty: the bound rises by k sigma_v t_i, capped.
+    sv = 0.6
+    unsure = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [q_now], du0, [(*v, sv)])
+    grow = min(cfg.uncertainty_sigmas * sv * t10, cfg.max_inflation_m)
+    assert unsure[1][1] == pytest.approx(static[1][1] + grow, abs=1e-12)
+    with pytest.raises(ValueError, match="motion has 2 entries for 1 obstacles"):
+        rows.build(theta, f, op.zeta_op, zeta_now, u_h, [q_now], du0, [(*v, 0.0)] * 2)
+
+
+def test_the_tracking_mpc_estimates_a_moving_obstacles_velocity():
+    """mpc-track on a scene with one disc shuttling across the path: the velocity it gives the
+    constraints for that disc's cluster is the disc's true velocity (robot frame)."""
+    env = gym.make(
+        "SideBySideLine-v0",
+        scenario={"obstacles": {"random_moving": 1, "moving_speed_mps": 0.6}},
+    )
+    policy = make_policy("mpc-track", env)
+    assert policy.policy_name == "mpc-track" and policy.safety_cfg.predict_motion
+    obs, _ = env.reset(seed=2)
+    world = env.unwrapped.world
+    errs = []
+    captured = {}
+    original = policy._obstacle_motion
+
+    def spy(o, points, person_xy):
+        out = original(o, points, person_xy)
+        captured["points"], captured["motion"] = points, out
+        return out
+
+    policy._obstacle_motion = spy
+    for _ in range(400):
+        action, _ = policy.predict(obs)
+        motion = captured.get("motion") or []
+        moving = [m for m in motion if m[0] or m[1]]
+        if moving:
+            i = int(np.flatnonzero(world.obstacles.moving)[0])
+            h = 1e-4  # the shuttle's velocity by central differences of its position
+            a, b = world.obstacles.shuttle_position(i, world.t + h), world.obstacles.shuttle_position(i, world.t - h)
+            true_world = (np.asarray(a) - np.asarray(b)) / (2 * h)
+            yaw = env.unwrapped.world.robot_pose()[2]
+            c, s = math.cos(yaw), math.sin(yaw)
+            true_robot = np.array([c * true_world[0] + s * true_world[1],
+                                   -s * true_world[0] + c * true_world[1]])
+            errs.append(min(np.hypot(*(np.array(m[:2]) - true_robot)) for m in moving))
+        obs, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            break
+    # Measured: 115 steps with a moving track, median error 0.054 m/s, 90th percentile 0.29
+    # (just after the shuttle turns round).
+    assert len(errs) > 30
+    assert float(np.median(errs)) < 0.2

@@ -79,6 +79,9 @@ class MpcPolicy:
         tracker: perception; built with defaults when None.
         avoidance: an optional object with ``turn_rate(obs, dt) -> w_ob`` added after the MPC
             (paper eqs. 11-13).
+        obstacle_tracker: a :class:`agents.tracking.MultiTargetTracker` of the LiDAR clusters;
+            with ``safety.predict_motion`` the soft constraints predict the tracked obstacles
+            along their velocities (agents/mpc/safety.py).
     """
 
     def __init__(
@@ -102,6 +105,7 @@ class MpcPolicy:
         shield: ShieldConfig | None = None,
         max_accel_mps2: float = 3.0,
         max_angular_accel_radps2: float = 6.0,
+        obstacle_tracker: Any = None,
     ) -> None:
         self.cfg = config or MpcConfig()
         self.rho_d = rho_d_m
@@ -166,6 +170,10 @@ class MpcPolicy:
             self._m0 = m0
             self.qp_layout = (a.copy(), mask)  # A's constant part and what may change
             self.qp = make_qp(c, a, a_mask=mask)
+        self.obstacle_tracker = obstacle_tracker
+        if safety is not None and safety.predict_motion and obstacle_tracker is None:
+            raise ValueError("SafetyConfig.predict_motion needs an obstacle_tracker")
+        self._robot_pose_odom: tuple[float, float, float] | None = None
         self.shield: BrakingShield | None = None
         if shield is not None:
             if lidar_angles is None:
@@ -192,6 +200,16 @@ class MpcPolicy:
         """Reads the formation, limits, d and control period from a SideBySide env."""
         cfg = env.unwrapped.cfg
         kwargs.setdefault("use_privileged", cfg.observation == "privileged")
+        safety = kwargs.get("safety")
+        if safety is not None and safety.predict_motion and "obstacle_tracker" not in kwargs:
+            from accompany_gym.sensors.lidar import beam_angles
+            from agents.tracking import MultiTargetTracker, TrackerConfig
+
+            kwargs["obstacle_tracker"] = MultiTargetTracker(
+                beam_angles(cfg.lidar), cfg.lidar.max_range_m,
+                TrackerConfig(pair_legs=bool(getattr(cfg, "crowd", None) and cfg.crowd.legs)),
+                cfg.lidar.mount_pose_robot,
+            )
         if kwargs.get("safety") is not None or kwargs.get("shield") is not None:
             from accompany_gym.sensors.lidar import beam_angles
 
@@ -215,6 +233,9 @@ class MpcPolicy:
         self.last_plan: np.ndarray | None = None
         self.stats = StepStats()
         self._shield_input = None
+        self._robot_pose_odom = None
+        if self.obstacle_tracker is not None:
+            self.obstacle_tracker.reset()
         if self.shield is not None:
             self.shield.reset()
         if self.avoidance is not None and hasattr(self.avoidance, "reset"):
@@ -267,6 +288,7 @@ class MpcPolicy:
         else:
             est = self.tracker.update(obs)
             zeta, u_h, valid = est.zeta, est.person_velocity, est.valid
+            self._robot_pose_odom = est.robot_pose_odom
             if self.shield is not None:
                 person = relative_pose(est.person_pose_odom, est.robot_pose_odom) if valid else None
                 self._shield_input = (obs["lidar_ranges"], person, u_h)
@@ -372,9 +394,11 @@ class MpcPolicy:
         du0 = np.zeros(n)
         if self.last_plan is not None and len(self.last_plan) == n:
             du0[:-2] = self.last_plan[2:]
-        rows, lo_s, hi_s = self.safety.build(
-            theta, f, zeta_op, zeta, u_h, [(o.x, o.y) for o in clusters], du0
-        )
+        points = [(o.x, o.y) for o in clusters]
+        motion = None
+        if self.obstacle_tracker is not None and self.safety_cfg.predict_motion:
+            motion = self._obstacle_motion(obs, points, person_xy)
+        rows, lo_s, hi_s = self.safety.build(theta, f, zeta_op, zeta, u_h, points, du0, motion)
         p2 = np.zeros((n + 2, n + 2))
         p2[: n + 1, : n + 1] = p
         p2[n + 1, n + 1] = 2.0 * self.safety_cfg.slack_weight
@@ -386,6 +410,46 @@ class MpcPolicy:
         lo2 = np.concatenate([lo, lo_s, [0.0]])
         hi2 = np.concatenate([hi, hi_s, [self.safety_cfg.slack_max]])
         return p2, q2, lo2, hi2, a
+
+    def _obstacle_motion(
+        self,
+        obs: dict[str, np.ndarray],
+        points: list[tuple[float, float]],
+        person_xy: np.ndarray,
+    ) -> list[tuple[float, float, float]]:
+        """Per cluster (nearest point, robot frame): the velocity (robot frame) and its standard
+        deviation of the moving track it belongs to, or (0, 0, 0). Tracks run in the odometry
+        frame, updated once per new scan on the controller's clock."""
+        tracker = self.obstacle_tracker
+        pose = self._robot_pose_odom
+        if pose is None:
+            pose = tuple(float(v) for v in obs["robot_pose"][:3]) if "robot_pose" in obs else None
+        if tracker is None or pose is None:
+            return [(0.0, 0.0, 0.0)] * len(points)
+        t_s = self.stats.steps * self.dt
+        tracks = tracker.update(
+            t_s, obs["lidar_ranges"], pose, (float(person_xy[0]), float(person_xy[1]))
+        )
+        rx, ry, ryaw = pose
+        c, s = math.cos(ryaw), math.sin(ryaw)
+        min_speed = self.safety_cfg.min_moving_speed_mps
+        out = []
+        for qx, qy in points:
+            wx, wy = rx + c * qx - s * qy, ry + s * qx + c * qy
+            best, best_d = None, math.inf
+            for tr in tracks:
+                dt = t_s - tr.t_s
+                tx, ty = tr.x[0] + tr.x[2] * dt, tr.x[1] + tr.x[3] * dt
+                dist = math.hypot(wx - tx, wy - ty)
+                if dist < tr.radius_m + 0.35 and dist < best_d:
+                    best, best_d = tr, dist
+            if best is None or math.hypot(best.x[2], best.x[3]) < min_speed:
+                out.append((0.0, 0.0, 0.0))
+                continue
+            vx, vy = float(best.x[2]), float(best.x[3])
+            sv = math.sqrt(max(float(np.linalg.eigvalsh(best.P[2:, 2:]).max()), 0.0))
+            out.append((c * vx + s * vy, -s * vx + c * vy, sv))
+        return out
 
     def _decelerate(self) -> np.ndarray:
         dv = np.asarray(self.cfg.du_max)

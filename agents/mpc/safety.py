@@ -14,6 +14,11 @@ relaxed by one heavily weighted safety slack ``eps_s``:
   and person with too small a gap, or head-on: then the far side from the person (docs/model.md's
   gap check and tie-break, inside the optimisation). A normal pointing back at the robot (the
   usual linearisation) makes the MPC brake behind the obstacle instead of steering round it.
+* **moving obstacles** (``predict_motion``, with LiDAR tracks, agents/tracking.py): a cluster
+  matched to a moving track is predicted along its velocity, ``q_i = q + v t_i``, and its
+  safety radius grows with the velocity's uncertainty, ``+ min(k sigma_v t_i, max_inflation)``;
+  the same side/behind rows then make the plan step aside of (or hang back from) where the
+  obstacle *will* be, instead of braking where it is.
 * **the person**: ``rho_i >= rho_min`` at the checked steps.
 
 Rows are a fixed number (unused ones have zero coefficients and no bound), so the QP's
@@ -47,6 +52,13 @@ class SafetyConfig(ConfigBase):
     alongside_m: float = 0.3
     slack_weight: float = 1e5
     slack_max: float = 10.0
+    #: Predict tracked obstacles along their velocity over the horizon (needs a tracker).
+    predict_motion: bool = False
+    #: Slower tracks are taken as static (the tracker's velocity noise on a still object).
+    min_moving_speed_mps: float = 0.15
+    #: Standard deviations of the velocity added to the safety radius per second ahead.
+    uncertainty_sigmas: float = 2.0
+    max_inflation_m: float = 0.5
 
 
 class SafetyRows:
@@ -90,24 +102,33 @@ class SafetyRows:
         u_h: tuple[float, float],
         obstacles_xy: list[tuple[float, float]],
         du0: np.ndarray,
+        motion: list[tuple[float, float, float]] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rows ``G`` (n_rows, 2 Nc) and bounds: ``lo <= G dU + eps_s`` (upper bound +inf).
 
         ``f = Phi delta + G_affine`` (3 Np,) is the free response; ``du0`` (2 Nc,) the nominal
-        increments the linearisation is taken around.
+        increments the linearisation is taken around. ``motion`` (one per obstacle, or None):
+        its velocity (vx, vy) [m/s] in the robot frame now and that velocity's standard
+        deviation [m/s]; (0, 0, 0) is a static obstacle.
         """
         cfg = self.cfg
         n = 2 * self.n_c
         rows = np.zeros((self.n_rows, n))
         lo = np.full(self.n_rows, -np.inf)
-        obs = sorted(obstacles_xy, key=lambda q: math.hypot(*q))
-        obs = [q for q in obs if math.hypot(*q) < cfg.consider_within_m][: cfg.max_obstacles]
+        moves = motion if motion is not None else [(0.0, 0.0, 0.0)] * len(obstacles_xy)
+        if len(moves) != len(obstacles_xy):
+            raise ValueError(f"motion has {len(moves)} entries for {len(obstacles_xy)} obstacles")
+        order = sorted(range(len(obstacles_xy)), key=lambda j: math.hypot(*obstacles_xy[j]))
+        order = [j for j in order if math.hypot(*obstacles_xy[j]) < cfg.consider_within_m]
+        order = order[: cfg.max_obstacles]
+        obs = [obstacles_xy[j] for j in order]
+        vel = [moves[j] for j in order]
         if obs:
             # The person's pose in the robot frame now, and predicted with the walk model.
             robot_in_person = robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, self.d)
             person0 = relative_pose((0.0, 0.0, 0.0), robot_in_person)
             e0 = theta @ du0 + f
-        r_safe = self.r_robot + cfg.margin_m
+        r_safe0 = self.r_robot + cfg.margin_m
         k = 0
         for i in self.steps:
             th_i = theta[3 * (i - 1) : 3 * i]
@@ -129,9 +150,15 @@ class SafetyRows:
             jt = None  # (2, 2 Nc): d position / d dU, formed when a row needs it
             tx, ty = math.cos(th_r), math.sin(th_r)  # predicted heading
             lx, ly = -ty, tx  # its left normal
+            t_i = i * self.tau
             for j in range(cfg.max_obstacles):
                 if j < len(obs):
                     qx, qy = obs[j]
+                    vx, vy, sv = vel[j]
+                    r_safe = r_safe0
+                    if vx or vy or sv:
+                        qx, qy = qx + vx * t_i, qy + vy * t_i
+                        r_safe = r_safe0 + min(cfg.uncertainty_sigmas * sv * t_i, cfg.max_inflation_m)
                     along = tx * (qx - px) + ty * (qy - py)
                     lat = lx * (px - qx) + ly * (py - qy)
                     behind = -r_safe - cfg.alongside_m <= along < -r_safe and abs(lat) < r_safe
