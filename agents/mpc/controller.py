@@ -415,15 +415,16 @@ class MpcPolicy:
         self,
         obs: dict[str, np.ndarray],
         points: list[tuple[float, float]],
-        person_xy: np.ndarray,
+        person_xy: Any,
     ) -> list[tuple[float, float, float]]:
         """Per cluster (nearest point, robot frame): the velocity (robot frame) and its standard
         deviation of the moving track it belongs to, or (0, 0, 0). Tracks run in the odometry
         frame, updated once per new scan on the controller's clock."""
         tracker = self.obstacle_tracker
         pose = self._robot_pose_odom
-        if pose is None:
-            pose = tuple(float(v) for v in obs["robot_pose"][:3]) if "robot_pose" in obs else None
+        if pose is None and "robot_pose" in obs:
+            rp = obs["robot_pose"]
+            pose = (float(rp[0]), float(rp[1]), float(rp[2]))
         if tracker is None or pose is None:
             return [(0.0, 0.0, 0.0)] * len(points)
         t_s = self.stats.steps * self.dt
