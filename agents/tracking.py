@@ -100,6 +100,11 @@ class Track:
         F, Q = _cv(dt, accel_std_mps2)
         return F @ self.x, F @ self.P @ F.T + Q
 
+    @property
+    def velocity_std_mps(self) -> float:
+        """The larger standard deviation of the velocity now [m/s]."""
+        return float(math.sqrt(max(np.linalg.eigvalsh(self.P[2:, 2:]).max(), 0.0)))
+
     def position_std_m(self, dt: float = 0.0, accel_std_mps2: float = 2.0) -> float:
         """The larger standard deviation of the position ``dt`` ahead [m]."""
         _, P = self.predict(dt, accel_std_mps2)

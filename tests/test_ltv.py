@@ -207,3 +207,27 @@ def test_each_name_is_one_controller_and_the_mpc_alias_says_which(env_id, resolv
     assert ltv.cfg.linearization == "plan" and ltv.shield is not None and ltv.safety is not None
     with pytest.raises(ValueError, match="mpc-exact, mpc-robust, mpc-ltv"):
         make_policy("mpc-fancy", env_id)
+
+
+def test_a_diverging_nominal_falls_back_to_the_operating_point_model_for_that_step():
+    """If the plan's nominal leaves eq. 3's domain (non-finite), the step is planned with the
+    operating-point model instead of crashing the episode, and the count says so."""
+    env = gym.make("SideBySideLine-v0", observation="privileged")
+    ltv = make_policy("mpc", env, config=MpcConfig(linearization="plan"))
+    ref = make_policy("mpc", env)
+    obs, _ = env.reset(seed=1)
+    for _ in range(30):  # the same episode prefix for both
+        action, _ = ltv.predict(obs)
+        ref.predict(obs)
+        ref.observe_action(action)
+        obs, *_ = env.step(action)
+
+    def diverged(*args, **kwargs):
+        raise FloatingPointError("the nominal trajectory left the model's domain")
+
+    ltv.ltv.condense = diverged
+    ref.u_tilde, ref.u_d_prev, ref.last_plan = ltv.u_tilde.copy(), ltv.u_d_prev, ltv.last_plan
+    a_ltv, _ = ltv.predict(obs)
+    a_ref, _ = ref.predict(obs)
+    assert ltv.stats.ltv_fallbacks == 1 and ltv.stats.mode == "mpc"
+    assert np.array_equal(a_ltv, a_ref)  # exactly the operating-point MPC's command

@@ -113,6 +113,20 @@ def test_a_missing_entry_names_what_the_file_has(tmp_path):
         sweep.load_space(path, "sac", "SideBySideLine-v0")
 
 
+@pytest.mark.parametrize(
+    "edit",
+    [
+        ("log_std_init: {uniform", "log_std_init_typo: {uniform"),
+        ("{n_steps: 128,", "{n_step: 128,"),
+    ],
+)
+def test_a_search_space_naming_a_hyperparameter_the_env_lacks_is_refused(tmp_path, edit):
+    path = _write(tmp_path, SPACE.replace(*edit))
+    args = sweep.SweepArgs(algo="ppo", env_id="SideBySideLine-v0", space=str(path), out=str(tmp_path))
+    with pytest.raises(KeyError, match="are not ppo hyperparameters of SideBySideLine-v0"):
+        sweep.main(args)
+
+
 def test_the_shipped_search_spaces_are_valid_and_name_real_hyperparameters():
     import yaml
 

@@ -175,11 +175,6 @@ def run_trial(config: dict[str, Any], context: dict[str, Any]) -> None:
 
 
 def main(a: SweepArgs) -> dict[str, Any]:
-    from ray import tune
-    from ray.tune.schedulers import ASHAScheduler
-    from ray.tune.search.basic_variant import BasicVariantGenerator
-
-    from accompany_gym.backends import ray_session
     from train.rl import hyperparams
 
     space_path = Path(a.space) if a.space else SPACE
@@ -190,9 +185,13 @@ def main(a: SweepArgs) -> dict[str, Any]:
     grace = min(a.grace or entry["grace_timesteps"], budget)
     base = hyperparams(a.algo, a.env_id)
     base.update(entry.get("hyperparams") or {})
-    unknown = sorted(set(entry["search"]) - set(base) - {"log_std_init"})
+    known = set(hyperparams(a.algo, a.env_id))
+    unknown = sorted((set(entry["search"]) | set(entry.get("hyperparams") or {})) - known)
     if unknown:
-        raise KeyError(f"{space_path}: {unknown} are not {a.algo} hyperparameters of {a.env_id}: {sorted(base)}")
+        raise KeyError(
+            f"{space_path}: {unknown} are not {a.algo} hyperparameters of {a.env_id} in "
+            f"{a.algo}.yaml: {sorted(known)}"
+        )
     stamp = time.strftime("%Y%m%d-%H%M%S")
     root = ((Path(a.out) if a.out else RUNS) / f"{a.env_id}__{a.algo}-sweep__{a.seed}__{stamp}").resolve()
     root.mkdir(parents=True, exist_ok=True)
@@ -202,6 +201,13 @@ def main(a: SweepArgs) -> dict[str, Any]:
         "eval_env": entry.get("eval_env", a.env_id), "eval_seeds": list(entry.get("eval_seeds", [100])),
     }
     save_json(root / "sweep_args.json", {"args": asdict(a), "space": entry, "context": context})
+    # Ray only now: a bad search space is reported without it.
+    from ray import tune
+    from ray.tune.schedulers import ASHAScheduler
+    from ray.tune.search.basic_variant import BasicVariantGenerator
+
+    from accompany_gym.backends import ray_session
+
     param_space = {name: _distribution(d) for name, d in entry["search"].items()}
     with ray_session(a.workers, a.address):
         tuner = tune.Tuner(

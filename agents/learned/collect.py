@@ -450,18 +450,32 @@ def collect_single(
     )
 
 
-def _pool_worker(job: tuple) -> Demonstrations:
-    env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise, queue = job
+def _parts(
+    env_ids: list[str],
+    n_envs: int,
+    n_steps: int,
+    seed: int,
+    beta: float,
+    expert: str,
+    env_kwargs: dict[str, Any] | None,
+    action_noise: float,
+) -> list[tuple]:
+    """The collection parts: part ``i`` runs ``env_ids[i % len]`` from seed ``seed + 7919 i``
+    (one definition for both backends, so they collect the same rows)."""
+    return [
+        (env_ids[i % len(env_ids)], n_steps, seed + 7919 * i, beta, expert, env_kwargs,
+         action_noise)
+        for i in range(n_envs)
+    ]
+
+
+def _task_worker(part: tuple, learner: Learner | None, queue: Any = None) -> Demonstrations:
+    """One part's loop; the learner comes once per worker (``shared``), progress to ``queue``."""
+    env_id, n_steps, seed, beta, expert, env_kwargs, action_noise = part
     report = None if queue is None else queue.put
     return collect_single(
         env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise, report
     )
-
-
-def _task_worker(job: tuple, learner: Learner | None) -> Demonstrations:
-    """A pool job as a backend task: the learner comes once per worker (``shared``)."""
-    env_id, n_steps, seed, beta, expert, env_kwargs, action_noise = job
-    return collect_single(env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise)
 
 
 def _collect_pool(
@@ -486,17 +500,11 @@ def _collect_pool(
     Part ``i`` runs ``env_ids[i % len]`` from seed ``seed + 7919 i``; on Ray each part is a
     task (``n_envs`` of them, on as many workers as the cluster has), the learner sent once
     per worker: the parts, and so the rows, are the same as here."""
+    tasks = _parts(env_ids, n_envs, n_steps, seed, beta, expert, env_kwargs, action_noise)
     if backend == "ray":
         from accompany_gym.backends import map_jobs
 
-        tasks = [
-            (env_ids[i % len(env_ids)], n_steps, seed + 7919 * i, beta, expert, env_kwargs,
-             action_noise)
-            for i in range(n_envs)
-        ]
-        parts = map_jobs(
-            _task_worker, tasks, "ray", n_envs, address, progress, shared=learner
-        )
+        parts = map_jobs(_task_worker, tasks, "ray", n_envs, address, progress, shared=learner)
         return _merge_parts(parts, env_ids, expert, seed, beta, n_envs, action_noise)
     import multiprocessing
     import queue as queue_mod
@@ -515,23 +523,9 @@ def _collect_pool(
         except ImportError:  # pragma: no cover
             bar = None
 
-    jobs = [
-        (
-            env_ids[i % len(env_ids)],
-            n_steps,
-            seed + 7919 * i,
-            learner,
-            beta,
-            expert,
-            env_kwargs,
-            action_noise,
-            counts,
-        )
-        for i in range(n_envs)
-    ]
     try:
         with ProcessPoolExecutor(max_workers=n_envs) as pool:
-            futures = [pool.submit(_pool_worker, job) for job in jobs]
+            futures = [pool.submit(_task_worker, part, learner, counts) for part in tasks]
             while bar is not None and not all(f.done() for f in futures):
                 try:
                     bar.update(counts.get(timeout=0.2))

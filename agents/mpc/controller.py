@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from accompany_gym.geometry import relative_pose
+from accompany_gym.geometry import body_to_world, relative_pose, world_to_body
 from accompany_gym.interaction import zeta_error
 from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
@@ -51,6 +51,9 @@ class StepStats:
     steps: int = 0
     #: (Theta, dU*, Phi, delta, G, zeta_op) of the last solved plan, for predicted_zeta.
     prediction: tuple[np.ndarray, ...] | None = field(default=None, repr=False)
+    #: Steps the plan-linearised model could not be built (its nominal diverged) and the
+    #: operating-point model stood in.
+    ltv_fallbacks: int = 0
     #: The feed-forward u_d and the person velocity u_h the last plan was made with.
     u_d: tuple[float, float] = (0.0, 0.0)
     u_h: tuple[float, float] = (0.0, 0.0)
@@ -201,17 +204,19 @@ class MpcPolicy:
         cfg = env.unwrapped.cfg
         kwargs.setdefault("use_privileged", cfg.observation == "privileged")
         safety = kwargs.get("safety")
-        if safety is not None and safety.predict_motion and "obstacle_tracker" not in kwargs:
+        if safety is not None or kwargs.get("shield") is not None:
             from accompany_gym.sensors.lidar import beam_angles
-            from agents.tracking import MultiTargetTracker, TrackerConfig
 
-            kwargs["obstacle_tracker"] = MultiTargetTracker(
-                beam_angles(cfg.lidar), cfg.lidar.max_range_m,
-                TrackerConfig(pair_legs=bool(getattr(cfg, "crowd", None) and cfg.crowd.legs)),
-                cfg.lidar.mount_pose_robot,
-            )
-        if kwargs.get("safety") is not None or kwargs.get("shield") is not None:
-            from accompany_gym.sensors.lidar import beam_angles
+            if safety is not None and safety.predict_motion:
+                from agents.tracking import MultiTargetTracker, TrackerConfig
+
+                kwargs.setdefault(
+                    "obstacle_tracker",
+                    MultiTargetTracker(
+                        beam_angles(cfg.lidar), cfg.lidar.max_range_m,
+                        TrackerConfig(pair_legs=cfg.crowd.legs), cfg.lidar.mount_pose_robot,
+                    ),
+                )
 
             kwargs.setdefault("lidar_angles", beam_angles(cfg.lidar))
             kwargs.setdefault("lidar_max_range_m", cfg.lidar.max_range_m)
@@ -321,11 +326,17 @@ class MpcPolicy:
         )
         e: np.ndarray = np.asarray(zeta_error(zeta, op.zeta_op), dtype=np.float64)
         delta = np.concatenate([e, self.u_tilde])
+        ltv = None
         if self.ltv is not None:
-            theta, phi, g = self.ltv.condense(
-                e, self.u_tilde, shifted_plan(self.last_plan, c.horizon_ctrl), op.zeta_op,
-                op.u_d, u_h,
-            )
+            try:
+                ltv = self.ltv.condense(
+                    e, self.u_tilde, shifted_plan(self.last_plan, c.horizon_ctrl), op.zeta_op,
+                    op.u_d, u_h,
+                )
+            except FloatingPointError:  # the nominal left eq. 3's domain: this step at op
+                st.ltv_fallbacks += 1
+        if ltv is not None:
+            theta, phi, g = ltv
         else:
             if max(abs(e[0]), abs(e[1])) > c.relinearize_beyond:
                 self._aug = augment(
@@ -431,25 +442,23 @@ class MpcPolicy:
         tracks = tracker.update(
             t_s, obs["lidar_ranges"], pose, (float(person_xy[0]), float(person_xy[1]))
         )
-        rx, ry, ryaw = pose
-        c, s = math.cos(ryaw), math.sin(ryaw)
-        min_speed = self.safety_cfg.min_moving_speed_mps
+        cfg = self.safety_cfg
         out = []
         for qx, qy in points:
-            wx, wy = rx + c * qx - s * qy, ry + s * qx + c * qy
+            wx, wy = body_to_world(qx, qy, *pose)
             best, best_d = None, math.inf
             for tr in tracks:
                 dt = t_s - tr.t_s
                 tx, ty = tr.x[0] + tr.x[2] * dt, tr.x[1] + tr.x[3] * dt
                 dist = math.hypot(wx - tx, wy - ty)
-                if dist < tr.radius_m + 0.35 and dist < best_d:
+                if dist < tr.radius_m + cfg.track_match_m and dist < best_d:
                     best, best_d = tr, dist
-            if best is None or math.hypot(best.x[2], best.x[3]) < min_speed:
+            if best is None or math.hypot(*best.velocity) < cfg.min_moving_speed_mps:
                 out.append((0.0, 0.0, 0.0))
                 continue
-            vx, vy = float(best.x[2]), float(best.x[3])
-            sv = math.sqrt(max(float(np.linalg.eigvalsh(best.P[2:, 2:]).max()), 0.0))
-            out.append((c * vx + s * vy, -s * vx + c * vy, sv))
+            v_wx, v_wy = best.velocity
+            vx, vy = world_to_body(v_wx, v_wy, 0.0, 0.0, pose[2])  # a direction: rotate only
+            out.append((vx, vy, best.velocity_std_mps))
         return out
 
     def _decelerate(self) -> np.ndarray:

@@ -21,8 +21,6 @@ centre (eq. 3 is singular at rho = 0) the linearisation point's rho is held at `
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from accompany_gym.interaction import jacobians, zeta_dot
@@ -151,6 +149,6 @@ def nonlinear_rollout(
             k4 = f(z + h * k3, u)
             z = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         out[k] = z
-    if not np.all(np.isfinite(out)) or math.isnan(float(out[-1, 0])):
+    if not np.all(np.isfinite(out)):
         raise FloatingPointError("the rollout passed through the person's centre (rho = 0)")
     return out

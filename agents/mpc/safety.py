@@ -56,6 +56,8 @@ class SafetyConfig(ConfigBase):
     predict_motion: bool = False
     #: Slower tracks are taken as static (the tracker's velocity noise on a still object).
     min_moving_speed_mps: float = 0.15
+    #: A cluster belongs to a track whose centre is within the track's radius plus this.
+    track_match_m: float = 0.35
     #: Standard deviations of the velocity added to the safety radius per second ahead.
     uncertainty_sigmas: float = 2.0
     max_inflation_m: float = 0.5
