@@ -23,6 +23,9 @@ POLICIES: dict[str, str] = {
     "pid": "PID on zeta with feed-forward",
     "pid-noff": "PID on zeta without feed-forward",
     "scripted": "pursuit of the formation slot",
+    "orca": "ORCA (navground) towards the moving formation slot (agents/baselines.py)",
+    "social-force": "social force (navground) towards the moving formation slot",
+    "dwa": "the dynamic window approach towards the moving formation slot",
     "bc": "the shipped behavioural-cloning network",
     "dagger": "the shipped DAgger network",
 }
@@ -101,6 +104,15 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         from agents.pid import PidPolicy
 
         policy = PidPolicy.for_env(env, feedforward=resolved == "pid", **kwargs)
+    elif resolved in ("orca", "social-force"):
+        from agents.baselines import NavgroundBaseline
+
+        behavior = "ORCA" if resolved == "orca" else "SocialForce"
+        policy = NavgroundBaseline.for_env(env, behavior=behavior, **kwargs)
+    elif resolved == "dwa":
+        from agents.baselines import DwaPolicy
+
+        policy = DwaPolicy.for_env(env, **kwargs)
     elif resolved == "scripted":
         from agents.scripted import SlotPursuitPolicy
 
