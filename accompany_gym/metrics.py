@@ -73,6 +73,16 @@ class EpisodeLog:
     collision_mover: list[str] = field(default_factory=list)
     bystander_between: list[bool] = field(default_factory=list)
     bystander_closing_mps: list[np.ndarray] = field(default_factory=list)
+    #: The controller's own formation decisions, per step (``record_decision``; empty when
+    #: the policy makes none): the side it regulated to [rad] and its mode ("side",
+    #: "pivot", "standstill"; "fixed" for a controller without a supervisor).
+    alpha_chosen: list[float] = field(default_factory=list)
+    formation_mode: list[str] = field(default_factory=list)
+
+    def record_decision(self, alpha_d_rad: float, mode: str) -> None:
+        """The policy's formation decision for the step ``append`` logs next (or last)."""
+        self.alpha_chosen.append(float(alpha_d_rad))
+        self.formation_mode.append(str(mode))
 
     def append(self, info: dict[str, Any]) -> None:
         self.t.append(float(info["t_s"]))
@@ -147,6 +157,25 @@ def episode_metrics(log: EpisodeLog, rho_d: float, alpha_d: float) -> dict[str, 
         "min_person_distance_m": float(np.min(a["person_distance_m"])),
         "max_abs_rho_error_m": float(np.max(np.abs(ex[:, 0]))),
         **_scene_metrics(a, ex),
+        **_decision_metrics(a, z),
+    }
+
+
+def _decision_metrics(a: dict[str, np.ndarray], z: np.ndarray) -> dict[str, float]:
+    """The formation judged against the side the controller chose (its ``alpha_chosen``),
+    over the steps it held a side (not while it stood for a pivoting or standing person), and
+    how often it switched; NaN / 0 without recorded decisions."""
+    chosen = a["alpha_chosen"].astype(np.float64)
+    modes = a["formation_mode"]
+    if len(chosen) != len(z):
+        return {"rmse_alpha_chosen_rad": math.nan, "side_switches": 0.0, "holding_fraction": 0.0}
+    side = np.isin(modes, ("side", "fixed")) & np.isfinite(chosen)
+    e = _wrap(z[:, 1] - chosen)
+    switches = np.count_nonzero(np.diff(chosen[np.isfinite(chosen)]) != 0.0)
+    return {
+        "rmse_alpha_chosen_rad": _rms(e[side]),
+        "side_switches": float(switches),
+        "holding_fraction": float(1.0 - np.mean(side)),
     }
 
 

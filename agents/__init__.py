@@ -17,6 +17,8 @@ POLICIES: dict[str, str] = {
     "mpc-ltv": "mpc-robust linearised along its own plan (LTV-MPC, agents/mpc/ltv.py)",
     "mpc-track": "mpc-ltv with LiDAR tracks (agents/tracking.py) predicted over the horizon in "
     "its soft constraints",
+    "mpc-adaptive": "mpc-ltv with the adaptive formation (agents/formation.py): it switches "
+    "sides when the person reverses and stands beside a standing person",
     "mpc-paper": "the paper's MPC: operating point beta_d = 0, K_f = I",
     "mpc-bd": "mpc-exact + the paper's behavioural-dynamics avoidance (eqs. 11-13)",
     "mpc-soft": "mpc-robust without the braking shield",
@@ -31,9 +33,9 @@ POLICIES: dict[str, str] = {
 }
 POLICY_NAMES = tuple(POLICIES)
 #: The names that build an MpcPolicy (a solver time cap applies to them).
-_MPC = ("mpc-exact", "mpc-robust", "mpc-ltv", "mpc-track", "mpc-paper", "mpc-bd", "mpc-soft")
+_MPC = ("mpc-exact", "mpc-robust", "mpc-ltv", "mpc-track", "mpc-adaptive", "mpc-paper", "mpc-bd", "mpc-soft")
 #: The names with soft safety constraints in the QP.
-_ROBUST = ("mpc-robust", "mpc-ltv", "mpc-track", "mpc-soft")
+_ROBUST = ("mpc-robust", "mpc-ltv", "mpc-track", "mpc-adaptive", "mpc-soft")
 
 
 def resolve(name: str, env: Any) -> str:
@@ -96,6 +98,13 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         kwargs.setdefault("safety", SafetyConfig(predict_motion=resolved == "mpc-track"))
         if resolved != "mpc-soft":
             kwargs.setdefault("shield", ShieldConfig())
+        if resolved == "mpc-adaptive" and "supervisor" not in kwargs:
+            from agents.formation import FormationConfig, FormationSupervisor
+
+            f = env.unwrapped.cfg
+            kwargs["supervisor"] = FormationSupervisor(
+                FormationConfig(), f.formation.rho_d_m, f.formation.alpha_d_rad, f.ctrl_dt_s
+            )
         policy = MpcPolicy.for_env(env, **kwargs)
     elif resolved == "mpc-paper":
         kwargs.setdefault("config", _mpc_config(resolved, MpcConfig))
@@ -147,7 +156,9 @@ def _mpc_config(name: str, mpc_config: Any) -> Any:
     if name in _ROBUST:
         return mpc_config(
             horizon_pred=40, horizon_ctrl=10, eps_abs=1e-5, eps_rel=1e-5, max_iter=20000,
-            linearization="plan" if name in ("mpc-ltv", "mpc-track") else "operating-point",
+            linearization="plan"
+            if name in ("mpc-ltv", "mpc-track", "mpc-adaptive")
+            else "operating-point",
         )
     return mpc_config()
 

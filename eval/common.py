@@ -67,6 +67,8 @@ def rollout(
         if stats is not None:
             solve_s.append(stats.solve_time_s)
         obs, _, terminated, truncated, info = env.step(action)
+        if stats is not None and hasattr(stats, "alpha_d"):
+            log.record_decision(stats.alpha_d, stats.formation)
         log.append(info)
         if terminated or truncated:
             break

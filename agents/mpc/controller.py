@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from accompany_gym.geometry import body_to_world, relative_pose, world_to_body
+from accompany_gym.geometry import body_to_world, relative_pose, world_to_body, wrap_angle
 from accompany_gym.interaction import zeta_error
 from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
@@ -57,6 +57,10 @@ class StepStats:
     #: The feed-forward u_d and the person velocity u_h the last plan was made with.
     u_d: tuple[float, float] = (0.0, 0.0)
     u_h: tuple[float, float] = (0.0, 0.0)
+    #: The formation supervisor's mode ("side", "pivot", "standstill"; "fixed" without one) and the
+    #: side (alpha_d [rad]) regulated to this step.
+    formation: str = "fixed"
+    alpha_d: float = math.nan
 
     @property
     def predicted_zeta(self) -> np.ndarray | None:
@@ -85,6 +89,8 @@ class MpcPolicy:
         obstacle_tracker: a :class:`agents.tracking.MultiTargetTracker` of the LiDAR clusters;
             with ``safety.predict_motion`` the soft constraints predict the tracked obstacles
             along their velocities (agents/mpc/safety.py).
+        supervisor: an :class:`agents.formation.FormationSupervisor` that picks the side and
+            the standstill each step (the adaptive formation); None keeps ``alpha_d_rad``.
     """
 
     def __init__(
@@ -109,10 +115,13 @@ class MpcPolicy:
         max_accel_mps2: float = 3.0,
         max_angular_accel_radps2: float = 6.0,
         obstacle_tracker: Any = None,
+        supervisor: Any = None,
     ) -> None:
         self.cfg = config or MpcConfig()
         self.rho_d = rho_d_m
         self.alpha_d = alpha_d_rad
+        self.alpha_home = alpha_d_rad
+        self.supervisor = supervisor
         self.d = control_point_offset_m
         self.dt = ctrl_dt_s
         self.u_max = np.array([max_speed_mps, max_turn_rate_radps])
@@ -241,6 +250,9 @@ class MpcPolicy:
         self._robot_pose_odom = None
         if self.obstacle_tracker is not None:
             self.obstacle_tracker.reset()
+        if self.supervisor is not None:
+            self.supervisor.reset()
+        self._set_side(self.alpha_home)
         if self.shield is not None:
             self.shield.reset()
         if self.avoidance is not None and hasattr(self.avoidance, "reset"):
@@ -309,6 +321,19 @@ class MpcPolicy:
             st.mode, st.status = "person-lost", "no valid person estimate"
             return self._finish(u, (0.0, 0.0), 0.0, t0)
 
+        if self.supervisor is not None:
+            decision = self.supervisor.update(zeta, u_h)
+            st.formation = decision.mode
+            if decision.alpha_d_rad != self.alpha_d:
+                self._set_side(decision.alpha_d_rad)
+            if decision.hold:  # a standing or pivoting person, at a comfortable distance
+                st.mode, st.status = "hold", f"holding still ({decision.mode})"
+                out = self._finish(self._hold(zeta[2]), (0.0, 0.0), 0.0, t0)
+                self.u_tilde = None  # walking on starts from the twist, like a first step
+                return out
+            if decision.mode != "side":
+                u_h = (0.0, 0.0)  # closing in on a standing person: take them as standing
+        st.alpha_d = self.alpha_d
         c = self.cfg
         t1 = time.perf_counter()
         op = operating_point(self.rho_d, self.alpha_d, u_h, self.d, self.dt, c.operating_point)
@@ -460,6 +485,29 @@ class MpcPolicy:
             vx, vy = world_to_body(v_wx, v_wy, 0.0, 0.0, pose[2])  # a direction: rotate only
             out.append((vx, vy, best.velocity_std_mps))
         return out
+
+    def _set_side(self, alpha_d: float) -> None:
+        """Regulates to ``alpha_d`` from now on: the plan and ``u~`` belonged to the other
+        side's operating point, so the next step starts afresh from the current twist."""
+        if alpha_d != self.alpha_d:
+            self.u_tilde = None
+            self.last_plan = None
+        self.alpha_d = alpha_d
+        if self.safety is not None:
+            self.safety.set_side(alpha_d)
+        self.stats.alpha_d = alpha_d
+
+    def _hold(self, beta: float) -> np.ndarray:
+        """Stands where it is, turning on the spot to face the way the person faces (beta ->
+        0, at the supervisor's ``hold_turn_gain_per_s``), within the increment bounds."""
+        dv, dw = (float(x) for x in self.cfg.du_max)
+        v0, w0 = float(self.u_prev[0]), float(self.u_prev[1])
+        v = math.copysign(max(abs(v0) - dv, 0.0), v0)
+        w_max = self._u_max[1]
+        gain = float(self.supervisor.cfg.hold_turn_gain_per_s)
+        w_goal = min(max(gain * wrap_angle(beta), -w_max), w_max)
+        w = w0 + min(max(w_goal - w0, -dw), dw)
+        return np.array([v, w])
 
     def _decelerate(self) -> np.ndarray:
         dv = np.asarray(self.cfg.du_max)

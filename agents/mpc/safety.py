@@ -95,6 +95,10 @@ class SafetyRows:
         self.tau = tau
         self.n_rows = len(self.steps) * (cfg.max_obstacles + 1)
 
+    def set_side(self, alpha_d: float) -> None:
+        """The side the formation is on (the preferred side to pass obstacles)."""
+        self.s = math.sin(alpha_d)
+
     def build(
         self,
         theta: np.ndarray,
