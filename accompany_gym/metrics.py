@@ -123,7 +123,16 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else math.nan
 
 
-def episode_metrics(log: EpisodeLog, rho_d: float, alpha_d: float) -> dict[str, float]:
+def episode_metrics(
+    log: EpisodeLog,
+    rho_d: float,
+    alpha_d: float,
+    control_point_offset_m: float | None = None,
+    tolerance: tuple[float, float, float] | None = None,
+) -> dict[str, float]:
+    """The episode's figures. With the robot's ``d`` and the env's ``formation_tolerance``,
+    and decisions recorded in the log, also the in-formation share against the side the
+    controller chose (``in_formation_chosen``)."""
     a = log.arrays()
     z = a["zeta"]
     nominal = np.array([rho_d, alpha_d, 0.0])
@@ -157,25 +166,55 @@ def episode_metrics(log: EpisodeLog, rho_d: float, alpha_d: float) -> dict[str, 
         "min_person_distance_m": float(np.min(a["person_distance_m"])),
         "max_abs_rho_error_m": float(np.max(np.abs(ex[:, 0]))),
         **_scene_metrics(a, ex),
-        **_decision_metrics(a, z),
+        **_decision_metrics(a, z, rho_d, control_point_offset_m, tolerance),
     }
 
 
-def _decision_metrics(a: dict[str, np.ndarray], z: np.ndarray) -> dict[str, float]:
-    """The formation judged against the side the controller chose (its ``alpha_chosen``),
-    over the steps it held a side (not while it stood for a pivoting or standing person), and
-    how often it switched; NaN / 0 without recorded decisions."""
+def _decision_metrics(
+    a: dict[str, np.ndarray],
+    z: np.ndarray,
+    rho_d: float,
+    d: float | None,
+    tol: tuple[float, float, float] | None,
+) -> dict[str, float]:
+    """The formation judged against the side the controller chose (its ``alpha_chosen``):
+    alpha's RMSE over the steps it held a side (not while it stood for a pivoting or standing
+    person), the in-formation share over all steps (the env's test of ``info["in_formation"]``
+    with the chosen side's exact equilibrium beta_d), and how often it switched. Without
+    recorded decisions: NaN / 0, and ``in_formation_chosen`` is the env's own share."""
+    from accompany_gym.interaction import equilibrium
+
     chosen = a["alpha_chosen"].astype(np.float64)
     modes = a["formation_mode"]
     if len(chosen) != len(z):
-        return {"rmse_alpha_chosen_rad": math.nan, "side_switches": 0.0, "holding_fraction": 0.0}
+        return {
+            "rmse_alpha_chosen_rad": math.nan,
+            "side_switches": 0.0,
+            "holding_fraction": 0.0,
+            "in_formation_chosen": float(np.mean(a["in_formation"])),
+        }
     side = np.isin(modes, ("side", "fixed")) & np.isfinite(chosen)
     e = _wrap(z[:, 1] - chosen)
     switches = np.count_nonzero(np.diff(chosen[np.isfinite(chosen)]) != 0.0)
+    in_chosen = math.nan
+    if d is not None and tol is not None:
+        u_h = a["person_velocity"]
+        ok = np.zeros(len(z), dtype=bool)
+        for k in range(len(z)):
+            if not math.isfinite(chosen[k]):
+                continue
+            beta_d = equilibrium(rho_d, float(chosen[k]), float(u_h[k, 0]), float(u_h[k, 1]), d).beta_d
+            ok[k] = (
+                abs(z[k, 0] - rho_d) <= tol[0]
+                and abs(e[k]) <= tol[1]
+                and abs(_wrap(np.array(z[k, 2] - beta_d))) <= tol[2]
+            )
+        in_chosen = float(np.mean(ok))
     return {
         "rmse_alpha_chosen_rad": _rms(e[side]),
         "side_switches": float(switches),
         "holding_fraction": float(1.0 - np.mean(side)),
+        "in_formation_chosen": in_chosen,
     }
 
 

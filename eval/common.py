@@ -73,7 +73,10 @@ def rollout(
         if terminated or truncated:
             break
     env.close()
-    m = episode_metrics(log, cfg.formation.rho_d_m, cfg.formation.alpha_d_rad)
+    m = episode_metrics(
+        log, cfg.formation.rho_d_m, cfg.formation.alpha_d_rad,
+        cfg.robot.control_point_offset_m, cfg.formation_tolerance,
+    )
     m["policy_ms_mean"] = 1e3 * float(np.mean(step_s))
     m["policy_ms_p99"] = 1e3 * float(np.percentile(step_s, 99))
     fallbacks = int(getattr(getattr(policy, "stats", None), "fallbacks", 0))
