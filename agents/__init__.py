@@ -103,7 +103,8 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
 
             f = env.unwrapped.cfg
             kwargs["supervisor"] = FormationSupervisor(
-                FormationConfig(), f.formation.rho_d_m, f.formation.alpha_d_rad, f.ctrl_dt_s
+                FormationConfig(), f.formation.rho_d_m, f.formation.alpha_d_rad, f.ctrl_dt_s,
+                f.robot.radius_m,
             )
         policy = MpcPolicy.for_env(env, **kwargs)
     elif resolved == "mpc-paper":

@@ -8,10 +8,17 @@ Modes (``FormationSupervisor.mode``):
   its own by ``switch_margin_rad``, it takes that side (**side switch**). Falling back behind
   the person (bearing near pi, both sides equally far) never switches.
 * ``"pivot"``: the person turns on the spot (turn rate above ``pivot_turn_rate_radps`` at a
-  speed below ``pivot_speed_mps``), e.g. a U-turn. The slot then sweeps round them faster
+  speed below ``pivot_speed_mps`` for ``pivot_after_s``), e.g. a U-turn. The slot then sweeps round them faster
   than any partner walks; a human partner stands and lets the person turn, and so does the
   robot. When the turn ends (below half that rate) it goes on on the side it is nearer: after
   a reversal, the other one.
+* ``"single-file"``: the side slot does not fit: over the next ``lookahead_s`` of the
+  person's predicted walk, a LiDAR return lies within the robot's radius + ``fit_margin_m``
+  of the line from the person to their slot (a doorway, a corridor narrower than the pair,
+  a wall or a parked obstacle beside them). If the other side fits, the robot takes that side
+  instead; if neither does, it falls in ``rho_d`` behind the person (alpha = pi), and rejoins
+  beside them (the configured side first) once a side has fitted, and the straight line from
+  the robot to that slot has been clear, for ``rejoin_after_s``.
 * ``"standstill"``: the person has stood (speed below ``stop_speed_mps``) for
   ``stop_after_s``. The person walking again (above ``walk_speed_mps``) ends it, on the side
   the robot is nearer then.
@@ -30,6 +37,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from accompany_gym.config_base import ConfigBase, ConfigError, _positive
 from accompany_gym.geometry import wrap_angle
 
@@ -41,8 +50,10 @@ class FormationConfig(ConfigBase):
     switch_sides: bool = True
     #: Turning on the spot: faster than this [rad/s] ...
     pivot_turn_rate_radps: float = 1.2
-    #: ... while slower than this [m/s].
+    #: ... while slower than this [m/s] ...
     pivot_speed_mps: float = 0.6
+    #: ... for this long (a swerve round a bystander is no pivot) [s].
+    pivot_after_s: float = 0.1
     #: Switch when the other side's bearing error is smaller than this [rad] ...
     switch_within_rad: float = 0.9
     #: ... and smaller than the own side's by at least this [rad] (hysteresis).
@@ -51,6 +62,24 @@ class FormationConfig(ConfigBase):
     stop_speed_mps: float = 0.15
     stop_after_s: float = 0.5
     walk_speed_mps: float = 0.3
+    single_file: bool = True
+    #: How far ahead the slot must fit [s], sampled every ``fit_step_s`` [s] ...
+    lookahead_s: float = 1.5
+    fit_step_s: float = 0.25
+    #: ... with this clearance beyond the robot's radius [m].
+    fit_margin_m: float = 0.1
+    #: A side that has fitted this long ends single file [s].
+    rejoin_after_s: float = 0.5
+    #: In single file the robot follows the person's path (pure pursuit, this far ahead of
+    #: its nearest footstep [m]) ...
+    follow_lookahead_m: float = 0.8
+    #: ... keeping its controlled point this far from the person [m] ...
+    follow_distance_m: float = 1.0
+    #: ... by a speed correction of this gain [1/s].
+    follow_gain_per_s: float = 1.0
+    #: The controller turns its regulated alpha_d to a new side at this rate [rad/s],
+    #: starting from the robot's bearing.
+    side_change_rate_radps: float = 1.5
     #: In a pivot or standstill, hold still while |rho - rho_d| is within this [m] ...
     hold_band_m: float = 0.35
     #: ... turning on the spot to face the person's way at this gain [1/s].
@@ -58,10 +87,14 @@ class FormationConfig(ConfigBase):
 
     def __post_init__(self) -> None:
         _positive(
-            self, "pivot_turn_rate_radps", "pivot_speed_mps", "switch_within_rad",
+            self, "pivot_turn_rate_radps", "pivot_speed_mps", "pivot_after_s", "switch_within_rad",
             "switch_margin_rad", "stop_speed_mps", "stop_after_s",
-            "walk_speed_mps", "hold_band_m", "hold_turn_gain_per_s",
+            "walk_speed_mps", "hold_band_m", "hold_turn_gain_per_s", "lookahead_s", "fit_step_s",
+            "rejoin_after_s", "side_change_rate_radps", "follow_lookahead_m", "follow_distance_m",
+            "follow_gain_per_s",
         )
+        if self.fit_margin_m < 0:
+            raise ConfigError(f"FormationConfig.fit_margin_m must be >= 0 m, got {self.fit_margin_m}")
         if self.walk_speed_mps < self.stop_speed_mps:
             raise ConfigError(
                 f"FormationConfig.walk_speed_mps ({self.walk_speed_mps}) must be >= "
@@ -70,11 +103,59 @@ class FormationConfig(ConfigBase):
             )
 
 
+def slot_fits(
+    points_xy: np.ndarray,
+    person_pose: tuple[float, float, float],
+    u_h: tuple[float, float],
+    rho_d_m: float,
+    alpha_d_rad: float,
+    clearance_m: float,
+    times_s: np.ndarray,
+) -> bool:
+    """Whether the slot at ``(rho_d, alpha_d)`` stays clear while the person walks on at
+    ``u_h`` (constant, the walk model) for ``times_s``: no point of ``points_xy`` (N, 2)
+    within ``clearance_m`` of the segment from the person to the slot at any of those times.
+    All positions in one frame (the robot's)."""
+    pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    if len(pts) == 0:
+        return True
+    x0, y0, th0 = person_pose
+    v, w = u_h
+    t = np.asarray(times_s, dtype=np.float64)
+    th = th0 + w * t
+    if abs(w) < 1e-9:
+        hx, hy = x0 + v * math.cos(th0) * t, y0 + v * math.sin(th0) * t
+    else:
+        hx = x0 + v / w * (np.sin(th) - math.sin(th0))
+        hy = y0 - v / w * (np.cos(th) - math.cos(th0))
+    ex, ey = rho_d_m * np.cos(th + alpha_d_rad), rho_d_m * np.sin(th + alpha_d_rad)  # (T,)
+    # Distance of every point to every segment (T, N).
+    wx = pts[None, :, 0] - hx[:, None]
+    wy = pts[None, :, 1] - hy[:, None]
+    u = np.clip((wx * ex[:, None] + wy * ey[:, None]) / (rho_d_m * rho_d_m), 0.0, 1.0)
+    gx, gy = wx - u * ex[:, None], wy - u * ey[:, None]
+    return bool(np.min(gx * gx + gy * gy) > clearance_m * clearance_m)
+
+
+def segment_clear(
+    points_xy: np.ndarray, a: tuple[float, float], b: tuple[float, float], clearance_m: float
+) -> bool:
+    """No point of ``points_xy`` (N, 2) within ``clearance_m`` of the segment a-b."""
+    pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    if len(pts) == 0:
+        return True
+    ex, ey = b[0] - a[0], b[1] - a[1]
+    wx, wy = pts[:, 0] - a[0], pts[:, 1] - a[1]
+    u = np.clip((wx * ex + wy * ey) / max(ex * ex + ey * ey, 1e-12), 0.0, 1.0)
+    gx, gy = wx - u * ex, wy - u * ey
+    return bool(np.min(gx * gx + gy * gy) > clearance_m * clearance_m)
+
+
 @dataclass(frozen=True)
 class FormationDecision:
     """The formation for this step: its mode, the desired side, and whether to hold still."""
 
-    mode: str  # "side", "pivot" or "standstill"
+    mode: str  # "side", "single-file", "pivot" or "standstill"
     alpha_d_rad: float
     hold: bool  # standstill and inside the hold band: stop where it is
 
@@ -89,7 +170,12 @@ class FormationSupervisor:
     """
 
     def __init__(
-        self, cfg: FormationConfig, rho_d_m: float, alpha_d_rad: float, ctrl_dt_s: float
+        self,
+        cfg: FormationConfig,
+        rho_d_m: float,
+        alpha_d_rad: float,
+        ctrl_dt_s: float,
+        robot_radius_m: float = 0.25,
     ) -> None:
         if not 0.0 < abs(alpha_d_rad) < math.pi:
             raise ConfigError(
@@ -102,18 +188,34 @@ class FormationSupervisor:
         self.dt = ctrl_dt_s
         #: Steps below the stop speed that make a standstill (counted, not summed in float).
         self.stop_steps = max(1, math.ceil(cfg.stop_after_s / ctrl_dt_s - 1e-9))
+        self.rejoin_steps = max(1, math.ceil(cfg.rejoin_after_s / ctrl_dt_s - 1e-9))
+        self.pivot_steps = max(1, math.ceil(cfg.pivot_after_s / ctrl_dt_s - 1e-9))
+        self.clearance_m = robot_radius_m + cfg.fit_margin_m
+        n = max(1, round(cfg.lookahead_s / cfg.fit_step_s))
+        self.fit_times_s = cfg.fit_step_s * np.arange(n + 1)
         self.reset()
 
     def reset(self) -> None:
         self.alpha_d = self.alpha_home
         self.mode = "side"
         self._slow_steps = 0
+        self._fit_steps = 0
+        self._turn_steps = 0
+        self._side_before = self.alpha_home  # the side single file left
         self.steps = 0
         self.switches = 0
         self.events: list[tuple[int, str, float]] = []
 
-    def update(self, zeta: tuple[float, float, float], u_h: tuple[float, float]) -> FormationDecision:
-        """One control step with the estimated ``zeta`` and person velocity ``u_h``."""
+    def update(
+        self,
+        zeta: tuple[float, float, float],
+        u_h: tuple[float, float],
+        points_xy: np.ndarray | None = None,
+        person_pose: tuple[float, float, float] | None = None,
+    ) -> FormationDecision:
+        """One control step with the estimated ``zeta`` and person velocity ``u_h``; with the
+        LiDAR's returns ``points_xy`` (N, 2) and the person's pose, both in the robot frame,
+        it also judges whether the slot fits (single file)."""
         c = self.cfg
         self.steps += 1
         v_h = abs(u_h[0])
@@ -121,8 +223,11 @@ class FormationSupervisor:
         mode = self.mode
         if c.standstill:
             self._slow_steps = self._slow_steps + 1 if v_h < c.stop_speed_mps else 0
-        pivoting = c.switch_sides and abs(u_h[1]) >= c.pivot_turn_rate_radps and v_h < c.pivot_speed_mps
-        if mode == "side":
+        turning = abs(u_h[1]) >= c.pivot_turn_rate_radps and v_h < c.pivot_speed_mps
+        self._turn_steps = self._turn_steps + 1 if turning else 0
+        pivoting = c.switch_sides and self._turn_steps >= self.pivot_steps
+        walking = mode in ("side", "single-file")
+        if walking:
             if pivoting:
                 mode = "pivot"
             elif c.standstill and self._slow_steps >= self.stop_steps:
@@ -133,24 +238,88 @@ class FormationSupervisor:
         elif mode == "standstill" and v_h > c.walk_speed_mps:
             mode = "side"
             self._pick_nearer_side(alpha)  # walking on: the side it is on now
+        if mode != self.mode and self.mode == "single-file" and mode != "side":
+            self.alpha_d = self._side_before  # a stop in single file: beside again after it
+        room = c.single_file and points_xy is not None and person_pose is not None
+        pts = np.asarray(points_xy, dtype=np.float64) if room else np.zeros((0, 2))
         if mode == "side" and c.switch_sides:
             own = abs(wrap_angle(alpha - self.alpha_d))
             other = abs(wrap_angle(alpha + self.alpha_d))
-            if other < c.switch_within_rad and other < own - c.switch_margin_rad:
+            if (
+                other < c.switch_within_rad
+                and other < own - c.switch_margin_rad
+                and (not room or self.fits(pts, person_pose, u_h, -self.alpha_d))  # type: ignore[arg-type]
+            ):
                 self._set_side(-self.alpha_d)
+        if room:
+            assert person_pose is not None
+            mode = self._room(mode, pts, person_pose, u_h)
         if mode != self.mode:
             self.mode = mode
             self.events.append((self.steps, mode, self.alpha_d))
-        hold = mode != "side" and abs(rho - self.rho_d) <= c.hold_band_m
+        hold = mode in ("pivot", "standstill") and abs(rho - self.rho_d) <= c.hold_band_m
         return FormationDecision(mode, self.alpha_d, hold)
 
+    def fits(
+        self,
+        points_xy: np.ndarray,
+        person_pose: tuple[float, float, float],
+        u_h: tuple[float, float],
+        alpha_d: float,
+    ) -> bool:
+        """Whether the slot on side ``alpha_d`` fits over the look-ahead (:func:`slot_fits`)."""
+        return slot_fits(
+            points_xy, person_pose, u_h, self.rho_d, alpha_d, self.clearance_m, self.fit_times_s
+        )
+
+    def _room(
+        self,
+        mode: str,
+        points: np.ndarray,
+        person: tuple[float, float, float],
+        u_h: tuple[float, float],
+    ) -> str:
+        """Side or single file, from whether the slots fit."""
+        if mode == "side":
+            if self.fits(points, person, u_h, self.alpha_d):
+                return mode
+            if self.fits(points, person, u_h, -self.alpha_d):
+                self._set_side(-self.alpha_d)  # the other side has room
+                return mode
+            self._side_before = self.alpha_d
+            self.alpha_d = math.pi  # neither: in line, behind the person
+            self._fit_steps = 0
+            return "single-file"
+        if mode == "single-file":
+            # A side is free when its slot fits ahead and the robot can get there now (a
+            # straight line to it clear: past the doorway, not through its wall).
+            first = self._side_before
+            free = next(
+                (a for a in (first, -first) if self.fits(points, person, u_h, a)
+                 and self._reachable(points, person, a)),
+                None,
+            )
+            self._fit_steps = self._fit_steps + 1 if free is not None else 0
+            if free is not None and self._fit_steps >= self.rejoin_steps:
+                self._set_side(free)
+                return "side"
+        return mode
+
+    def _reachable(
+        self, points: np.ndarray, person: tuple[float, float, float], alpha_d: float
+    ) -> bool:
+        x, y, th = person
+        slot = (x + self.rho_d * math.cos(th + alpha_d), y + self.rho_d * math.sin(th + alpha_d))
+        return segment_clear(points, (0.0, 0.0), slot, self.clearance_m)
+
     def _pick_nearer_side(self, alpha: float) -> None:
-        a = abs(self.alpha_d)
+        a = abs(self.alpha_home)
         side = a if abs(wrap_angle(alpha - a)) <= abs(wrap_angle(alpha + a)) else -a
         self._set_side(side)
 
     def _set_side(self, alpha_d: float) -> None:
         if alpha_d != self.alpha_d:
+            if self.alpha_d != math.pi:  # leaving single file is a rejoin, not a switch
+                self.switches += 1
             self.alpha_d = alpha_d
-            self.switches += 1
             self.events.append((self.steps, "switch", alpha_d))

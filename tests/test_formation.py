@@ -56,8 +56,10 @@ def test_a_pivot_holds_then_goes_on_on_the_nearer_side():
         alpha = HALF_PI - 3.0 * DT * (k + 1)
         d = s.update((1.0, alpha, 0.0), (0.3, 3.0))
         holds.append(d.hold)
-        assert d.mode == "pivot" and d.alpha_d_rad == HALF_PI  # no side while it turns
-    assert all(holds)
+        # A pivot once the turn has lasted pivot_after_s (a swerve is none); no side then.
+        assert d.mode == ("pivot" if k + 1 >= s.pivot_steps else "side")
+        assert d.alpha_d_rad == HALF_PI
+    assert s.pivot_steps == 3 and all(holds[s.pivot_steps - 1 :])
     d = s.update((1.0, -HALF_PI, 0.0), (0.3, 0.0))  # the turn is over
     assert (d.mode, d.alpha_d_rad, d.hold) == ("side", -HALF_PI, False)
     assert [e[1] for e in s.events] == ["pivot", "switch", "side"]
@@ -65,7 +67,8 @@ def test_a_pivot_holds_then_goes_on_on_the_nearer_side():
 
 def test_pivot_outside_the_hold_band_closes_in():
     s = _sup()
-    d = s.update((2.0, HALF_PI, 0.0), (0.2, 2.0))
+    for _ in range(s.pivot_steps):
+        d = s.update((2.0, HALF_PI, 0.0), (0.2, 2.0))
     assert d.mode == "pivot" and not d.hold  # 1 m too far: it walks to the slot
 
 
@@ -158,3 +161,89 @@ def test_the_adaptive_expert_stands_beside_a_standing_person():
     late = [k for k in standing if k - 15 in set(standing.tolist())]
     assert max(abs(speeds[k]) for k in late) < 0.05
     assert not term
+
+
+def _brute_distance(points, a, b, n=4001):
+    ts = np.linspace(0.0, 1.0, n)
+    seg = np.column_stack([a[0] + ts * (b[0] - a[0]), a[1] + ts * (b[1] - a[1])])
+    return float(np.hypot(seg[:, None, 0] - points[None, :, 0], seg[:, None, 1] - points[None, :, 1]).min())
+
+
+def test_slot_fits_and_segment_clear_match_dense_sampling():
+    from agents.formation import segment_clear, slot_fits
+
+    rng = np.random.default_rng(7)
+    person, u_h, times = (0.5, -0.3, 0.4), (1.0, 0.6), np.array([0.0, 0.5, 1.0, 1.5])
+    checked = 0
+    for _ in range(300):
+        pts = rng.uniform(-2.5, 3.5, size=(5, 2))
+        # Independently: the person walks the arc of the walk model, the slot rides along;
+        # the smallest distance by sampling each segment densely.
+        nearest = math.inf
+        for t in times:
+            th = person[2] + u_h[1] * t
+            hx = person[0] + u_h[0] / u_h[1] * (math.sin(th) - math.sin(person[2]))
+            hy = person[1] - u_h[0] / u_h[1] * (math.cos(th) - math.cos(person[2]))
+            sx, sy = hx + math.cos(th + HALF_PI), hy + math.sin(th + HALF_PI)
+            nearest = min(nearest, _brute_distance(pts, (hx, hy), (sx, sy)))
+        if abs(nearest - 0.35) > 2e-3:  # sampling resolves the distance to < 1 mm
+            checked += 1
+            assert slot_fits(pts, person, u_h, 1.0, HALF_PI, 0.35, times) == (nearest > 0.35)
+        a, b = tuple(pts[0]), tuple(pts[1])
+        dist = _brute_distance(pts[2:], a, b)
+        if abs(dist - 0.3) > 2e-3:
+            assert segment_clear(pts[2:], a, b, 0.3) == (dist > 0.3)
+    assert checked > 250
+    assert slot_fits(np.zeros((0, 2)), person, u_h, 1.0, HALF_PI, 0.35, times)
+    assert segment_clear(np.zeros((0, 2)), (0.0, 0.0), (1.0, 0.0), 0.3)
+
+
+def test_a_wall_beside_switches_sides_and_one_across_makes_single_file():
+    s = _sup()
+    person = (0.0, -1.0, 0.0)  # the robot at the origin, on the person's left
+    # A wall along the person's left 0.6 m away (through the slot): the right side is free.
+    wall_left = np.column_stack([np.linspace(-2, 4, 61), np.full(61, -0.4)])
+    d = s.update((1.0, HALF_PI, 0.0), (1.0, 0.0), wall_left, person)
+    assert d.mode == "side" and d.alpha_d_rad == -HALF_PI
+    # Walls on both sides 0.6 m from the person: neither fits, single file behind.
+    s = _sup()
+    both = np.vstack([wall_left, np.column_stack([np.linspace(-2, 4, 61), np.full(61, -1.6)])])
+    d = s.update((1.0, HALF_PI, 0.0), (1.0, 0.0), both, person)
+    assert (d.mode, d.alpha_d_rad, d.hold) == ("single-file", math.pi, False)
+    assert s.switches == 0
+    # The walls end: a side that fits and can be reached for rejoin_after_s rejoins.
+    for k in range(s.rejoin_steps):
+        d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), np.zeros((0, 2)), person)
+        assert d.mode == ("side" if k + 1 == s.rejoin_steps else "single-file")
+    assert d.alpha_d_rad == HALF_PI and s.switches == 0  # a rejoin is no side switch
+
+
+def test_single_file_does_not_rejoin_through_a_wall():
+    s = _sup()
+    person = (2.0, -1.0, 0.0)
+    both = np.vstack([
+        np.column_stack([np.linspace(-2, 6, 81), np.full(81, -0.4)]),
+        np.column_stack([np.linspace(-2, 6, 81), np.full(81, -1.6)]),
+    ])
+    assert s.update((1.0, HALF_PI, 0.0), (1.0, 0.0), both, person).mode == "single-file"
+    # Past the person the way is open, but a wall stands between the robot and both slots
+    # (the person has just gone through its door; the robot has not).
+    wall = np.column_stack([np.full(41, 1.0), np.linspace(-2.5, 1.5, 41)])
+    wall = wall[np.abs(wall[:, 1] + 1.0) > 0.3]
+    for _ in range(3 * s.rejoin_steps):
+        d = s.update((2.0, math.pi, 0.0), (1.0, 0.0), wall, person)
+    assert d.mode == "single-file"
+    # Through the door (the wall behind it now): it rejoins.
+    for _ in range(s.rejoin_steps):
+        d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), wall - [3.0, 0.0], person)
+    assert d.mode == "side"
+
+
+def test_the_adaptive_expert_passes_the_doorway_in_single_file():
+    fixed = _run("mpc-ltv", "SideBySideDoorway-v0", 1001)
+    adaptive = _run("mpc-adaptive", "SideBySideDoorway-v0", 1001)
+    assert fixed.terminated and fixed.log.person_lost[-1]  # stuck at the wall beside the door
+    assert not adaptive.terminated and adaptive.metrics["collisions"] == 0
+    modes = adaptive.log.formation_mode
+    assert "single-file" in modes and modes[-1] == "side"  # through the door, and beside again
+    assert adaptive.metrics["in_formation_chosen"] >= 0.8

@@ -11,8 +11,10 @@ none, it decelerates to a stop at the increment bounds. It never returns a non-f
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -252,6 +254,9 @@ class MpcPolicy:
             self.obstacle_tracker.reset()
         if self.supervisor is not None:
             self.supervisor.reset()
+        self._alpha_target = self.alpha_home
+        self._trail: deque[tuple[float, float]] = deque(maxlen=400)  # 20 m of footsteps
+        self._person_xy_odom = (0.0, 0.0)
         self._set_side(self.alpha_home)
         if self.shield is not None:
             self.shield.reset()
@@ -306,6 +311,8 @@ class MpcPolicy:
             est = self.tracker.update(obs)
             zeta, u_h, valid = est.zeta, est.person_velocity, est.valid
             self._robot_pose_odom = est.robot_pose_odom
+            if self.supervisor is not None and valid:
+                self._extend_trail(est.person_pose_odom)
             if self.shield is not None:
                 person = relative_pose(est.person_pose_odom, est.robot_pose_odom) if valid else None
                 self._shield_input = (obs["lidar_ranges"], person, u_h)
@@ -322,18 +329,25 @@ class MpcPolicy:
             return self._finish(u, (0.0, 0.0), 0.0, t0)
 
         if self.supervisor is not None:
-            decision = self.supervisor.update(zeta, u_h)
+            decision = self.supervisor.update(zeta, u_h, *self._room_input(obs))
             st.formation = decision.mode
-            if decision.alpha_d_rad != self.alpha_d:
-                self._set_side(decision.alpha_d_rad)
+            self._follow_side(decision.alpha_d_rad, zeta[1])
             if decision.hold:  # a standing or pivoting person, at a comfortable distance
                 st.mode, st.status = "hold", f"holding still ({decision.mode})"
                 out = self._finish(self._hold(zeta[2]), (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # walking on starts from the twist, like a first step
                 return out
+            if decision.mode == "single-file" and self._robot_pose_odom is not None:
+                st.mode, st.status = "single-file", "in the person's footsteps"
+                u = self._trail_command(u_h[0], zeta[0])
+                out = self._finish(u, (0.0, 0.0), 0.0, t0)
+                self.u_tilde = None  # beside again: the MPC starts from the twist
+                self.last_plan = None
+                return out
             if decision.mode != "side":
                 u_h = (0.0, 0.0)  # closing in on a standing person: take them as standing
-        st.alpha_d = self.alpha_d
+        if self.supervisor is None:
+            st.alpha_d = self.alpha_d
         c = self.cfg
         t1 = time.perf_counter()
         op = operating_point(self.rho_d, self.alpha_d, u_h, self.d, self.dt, c.operating_point)
@@ -486,6 +500,33 @@ class MpcPolicy:
             out.append((vx, vy, best.velocity_std_mps))
         return out
 
+    def _follow_side(self, target: float, alpha_now: float) -> None:
+        """Moves the regulated alpha_d towards the supervisor's ``target``: a new target starts
+        the reference at the robot's own bearing (after a pivot it is there already), which
+        then turns towards the target the short way at the supervisor's
+        ``side_change_rate_radps`` (into single file the slot swings round behind the person
+        instead of jumping there)."""
+        assert self.supervisor is not None
+        if target != self._alpha_target:
+            self._alpha_target = target
+            self._set_side(wrap_angle(alpha_now))
+        self.stats.alpha_d = target  # the side chosen (the metrics judge against it)
+        gap = wrap_angle(target - self.alpha_d)
+        if gap == 0.0:
+            return
+        step = float(self.supervisor.cfg.side_change_rate_radps) * self.dt
+        if abs(gap) <= step:
+            self._steer_side(target)
+        else:
+            self._steer_side(wrap_angle(self.alpha_d + math.copysign(step, gap)))
+
+    def _steer_side(self, alpha_d: float) -> None:
+        """A small move of the regulated alpha_d: the plan and u~ stay (the control law's
+        feed-forward moves with it)."""
+        self.alpha_d = alpha_d
+        if self.safety is not None:
+            self.safety.set_side(alpha_d)
+
     def _set_side(self, alpha_d: float) -> None:
         """Regulates to ``alpha_d`` from now on: the plan and ``u~`` belonged to the other
         side's operating point, so the next step starts afresh from the current twist."""
@@ -496,6 +537,64 @@ class MpcPolicy:
         if self.safety is not None:
             self.safety.set_side(alpha_d)
         self.stats.alpha_d = alpha_d
+
+    def _room_input(
+        self, obs: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray | None, tuple[float, float, float] | None]:
+        """The LiDAR's returns (the person's own left out) and the person's pose, in the robot
+        frame, for the supervisor's single-file test (None without a LiDAR model)."""
+        if self.safety is None:
+            return None, None
+        est = self.tracker.last_estimate
+        person: tuple[float, float, float]
+        if self.use_privileged or est is None or not est.valid:
+            px, py, pyaw = EmtmPose.decode(obs["emtm_pose"])
+            person = (float(px), float(py), float(pyaw))
+        else:
+            person = relative_pose(est.person_pose_odom, est.robot_pose_odom)
+        scan = self._clusterer.scan
+        r = np.asarray(obs["lidar_ranges"], dtype=np.float64)
+        x, y = scan.xy(r)
+        keep = scan.returns(r, x, y, (person[0], person[1]), self._clusterer.clearance)
+        return np.column_stack([x[keep], y[keep]]), person
+
+    def _extend_trail(self, person_pose_odom: tuple[float, float, float]) -> None:
+        """The person's footsteps (odometry frame), one point per 5 cm walked, newest last."""
+        x, y = float(person_pose_odom[0]), float(person_pose_odom[1])
+        trail = self._trail
+        if not trail or math.hypot(x - trail[-1][0], y - trail[-1][1]) >= 0.05:
+            trail.append((x, y))
+        self._person_xy_odom = (x, y)
+
+    def _trail_command(self, v_h: float, rho: float) -> np.ndarray:
+        """Single file: pure pursuit along the person's own path (where they walked, a doorway
+        is clear) to the point ``follow_lookahead_m`` ahead of the robot's nearest footstep
+        (the person themselves when they are nearer), at the person's speed corrected by the
+        distance error ``rho - follow_distance_m``; within the limits and increment bounds."""
+        assert self.supervisor is not None and self._robot_pose_odom is not None
+        fc = self.supervisor.cfg
+        rx, ry, ryaw = self._robot_pose_odom
+        path = [*self._trail, self._person_xy_odom]
+        near = min(range(len(path)), key=lambda i: math.hypot(path[i][0] - rx, path[i][1] - ry))
+        left = fc.follow_lookahead_m
+        target = path[-1]
+        for a, b in itertools.pairwise(path[near:]):
+            seg = math.hypot(b[0] - a[0], b[1] - a[1])
+            if seg >= left:
+                f = left / seg
+                target = (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]))
+                break
+            left -= seg
+        tx, ty = world_to_body(target[0], target[1], rx, ry, ryaw)
+        eta = math.atan2(ty, tx)
+        dist = max(math.hypot(tx, ty), 0.3)
+        v_max, w_max = self._u_max
+        v = max(v_h, 0.0) + fc.follow_gain_per_s * (rho - fc.follow_distance_m)
+        v = min(max(v, 0.0), v_max) * max(math.cos(eta), 0.0)  # turn first, then drive
+        w = min(max(2.0 * max(v, 0.3) * math.sin(eta) / dist, -w_max), w_max)
+        dv, dw = (float(x) for x in self.cfg.du_max)
+        v0, w0 = float(self.u_prev[0]), float(self.u_prev[1])
+        return np.array([v0 + min(max(v - v0, -dv), dv), w0 + min(max(w - w0, -dw), dw)])
 
     def _hold(self, beta: float) -> np.ndarray:
         """Stands where it is, turning on the spot to face the way the person faces (beta ->

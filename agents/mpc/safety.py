@@ -96,8 +96,11 @@ class SafetyRows:
         self.n_rows = len(self.steps) * (cfg.max_obstacles + 1)
 
     def set_side(self, alpha_d: float) -> None:
-        """The side the formation is on (the preferred side to pass obstacles)."""
-        self.s = math.sin(alpha_d)
+        """The side the formation is on (the preferred side to pass obstacles); in line with
+        the person (behind or ahead) it keeps the side it was on."""
+        s = math.sin(alpha_d)
+        if abs(s) >= 0.5:
+            self.s = s
 
     def build(
         self,
