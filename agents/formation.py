@@ -5,18 +5,20 @@ Modes (``FormationSupervisor.mode``):
 
 * ``"side"``: beside the person at ``alpha_d`` (the configured side, ``+-|alpha_d|``). When
   the robot's bearing is within ``switch_within_rad`` of the *other* side and nearer it than
-  its own by ``switch_margin_rad``, it takes that side (**side switch**). Falling back behind
-  the person (bearing near pi, both sides equally far) never switches.
+  its own by ``switch_margin_rad``, it takes that side (**side switch**), if that side fits.
+  Falling back behind the person (bearing near pi, both sides equally far) never switches. A
+  side once taken is kept for ``side_hold_s`` (no flapping), unless it stops fitting.
 * ``"pivot"``: the person turns on the spot (turn rate above ``pivot_turn_rate_radps`` at a
-  speed below ``pivot_speed_mps`` for ``pivot_after_s``), e.g. a U-turn. The slot then sweeps round them faster
-  than any partner walks; a human partner stands and lets the person turn, and so does the
+  speed below ``pivot_speed_mps`` for ``pivot_after_s``), e.g. a U-turn. The slot then
+  sweeps round them faster than any partner walks; a human partner stands and lets the person turn, and so does the
   robot. When the turn ends (below half that rate) it goes on on the side it is nearer: after
   a reversal, the other one.
 * ``"single-file"``: the side slot does not fit: over the next ``lookahead_s`` of the
   person's predicted walk, a LiDAR return lies within the robot's radius + ``fit_margin_m``
   of the line from the person to their slot (a doorway, a corridor narrower than the pair,
   a wall or a parked obstacle beside them). If the other side fits, the robot takes that side
-  instead; if neither does, it falls in ``rho_d`` behind the person (alpha = pi), and rejoins
+  instead; if neither has for ``blocked_after_s``, it falls in behind the person (alpha = pi,
+  the controller following their footsteps), and rejoins
   beside them (the configured side first) once a side has fitted, and the straight line from
   the robot to that slot has been clear, for ``rejoin_after_s``.
 * ``"standstill"``: the person has stood (speed below ``stop_speed_mps``) for
@@ -53,7 +55,9 @@ class FormationConfig(ConfigBase):
     #: ... while slower than this [m/s] ...
     pivot_speed_mps: float = 0.6
     #: ... for this long (a swerve round a bystander is no pivot) [s].
-    pivot_after_s: float = 0.1
+    pivot_after_s: float = 0.2
+    #: A side once taken is kept at least this long, unless it stops fitting [s].
+    side_hold_s: float = 2.0
     #: Switch when the other side's bearing error is smaller than this [rad] ...
     switch_within_rad: float = 0.9
     #: ... and smaller than the own side's by at least this [rad] (hysteresis).
@@ -68,6 +72,9 @@ class FormationConfig(ConfigBase):
     fit_step_s: float = 0.25
     #: ... with this clearance beyond the robot's radius [m].
     fit_margin_m: float = 0.1
+    #: Single file starts when neither side has fitted for this long (a bystander crossing
+    #: the slot is not a doorway) [s].
+    blocked_after_s: float = 0.2
     #: A side that has fitted this long ends single file [s].
     rejoin_after_s: float = 0.5
     #: In single file the robot follows the person's path (pure pursuit, this far ahead of
@@ -75,6 +82,9 @@ class FormationConfig(ConfigBase):
     follow_lookahead_m: float = 0.8
     #: ... keeping its controlled point this far from the person [m] ...
     follow_distance_m: float = 1.0
+    #: ... and only at least this far [m] (nearer, the MPC regulates to the slot behind them,
+    #: with its rho >= rho_min constraints).
+    follow_min_distance_m: float = 0.8
     #: ... by a speed correction of this gain [1/s].
     follow_gain_per_s: float = 1.0
     #: The controller turns its regulated alpha_d to a new side at this rate [rad/s],
@@ -87,10 +97,11 @@ class FormationConfig(ConfigBase):
 
     def __post_init__(self) -> None:
         _positive(
-            self, "pivot_turn_rate_radps", "pivot_speed_mps", "pivot_after_s", "switch_within_rad",
+            self, "pivot_turn_rate_radps", "pivot_speed_mps", "pivot_after_s", "side_hold_s",
+            "switch_within_rad",
             "switch_margin_rad", "stop_speed_mps", "stop_after_s",
             "walk_speed_mps", "hold_band_m", "hold_turn_gain_per_s", "lookahead_s", "fit_step_s",
-            "rejoin_after_s", "side_change_rate_radps", "follow_lookahead_m", "follow_distance_m",
+            "rejoin_after_s", "blocked_after_s", "side_change_rate_radps", "follow_lookahead_m", "follow_distance_m", "follow_min_distance_m",
             "follow_gain_per_s",
         )
         if self.fit_margin_m < 0:
@@ -190,6 +201,8 @@ class FormationSupervisor:
         self.stop_steps = max(1, math.ceil(cfg.stop_after_s / ctrl_dt_s - 1e-9))
         self.rejoin_steps = max(1, math.ceil(cfg.rejoin_after_s / ctrl_dt_s - 1e-9))
         self.pivot_steps = max(1, math.ceil(cfg.pivot_after_s / ctrl_dt_s - 1e-9))
+        self.blocked_steps = max(1, math.ceil(cfg.blocked_after_s / ctrl_dt_s - 1e-9))
+        self.hold_side_steps = max(1, math.ceil(cfg.side_hold_s / ctrl_dt_s - 1e-9))
         self.clearance_m = robot_radius_m + cfg.fit_margin_m
         n = max(1, round(cfg.lookahead_s / cfg.fit_step_s))
         self.fit_times_s = cfg.fit_step_s * np.arange(n + 1)
@@ -201,6 +214,8 @@ class FormationSupervisor:
         self._slow_steps = 0
         self._fit_steps = 0
         self._turn_steps = 0
+        self._blocked = 0
+        self._last_switch = -(10**9)
         self._side_before = self.alpha_home  # the side single file left
         self.steps = 0
         self.switches = 0
@@ -242,7 +257,11 @@ class FormationSupervisor:
             self.alpha_d = self._side_before  # a stop in single file: beside again after it
         room = c.single_file and points_xy is not None and person_pose is not None
         pts = np.asarray(points_xy, dtype=np.float64) if room else np.zeros((0, 2))
-        if mode == "side" and c.switch_sides:
+        if room:
+            assert person_pose is not None
+            mode = self._room(mode, pts, person_pose, u_h)
+        settled = self.steps - self._last_switch >= self.hold_side_steps
+        if mode == "side" and c.switch_sides and settled:
             own = abs(wrap_angle(alpha - self.alpha_d))
             other = abs(wrap_angle(alpha + self.alpha_d))
             if (
@@ -251,9 +270,6 @@ class FormationSupervisor:
                 and (not room or self.fits(pts, person_pose, u_h, -self.alpha_d))  # type: ignore[arg-type]
             ):
                 self._set_side(-self.alpha_d)
-        if room:
-            assert person_pose is not None
-            mode = self._room(mode, pts, person_pose, u_h)
         if mode != self.mode:
             self.mode = mode
             self.events.append((self.steps, mode, self.alpha_d))
@@ -282,10 +298,17 @@ class FormationSupervisor:
         """Side or single file, from whether the slots fit."""
         if mode == "side":
             if self.fits(points, person, u_h, self.alpha_d):
+                self._blocked = 0
                 return mode
-            if self.fits(points, person, u_h, -self.alpha_d):
+            settled = self.steps - self._last_switch >= self.hold_side_steps
+            if settled and self.fits(points, person, u_h, -self.alpha_d):
                 self._set_side(-self.alpha_d)  # the other side has room
+                self._blocked = 0
                 return mode
+            self._blocked += 1
+            if self._blocked < self.blocked_steps:
+                return mode
+            self._blocked = 0
             self._side_before = self.alpha_d
             self.alpha_d = math.pi  # neither: in line, behind the person
             self._fit_steps = 0
@@ -319,6 +342,7 @@ class FormationSupervisor:
 
     def _set_side(self, alpha_d: float) -> None:
         if alpha_d != self.alpha_d:
+            self._last_switch = self.steps
             if self.alpha_d != math.pi:  # leaving single file is a rejoin, not a switch
                 self.switches += 1
             self.alpha_d = alpha_d

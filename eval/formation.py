@@ -35,6 +35,8 @@ def _run(job: tuple[str, str, int]) -> tuple[Episode, float]:
     if env == "SideBySideReplay-v0":  # seed k: recording k mod 5, a random track of it
         names = list(RECORDINGS)
         kwargs = {"recording": names[seed % len(names)], "random_track": True}
+    elif "Replay" in env:  # the replayed crowd: a random track of its recording per seed
+        kwargs = {"random_track": True}
     ep = rollout(env, policy, seed, kwargs)
     xy = ep.log.arrays()["robot_pose"][:, :2]
     return ep, float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))

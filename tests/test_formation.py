@@ -38,11 +38,15 @@ def test_behind_the_person_never_switches_sides():
     assert d.alpha_d_rad == HALF_PI and s.switches == 0
 
 
-def test_on_the_other_side_it_takes_that_side():
+def test_on_the_other_side_it_takes_that_side_and_keeps_it():
     s = _sup()
     d = s.update((1.0, -HALF_PI + 0.3, 0.0), (1.0, 0.0))
     assert d.alpha_d_rad == -HALF_PI and s.switches == 1
     assert s.events == [(1, "switch", -HALF_PI)]
+    # Back on the first side at once: kept for side_hold_s, then switched back.
+    for k in range(s.hold_side_steps):
+        d = s.update((1.0, HALF_PI, 0.0), (1.0, 0.0))
+        assert d.alpha_d_rad == (HALF_PI if k + 1 == s.hold_side_steps else -HALF_PI)
 
 
 def test_a_pivot_holds_then_goes_on_on_the_nearer_side():
@@ -59,7 +63,7 @@ def test_a_pivot_holds_then_goes_on_on_the_nearer_side():
         # A pivot once the turn has lasted pivot_after_s (a swerve is none); no side then.
         assert d.mode == ("pivot" if k + 1 >= s.pivot_steps else "side")
         assert d.alpha_d_rad == HALF_PI
-    assert s.pivot_steps == 3 and all(holds[s.pivot_steps - 1 :])
+    assert s.pivot_steps == 6 and all(holds[s.pivot_steps - 1 :])
     d = s.update((1.0, -HALF_PI, 0.0), (0.3, 0.0))  # the turn is over
     assert (d.mode, d.alpha_d_rad, d.hold) == ("side", -HALF_PI, False)
     assert [e[1] for e in s.events] == ["pivot", "switch", "side"]
@@ -208,7 +212,9 @@ def test_a_wall_beside_switches_sides_and_one_across_makes_single_file():
     # Walls on both sides 0.6 m from the person: neither fits, single file behind.
     s = _sup()
     both = np.vstack([wall_left, np.column_stack([np.linspace(-2, 4, 61), np.full(61, -1.6)])])
-    d = s.update((1.0, HALF_PI, 0.0), (1.0, 0.0), both, person)
+    for k in range(s.blocked_steps):  # blocked for blocked_after_s (a passer-by is not)
+        d = s.update((1.0, HALF_PI, 0.0), (1.0, 0.0), both, person)
+        assert d.mode == ("single-file" if k + 1 == s.blocked_steps else "side")
     assert (d.mode, d.alpha_d_rad, d.hold) == ("single-file", math.pi, False)
     assert s.switches == 0
     # The walls end: a side that fits and can be reached for rejoin_after_s rejoins.
@@ -225,7 +231,9 @@ def test_single_file_does_not_rejoin_through_a_wall():
         np.column_stack([np.linspace(-2, 6, 81), np.full(81, -0.4)]),
         np.column_stack([np.linspace(-2, 6, 81), np.full(81, -1.6)]),
     ])
-    assert s.update((1.0, HALF_PI, 0.0), (1.0, 0.0), both, person).mode == "single-file"
+    for _ in range(s.blocked_steps):
+        d = s.update((1.0, HALF_PI, 0.0), (1.0, 0.0), both, person)
+    assert d.mode == "single-file"
     # Past the person the way is open, but a wall stands between the robot and both slots
     # (the person has just gone through its door; the robot has not).
     wall = np.column_stack([np.full(41, 1.0), np.linspace(-2.5, 1.5, 41)])
@@ -246,4 +254,6 @@ def test_the_adaptive_expert_passes_the_doorway_in_single_file():
     assert not adaptive.terminated and adaptive.metrics["collisions"] == 0
     modes = adaptive.log.formation_mode
     assert "single-file" in modes and modes[-1] == "side"  # through the door, and beside again
-    assert adaptive.metrics["in_formation_chosen"] >= 0.8
+    rho = adaptive.log.arrays()["zeta"][:, 0]
+    assert rho.max() < 2.0  # never near the EMTM's range (the fixed side lost it past 4 m)
+    assert abs(rho[-30:] - 1.0).max() < 0.1  # in the slot again at the end

@@ -77,6 +77,25 @@ def test_bench_mpc_quick():
     assert res["20/5"]["steps_per_s"] > 100 and res["20/5"]["fallbacks"] == 0
 
 
+def test_bench_expert_quick():
+    from eval import bench_expert
+
+    res = bench_expert.main(["--quick"])
+    assert set(res) == set(bench_expert.POLICIES)
+    assert all(r["steps_per_s"] > 0 and r["p99_us"] >= r["median_us"] for r in res.values())
+
+
+def test_formation_script_judges_the_chosen_side():
+    from eval import formation
+
+    res = formation.main(
+        ["--scenes", "SideBySideTurns-v0", "--seeds", "1", "--workers", "1"]
+    )
+    fixed, adaptive = res["SideBySideTurns-v0/mpc-ltv"], res["SideBySideTurns-v0/mpc-adaptive"]
+    assert fixed["side_switches"] == 0 and adaptive["side_switches"] >= 2
+    assert adaptive["rmse_alpha_chosen_rad"] < fixed["rmse_alpha_chosen_rad"]
+
+
 def test_bc_vs_dagger_reports_gaps_collisions_and_paired_tests():
     from eval import bc_vs_dagger
 

@@ -337,7 +337,11 @@ class MpcPolicy:
                 out = self._finish(self._hold(zeta[2]), (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # walking on starts from the twist, like a first step
                 return out
-            if decision.mode == "single-file" and self._robot_pose_odom is not None:
+            if (
+                decision.mode == "single-file"
+                and self._robot_pose_odom is not None
+                and self._trail_is_safe(zeta)
+            ):
                 st.mode, st.status = "single-file", "in the person's footsteps"
                 u = self._trail_command(u_h[0], zeta[0])
                 out = self._finish(u, (0.0, 0.0), 0.0, t0)
@@ -565,6 +569,13 @@ class MpcPolicy:
         if not trail or math.hypot(x - trail[-1][0], y - trail[-1][1]) >= 0.05:
             trail.append((x, y))
         self._person_xy_odom = (x, y)
+
+    def _trail_is_safe(self, zeta: tuple[float, float, float]) -> bool:
+        """Footsteps are followed only at a distance: the controlled point at least
+        ``follow_min_distance_m`` from the person; nearer (a person who turns back into the
+        robot), the MPC regulates to the slot behind them, with its rho >= rho_min rows."""
+        assert self.supervisor is not None
+        return zeta[0] >= self.supervisor.cfg.follow_min_distance_m
 
     def _trail_command(self, v_h: float, rho: float) -> np.ndarray:
         """Single file: pure pursuit along the person's own path (where they walked, a doorway
