@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 import accompany_gym  # noqa: F401
-from accompany_gym.metrics import EpisodeLog, episode_metrics
+from accompany_gym.metrics import EpisodeLog, episode_metrics, episode_outcome
 from agents import make_policy
 
 FIGURES = Path(__file__).resolve().parent / "figures"
@@ -77,10 +77,26 @@ def rollout(
         log, cfg.formation.rho_d_m, cfg.formation.alpha_d_rad,
         cfg.robot.control_point_offset_m, cfg.formation_tolerance,
     )
+    # The env's success rule (no collision, in formation for success_fraction of the steps),
+    # judged against the side the controller chose: the env's own for a fixed side.
+    m["success_chosen"] = float(
+        m["collisions"] == 0
+        and not log.person_lost[-1]
+        and m["in_formation_chosen"] >= cfg.success_fraction
+    )
     m["policy_ms_mean"] = 1e3 * float(np.mean(step_s))
     m["policy_ms_p99"] = 1e3 * float(np.percentile(step_s, 99))
     fallbacks = int(getattr(getattr(policy, "stats", None), "fallbacks", 0))
     return Episode(env_id, policy_name, seed, m, log, step_s, solve_s, fallbacks, bool(terminated))
+
+
+def outcome(ep: Episode) -> str:
+    """How the episode ended, in CrowdNav's classes (:func:`accompany_gym.metrics.episode_outcome`),
+    success judged against the side the controller chose (``success_chosen``)."""
+    o = episode_outcome(ep.log)
+    if o in ("success", "timeout") and "success_chosen" in ep.metrics:
+        return "success" if ep.metrics["success_chosen"] else "timeout"
+    return o
 
 
 def fmt(x: float, nd: int = 3) -> str:

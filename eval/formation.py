@@ -21,10 +21,8 @@ from collections import Counter
 import numpy as np
 
 from accompany_gym.backends import add_arguments, map_jobs
-from accompany_gym.config import EnvConfig
 from accompany_gym.data import RECORDINGS
-from accompany_gym.metrics import episode_outcome
-from eval.common import Episode, cli, fmt, rollout
+from eval.common import Episode, cli, fmt, outcome, rollout
 
 SCENES = ("SideBySideTurns-v0", "SideBySideStopAndGo-v0", "SideBySide-v0", "SideBySideReplay-v0")
 
@@ -40,14 +38,6 @@ def _run(job: tuple[str, str, int]) -> tuple[Episode, float]:
     ep = rollout(env, policy, seed, kwargs)
     xy = ep.log.arrays()["robot_pose"][:, :2]
     return ep, float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
-
-
-def _outcome(ep: Episode) -> str:
-    o = episode_outcome(ep.log)
-    if o in ("success", "timeout"):
-        ok = ep.metrics["in_formation_chosen"] >= EnvConfig().success_fraction
-        return "success" if ok else "timeout"
-    return o
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
@@ -74,9 +64,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             group = results[k : k + len(seeds)]
             k += len(seeds)
             eps = [g[0] for g in group]
-            # Success judged on the chosen side: the env's rule (no collision, in formation
-            # for success_fraction of the steps) with in_formation_chosen.
-            counts = Counter(_outcome(e) for e in eps)
+            counts = Counter(outcome(e) for e in eps)
             mean = {key: float(np.mean([e.metrics[key] for e in eps])) for key in eps[0].metrics}
             mean["path_m"] = float(np.mean([g[1] for g in group]))
             mean["min_person_distance_m"] = float(

@@ -8,7 +8,9 @@ Run:  python -m eval.scenes                          (scripted, mpc, pid; 10 see
 Two tables per run (:mod:`accompany_gym.metrics` defines every figure):
 
 * outcomes, in CrowdNav's classes (success, collision with what, person lost, timeout), with
-  the collisions split by who moved into whom (robot / other);
+  the collisions split by who moved into whom (robot / other); success is the env's rule
+  judged against the side the controller chose (``eval.common.outcome``; for a controller
+  with a fixed side, the env's own ``is_success``);
 * social and formation figures: the smallest distance to a bystander, the share of steps with
   a bystander inside the robot's intimate (0.45 m) and personal (1.2 m) space, intimate-space
   entries charged to the robot / to the bystander, bystanders cutting between the robot and
@@ -24,8 +26,7 @@ from collections import Counter
 import numpy as np
 
 from accompany_gym.backends import add_arguments, map_jobs
-from accompany_gym.metrics import episode_outcome
-from eval.common import Episode, cli, fmt, rollout
+from eval.common import Episode, cli, fmt, outcome, rollout
 
 SCENES = (
     "SideBySideCrowd-v0",
@@ -76,7 +77,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         for pol in a.policies:
             group = eps[k : k + len(seeds)]
             k += len(seeds)
-            counts = Counter(episode_outcome(e.log) for e in group)
+            counts = Counter(outcome(e) for e in group)
             m = {key: float(np.mean([e.metrics[key] for e in group])) for key in group[0].metrics}
             m["min_bystander_distance_m"] = float(
                 np.min([e.metrics["min_bystander_distance_m"] for e in group])

@@ -137,8 +137,14 @@ def test_the_adaptive_expert_switches_sides_on_reversals_instead_of_running_roun
     assert adaptive.metrics["rmse_alpha_chosen_rad"] <= 0.15
     assert adaptive.metrics["rmse_alpha_chosen_rad"] < 0.5 * fixed.metrics["rmse_alpha_chosen_rad"]
     assert 0.0 < adaptive.metrics["holding_fraction"] < 0.15
-    # For a fixed side, the in-formation share against the chosen side is the env's own.
+    # For a fixed side, the in-formation share against the chosen side is the env's own, and
+    # so is the success; the adaptive one succeeds on the side it chose, not on the first one.
+    from accompany_gym.metrics import episode_outcome
+    from eval.common import outcome
+
     assert fixed.metrics["in_formation_chosen"] == fixed.metrics["in_formation"]
+    assert outcome(fixed) == episode_outcome(fixed.log) == "success"
+    assert outcome(adaptive) == "success" and episode_outcome(adaptive.log) == "timeout"
     assert adaptive.metrics["in_formation_chosen"] > adaptive.metrics["in_formation"] + 0.2
     path = lambda ep: float(np.sum(np.hypot(*np.diff(ep.log.arrays()["robot_pose"][:, :2], axis=0).T)))  # noqa: E731
     assert path(adaptive) < path(fixed) - 2.0  # it does not run round the person
