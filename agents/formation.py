@@ -36,13 +36,15 @@ Every decision is kept in ``events`` (step, mode, alpha_d) and the current one i
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from accompany_gym.config_base import ConfigBase, ConfigError, _positive
-from accompany_gym.geometry import wrap_angle
+from accompany_gym.geometry import world_to_body, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -347,3 +349,70 @@ class FormationSupervisor:
                 self.switches += 1
             self.alpha_d = alpha_d
             self.events.append((self.steps, "switch", alpha_d))
+
+
+class Footsteps:
+    """The person's own path, for single file: where they walked, a doorway is clear.
+
+    :meth:`extend` keeps the person's positions (odometry frame), one per ``spacing_m`` walked
+    (the last ``max_points``); :meth:`command` is pure pursuit along them: towards the point
+    ``follow_lookahead_m`` ahead of the robot's nearest footstep (the person themselves when
+    they are nearer), at the person's speed corrected by ``follow_gain_per_s (rho -
+    follow_distance_m)``, turning first when that point is to the side or behind.
+    """
+
+    def __init__(self, cfg: FormationConfig, spacing_m: float = 0.05, max_points: int = 400) -> None:
+        self.cfg = cfg
+        self.spacing_m = spacing_m
+        self.points: deque[tuple[float, float]] = deque(maxlen=max_points)
+        self.person_xy = (0.0, 0.0)
+
+    def reset(self) -> None:
+        self.points.clear()
+        self.person_xy = (0.0, 0.0)
+
+    def extend(self, person_pose_odom: tuple[float, float, float]) -> None:
+        x, y = float(person_pose_odom[0]), float(person_pose_odom[1])
+        pts = self.points
+        if not pts or math.hypot(x - pts[-1][0], y - pts[-1][1]) >= self.spacing_m:
+            pts.append((x, y))
+        self.person_xy = (x, y)
+
+    def safe(self, rho: float) -> bool:
+        """Followed only at a distance: nearer than ``follow_min_distance_m`` (a person who
+        turns back into the robot) the controller regulates to the slot behind them instead."""
+        return rho >= self.cfg.follow_min_distance_m
+
+    def target(self, robot_xy: tuple[float, float]) -> tuple[float, float]:
+        """The pursuit point (odometry frame)."""
+        path = [*self.points, self.person_xy]
+        rx, ry = robot_xy
+        near = min(range(len(path)), key=lambda i: math.hypot(path[i][0] - rx, path[i][1] - ry))
+        left = self.cfg.follow_lookahead_m
+        for a, b in itertools.pairwise(path[near:]):
+            seg = math.hypot(b[0] - a[0], b[1] - a[1])
+            if seg >= left:
+                f = left / seg
+                return a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])
+            left -= seg
+        return path[-1]
+
+    def command(
+        self,
+        robot_pose_odom: tuple[float, float, float],
+        v_h: float,
+        rho: float,
+        limits: tuple[float, float],
+    ) -> tuple[float, float]:
+        """(v [m/s], w [rad/s]) within ``limits`` = (v_max, w_max)."""
+        rx, ry, ryaw = robot_pose_odom
+        tx, ty = self.target((rx, ry))
+        bx, by = world_to_body(tx, ty, rx, ry, ryaw)
+        eta = math.atan2(by, bx)
+        dist = max(math.hypot(bx, by), 0.3)
+        v_max, w_max = limits
+        c = self.cfg
+        v = max(v_h, 0.0) + c.follow_gain_per_s * (rho - c.follow_distance_m)
+        v = min(max(v, 0.0), v_max) * max(math.cos(eta), 0.0)  # turn first, then drive
+        w = min(max(2.0 * max(v, 0.3) * math.sin(eta) / dist, -w_max), w_max)
+        return v, w

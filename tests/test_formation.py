@@ -263,3 +263,29 @@ def test_the_adaptive_expert_passes_the_doorway_in_single_file():
     rho = adaptive.log.arrays()["zeta"][:, 0]
     assert rho.max() < 2.0  # never near the EMTM's range (the fixed side lost it past 4 m)
     assert abs(rho[-30:] - 1.0).max() < 0.1  # in the slot again at the end
+
+
+def test_footsteps_pursue_the_persons_path():
+    from agents.formation import Footsteps
+
+    fs = Footsteps(FormationConfig())
+    for k in range(31):  # the person walked along y = 0 from x = 0 to 3, then turned up
+        fs.extend((0.1 * k, 0.0, 0.0))
+        fs.extend((0.1 * k + 0.01, 0.0, 0.0))  # closer than 5 cm to the last: not kept
+    for k in range(1, 11):
+        fs.extend((3.01, 0.1 * k, HALF_PI))
+    assert len(fs.points) == 41 and fs.person_xy == (3.01, 1.0)
+    # Robot on the path at x = 1: the point 0.8 m further along it.
+    assert fs.target((1.0, 0.02)) == pytest.approx((1.8, 0.0))
+    # Near the corner the point turns it (0.3 m to go, then 0.5 m up the second leg).
+    assert fs.target((2.7, 0.0)) == pytest.approx((3.01, 0.49), abs=0.02)
+    # Nearer the person than the look-ahead: the person.
+    assert fs.target((3.0, 0.9)) == pytest.approx((3.01, 1.0))
+    limits = (1.5, 2.0)
+    v, w = fs.command((1.0, 0.0, 0.0), 1.0, 1.2, limits)  # behind on the path, facing along
+    assert v == pytest.approx(1.0 + FormationConfig().follow_gain_per_s * 0.2) and w == pytest.approx(0.0)
+    v, w = fs.command((1.0, 0.0, -HALF_PI), 1.0, 1.2, limits)  # facing away from the path: turn
+    assert v == pytest.approx(0.0, abs=1e-12) and w > 0.0
+    assert fs.safe(0.9) and not fs.safe(0.7)
+    fs.reset()
+    assert not fs.points

@@ -11,10 +11,8 @@ none, it decelerates to a stop at the increment bounds. It never returns a non-f
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,6 +24,7 @@ from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
 from agents.base import controller_args, tracker_for_env
+from agents.formation import Footsteps
 from agents.mpc.ltv import PlanLinearizer, shifted_plan
 from agents.mpc.model import augment, operating_point, relinearize
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
@@ -124,6 +123,8 @@ class MpcPolicy:
         self.alpha_d = alpha_d_rad
         self.alpha_home = alpha_d_rad
         self.supervisor = supervisor
+        #: The person's footsteps, for the supervisor's single file.
+        self.footsteps = Footsteps(supervisor.cfg) if supervisor is not None else None
         self.d = control_point_offset_m
         self.dt = ctrl_dt_s
         self.u_max = np.array([max_speed_mps, max_turn_rate_radps])
@@ -255,8 +256,8 @@ class MpcPolicy:
         if self.supervisor is not None:
             self.supervisor.reset()
         self._alpha_target = self.alpha_home
-        self._trail: deque[tuple[float, float]] = deque(maxlen=400)  # 20 m of footsteps
-        self._person_xy_odom = (0.0, 0.0)
+        if self.footsteps is not None:
+            self.footsteps.reset()
         self._set_side(self.alpha_home)
         if self.shield is not None:
             self.shield.reset()
@@ -311,8 +312,8 @@ class MpcPolicy:
             est = self.tracker.update(obs)
             zeta, u_h, valid = est.zeta, est.person_velocity, est.valid
             self._robot_pose_odom = est.robot_pose_odom
-            if self.supervisor is not None and valid:
-                self._extend_trail(est.person_pose_odom)
+            if self.footsteps is not None and valid:
+                self.footsteps.extend(est.person_pose_odom)
             if self.shield is not None:
                 person = relative_pose(est.person_pose_odom, est.robot_pose_odom) if valid else None
                 self._shield_input = (obs["lidar_ranges"], person, u_h)
@@ -337,13 +338,18 @@ class MpcPolicy:
                 out = self._finish(self._hold(zeta[2]), (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # walking on starts from the twist, like a first step
                 return out
+            fs = self.footsteps
             if (
                 decision.mode == "single-file"
+                and fs is not None
                 and self._robot_pose_odom is not None
-                and self._trail_is_safe(zeta)
+                and fs.safe(zeta[0])
             ):
                 st.mode, st.status = "single-file", "in the person's footsteps"
-                u = self._trail_command(u_h[0], zeta[0])
+                v, w = fs.command(self._robot_pose_odom, u_h[0], zeta[0], self._u_max)
+                dv, dw = (float(x) for x in self.cfg.du_max)
+                v0, w0 = float(self.u_prev[0]), float(self.u_prev[1])
+                u = np.array([v0 + min(max(v - v0, -dv), dv), w0 + min(max(w - w0, -dw), dw)])
                 out = self._finish(u, (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # beside again: the MPC starts from the twist
                 self.last_plan = None
@@ -561,51 +567,6 @@ class MpcPolicy:
         x, y = scan.xy(r)
         keep = scan.returns(r, x, y, (person[0], person[1]), self._clusterer.clearance)
         return np.column_stack([x[keep], y[keep]]), person
-
-    def _extend_trail(self, person_pose_odom: tuple[float, float, float]) -> None:
-        """The person's footsteps (odometry frame), one point per 5 cm walked, newest last."""
-        x, y = float(person_pose_odom[0]), float(person_pose_odom[1])
-        trail = self._trail
-        if not trail or math.hypot(x - trail[-1][0], y - trail[-1][1]) >= 0.05:
-            trail.append((x, y))
-        self._person_xy_odom = (x, y)
-
-    def _trail_is_safe(self, zeta: tuple[float, float, float]) -> bool:
-        """Footsteps are followed only at a distance: the controlled point at least
-        ``follow_min_distance_m`` from the person; nearer (a person who turns back into the
-        robot), the MPC regulates to the slot behind them, with its rho >= rho_min rows."""
-        assert self.supervisor is not None
-        return zeta[0] >= self.supervisor.cfg.follow_min_distance_m
-
-    def _trail_command(self, v_h: float, rho: float) -> np.ndarray:
-        """Single file: pure pursuit along the person's own path (where they walked, a doorway
-        is clear) to the point ``follow_lookahead_m`` ahead of the robot's nearest footstep
-        (the person themselves when they are nearer), at the person's speed corrected by the
-        distance error ``rho - follow_distance_m``; within the limits and increment bounds."""
-        assert self.supervisor is not None and self._robot_pose_odom is not None
-        fc = self.supervisor.cfg
-        rx, ry, ryaw = self._robot_pose_odom
-        path = [*self._trail, self._person_xy_odom]
-        near = min(range(len(path)), key=lambda i: math.hypot(path[i][0] - rx, path[i][1] - ry))
-        left = fc.follow_lookahead_m
-        target = path[-1]
-        for a, b in itertools.pairwise(path[near:]):
-            seg = math.hypot(b[0] - a[0], b[1] - a[1])
-            if seg >= left:
-                f = left / seg
-                target = (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]))
-                break
-            left -= seg
-        tx, ty = world_to_body(target[0], target[1], rx, ry, ryaw)
-        eta = math.atan2(ty, tx)
-        dist = max(math.hypot(tx, ty), 0.3)
-        v_max, w_max = self._u_max
-        v = max(v_h, 0.0) + fc.follow_gain_per_s * (rho - fc.follow_distance_m)
-        v = min(max(v, 0.0), v_max) * max(math.cos(eta), 0.0)  # turn first, then drive
-        w = min(max(2.0 * max(v, 0.3) * math.sin(eta) / dist, -w_max), w_max)
-        dv, dw = (float(x) for x in self.cfg.du_max)
-        v0, w0 = float(self.u_prev[0]), float(self.u_prev[1])
-        return np.array([v0 + min(max(v - v0, -dv), dv), w0 + min(max(w - w0, -dw), dw)])
 
     def _hold(self, beta: float) -> np.ndarray:
         """Stands where it is, turning on the spot to face the way the person faces (beta ->
