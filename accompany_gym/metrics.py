@@ -143,6 +143,7 @@ def episode_metrics(
     du_h = a["robot_velocity"] - a["person_velocity"]
     du_d = a["robot_velocity"] - a["u_desired"]
     clear = a["min_obstacle_distance_m"]
+    chosen = _chosen_formation(a, rho_d, control_point_offset_m, tolerance)
     return {
         "steps": float(len(z)),
         "rmse_rho_m": _rms(e[:, 0]),
@@ -157,6 +158,7 @@ def episode_metrics(
         "rmsv_w_exact_radps": _rms(du_d[:, 1]),
         "speed_sync_mps": float(np.mean(np.abs(du_d[:, 0]))),
         "in_formation": float(np.mean(a["in_formation"])),
+        "in_formation_chosen": float(np.mean(chosen[1])),
         "collisions": float(
             np.sum(np.diff(np.concatenate([[0], a["collision"].astype(int)])) == 1)
         ),
@@ -165,56 +167,56 @@ def episode_metrics(
         else math.inf,
         "min_person_distance_m": float(np.min(a["person_distance_m"])),
         "max_abs_rho_error_m": float(np.max(np.abs(ex[:, 0]))),
-        **_scene_metrics(a, ex),
-        **_decision_metrics(a, z, rho_d, control_point_offset_m, tolerance),
+        **_scene_metrics(a, ex, *chosen),
+        **_decision_metrics(a, z, chosen[0]),
     }
 
 
-def _decision_metrics(
+def _chosen_formation(
     a: dict[str, np.ndarray],
-    z: np.ndarray,
     rho_d: float,
     d: float | None,
     tol: tuple[float, float, float] | None,
-) -> dict[str, float]:
-    """The formation judged against the side the controller chose (its ``alpha_chosen``):
-    alpha's RMSE over the steps it held a side (not while it stood for a pivoting or standing
-    person), the in-formation share over all steps (the env's test of ``info["in_formation"]``
-    with the chosen side's exact equilibrium beta_d), and how often it switched. Without
-    recorded decisions: NaN / 0, and ``in_formation_chosen`` is the env's own share."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """The desired zeta (T, 3) and the in-formation flags (T,) against the side the controller
+    chose each step (its recorded ``alpha_chosen``, with that side's exact equilibrium beta_d,
+    and the env's test of ``info["in_formation"]``). Where it chose the env's own side, or
+    made no decision, or ``d``/``tol`` are not given: the env's ``zeta_desired`` and
+    ``in_formation``, bit for bit."""
     from accompany_gym.interaction import equilibrium
 
+    zd = a["zeta_desired"].astype(np.float64).copy()
+    ok = a["in_formation"].astype(bool).copy()
     chosen = a["alpha_chosen"].astype(np.float64)
-    modes = a["formation_mode"]
+    if len(chosen) != len(zd):
+        return zd, ok
+    other = np.flatnonzero(np.isfinite(chosen) & (chosen != zd[:, 1]))
+    zd[other, 1] = chosen[other]
+    if d is None or tol is None:  # alpha alone (beta_d and the test need d and tol)
+        return zd, ok
+    z, u_h = a["zeta"], a["person_velocity"]
+    for k in other:
+        zd[k, 2] = equilibrium(rho_d, float(zd[k, 1]), float(u_h[k, 0]), float(u_h[k, 1]), d).beta_d
+        e = _wrap(z[k, 1:] - zd[k, 1:])
+        ok[k] = abs(z[k, 0] - rho_d) <= tol[0] and abs(e[0]) <= tol[1] and abs(e[1]) <= tol[2]
+    return zd, ok
+
+
+def _decision_metrics(a: dict[str, np.ndarray], z: np.ndarray, zd: np.ndarray) -> dict[str, float]:
+    """The formation judged against the side the controller chose: alpha's RMSE over the steps
+    it held a side (not while it stood for a pivoting or standing person or walked in single
+    file), and how often it switched sides; NaN / 0 without recorded decisions."""
+    chosen = a["alpha_chosen"].astype(np.float64)
     if len(chosen) != len(z):
-        return {
-            "rmse_alpha_chosen_rad": math.nan,
-            "side_switches": 0.0,
-            "holding_fraction": 0.0,
-            "in_formation_chosen": float(np.mean(a["in_formation"])),
-        }
-    side = np.isin(modes, ("side", "fixed")) & np.isfinite(chosen)
-    e = _wrap(z[:, 1] - chosen)
-    switches = np.count_nonzero(np.diff(chosen[np.isfinite(chosen)]) != 0.0)
-    in_chosen = math.nan
-    if d is not None and tol is not None:
-        u_h = a["person_velocity"]
-        ok = np.zeros(len(z), dtype=bool)
-        for k in range(len(z)):
-            if not math.isfinite(chosen[k]):
-                continue
-            beta_d = equilibrium(rho_d, float(chosen[k]), float(u_h[k, 0]), float(u_h[k, 1]), d).beta_d
-            ok[k] = (
-                abs(z[k, 0] - rho_d) <= tol[0]
-                and abs(e[k]) <= tol[1]
-                and abs(_wrap(np.array(z[k, 2] - beta_d))) <= tol[2]
-            )
-        in_chosen = float(np.mean(ok))
+        return {"rmse_alpha_chosen_rad": math.nan, "side_switches": 0.0, "holding_fraction": 0.0}
+    side = np.isin(a["formation_mode"], ("side", "fixed")) & np.isfinite(chosen)
+    e = _wrap(z[:, 1] - zd[:, 1])
+    sides = chosen[np.isfinite(chosen) & (np.abs(np.sin(chosen)) > 0.5)]  # not single file
+    switches = np.count_nonzero(np.diff(np.sign(np.sin(sides))) != 0.0)
     return {
         "rmse_alpha_chosen_rad": _rms(e[side]),
         "side_switches": float(switches),
         "holding_fraction": float(1.0 - np.mean(side)),
-        "in_formation_chosen": in_chosen,
     }
 
 
@@ -255,10 +257,13 @@ def rejoin_times(t: np.ndarray, fits: np.ndarray, ok: np.ndarray, hold_s: float 
     return [recovery_time(t, ok, float(t[k]), hold_s) for k in back]
 
 
-def _scene_metrics(a: dict[str, np.ndarray], ex: np.ndarray) -> dict[str, float]:
+def _scene_metrics(
+    a: dict[str, np.ndarray], ex: np.ndarray, zd: np.ndarray, inf: np.ndarray
+) -> dict[str, float]:
+    """Social and narrow-place figures; the formation (in formation, its score, the rejoin)
+    judged against the chosen formation ``zd`` / ``inf`` (:func:`_chosen_formation`)."""
     by = a["bystander_distance_m"]
     fits = a["formation_fits"].astype(bool)
-    inf = a["in_formation"].astype(bool)
     n = len(by)
     out = {
         "min_bystander_distance_m": float(np.min(by)) if n else math.inf,
@@ -282,7 +287,7 @@ def _scene_metrics(a: dict[str, np.ndarray], ex: np.ndarray) -> dict[str, float]
     out["rejoin_time_s"] = float(np.median(rejoin)) if rejoin else math.nan
     out["rejoin_time_max_s"] = float(np.max(rejoin)) if rejoin else math.nan
     if n and fits.any():
-        score = formation_score(slot_distance(a["zeta"], a["zeta_desired"]))
+        score = formation_score(slot_distance(a["zeta"], zd))
         out["formation_score"] = float(np.mean(score[fits]))
     else:
         out["formation_score"] = math.nan
