@@ -4,6 +4,7 @@ metrics over seeded episodes (the baseline the next expert must beat).
 
 Run:  python -m eval.scenes                          (scripted, mpc, pid; 10 seeds each)
       python -m eval.scenes --policies mpc dagger --seeds 20 --markdown docs/results.md
+      python -m eval.scenes --companion ...      (the person waits for the robot)
 
 Two tables per run (:mod:`accompany_gym.metrics` defines every figure):
 
@@ -42,11 +43,13 @@ SCENES = (
 OUTCOMES = ("success", "collision:obstacle", "collision:bystander", "collision:person", "person_lost", "timeout")
 
 
-def _run(job: tuple[str, str, int]) -> Episode:
-    env, policy, seed = job
+def _run(job: tuple[str, str, int, bool]) -> Episode:
+    env, policy, seed, companion = job
     # The replayed crowd draws its walk among the recording's tracks: one per seed.
-    kwargs = {"random_track": True} if "Replay" in env else None
-    return rollout(env, policy, seed, kwargs)
+    kwargs: dict = {"random_track": True} if "Replay" in env else {}
+    if companion:  # the person waits for a robot that falls behind (PersonConfig.companion)
+        kwargs["person"] = {"companion": True}
+    return rollout(env, policy, seed, kwargs or None)
 
 
 def _nanmedian(values: list[float]) -> float:
@@ -62,13 +65,18 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     p.add_argument("--scenes", nargs="+", default=list(SCENES))
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--first-seed", type=int, default=100)
+    p.add_argument(
+        "--companion",
+        action="store_true",
+        help="the companion person: waits for a robot that falls behind, steps round it",
+    )
     p.add_argument("--workers", type=int, default=2)
     add_arguments(p)
     a = p.parse_args(argv)
     if a.seeds < 1:
         p.error(f"--seeds must be >= 1, got {a.seeds}")
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
-    jobs = [(env, pol, s) for env in a.scenes for pol in a.policies for s in seeds]
+    jobs = [(env, pol, s, a.companion) for env in a.scenes for pol in a.policies for s in seeds]
     eps = map_jobs(_run, jobs, a.backend, a.workers, a.address)
     out: dict[str, dict[str, float]] = {}
     rows_outcome, rows_social = [], []
@@ -104,7 +112,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
                 f"{fmt(100 * m['in_formation_where_fits'], 0)} % | {fmt(m['formation_score'], 2)} | "
                 f"{fmt(m['rejoin_time_s'], 1)} |"
             )
-    print(f"\n### Outcomes: seeds {seeds[0]}..{seeds[-1]}, default noisy sensors\n")
+    who = ", the companion person" if a.companion else ""
+    print(f"\n### Outcomes: seeds {seeds[0]}..{seeds[-1]}, default noisy sensors{who}\n")
     print(
         "| scene | policy | success | collision obstacle / bystander / person | "
         "collisions caused by robot / other | person lost | timeout |"

@@ -194,3 +194,18 @@ def test_scenes_script_reports_outcomes_that_add_up():
         assert total == 1, key
     # Keeping to its slot beside the person, the scripted pursuit hits the wall beside the door.
     assert res["SideBySideDoorway-v0/scripted"]["n_collision:obstacle"] == 1
+
+
+def test_scenes_companion_flag_reaches_the_env(monkeypatch):
+    from eval import scenes
+
+    seen = []
+    monkeypatch.setattr(scenes, "rollout", lambda env, pol, seed, kw: seen.append(kw))
+    scenes._run(("SideBySideCrowd-v0", "mpc", 3, True))
+    scenes._run(("SideBySideCrowdReplay-v0", "mpc", 3, True))
+    scenes._run(("SideBySideCrowd-v0", "mpc", 3, False))
+    assert seen == [
+        {"person": {"companion": True}},
+        {"random_track": True, "person": {"companion": True}},
+        None,
+    ]
