@@ -16,8 +16,7 @@ Modes (``FormationSupervisor.mode``):
 * ``"single-file"``: the side slot does not fit: over the next ``lookahead_s`` of the
   person's predicted walk, a LiDAR return lies within the robot's radius + ``fit_margin_m``
   of the line from the person to their slot (a doorway, a corridor narrower than the pair,
-  a wall or a parked obstacle beside them; returns of LiDAR tracks faster than
-  ``passer_by_speed_mps``, people walking by, do not count). If the other side fits, the robot takes that side
+  a wall or a parked obstacle beside them). If the other side fits, the robot takes that side
   instead; if neither has for ``blocked_after_s``, it falls in behind the person (alpha = pi,
   the controller following their footsteps), and rejoins
   beside them (the configured side first) once a side has fitted, and the straight line from
@@ -75,9 +74,6 @@ class FormationConfig(ConfigBase):
     fit_step_s: float = 0.25
     #: ... with this clearance beyond the robot's radius [m].
     fit_margin_m: float = 0.1
-    #: Returns of LiDAR tracks faster than this are people walking by, not a narrow place:
-    #: the slot test leaves them out [m/s].
-    passer_by_speed_mps: float = 0.5
     #: Single file starts when neither side has fitted for this long (a bystander crossing
     #: the slot is not a doorway) [s].
     blocked_after_s: float = 0.2
@@ -107,7 +103,7 @@ class FormationConfig(ConfigBase):
             "switch_within_rad",
             "switch_margin_rad", "stop_speed_mps", "stop_after_s",
             "walk_speed_mps", "hold_band_m", "hold_turn_gain_per_s", "lookahead_s", "fit_step_s",
-            "rejoin_after_s", "blocked_after_s", "passer_by_speed_mps", "side_change_rate_radps", "follow_lookahead_m", "follow_distance_m", "follow_min_distance_m",
+            "rejoin_after_s", "blocked_after_s", "side_change_rate_radps", "follow_lookahead_m", "follow_distance_m", "follow_min_distance_m",
             "follow_gain_per_s",
         )
         if self.fit_margin_m < 0:

@@ -219,9 +219,7 @@ class MpcPolicy:
         if safety is not None or kwargs.get("shield") is not None:
             from accompany_gym.sensors.lidar import beam_angles
 
-            if safety is not None and (
-                safety.predict_motion or kwargs.get("supervisor") is not None
-            ):
+            if safety is not None and safety.predict_motion:
                 from agents.tracking import MultiTargetTracker, TrackerConfig
 
                 kwargs.setdefault(
@@ -568,26 +566,7 @@ class MpcPolicy:
         r = np.asarray(obs["lidar_ranges"], dtype=np.float64)
         x, y = scan.xy(r)
         keep = scan.returns(r, x, y, (person[0], person[1]), self._clusterer.clearance)
-        pts = np.column_stack([x[keep], y[keep]])
-        # People walking by are no doorway: returns of moving tracks do not count.
-        pose = self._robot_pose_odom
-        if self.obstacle_tracker is not None and pose is not None and len(pts):
-            tracks = self.obstacle_tracker.update(
-                self.stats.steps * self.dt, obs["lidar_ranges"], pose, (person[0], person[1])
-            )
-            cfg = self.safety_cfg
-            t_s = self.stats.steps * self.dt
-            walking = self.supervisor.cfg.passer_by_speed_mps if self.supervisor else math.inf
-            for tr in tracks:
-                # A walker: fast, and a track long and sure enough (a wall's edge seen past
-                # the person makes short, jumpy tracks).
-                if math.hypot(*tr.velocity) < walking or tr.hits < 10 or tr.velocity_std_mps > 0.3:
-                    continue
-                dt = t_s - tr.t_s
-                qx, qy = world_to_body(tr.x[0] + tr.x[2] * dt, tr.x[1] + tr.x[3] * dt, *pose)
-                near = np.hypot(pts[:, 0] - qx, pts[:, 1] - qy) < tr.radius_m + cfg.track_match_m
-                pts = pts[~near]
-        return pts, person
+        return np.column_stack([x[keep], y[keep]]), person
 
     def _hold(self, beta: float) -> np.ndarray:
         """Stands where it is, turning on the spot to face the way the person faces (beta ->
