@@ -180,7 +180,8 @@ def _chosen_formation(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The desired zeta (T, 3) and the in-formation flags (T,) against the side the controller
     chose each step (its recorded ``alpha_chosen``, with that side's exact equilibrium beta_d,
-    and the env's test of ``info["in_formation"]``). Where it chose the env's own side, or
+    and the env's test of ``info["in_formation"]``); a step in line with the person (single
+    file, alpha near 0 or pi) is not in formation: the formation is side by side. Where it chose the env's own side, or
     made no decision, or ``d``/``tol`` are not given: the env's ``zeta_desired`` and
     ``in_formation``, bit for bit."""
     from accompany_gym.interaction import equilibrium
@@ -196,6 +197,9 @@ def _chosen_formation(
         return zd, ok
     z, u_h = a["zeta"], a["person_velocity"]
     for k in other:
+        if abs(math.sin(zd[k, 1])) < 0.5:  # in line with the person (single file): not beside
+            ok[k] = False
+            continue
         zd[k, 2] = equilibrium(rho_d, float(zd[k, 1]), float(u_h[k, 0]), float(u_h[k, 1]), d).beta_d
         e = _wrap(z[k, 1:] - zd[k, 1:])
         ok[k] = abs(z[k, 0] - rho_d) <= tol[0] and abs(e[0]) <= tol[1] and abs(e[1]) <= tol[2]

@@ -289,3 +289,19 @@ def test_footsteps_pursue_the_persons_path():
     assert fs.safe(0.9) and not fs.safe(0.7)
     fs.reset()
     assert not fs.points
+
+
+def test_single_file_is_not_in_formation():
+    log = EpisodeLog()
+    base = {
+        "t_s": 0.0, "robot_velocity": np.zeros(2), "person_velocity": np.array([1.0, 0.0]),
+        "u_desired": np.array([1.0, 0.0]), "robot_pose": np.zeros(3), "person_pose": np.zeros(3),
+        "min_obstacle_distance_m": 1.0, "person_distance_m": 0.5, "collision": False,
+        "zeta_desired": np.array([1.0, HALF_PI, 0.0]), "in_formation": False,
+    }
+    # Exactly in the single-file place behind the person, then exactly beside on the right.
+    for alpha_c, zeta in ((math.pi, (1.0, math.pi, 0.0)), (-HALF_PI, (1.0, -HALF_PI, 0.0))):
+        log.record_decision(alpha_c, "single-file" if alpha_c == math.pi else "side")
+        log.append({**base, "zeta": np.array(zeta)})
+    m = episode_metrics(log, 1.0, HALF_PI, 0.2, (0.2, 0.25, 0.35))
+    assert m["in_formation_chosen"] == 0.5  # behind is no formation; beside on the right is
