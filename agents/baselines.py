@@ -172,10 +172,7 @@ class SlotBaseline:
             self.reset()
         scene = self.perceive(observation)
         if scene is None:  # no person estimate: brake at the acceleration limit
-            v0, w0 = self._u_prev
-            dv, dw = self.a_max * self.dt, self.alpha_max * self.dt
-            v = math.copysign(max(abs(v0) - dv, 0.0), v0)
-            w = math.copysign(max(abs(w0) - dw, 0.0), w0)
+            v, w = self.brake(self._u_prev)
         else:
             v, w = self.command(scene)
         v = min(max(v, -self.v_max), self.v_max)
@@ -185,6 +182,12 @@ class SlotBaseline:
         self._u_prev = (v, w)
         action = (v / self.v_max, w / self.w_max)
         return np.clip(np.array(action, dtype=np.float32), -1.0, 1.0), state
+
+    def brake(self, twist: tuple[float, float]) -> tuple[float, float]:
+        """One control step of braking from ``twist`` at the acceleration limits."""
+        v0, w0 = twist
+        dv, dw = self.a_max * self.dt, self.alpha_max * self.dt
+        return math.copysign(max(abs(v0) - dv, 0.0), v0), math.copysign(max(abs(w0) - dw, 0.0), w0)
 
     def command(self, scene: Perceived) -> tuple[float, float]:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -439,9 +442,5 @@ class DwaPolicy(SlotBaseline):
         cost = self.costs(scene, v, w)
         k = int(np.argmin(cost))
         if not math.isfinite(float(cost[k])):  # nothing admissible: brake
-            v0, w0 = scene.twist
-            dv, dw = self.a_max * self.dt, self.alpha_max * self.dt
-            return math.copysign(max(abs(v0) - dv, 0.0), v0), math.copysign(
-                max(abs(w0) - dw, 0.0), w0
-            )
+            return self.brake(scene.twist)
         return float(v[k]), float(w[k])

@@ -40,6 +40,7 @@ import itertools
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -145,9 +146,16 @@ def slot_fits(
     # Distance of every point to every segment (T, N).
     wx = pts[None, :, 0] - hx[:, None]
     wy = pts[None, :, 1] - hy[:, None]
-    u = np.clip((wx * ex[:, None] + wy * ey[:, None]) / (rho_d_m * rho_d_m), 0.0, 1.0)
-    gx, gy = wx - u * ex[:, None], wy - u * ey[:, None]
-    return bool(np.min(gx * gx + gy * gy) > clearance_m * clearance_m)
+    d2 = _min_dist2(wx, wy, ex[:, None], ey[:, None], rho_d_m * rho_d_m)
+    return d2 > clearance_m * clearance_m
+
+
+def _min_dist2(wx: np.ndarray, wy: np.ndarray, ex: Any, ey: Any, len2: float) -> float:
+    """The smallest squared distance of points ``w`` (relative to segments' starts) to the
+    segments ``e`` of squared length ``len2`` (broadcast)."""
+    u = np.clip((wx * ex + wy * ey) / len2, 0.0, 1.0)
+    gx, gy = wx - u * ex, wy - u * ey
+    return float(np.min(gx * gx + gy * gy))
 
 
 def segment_clear(
@@ -159,9 +167,8 @@ def segment_clear(
         return True
     ex, ey = b[0] - a[0], b[1] - a[1]
     wx, wy = pts[:, 0] - a[0], pts[:, 1] - a[1]
-    u = np.clip((wx * ex + wy * ey) / max(ex * ex + ey * ey, 1e-12), 0.0, 1.0)
-    gx, gy = wx - u * ex, wy - u * ey
-    return bool(np.min(gx * gx + gy * gy) > clearance_m * clearance_m)
+    d2 = _min_dist2(wx, wy, ex, ey, max(ex * ex + ey * ey, 1e-12))
+    return d2 > clearance_m * clearance_m
 
 
 @dataclass(frozen=True)
@@ -198,7 +205,6 @@ class FormationSupervisor:
         self.cfg = cfg
         self.rho_d = rho_d_m
         self.alpha_home = alpha_d_rad
-        self.dt = ctrl_dt_s
         #: Steps below the stop speed that make a standstill (counted, not summed in float).
         self.stop_steps = max(1, math.ceil(cfg.stop_after_s / ctrl_dt_s - 1e-9))
         self.rejoin_steps = max(1, math.ceil(cfg.rejoin_after_s / ctrl_dt_s - 1e-9))

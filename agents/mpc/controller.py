@@ -58,8 +58,8 @@ class StepStats:
     #: The feed-forward u_d and the person velocity u_h the last plan was made with.
     u_d: tuple[float, float] = (0.0, 0.0)
     u_h: tuple[float, float] = (0.0, 0.0)
-    #: The formation supervisor's mode ("side", "pivot", "standstill"; "fixed" without one) and the
-    #: side (alpha_d [rad]) regulated to this step.
+    #: The formation supervisor's mode ("side", "single-file", "pivot", "standstill"; "fixed"
+    #: without one) and the side it chose (alpha_d [rad], pi in single file).
     formation: str = "fixed"
     alpha_d: float = math.nan
 
@@ -347,10 +347,7 @@ class MpcPolicy:
             ):
                 st.mode, st.status = "single-file", "in the person's footsteps"
                 v, w = fs.command(self._robot_pose_odom, u_h[0], zeta[0], self._u_max)
-                dv, dw = (float(x) for x in self.cfg.du_max)
-                v0, w0 = float(self.u_prev[0]), float(self.u_prev[1])
-                u = np.array([v0 + min(max(v - v0, -dv), dv), w0 + min(max(w - w0, -dw), dw)])
-                out = self._finish(u, (0.0, 0.0), 0.0, t0)
+                out = self._finish(self._toward(v, w), (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # beside again: the MPC starts from the twist
                 self.last_plan = None
                 return out
@@ -571,14 +568,19 @@ class MpcPolicy:
     def _hold(self, beta: float) -> np.ndarray:
         """Stands where it is, turning on the spot to face the way the person faces (beta ->
         0, at the supervisor's ``hold_turn_gain_per_s``), within the increment bounds."""
-        dv, dw = (float(x) for x in self.cfg.du_max)
-        v0, w0 = float(self.u_prev[0]), float(self.u_prev[1])
-        v = math.copysign(max(abs(v0) - dv, 0.0), v0)
+        assert self.supervisor is not None
         w_max = self._u_max[1]
         gain = float(self.supervisor.cfg.hold_turn_gain_per_s)
-        w_goal = min(max(gain * wrap_angle(beta), -w_max), w_max)
-        w = w0 + min(max(w_goal - w0, -dw), dw)
-        return np.array([v, w])
+        w = float(self._toward(0.0, min(max(gain * wrap_angle(beta), -w_max), w_max))[1])
+        v0 = float(self.u_prev[0])  # braking keeps the sign of a zero speed
+        return np.array([math.copysign(max(abs(v0) - float(self.cfg.du_max[0]), 0.0), v0), w])
+
+    def _toward(self, v: float, w: float) -> np.ndarray:
+        """The command one step from the last towards (v, w), within the increment bounds
+        ``du_max`` (what the QP's bounds give the MPC's own commands)."""
+        dv, dw = (float(x) for x in self.cfg.du_max)
+        v0, w0 = float(self.u_prev[0]), float(self.u_prev[1])
+        return np.array([v0 + min(max(v - v0, -dv), dv), w0 + min(max(w - w0, -dw), dw)])
 
     def _decelerate(self) -> np.ndarray:
         dv = np.asarray(self.cfg.du_max)
