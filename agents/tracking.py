@@ -103,12 +103,20 @@ class Track:
     @property
     def velocity_std_mps(self) -> float:
         """The larger standard deviation of the velocity now [m/s]."""
-        return float(math.sqrt(max(np.linalg.eigvalsh(self.P[2:, 2:]).max(), 0.0)))
+        return _max_std(self.P, 2)
 
     def position_std_m(self, dt: float = 0.0, accel_std_mps2: float = 2.0) -> float:
         """The larger standard deviation of the position ``dt`` ahead [m]."""
         _, P = self.predict(dt, accel_std_mps2)
-        return float(math.sqrt(max(np.linalg.eigvalsh(P[:2, :2]).max(), 0.0)))
+        return _max_std(P, 0)
+
+
+def _max_std(P: np.ndarray, k: int) -> float:
+    """The square root of the larger eigenvalue of the symmetric 2x2 block ``P[k:k+2, k:k+2]``
+    (closed form; ``tests/test_tracking.py`` checks it against ``numpy.linalg.eigvalsh``)."""
+    a, b, c = float(P[k, k]), float(P[k, k + 1]), float(P[k + 1, k + 1])
+    half = 0.5 * (a - c)
+    return math.sqrt(max(0.5 * (a + c) + math.hypot(half, b), 0.0))
 
 
 def _cv(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
@@ -184,7 +192,10 @@ class MultiTargetTracker:
             radius = min(max(0.5 * width, c.min_radius_m), c.max_radius_m)
             d = np.hypot(px - mx, py - my)
             k = int(np.argmin(d))
-            ux, uy = (float(px[k]) - mx) / max(float(d[k]), 1e-9), (float(py[k]) - my) / max(float(d[k]), 1e-9)
+            ux, uy = (
+                (float(px[k]) - mx) / max(float(d[k]), 1e-9),
+                (float(py[k]) - my) / max(float(d[k]), 1e-9),
+            )
             out.append((float(px[k]) + radius * ux, float(py[k]) + radius * uy, radius))
         if c.pair_legs:
             out = _pair_legs(out, c.leg_pair_m)
@@ -216,12 +227,15 @@ class MultiTargetTracker:
                 tr.t_s = t_s
         # Gated pairs, nearest (Mahalanobis) first.
         pairs = []
+        r2 = c.measurement_std_m**2
         for i, tr in enumerate(self.tracks):
-            S = _H @ tr.P @ _H.T + R
-            S_inv = np.linalg.inv(S)
+            # The innovation covariance S = H P H^T + R = P[:2, :2] + R, inverted in closed form.
+            s00, s01, s11 = float(tr.P[0, 0]) + r2, float(tr.P[0, 1]), float(tr.P[1, 1]) + r2
+            det = s00 * s11 - s01 * s01
+            x0, x1 = float(tr.x[0]), float(tr.x[1])
             for j, d in enumerate(dets):
-                nu = np.array([d.x - tr.x[0], d.y - tr.x[1]])
-                m2 = float(nu @ S_inv @ nu)
+                n0, n1 = d.x - x0, d.y - x1
+                m2 = (s11 * n0 * n0 - 2.0 * s01 * n0 * n1 + s00 * n1 * n1) / det
                 if m2 <= c.gate_chi2:
                     pairs.append((m2, i, j))
         pairs.sort()
@@ -245,8 +259,10 @@ class MultiTargetTracker:
         return self.confirmed
 
     def _correct(self, tr: Track, d: Detection, R: np.ndarray, t_s: float) -> None:
-        S = _H @ tr.P @ _H.T + R
-        K = tr.P @ _H.T @ np.linalg.inv(S)
+        S = tr.P[:2, :2] + R
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        S_inv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+        K = tr.P[:, :2] @ S_inv  # P H^T S^-1
         nu = np.array([d.x - tr.x[0], d.y - tr.x[1]])
         tr.x = tr.x + K @ nu
         IKH = np.eye(4) - K @ _H

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import accompany_gym  # noqa: F401
-from accompany_gym.interaction import zeta_dot
+from accompany_gym.interaction import jacobians, zeta_dot
 from agents import make_policy
 from agents.mpc import MpcConfig
 from agents.mpc.ltv import PlanLinearizer, condense_ltv, nonlinear_rollout, shifted_plan
@@ -112,6 +112,68 @@ def test_the_plan_model_is_exact_on_its_nominal_and_its_jacobian_matches_finite_
         assert np.allclose(theta, fd, atol=1e-6)
 
 
+def _numpy_condense(lin, e0, u_tilde, du_nom, zeta_op, u_d, u_h):
+    """The plan model by its definition, in numpy: the Euler nominal, ``jacobians`` of eq. 3
+    along it (rho held at rho_min or more), augmented, condensed by ``condense_ltv``."""
+    ut = lin.nominal_inputs(u_tilde, du_nom)
+    n_p = len(ut)
+    a_bar, b_bar, c_bar = np.zeros((n_p, 5, 5)), np.zeros((n_p, 5, 2)), np.zeros((n_p, 5))
+    e = np.asarray(e0, dtype=np.float64)
+    for i in range(n_p):
+        z = np.asarray(zeta_op) + e
+        z[0] = max(z[0], lin.rho_min)
+        u = (u_d[0] + ut[i, 0], u_d[1] + ut[i, 1])
+        a_c, b_c = jacobians(tuple(z), u, u_h, D)
+        a, b = np.eye(3) + TAU * a_c, TAU * b_c
+        e_next = e + TAU * np.asarray(zeta_dot(tuple(z), u, u_h, D))
+        a_bar[i], b_bar[i], c_bar[i] = augment(a, b, e_next - a @ e - b @ ut[i])
+        e = e_next
+    return condense_ltv(a_bar, b_bar, c_bar, lin.n_c)
+
+
+@pytest.mark.parametrize(("n_p", "n_c"), [(20, 5), (40, 10), (7, 7), (5, 1)])
+def test_the_compiled_plan_model_equals_jacobians_and_condensing_in_numpy(n_p, n_c):
+    rng = np.random.default_rng(7)
+    lin = PlanLinearizer(n_p, n_c, D, TAU)
+    for k in range(10):
+        u_h, op, e0, u_tilde = _far_case(rng)
+        if k == 0:  # the nominal passes the person's centre: rho held at rho_min
+            e0 = np.array([-op.zeta_op[0] + 0.02, 0.3, 0.1])
+        du_nom = 0.05 * rng.standard_normal((n_c, 2))
+        got = lin.condense(e0, u_tilde, du_nom, op.zeta_op, op.u_d, u_h)
+        want = _numpy_condense(lin, e0, u_tilde, du_nom, op.zeta_op, op.u_d, u_h)
+        for x, y in zip(got, want):
+            assert x.shape == y.shape
+            assert np.allclose(x, y, rtol=1e-12, atol=1e-12)
+        ut = lin.nominal_inputs(u_tilde, du_nom)
+        assert np.allclose(lin.e_nominal[1:], _euler_rollout_clamped(e0, ut, op, u_h, lin.rho_min))
+
+
+def _euler_rollout_clamped(e0, ut, op, u_h, rho_min):
+    e = [np.asarray(e0, dtype=np.float64)]
+    for u_t in ut:
+        z = np.asarray(op.zeta_op) + e[-1]
+        z[0] = max(z[0], rho_min)
+        u = (op.u_d[0] + u_t[0], op.u_d[1] + u_t[1])
+        e.append(e[-1] + TAU * np.asarray(zeta_dot(tuple(z), u, u_h, D)))
+    return np.array(e[1:])
+
+
+def test_a_nominal_that_leaves_the_domain_raises():
+    lin = PlanLinearizer(10, 3, D, TAU)
+    with pytest.raises(FloatingPointError, match="domain"):
+        lin.condense(
+            np.array([0.0, 0.0, 0.0]),
+            np.zeros(2),
+            np.full((3, 2), np.inf),
+            (1.0, math.pi / 2, 0.0),
+            (1.0, 0.0),
+            (1.0, 0.0),
+        )
+    with pytest.raises(ValueError, match="n_c"):
+        PlanLinearizer(5, 6, D, TAU)
+
+
 def test_far_from_the_formation_the_plan_model_predicts_the_motion_far_better():
     """The prediction of a plan near the nominal (what the QP returns a step after the last
     one) against an RK4 rollout of eq. 3: the operating-point model's error, the plan model's
@@ -129,7 +191,10 @@ def test_far_from_the_formation_the_plan_model_predicts_the_motion_far_better():
         ut = lin.nominal_inputs(u_tilde, du)
         truth = nonlinear_rollout(
             tuple(np.asarray(op.zeta_op) + e0),
-            np.asarray(op.u_d) + ut, u_h, D, TAU,
+            np.asarray(op.u_d) + ut,
+            u_h,
+            D,
+            TAU,
         ) - np.asarray(op.zeta_op)
         theta, phi, g = lin.condense(e0, u_tilde, du_nom, op.zeta_op, op.u_d, u_h)
         pred_ltv = (theta @ du.reshape(-1) + phi @ delta + g).reshape(-1, 3)
@@ -174,9 +239,7 @@ def test_the_plan_mpc_drives_an_episode_and_its_prediction_follows_the_motion():
         if term or trunc:
             break
     assert len(zetas) == 300
-    errs = [
-        abs(preds[k][9, 0] - zetas[k + 9][0]) for k in preds if k + 9 < len(zetas)
-    ]
+    errs = [abs(preds[k][9, 0] - zetas[k + 9][0]) for k in preds if k + 9 < len(zetas)]
     assert len(errs) > 250 and float(np.median(errs)) < 0.02
 
 

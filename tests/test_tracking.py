@@ -11,7 +11,7 @@ import pytest
 
 from accompany_gym.config import LidarConfig
 from accompany_gym.sensors.lidar import RayCaster, beam_angles
-from agents.tracking import Detection, MultiTargetTracker, Track, TrackerConfig, _cv
+from agents.tracking import _H, Detection, MultiTargetTracker, Track, TrackerConfig, _cv
 
 LIDAR = LidarConfig(num_beams=720, max_range_m=10.0)
 ANGLES = beam_angles(LIDAR)
@@ -49,6 +49,52 @@ def test_the_filter_without_process_noise_is_the_least_squares_line():
         assert tr.x[2 + axis] == pytest.approx(slope, abs=1e-6)
 
 
+def _random_covariance(rng):
+    m = rng.standard_normal((4, 4))
+    return m @ m.T + 0.01 * np.eye(4)
+
+
+def test_the_closed_form_2x2_algebra_equals_dense_linear_algebra():
+    """The tracker's closed forms (largest standard deviation, the Mahalanobis gate, the
+    Kalman correction) against numpy.linalg on random covariances."""
+    rng = np.random.default_rng(5)
+    cfg = TrackerConfig()
+    R = cfg.measurement_std_m**2 * np.eye(2)
+    outcomes = set()
+    for _ in range(50):
+        P = _random_covariance(rng)
+        x = rng.standard_normal(4)
+        tr = Track(id=0, x=x.copy(), P=P.copy(), t_s=0.0, radius_m=0.2)
+        assert tr.velocity_std_mps == pytest.approx(
+            math.sqrt(np.linalg.eigvalsh(P[2:, 2:]).max()), rel=1e-12
+        )
+        _, p_dt = tr.predict(0.4, 2.0)
+        assert tr.position_std_m(0.4) == pytest.approx(
+            math.sqrt(np.linalg.eigvalsh(p_dt[:2, :2]).max()), rel=1e-12
+        )
+        d = Detection(float(x[0] + 6 * rng.normal()), float(x[1] + 6 * rng.normal()), 0.2)
+        S = _H @ P @ _H.T + R
+        K = P @ _H.T @ np.linalg.inv(S)
+        nu = np.array([d.x - x[0], d.y - x[1]])
+        trk = MultiTargetTracker(ANGLES, 10.0, cfg)
+        trk._correct(tr, d, R, 0.1)
+        np.testing.assert_allclose(tr.x, x + K @ nu, rtol=1e-10, atol=1e-12)
+        ikh = np.eye(4) - K @ _H
+        np.testing.assert_allclose(tr.P, ikh @ P @ ikh.T + K @ R @ K.T, rtol=1e-10, atol=1e-12)
+        # The gate: a detection is paired exactly when nu^T S^-1 nu <= gate_chi2.
+        m2 = float(nu @ np.linalg.solve(S, nu))
+        if abs(m2 - cfg.gate_chi2) > 1e-6:
+            trk2 = MultiTargetTracker(ANGLES, 10.0, cfg)
+            trk2.tracks = [Track(id=0, x=x.copy(), P=P.copy(), t_s=0.0, radius_m=0.2)]
+            trk2._next_id = 1
+            trk2.detect = lambda *a, d=d: [d]  # type: ignore[method-assign]
+            trk2.update(0.0, np.zeros(3, np.float32), (0.0, 0.0, 0.0))
+            paired = any(t.id == 0 and t.hits == 2 for t in trk2.tracks)
+            assert paired == (m2 <= cfg.gate_chi2), (m2, cfg.gate_chi2)
+            outcomes.add(paired)
+    assert outcomes == {True, False}  # both sides of the gate were tried
+
+
 def test_the_process_noise_is_the_integrated_white_acceleration():
     dt, q = 0.1, 0.7
     F, Q = _cv(dt, q)
@@ -56,7 +102,9 @@ def test_the_process_noise_is_the_integrated_white_acceleration():
     # over the step, sampled.
     rng = np.random.default_rng(1)
     a = q * rng.standard_normal((200_000, 2))
-    d = np.column_stack([0.5 * dt * dt * a[:, 0], 0.5 * dt * dt * a[:, 1], dt * a[:, 0], dt * a[:, 1]])
+    d = np.column_stack(
+        [0.5 * dt * dt * a[:, 0], 0.5 * dt * dt * a[:, 1], dt * a[:, 0], dt * a[:, 1]]
+    )
     np.testing.assert_allclose(Q, np.cov(d.T), atol=2e-4 * q * q)
     np.testing.assert_array_equal(F @ np.array([1.0, 2.0, 3.0, 4.0]), [1.3, 2.4, 3.0, 4.0])
 
@@ -73,7 +121,9 @@ def test_detections_find_the_centres_of_discs():
     # In another robot pose, the same centres in the world.
     pose = (1.0, -1.0, 0.6)
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    local = [(c * (x - 1.0) + s * (y + 1.0), -s * (x - 1.0) + c * (y + 1.0), r) for x, y, r in discs]
+    local = [
+        (c * (x - 1.0) + s * (y + 1.0), -s * (x - 1.0) + c * (y + 1.0), r) for x, y, r in discs
+    ]
     dets = trk.detect(_scan(local), pose)
     for x, y, _ in discs:
         assert min(math.hypot(d.x - x, d.y - y) for d in dets) < 0.06

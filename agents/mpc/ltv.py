@@ -21,9 +21,12 @@ centre (eq. 3 is singular at rho = 0) the linearisation point's rho is held at `
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from accompany_gym.interaction import jacobians, zeta_dot
+import numpy as np
+from numba import njit
+
+from accompany_gym.interaction import zeta_dot
 
 
 def condense_ltv(
@@ -53,17 +56,23 @@ def condense_ltv(
 
 
 class PlanLinearizer:
-    """The LTV prediction model along the shifted previous plan (module docstring)."""
+    """The LTV prediction model along the shifted previous plan (module docstring).
+
+    The nominal rollout, its Jacobians and the condensing run in one compiled kernel
+    (:func:`_condense_along_nominal`): in numpy they were 40 Jacobian evaluations and 40 small
+    matrix products a step, 58 % of the plan-linearised expert's time (``eval.bench_expert``).
+    ``tests/test_ltv.py`` checks the kernel against :func:`~accompany_gym.interaction.jacobians`
+    with :func:`condense_ltv`, a brute-force rollout and finite differences.
+    """
 
     def __init__(self, n_p: int, n_c: int, d: float, tau: float, rho_min_m: float = 0.1) -> None:
         if not rho_min_m > 0:
-            raise ValueError(f"rho_min_m must be > 0 (eq. 3 is singular at rho = 0), got {rho_min_m}")
+            raise ValueError(
+                f"rho_min_m must be > 0 (eq. 3 is singular at rho = 0), got {rho_min_m}"
+            )
+        if not 1 <= n_c <= n_p:
+            raise ValueError(f"need 1 <= n_c <= n_p, got n_c={n_c}, n_p={n_p}")
         self.n_p, self.n_c, self.d, self.tau, self.rho_min = n_p, n_c, d, tau, rho_min_m
-        self._a = np.zeros((n_p, 5, 5))
-        self._a[:, 3, 3] = self._a[:, 4, 4] = 1.0
-        self._b = np.zeros((n_p, 5, 2))
-        self._b[:, 3, 0] = self._b[:, 4, 1] = 1.0
-        self._c = np.zeros((n_p, 5))
         #: The last nominal error trajectory (Np + 1, 3) and inputs u~ (Np, 2), for diagnostics.
         self.e_nominal = np.zeros((n_p + 1, 3))
         self.u_tilde_nominal = np.zeros((n_p, 2))
@@ -84,33 +93,124 @@ class PlanLinearizer:
         u_h: tuple[float, float],
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``Theta, Phi, G`` along the nominal from ``e0`` with increments ``du_nominal``."""
-        tau, d = self.tau, self.d
         ut = self.nominal_inputs(np.asarray(u_tilde_prev, dtype=np.float64), du_nominal)
-        e = self.e_nominal
-        e[0] = e0
-        eye = np.eye(3)
-        for i in range(self.n_p):
-            z = (
-                max(zeta_op[0] + e[i, 0], self.rho_min),
-                zeta_op[1] + e[i, 1],
-                zeta_op[2] + e[i, 2],
-            )
-            u = (u_d[0] + ut[i, 0], u_d[1] + ut[i, 1])
-            a_c, b_c = jacobians(z, u, u_h, d)
-            f = zeta_dot(z, u, u_h, d)
-            a = eye + tau * a_c
-            b = tau * b_c
-            e[i + 1, 0] = e[i, 0] + tau * f[0]
-            e[i + 1, 1] = e[i, 1] + tau * f[1]
-            e[i + 1, 2] = e[i, 2] + tau * f[2]
-            self._a[i, :3, :3] = a
-            self._a[i, :3, 3:] = b
-            self._b[i, :3] = b
-            self._c[i, :3] = e[i + 1] - a @ e[i] - b @ ut[i]
+        n_p, n = self.n_p, 2 * self.n_c
+        theta = np.empty((3 * n_p, n))
+        phi = np.empty((3 * n_p, 5))
+        g = np.empty(3 * n_p)
+        finite = _condense_along_nominal(
+            np.asarray(e0, dtype=np.float64),
+            ut,
+            float(zeta_op[0]),
+            float(zeta_op[1]),
+            float(zeta_op[2]),
+            float(u_d[0]),
+            float(u_d[1]),
+            float(u_h[0]),
+            float(u_h[1]),
+            float(self.d),
+            float(self.tau),
+            float(self.rho_min),
+            self.n_c,
+            self.e_nominal,
+            theta,
+            phi,
+            g,
+        )
         self.u_tilde_nominal[:] = ut
-        if not (np.all(np.isfinite(self._a)) and np.all(np.isfinite(self._c))):
+        if not finite:
             raise FloatingPointError("the nominal trajectory left the model's domain")
-        return condense_ltv(self._a, self._b, self._c, self.n_c)
+        return theta, phi, g
+
+
+@njit(cache=True)
+def _condense_along_nominal(
+    e0, ut, z0, z1, z2, ud0, ud1, vh, wh, d, tau, rho_min, n_c, e, theta, phi, g
+):
+    """The nominal (Euler steps of eq. 3 from ``e0`` under ``u_d + ut``, written to ``e``),
+    the model ``A_i = I + tau df/dzeta, B_i = tau df/du, c_i`` along it (rho held at
+    ``rho_min`` or more) and its condensing into ``theta, phi, g`` (as :func:`condense_ltv`
+    on the augmented ``[[A_i, B_i], [0, I]]``); False if anything is not finite.
+
+    The recursion keeps only the three error rows of ``X_i = d delta_i / d[dU, delta_0, 1]``:
+    the input rows are known (``u~_i = u~_prev + sum_{j <= min(i, Nc-1)} du_j``)."""
+    n_p = ut.shape[0]
+    n = 2 * n_c
+    xe = np.zeros((3, n + 6))  # d e_i / d[dU, e_0, u~_prev, 1]
+    xe[0, n] = xe[1, n + 1] = xe[2, n + 2] = 1.0
+    a = np.empty((3, 3))
+    b = np.empty((3, 2))
+    new = np.empty((3, n + 6))
+    e[0, 0], e[0, 1], e[0, 2] = e0[0], e0[1], e0[2]
+    finite = True
+    for i in range(n_p):
+        rho = max(z0 + e[i, 0], rho_min)
+        alpha = z1 + e[i, 1]
+        beta = z2 + e[i, 2]
+        v = ud0 + ut[i, 0]
+        w = ud1 + ut[i, 1]
+        gam = alpha + beta
+        cg, sg = math.cos(gam), math.sin(gam)
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        num = vh * sa - v * sg + d * w * cg
+        f0 = v * cg - vh * ca + d * w * sg
+        f1 = num / rho - wh
+        f2 = wh - w
+        # A = I + tau A_c, B = tau B_c (accompany_gym.interaction.jacobians).
+        a[0, 0] = 1.0
+        a[0, 1] = tau * (-v * sg + vh * sa + d * w * cg)
+        a[0, 2] = tau * (-v * sg + d * w * cg)
+        a[1, 0] = tau * (-num / (rho * rho))
+        a[1, 1] = 1.0 + tau * ((vh * ca - v * cg - d * w * sg) / rho)
+        a[1, 2] = tau * (-(v * cg + d * w * sg) / rho)
+        a[2, 0] = 0.0
+        a[2, 1] = 0.0
+        a[2, 2] = 1.0
+        b[0, 0] = tau * cg
+        b[0, 1] = tau * (d * sg)
+        b[1, 0] = tau * (-sg / rho)
+        b[1, 1] = tau * (d * cg / rho)
+        b[2, 0] = 0.0
+        b[2, 1] = -tau
+        e[i + 1, 0] = e[i, 0] + tau * f0
+        e[i + 1, 1] = e[i, 1] + tau * f1
+        e[i + 1, 2] = e[i, 2] + tau * f2
+        # e_{i+1} = A_i e_i + B_i u~_i + c_i along the nominal.
+        last = min(i, n_c - 1)
+        for r in range(3):
+            c_r = e[i + 1, r]
+            for k in range(3):
+                c_r -= a[r, k] * e[i, k]
+            c_r -= b[r, 0] * ut[i, 0] + b[r, 1] * ut[i, 1]
+            for col in range(n + 6):
+                acc = 0.0
+                for k in range(3):
+                    acc += a[r, k] * xe[k, col]
+                new[r, col] = acc
+            # + B_i d u~_i / d[...]: the identity on du_0..du_last and on u~_prev.
+            for j in range(last + 1):
+                new[r, 2 * j] += b[r, 0]
+                new[r, 2 * j + 1] += b[r, 1]
+            new[r, n + 3] += b[r, 0]
+            new[r, n + 4] += b[r, 1]
+            new[r, n + 5] += c_r
+            if not (
+                math.isfinite(c_r)
+                and math.isfinite(a[r, 0])
+                and math.isfinite(a[r, 1])
+                and math.isfinite(a[r, 2])
+                and math.isfinite(b[r, 0])
+                and math.isfinite(b[r, 1])
+            ):
+                finite = False
+        xe[:, :] = new
+        for r in range(3):
+            for col in range(n):
+                theta[3 * i + r, col] = xe[r, col]
+            for col in range(5):
+                phi[3 * i + r, col] = xe[r, n + col]
+            g[3 * i + r] = xe[r, n + 5]
+    return finite
 
 
 def shifted_plan(last_plan: np.ndarray | None, n_c: int) -> np.ndarray:
