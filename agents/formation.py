@@ -16,7 +16,8 @@ Modes (``FormationSupervisor.mode``):
 * ``"single-file"``: the side slot does not fit: over the next ``lookahead_s`` of the
   person's predicted walk, a LiDAR return lies within the robot's radius + ``fit_margin_m``
   of the line from the person to their slot (a doorway, a corridor narrower than the pair,
-  a wall or a parked obstacle beside them). If the other side fits, the robot takes that side
+  a wall or a parked obstacle beside them; people walking by count only in a confined place,
+  ``static_filter``). If the other side fits, the robot takes that side
   instead; if neither has for ``blocked_after_s``, it falls in behind the person (alpha = pi,
   the controller following their footsteps), and rejoins
   beside them (the configured side first) once a side has fitted, and the straight line from
@@ -43,6 +44,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from accompany_gym.config_base import ConfigBase, ConfigError, _positive
 from accompany_gym.geometry import world_to_body, wrap_angle
@@ -75,6 +77,18 @@ class FormationConfig(ConfigBase):
     fit_step_s: float = 0.25
     #: ... with this clearance beyond the robot's radius [m].
     fit_margin_m: float = 0.1
+    #: Only static structure narrows the way: a LiDAR cluster counts for the slot test when at
+    #: least ``static_share`` of its returns lie within ``static_radius_m`` of a return of the
+    #: scan ``static_after_s`` earlier (odometry frame). A wall persists; a person walking by
+    #: does not (a walker slower than static_radius_m / static_after_s counts as structure).
+    static_filter: bool = True
+    static_after_s: float = 0.5
+    static_radius_m: float = 0.15
+    static_share: float = 0.2
+    #: Where static structure lies within this of the line from the person to the slot (a
+    #: corridor, a doorway), people walking by count too: there they cannot be passed
+    #: beside the pair [m].
+    confined_m: float = 1.5
     #: Single file starts when neither side has fitted for this long (a bystander crossing
     #: the slot is not a doorway) [s].
     blocked_after_s: float = 0.2
@@ -105,8 +119,13 @@ class FormationConfig(ConfigBase):
             "switch_margin_rad", "stop_speed_mps", "stop_after_s",
             "walk_speed_mps", "hold_band_m", "hold_turn_gain_per_s", "lookahead_s", "fit_step_s",
             "rejoin_after_s", "blocked_after_s", "side_change_rate_radps", "follow_lookahead_m", "follow_distance_m", "follow_min_distance_m",
-            "follow_gain_per_s",
+            "follow_gain_per_s", "static_after_s", "static_radius_m", "static_share", "confined_m",
         )
+        if self.static_share > 1.0:
+            raise ConfigError(
+                f"FormationConfig.static_share is a share of a cluster's returns, in (0, 1]; "
+                f"got {self.static_share}"
+            )
         if self.fit_margin_m < 0:
             raise ConfigError(f"FormationConfig.fit_margin_m must be >= 0 m, got {self.fit_margin_m}")
         if self.walk_speed_mps < self.stop_speed_mps:
@@ -422,3 +441,87 @@ class Footsteps:
         v = min(max(v, 0.0), v_max) * max(math.cos(eta), 0.0)  # turn first, then drive
         w = min(max(2.0 * max(v, 0.3) * math.sin(eta) / dist, -w_max), w_max)
         return v, w
+
+
+def slot_obstacles(
+    structure_xy: np.ndarray,
+    every_xy: np.ndarray,
+    person_pose: tuple[float, float, float],
+    rho_d_m: float,
+    alpha_d_rad: float,
+    confined_m: float,
+) -> np.ndarray:
+    """The returns the slot test counts: the static structure ``structure_xy``, or every
+    return ``every_xy`` (people walking by too) where that structure lies within
+    ``confined_m`` of the segment from the person to the slot at ``(rho_d, alpha_d)``. In the
+    open the MPC steps round a passer-by beside the pair; in a corridor it cannot."""
+    x, y, th = person_pose
+    slot = (x + rho_d_m * math.cos(th + alpha_d_rad), y + rho_d_m * math.sin(th + alpha_d_rad))
+    confined = not segment_clear(structure_xy, (x, y), slot, confined_m)
+    return every_xy if confined else structure_xy
+
+
+class StaticReturns:
+    """Which LiDAR clusters are static structure (the supervisor's slot test counts only
+    those; see ``FormationConfig.static_filter``).
+
+    :meth:`update` takes each new scan's clusters (robot frame) and the robot's odometry pose;
+    it keeps the scans' points in the odometry frame for ``static_after_s`` (plus one scan)
+    and returns the points (robot frame) of the clusters that persisted: at least
+    ``static_share`` of their returns within ``static_radius_m`` of a return of the newest scan
+    at least ``static_after_s`` older. Until such a scan exists every cluster counts (the
+    conservative answer: a doorway is never missed). Returns (the static points, every point),
+    both (N, 2) in the robot frame."""
+
+    def __init__(self, cfg: FormationConfig) -> None:
+        self.cfg = cfg
+        self.history: deque[tuple[float, np.ndarray]] = deque()
+
+    def reset(self) -> None:
+        self.history.clear()
+
+    def update(
+        self,
+        t_s: float,
+        clusters: list[tuple[np.ndarray, np.ndarray]],
+        pose_odom: tuple[float, float, float],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        c = self.cfg
+        x0, y0, th = pose_odom
+        cs, sn = math.cos(th), math.sin(th)
+        parts = [np.column_stack([x, y]) for x, y in clusters]
+        pts = np.concatenate(parts) if parts else np.zeros((0, 2))
+        odom = np.column_stack([x0 + cs * pts[:, 0] - sn * pts[:, 1], y0 + sn * pts[:, 0] + cs * pts[:, 1]])
+        ref = None
+        for t_old, old in self.history:  # oldest first: the newest one old enough
+            if t_old <= t_s - c.static_after_s + 1e-9:
+                ref = old
+        # Keep what a later scan may still need as its reference, and this scan.
+        while len(self.history) > 1 and self.history[1][0] <= t_s - c.static_after_s + 1e-9:
+            self.history.popleft()
+        self.history.append((t_s, odom))
+        if ref is None or not parts:
+            return pts, pts
+        near = _has_neighbour(odom, ref, c.static_radius_m * c.static_radius_m)
+        keep = np.zeros(len(pts), dtype=bool)
+        start = 0
+        for part in parts:
+            end = start + len(part)
+            if np.mean(near[start:end]) >= c.static_share:
+                keep[start:end] = True
+            start = end
+        return pts[keep], pts
+
+
+@njit(cache=True)
+def _has_neighbour(a: np.ndarray, b: np.ndarray, r2: float) -> np.ndarray:
+    """For each point of ``a`` (N, 2): a point of ``b`` (M, 2) lies within sqrt(r2)."""
+    out = np.zeros(a.shape[0], dtype=np.bool_)
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            dx = a[i, 0] - b[j, 0]
+            dy = a[i, 1] - b[j, 1]
+            if dx * dx + dy * dy <= r2:
+                out[i] = True
+                break
+    return out

@@ -305,3 +305,86 @@ def test_single_file_is_not_in_formation():
         log.append({**base, "zeta": np.array(zeta)})
     m = episode_metrics(log, 1.0, HALF_PI, 0.2, (0.2, 0.25, 0.35))
     assert m["in_formation_chosen"] == 0.5  # behind is no formation; beside on the right is
+
+
+def _disc_cluster(cx, cy, r=0.25, n=9):
+    """Returns of the near half of a disc seen from the origin (robot frame), as a cluster."""
+    a0 = math.atan2(cy, cx) + math.pi
+    a = a0 + np.linspace(-1.2, 1.2, n)
+    return (cx + r * np.cos(a), cy + r * np.sin(a))
+
+
+def test_static_returns_keep_a_wall_and_drop_a_walker():
+    """The robot drives at 1 m/s past a wall (y = 1.5) while a walker crosses at 1.2 m/s: in
+    the odometry frame the wall's returns persist scan to scan, the walker's do not."""
+    from agents.formation import StaticReturns
+
+    cfg = FormationConfig()
+    st = StaticReturns(cfg)
+    for k in range(12):  # 10 Hz scans
+        t = 0.1 * k
+        pose = (1.0 * t, 0.0, 0.0)
+        wall_x = np.arange(-2.0, 4.0, 0.1) - pose[0] + 0.37 * k % 0.1  # beams slide along it
+        wall = (wall_x, np.full_like(wall_x, 1.5))
+        walker = _disc_cluster(3.0 - pose[0] + 0.0, -2.0 + 1.2 * t)
+        structure, every = st.update(t, [wall, walker], pose)
+        assert len(every) == len(wall_x) + len(walker[0])
+        if t < cfg.static_after_s - 1e-9:  # no scan old enough yet: everything counts
+            assert len(structure) == len(every)
+        else:
+            assert len(structure) == len(wall_x)
+            assert np.allclose(structure[:, 1], 1.5)
+    st.reset()
+    assert len(st.history) == 0
+
+
+def test_has_neighbour_matches_brute_force():
+    from agents.formation import _has_neighbour
+
+    rng = np.random.default_rng(3)
+    a, b = rng.uniform(-3, 3, (200, 2)), rng.uniform(-3, 3, (150, 2))
+    d = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1]).min(axis=1)
+    got = _has_neighbour(a, b, 0.2**2)
+    assert got.dtype == bool and got.any() and not got.all()
+    np.testing.assert_array_equal(got, d <= 0.2)
+
+
+def test_slot_obstacles_count_walkers_only_where_structure_confines():
+    from agents.formation import slot_obstacles
+
+    person = (0.0, 0.0, 0.0)  # walking along +x; the slot 1 m to its left
+    walker = np.array([[0.5, 0.5]])
+    far_wall = np.column_stack([np.linspace(-3, 3, 30), np.full(30, 4.0)])
+    near_wall = np.column_stack([np.linspace(-3, 3, 30), np.full(30, 2.0)])
+    open_ = slot_obstacles(far_wall, np.vstack([far_wall, walker]), person, 1.0, HALF_PI, 1.5)
+    assert len(open_) == len(far_wall)  # in the open the walker is left to the MPC
+    corridor = slot_obstacles(near_wall, np.vstack([near_wall, walker]), person, 1.0, HALF_PI, 1.5)
+    assert len(corridor) == len(near_wall) + 1  # 1 m from the slot: the walker blocks it
+    with pytest.raises(ConfigError, match="static_share"):
+        FormationConfig(static_share=1.5)
+
+
+def test_a_passer_by_in_the_open_is_no_doorway():
+    """SideBySideFrontal-v0 seed 1027: people walk head-on past the pair in the open. With the
+    static filter the adaptive expert stays beside the person on its side all episode;
+    slot-testing every return it changed side 5 times and fell into single file 3 times."""
+    def run(static_filter):
+        env = gym.make("SideBySideFrontal-v0")
+        f = env.unwrapped.cfg
+        sup = FormationSupervisor(
+            FormationConfig(static_filter=static_filter), f.formation.rho_d_m,
+            f.formation.alpha_d_rad, f.ctrl_dt_s, f.robot.radius_m,
+        )
+        pol = make_policy("mpc-adaptive", env, supervisor=sup)
+        obs, _ = env.reset(seed=1027)
+        pol.reset()
+        while True:
+            obs, _, term, trunc, info = env.step(pol.predict(obs)[0])
+            if term or trunc:
+                return sup, info
+
+    filtered, info = run(True)
+    assert filtered.events == [] and not info["collision"] and not info["person_lost"]
+    every, _ = run(False)
+    modes = [m for _, m, _ in every.events]
+    assert modes.count("single-file") == 3 and modes.count("switch") == 5, every.events

@@ -24,7 +24,7 @@ from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
 from agents.base import controller_args, tracker_for_env
-from agents.formation import Footsteps
+from agents.formation import Footsteps, StaticReturns, slot_obstacles
 from agents.mpc.ltv import PlanLinearizer, shifted_plan
 from agents.mpc.model import augment, operating_point, relinearize
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
@@ -125,6 +125,12 @@ class MpcPolicy:
         self.supervisor = supervisor
         #: The person's footsteps, for the supervisor's single file.
         self.footsteps = Footsteps(supervisor.cfg) if supervisor is not None else None
+        #: Static structure for the supervisor's slot test (passers-by are no doorway).
+        self.static_returns = (
+            StaticReturns(supervisor.cfg)
+            if supervisor is not None and supervisor.cfg.static_filter
+            else None
+        )
         self.d = control_point_offset_m
         self.dt = ctrl_dt_s
         self.u_max = np.array([max_speed_mps, max_turn_rate_radps])
@@ -258,6 +264,10 @@ class MpcPolicy:
         self._alpha_target = self.alpha_home
         if self.footsteps is not None:
             self.footsteps.reset()
+        if self.static_returns is not None:
+            self.static_returns.reset()
+        self._static_key: bytes | None = None
+        self._static_pts: np.ndarray | None = None
         self._set_side(self.alpha_home)
         if self.shield is not None:
             self.shield.reset()
@@ -549,7 +559,9 @@ class MpcPolicy:
         self, obs: dict[str, np.ndarray]
     ) -> tuple[np.ndarray | None, tuple[float, float, float] | None]:
         """The LiDAR's returns (the person's own left out) and the person's pose, in the robot
-        frame, for the supervisor's single-file test (None without a LiDAR model)."""
+        frame, for the supervisor's single-file test (None without a LiDAR model). With
+        ``FormationConfig.static_filter``: static structure only, unless that structure
+        confines the pair (:func:`agents.formation.slot_obstacles`)."""
         if self.safety is None:
             return None, None
         est = self.tracker.last_estimate
@@ -559,6 +571,23 @@ class MpcPolicy:
             person = (float(px), float(py), float(pyaw))
         else:
             person = relative_pose(est.person_pose_odom, est.robot_pose_odom)
+        static = self.static_returns
+        if static is not None and self._robot_pose_odom is not None:
+            ranges = obs["lidar_ranges"]
+            key = np.asarray(ranges).tobytes()
+            if key != self._static_key:  # a new scan: its clusters that persisted
+                self._static_key = key
+                clusters = self._clusterer.segments(ranges, (person[0], person[1]))
+                structure, every = static.update(
+                    self.stats.steps * self.dt, clusters, self._robot_pose_odom
+                )
+                # The side the slot test looks at first (in single file: the side it left).
+                side = self.alpha_d if abs(math.sin(self.alpha_d)) > 0.5 else self.alpha_home
+                self._static_pts = slot_obstacles(
+                    structure, every, person, self.rho_d, side, static.cfg.confined_m
+                )
+            assert self._static_pts is not None
+            return self._static_pts, person
         scan = self._clusterer.scan
         r = np.asarray(obs["lidar_ranges"], dtype=np.float64)
         x, y = scan.xy(r)
