@@ -92,8 +92,11 @@ class FormationConfig(ConfigBase):
     #: Single file starts when neither side has fitted for this long (a bystander crossing
     #: the slot is not a doorway) [s].
     blocked_after_s: float = 0.2
-    #: A side that has fitted this long ends single file [s].
+    #: A side that has fitted this long ends single file [s] ...
     rejoin_after_s: float = 0.5
+    #: ... with the robot itself this far (surface to surface) from every return: out of
+    #: the narrow place, not still in its door frame [m].
+    rejoin_clear_m: float = 0.5
     #: In single file the robot follows the person's path (pure pursuit, this far ahead of
     #: its nearest footstep [m]) ...
     follow_lookahead_m: float = 0.8
@@ -101,9 +104,11 @@ class FormationConfig(ConfigBase):
     follow_distance_m: float = 1.0
     #: ... and only at least this far [m] (nearer, the MPC regulates to the slot behind them,
     #: with its rho >= rho_min constraints).
-    follow_min_distance_m: float = 0.8
-    #: ... by a speed correction of this gain [1/s].
+    follow_min_distance_m: float = 0.6
+    #: ... by a speed correction of this gain [1/s], its pursuit point kept this far from
+    #: every return (surface to surface) [m].
     follow_gain_per_s: float = 1.0
+    follow_clearance_m: float = 0.15
     #: The controller turns its regulated alpha_d to a new side at this rate [rad/s],
     #: starting from the robot's bearing.
     side_change_rate_radps: float = 1.5
@@ -231,6 +236,7 @@ class FormationSupervisor:
         self.blocked_steps = max(1, math.ceil(cfg.blocked_after_s / ctrl_dt_s - 1e-9))
         self.hold_side_steps = max(1, math.ceil(cfg.side_hold_s / ctrl_dt_s - 1e-9))
         self.clearance_m = robot_radius_m + cfg.fit_margin_m
+        self.robot_radius_m = robot_radius_m
         n = max(1, round(cfg.lookahead_s / cfg.fit_step_s))
         self.fit_times_s = cfg.fit_step_s * np.arange(n + 1)
         self.reset()
@@ -360,6 +366,10 @@ class FormationSupervisor:
     ) -> bool:
         x, y, th = person
         slot = (x + self.rho_d * math.cos(th + alpha_d), y + self.rho_d * math.sin(th + alpha_d))
+        if len(points) and self.cfg.rejoin_clear_m > 0.0:
+            own = self.robot_radius_m + self.cfg.rejoin_clear_m
+            if float(np.min(points[:, 0] ** 2 + points[:, 1] ** 2)) < own * own:
+                return False
         return segment_clear(points, (0.0, 0.0), slot, self.clearance_m)
 
     def _pick_nearer_side(self, alpha: float) -> None:
@@ -374,6 +384,36 @@ class FormationSupervisor:
                 self.switches += 1
             self.alpha_d = alpha_d
             self.events.append((self.steps, "switch", alpha_d))
+
+
+def clear_heading(
+    eta: float,
+    obstacles_xy: np.ndarray,
+    clearance_m: float,
+    reach_m: float = 0.6,
+    step_rad: float = 0.15,
+    max_offset_rad: float = 1.2,
+) -> float:
+    """The heading (robot frame) nearest to ``eta`` along which a straight ``reach_m`` keeps
+    ``clearance_m`` from every return of ``obstacles_xy`` (N, 2), or at least gets no nearer
+    to them than the robot is now (a robot already brushing a door jamb may leave it);
+    offsets of ``step_rad`` up to ``max_offset_rad``, first away from the nearest return.
+    ``eta`` itself when no heading is clear (the braking shield then stops the robot)."""
+    pts = np.asarray(obstacles_xy, dtype=np.float64).reshape(-1, 2)
+    if not len(pts):
+        return eta
+    d2 = pts[:, 0] ** 2 + pts[:, 1] ** 2
+    k = int(np.argmin(d2))
+    need2 = min(clearance_m * clearance_m, float(d2[k]))  # no nearer than now
+    # Away from the nearest return first: turning left when it is on the right.
+    first = 1.0 if math.sin(math.atan2(float(pts[k, 1]), float(pts[k, 0])) - eta) < 0 else -1.0
+    n = int(max_offset_rad / step_rad + 1e-9)
+    for off in [0.0] + [sign * j * step_rad for j in range(1, n + 1) for sign in (first, -first)]:
+        h = eta + off
+        ex, ey = reach_m * math.cos(h), reach_m * math.sin(h)
+        if _min_dist2(pts[:, 0], pts[:, 1], ex, ey, reach_m * reach_m) >= need2:
+            return h
+    return eta
 
 
 class Footsteps:
@@ -428,12 +468,19 @@ class Footsteps:
         v_h: float,
         rho: float,
         limits: tuple[float, float],
+        obstacles_xy: np.ndarray | None = None,
+        robot_radius_m: float = 0.25,
     ) -> tuple[float, float]:
-        """(v [m/s], w [rad/s]) within ``limits`` = (v_max, w_max)."""
+        """(v [m/s], w [rad/s]) within ``limits`` = (v_max, w_max). With the LiDAR's returns
+        ``obstacles_xy`` (N, 2, robot frame) it steers the nearest heading that keeps
+        ``robot_radius_m + follow_clearance_m`` from them (:func:`clear_heading`): a person who
+        brushes a door jamb leaves footsteps a wider robot cannot take."""
         rx, ry, ryaw = robot_pose_odom
         tx, ty = self.target((rx, ry))
         bx, by = world_to_body(tx, ty, rx, ry, ryaw)
         eta = math.atan2(by, bx)
+        if obstacles_xy is not None and len(obstacles_xy):
+            eta = clear_heading(eta, obstacles_xy, robot_radius_m + self.cfg.follow_clearance_m)
         dist = max(math.hypot(bx, by), 0.3)
         v_max, w_max = limits
         c = self.cfg

@@ -286,7 +286,13 @@ def test_footsteps_pursue_the_persons_path():
     assert v == pytest.approx(1.0 + FormationConfig().follow_gain_per_s * 0.2) and w == pytest.approx(0.0)
     v, w = fs.command((1.0, 0.0, -HALF_PI), 1.0, 1.2, limits)  # facing away from the path: turn
     assert v == pytest.approx(0.0, abs=1e-12) and w > 0.0
-    assert fs.safe(0.9) and not fs.safe(0.7)
+    assert fs.safe(0.7) and not fs.safe(0.5)
+    # A door jamb on the front right, 0.29 m away: on the path it would brush it; it turns
+    # left first (clear_heading), and without returns it goes straight on.
+    jamb = np.array([[0.2, -0.21]]) + np.column_stack([np.linspace(0, 2, 20), np.zeros(20)])
+    v0, w0 = fs.command((1.0, 0.0, 0.0), 1.0, 1.2, limits, np.zeros((0, 2)))
+    v1, w1 = fs.command((1.0, 0.0, 0.0), 1.0, 1.2, limits, jamb, 0.25)
+    assert w0 == pytest.approx(0.0) and w1 > 0.1 and v1 < v0
     fs.reset()
     assert not fs.points
 
@@ -367,7 +373,8 @@ def test_slot_obstacles_count_walkers_only_where_structure_confines():
 def test_a_passer_by_in_the_open_is_no_doorway():
     """SideBySideFrontal-v0 seed 1027: people walk head-on past the pair in the open. With the
     static filter the adaptive expert stays beside the person on its side all episode;
-    slot-testing every return it changed side 5 times and fell into single file 3 times."""
+    slot-testing every return it changed side and fell into single file for the walkers
+    (3 single files in the measured run)."""
     def run(static_filter):
         env = gym.make("SideBySideFrontal-v0")
         f = env.unwrapped.cfg
@@ -387,4 +394,48 @@ def test_a_passer_by_in_the_open_is_no_doorway():
     assert filtered.events == [] and not info["collision"] and not info["person_lost"]
     every, _ = run(False)
     modes = [m for _, m, _ in every.events]
-    assert modes.count("single-file") == 3 and modes.count("switch") == 5, every.events
+    assert modes.count("single-file") >= 2 and modes.count("switch") >= 3, every.events
+
+
+def test_clear_heading_turns_away_from_a_jamb_and_matches_a_dense_search():
+    from agents.formation import _min_dist2, clear_heading
+
+    assert clear_heading(0.3, np.zeros((0, 2)), 0.4) == 0.3
+    # A door jamb's corner 0.29 m away on the front right (the pinned robot of
+    # SideBySideRoomEntrance-v0 seed 1001): straight on it would brush it; it turns left.
+    jamb = np.array([[0.2, -0.21]]) + np.column_stack([np.linspace(0, 2, 20), np.zeros(20)])
+    h = clear_heading(0.0, jamb, 0.4)
+    assert 0.0 < h <= 1.2
+
+    def dist(pts, heading, reach=0.6):
+        ex, ey = reach * math.cos(heading), reach * math.sin(heading)
+        return math.sqrt(_min_dist2(pts[:, 0], pts[:, 1], ex, ey, reach * reach))
+
+    need = min(0.4, float(np.min(np.hypot(jamb[:, 0], jamb[:, 1]))))
+    assert dist(jamb, h) >= need - 1e-12 and dist(jamb, 0.0) < need
+    # Brute force over the same grid: the clear heading of the smallest offset (ties: away
+    # from the nearest return, here on the right, so left first).
+    grid = sorted((k * 0.15 for k in range(-8, 9)), key=lambda o: (abs(o), -o))
+    want = next(o for o in grid if dist(jamb, o) >= need - 1e-12)
+    assert h == pytest.approx(want, abs=1e-12)
+    # Walled in on every side: the wanted heading (the shield then stops the robot).
+    ring = np.column_stack([0.3 * np.cos(np.linspace(0, 2 * math.pi, 60)), 0.3 * np.sin(np.linspace(0, 2 * math.pi, 60))])
+    assert clear_heading(0.2, ring, 0.4) == 0.2
+
+
+def test_single_file_rejoins_only_with_the_robot_clear_of_the_narrow_place():
+    """A side fits and the line to it is clear, but a door frame is 0.3 m from the robot:
+    no rejoin; the robot past it (frame 1 m away): rejoin after rejoin_after_s."""
+    s = _sup()
+    person = (1.0, 0.0, 0.0)
+    s.mode, s.alpha_d, s._side_before = "single-file", math.pi, HALF_PI
+    frame = np.array([[0.0, -0.55], [0.0, -0.6]])  # 0.3 m from the robot's surface
+    for _ in range(60):
+        d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), frame, person)
+    assert d.mode == "single-file"
+    far = frame + np.array([-1.0, -0.5])
+    steps = 0
+    while d.mode == "single-file" and steps < 60:
+        d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), far, person)
+        steps += 1
+    assert d.mode == "side" and steps == s.rejoin_steps

@@ -132,6 +132,7 @@ class MpcPolicy:
             else None
         )
         self.d = control_point_offset_m
+        self.r_robot = robot_radius_m
         self.dt = ctrl_dt_s
         self.u_max = np.array([max_speed_mps, max_turn_rate_radps])
         self.u_min = -self.u_max
@@ -356,7 +357,11 @@ class MpcPolicy:
                 and fs.safe(zeta[0])
             ):
                 st.mode, st.status = "single-file", "in the person's footsteps"
-                v, w = fs.command(self._robot_pose_odom, u_h[0], zeta[0], self._u_max)
+                v, w = fs.command(
+                    self._robot_pose_odom, u_h[0], zeta[0], self._u_max,
+                    None if self.safety is None else self._returns(obs, self._person_in_robot(obs)),
+                    self.r_robot,
+                )
                 out = self._finish(self._toward(v, w), (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # beside again: the MPC starts from the twist
                 self.last_plan = None
@@ -564,13 +569,7 @@ class MpcPolicy:
         confines the pair (:func:`agents.formation.slot_obstacles`)."""
         if self.safety is None:
             return None, None
-        est = self.tracker.last_estimate
-        person: tuple[float, float, float]
-        if self.use_privileged or est is None or not est.valid:
-            px, py, pyaw = EmtmPose.decode(obs["emtm_pose"])
-            person = (float(px), float(py), float(pyaw))
-        else:
-            person = relative_pose(est.person_pose_odom, est.robot_pose_odom)
+        person = self._person_in_robot(obs)
         static = self.static_returns
         if static is not None and self._robot_pose_odom is not None:
             ranges = obs["lidar_ranges"]
@@ -588,11 +587,27 @@ class MpcPolicy:
                 )
             assert self._static_pts is not None
             return self._static_pts, person
+        return self._returns(obs, person), person
+
+    def _person_in_robot(self, obs: dict[str, np.ndarray]) -> tuple[float, float, float]:
+        """The person's pose in the robot frame: the tracker's estimate, else the EMTM's."""
+        est = self.tracker.last_estimate
+        if self.use_privileged or est is None or not est.valid:
+            px, py, pyaw = EmtmPose.decode(obs["emtm_pose"])
+            return (float(px), float(py), float(pyaw))
+        return relative_pose(est.person_pose_odom, est.robot_pose_odom)
+
+    def _returns(
+        self, obs: dict[str, np.ndarray], person: tuple[float, float, float] | None = None
+    ) -> np.ndarray:
+        """The LiDAR's returns (N, 2) in the robot frame, the person's own left out (at
+        ``person``, robot frame; None: none left out)."""
         scan = self._clusterer.scan
         r = np.asarray(obs["lidar_ranges"], dtype=np.float64)
         x, y = scan.xy(r)
-        keep = scan.returns(r, x, y, (person[0], person[1]), self._clusterer.clearance)
-        return np.column_stack([x[keep], y[keep]]), person
+        near = None if person is None else (person[0], person[1])
+        keep = scan.returns(r, x, y, near, self._clusterer.clearance)
+        return np.column_stack([x[keep], y[keep]])
 
     def _hold(self, beta: float) -> np.ndarray:
         """Stands where it is, turning on the spot to face the way the person faces (beta ->
