@@ -1,41 +1,52 @@
-"""Policies that map the env's observation to an action: the MPC expert, PID baselines,
-a scripted pursuit, and (later) learned agents. All follow :class:`agents.base.Policy`."""
+"""Policies that map the env's observation to an action: the MPC expert and its variants, PID
+baselines, the field's accompaniment baselines, a scripted pursuit and learned agents. All
+follow :class:`agents.base.Policy`; :func:`make_policy` builds one by name from a registry
+(:func:`register_policy` adds your own)."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
-from agents.base import Policy
+from agents.base import ControllerSpec, Policy
 
+
+@dataclass(frozen=True)
+class PolicyEntry:
+    """One registered name: what it is and how it is built.
+
+    ``build(env, **kwargs)`` returns the policy for ``env``; ``mpc_config`` (MPC names only)
+    gives the :class:`agents.mpc.MpcConfig` the name uses, so ``solver_time_limit_s`` can cap
+    its solver."""
+
+    description: str
+    build: Callable[..., Any]
+    mpc_config: Callable[[], Any] | None = None
+
+
+_REGISTRY: dict[str, PolicyEntry] = {}
 #: Each name is one controller (``make_policy``); "mpc" is the one alias (see ``resolve``).
-POLICIES: dict[str, str] = {
-    "mpc": "the expert: mpc-robust when the scenario has obstacles, else mpc-exact",
-    "mpc-exact": "feed-forward + incremental MPC at the exact operating point (no avoidance)",
-    "mpc-robust": "mpc-exact with obstacles and rho >= rho_min as soft QP constraints, the "
-    "braking shield, a 40-step horizon",
-    "mpc-ltv": "mpc-robust linearised along its own plan (LTV-MPC, agents/mpc/ltv.py)",
-    "mpc-track": "mpc-ltv with LiDAR tracks (agents/tracking.py) predicted over the horizon in "
-    "its soft constraints",
-    "mpc-adaptive": "mpc-ltv with the adaptive formation (agents/formation.py): it switches "
-    "sides when the person reverses and stands beside a standing person",
-    "mpc-paper": "the paper's MPC: operating point beta_d = 0, K_f = I",
-    "mpc-bd": "mpc-exact + the paper's behavioural-dynamics avoidance (eqs. 11-13)",
-    "mpc-soft": "mpc-robust without the braking shield",
-    "pid": "PID on zeta with feed-forward",
-    "pid-noff": "PID on zeta without feed-forward",
-    "scripted": "pursuit of the formation slot",
-    "orca": "ORCA (navground) towards the moving formation slot (agents/baselines.py)",
-    "social-force": "social force (navground) towards the moving formation slot",
-    "dwa": "the dynamic window approach towards the moving formation slot",
-    "bc": "the shipped behavioural-cloning network",
-    "dagger": "the shipped DAgger network",
-}
-POLICY_NAMES = tuple(POLICIES)
-#: The names that build an MpcPolicy (a solver time cap applies to them).
-_MPC = ("mpc-exact", "mpc-robust", "mpc-ltv", "mpc-track", "mpc-adaptive", "mpc-paper", "mpc-bd", "mpc-soft")
-#: The names with soft safety constraints in the QP.
-_ROBUST = ("mpc-robust", "mpc-ltv", "mpc-track", "mpc-adaptive", "mpc-soft")
+POLICIES: dict[str, str] = {}
+
+
+def register_policy(
+    name: str,
+    build: Callable[..., Any],
+    description: str,
+    mpc_config: Callable[[], Any] | None = None,
+) -> None:
+    """Adds ``name`` to :func:`make_policy` (and to :data:`POLICIES`): ``build(env,
+    **kwargs)`` must return a :class:`~agents.base.Policy` for the env. A name already taken
+    raises ``ValueError`` (each name means one controller)."""
+    if name in POLICIES:  # "mpc", the alias, is taken too
+        raise ValueError(f"a policy named {name!r} is registered already; pick another name")
+    if name.endswith(".npz"):
+        raise ValueError(f"{name!r} ends in .npz, which make_policy reads as a bundle path")
+    _REGISTRY[name] = PolicyEntry(description, build, mpc_config)
+    POLICIES[name] = description
 
 
 def resolve(name: str, env: Any) -> str:
@@ -61,8 +72,6 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     scenario, :func:`resolve`; the built policy's ``policy_name`` says which) or a bundle path
     (.npz). ``solver_time_limit_s`` caps each QP solve of an MPC in wall time (on a robot).
     """
-    from agents.mpc import MpcConfig, MpcPolicy
-
     if isinstance(env, str):
         from accompany_gym.policy import PolicyTarget
 
@@ -72,96 +81,135 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
             f"make_policy needs a SideBySide env, a registered env id or a PolicyTarget, got {env!r}"
         )
     resolved = resolve(name, env)
-
-    # On a robot: cap every QP solve in wall time (its fallback then takes over); in
-    # simulation it stays off, since a time cap makes episodes depend on the machine's speed.
-    time_limit = float(kwargs.pop("solver_time_limit_s", 0.0))
-    if time_limit > 0 and resolved in _MPC:
-        base = kwargs.get("config") or _mpc_config(resolved, MpcConfig)
-        kwargs = {**kwargs, "config": dataclasses.replace(base, time_limit_s=time_limit)}
-
-    policy: Any
-    if resolved in ("mpc-exact", "mpc-bd"):
-        if resolved == "mpc-bd":
-            from agents.avoidance import BehaviouralAvoidance
-
-            kwargs.setdefault("avoidance", BehaviouralAvoidance.for_env(env))
-        policy = MpcPolicy.for_env(env, **kwargs)
-    elif resolved in _ROBUST:
-        from agents.mpc.safety import SafetyConfig
-        from agents.mpc.shield import ShieldConfig
-
-        # With solver="osqp", changing constraint rows slow OSQP down: the robust variant runs
-        # it at a looser tolerance and a higher iteration cap (docs/experiments.md). DAQP, the
-        # default, ignores eps and solves these exactly.
-        kwargs.setdefault("config", _mpc_config(resolved, MpcConfig))
-        kwargs.setdefault("safety", SafetyConfig(predict_motion=resolved == "mpc-track"))
-        if resolved != "mpc-soft":
-            kwargs.setdefault("shield", ShieldConfig())
-        if resolved == "mpc-adaptive" and "supervisor" not in kwargs:
-            from agents.formation import FormationConfig, FormationSupervisor
-
-            f = env.unwrapped.cfg
-            kwargs["supervisor"] = FormationSupervisor(
-                FormationConfig(), f.formation.rho_d_m, f.formation.alpha_d_rad, f.ctrl_dt_s,
-                f.robot.radius_m,
-            )
-        policy = MpcPolicy.for_env(env, **kwargs)
-    elif resolved == "mpc-paper":
-        kwargs.setdefault("config", _mpc_config(resolved, MpcConfig))
-        policy = MpcPolicy.for_env(env, **kwargs)
-    elif resolved in ("pid", "pid-noff"):
-        from agents.pid import PidPolicy
-
-        policy = PidPolicy.for_env(env, feedforward=resolved == "pid", **kwargs)
-    elif resolved in ("orca", "social-force"):
-        from agents.baselines import NavgroundBaseline
-
-        behavior = "ORCA" if resolved == "orca" else "SocialForce"
-        policy = NavgroundBaseline.for_env(env, behavior=behavior, **kwargs)
-    elif resolved == "dwa":
-        from agents.baselines import DwaPolicy
-
-        policy = DwaPolicy.for_env(env, **kwargs)
-    elif resolved == "scripted":
-        from agents.scripted import SlotPursuitPolicy
-
-        policy = SlotPursuitPolicy.for_env(env, **kwargs)
-    elif resolved in ("bc", "dagger") or resolved.endswith(".npz"):
-        from pathlib import Path
-
-        from agents.learned import PRETRAINED, LearnedPolicy, PolicyBundle
-
-        path = PRETRAINED / f"{resolved}.npz" if resolved in ("bc", "dagger") else Path(resolved)
-        if not path.exists():
-            hint = (
-                "train one with python -m train.dagger"
-                if resolved in ("bc", "dagger")
-                else "check the path"
-            )
-            raise FileNotFoundError(f"no policy bundle at {str(path)!r}; {hint}")
-        policy = LearnedPolicy(PolicyBundle.load(path), env, make_base=make_policy)
-    else:
+    entry = _REGISTRY.get(resolved)
+    if entry is None and not resolved.endswith(".npz"):
         raise ValueError(
             f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)} or give a bundle "
             "path (.npz)"
         )
+    # On a robot: cap every QP solve in wall time (its fallback then takes over); in
+    # simulation it stays off, since a time cap makes episodes depend on the machine's speed.
+    time_limit = float(kwargs.pop("solver_time_limit_s", 0.0))
+    if time_limit > 0 and entry is not None and entry.mpc_config is not None:
+        base = kwargs.get("config") or entry.mpc_config()
+        kwargs = {**kwargs, "config": dataclasses.replace(base, time_limit_s=time_limit)}
+    policy = _bundle(resolved, env) if entry is None else entry.build(env, **kwargs)
     policy.policy_name = resolved
     return policy
 
 
-def _mpc_config(name: str, mpc_config: Any) -> Any:
+# ---------------------------------------------------------------------- the built-in names
+
+
+def _mpc_config(name: str) -> Any:
     """The MpcConfig a ``make_policy`` name uses (before any ``config=`` override)."""
+    from agents.mpc import MpcConfig
+
     if name == "mpc-paper":
-        return mpc_config(operating_point="paper")
+        return MpcConfig(operating_point="paper")
     if name in _ROBUST:
-        return mpc_config(
-            horizon_pred=40, horizon_ctrl=10, eps_abs=1e-5, eps_rel=1e-5, max_iter=20000,
+        return MpcConfig(
+            horizon_pred=40,
+            horizon_ctrl=10,
+            eps_abs=1e-5,
+            eps_rel=1e-5,
+            max_iter=20000,
             linearization="plan"
             if name in ("mpc-ltv", "mpc-track", "mpc-adaptive")
             else "operating-point",
         )
-    return mpc_config()
+    return MpcConfig()
+
+
+#: The names with soft safety constraints in the QP.
+_ROBUST = ("mpc-robust", "mpc-ltv", "mpc-track", "mpc-adaptive", "mpc-soft")
+
+
+def _mpc(name: str) -> Callable[..., Any]:
+    def build(env: Any, **kwargs: Any) -> Any:
+        from agents.mpc import MpcPolicy
+
+        if name == "mpc-bd":
+            from agents.avoidance import BehaviouralAvoidance
+
+            kwargs.setdefault("avoidance", BehaviouralAvoidance.for_env(env))
+        if name in _ROBUST:
+            from agents.mpc.safety import SafetyConfig
+            from agents.mpc.shield import ShieldConfig
+
+            # With solver="osqp", changing constraint rows slow OSQP down: the robust variant
+            # runs it at a looser tolerance and a higher iteration cap (docs/experiments.md).
+            # DAQP, the default, ignores eps and solves these exactly.
+            kwargs.setdefault("safety", SafetyConfig(predict_motion=name == "mpc-track"))
+            if name != "mpc-soft":
+                kwargs.setdefault("shield", ShieldConfig())
+        if name == "mpc-adaptive" and "supervisor" not in kwargs:
+            from agents.formation import FormationConfig, FormationSupervisor
+
+            spec = ControllerSpec.from_env(env)
+            kwargs["supervisor"] = FormationSupervisor(
+                FormationConfig(),
+                spec.rho_d_m,
+                spec.alpha_d_rad,
+                spec.ctrl_dt_s,
+                spec.robot_radius_m,
+            )
+        if name in _ROBUST or name == "mpc-paper":
+            kwargs.setdefault("config", _mpc_config(name))
+        return MpcPolicy.for_env(env, **kwargs)
+
+    return build
+
+
+def _pid(feedforward: bool) -> Callable[..., Any]:
+    def build(env: Any, **kwargs: Any) -> Any:
+        from agents.pid import PidPolicy
+
+        return PidPolicy.for_env(env, feedforward=feedforward, **kwargs)
+
+    return build
+
+
+def _navground(behavior: str) -> Callable[..., Any]:
+    def build(env: Any, **kwargs: Any) -> Any:
+        from agents.baselines import NavgroundBaseline
+
+        return NavgroundBaseline.for_env(env, behavior=behavior, **kwargs)
+
+    return build
+
+
+def _dwa(env: Any, **kwargs: Any) -> Any:
+    from agents.baselines import DwaPolicy
+
+    return DwaPolicy.for_env(env, **kwargs)
+
+
+def _scripted(env: Any, **kwargs: Any) -> Any:
+    from agents.scripted import SlotPursuitPolicy
+
+    return SlotPursuitPolicy.for_env(env, **kwargs)
+
+
+def _shipped(name: str) -> Callable[..., Any]:
+    def build(env: Any, **kwargs: Any) -> Any:
+        return _bundle(name, env)
+
+    return build
+
+
+def _bundle(name: str, env: Any) -> Any:
+    """A learned policy from a bundle: a shipped one by name, or a path."""
+    from pathlib import Path
+
+    from agents.learned import PRETRAINED, LearnedPolicy, PolicyBundle
+
+    shipped = name in ("bc", "dagger")
+    path = PRETRAINED / f"{name}.npz" if shipped else Path(name)
+    if not path.exists():
+        hint = "train one with python -m train.dagger" if shipped else "check the path"
+        raise FileNotFoundError(f"no policy bundle at {str(path)!r}; {hint}")
+    return LearnedPolicy(PolicyBundle.load(path), env, make_base=make_policy)
 
 
 def _has_obstacles(cfg: Any) -> bool:
@@ -177,4 +225,57 @@ def _has_obstacles(cfg: Any) -> bool:
     )
 
 
-__all__ = ["POLICIES", "POLICY_NAMES", "Policy", "make_policy", "resolve"]
+POLICIES["mpc"] = "the expert: mpc-robust when the scenario has obstacles, else mpc-exact"
+for _name, _description in (
+    ("mpc-exact", "feed-forward + incremental MPC at the exact operating point (no avoidance)"),
+    (
+        "mpc-robust",
+        "mpc-exact with obstacles and rho >= rho_min as soft QP constraints, the "
+        "braking shield, a 40-step horizon",
+    ),
+    ("mpc-ltv", "mpc-robust linearised along its own plan (LTV-MPC, agents/mpc/ltv.py)"),
+    (
+        "mpc-track",
+        "mpc-ltv with LiDAR tracks (agents/tracking.py) predicted over the horizon in "
+        "its soft constraints",
+    ),
+    (
+        "mpc-adaptive",
+        "mpc-ltv with the adaptive formation (agents/formation.py): it switches "
+        "sides when the person reverses, walks in single file where the pair does not fit and "
+        "stands beside a standing person",
+    ),
+    ("mpc-paper", "the paper's MPC: operating point beta_d = 0, K_f = I"),
+    ("mpc-bd", "mpc-exact + the paper's behavioural-dynamics avoidance (eqs. 11-13)"),
+    ("mpc-soft", "mpc-robust without the braking shield"),
+):
+    register_policy(
+        _name, _mpc(_name), _description, mpc_config=functools.partial(_mpc_config, _name)
+    )
+register_policy("pid", _pid(True), "PID on zeta with feed-forward")
+register_policy("pid-noff", _pid(False), "PID on zeta without feed-forward")
+register_policy("scripted", _scripted, "pursuit of the formation slot")
+register_policy(
+    "orca",
+    _navground("ORCA"),
+    "ORCA (navground) towards the moving formation slot (agents/baselines.py)",
+)
+register_policy(
+    "social-force",
+    _navground("SocialForce"),
+    "social force (navground) towards the moving formation slot",
+)
+register_policy("dwa", _dwa, "the dynamic window approach towards the moving formation slot")
+register_policy("bc", _shipped("bc"), "the shipped behavioural-cloning network")
+register_policy("dagger", _shipped("dagger"), "the shipped DAgger network")
+POLICY_NAMES = tuple(POLICIES)
+
+__all__ = [
+    "POLICIES",
+    "POLICY_NAMES",
+    "Policy",
+    "PolicyEntry",
+    "make_policy",
+    "register_policy",
+    "resolve",
+]

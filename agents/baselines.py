@@ -45,7 +45,7 @@ from accompany_gym.geometry import relative_pose, world_to_body
 from accompany_gym.interaction import equilibrium, robot_pose_from_zeta
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
-from agents.base import controller_args, tracker_for_env
+from agents.base import ControllerSpec
 
 
 @dataclass(frozen=True)
@@ -95,65 +95,33 @@ class SlotBaseline:
 
     def __init__(
         self,
-        rho_d_m: float,
-        alpha_d_rad: float,
-        control_point_offset_m: float,
-        ctrl_dt_s: float,
-        max_speed_mps: float,
-        max_turn_rate_radps: float,
-        lidar_angles: np.ndarray,
-        lidar_max_range_m: float,
-        robot_radius_m: float,
-        person_radius_m: float,
-        max_accel_mps2: float,
-        max_angular_accel_radps2: float,
-        lidar_mount_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        spec: ControllerSpec,
         tracker: PersonTracker | None = None,
         config: BaselineConfig | None = None,
-        legs: bool = False,
     ) -> None:
         from agents.tracking import MultiTargetTracker, TrackerConfig
 
+        self.spec = spec
         self.cfg = config or BaselineConfig()
-        self.rho_d, self.alpha_d, self.d = rho_d_m, alpha_d_rad, control_point_offset_m
-        self.dt = ctrl_dt_s
-        self.v_max, self.w_max = float(max_speed_mps), float(max_turn_rate_radps)
-        self.a_max, self.alpha_max = float(max_accel_mps2), float(max_angular_accel_radps2)
-        self.r_robot, self.r_person = robot_radius_m, person_radius_m
-        self.tracker = tracker or PersonTracker(ctrl_dt_s, control_point_offset_m)
+        self.rho_d, self.alpha_d, self.d = spec.rho_d_m, spec.alpha_d_rad, spec.control_point_offset_m
+        self.dt = spec.ctrl_dt_s
+        self.v_max, self.w_max = float(spec.max_speed_mps), float(spec.max_turn_rate_radps)
+        self.a_max = float(spec.max_accel_mps2)
+        self.alpha_max = float(spec.max_angular_accel_radps2)
+        self.r_robot, self.r_person = spec.robot_radius_m, spec.person_radius_m
+        self.tracker = tracker or spec.person_tracker()
+        angles = spec.require_lidar("a baseline")
         self.obstacle_tracker = MultiTargetTracker(
-            np.asarray(lidar_angles, dtype=np.float64),
-            lidar_max_range_m,
-            TrackerConfig(pair_legs=legs),
-            lidar_mount_pose,
+            angles, spec.lidar_max_range_m, TrackerConfig(pair_legs=spec.legs), spec.lidar_mount_pose
         )
         self._clusterer = ScanClusterer(
-            np.asarray(lidar_angles, dtype=np.float64),
-            lidar_max_range_m,
-            person_radius_m + 0.3,
-            0.3,
-            lidar_mount_pose,
+            angles, spec.lidar_max_range_m, spec.person_radius_m + 0.3, 0.3, spec.lidar_mount_pose
         )
         self.reset()
 
     @classmethod
     def for_env(cls, env: Any, **kwargs: Any) -> Any:
-        from accompany_gym.sensors.lidar import beam_angles
-
-        cfg = env.unwrapped.cfg
-        kwargs.setdefault("tracker", tracker_for_env(env))
-        return cls(
-            **controller_args(env),
-            lidar_angles=beam_angles(cfg.lidar),
-            lidar_max_range_m=cfg.lidar.max_range_m,
-            robot_radius_m=cfg.robot.radius_m,
-            person_radius_m=cfg.person.radius_m,
-            max_accel_mps2=cfg.robot.max_accel_mps2,
-            max_angular_accel_radps2=cfg.robot.max_angular_accel_radps2,
-            lidar_mount_pose=cfg.lidar.mount_pose_robot,
-            legs=cfg.crowd.legs,
-            **kwargs,
-        )
+        return cls(ControllerSpec.from_env(env), **kwargs)
 
     def reset(self, seed: int | None = None) -> None:
         self.tracker.reset()

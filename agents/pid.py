@@ -31,7 +31,7 @@ import numpy as np
 from accompany_gym.config_base import ConfigBase
 from accompany_gym.interaction import equilibrium, zeta_error
 from accompany_gym.perception import PersonTracker
-from agents.base import controller_args, tracker_for_env
+from agents.base import ControllerSpec
 
 
 @dataclass(frozen=True)
@@ -66,36 +66,29 @@ class PidPolicy:
 
     def __init__(
         self,
-        rho_d_m: float,
-        alpha_d_rad: float,
-        control_point_offset_m: float,
-        ctrl_dt_s: float,
-        max_speed_mps: float,
-        max_turn_rate_radps: float,
+        spec: ControllerSpec,
         feedforward: bool = True,
         gains: PidGains | None = None,
-        use_privileged: bool = False,
+        use_privileged: bool | None = None,
         tracker: PersonTracker | None = None,
     ) -> None:
+        self.spec = spec
         self.rho_d, self.alpha_d, self.d, self.dt = (
-            rho_d_m,
-            alpha_d_rad,
-            control_point_offset_m,
-            ctrl_dt_s,
+            spec.rho_d_m,
+            spec.alpha_d_rad,
+            spec.control_point_offset_m,
+            spec.ctrl_dt_s,
         )
-        self.u_max = np.array([max_speed_mps, max_turn_rate_radps])
+        self.u_max = np.array([spec.max_speed_mps, spec.max_turn_rate_radps])
         self.feedforward = feedforward
         self.gains = gains or (PidGains() if feedforward else PidGains.no_feedforward())
-        self.use_privileged = use_privileged
-        self.tracker = tracker or PersonTracker(ctrl_dt_s, control_point_offset_m)
+        self.use_privileged = spec.privileged if use_privileged is None else use_privileged
+        self.tracker = tracker or spec.person_tracker()
         self.reset()
 
     @classmethod
     def for_env(cls, env: Any, **kwargs: Any) -> PidPolicy:
-        cfg = env.unwrapped.cfg
-        kwargs.setdefault("use_privileged", cfg.observation == "privileged")
-        kwargs.setdefault("tracker", tracker_for_env(env))
-        return cls(**controller_args(env), **kwargs)
+        return cls(ControllerSpec.from_env(env), **kwargs)
 
     def reset(self, seed: int | None = None) -> None:
         self.tracker.reset()

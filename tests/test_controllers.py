@@ -294,3 +294,67 @@ def test_scene_metrics_and_outcome_from_a_hand_made_log():
     assert m["fits_fraction"] == pytest.approx(0.5)
     assert m["in_formation_where_fits"] == pytest.approx(3 / 5)  # steps 0, 2, 4 of 0..8
     assert episode_outcome(log) == "collision:bystander"
+
+
+def test_the_controller_spec_is_the_envs_config_and_every_controller_is_built_from_it():
+    """One description of the robot and the scene (agents.base.ControllerSpec): read from an
+    env's config, and what the MPC, the PID and the baselines hold."""
+    from accompany_gym.sensors.lidar import beam_angles
+    from agents import make_policy
+    from agents.base import ControllerSpec
+    from agents.mpc import MpcPolicy
+    from agents.mpc.safety import SafetyConfig
+
+    env = gym.make("SideBySideCrowd-v0", robot={"radius_m": 0.3}, formation={"rho_d_m": 1.2})
+    cfg = env.unwrapped.cfg
+    spec = ControllerSpec.from_env(env)
+    assert (spec.rho_d_m, spec.robot_radius_m) == (1.2, 0.3)
+    assert spec.alpha_d_rad == cfg.formation.alpha_d_rad
+    assert spec.max_speed_mps == cfg.robot.max_speed_mps
+    assert spec.person_radius_m == cfg.person.radius_m
+    np.testing.assert_array_equal(spec.lidar_angles, beam_angles(cfg.lidar))
+    assert spec.tracker_sample_period_s == max(1.0 / cfg.emtm.rate_hz, cfg.sim_dt_s)
+    assert spec.legs == cfg.crowd.legs and spec.privileged is False
+    for name in ("mpc-adaptive", "pid", "orca", "dwa"):
+        pol = make_policy(name, env)
+        assert pol.spec.rho_d_m == 1.2 and pol.spec.robot_radius_m == 0.3, name
+        assert pol.tracker.tau == spec.tracker_sample_period_s
+    assert make_policy("mpc-adaptive", env).shield.r_robot == 0.3
+    # Without a LiDAR model the parts that need one say what to do.
+    bare = spec.replace(lidar_angles=None)
+    with pytest.raises(ValueError, match="LiDAR's beam angles.*ControllerSpec.from_env"):
+        MpcPolicy(bare, safety=SafetyConfig())
+    plain = MpcPolicy(bare)  # no safety rows, no shield: needs no LiDAR
+    assert plain.safety is None and plain.shield is None
+    obs, _ = env.reset(seed=0)
+    plain.reset()
+    action, _ = plain.predict(obs)
+    assert action.shape == (2,) and np.all(np.isfinite(action))
+
+
+def test_the_policy_registry_takes_new_names_and_refuses_taken_ones():
+    from agents import POLICIES, make_policy, register_policy
+    from agents.scripted import SlotPursuitPolicy
+
+    with pytest.raises(ValueError, match="unknown policy 'nope'.*mpc-adaptive"):
+        make_policy("nope", "SideBySide-v0")
+    for taken in ("mpc", "mpc-ltv", "pid"):
+        with pytest.raises(ValueError, match="registered already"):
+            register_policy(taken, lambda env, **kw: None, "x")
+    with pytest.raises(ValueError, match=r"\.npz"):
+        register_policy("mine.npz", lambda env, **kw: None, "x")
+    built = []
+
+    def build(env, **kwargs):
+        built.append(kwargs)
+        return SlotPursuitPolicy.for_env(env)
+
+    register_policy("test-slow-pursuit", build, "a test's own controller")
+    try:
+        pol = make_policy("test-slow-pursuit", "SideBySide-v0", lookahead=1.0)
+        assert pol.policy_name == "test-slow-pursuit" and built == [{"lookahead": 1.0}]
+        assert POLICIES["test-slow-pursuit"] == "a test's own controller"
+    finally:
+        from agents import _REGISTRY
+
+        del _REGISTRY["test-slow-pursuit"], POLICIES["test-slow-pursuit"]

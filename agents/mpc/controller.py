@@ -23,7 +23,7 @@ from accompany_gym.interaction import zeta_error
 from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
-from agents.base import controller_args, tracker_for_env
+from agents.base import ControllerSpec
 from agents.formation import Footsteps, StaticReturns, slot_obstacles
 from agents.mpc.ltv import PlanLinearizer, shifted_plan
 from agents.mpc.model import augment, operating_point, relinearize
@@ -77,47 +77,43 @@ class MpcPolicy:
     """Feed-forward + incremental MPC on the env's sensor observation.
 
     Args:
-        rho_d_m, alpha_d_rad: the desired formation.
-        control_point_offset_m: the robot's d.
-        ctrl_dt_s: control period.
-        max_speed_mps, max_turn_rate_radps: the robot's limits (the action's scale).
+        spec: the robot and the scene (:class:`agents.base.ControllerSpec`: the formation,
+            d, the control period, the limits, the sizes, the LiDAR's geometry).
         config: MPC parameters.
-        use_privileged: read ``zeta`` and ``person_velocity`` from a privileged observation
-            (upper-bound ablation) instead of estimating them.
-        tracker: perception; built with defaults when None.
+        tracker: perception; ``spec.person_tracker()`` when None.
         avoidance: an optional object with ``turn_rate(obs, dt) -> w_ob`` added after the MPC
             (paper eqs. 11-13).
+        safety: soft safety constraints in the QP (agents/mpc/safety.py); need the LiDAR.
+        shield: the braking shield (agents/mpc/shield.py); needs the LiDAR.
         obstacle_tracker: a :class:`agents.tracking.MultiTargetTracker` of the LiDAR clusters;
             with ``safety.predict_motion`` the soft constraints predict the tracked obstacles
             along their velocities (agents/mpc/safety.py).
         supervisor: an :class:`agents.formation.FormationSupervisor` that picks the side and
-            the standstill each step (the adaptive formation); None keeps ``alpha_d_rad``.
+            the standstill each step (the adaptive formation); None keeps the spec's side.
+        use_privileged: read ``zeta`` and ``person_velocity`` from a privileged observation
+            (upper-bound ablation) instead of estimating them; None: ``spec.privileged``.
     """
 
     def __init__(
         self,
-        rho_d_m: float,
-        alpha_d_rad: float,
-        control_point_offset_m: float,
-        ctrl_dt_s: float,
-        max_speed_mps: float,
-        max_turn_rate_radps: float,
+        spec: ControllerSpec,
         config: MpcConfig | None = None,
-        use_privileged: bool = False,
+        *,
         tracker: PersonTracker | None = None,
         avoidance: Any = None,
         safety: SafetyConfig | None = None,
-        lidar_angles: np.ndarray | None = None,
-        lidar_max_range_m: float = 10.0,
-        lidar_mount_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-        robot_radius_m: float = 0.25,
-        person_radius_m: float = 0.2,
         shield: ShieldConfig | None = None,
-        max_accel_mps2: float = 3.0,
-        max_angular_accel_radps2: float = 6.0,
         obstacle_tracker: Any = None,
         supervisor: Any = None,
+        use_privileged: bool | None = None,
     ) -> None:
+        self.spec = spec
+        rho_d_m, alpha_d_rad = spec.rho_d_m, spec.alpha_d_rad
+        control_point_offset_m, ctrl_dt_s = spec.control_point_offset_m, spec.ctrl_dt_s
+        max_speed_mps, max_turn_rate_radps = spec.max_speed_mps, spec.max_turn_rate_radps
+        robot_radius_m, person_radius_m = spec.robot_radius_m, spec.person_radius_m
+        lidar_max_range_m, lidar_mount_pose = spec.lidar_max_range_m, spec.lidar_mount_pose
+        use_privileged = spec.privileged if use_privileged is None else use_privileged
         self.cfg = config or MpcConfig()
         self.rho_d = rho_d_m
         self.alpha_d = alpha_d_rad
@@ -138,7 +134,7 @@ class MpcPolicy:
         self.u_min = -self.u_max
         self._u_max = (float(max_speed_mps), float(max_turn_rate_radps))
         self.use_privileged = use_privileged
-        self.tracker = tracker or PersonTracker(ctrl_dt_s, control_point_offset_m)
+        self.tracker = tracker or spec.person_tracker()
         self.avoidance = avoidance
         c = self.cfg
         self.condenser = Condenser(c.horizon_pred, c.horizon_ctrl)
@@ -156,10 +152,7 @@ class MpcPolicy:
             self.qp_layout: tuple[np.ndarray, np.ndarray | None] = (a_base, None)
             self.qp = make_qp(c, a_base)
         else:
-            if lidar_angles is None:
-                raise ValueError(
-                    "safety constraints need the LiDAR beam angles (use MpcPolicy.for_env)"
-                )
+            lidar_angles = spec.require_lidar("the MPC's safety constraints")
             self.safety = SafetyRows(
                 safety,
                 c.horizon_pred,
@@ -198,8 +191,7 @@ class MpcPolicy:
         self._robot_pose_odom: tuple[float, float, float] | None = None
         self.shield: BrakingShield | None = None
         if shield is not None:
-            if lidar_angles is None:
-                raise ValueError("the shield needs the LiDAR beam angles (use MpcPolicy.for_env)")
+            lidar_angles = spec.require_lidar("the braking shield")
             self.shield = BrakingShield(
                 shield,
                 np.asarray(lidar_angles, dtype=np.float64),
@@ -207,8 +199,8 @@ class MpcPolicy:
                 robot_radius_m,
                 person_radius_m,
                 ctrl_dt_s,
-                max_accel_mps2,
-                max_angular_accel_radps2,
+                spec.max_accel_mps2,
+                spec.max_angular_accel_radps2,
                 lidar_mount_pose,
             )
         self._shield_input: (
@@ -219,33 +211,21 @@ class MpcPolicy:
 
     @classmethod
     def for_env(cls, env: Any, **kwargs: Any) -> MpcPolicy:
-        """Reads the formation, limits, d and control period from a SideBySide env."""
-        cfg = env.unwrapped.cfg
-        kwargs.setdefault("use_privileged", cfg.observation == "privileged")
+        """The MPC for a SideBySide env (:meth:`ControllerSpec.from_env`); with
+        ``safety.predict_motion`` it builds the LiDAR tracker too."""
+        spec = ControllerSpec.from_env(env)
         safety = kwargs.get("safety")
-        if safety is not None or kwargs.get("shield") is not None:
-            from accompany_gym.sensors.lidar import beam_angles
+        if safety is not None and safety.predict_motion:
+            from agents.tracking import MultiTargetTracker, TrackerConfig
 
-            if safety is not None and safety.predict_motion:
-                from agents.tracking import MultiTargetTracker, TrackerConfig
-
-                kwargs.setdefault(
-                    "obstacle_tracker",
-                    MultiTargetTracker(
-                        beam_angles(cfg.lidar), cfg.lidar.max_range_m,
-                        TrackerConfig(pair_legs=cfg.crowd.legs), cfg.lidar.mount_pose_robot,
-                    ),
-                )
-
-            kwargs.setdefault("lidar_angles", beam_angles(cfg.lidar))
-            kwargs.setdefault("lidar_max_range_m", cfg.lidar.max_range_m)
-            kwargs.setdefault("lidar_mount_pose", cfg.lidar.mount_pose_robot)
-            kwargs.setdefault("robot_radius_m", cfg.robot.radius_m)
-            kwargs.setdefault("person_radius_m", cfg.person.radius_m)
-            kwargs.setdefault("max_accel_mps2", cfg.robot.max_accel_mps2)
-            kwargs.setdefault("max_angular_accel_radps2", cfg.robot.max_angular_accel_radps2)
-        kwargs.setdefault("tracker", tracker_for_env(env))
-        return cls(**controller_args(env), **kwargs)
+            kwargs.setdefault(
+                "obstacle_tracker",
+                MultiTargetTracker(
+                    spec.require_lidar("the obstacle tracker"), spec.lidar_max_range_m,
+                    TrackerConfig(pair_legs=spec.legs), spec.lidar_mount_pose,
+                ),
+            )
+        return cls(spec, **kwargs)
 
     # ------------------------------------------------------------------ protocol
 
