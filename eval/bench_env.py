@@ -182,6 +182,53 @@ def bench_floor(num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5) -
     return {"steps_per_s": float(np.median(rates)), "steps_per_s_best": float(np.max(rates))}
 
 
+class _ContractOnly(gym.Env):
+    """The Gymnasium contract alone: the env's observation and ``info`` (same keys, shapes and
+    dtypes) built fresh each step from fixed numbers, the action checked; nothing simulated."""
+
+    def __init__(self, num_beams: int) -> None:
+        env = make_env(num_beams).unwrapped
+        self._obs, self._info = env.reset(seed=0)
+        self.observation_space = env.observation_space
+        self.action_space = env.action_space
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        return self._fresh()
+
+    def _fresh(self) -> tuple[dict, dict]:
+        obs = {k: v.copy() for k, v in self._obs.items()}
+        info = {
+            k: (v.copy() if isinstance(v, np.ndarray) else dict(v) if isinstance(v, dict) else v)
+            for k, v in self._info.items()
+        }
+        return obs, info
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (2,):
+            raise ValueError("action must have shape (2,)")
+        obs, info = self._fresh()
+        return obs, 0.0, False, False, info
+
+
+def bench_contract(num_beams: int, n_steps: int, repeats: int = 5) -> dict[str, float]:
+    """Steps/s of :class:`_ContractOnly` behind the wrappers ``gym.make`` adds."""
+    from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
+
+    env = OrderEnforcing(PassiveEnvChecker(_ContractOnly(num_beams)))
+    env.reset(seed=0)
+    action = np.zeros(2, np.float32)
+    chunk = max(1, n_steps // repeats)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(chunk):
+            env.step(action)
+        rates.append(chunk / (time.perf_counter() - t0))
+    return {"steps_per_s": float(np.median(rates))}
+
+
 #: The crowd scenes timed against SideBySide-v0 (the replay: everybody in its first window).
 CROWD_SCENES = (
     "SideBySideCrowd-v0",
@@ -226,6 +273,21 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         results[f"floor_{beams}"] = f
         ours = results[f"env_{beams}"]["steps_per_s_no_reset"]
         print(f"{beams:>6} {f['steps_per_s']:>14.0f} {ours:>15.0f} {ours / f['steps_per_s']:>5.2f}x")
+    print()
+    print("What a step may cost beyond the floor at the issue's targets (0.6x at 64 beams, 0.8x")
+    print("at 360), and what the Gymnasium contract alone costs (the same observation and info")
+    print("built fresh each step behind gym.make's wrappers, nothing simulated), in this run:")
+    print(f"{'beams':>6} {'target':>7} {'budget [us]':>12} {'env now [us]':>13} {'contract [us]':>14}")
+    for beams, target in ((64, 0.6), (360, 0.8)):
+        floor_us = 1e6 / results[f"floor_{beams}"]["steps_per_s"]
+        env_us = 1e6 / results[f"env_{beams}"]["steps_per_s_no_reset"]
+        c = bench_contract(beams, n_steps)
+        results[f"contract_{beams}"] = c
+        budget = floor_us / target - floor_us
+        print(
+            f"{beams:>6} {target:>6.1f}x {budget:>12.1f} {env_us - floor_us:>13.1f} "
+            f"{1e6 / c['steps_per_s']:>14.1f}"
+        )
     print()
     print("Crowd scenes at 64 beams (bystanders on navground, one decision per physics step),")
     print("as a ratio to SideBySide-v0 at 64 beams in this run (target >= 0.5x and 4,000 steps/s):")

@@ -209,3 +209,26 @@ def test_scenes_companion_flag_reaches_the_env(monkeypatch):
         {"random_track": True, "person": {"companion": True}},
         None,
     ]
+
+
+def test_the_contract_only_env_has_the_envs_observation_and_info_layout():
+    """eval.bench_env times the Gymnasium contract alone with _ContractOnly: it must build the
+    env's own observation and info (keys, shapes, dtypes), fresh each step."""
+    from eval.bench_env import _ContractOnly, make_env
+
+    real = make_env(64)
+    real.reset(seed=1)
+    obs, _, _, _, info = real.step(np.zeros(2, np.float32))
+    contract = _ContractOnly(64)
+    contract.reset(seed=1)
+    o1, _, _, _, i1 = contract.step(np.zeros(2, np.float32))
+    o2, _, _, _, i2 = contract.step(np.zeros(2, np.float32))
+    assert o1.keys() == obs.keys() and i1.keys() == info.keys()
+    for k in obs:
+        assert (o1[k].shape, o1[k].dtype) == (obs[k].shape, obs[k].dtype), k
+        assert o1[k] is not o2[k]  # fresh arrays, as the env returns
+    for k, v in info.items():
+        assert type(i1[k]) is type(v), k
+        if isinstance(v, np.ndarray):
+            assert i1[k].shape == v.shape and i1[k] is not i2[k], k
+    assert contract.observation_space.contains(o1)
