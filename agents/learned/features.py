@@ -58,20 +58,23 @@ class FeatureSpec(ConfigBase):
 
     @classmethod
     def for_env(cls, env: Any, lidar_sectors: int = 16) -> FeatureSpec:
-        cfg = env.unwrapped.cfg
-        layout = ObservationLayout.from_config(cfg)
+        from agents.base import ControllerSpec
+
+        layout = ObservationLayout.from_config(env.unwrapped.cfg)
+        c = ControllerSpec.from_env(env)  # the one reading of the robot and the scene
+        assert c.tracker_sample_period_s is not None
         return cls(
             version=FEATURE_VERSION,
             num_beams=layout.num_beams,
             lidar_max_range_m=layout.lidar_max_range_m,
             lidar_sectors=lidar_sectors,
-            rho_d_m=cfg.formation.rho_d_m,
-            alpha_d_rad=cfg.formation.alpha_d_rad,
-            control_point_offset_m=cfg.robot.control_point_offset_m,
-            ctrl_dt_s=cfg.ctrl_dt_s,
-            max_speed_mps=cfg.robot.max_speed_mps,
-            max_turn_rate_radps=cfg.robot.max_turn_rate_radps,
-            tracker_sample_period_s=max(1.0 / cfg.emtm.rate_hz, cfg.sim_dt_s),
+            rho_d_m=c.rho_d_m,
+            alpha_d_rad=c.alpha_d_rad,
+            control_point_offset_m=c.control_point_offset_m,
+            ctrl_dt_s=c.ctrl_dt_s,
+            max_speed_mps=c.max_speed_mps,
+            max_turn_rate_radps=c.max_turn_rate_radps,
+            tracker_sample_period_s=c.tracker_sample_period_s,
         )
 
     def mismatch(self, other: FeatureSpec) -> list[str]:
