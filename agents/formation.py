@@ -131,8 +131,9 @@ class FormationConfig(ConfigBase):
                 f"FormationConfig.static_share is a share of a cluster's returns, in (0, 1]; "
                 f"got {self.static_share}"
             )
-        if self.fit_margin_m < 0:
-            raise ConfigError(f"FormationConfig.fit_margin_m must be >= 0 m, got {self.fit_margin_m}")
+        for name in ("fit_margin_m", "rejoin_clear_m", "follow_clearance_m"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"FormationConfig.{name} must be >= 0 m, got {getattr(self, name)}")
         if self.walk_speed_mps < self.stop_speed_mps:
             raise ConfigError(
                 f"FormationConfig.walk_speed_mps ({self.walk_speed_mps}) must be >= "

@@ -368,6 +368,9 @@ def test_slot_obstacles_count_walkers_only_where_structure_confines():
     assert len(corridor) == len(near_wall) + 1  # 1 m from the slot: the walker blocks it
     with pytest.raises(ConfigError, match="static_share"):
         FormationConfig(static_share=1.5)
+    for name in ("rejoin_clear_m", "follow_clearance_m"):
+        with pytest.raises(ConfigError, match=f"{name} must be >= 0"):
+            FormationConfig(**{name: -0.1})
 
 
 def test_a_passer_by_in_the_open_is_no_doorway():

@@ -321,7 +321,8 @@ class MpcPolicy:
             return self._finish(u, (0.0, 0.0), 0.0, t0)
 
         if self.supervisor is not None:
-            decision = self.supervisor.update(zeta, u_h, *self._room_input(obs))
+            room_points, room_person = self._room_input(obs)
+            decision = self.supervisor.update(zeta, u_h, room_points, room_person)
             st.formation = decision.mode
             self._follow_side(decision.alpha_d_rad, zeta[1])
             if decision.hold:  # a standing or pivoting person, at a comfortable distance
@@ -339,7 +340,7 @@ class MpcPolicy:
                 st.mode, st.status = "single-file", "in the person's footsteps"
                 v, w = fs.command(
                     self._robot_pose_odom, u_h[0], zeta[0], self._u_max,
-                    None if self.safety is None else self._returns(obs, self._person_in_robot(obs)),
+                    None if room_person is None else self._returns(obs, room_person),
                     self.r_robot,
                 )
                 out = self._finish(self._toward(v, w), (0.0, 0.0), 0.0, t0)
