@@ -28,7 +28,7 @@ class PolicyEntry:
 
 
 _REGISTRY: dict[str, PolicyEntry] = {}
-#: Each name is one controller (``make_policy``); "mpc" is the one alias (see ``resolve``).
+#: Each name is one controller (``make_policy``); "mpc" is a second name of "mpc-robust".
 POLICIES: dict[str, str] = {}
 
 
@@ -49,16 +49,12 @@ def register_policy(
     POLICIES[name] = description
 
 
-def resolve(name: str, env: Any) -> str:
-    """The controller a name builds for ``env``: the alias ``"mpc"`` becomes ``"mpc-robust"``
-    when the scenario has obstacles, else ``"mpc-exact"``; every other name is itself."""
-    if name != "mpc":
-        return name
-    if isinstance(env, str):
-        from accompany_gym.policy import PolicyTarget
-
-        env = PolicyTarget.for_id(env)
-    return "mpc-robust" if _has_obstacles(env.unwrapped.cfg) else "mpc-exact"
+def resolve(name: str, env: Any = None) -> str:
+    """The controller a name builds: ``"mpc"``, the expert, is ``"mpc-robust"`` in every
+    scenario; every other name is itself. (``env`` is accepted for compatibility: until
+    0.9 the alias became ``"mpc-exact"`` when the scenario had no obstacles; with the braking
+    shield passing safe commands on untouched the two track the paper's walks alike.)"""
+    return "mpc-robust" if name == "mpc" else name
 
 
 def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
@@ -68,9 +64,9 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     config ``gym.make`` would use, no simulator built) or an
     :class:`accompany_gym.policy.PolicyTarget`.
 
-    ``name`` is one of :data:`POLICIES` (each one controller; the alias ``"mpc"`` resolves per
-    scenario, :func:`resolve`; the built policy's ``policy_name`` says which) or a bundle path
-    (.npz). ``solver_time_limit_s`` caps each QP solve of an MPC in wall time (on a robot).
+    ``name`` is one of :data:`POLICIES` (each one controller; ``"mpc"``, the expert, is
+    ``"mpc-robust"``, :func:`resolve`; the built policy's ``policy_name`` says so) or a bundle
+    path (.npz). ``solver_time_limit_s`` caps each QP solve of an MPC in wall time (on a robot).
     """
     if isinstance(env, str):
         from accompany_gym.policy import PolicyTarget
@@ -80,7 +76,7 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
         raise TypeError(
             f"make_policy needs a SideBySide env, a registered env id or a PolicyTarget, got {env!r}"
         )
-    resolved = resolve(name, env)
+    resolved = resolve(name)
     entry = _REGISTRY.get(resolved)
     if entry is None and not resolved.endswith(".npz"):
         raise ValueError(
@@ -212,20 +208,7 @@ def _bundle(name: str, env: Any) -> Any:
     return LearnedPolicy(PolicyBundle.load(path), env, make_base=make_policy)
 
 
-def _has_obstacles(cfg: Any) -> bool:
-    o = cfg.scenario.obstacles
-    return bool(
-        o.circles_world
-        or o.segments_world
-        or o.boxes_world
-        or o.on_path
-        or o.random_circles
-        or o.random_boxes
-        or o.random_moving
-    )
-
-
-POLICIES["mpc"] = "the expert: mpc-robust when the scenario has obstacles, else mpc-exact"
+POLICIES["mpc"] = "the expert: mpc-robust, in every scenario"
 for _name, _description in (
     ("mpc-exact", "feed-forward + incremental MPC at the exact operating point (no avoidance)"),
     (

@@ -226,7 +226,7 @@ def test_the_plan_mpc_drives_an_episode_and_its_prediction_follows_the_motion():
     """In closed loop on SideBySideLine-v0 (privileged state, so only the model is judged): the
     plan's predicted zeta, 10 steps ahead, against the zeta the env then reached."""
     env = gym.make("SideBySideLine-v0", observation="privileged")
-    policy = make_policy("mpc", env, config=MpcConfig(linearization="plan"))
+    policy = make_policy("mpc-exact", env, config=MpcConfig(linearization="plan"))
     obs, _ = env.reset(seed=5)
     preds, zetas = {}, []
     for k in range(300):
@@ -243,18 +243,16 @@ def test_the_plan_mpc_drives_an_episode_and_its_prediction_follows_the_motion():
     assert len(errs) > 250 and float(np.median(errs)) < 0.02
 
 
-@pytest.mark.parametrize(
-    "env_id, resolved", [("SideBySide-v0", "mpc-robust"), ("SideBySideLine-v0", "mpc-exact")]
-)
-def test_each_name_is_one_controller_and_the_mpc_alias_says_which(env_id, resolved):
+@pytest.mark.parametrize("env_id", ["SideBySide-v0", "SideBySideLine-v0"])
+def test_each_name_is_one_controller_and_mpc_is_the_robust_one_everywhere(env_id):
     from agents import POLICIES, resolve
 
-    assert resolve("mpc", env_id) == resolved
+    assert resolve("mpc") == "mpc-robust"
     runs = {}
-    for name in ("mpc", resolved):
+    for name in ("mpc", "mpc-robust"):
         env = gym.make(env_id)
         policy = make_policy(name, env)
-        assert policy.policy_name == resolved
+        assert policy.policy_name == "mpc-robust"
         obs, _ = env.reset(seed=7)
         actions = []
         for _ in range(120):
@@ -262,10 +260,10 @@ def test_each_name_is_one_controller_and_the_mpc_alias_says_which(env_id, resolv
             actions.append(action)
             obs, *_ = env.step(action)
         runs[name] = np.array(actions)
-    assert np.array_equal(runs["mpc"], runs[resolved])  # the alias is that controller, bit for bit
+    assert np.array_equal(runs["mpc"], runs["mpc-robust"])  # one controller, bit for bit
     for name in POLICIES:
-        if name not in ("bc", "dagger"):
-            assert make_policy(name, env_id).policy_name == resolve(name, env_id)
+        if name not in ("bc", "dagger", "mpc"):
+            assert make_policy(name, env_id).policy_name == name
     ltv = make_policy("mpc-ltv", env_id)
     assert ltv.cfg.linearization == "plan" and ltv.shield is not None and ltv.safety is not None
     with pytest.raises(ValueError, match="mpc-exact, mpc-robust, mpc-ltv"):
@@ -276,8 +274,8 @@ def test_a_diverging_nominal_falls_back_to_the_operating_point_model_for_that_st
     """If the plan's nominal leaves eq. 3's domain (non-finite), the step is planned with the
     operating-point model instead of crashing the episode, and the count says so."""
     env = gym.make("SideBySideLine-v0", observation="privileged")
-    ltv = make_policy("mpc", env, config=MpcConfig(linearization="plan"))
-    ref = make_policy("mpc", env)
+    ltv = make_policy("mpc-exact", env, config=MpcConfig(linearization="plan"))
+    ref = make_policy("mpc-exact", env)
     obs, _ = env.reset(seed=1)
     for _ in range(30):  # the same episode prefix for both
         action, _ = ltv.predict(obs)

@@ -127,7 +127,7 @@ def test_qp_rejects_wrong_sizes_instead_of_printing():
 
 def test_incremental_law_and_plan_respect_bounds():
     env = gym.make("SideBySideSpeedSteps-v0", noise_free=True)
-    pol = make_policy("mpc", env)
+    pol = make_policy("mpc-exact", env)
     obs, info = env.reset(seed=0)
     u_prev = None
     max_jump = np.zeros(2)
@@ -155,7 +155,7 @@ def test_incremental_law_and_plan_respect_bounds():
 
 def test_fallback_on_failed_solves_then_safe_stop():
     env = gym.make("SideBySideLine-v0", noise_free=True)
-    pol = make_policy("mpc", env)
+    pol = make_policy("mpc-exact", env)
     obs, _ = env.reset(seed=0)
     for _ in range(30):
         obs, *_ = env.step(pol.predict(obs)[0])
@@ -181,7 +181,7 @@ def test_fallback_on_failed_solves_then_safe_stop():
 
 def test_never_returns_non_finite_commands_on_hostile_observations():
     env = gym.make("SideBySideLine-v0")
-    pol = make_policy("mpc", env)
+    pol = make_policy("mpc-exact", env)
     obs, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
     for k in range(300):

@@ -71,7 +71,7 @@ def test_inside_the_margin_it_may_move_away_but_not_closer():
     s = _shield()
     scan = _wall_scan(0.3)  # 0.05 m from the robot's surface, inside the margin
     v_back, _ = s.filter(-0.3, 0.0, 0.0, 0.0, scan, None, (0.0, 0.0))
-    assert v_back == pytest.approx(-0.1)  # reverse, at the drive's one-step limit
+    assert v_back == -0.3 and not s.active  # safe: passed on, the drive limits it
     v_fwd, _ = s.filter(0.5, 0.0, 0.0, 0.0, scan, None, (0.0, 0.0))
     assert v_fwd == 0.0
 
@@ -104,7 +104,7 @@ def test_early_exit_gives_the_choice_of_scoring_every_candidate():
     """filter() scores the command alone first and stops when it is safe; the choice must be
     the one made from all candidates' scores (first safe, else the most clearance)."""
     rng = np.random.default_rng(7)
-    s = _shield()
+    s = _shield(evade_speed_mps=0.0)
     caster = RayCaster(ANGLES, 10.0)
     braked = kept = 0
     for _ in range(200):
@@ -128,8 +128,63 @@ def test_early_exit_gives_the_choice_of_scoring_every_candidate():
         score = s.scores(cands, w_t, px[keep], py[keep], person, vel)
         ok = np.flatnonzero(score >= 0)
         i = int(ok[0]) if len(ok) else int(np.argmax(score))
-        assert (v, w) == (float(cands[i]), float(w_t))
+        # A safe command is passed on as it came (the drive limits it).
+        assert (v, w) == ((v_cmd, w_cmd) if i == 0 else (float(cands[i]), float(w_t)))
         assert s.active == (i != 0)
         braked += i != 0
         kept += i == 0
     assert braked >= 10 and kept >= 10  # both branches exercised
+
+
+def _random_scene(rng, caster):
+    circles = rng.uniform([-1.5, -1.5], [3.0, 1.5], size=(3, 2))
+    r = caster.cast((0.0, 0.0, 0.0), circles, rng.uniform(0.1, 0.4, 3), np.zeros((0, 4)))
+    ranges = np.where(np.isfinite(r), r, 10.0).astype(np.float32)
+    person = (rng.uniform(-0.2, 1.2), rng.uniform(-0.8, 0.8), rng.uniform(-math.pi, math.pi))
+    vel = (rng.uniform(0, 1.5), rng.uniform(-0.5, 0.5))
+    return ranges, person, vel
+
+
+def test_it_backs_away_only_when_no_forward_speed_is_safe_and_then_safely():
+    """Against the shield's own scores, recomputed: an evasion happens only when every forward
+    candidate fails, at the slowest reverse speed whose braking path is safe; without the
+    evasion (evade_speed_mps=0) the same scenes give the most-clearance forward speed."""
+    rng = np.random.default_rng(3)
+    s, s0 = _shield(), _shield(evade_speed_mps=0.0)
+    caster = RayCaster(ANGLES, 10.0)
+    evaded = 0
+    for _ in range(400):
+        ranges, person, vel = _random_scene(rng, caster)
+        v_prev, w_prev = rng.uniform(-0.1, 0.1), rng.uniform(-1, 1)
+        v_cmd, w_cmd = v_prev + rng.uniform(0.0, 0.3), w_prev + rng.uniform(-0.3, 0.3)
+        v, w = s.filter(v_cmd, w_cmd, v_prev, w_prev, ranges, person, vel)
+        v0, _ = s0.filter(v_cmd, w_cmd, v_prev, w_prev, ranges, person, vel)
+        rr = ranges.astype(np.float64)
+        px, py = rr * np.cos(ANGLES), rr * np.sin(ANGLES)
+        keep = (rr < 10.0) & (np.hypot(px - person[0], py - person[1]) > 0.5)
+        v_lo, v_hi = v_prev - A * DT, v_prev + A * DT
+        v_t = min(max(v_cmd, v_lo), v_hi)
+        w_t = min(max(w_cmd, w_prev - 6.0 * DT), w_prev + 6.0 * DT)
+        stop = min(max(0.0, v_lo), v_hi)
+        fwd = np.linspace(v_t, stop, CFG.candidates)
+        fwd_ok = (s.scores(fwd, w_t, px[keep], py[keep], person, vel) >= 0).any()
+        if v < min(stop, v_t) - 1e-12:  # backed away
+            evaded += 1
+            assert not fwd_ok and s.evasions == evaded
+            assert v >= max(v_lo, -0.5) - 1e-12
+            # The slowest safe one of the reverse candidates, scored together.
+            rev = np.linspace(stop, max(v_lo, -0.5), CFG.candidates)[1:]
+            sc = s.scores(rev, w_t, px[keep], py[keep], person, vel)
+            j = int(np.flatnonzero(rev == v)[0])
+            assert sc[j] >= 0 and not (sc[:j] >= 0).any()
+        else:
+            assert v == v0  # no evasion: the same choice as without it
+    assert evaded >= 3  # the branch was exercised
+
+
+def test_no_backing_away_without_eyes_behind():
+    front = np.linspace(-math.pi / 2, math.pi / 2, 181)  # a 180-degree LiDAR
+    s = BrakingShield(ShieldConfig(), front, 10.0, 0.25, 0.2, DT, A, 6.0)
+    assert not s.sees_all_round and _shield().sees_all_round
+    with pytest.raises(ValueError, match="evade_speed_mps"):
+        ShieldConfig(evade_speed_mps=-0.1)

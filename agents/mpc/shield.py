@@ -16,6 +16,17 @@ fastest of a few slower speeds (down to the hardest reachable braking) that does
 the one that keeps the most clearance. When the robot is already inside a margin, a candidate
 only has to not get closer than it is now, so the robot can still move away or along.
 
+When no forward speed down to the hardest braking is safe (an obstacle or a person closing in
+on a robot that cannot brake away from them) and the LiDAR sees all round, the shield backs
+away instead: the slowest reverse speed, down to ``evade_speed_mps``, whose own braking path
+is safe (``evade_speed_mps = 0`` turns this off).
+
+A safe command is passed on untouched: the drive limits its acceleration anyway, and
+the controller must keep what it asked for. (Handing back the command clipped to one step's
+reach fed the feed-forward's noise into the incremental MPC's state: on
+``SideBySideLine-v0`` the alpha RMSE of ``mpc-robust`` was 0.050 rad against 0.027 without
+the shield.)
+
 Only the speed is changed (the turn rate is the MPC's): braking along the planned arc is
 always available, while a turn computed here would fight the MPC the way eqs. 11-13 do.
 """
@@ -27,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from accompany_gym.config_base import ConfigBase
+from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.observation import ScanPoints
 
 
@@ -46,6 +57,21 @@ class ShieldConfig(ConfigBase):
     sim_dt_s: float = 0.05
     #: LiDAR returns this close to the tracked person are the person's own [m].
     person_exclusion_m: float = 0.5
+    #: Fastest reverse speed the shield backs away at when no forward speed is safe [m/s]
+    #: (0: never; only with an all-round LiDAR).
+    evade_speed_mps: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in (
+            "obstacle_margin_m", "person_margin_m", "person_exclusion_m", "evade_speed_mps"
+        ):
+            if not getattr(self, name) >= 0.0:
+                raise ConfigError(f"ShieldConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("brake_decel_mps2", "brake_angular_decel_radps2", "sim_dt_s"):
+            if not getattr(self, name) > 0.0:
+                raise ConfigError(f"ShieldConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.candidates < 2:
+            raise ConfigError(f"ShieldConfig.candidates must be >= 2, got {self.candidates!r}")
 
 
 class BrakingShield:
@@ -82,10 +108,16 @@ class BrakingShield:
         self.brake_w = min(cfg.brake_angular_decel_radps2, max_angular_accel_radps2)
         self.active = False
         self.activations = 0
+        # Backing away needs eyes behind: beams all round (no gap wider than 0.25 rad).
+        a = np.sort(np.mod(np.asarray(angles, dtype=np.float64) + mount_pose[2], 2 * math.pi))
+        gaps = np.diff(np.concatenate([a, a[:1] + 2 * math.pi])) if len(a) else np.array([7.0])
+        self.sees_all_round = bool(np.max(gaps) <= 0.25)
+        self.evasions = 0
 
     def reset(self) -> None:
         self.active = False
         self.activations = 0
+        self.evasions = 0
 
     def _paths(self, v0: np.ndarray, w0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Braking paths of the candidate speeds ``v0`` (K,): x and y (K, T) and times (T,)."""
@@ -151,7 +183,8 @@ class BrakingShield:
         person_pose: tuple[float, float, float] | None,
         person_velocity: tuple[float, float],
     ) -> tuple[float, float]:
-        """The shielded command; :attr:`active` says whether the speed was reduced."""
+        """The shielded command; :attr:`active` says whether the speed was changed (a safe
+        command is returned as it came)."""
         c = self.cfg
         v_lo, v_hi = v_prev - self.a * self.dt, v_prev + self.a * self.dt
         v_t = min(max(v_cmd, v_lo), v_hi)
@@ -159,28 +192,47 @@ class BrakingShield:
         r = np.asarray(ranges, dtype=np.float64)
         px, py = self.scan.xy(r)
         person_xy = None if person_pose is None else (person_pose[0], person_pose[1])
-        keep = self.scan.returns(r, px, py, person_xy, c.person_exclusion_m)
-        reach = (
-            abs(v_t) * self.dt
-            + v_t * v_t / (2 * self.brake)
-            + self.r_robot
-            + c.obstacle_margin_m
-            + 0.2
-        )
-        keep &= r < reach
+        near = self.scan.returns(r, px, py, person_xy, c.person_exclusion_m)
+        keep = near & (r < self._reach(v_t))
         ox, oy = px[keep], py[keep]
         # The command itself first: it is kept whenever it is safe, and the other candidates
         # (slower, |v| <= |v_t|, so the same time grid) do not change that choice.
         score = self.scores(np.array([v_t]), w_t, ox, oy, person_pose, person_velocity)
         if score[0] >= 0.0:
             self.active = False
-            return float(v_t), float(w_t)
+            return float(v_cmd), float(w_cmd)
         stop = min(max(0.0, v_lo), v_hi)  # the hardest reachable braking
         cands = np.linspace(v_t, stop, max(2, c.candidates))
         score = self.scores(cands, w_t, ox, oy, person_pose, person_velocity)
         ok = np.flatnonzero(score >= 0.0)
-        i = int(ok[0]) if len(ok) else int(np.argmax(score))
+        if len(ok):
+            i = int(ok[0])
+        else:
+            i = int(np.argmax(score))
+            back = max(v_lo, -c.evade_speed_mps)
+            if self.sees_all_round and back < stop - 1e-9:
+                # Backing away, slowest first, checked against the returns its path can reach.
+                rev = np.linspace(stop, back, max(2, c.candidates))[1:]
+                keep = near & (r < self._reach(float(back)))
+                s_rev = self.scores(rev, w_t, px[keep], py[keep], person_pose, person_velocity)
+                ok_rev = np.flatnonzero(s_rev >= 0.0)
+                if len(ok_rev):
+                    self.active = True
+                    self.activations += 1
+                    self.evasions += 1
+                    return float(rev[int(ok_rev[0])]), float(w_t)
         self.active = i != 0
-        if self.active:
-            self.activations += 1
+        if not self.active:
+            return float(v_cmd), float(w_cmd)
+        self.activations += 1
         return float(cands[i]), float(w_t)
+
+    def _reach(self, v: float) -> float:
+        """How far a return can be and still matter to a braking path from speed ``v`` [m]."""
+        return (
+            abs(v) * self.dt
+            + v * v / (2 * self.brake)
+            + self.r_robot
+            + self.cfg.obstacle_margin_m
+            + 0.2
+        )
