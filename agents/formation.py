@@ -573,3 +573,143 @@ def _has_neighbour(a: np.ndarray, b: np.ndarray, r2: float) -> np.ndarray:
                 out[i] = True
                 break
     return out
+
+
+@dataclass(frozen=True)
+class FormationStep:
+    """What :meth:`AdaptiveFormation.step` decided this step.
+
+    ``decision`` is the supervisor's; ``alpha_d_rad`` the bearing the controller regulates to
+    now (it turns towards the decided side at ``side_change_rate_radps``); ``restart_from``
+    the bearing the regulated side restarted at when the decided side changed (the controller's
+    plan belonged to the old one), else None; ``person_in_robot`` the person's pose the slot
+    test used (robot frame), None without a LiDAR model (then there is no single file)."""
+
+    decision: FormationDecision
+    alpha_d_rad: float
+    restart_from: float | None
+    person_in_robot: tuple[float, float, float] | None
+
+
+class AdaptiveFormation:
+    """The adaptive formation as one piece: the supervisor, the person's footsteps (single
+    file), the static-structure filter of its slot test and the regulated side. A controller
+    (``MpcPolicy(supervisor=...)``) and a learner's features (``agents.learned.features``)
+    run the same one on the same perception, so on the same observations they take the same
+    decisions.
+
+    Args:
+        supervisor: the decisions.
+        rho_d_m, alpha_d_rad: the configured formation.
+        ctrl_dt_s: the control period.
+        clusterer: the LiDAR's :class:`agents.avoidance.ScanClusterer` (its scan and the
+            person's exclusion radius); None without a LiDAR model (no single file).
+        robot_radius_m: the robot's radius.
+    """
+
+    def __init__(
+        self,
+        supervisor: FormationSupervisor,
+        rho_d_m: float,
+        alpha_d_rad: float,
+        ctrl_dt_s: float,
+        clusterer: Any = None,
+        robot_radius_m: float = 0.25,
+    ) -> None:
+        self.supervisor = supervisor
+        self.cfg = supervisor.cfg
+        self.rho_d = rho_d_m
+        self.alpha_home = alpha_d_rad
+        self.dt = ctrl_dt_s
+        self.clusterer = clusterer
+        self.robot_radius_m = robot_radius_m
+        self.footsteps = Footsteps(self.cfg)
+        self.static_returns = StaticReturns(self.cfg) if self.cfg.static_filter else None
+        self.reset()
+
+    def reset(self) -> None:
+        self.supervisor.reset()
+        self.footsteps.reset()
+        if self.static_returns is not None:
+            self.static_returns.reset()
+        self._static_key: bytes | None = None
+        self._static_pts: np.ndarray | None = None
+        #: The side decided and the bearing regulated to now.
+        self.alpha_target = self.alpha_home
+        self.alpha_d = self.alpha_home
+        self.last: FormationStep | None = None
+
+    def observe_person(self, person_pose_odom: tuple[float, float, float]) -> None:
+        """Each step with a valid person estimate: the footsteps single file follows."""
+        self.footsteps.extend(person_pose_odom)
+
+    def step(
+        self,
+        obs: dict[str, np.ndarray],
+        t_s: float,
+        zeta: tuple[float, float, float],
+        u_h: tuple[float, float],
+        person_in_robot: tuple[float, float, float],
+        robot_pose_odom: tuple[float, float, float] | None,
+    ) -> FormationStep:
+        """One decision, from this step's estimate: ``zeta``, the person's velocity ``u_h``,
+        their pose in the robot frame and the robot's odometry pose; ``t_s`` the controller's
+        clock (steps x period)."""
+        room_points: np.ndarray | None = None
+        room_person = None
+        if self.clusterer is not None:
+            room_person = person_in_robot
+            static = self.static_returns
+            if static is not None and robot_pose_odom is not None:
+                key = np.asarray(obs["lidar_ranges"]).tobytes()
+                if key != self._static_key:  # a new scan: its clusters that persisted
+                    self._static_key = key
+                    clusters = self.clusterer.segments(
+                        obs["lidar_ranges"], (room_person[0], room_person[1])
+                    )
+                    structure, every = static.update(t_s, clusters, robot_pose_odom)
+                    # The side the slot test looks at first (in single file: the side it left).
+                    side = self.alpha_d if abs(math.sin(self.alpha_d)) > 0.5 else self.alpha_home
+                    self._static_pts = slot_obstacles(
+                        structure, every, room_person, self.rho_d, side, static.cfg.confined_m
+                    )
+                assert self._static_pts is not None
+                room_points = self._static_pts
+            else:
+                room_points = self.returns(obs, room_person)
+        decision = self.supervisor.update(zeta, u_h, room_points, room_person)
+        restart = self._follow(decision.alpha_d_rad, zeta[1])
+        self.last = FormationStep(decision, self.alpha_d, restart, room_person)
+        return self.last
+
+    def returns(
+        self, obs: dict[str, np.ndarray], person: tuple[float, float, float] | None = None
+    ) -> np.ndarray:
+        """The LiDAR's returns (N, 2) in the robot frame, the person's own left out (at
+        ``person``, robot frame; None: none left out)."""
+        assert self.clusterer is not None
+        scan = self.clusterer.scan
+        r = np.asarray(obs["lidar_ranges"], dtype=np.float64)
+        x, y = scan.xy(r)
+        near = None if person is None else (person[0], person[1])
+        keep = scan.returns(r, x, y, near, self.clusterer.clearance)
+        return np.column_stack([x[keep], y[keep]])
+
+    def _follow(self, target: float, alpha_now: float) -> float | None:
+        """Moves the regulated alpha_d towards the decided ``target``: a new target starts
+        the reference at the robot's own bearing (after a pivot it is there already), which
+        then turns towards the target the short way at ``side_change_rate_radps`` (into
+        single file the slot swings round behind the person instead of jumping there).
+        Returns the bearing it restarted at, or None."""
+        restart = None
+        if target != self.alpha_target:
+            self.alpha_target = target
+            restart = wrap_angle(alpha_now)
+            self.alpha_d = restart
+        gap = wrap_angle(target - self.alpha_d)
+        if gap != 0.0:
+            step = float(self.cfg.side_change_rate_radps) * self.dt
+            self.alpha_d = (
+                target if abs(gap) <= step else wrap_angle(self.alpha_d + math.copysign(step, gap))
+            )
+        return restart

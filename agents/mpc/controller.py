@@ -24,7 +24,7 @@ from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
 from agents.base import ControllerSpec
-from agents.formation import Footsteps, StaticReturns, slot_obstacles
+from agents.formation import AdaptiveFormation
 from agents.mpc.ltv import PlanLinearizer, shifted_plan
 from agents.mpc.model import augment, operating_point, relinearize
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
@@ -119,14 +119,8 @@ class MpcPolicy:
         self.alpha_d = alpha_d_rad
         self.alpha_home = alpha_d_rad
         self.supervisor = supervisor
-        #: The person's footsteps, for the supervisor's single file.
-        self.footsteps = Footsteps(supervisor.cfg) if supervisor is not None else None
-        #: Static structure for the supervisor's slot test (passers-by are no doorway).
-        self.static_returns = (
-            StaticReturns(supervisor.cfg)
-            if supervisor is not None and supervisor.cfg.static_filter
-            else None
-        )
+        #: The adaptive formation around the supervisor (built below, with the LiDAR model).
+        self.formation: AdaptiveFormation | None = None
         self.d = control_point_offset_m
         self.r_robot = robot_radius_m
         self.dt = ctrl_dt_s
@@ -185,6 +179,15 @@ class MpcPolicy:
             self._m0 = m0
             self.qp_layout = (a.copy(), mask)  # A's constant part and what may change
             self.qp = make_qp(c, a, a_mask=mask)
+        if supervisor is not None:
+            self.formation = AdaptiveFormation(
+                supervisor,
+                rho_d_m,
+                alpha_d_rad,
+                ctrl_dt_s,
+                self._clusterer if self.safety is not None else None,
+                robot_radius_m,
+            )
         self.obstacle_tracker = obstacle_tracker
         if safety is not None and safety.predict_motion and obstacle_tracker is None:
             raise ValueError("SafetyConfig.predict_motion needs an obstacle_tracker")
@@ -240,15 +243,8 @@ class MpcPolicy:
         self._robot_pose_odom = None
         if self.obstacle_tracker is not None:
             self.obstacle_tracker.reset()
-        if self.supervisor is not None:
-            self.supervisor.reset()
-        self._alpha_target = self.alpha_home
-        if self.footsteps is not None:
-            self.footsteps.reset()
-        if self.static_returns is not None:
-            self.static_returns.reset()
-        self._static_key: bytes | None = None
-        self._static_pts: np.ndarray | None = None
+        if self.formation is not None:
+            self.formation.reset()
         self._set_side(self.alpha_home)
         if self.shield is not None:
             self.shield.reset()
@@ -303,8 +299,8 @@ class MpcPolicy:
             est = self.tracker.update(obs)
             zeta, u_h, valid = est.zeta, est.person_velocity, est.valid
             self._robot_pose_odom = est.robot_pose_odom
-            if self.footsteps is not None and valid:
-                self.footsteps.extend(est.person_pose_odom)
+            if self.formation is not None and valid:
+                self.formation.observe_person(est.person_pose_odom)
             if self.shield is not None:
                 person = relative_pose(est.person_pose_odom, est.robot_pose_odom) if valid else None
                 self._shield_input = (obs["lidar_ranges"], person, u_h)
@@ -320,27 +316,34 @@ class MpcPolicy:
             st.mode, st.status = "person-lost", "no valid person estimate"
             return self._finish(u, (0.0, 0.0), 0.0, t0)
 
-        if self.supervisor is not None:
-            room_points, room_person = self._room_input(obs)
-            decision = self.supervisor.update(zeta, u_h, room_points, room_person)
+        if self.formation is not None:
+            fst = self.formation.step(
+                obs, st.steps * self.dt, zeta, u_h, self._person_in_robot(obs),
+                self._robot_pose_odom,
+            )
+            decision = fst.decision
             st.formation = decision.mode
-            self._follow_side(decision.alpha_d_rad, zeta[1])
+            if fst.restart_from is not None:
+                self._set_side(fst.restart_from)
+            if fst.alpha_d_rad != self.alpha_d:
+                self._steer_side(fst.alpha_d_rad)
+            st.alpha_d = decision.alpha_d_rad  # the side chosen (the metrics judge against it)
             if decision.hold:  # a standing or pivoting person, at a comfortable distance
                 st.mode, st.status = "hold", f"holding still ({decision.mode})"
                 out = self._finish(self._hold(zeta[2]), (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # walking on starts from the twist, like a first step
                 return out
-            fs = self.footsteps
+            fs = self.formation.footsteps
             if (
                 decision.mode == "single-file"
-                and fs is not None
                 and self._robot_pose_odom is not None
                 and fs.safe(zeta[0])
             ):
                 st.mode, st.status = "single-file", "in the person's footsteps"
+                person = fst.person_in_robot
                 v, w = fs.command(
                     self._robot_pose_odom, u_h[0], zeta[0], self._u_max,
-                    None if room_person is None else self._returns(obs, room_person),
+                    None if person is None else self.formation.returns(obs, person),
                     self.r_robot,
                 )
                 out = self._finish(self._toward(v, w), (0.0, 0.0), 0.0, t0)
@@ -349,7 +352,7 @@ class MpcPolicy:
                 return out
             if decision.mode != "side":
                 u_h = (0.0, 0.0)  # closing in on a standing person: take them as standing
-        if self.supervisor is None:
+        if self.formation is None:
             st.alpha_d = self.alpha_d
         c = self.cfg
         t1 = time.perf_counter()
@@ -503,26 +506,6 @@ class MpcPolicy:
             out.append((vx, vy, best.velocity_std_mps))
         return out
 
-    def _follow_side(self, target: float, alpha_now: float) -> None:
-        """Moves the regulated alpha_d towards the supervisor's ``target``: a new target starts
-        the reference at the robot's own bearing (after a pivot it is there already), which
-        then turns towards the target the short way at the supervisor's
-        ``side_change_rate_radps`` (into single file the slot swings round behind the person
-        instead of jumping there)."""
-        assert self.supervisor is not None
-        if target != self._alpha_target:
-            self._alpha_target = target
-            self._set_side(wrap_angle(alpha_now))
-        self.stats.alpha_d = target  # the side chosen (the metrics judge against it)
-        gap = wrap_angle(target - self.alpha_d)
-        if gap == 0.0:
-            return
-        step = float(self.supervisor.cfg.side_change_rate_radps) * self.dt
-        if abs(gap) <= step:
-            self._steer_side(target)
-        else:
-            self._steer_side(wrap_angle(self.alpha_d + math.copysign(step, gap)))
-
     def _steer_side(self, alpha_d: float) -> None:
         """A small move of the regulated alpha_d: the plan and u~ stay (the control law's
         feed-forward moves with it)."""
@@ -541,35 +524,6 @@ class MpcPolicy:
             self.safety.set_side(alpha_d)
         self.stats.alpha_d = alpha_d
 
-    def _room_input(
-        self, obs: dict[str, np.ndarray]
-    ) -> tuple[np.ndarray | None, tuple[float, float, float] | None]:
-        """The LiDAR's returns (the person's own left out) and the person's pose, in the robot
-        frame, for the supervisor's single-file test (None without a LiDAR model). With
-        ``FormationConfig.static_filter``: static structure only, unless that structure
-        confines the pair (:func:`agents.formation.slot_obstacles`)."""
-        if self.safety is None:
-            return None, None
-        person = self._person_in_robot(obs)
-        static = self.static_returns
-        if static is not None and self._robot_pose_odom is not None:
-            ranges = obs["lidar_ranges"]
-            key = np.asarray(ranges).tobytes()
-            if key != self._static_key:  # a new scan: its clusters that persisted
-                self._static_key = key
-                clusters = self._clusterer.segments(ranges, (person[0], person[1]))
-                structure, every = static.update(
-                    self.stats.steps * self.dt, clusters, self._robot_pose_odom
-                )
-                # The side the slot test looks at first (in single file: the side it left).
-                side = self.alpha_d if abs(math.sin(self.alpha_d)) > 0.5 else self.alpha_home
-                self._static_pts = slot_obstacles(
-                    structure, every, person, self.rho_d, side, static.cfg.confined_m
-                )
-            assert self._static_pts is not None
-            return self._static_pts, person
-        return self._returns(obs, person), person
-
     def _person_in_robot(self, obs: dict[str, np.ndarray]) -> tuple[float, float, float]:
         """The person's pose in the robot frame: the tracker's estimate, else the EMTM's."""
         est = self.tracker.last_estimate
@@ -577,18 +531,6 @@ class MpcPolicy:
             px, py, pyaw = EmtmPose.decode(obs["emtm_pose"])
             return (float(px), float(py), float(pyaw))
         return relative_pose(est.person_pose_odom, est.robot_pose_odom)
-
-    def _returns(
-        self, obs: dict[str, np.ndarray], person: tuple[float, float, float] | None = None
-    ) -> np.ndarray:
-        """The LiDAR's returns (N, 2) in the robot frame, the person's own left out (at
-        ``person``, robot frame; None: none left out)."""
-        scan = self._clusterer.scan
-        r = np.asarray(obs["lidar_ranges"], dtype=np.float64)
-        x, y = scan.xy(r)
-        near = None if person is None else (person[0], person[1])
-        keep = scan.returns(r, x, y, near, self._clusterer.clearance)
-        return np.column_stack([x[keep], y[keep]])
 
     def _hold(self, beta: float) -> np.ndarray:
         """Stands where it is, turning on the spot to face the way the person faces (beta ->
