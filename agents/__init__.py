@@ -89,7 +89,7 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     if time_limit > 0 and entry is not None and entry.mpc_config is not None:
         base = kwargs.get("config") or entry.mpc_config()
         kwargs = {**kwargs, "config": dataclasses.replace(base, time_limit_s=time_limit)}
-    policy = _bundle(resolved, env) if entry is None else entry.build(env, **kwargs)
+    policy = _bundle(resolved, env, **kwargs) if entry is None else entry.build(env, **kwargs)
     policy.policy_name = resolved
     return policy
 
@@ -189,13 +189,14 @@ def _scripted(env: Any, **kwargs: Any) -> Any:
 
 def _shipped(name: str) -> Callable[..., Any]:
     def build(env: Any, **kwargs: Any) -> Any:
-        return _bundle(name, env)
+        return _bundle(name, env, **kwargs)
 
     return build
 
 
-def _bundle(name: str, env: Any) -> Any:
-    """A learned policy from a bundle: a shipped one by name, or a path."""
+def _bundle(name: str, env: Any, **kwargs: Any) -> Any:
+    """A learned policy from a bundle: a shipped one by name, or a path; ``kwargs`` go to
+    :class:`agents.learned.LearnedPolicy` (``shield=``)."""
     from pathlib import Path
 
     from agents.learned import PRETRAINED, LearnedPolicy, PolicyBundle
@@ -205,7 +206,7 @@ def _bundle(name: str, env: Any) -> Any:
     if not path.exists():
         hint = "train one with python -m train.dagger" if shipped else "check the path"
         raise FileNotFoundError(f"no policy bundle at {str(path)!r}; {hint}")
-    return LearnedPolicy(PolicyBundle.load(path), env, make_base=make_policy)
+    return LearnedPolicy(PolicyBundle.load(path), env, make_base=make_policy, **kwargs)
 
 
 POLICIES["mpc"] = "the expert: mpc-robust, in every scenario"

@@ -85,6 +85,14 @@ class FormationConfig(ConfigBase):
     static_after_s: float = 0.5
     static_radius_m: float = 0.15
     static_share: float = 0.2
+    #: ... and spans at least this much (its bounding box's diagonal) [m]: a wall, not a
+    #: pillar or a box in the open, which the controller steps round beside the person
+    #: (0: every static cluster).
+    structure_min_extent_m: float = 1.5
+    #: Neighbouring clusters (scan order) nearer than this are one piece for that span: a
+    #: wall the beams hit sparsely breaks into clusters, a gap the robot fits through does
+    #: not join [m].
+    structure_link_m: float = 0.7
     #: Where static structure lies within this of the line from the person to the slot (a
     #: corridor, a doorway), people walking by count too: there they cannot be passed
     #: beside the pair [m].
@@ -131,7 +139,10 @@ class FormationConfig(ConfigBase):
                 f"FormationConfig.static_share is a share of a cluster's returns, in (0, 1]; "
                 f"got {self.static_share}"
             )
-        for name in ("fit_margin_m", "rejoin_clear_m", "follow_clearance_m"):
+        for name in (
+            "fit_margin_m", "rejoin_clear_m", "follow_clearance_m", "structure_min_extent_m",
+            "structure_link_m",
+        ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"FormationConfig.{name} must be >= 0 m, got {getattr(self, name)}")
         if self.walk_speed_mps < self.stop_speed_mps:
@@ -254,6 +265,7 @@ class FormationSupervisor:
         self.steps = 0
         self.switches = 0
         self.events: list[tuple[int, str, float]] = []
+        self._near: np.ndarray = np.zeros((0, 2))
 
     def update(
         self,
@@ -261,10 +273,13 @@ class FormationSupervisor:
         u_h: tuple[float, float],
         points_xy: np.ndarray | None = None,
         person_pose: tuple[float, float, float] | None = None,
+        near_xy: np.ndarray | None = None,
     ) -> FormationDecision:
         """One control step with the estimated ``zeta`` and person velocity ``u_h``; with the
         LiDAR's returns ``points_xy`` (N, 2) and the person's pose, both in the robot frame,
-        it also judges whether the slot fits (single file)."""
+        it also judges whether the slot fits (single file). ``near_xy``: every return, for
+        the robot's own clearance before it rejoins (None: ``points_xy``; a door jamb seen
+        from inside the door is too short to be structure, yet the robot is not out)."""
         c = self.cfg
         self.steps += 1
         v_h = abs(u_h[0])
@@ -293,6 +308,7 @@ class FormationSupervisor:
         pts = np.asarray(points_xy, dtype=np.float64) if room else np.zeros((0, 2))
         if room:
             assert person_pose is not None
+            self._near = pts if near_xy is None else np.asarray(near_xy, dtype=np.float64)
             mode = self._room(mode, pts, person_pose, u_h)
         settled = self.steps - self._last_switch >= self.hold_side_steps
         if mode == "side" and c.switch_sides and settled:
@@ -367,9 +383,10 @@ class FormationSupervisor:
     ) -> bool:
         x, y, th = person
         slot = (x + self.rho_d * math.cos(th + alpha_d), y + self.rho_d * math.sin(th + alpha_d))
-        if len(points) and self.cfg.rejoin_clear_m > 0.0:
+        near = self._near
+        if len(near) and self.cfg.rejoin_clear_m > 0.0:
             own = self.robot_radius_m + self.cfg.rejoin_clear_m
-            if float(np.min(points[:, 0] ** 2 + points[:, 1] ** 2)) < own * own:
+            if float(np.min(near[:, 0] ** 2 + near[:, 1] ** 2)) < own * own:
                 return False
         return segment_clear(points, (0.0, 0.0), slot, self.clearance_m)
 
@@ -487,6 +504,8 @@ class Footsteps:
         c = self.cfg
         v = max(v_h, 0.0) + c.follow_gain_per_s * (rho - c.follow_distance_m)
         v = min(max(v, 0.0), v_max) * max(math.cos(eta), 0.0)  # turn first, then drive
+        if math.cos(eta) < 1e-9:  # the way on is beside or behind: turn to it at full rate
+            return v, math.copysign(w_max, math.sin(eta) if math.sin(eta) != 0.0 else 1.0)
         w = min(max(2.0 * max(v, 0.3) * math.sin(eta) / dist, -w_max), w_max)
         return v, w
 
@@ -517,9 +536,9 @@ class StaticReturns:
     it keeps the scans' points in the odometry frame for ``static_after_s`` (plus one scan)
     and returns the points (robot frame) of the clusters that persisted: at least
     ``static_share`` of their returns within ``static_radius_m`` of a return of the newest scan
-    at least ``static_after_s`` older. Until such a scan exists every cluster counts (the
-    conservative answer: a doorway is never missed). Returns (the static points, every point),
-    both (N, 2) in the robot frame."""
+    at least ``static_after_s`` older, and that span ``structure_min_extent_m``. Until such a
+    scan exists every cluster that wide counts (the conservative answer: a doorway is never
+    missed). Returns (the static points, every point), both (N, 2) in the robot frame."""
 
     def __init__(self, cfg: FormationConfig) -> None:
         self.cfg = cfg
@@ -548,17 +567,43 @@ class StaticReturns:
         while len(self.history) > 1 and self.history[1][0] <= t_s - c.static_after_s + 1e-9:
             self.history.popleft()
         self.history.append((t_s, odom))
-        if ref is None or not parts:
+        if not parts:
             return pts, pts
-        near = _has_neighbour(odom, ref, c.static_radius_m * c.static_radius_m)
+        near = None if ref is None else _has_neighbour(odom, ref, c.static_radius_m**2)
+        wide = _wide_groups(parts, c.structure_link_m, c.structure_min_extent_m)
         keep = np.zeros(len(pts), dtype=bool)
         start = 0
-        for part in parts:
+        for part, is_wide in zip(parts, wide):
             end = start + len(part)
-            if np.mean(near[start:end]) >= c.static_share:
+            if is_wide and (near is None or np.mean(near[start:end]) >= c.static_share):
                 keep[start:end] = True
             start = end
         return pts[keep], pts
+
+
+def _wide_groups(
+    parts: list[np.ndarray], link_m: float, min_extent_m: float
+) -> list[bool]:
+    """Per cluster (scan order, (n, 2) points each): whether the piece it belongs to spans
+    ``min_extent_m`` (bounding-box diagonal), clusters whose ends lie within ``link_m`` of
+    the next one's start (the last and the first too: a full scan) being one piece."""
+    n = len(parts)
+    if min_extent_m <= 0.0:
+        return [True] * n
+    group = list(range(n))
+    for i in range(n - 1):
+        if math.hypot(*(parts[i + 1][0] - parts[i][-1])) < link_m:
+            group[i + 1] = group[i]
+    if n > 1 and group[-1] != group[0] and math.hypot(*(parts[0][0] - parts[-1][-1])) < link_m:
+        last = group[-1]
+        group = [group[0] if g == last else g for g in group]
+    lo: dict[int, np.ndarray] = {}
+    hi: dict[int, np.ndarray] = {}
+    for g, part in zip(group, parts):
+        a, b = part.min(axis=0), part.max(axis=0)
+        lo[g] = np.minimum(lo[g], a) if g in lo else a
+        hi[g] = np.maximum(hi[g], b) if g in hi else b
+    return [float(np.hypot(*(hi[g] - lo[g]))) >= min_extent_m for g in group]
 
 
 @njit(cache=True)
@@ -634,10 +679,13 @@ class AdaptiveFormation:
             self.static_returns.reset()
         self._static_key: bytes | None = None
         self._static_pts: np.ndarray | None = None
+        self._every_pts: np.ndarray | None = None
         #: The side decided and the bearing regulated to now.
         self.alpha_target = self.alpha_home
         self.alpha_d = self.alpha_home
         self.last: FormationStep | None = None
+        #: Decisions taken since the reset.
+        self.n_steps = 0
 
     def observe_person(self, person_pose_odom: tuple[float, float, float]) -> None:
         """Each step with a valid person estimate: the footsteps single file follows."""
@@ -657,6 +705,7 @@ class AdaptiveFormation:
         clock (steps x period)."""
         room_points: np.ndarray | None = None
         room_person = None
+        near = None
         if self.clusterer is not None:
             room_person = person_in_robot
             static = self.static_returns
@@ -673,12 +722,14 @@ class AdaptiveFormation:
                     self._static_pts = slot_obstacles(
                         structure, every, room_person, self.rho_d, side, static.cfg.confined_m
                     )
+                    self._every_pts = every
                 assert self._static_pts is not None
-                room_points = self._static_pts
+                room_points, near = self._static_pts, self._every_pts
             else:
                 room_points = self.returns(obs, room_person)
-        decision = self.supervisor.update(zeta, u_h, room_points, room_person)
+        decision = self.supervisor.update(zeta, u_h, room_points, room_person, near)
         restart = self._follow(decision.alpha_d_rad, zeta[1])
+        self.n_steps += 1
         self.last = FormationStep(decision, self.alpha_d, restart, room_person)
         return self.last
 

@@ -285,7 +285,9 @@ def test_footsteps_pursue_the_persons_path():
     v, w = fs.command((1.0, 0.0, 0.0), 1.0, 1.2, limits)  # behind on the path, facing along
     assert v == pytest.approx(1.0 + FormationConfig().follow_gain_per_s * 0.2) and w == pytest.approx(0.0)
     v, w = fs.command((1.0, 0.0, -HALF_PI), 1.0, 1.2, limits)  # facing away from the path: turn
-    assert v == pytest.approx(0.0, abs=1e-12) and w > 0.0
+    assert v == pytest.approx(0.0, abs=1e-12) and w == 2.0  # at full rate
+    v, w = fs.command((1.0, 0.0, 0.9 * math.pi), 1.0, 1.2, limits)  # the way on is behind
+    assert v == 0.0 and w == -2.0  # the short way round (the point is to its right)
     assert fs.safe(0.7) and not fs.safe(0.5)
     # A door jamb on the front right, 0.29 m away: on the path it would brush it; it turns
     # left first (clear_heading), and without returns it goes straight on.
@@ -335,13 +337,44 @@ def test_static_returns_keep_a_wall_and_drop_a_walker():
         walker = _disc_cluster(3.0 - pose[0] + 0.0, -2.0 + 1.2 * t)
         structure, every = st.update(t, [wall, walker], pose)
         assert len(every) == len(wall_x) + len(walker[0])
-        if t < cfg.static_after_s - 1e-9:  # no scan old enough yet: everything counts
-            assert len(structure) == len(every)
-        else:
-            assert len(structure) == len(wall_x)
-            assert np.allclose(structure[:, 1], 1.5)
+        # Before a scan is old enough every wide cluster counts; the walker never does (it is
+        # no wider than a pillar, and after 0.5 s it has not stayed where it was).
+        assert len(structure) == len(wall_x)
+        assert np.allclose(structure[:, 1], 1.5)
     st.reset()
     assert len(st.history) == 0
+
+
+def test_a_pillar_in_the_open_is_no_narrow_place():
+    """A static disc persists scan to scan but spans 0.5 m: the controller steps round it
+    beside the person, so it is not structure for the slot test (structure_min_extent_m);
+    with that limit at 0 it is."""
+    from agents.formation import StaticReturns
+
+    for limit, counted in ((1.5, False), (0.0, True)):
+        st = StaticReturns(FormationConfig(structure_min_extent_m=limit))
+        for k in range(8):
+            t = 0.1 * k
+            pose = (0.5 * t, 0.0, 0.0)
+            pillar = _disc_cluster(3.0 - pose[0], 0.8)
+            structure, every = st.update(t, [pillar], pose)
+            assert len(every) == len(pillar[0])
+            assert len(structure) == (len(every) if counted else 0)
+
+
+def test_a_wall_the_beams_hit_sparsely_is_one_piece_and_two_pillars_are_two():
+    from agents.formation import _wide_groups
+
+    # A wall at y = 3 seen at a grazing angle: every return its own cluster, 0.5 m apart.
+    wall = [np.array([[x, 3.0]]) for x in np.arange(0.0, 3.0, 0.5)]
+    assert _wide_groups(wall, 0.7, 1.5) == [True] * len(wall)
+    # Two pillars 2 m apart: neither piece spans 1.5 m.
+    a = np.column_stack(_disc_cluster(2.0, -1.0))
+    b = np.column_stack(_disc_cluster(2.0, 1.0))
+    assert _wide_groups([a, b], 0.7, 1.5) == [False, False]
+    # Across the seam of a full scan: the last and the first cluster join.
+    assert _wide_groups([np.array([[1.0, 0.1]]), b, np.array([[1.0, -1.5], [1.0, -0.1]])],
+                        0.7, 1.5) == [True, False, True]
 
 
 def test_has_neighbour_matches_brute_force():

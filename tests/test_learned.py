@@ -467,3 +467,80 @@ def test_your_own_sb3_model_exports_as_a_bundle_that_acts_like_it(tmp_path):
         x, *_ = fenv.step(theirs)
     with pytest.raises(ValueError, match="exports PPO and SAC"):
         export_sb3(object(), env)
+
+
+def test_a_scene_experts_learner_sees_its_decisions_and_a_standalone_featurizer_agrees():
+    """Features of mpc-adaptive's learner (version 2): the formation block is the expert's
+    own decision (mode, side, the bearing it regulates to) and a featurizer on its own, fed
+    the same observations, gives the same vector bit for bit, through a doorway where the
+    expert walks in single file."""
+    from agents.learned.features import MODES
+
+    env = ExpertLabelWrapper(gym.make("SideBySideDoorway-v0"), expert="mpc-adaptive")
+    spec = env.feature_spec
+    assert spec.version == 2 and spec.formation is not None and spec.tracks == 4
+    assert spec.size == 12 + 16 + 12 + 20 and env.shared_formation
+    alone = Featurizer(spec)
+    k = 12 + spec.lidar_sectors
+    obs, info = env.reset(seed=1001)
+    alone.reset()
+    modes = set()
+    for _ in range(700):
+        f = info["features"]
+        assert f.shape == (spec.size,) and np.array_equal(f, alone(obs))
+        st = env.expert.stats
+        if st.mode not in ("warming-up", "person-lost"):
+            onehot = f[k : k + 4]
+            assert onehot.sum() == 1.0 and MODES[int(np.argmax(onehot))] == st.formation
+            assert f[k + 8] == np.float32(np.cos(st.alpha_d))
+            assert f[k + 9] == np.float32(np.sin(st.alpha_d))
+            modes.add(st.formation)
+        action = info["expert_action"]
+        alone.observe_action(action)
+        obs, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            break
+    assert {"side", "single-file"} <= modes  # both kinds of decision were compared
+
+
+def test_track_features_follow_the_bystanders_ground_truth():
+    """The track block against the env's truth in a crowd: the nearest track's position (robot
+    frame) lies near a real bystander and its velocity matches theirs (robot axes)."""
+    import math
+
+    from agents.learned.features import TRACK_RANGE_M
+
+    env = gym.make("SideBySideCrowd-v0")
+    u = env.unwrapped
+    spec = FeatureSpec.for_env(env, tracks=4)
+    assert spec.version == 2 and spec.formation is None and spec.size == 12 + 16 + 20
+    feat = Featurizer(spec)
+    policy = make_policy("scripted", env)
+    obs, _ = env.reset(seed=3)
+    feat.reset()
+    pos_err, vel_err = [], []
+    k = 12 + spec.lidar_sectors
+    for step in range(400):
+        f = feat(obs)
+        if step >= 30 and f[k + 4] == 1.0:  # a track, after the tracker's warm-up
+            x, y, yaw = u.world.robot_pose()
+            bx, by = f[k] * TRACK_RANGE_M, f[k + 1] * TRACK_RANGE_M
+            c, s = math.cos(yaw), math.sin(yaw)
+            wx, wy = x + c * bx - s * by, y + s * bx + c * by
+            centres = u.world.obstacles.centres[u._bystanders]
+            d = np.hypot(centres[:, 0] - wx, centres[:, 1] - wy)
+            j = int(np.argmin(d))
+            pos_err.append(d[j])
+            if d[j] < 0.5:
+                vb = u._circle_velocities(u._bystanders)[j]
+                vx = (c * vb[0] + s * vb[1]) / spec.max_speed_mps
+                vy = (-s * vb[0] + c * vb[1]) / spec.max_speed_mps
+                vel_err.append(math.hypot(f[k + 2] - vx, f[k + 3] - vy) * spec.max_speed_mps)
+        action, _ = policy.predict(obs)
+        feat.observe_action(action)
+        obs, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            break
+    assert len(pos_err) > 200
+    assert np.median(pos_err) < 0.2  # measured 0.06 m (seed 3)
+    assert len(vel_err) > 150 and np.median(vel_err) < 0.2  # measured 0.06 m/s

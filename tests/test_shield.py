@@ -152,7 +152,7 @@ def test_it_backs_away_only_when_no_forward_speed_is_safe_and_then_safely():
     rng = np.random.default_rng(3)
     s, s0 = _shield(), _shield(evade_speed_mps=0.0)
     caster = RayCaster(ANGLES, 10.0)
-    evaded = 0
+    evaded = safe = 0
     for _ in range(400):
         ranges, person, vel = _random_scene(rng, caster)
         v_prev, w_prev = rng.uniform(-0.1, 0.1), rng.uniform(-1, 1)
@@ -168,18 +168,24 @@ def test_it_backs_away_only_when_no_forward_speed_is_safe_and_then_safely():
         stop = min(max(0.0, v_lo), v_hi)
         fwd = np.linspace(v_t, stop, CFG.candidates)
         fwd_ok = (s.scores(fwd, w_t, px[keep], py[keep], person, vel) >= 0).any()
+        fwd_scores = s.scores(fwd, w_t, px[keep], py[keep], person, vel)
+        rev = np.linspace(stop, max(v_lo, -0.5), CFG.candidates)[1:]
+        rev_scores = s.scores(rev, w_t, px[keep], py[keep], person, vel)
         if v < min(stop, v_t) - 1e-12:  # backed away
             evaded += 1
             assert not fwd_ok and s.evasions == evaded
             assert v >= max(v_lo, -0.5) - 1e-12
-            # The slowest safe one of the reverse candidates, scored together.
-            rev = np.linspace(stop, max(v_lo, -0.5), CFG.candidates)[1:]
-            sc = s.scores(rev, w_t, px[keep], py[keep], person, vel)
             j = int(np.flatnonzero(rev == v)[0])
-            assert sc[j] >= 0 and not (sc[:j] >= 0).any()
+            if (rev_scores >= 0).any():  # the slowest safe one of the reverse candidates
+                safe += 1
+                assert rev_scores[j] >= 0 and not (rev_scores[:j] >= 0).any()
+            else:  # none safe: the most clearance, more than any forward speed keeps
+                assert rev_scores[j] == rev_scores.max() > fwd_scores.max()
         else:
             assert v == v0  # no evasion: the same choice as without it
-    assert evaded >= 3  # the branch was exercised
+            if not fwd_ok and max(v_lo, -0.5) < stop - 1e-9:
+                assert not (rev_scores >= 0).any() and rev_scores.max() <= fwd_scores.max()
+    assert evaded >= 3 and safe >= 1  # the branches were exercised
 
 
 def test_no_backing_away_without_eyes_behind():

@@ -93,7 +93,10 @@ def main(args: Args) -> dict:
     save_json(path / "args.json", asdict(args))
     tb = writer(path)
     env = gym.make(args.env_ids[0])
-    spec = FeatureSpec.for_env(env)
+    # What the expert's decisions depend on is in the features (its formation, tracks).
+    from agents import make_policy
+
+    spec = FeatureSpec.for_expert(env, make_policy(args.expert, env))
     env_config = env.unwrapped.cfg.to_dict()
     layout = ObservationLayout.from_config(env.unwrapped.cfg).to_dict()
     t0 = time.perf_counter()

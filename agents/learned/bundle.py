@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from accompany_gym.config_base import ConfigError
+from accompany_gym.geometry import relative_pose
 from accompany_gym.observation import ObservationLayout
 from agents.learned.features import FeatureSpec, Featurizer
 
@@ -238,11 +239,26 @@ class PolicyBundle:
         )
 
 
+@dataclass
+class FormationStats:
+    """A learned policy's formation decisions (its featurizer's), for the metrics."""
+
+    alpha_d: float = float("nan")
+    formation: str = "side"
+    solve_time_s: float = 0.0
+
+
 class LearnedPolicy:
     """A bundle bound to an env: checks the layout, keeps the featurizer's state.
 
     ``make_base(name, env)`` builds a residual bundle's base policy (``agents.make_policy``
     passes itself; the bundle module does not import the registry back).
+
+    ``shield`` (an :class:`agents.mpc.shield.ShieldConfig`) puts the network behind the
+    expert's own braking shield: its command, taken as the robot's, is checked against the
+    exact braking path among the LiDAR's returns and the person's predicted walk, and slowed
+    (or backed away) when it is not safe. The network imitated a shielded expert; the shield
+    holds it to the same rule where its imitation is off.
     """
 
     def __init__(
@@ -250,9 +266,11 @@ class LearnedPolicy:
         bundle: PolicyBundle,
         env: Any,
         make_base: Callable[[str, Any], Any] | None = None,
+        shield: Any = None,
     ) -> None:
         layout = ObservationLayout.from_config(env.unwrapped.cfg).to_dict()
-        spec = FeatureSpec.for_env(env, bundle.feature_spec.lidar_sectors)
+        b = bundle.feature_spec
+        spec = FeatureSpec.for_env(env, b.lidar_sectors, b.formation, b.tracks)
         problems = [
             f"observation {k}: bundle has {bundle.obs_layout.get(k)!r}, env gives {layout[k]!r}"
             for k in layout
@@ -265,6 +283,28 @@ class LearnedPolicy:
             )
         self.bundle = bundle
         self.featurizer = Featurizer(bundle.feature_spec)
+        self.shield: Any = None
+        if shield is not None:
+            from agents.base import ControllerSpec
+            from agents.mpc.shield import BrakingShield
+
+            c = ControllerSpec.from_env(env)
+            self.shield = BrakingShield(
+                shield,
+                c.require_lidar("the braking shield"),
+                c.lidar_max_range_m,
+                c.robot_radius_m,
+                c.person_radius_m,
+                c.ctrl_dt_s,
+                c.max_accel_mps2,
+                c.max_angular_accel_radps2,
+                c.lidar_mount_pose,
+            )
+            self._u_max = (float(c.max_speed_mps), float(c.max_turn_rate_radps))
+        #: With a formation block: the side and mode its featurizer's formation decided (the
+        #: evaluation judges the formation against them, as for the expert); else None.
+        f = self.featurizer.formation
+        self.stats: FormationStats | None = None if f is None else FormationStats(f.alpha_home)
         self.base: Any = None
         if bundle.residual is not None:
             if make_base is None:
@@ -277,6 +317,10 @@ class LearnedPolicy:
 
     def reset(self, seed: int | None = None) -> None:
         self.featurizer.reset()
+        if self.shield is not None:
+            self.shield.reset()
+        if self.stats is not None:
+            self.stats = FormationStats(self.featurizer.formation.alpha_home)
         if self.base is not None:
             self.base.reset(seed)
 
@@ -292,6 +336,11 @@ class LearnedPolicy:
         # A non-finite output is passed on, not hidden: the deployment runner latches a fault
         # on it (a bundle with non-finite weights is refused at load).
         action = self.bundle.forward(self.featurizer(observation)).astype(np.float32)
+        if self.shield is not None and self.base is None:
+            action = self._shielded(observation, action)
+        if self.stats is not None:
+            f = self.featurizer.formation
+            self.stats.alpha_d, self.stats.formation = f.alpha_target, f.supervisor.mode
         if self.base is not None:
             base, _ = self.base.predict(observation)
             action = np.clip(base + self.scale * action, -1.0, 1.0).astype(np.float32)
@@ -300,3 +349,22 @@ class LearnedPolicy:
                 observe(action)
         self.featurizer.observe_action(action)
         return action, state
+
+    def _shielded(self, obs: dict[str, np.ndarray], action: np.ndarray) -> np.ndarray:
+        """The network's action through the braking shield (see the class docstring)."""
+        est = self.featurizer.tracker.last_estimate
+        person = None
+        u_h = (0.0, 0.0)
+        if est is not None and est.valid:
+            person = relative_pose(est.person_pose_odom, est.robot_pose_odom)
+            u_h = est.person_velocity
+        v_max, w_max = self._u_max
+        a = [x if math.isfinite(x) else 0.0 for x in action.tolist()]
+        prev = self.featurizer.prev_action  # what was sent last, as the shield's start
+        v, w = self.shield.filter(
+            a[0] * v_max, a[1] * w_max, float(prev[0]) * v_max, float(prev[1]) * w_max,
+            obs["lidar_ranges"], person, u_h,
+        )
+        if not self.shield.active:
+            return action  # passed on as it came
+        return np.array([v / v_max, w / w_max], dtype=np.float32)

@@ -53,8 +53,17 @@ class ExpertLabelWrapper(gym.Wrapper):
         from agents import make_policy
 
         self.expert = make_policy(expert, env)
-        self.feature_spec = FeatureSpec.for_env(env, lidar_sectors)
+        # What the expert's decisions depend on (its formation, tracked obstacles) is in the
+        # features too (FeatureSpec.for_expert).
+        self.feature_spec = FeatureSpec.for_expert(env, self.expert, lidar_sectors)
         self.featurizer = Featurizer(self.feature_spec)
+        # The expert's formation runs on the same perception: the featurizer reads its step.
+        formation = getattr(self.expert, "formation", None)
+        self.shared_formation = (
+            formation is not None
+            and self.featurizer.formation is not None
+            and formation.cfg == self.featurizer.formation.cfg
+        )
         # The expert's perception is the featurizer's (same tracker, same observations): when
         # their settings agree, run it once and let the featurizer read the expert's estimate.
         tracker = getattr(self.expert, "tracker", None)
@@ -81,7 +90,8 @@ class ExpertLabelWrapper(gym.Wrapper):
                 "the expert did not update its tracker exactly once this step; build the "
                 "wrapper with an expert whose predict() runs its perception once"
             )
-        info["features"] = self.featurizer.features(obs, tracker.last_estimate)
+        formation = getattr(self.expert, "formation", None) if self.shared_formation else None
+        info["features"] = self.featurizer.features(obs, tracker.last_estimate, formation)
         return info
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:

@@ -17,7 +17,22 @@ quality       1    EMTM quality of the newest sample
 lidar         S    minimum range in each of S equal sectors over the max range (1: free)
 ============  ===  ============================================================================
 
-The spec (:class:`FeatureSpec`) is stored in every policy bundle and checked on load.
+Version 2 adds what the scene expert's decisions depend on, each block optional:
+
+* ``formation`` (a :class:`agents.formation.FormationConfig`; 12 values): the featurizer runs
+  the expert's own :class:`agents.formation.AdaptiveFormation` on the same perception, so on
+  the same observations it takes the expert's decisions: the mode one-hot (side, single file,
+  pivot, standstill), hold (0/1), zeta - zeta_d against the side the expert regulates to now
+  (3; the person taken as standing outside side mode, as the expert does), cos/sin of the
+  side decided (2), and in single file the pursuit point along the person's footsteps in the
+  robot frame over 2 m (2). Zeros before the person's velocity is known.
+* ``tracks`` = K (5 K values): the K nearest confirmed LiDAR tracks
+  (:class:`agents.tracking.MultiTargetTracker`), each (x, y) in the robot frame over 5 m,
+  (v_x, v_y) over the robot's speed limit (their motion over ground, in robot axes) and 1;
+  zeros where there are fewer.
+
+The spec (:class:`FeatureSpec`) is stored in every policy bundle and checked on load; a
+version-1 bundle (no blocks) loads as before.
 """
 
 from __future__ import annotations
@@ -28,12 +43,20 @@ from typing import Any
 
 import numpy as np
 
-from accompany_gym.config_base import ConfigBase
+from accompany_gym.config_base import ConfigBase, ConfigError
+from accompany_gym.geometry import relative_pose, world_to_body
 from accompany_gym.interaction import equilibrium, zeta_error
-from accompany_gym.observation import EmtmStatus, ObservationLayout
+from accompany_gym.observation import EmtmPose, EmtmStatus, ObservationLayout
 from accompany_gym.perception import PersonEstimate, PersonTracker
+from agents.formation import FormationConfig
 
-FEATURE_VERSION = 1
+FEATURE_VERSION = 2
+#: Scales of the version-2 blocks.
+TRACK_RANGE_M = 5.0
+PURSUIT_RANGE_M = 2.0
+MODES = ("side", "single-file", "pivot", "standstill")
+#: Tracks in the features of a scene expert's learner (:meth:`FeatureSpec.for_expert`).
+EXPERT_TRACKS = 4
 
 
 @dataclass(frozen=True)
@@ -51,20 +74,61 @@ class FeatureSpec(ConfigBase):
     max_speed_mps: float
     max_turn_rate_radps: float
     tracker_sample_period_s: float
+    #: Version 2: the expert's adaptive formation (None: no formation block) ...
+    formation: FormationConfig | None = None
+    #: ... the K nearest LiDAR tracks (0: no track block) ...
+    tracks: int = 0
+    #: ... and the scene facts they need (None in version 1).
+    robot_radius_m: float | None = None
+    person_radius_m: float | None = None
+    lidar_fov_rad: float | None = None
+    lidar_angle_min_rad: float | None = None
+    lidar_mount_pose: tuple[float, float, float] | None = None
+    legs: bool | None = None
+
+    def __post_init__(self) -> None:
+        if self.tracks < 0:
+            raise ConfigError(f"FeatureSpec.tracks must be >= 0, got {self.tracks}")
+        extended = self.formation is not None or self.tracks > 0
+        if extended and (self.version < 2 or self.robot_radius_m is None):
+            raise ConfigError(
+                "FeatureSpec: the formation and track blocks need version 2 and the scene's "
+                "facts; build the spec with FeatureSpec.for_env(env, formation=..., tracks=...)"
+            )
 
     @property
     def size(self) -> int:
-        return 12 + self.lidar_sectors
+        return 12 + self.lidar_sectors + (12 if self.formation is not None else 0) + 5 * self.tracks
 
     @classmethod
-    def for_env(cls, env: Any, lidar_sectors: int = 16) -> FeatureSpec:
+    def for_env(
+        cls,
+        env: Any,
+        lidar_sectors: int = 16,
+        formation: FormationConfig | None = None,
+        tracks: int = 0,
+    ) -> FeatureSpec:
+        """The spec of ``env``'s observation; ``formation`` / ``tracks`` add the version-2
+        blocks (without them the spec is version 1, as every bundle before them)."""
         from agents.base import ControllerSpec
 
         layout = ObservationLayout.from_config(env.unwrapped.cfg)
         c = ControllerSpec.from_env(env)  # the one reading of the robot and the scene
         assert c.tracker_sample_period_s is not None
+        extra: dict[str, Any] = {}
+        if formation is not None or tracks > 0:
+            lidar = env.unwrapped.cfg.lidar
+            extra = dict(
+                formation=formation,
+                tracks=tracks,
+                robot_radius_m=c.robot_radius_m,
+                person_radius_m=c.person_radius_m,
+                lidar_fov_rad=lidar.fov_rad,
+                lidar_angle_min_rad=lidar.angle_min_rad,
+                lidar_mount_pose=tuple(c.lidar_mount_pose),
+                legs=c.legs,
+            )
         return cls(
-            version=FEATURE_VERSION,
             num_beams=layout.num_beams,
             lidar_max_range_m=layout.lidar_max_range_m,
             lidar_sectors=lidar_sectors,
@@ -75,6 +139,27 @@ class FeatureSpec(ConfigBase):
             max_speed_mps=c.max_speed_mps,
             max_turn_rate_radps=c.max_turn_rate_radps,
             tracker_sample_period_s=c.tracker_sample_period_s,
+            version=2 if extra else 1,
+            **extra,
+        )
+
+    @classmethod
+    def for_expert(cls, env: Any, expert: Any, lidar_sectors: int = 16) -> FeatureSpec:
+        """The features a learner of ``expert`` (a built policy) needs on ``env``: what the
+        expert's decisions depend on. An expert with the adaptive formation
+        (``expert.formation``) or with LiDAR tracks (``expert.obstacle_tracker``) adds the
+        formation block (its own :class:`FormationConfig`) and :data:`EXPERT_TRACKS` tracks;
+        any other expert gives the version-1 features."""
+        formation = getattr(expert, "formation", None)
+        cfg = None if formation is None else formation.cfg
+        tracked = cfg is not None or getattr(expert, "obstacle_tracker", None) is not None
+        return cls.for_env(env, lidar_sectors, cfg, EXPERT_TRACKS if tracked else 0)
+
+    def beam_angles(self) -> np.ndarray:
+        """The LiDAR's beam angles (sensor frame) of a version-2 spec."""
+        assert self.lidar_fov_rad is not None and self.lidar_angle_min_rad is not None
+        return self.lidar_angle_min_rad + self.lidar_fov_rad / self.num_beams * np.arange(
+            self.num_beams
         )
 
     def mismatch(self, other: FeatureSpec) -> list[str]:
@@ -97,11 +182,43 @@ class Featurizer:
         self.u_max = np.array([spec.max_speed_mps, spec.max_turn_rate_radps])
         edges = np.linspace(0, spec.num_beams, spec.lidar_sectors + 1).astype(int)
         self._sector_starts = edges[:-1]
+        self._base = 12 + spec.lidar_sectors
+        self.formation: Any = None
+        self.obstacle_tracker: Any = None
+        if spec.formation is not None or spec.tracks > 0:
+            assert spec.robot_radius_m is not None and spec.person_radius_m is not None
+            r_robot, r_person = float(spec.robot_radius_m), float(spec.person_radius_m)
+            angles = spec.beam_angles()
+            mount = spec.lidar_mount_pose or (0.0, 0.0, 0.0)
+        if spec.formation is not None:
+            from agents.avoidance import ScanClusterer
+            from agents.formation import AdaptiveFormation, FormationSupervisor
+
+            sup = FormationSupervisor(
+                spec.formation, spec.rho_d_m, spec.alpha_d_rad, spec.ctrl_dt_s, r_robot
+            )
+            # The expert's clusterer: returns within 0.3 m of the person are theirs.
+            clusterer = ScanClusterer(angles, spec.lidar_max_range_m, r_person + 0.3, 0.3, mount)
+            self.formation = AdaptiveFormation(
+                sup, spec.rho_d_m, spec.alpha_d_rad, spec.ctrl_dt_s, clusterer, r_robot
+            )
+        if spec.tracks > 0:
+            from agents.tracking import MultiTargetTracker, TrackerConfig
+
+            self.obstacle_tracker = MultiTargetTracker(
+                angles, spec.lidar_max_range_m, TrackerConfig(pair_legs=bool(spec.legs)), mount
+            )
         self.reset()
 
     def reset(self) -> None:
         self.tracker.reset()
         self.prev_action = np.zeros(2, np.float32)
+        self.steps = 0
+        self._shared_steps = 0
+        if self.formation is not None:
+            self.formation.reset()
+        if self.obstacle_tracker is not None:
+            self.obstacle_tracker.reset()
 
     def observe_action(self, action: np.ndarray) -> None:
         a = np.asarray(action, dtype=np.float32).reshape(2)
@@ -114,10 +231,17 @@ class Featurizer:
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         return self.features(obs, self.tracker.update(obs))
 
-    def features(self, obs: dict[str, np.ndarray], est: PersonEstimate) -> np.ndarray:
+    def features(
+        self, obs: dict[str, np.ndarray], est: PersonEstimate, formation: Any = None
+    ) -> np.ndarray:
         """The feature vector from this step's estimate of :attr:`tracker` (already updated
-        with ``obs``): lets a caller whose controller runs the same tracker share it."""
+        with ``obs``): lets a caller whose controller runs the same tracker share it. With a
+        formation block, ``formation`` is the :class:`agents.formation.AdaptiveFormation` of
+        a controller that runs the same one on the same perception and has stepped it (or
+        not) this step: its decision is read, not taken again (None: the featurizer's own
+        runs)."""
         sp = self.spec
+        self.steps += 1
         out = np.zeros(sp.size, np.float32)
         if est.valid:
             eq = equilibrium(
@@ -139,7 +263,75 @@ class Featurizer:
         out[11] = q if math.isfinite(q) else 0.0
         ranges = np.asarray(obs["lidar_ranges"], dtype=np.float32)
         ranges = np.where(np.isfinite(ranges), ranges, sp.lidar_max_range_m)
-        out[12:] = np.minimum.reduceat(ranges, self._sector_starts) / sp.lidar_max_range_m
+        out[12 : self._base] = (
+            np.minimum.reduceat(ranges, self._sector_starts) / sp.lidar_max_range_m
+        )
+        k = self._base
+        if self.formation is not None:
+            self._formation_block(out[k : k + 12], obs, est, formation)
+            k += 12
+        if self.obstacle_tracker is not None:
+            self._track_block(out[k:], obs, est)
         if not np.isfinite(out).all():  # np.nan_to_num alone costs more than the rest here
             np.nan_to_num(out, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
         return out
+
+    def _formation_block(
+        self, out: np.ndarray, obs: dict[str, np.ndarray], est: PersonEstimate, shared: Any
+    ) -> None:
+        """The expert's formation decision (see the module docstring); the same calls, in
+        the same order and under the same conditions, as ``MpcPolicy.command`` makes."""
+        if shared is None:
+            f = self.formation
+            if est.valid:
+                f.observe_person(est.person_pose_odom)
+            if not (est.valid and est.velocity_valid):
+                return
+            person = relative_pose(est.person_pose_odom, est.robot_pose_odom)
+            fst = f.step(
+                obs, self.steps * self.spec.ctrl_dt_s, est.zeta, est.person_velocity, person,
+                est.robot_pose_odom,
+            )
+        else:
+            f = shared
+            if f.n_steps == self._shared_steps:  # the controller took no decision this step
+                return
+            self._shared_steps = f.n_steps
+            fst = f.last
+        sp = self.spec
+        d = fst.decision
+        out[MODES.index(d.mode)] = 1.0
+        out[4] = float(d.hold)
+        v_h, w_h = est.person_velocity if d.mode == "side" else (0.0, 0.0)
+        eq = equilibrium(sp.rho_d_m, fst.alpha_d_rad, v_h, w_h, sp.control_point_offset_m)
+        out[5:8] = zeta_error(est.zeta, (sp.rho_d_m, fst.alpha_d_rad, eq.beta_d))
+        out[8], out[9] = math.cos(d.alpha_d_rad), math.sin(d.alpha_d_rad)
+        if d.mode == "single-file":
+            rx, ry, ryaw = est.robot_pose_odom
+            tx, ty = f.footsteps.target((rx, ry))
+            bx, by = world_to_body(tx, ty, rx, ry, ryaw)
+            out[10], out[11] = bx / PURSUIT_RANGE_M, by / PURSUIT_RANGE_M
+
+    def _track_block(self, out: np.ndarray, obs: dict[str, np.ndarray], est: PersonEstimate) -> None:
+        """The K nearest confirmed LiDAR tracks, robot frame (see the module docstring)."""
+        t_s = self.steps * self.spec.ctrl_dt_s
+        pose = est.robot_pose_odom
+        px, py, _ = EmtmPose.decode(obs["emtm_pose"])
+        tracks = self.obstacle_tracker.update(
+            t_s, obs["lidar_ranges"], pose, (float(px), float(py))
+        )
+        if not tracks:
+            return
+        rows = []
+        for tr in tracks:
+            dt = t_s - tr.t_s
+            wx, wy = tr.x[0] + tr.x[2] * dt, tr.x[1] + tr.x[3] * dt
+            bx, by = world_to_body(wx, wy, pose[0], pose[1], pose[2])
+            vx, vy = world_to_body(tr.x[2], tr.x[3], 0.0, 0.0, pose[2])
+            rows.append((bx * bx + by * by, bx, by, vx, vy))
+        rows.sort(key=lambda r: r[0])
+        v_max = self.spec.max_speed_mps
+        for i, (_, bx, by, vx, vy) in enumerate(rows[: self.spec.tracks]):
+            out[5 * i : 5 * i + 5] = (
+                bx / TRACK_RANGE_M, by / TRACK_RANGE_M, vx / v_max, vy / v_max, 1.0
+            )

@@ -19,7 +19,8 @@ only has to not get closer than it is now, so the robot can still move away or a
 When no forward speed down to the hardest braking is safe (an obstacle or a person closing in
 on a robot that cannot brake away from them) and the LiDAR sees all round, the shield backs
 away instead: the slowest reverse speed, down to ``evade_speed_mps``, whose own braking path
-is safe (``evade_speed_mps = 0`` turns this off).
+is safe, else the reverse speed that keeps the most clearance if it keeps more than every
+forward one (``evade_speed_mps = 0`` turns this off).
 
 A safe command is passed on untouched: the drive limits its acceleration anyway, and
 the controller must keep what it asked for. (Handing back the command clipped to one step's
@@ -216,11 +217,15 @@ class BrakingShield:
                 keep = near & (r < self._reach(float(back)))
                 s_rev = self.scores(rev, w_t, px[keep], py[keep], person_pose, person_velocity)
                 ok_rev = np.flatnonzero(s_rev >= 0.0)
-                if len(ok_rev):
+                # The slowest safe reverse speed; if none is safe, the one that keeps the
+                # most clearance, when it keeps more than any forward speed (a person who
+                # walks into a standing robot: backing away beats waiting).
+                j = int(ok_rev[0]) if len(ok_rev) else int(np.argmax(s_rev))
+                if len(ok_rev) or s_rev[j] > score[i]:
                     self.active = True
                     self.activations += 1
                     self.evasions += 1
-                    return float(rev[int(ok_rev[0])]), float(w_t)
+                    return float(rev[j]), float(w_t)
         self.active = i != 0
         if not self.active:
             return float(v_cmd), float(w_cmd)
