@@ -189,6 +189,12 @@ def _scripted(env: Any, **kwargs: Any) -> Any:
 
 def _shipped(name: str) -> Callable[..., Any]:
     def build(env: Any, **kwargs: Any) -> Any:
+        # The shipped networks imitate a shielded expert and run behind its braking shield
+        # (shield=None: the bare network).
+        if "shield" not in kwargs:
+            from agents.mpc.shield import ShieldConfig
+
+            kwargs["shield"] = ShieldConfig()
         return _bundle(name, env, **kwargs)
 
     return build
@@ -250,8 +256,12 @@ register_policy(
     "social force (navground) towards the moving formation slot",
 )
 register_policy("dwa", _dwa, "the dynamic window approach towards the moving formation slot")
-register_policy("bc", _shipped("bc"), "the shipped behavioural-cloning network")
-register_policy("dagger", _shipped("dagger"), "the shipped DAgger network")
+register_policy(
+    "bc", _shipped("bc"), "the shipped behavioural-cloning network of mpc-adaptive, shielded"
+)
+register_policy(
+    "dagger", _shipped("dagger"), "the shipped DAgger network of mpc-adaptive, behind the shield"
+)
 POLICY_NAMES = tuple(POLICIES)
 
 __all__ = [

@@ -100,8 +100,8 @@ def test_bc_vs_dagger_reports_gaps_collisions_and_paired_tests():
     from eval import bc_vs_dagger
 
     res = bc_vs_dagger.main(["--env", "SideBySideLine-v0", "--seeds", "3", "--workers", "1"])
-    assert set(res) >= {"mpc", "bc", "dagger", "paired_rho", "paired_alpha"}
-    assert res["mpc"]["rho_gap_pct"] == 0.0 and res["mpc"]["mean_steps"] == 600
+    assert set(res) >= {"expert", "bc", "dagger", "paired_rho", "paired_alpha"}
+    assert res["expert"]["rho_gap_pct"] == 0.0 and res["expert"]["mean_steps"] == 600
     for key in ("bc", "dagger"):
         assert math.isfinite(res[key]["rho"]) and res[key]["collisions"] == 0
     assert 0 <= res["paired_rho"]["dagger_better"] <= 3

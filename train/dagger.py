@@ -1,7 +1,7 @@
 """Behavioural cloning and DAgger from the MPC expert.
 
-Run:  python -m train.dagger --install                                  (BC + 4 DAgger rounds, ~1.7 min)
-      python -m train.dagger --rounds 0 --expert-steps 32000 --install  (BC only, ~1 min)
+Run:  python -m train.dagger --install                                  (BC + 6 DAgger rounds, ~9 min)
+      python -m train.dagger --rounds 0 --expert-steps 30000 --install  (BC only, ~6 min)
       python -m train.dagger --install            (also copy the bundle to agents/learned/pretrained/)
       python -m train.dagger --backend ray --n-envs 32 [--address HEAD:6379]
                                     (collection as 32 tasks on Ray; the same rows as locally)
@@ -26,7 +26,7 @@ from accompany_gym.backends import add_arguments
 from accompany_gym.observation import ObservationLayout
 from agents.learned import PRETRAINED
 from agents.learned.bc import BcConfig, DaggerConfig, dagger, train_bc
-from agents.learned.collect import DEFAULT_EXPERT, collect
+from agents.learned.collect import collect
 from agents.learned.features import FeatureSpec
 from train.common import evaluate, run_dir, save_json, writer
 
@@ -55,28 +55,34 @@ class Args:
             accompany_gym.backends); the rows are the same either way.
     """
 
-    # The paper's scenarios (with obstacles) and the training distribution, one worker each;
-    # the first names the bundle (its config and observation layout).
+    # The scenes the scene expert walks (crowds, narrow places, turns, traffic) and the
+    # paper's 8 with and without obstacles, one worker each; the first names the bundle.
     env_ids: list[str] = field(
         default_factory=lambda: [
+            "SideBySide-v0",
+            "SideBySideCrowd-v0",
+            "SideBySideDoorway-v0",
+            "SideBySideCorridor-v0",
+            "SideBySideCorner-v0",
+            "SideBySideRoomEntrance-v0",
+            "SideBySideTurns-v0",
+            "SideBySideFrontal-v0",
             "SideBySideFigure8Obstacles-v0",
             "SideBySideFigure8-v0",
-            "SideBySideLine-v0",
-            "SideBySideCircle-v0",
-            "SideBySide-v0",
         ]
     )
-    expert: str = DEFAULT_EXPERT
-    expert_steps: int = 9600
-    n_envs: int = 5
-    rounds: int = 4
-    #: 5,600 x 5 envs x 4 rounds + the 48,000 initial rows = 160,000: the BC command's budget.
-    steps_per_round: int = 5600
+    #: The scene expert; its learner's features carry its formation and 4 LiDAR tracks.
+    expert: str = "mpc-adaptive"
+    expert_steps: int = 6000
+    n_envs: int = 10
+    rounds: int = 6
+    #: 6,000 x 10 envs + 6 rounds x 4,000 x 10 = 300,000 rows: the BC command's budget.
+    steps_per_round: int = 4000
     epochs: int = 40
-    hidden: tuple[int, ...] = (128, 128)
+    hidden: tuple[int, ...] = (256, 256)
     lr: float = 1e-3
     batch_size: int = 512
-    eval_env: str = "SideBySideFigure8-v0"
+    eval_env: str = "SideBySideDoorway-v0"
     eval_seeds: tuple[int, ...] = (100, 101, 102)
     action_noise: float = 0.05
     seed: int = 0
