@@ -79,7 +79,7 @@ def test_collection_on_ray_gives_the_pool_rows_bit_for_bit():
     kwargs = dict(
         env_ids=["SideBySideLine-v0", "SideBySideCircle-v0"], n_envs=3, n_steps=150, seed=4,
         learner=bundle.forward, beta=0.5, vectorization="pool", progress=False,
-        action_noise=0.05, expert="mpc-bd",
+        action_noise=0.05, expert="mpc-adaptive",  # the shipped network's expert (its features)
     )
     local = collect(**kwargs)
     on_ray = collect(**kwargs, backend="ray")
