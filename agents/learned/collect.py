@@ -28,8 +28,8 @@ from accompany_gym.perception import PersonTracker
 from agents.learned.data import Demonstrations
 from agents.learned.features import FeatureSpec, Featurizer
 
-#: The expert that labels demonstrations (and labelled the shipped networks): the default "mpc",
-#: whose avoidance (soft constraints in the QP, a braking shield) depends only on the current
+#: The expert that labels demonstrations when none is named: "mpc" (= mpc-robust; the shipped
+#: networks are labelled by "mpc-adaptive", train.dagger's default), whose avoidance (soft constraints in the QP, a braking shield) depends only on the current
 #: LiDAR scan and state, so a memoryless network can imitate it. "mpc-bd" (the paper's eqs.
 #: 11-13) is cheaper to run but integrates a turn-rate ODE the features do not show: its
 #: learners did not avoid obstacles.

@@ -157,9 +157,17 @@ class FeatureSpec(ConfigBase):
 
     def beam_angles(self) -> np.ndarray:
         """The LiDAR's beam angles (sensor frame) of a version-2 spec."""
+        from accompany_gym.config import LidarConfig
+        from accompany_gym.sensors.lidar import beam_angles
+
         assert self.lidar_fov_rad is not None and self.lidar_angle_min_rad is not None
-        return self.lidar_angle_min_rad + self.lidar_fov_rad / self.num_beams * np.arange(
-            self.num_beams
+        return beam_angles(
+            LidarConfig(
+                num_beams=self.num_beams,
+                fov_rad=self.lidar_fov_rad,
+                angle_min_rad=self.lidar_angle_min_rad,
+                max_range_m=self.lidar_max_range_m,
+            )
         )
 
     def mismatch(self, other: FeatureSpec) -> list[str]:
