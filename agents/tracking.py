@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from accompany_gym.config_base import ConfigBase, ConfigError, _at_most, _positive
+from accompany_gym.geometry import world_to_body
 from agents.avoidance import ScanClusterer
 
 
@@ -311,3 +312,21 @@ def _pair_legs(
         out.append((0.5 * (xi + xj), 0.5 * (yi + yj), 0.5 * gap + max(ri, rj)))
     out += [d for k, d in enumerate(dets) if k not in used]
     return out
+
+
+def tracks_in_robot_frame(
+    tracks: list[Track], t_s: float, robot_pose: tuple[float, float, float]
+) -> np.ndarray:
+    """The tracks predicted to ``t_s`` (constant velocity) in the frame of ``robot_pose`` (the
+    pose in the tracks' own frame): (N, 6) rows (x [m], y [m], vx [m/s], vy [m/s], radius [m],
+    velocity std [m/s]), in the order of ``tracks``."""
+    out = np.empty((len(tracks), 6))
+    px, py, pyaw = robot_pose
+    for i, tr in enumerate(tracks):
+        dt = t_s - tr.t_s
+        wx, wy = tr.x[0] + tr.x[2] * dt, tr.x[1] + tr.x[3] * dt
+        bx, by = world_to_body(wx, wy, px, py, pyaw)
+        vx, vy = world_to_body(tr.x[2], tr.x[3], 0.0, 0.0, pyaw)  # a direction: rotate only
+        out[i] = (bx, by, vx, vy, tr.radius_m, tr.velocity_std_mps)
+    return out
+

@@ -194,3 +194,133 @@ def test_no_backing_away_without_eyes_behind():
     assert not s.sees_all_round and _shield().sees_all_round
     with pytest.raises(ValueError, match="evade_speed_mps"):
         ShieldConfig(evade_speed_mps=-0.1)
+
+
+# ----------------------------------------------------------------------------- moving discs
+
+
+def _disc_scan(cx, cy, r, pose=(0.0, 0.0, 0.0)):
+    caster = RayCaster(ANGLES, 10.0)
+    out = caster.cast(pose, np.array([[cx, cy]]), np.array([r]), np.zeros((0, 4)))
+    return np.where(np.isfinite(out), out, 10.0).astype(np.float32)
+
+
+def _brute_mover_clearance(v0, w0, mover, shield, horizon_s, h=1e-3):
+    """Independent: the robot's braking path (one period at (v0, w0), then braking at the
+    shield's rates, then standing) integrated at 1 ms, the disc moving at constant velocity
+    with a radius grown by its velocity std times the time; the least surface gap [m]."""
+    mx, my, mvx, mvy, mr, ms = mover
+    x = y = yaw = 0.0
+    v, w, t, best = v0, w0, 0.0, math.inf
+    t_end = max(horizon_s, DT + abs(v0) / shield.brake)
+    while t < t_end:
+        if t >= DT:
+            v = math.copysign(max(abs(v) - shield.brake * h, 0.0), v)
+            w = math.copysign(max(abs(w) - shield.brake_w * h, 0.0), w)
+        x += v * math.cos(yaw) * h
+        y += v * math.sin(yaw) * h
+        yaw += w * h
+        t += h
+        qx, qy = mx + mvx * t, my + mvy * t
+        best = min(best, math.hypot(x - qx, y - qy) - (mr + ms * t) - 0.25)
+    return best
+
+
+def test_mover_clearance_matches_a_brute_force_rollout():
+    """scores() for a moving disc (no static returns, no person) against a 1 ms rollout: the
+    same least gap up to the shield's 50 ms sampling (at most 2 m/s of closing x 50 ms)."""
+    rng = np.random.default_rng(11)
+    s = _shield()
+    for _ in range(60):
+        mover = np.array([
+            rng.uniform(-2, 3), rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(-1, 1),
+            rng.uniform(0.1, 0.4), rng.uniform(0.0, 0.3),
+        ])
+        v0, w0 = rng.uniform(-0.5, 1.5), rng.uniform(-1.5, 1.5)
+        score = s.scores(np.array([v0]), w0, np.zeros(0), np.zeros(0), None, (0, 0), mover[None])
+        d_now = math.hypot(mover[0], mover[1]) - mover[4] - 0.25
+        gap = _brute_mover_clearance(v0, w0, mover, s, CFG.motion_horizon_s)
+        assert score[0] == pytest.approx(gap - min(CFG.obstacle_margin_m, d_now), abs=0.1)
+
+
+def test_a_disc_coming_at_a_standing_robot_makes_it_back_away_and_never_touch():
+    """Closed loop: the robot is told to stand still; a disc 2 m ahead comes at it at 0.4 m/s
+    for 6 s. Seen as a moving track, the shield backs the robot away (at up to 0.5 m/s) and the
+    disc never touches it; seen as static returns (predict_motion off), it stands and is hit."""
+
+    def run(predict):
+        s = _shield(predict_motion=predict)
+        x, v_prev, gap_min = 0.0, 0.0, math.inf
+        for k in range(180):
+            cx = 2.0 - 0.4 * k * DT
+            ranges = _disc_scan(cx - x, 0.0, 0.3)
+            mover = np.array([[cx - x, 0.0, -0.4, 0.0, 0.3, 0.05]])
+            v, _ = s.filter(0.0, 0.0, v_prev, 0.0, ranges, None, (0.0, 0.0), mover)
+            v = min(max(v, v_prev - A * DT), v_prev + A * DT)
+            x += v * DT
+            v_prev = v
+            gap_min = min(gap_min, (cx - 0.4 * DT) - x - 0.3 - 0.25)
+        return gap_min, s.evasions
+
+    gap, evasions = run(True)
+    assert gap > 0.0 and evasions > 0
+    gap_off, evasions_off = run(False)
+    assert gap_off < 0.0 and evasions_off == 0
+
+
+def test_a_disc_moving_away_does_not_stop_the_robot_but_static_returns_would():
+    s = _shield(predict_motion=True)
+    ranges = _disc_scan(0.75, 0.0, 0.3)  # 0.2 m gap: less than the robot's braking needs
+    away = np.array([[0.75, 0.0, 1.5, 0.0, 0.3, 0.05]])
+    v, _ = s.filter(1.0, 0.0, 1.0, 0.0, ranges, None, (0.0, 0.0), away)
+    assert v == 1.0 and not s.active  # the disc's returns are the disc, and it leaves
+    v_static, _ = s.filter(1.0, 0.0, 1.0, 0.0, ranges, None, (0.0, 0.0), None)
+    assert v_static < 1.0
+    slow = away.copy()
+    slow[0, 2] = 0.1  # below min_moving_speed_mps: a static obstacle, its returns count
+    v_slow, _ = s.filter(1.0, 0.0, 1.0, 0.0, ranges, None, (0.0, 0.0), slow)
+    assert v_slow == v_static
+
+
+def test_motion_settings_are_validated():
+    for name in ("min_moving_speed_mps", "motion_horizon_s", "mover_returns_m"):
+        with pytest.raises(ValueError, match=name):
+            ShieldConfig(**{name: -1.0})
+
+
+def test_the_mpc_hands_its_lidar_tracks_to_the_shield():
+    """With predict_motion the MPC builds a tracker and gives the shield the tracks in the
+    robot frame: the scene's moving disc is among them, where it is and as fast as it moves
+    (ground truth from the env); with it off (the default) there is no tracker at all."""
+    import gymnasium as gym
+
+    import accompany_gym  # noqa: F401
+    from accompany_gym.geometry import world_to_body
+    from agents import make_policy
+
+    env = gym.make("SideBySide-v0", scenario={"obstacles": {"random_moving": 1}}, noise_free=True)
+    assert make_policy("mpc-robust", env).obstacle_tracker is None
+    policy = make_policy("mpc-robust", env, shield=ShieldConfig(predict_motion=True))
+    obs, _ = env.reset(seed=13)  # the disc within 4 m of the robot from the start
+    policy.reset(13)
+    world = env.unwrapped.world
+    i = int(np.flatnonzero(world.obstacles.moving)[0])
+    speeds = []
+    for _ in range(240):
+        action, _ = policy.predict(obs)
+        movers = policy._shield_input[3] if policy._shield_input is not None else None
+        x, y, yaw = world.robot_pose()
+        cx, cy = world.obstacles.centres[i]
+        bx, by = world_to_body(float(cx), float(cy), x, y, yaw)
+        if movers is not None and math.hypot(bx, by) < 4.0:
+            d = np.hypot(movers[:, 0] - bx, movers[:, 1] - by)
+            k = int(np.argmin(d))
+            if d[k] < 0.3:  # the disc's track (its centre estimated from one side)
+                speeds.append(math.hypot(movers[k, 2], movers[k, 3]))
+        obs, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            break
+    # (A constant-velocity filter lags where the shuttle turns round: the median.)
+    true_speed = env.unwrapped.cfg.scenario.obstacles.moving_speed_mps
+    assert len(speeds) >= 10
+    assert float(np.median(speeds)) == pytest.approx(true_speed, abs=0.1)

@@ -363,7 +363,7 @@ class LearnedPolicy:
         prev = self.featurizer.prev_action  # what was sent last, as the shield's start
         v, w = self.shield.filter(
             a[0] * v_max, a[1] * w_max, float(prev[0]) * v_max, float(prev[1]) * w_max,
-            obs["lidar_ranges"], person, u_h,
+            obs["lidar_ranges"], person, u_h, self.featurizer.track_rows,
         )
         if not self.shield.active:
             return action  # passed on as it came

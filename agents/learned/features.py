@@ -49,6 +49,7 @@ from accompany_gym.interaction import equilibrium, zeta_error
 from accompany_gym.observation import EmtmPose, EmtmStatus, ObservationLayout
 from accompany_gym.perception import PersonEstimate, PersonTracker
 from agents.formation import FormationConfig
+from agents.tracking import tracks_in_robot_frame
 
 FEATURE_VERSION = 2
 #: Scales of the version-2 blocks.
@@ -223,6 +224,9 @@ class Featurizer:
         self.prev_action = np.zeros(2, np.float32)
         self.steps = 0
         self._shared_steps = 0
+        #: The LiDAR tracks of the last features, robot frame (N, 6) rows of
+        #: :func:`agents.tracking.tracks_in_robot_frame`; None: none (or no tracker).
+        self.track_rows: np.ndarray | None = None
         if self.formation is not None:
             self.formation.reset()
         if self.obstacle_tracker is not None:
@@ -328,15 +332,13 @@ class Featurizer:
         tracks = self.obstacle_tracker.update(
             t_s, obs["lidar_ranges"], pose, (float(px), float(py))
         )
-        if not tracks:
+        self.track_rows = tracks_in_robot_frame(tracks, t_s, pose) if tracks else None
+        if self.track_rows is None:
             return
-        rows = []
-        for tr in tracks:
-            dt = t_s - tr.t_s
-            wx, wy = tr.x[0] + tr.x[2] * dt, tr.x[1] + tr.x[3] * dt
-            bx, by = world_to_body(wx, wy, pose[0], pose[1], pose[2])
-            vx, vy = world_to_body(tr.x[2], tr.x[3], 0.0, 0.0, pose[2])
-            rows.append((bx * bx + by * by, bx, by, vx, vy))
+        rows = [
+            (float(bx * bx + by * by), bx, by, vx, vy)
+            for bx, by, vx, vy, _, _ in self.track_rows.tolist()
+        ]
         rows.sort(key=lambda r: r[0])
         v_max = self.spec.max_speed_mps
         for i, (_, bx, by, vx, vy) in enumerate(rows[: self.spec.tracks]):

@@ -31,6 +31,7 @@ from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig,
 from agents.mpc.qp import make_qp
 from agents.mpc.safety import SafetyConfig, SafetyRows
 from agents.mpc.shield import BrakingShield, ShieldConfig
+from agents.tracking import tracks_in_robot_frame
 
 
 @dataclass
@@ -188,9 +189,17 @@ class MpcPolicy:
                 self._clusterer if self.safety is not None else None,
                 robot_radius_m,
             )
+        needs_tracks = (safety is not None and safety.predict_motion) or (
+            shield is not None and shield.predict_motion
+        )
+        if needs_tracks and obstacle_tracker is None:
+            from agents.tracking import MultiTargetTracker, TrackerConfig
+
+            obstacle_tracker = MultiTargetTracker(
+                spec.require_lidar("the obstacle tracker"), spec.lidar_max_range_m,
+                TrackerConfig(pair_legs=spec.legs), spec.lidar_mount_pose,
+            )
         self.obstacle_tracker = obstacle_tracker
-        if safety is not None and safety.predict_motion and obstacle_tracker is None:
-            raise ValueError("SafetyConfig.predict_motion needs an obstacle_tracker")
         self._robot_pose_odom: tuple[float, float, float] | None = None
         self.shield: BrakingShield | None = None
         if shield is not None:
@@ -206,29 +215,21 @@ class MpcPolicy:
                 spec.max_angular_accel_radps2,
                 lidar_mount_pose,
             )
+        # (ranges, the person in the robot frame, their velocity, the LiDAR tracks or None)
         self._shield_input: (
-            tuple[np.ndarray, tuple[float, float, float] | None, tuple[float, float]] | None
+            tuple[
+                np.ndarray, tuple[float, float, float] | None, tuple[float, float],
+                np.ndarray | None,
+            ]
+            | None
         ) = None
         self.stats = StepStats()
         self.reset()
 
     @classmethod
     def for_env(cls, env: Any, **kwargs: Any) -> MpcPolicy:
-        """The MPC for a SideBySide env (:meth:`ControllerSpec.from_env`); with
-        ``safety.predict_motion`` it builds the LiDAR tracker too."""
-        spec = ControllerSpec.from_env(env)
-        safety = kwargs.get("safety")
-        if safety is not None and safety.predict_motion:
-            from agents.tracking import MultiTargetTracker, TrackerConfig
-
-            kwargs.setdefault(
-                "obstacle_tracker",
-                MultiTargetTracker(
-                    spec.require_lidar("the obstacle tracker"), spec.lidar_max_range_m,
-                    TrackerConfig(pair_legs=spec.legs), spec.lidar_mount_pose,
-                ),
-            )
-        return cls(spec, **kwargs)
+        """The MPC for a SideBySide env (:meth:`ControllerSpec.from_env`)."""
+        return cls(ControllerSpec.from_env(env), **kwargs)
 
     # ------------------------------------------------------------------ protocol
 
@@ -303,7 +304,8 @@ class MpcPolicy:
                 self.formation.observe_person(est.person_pose_odom)
             if self.shield is not None:
                 person = relative_pose(est.person_pose_odom, est.robot_pose_odom) if valid else None
-                self._shield_input = (obs["lidar_ranges"], person, u_h)
+                movers = self._movers(obs) if self.shield.cfg.predict_motion else None
+                self._shield_input = (obs["lidar_ranges"], person, u_h, movers)
             st.perception_s = time.perf_counter() - t0
             if valid and not est.velocity_valid:
                 # One sample does not tell the person's velocity: hold the current motion.
@@ -453,7 +455,7 @@ class MpcPolicy:
         points = [(o.x, o.y) for o in clusters]
         motion = None
         if self.obstacle_tracker is not None and self.safety_cfg.predict_motion:
-            motion = self._obstacle_motion(obs, points, person_xy)
+            motion = self._obstacle_motion(obs, points)
         rows, lo_s, hi_s = self.safety.build(theta, f, zeta_op, zeta, u_h, points, du0, motion)
         p2 = np.zeros((n + 2, n + 2))
         p2[: n + 1, : n + 1] = p
@@ -467,26 +469,47 @@ class MpcPolicy:
         hi2 = np.concatenate([hi, hi_s, [self.safety_cfg.slack_max]])
         return p2, q2, lo2, hi2, a
 
-    def _obstacle_motion(
-        self,
-        obs: dict[str, np.ndarray],
-        points: list[tuple[float, float]],
-        person_xy: Any,
-    ) -> list[tuple[float, float, float]]:
-        """Per cluster (nearest point, robot frame): the velocity (robot frame) and its standard
-        deviation of the moving track it belongs to, or (0, 0, 0). Tracks run in the odometry
-        frame, updated once per new scan on the controller's clock."""
+    def _tracks(
+        self, obs: dict[str, np.ndarray]
+    ) -> tuple[list[Any], tuple[float, float, float] | None]:
+        """The LiDAR tracks, updated with this step's scan (a second call on the same scan
+        returns the same tracks), and the robot pose in their (odometry) frame; ([], None)
+        without a tracker or a pose."""
         tracker = self.obstacle_tracker
         pose = self._robot_pose_odom
         if pose is None and "robot_pose" in obs:
             rp = obs["robot_pose"]
             pose = (float(rp[0]), float(rp[1]), float(rp[2]))
         if tracker is None or pose is None:
+            return [], None
+        person_xy = EmtmPose.decode(obs["emtm_pose"])[:2]
+        tracks = tracker.update(
+            self.stats.steps * self.dt, obs["lidar_ranges"], pose,
+            (float(person_xy[0]), float(person_xy[1])),
+        )
+        return tracks, pose
+
+    def _movers(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
+        """The tracks now in the robot frame, (N, 6) rows of
+        :func:`agents.tracking.tracks_in_robot_frame`, for the shield; None when there are
+        none."""
+        tracks, pose = self._tracks(obs)
+        if not tracks or pose is None:
+            return None
+        return tracks_in_robot_frame(tracks, self.stats.steps * self.dt, pose)
+
+    def _obstacle_motion(
+        self,
+        obs: dict[str, np.ndarray],
+        points: list[tuple[float, float]],
+    ) -> list[tuple[float, float, float]]:
+        """Per cluster (nearest point, robot frame): the velocity (robot frame) and its standard
+        deviation of the moving track it belongs to, or (0, 0, 0). Tracks run in the odometry
+        frame, updated once per new scan on the controller's clock."""
+        tracks, pose = self._tracks(obs)
+        if pose is None:
             return [(0.0, 0.0, 0.0)] * len(points)
         t_s = self.stats.steps * self.dt
-        tracks = tracker.update(
-            t_s, obs["lidar_ranges"], pose, (float(person_xy[0]), float(person_xy[1]))
-        )
         cfg = self.safety_cfg
         out = []
         for qx, qy in points:
@@ -564,7 +587,7 @@ class MpcPolicy:
         v_max, w_max = self._u_max
         u_cmd = np.array((min(max(v, -v_max), v_max), min(max(w, -w_max), w_max)))
         if self.shield is not None and self._shield_input is not None:
-            ranges, person, u_h = self._shield_input
+            ranges, person, u_h, movers = self._shield_input
             v, w = self.shield.filter(
                 float(u_cmd[0]),
                 float(u_cmd[1]),
@@ -573,6 +596,7 @@ class MpcPolicy:
                 ranges,
                 person,
                 u_h,
+                movers,
             )
             u_cmd = np.clip(np.array([v, w]), self.u_min, self.u_max)
             self.stats.shielded = self.shield.active

@@ -30,6 +30,15 @@ the shield.)
 
 Only the speed is changed (the turn rate is the MPC's): braking along the planned arc is
 always available, while a turn computed here would fight the MPC the way eqs. 11-13 do.
+
+**Moving obstacles** (``predict_motion``, given ``movers``: the LiDAR tracks of
+:mod:`agents.tracking` in the robot frame): a track faster than ``min_moving_speed_mps`` is a
+disc moving at its estimated velocity, its returns (within its radius + ``mover_returns_m``
+of its centre) are no longer static points, and the braking path must stay clear of the disc
+where it will be at each instant, over at least ``motion_horizon_s`` (a robot that has stopped
+still stands in the way of a disc that keeps coming), with a radius grown by the track's
+velocity uncertainty times the time ahead. A disc closing in on a robot that cannot brake away
+makes every forward speed unsafe, and the shield backs away (the branch above).
 """
 
 from __future__ import annotations
@@ -61,10 +70,25 @@ class ShieldConfig(ConfigBase):
     #: Fastest reverse speed the shield backs away at when no forward speed is safe [m/s]
     #: (0: never; only with an all-round LiDAR).
     evade_speed_mps: float = 0.5
+    #: Check the braking path against the tracked obstacles' predicted motion (``movers``).
+    #: Off by default: it halves the collisions with moving discs that do not avoid the robot
+    #: (``SideBySide-v0``) but makes the robot hang back from walkers who would have stepped
+    #: aside (crowds lose the person far more often); docs/experiments.md has the figures.
+    predict_motion: bool = False
+    #: Tracks slower than this are static (their returns count where they are) [m/s].
+    min_moving_speed_mps: float = 0.2
+    #: The predicted discs are checked at least this far ahead, the robot standing once
+    #: stopped [s].
+    motion_horizon_s: float = 1.0
+    #: Returns this far outside a moving track's radius are its own [m].
+    mover_returns_m: float = 0.15
+    #: A moving disc's radius grows by this times its velocity std times the time ahead.
+    mover_std_scale: float = 1.0
 
     def __post_init__(self) -> None:
         for name in (
-            "obstacle_margin_m", "person_margin_m", "person_exclusion_m", "evade_speed_mps"
+            "obstacle_margin_m", "person_margin_m", "person_exclusion_m", "evade_speed_mps",
+            "min_moving_speed_mps", "motion_horizon_s", "mover_returns_m", "mover_std_scale",
         ):
             if not getattr(self, name) >= 0.0:
                 raise ConfigError(f"ShieldConfig.{name} must be >= 0, got {getattr(self, name)!r}")
@@ -120,13 +144,18 @@ class BrakingShield:
         self.activations = 0
         self.evasions = 0
 
-    def _paths(self, v0: np.ndarray, w0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Braking paths of the candidate speeds ``v0`` (K,): x and y (K, T) and times (T,)."""
+    def _paths(
+        self, v0: np.ndarray, w0: float, horizon_s: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """Braking paths of the candidate speeds ``v0`` (K,): x and y (K, T), times (T,), at
+        least ``horizon_s`` long (the robot standing once stopped), and how many of the T
+        instants the braking itself lasts (one past the stop)."""
         c = self.cfg
         h = c.sim_dt_s
         n_first = max(1, round(self.dt / h))
         t_stop = float(np.max(np.abs(v0))) / self.brake if len(v0) else 0.0
-        n = n_first + math.ceil(t_stop / h) + 1
+        n_brake = n_first + math.ceil(t_stop / h) + 1
+        n = max(n_brake, math.ceil(horizon_s / h - 1e-9))
         t = h * np.arange(1, n + 1)
         tb = np.maximum(t - n_first * h, 0.0)  # time spent braking
         v = np.sign(v0)[:, None] * np.maximum(np.abs(v0)[:, None] - self.brake * tb[None, :], 0.0)
@@ -134,7 +163,7 @@ class BrakingShield:
         yaw = np.cumsum(w) * h - w * h  # heading at the start of each sub-step
         x = np.cumsum(v * np.cos(yaw)[None, :] * h, axis=1)
         y = np.cumsum(v * np.sin(yaw)[None, :] * h, axis=1)
-        return x, y, t
+        return x, y, t, n_brake
 
     def scores(
         self,
@@ -144,12 +173,29 @@ class BrakingShield:
         py: np.ndarray,
         person_pose: tuple[float, float, float] | None,
         person_velocity: tuple[float, float],
+        movers: np.ndarray | None = None,
     ) -> np.ndarray:
         """Clearance left along each candidate speed's braking path (>= 0: safe), (K,);
-        ``px, py`` (P,) the LiDAR returns that count as obstacles, robot frame."""
+        ``px, py`` (P,) the LiDAR returns that count as obstacles, robot frame; ``movers``
+        (M, 6) the moving discs (x, y, vx, vy, radius, velocity std), robot frame."""
         c = self.cfg
-        x, y, t = self._paths(cands, w_t)
+        moving = movers is not None and len(movers) > 0
+        x, y, t, nb = self._paths(cands, w_t, c.motion_horizon_s if moving else 0.0)
         score = np.full(len(cands), np.inf)
+        if moving:
+            assert movers is not None
+            mx, my, mvx, mvy, mr, ms = (movers[:, j] for j in range(6))
+            d_now = float(np.min(np.hypot(mx, my) - mr)) - self.r_robot
+            need = min(c.obstacle_margin_m, d_now)
+            qx = mx[None, :] + mvx[None, :] * t[:, None]  # (T, M): where each disc will be
+            qy = my[None, :] + mvy[None, :] * t[:, None]
+            grow = mr[None, :] + c.mover_std_scale * ms[None, :] * t[:, None]
+            dx = x[:, :, None] - qx[None, :, :]
+            dy = y[:, :, None] - qy[None, :, :]
+            d = np.min(np.sqrt(dx * dx + dy * dy) - grow[None, :, :], axis=(1, 2)) - self.r_robot
+            score = np.minimum(score, d - need)
+        # Static returns and the person over the braking path (as without movers).
+        x, y, t = x[:, :nb], y[:, :nb], t[:nb]
         if len(px):
             d_now = float(np.min(np.hypot(px, py))) - self.r_robot
             need = min(c.obstacle_margin_m, d_now)
@@ -183,9 +229,12 @@ class BrakingShield:
         ranges: np.ndarray,
         person_pose: tuple[float, float, float] | None,
         person_velocity: tuple[float, float],
+        movers: np.ndarray | None = None,
     ) -> tuple[float, float]:
         """The shielded command; :attr:`active` says whether the speed was changed (a safe
-        command is returned as it came)."""
+        command is returned as it came). ``movers``: the LiDAR tracks now, robot frame, (M, 6)
+        rows (x [m], y [m], vx [m/s], vy [m/s], radius [m], velocity std [m/s]); used with
+        ``predict_motion``."""
         c = self.cfg
         v_lo, v_hi = v_prev - self.a * self.dt, v_prev + self.a * self.dt
         v_t = min(max(v_cmd, v_lo), v_hi)
@@ -194,17 +243,23 @@ class BrakingShield:
         px, py = self.scan.xy(r)
         person_xy = None if person_pose is None else (person_pose[0], person_pose[1])
         near = self.scan.returns(r, px, py, person_xy, c.person_exclusion_m)
+        mv = self._moving(movers)
+        if mv is not None:  # a moving disc's returns are the disc, not static points
+            gx = px[:, None] - mv[None, :, 0]
+            gy = py[:, None] - mv[None, :, 1]
+            reach = (mv[:, 4] + c.mover_returns_m) ** 2
+            near &= ~np.any(gx * gx + gy * gy <= reach[None, :], axis=1)
         keep = near & (r < self._reach(v_t))
         ox, oy = px[keep], py[keep]
         # The command itself first: it is kept whenever it is safe, and the other candidates
         # (slower, |v| <= |v_t|, so the same time grid) do not change that choice.
-        score = self.scores(np.array([v_t]), w_t, ox, oy, person_pose, person_velocity)
+        score = self.scores(np.array([v_t]), w_t, ox, oy, person_pose, person_velocity, mv)
         if score[0] >= 0.0:
             self.active = False
             return float(v_cmd), float(w_cmd)
         stop = min(max(0.0, v_lo), v_hi)  # the hardest reachable braking
         cands = np.linspace(v_t, stop, max(2, c.candidates))
-        score = self.scores(cands, w_t, ox, oy, person_pose, person_velocity)
+        score = self.scores(cands, w_t, ox, oy, person_pose, person_velocity, mv)
         ok = np.flatnonzero(score >= 0.0)
         if len(ok):
             i = int(ok[0])
@@ -215,7 +270,9 @@ class BrakingShield:
                 # Backing away, slowest first, checked against the returns its path can reach.
                 rev = np.linspace(stop, back, max(2, c.candidates))[1:]
                 keep = near & (r < self._reach(float(back)))
-                s_rev = self.scores(rev, w_t, px[keep], py[keep], person_pose, person_velocity)
+                s_rev = self.scores(
+                    rev, w_t, px[keep], py[keep], person_pose, person_velocity, mv
+                )
                 ok_rev = np.flatnonzero(s_rev >= 0.0)
                 # The slowest safe reverse speed; if none is safe, the one that keeps the
                 # most clearance, when it keeps more than any forward speed (a person who
@@ -231,6 +288,14 @@ class BrakingShield:
             return float(v_cmd), float(w_cmd)
         self.activations += 1
         return float(cands[i]), float(w_t)
+
+    def _moving(self, movers: np.ndarray | None) -> np.ndarray | None:
+        """The rows of ``movers`` that count as moving (``predict_motion``), or None."""
+        if movers is None or not self.cfg.predict_motion or len(movers) == 0:
+            return None
+        m = np.asarray(movers, dtype=np.float64).reshape(-1, 6)
+        m = m[np.hypot(m[:, 2], m[:, 3]) >= self.cfg.min_moving_speed_mps]
+        return m if len(m) else None
 
     def _reach(self, v: float) -> float:
         """How far a return can be and still matter to a braking path from speed ``v`` [m]."""
