@@ -120,6 +120,10 @@ class FormationConfig(ConfigBase):
     #: The controller turns its regulated alpha_d to a new side at this rate [rad/s],
     #: starting from the robot's bearing.
     side_change_rate_radps: float = 1.5
+    #: When the person estimate is lost (the EMTM out of range or occluded), walk on beside
+    #: where the person is predicted to be (straight on from their last estimate, at their
+    #: last speed) for up to this long, until the estimate returns [s]; 0: stop at once.
+    reacquire_s: float = 6.0
     #: In a pivot or standstill, hold still while |rho - rho_d| is within this [m] ...
     hold_band_m: float = 0.35
     #: ... turning on the spot to face the person's way at this gain [1/s].
@@ -141,10 +145,10 @@ class FormationConfig(ConfigBase):
             )
         for name in (
             "fit_margin_m", "rejoin_clear_m", "follow_clearance_m", "structure_min_extent_m",
-            "structure_link_m",
+            "structure_link_m", "reacquire_s",
         ):
             if getattr(self, name) < 0:
-                raise ConfigError(f"FormationConfig.{name} must be >= 0 m, got {getattr(self, name)}")
+                raise ConfigError(f"FormationConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.walk_speed_mps < self.stop_speed_mps:
             raise ConfigError(
                 f"FormationConfig.walk_speed_mps ({self.walk_speed_mps}) must be >= "

@@ -475,3 +475,67 @@ def test_single_file_rejoins_only_with_the_robot_clear_of_the_narrow_place():
         d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), far, person)
         steps += 1
     assert d.mode == "side" and steps == s.rejoin_steps
+
+
+class _EmtmBlackout(gym.Wrapper):
+    """The EMTM reports LOST from ``t0_s`` for ``span_s`` (the pose frozen at its last valid
+    sample, its age growing): a receiver out of range or shielded by metal."""
+
+    def __init__(self, env, t0_s, span_s):
+        super().__init__(env)
+        self.t0_s, self.span_s = t0_s, span_s
+
+    def reset(self, **kw):
+        self._frozen = None
+        return self.env.reset(**kw)
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        t = info["t_s"]
+        if self.t0_s <= t < self.t0_s + self.span_s:
+            if self._frozen is None:
+                self._frozen = (obs["emtm_pose"].copy(), float(obs["emtm_status"][4]), t)
+            pose, age0, t_first = self._frozen
+            obs = dict(obs)
+            obs["emtm_pose"] = pose.copy()
+            obs["emtm_status"] = np.array([0.0, 0.0, 1.0, 0.0, age0 + t - t_first], np.float32)
+        return obs, r, term, trunc, info
+
+
+@pytest.mark.parametrize("reacquire_s", [6.0, 0.0])
+def test_a_lost_person_estimate_is_followed_up_not_waited_for(reacquire_s):
+    """The EMTM goes blind for 3 s while the person walks straight on at 1 m/s. With
+    ``reacquire_s`` the robot walks on beside where they are predicted to be (``coasting``)
+    and is back in the slot within 3 s of the EMTM's return, never touching them; with ``reacquire_s = 0`` it stops, and they walk away."""
+    env = _EmtmBlackout(gym.make("SideBySideLine-v0", noise_free=True), 5.0, 3.0)
+    cfg = env.unwrapped.cfg
+    sup = FormationSupervisor(
+        FormationConfig(reacquire_s=reacquire_s), cfg.formation.rho_d_m,
+        cfg.formation.alpha_d_rad, cfg.ctrl_dt_s, cfg.robot.radius_m,
+    )
+    policy = make_policy("mpc-adaptive", env, supervisor=sup)
+    obs, info = env.reset(seed=0)
+    policy.reset(0)
+    modes, speeds, rho_end_blind, back_at = [], [], None, None
+    for _ in range(int(16.0 / cfg.ctrl_dt_s)):
+        action, _ = policy.predict(obs)
+        obs, _, term, trunc, info = env.step(action)
+        t = info["t_s"]
+        assert info["person_distance_m"] > 0.0
+        if 5.5 <= t < 8.0:
+            modes.append("coasting" if policy.stats.coasting else policy.stats.mode)
+            speeds.append(info["robot_velocity"][0])
+        if rho_end_blind is None and t >= 8.0:
+            rho_end_blind = info["zeta"][0]
+        if back_at is None and t >= 8.0 and abs(info["zeta"][0] - cfg.formation.rho_d_m) < 0.2:
+            back_at = t
+        if term or trunc:
+            break
+    if reacquire_s > 0:
+        assert modes.count("coasting") > 0.5 * len(modes)
+        assert float(np.mean(speeds)) > 0.7  # it kept walking with the person
+        assert back_at is not None and back_at - 8.0 <= 3.0
+    else:
+        assert "coasting" not in modes and set(modes) >= {"person-lost"}
+        assert float(np.mean(speeds[-30:])) < 0.05  # stood still
+        assert rho_end_blind > 2.0

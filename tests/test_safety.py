@@ -180,8 +180,8 @@ def test_the_tracking_mpc_estimates_a_moving_obstacles_velocity():
     captured = {}
     original = policy._obstacle_motion
 
-    def spy(o, points, person_xy):
-        out = original(o, points, person_xy)
+    def spy(o, points):
+        out = original(o, points)
         captured["points"], captured["motion"] = points, out
         return out
 

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from accompany_gym.geometry import body_to_world, relative_pose, world_to_body, wrap_angle
-from accompany_gym.interaction import zeta_error
+from accompany_gym.interaction import zeta_error, zeta_from_poses
 from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
@@ -63,6 +63,9 @@ class StepStats:
     #: without one) and the side it chose (alpha_d [rad], pi in single file).
     formation: str = "fixed"
     alpha_d: float = math.nan
+    #: The person estimate is lost and the controller regulates to where the person is
+    #: predicted to be (``FormationConfig.reacquire_s``).
+    coasting: bool = False
 
     @property
     def predicted_zeta(self) -> np.ndarray | None:
@@ -242,6 +245,9 @@ class MpcPolicy:
         self.stats = StepStats()
         self._shield_input = None
         self._robot_pose_odom = None
+        #: (time [s], person pose (odometry frame), speed [m/s]) of the last valid estimate.
+        self._last_seen: tuple[float, tuple[float, float, float], float] | None = None
+        self._person_odom: tuple[float, float, float] | None = None
         if self.obstacle_tracker is not None:
             self.obstacle_tracker.reset()
         if self.formation is not None:
@@ -300,14 +306,25 @@ class MpcPolicy:
             est = self.tracker.update(obs)
             zeta, u_h, valid = est.zeta, est.person_velocity, est.valid
             self._robot_pose_odom = est.robot_pose_odom
+            person_odom = est.person_pose_odom if valid else None
+            st.coasting = False
             if self.formation is not None and valid:
                 self.formation.observe_person(est.person_pose_odom)
+                self._last_seen = (st.steps * self.dt, est.person_pose_odom, float(u_h[0]))
+            elif self.formation is not None and (pred := self._predicted_person()) is not None:
+                # Lost (out of the EMTM's range, occluded): on beside where they were walking.
+                person_odom, u_h = pred
+                zeta = zeta_from_poses(person_odom, est.robot_pose_odom, self.d)
+                valid = st.coasting = True
+            self._person_odom = person_odom
             if self.shield is not None:
-                person = relative_pose(est.person_pose_odom, est.robot_pose_odom) if valid else None
+                person = (
+                    None if person_odom is None else relative_pose(person_odom, est.robot_pose_odom)
+                )
                 movers = self._movers(obs) if self.shield.cfg.predict_motion else None
                 self._shield_input = (obs["lidar_ranges"], person, u_h, movers)
             st.perception_s = time.perf_counter() - t0
-            if valid and not est.velocity_valid:
+            if valid and not st.coasting and not est.velocity_valid:
                 # One sample does not tell the person's velocity: hold the current motion.
                 twist = np.asarray(self.tracker.twist, dtype=np.float64)
                 st.mode, st.status = "warming-up", "waiting for a second tracker sample"
@@ -548,12 +565,32 @@ class MpcPolicy:
         self.stats.alpha_d = alpha_d
 
     def _person_in_robot(self, obs: dict[str, np.ndarray]) -> tuple[float, float, float]:
-        """The person's pose in the robot frame: the tracker's estimate, else the EMTM's."""
+        """The person's pose in the robot frame: the tracker's estimate (or, coasting, the
+        predicted one), else the EMTM's."""
+        if self.stats.coasting and self._person_odom is not None and self._robot_pose_odom:
+            return relative_pose(self._person_odom, self._robot_pose_odom)
         est = self.tracker.last_estimate
         if self.use_privileged or est is None or not est.valid:
             px, py, pyaw = EmtmPose.decode(obs["emtm_pose"])
             return (float(px), float(py), float(pyaw))
         return relative_pose(est.person_pose_odom, est.robot_pose_odom)
+
+    def _predicted_person(
+        self,
+    ) -> tuple[tuple[float, float, float], tuple[float, float]] | None:
+        """With the person estimate lost, for up to ``FormationConfig.reacquire_s``: where the
+        person is taken to be (odometry frame), straight on from their last estimate at their
+        last speed, and that velocity; None when never seen or the time is up (the robot
+        then brakes to a stop)."""
+        if self.supervisor is None or self._last_seen is None:
+            return None
+        t_seen, (hx, hy, hyaw), v_h = self._last_seen
+        lost_s = self.stats.steps * self.dt - t_seen
+        if lost_s > self.supervisor.cfg.reacquire_s:
+            return None
+        v = max(v_h, 0.0)
+        pose = (hx + v * lost_s * math.cos(hyaw), hy + v * lost_s * math.sin(hyaw), hyaw)
+        return pose, (v, 0.0)
 
     def _hold(self, beta: float) -> np.ndarray:
         """Stands where it is, turning on the spot to face the way the person faces (beta ->
