@@ -6,9 +6,10 @@ Run:  python -m eval.bench_env            (about a minute on one core)
 It prints, for 64 and 360 beams with 10 obstacles (7 discs, 2 boxes, 1 moving disc):
 steps/s including resets (uniform random actions, so episodes end often), steps/s of the
 steps alone, and the time per reset; the floor (a bare pymunk + numpy loop doing the same
-physics and ray casts, :func:`bench_floor`) and our ratio to it; the crowd scenes; then the LiDAR scan time of our vectorised caster and of
-pymunk's per-beam ``segment_query_first`` on the same scenes, with their ratio and the largest
-range difference between the two. Everything runs in this one process (one core).
+physics and ray casts, :func:`bench_floor`) and our ratio to it, and the same floor casting
+with the env's compiled caster; the crowd scenes; then the LiDAR scan time of our compiled
+caster, of its numpy reference and of pymunk's per-beam ``segment_query_first`` on the same
+scenes, with the compiled-to-pymunk ratio and the largest range difference between the two. Everything runs in this one process (one core).
 """
 
 from __future__ import annotations
@@ -83,9 +84,10 @@ def bench_steps(
 
 
 def bench_lidar(num_beams: int, n_scenes: int, seed: int = 0) -> dict[str, float]:
-    """Our caster against pymunk's per-beam queries on the env's own scenes."""
+    """Our caster (compiled, and its numpy reference) against pymunk's per-beam queries on
+    the env's own scenes."""
     env = make_env(num_beams).unwrapped
-    t_ours = t_pymunk = 0.0
+    t_ours = t_numpy = t_pymunk = 0.0
     worst = 0.0
     for k in range(n_scenes):
         env.reset(seed=seed + k)
@@ -99,6 +101,10 @@ def bench_lidar(num_beams: int, n_scenes: int, seed: int = 0) -> dict[str, float
         for _ in range(reps):
             ours = caster.cast(pose, centres, radii, segments)
         t_ours += (time.perf_counter() - t0) / reps
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            caster.cast_numpy(pose, centres, radii, segments)
+        t_numpy += (time.perf_counter() - t0) / reps
         space = world.space
         robot_filter = pymunk.ShapeFilter(mask=pymunk.ShapeFilter.ALL_MASKS() ^ 0b0001)
         angles = beam_angles(env.cfg.lidar) + pose[2]
@@ -119,19 +125,23 @@ def bench_lidar(num_beams: int, n_scenes: int, seed: int = 0) -> dict[str, float
             worst = max(worst, float(np.max(np.abs(ours[both] - ref[both]))))
     return {
         "ours_us": 1e6 * t_ours / n_scenes,
+        "numpy_us": 1e6 * t_numpy / n_scenes,
         "pymunk_us": 1e6 * t_pymunk / n_scenes,
         "speedup": t_pymunk / t_ours,
         "max_abs_diff_m": worst,
     }
 
 
-def bench_floor(num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5) -> dict[str, float]:
+def bench_floor(
+    num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5, compiled: bool = False
+) -> dict[str, float]:
     """The floor: a bare pymunk + numpy loop doing the env's physics and ray casts.
 
     The same scene as ``make_env(num_beams)`` after ``reset(seed)``: a pymunk space with the
     obstacles as static shapes, the robot a dynamic disc driven by unicycle velocities from
     uniform random actions, the person a kinematic disc walking straight at 1 m/s, the moving
-    disc shuttled; the LiDAR (our vectorised caster) every third step (10 Hz at 30 Hz); the
+    disc shuttled; the LiDAR (our caster in numpy, :meth:`RayCaster.cast_numpy`; with
+    ``compiled``, the env's own compiled caster) every third step (10 Hz at 30 Hz); the
     scan and the pose into a float32 vector. No person model, sensors' noise, reward, info or
     resets: what any env doing this physics and sensing must at least spend."""
     env = make_env(num_beams).unwrapped
@@ -139,6 +149,7 @@ def bench_floor(num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5) -
     cfg = env.cfg
     obs = env.world.obstacles
     caster = env.lidar.caster
+    cast = caster.cast if compiled else caster.cast_numpy
     space = pymunk.Space()
     for (x, y), r in zip(obs.centres, obs.radii):
         space.add(pymunk.Circle(space.static_body, float(r), (float(x), float(y))))
@@ -175,7 +186,7 @@ def bench_floor(num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5) -
             yaw = robot.angle
             if k % 3 == 0:
                 centres[-1] = person.position
-                ranges = caster.cast((x, y, yaw), centres, radii, segments)
+                ranges = cast((x, y, yaw), centres, radii, segments)
                 out[:num_beams] = np.minimum(ranges, cfg.lidar.max_range_m)
             out[-3:] = (x, y, yaw)
         rates.append(chunk / (time.perf_counter() - t0))
@@ -266,13 +277,22 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         )
     print()
     print("The floor: a bare pymunk + numpy loop with the same physics and ray casts (no resets),")
-    print("against the env's steps without resets, in this run:")
-    print(f"{'beams':>6} {'floor steps/s':>14} {'env w/o resets':>15} {'ratio':>6}")
+    print("against the env's steps without resets, in this run; the floor casts with our caster")
+    print("in numpy (the issue's floor), and, in the last two columns, with the env's compiled one:")
+    print(
+        f"{'beams':>6} {'floor steps/s':>14} {'env w/o resets':>15} {'ratio':>6} "
+        f"{'compiled floor':>15} {'ratio':>6}"
+    )
     for beams in (64, 360):
         f = bench_floor(beams, n_steps)
+        fc = bench_floor(beams, n_steps, compiled=True)
         results[f"floor_{beams}"] = f
+        results[f"floor_compiled_{beams}"] = fc
         ours = results[f"env_{beams}"]["steps_per_s_no_reset"]
-        print(f"{beams:>6} {f['steps_per_s']:>14.0f} {ours:>15.0f} {ours / f['steps_per_s']:>5.2f}x")
+        print(
+            f"{beams:>6} {f['steps_per_s']:>14.0f} {ours:>15.0f} {ours / f['steps_per_s']:>5.2f}x "
+            f"{fc['steps_per_s']:>15.0f} {ours / fc['steps_per_s']:>5.2f}x"
+        )
     print()
     print("What a step may cost beyond the floor at the issue's targets (0.6x at 64 beams, 0.8x")
     print("at 360), and what the Gymnasium contract alone costs (the same observation and info")
@@ -305,13 +325,20 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             f"{r['steps_per_s'] / base:>5.2f}x"
         )
     print()
-    print(f"LiDAR scan time on {n_scenes} scenes: ours vs pymunk segment_query_first per beam")
-    print(f"{'beams':>6} {'ours [us]':>10} {'pymunk [us]':>12} {'ratio':>7} {'max |diff| [m]':>15}")
+    print(
+        f"LiDAR scan time on {n_scenes} scenes: ours (compiled; numpy) vs pymunk "
+        "segment_query_first per beam"
+    )
+    print(
+        f"{'beams':>6} {'ours [us]':>10} {'numpy [us]':>11} {'pymunk [us]':>12} {'ratio':>7} "
+        f"{'max |diff| [m]':>15}"
+    )
     for beams in (64, 360):
         r = bench_lidar(beams, n_scenes)
         results[f"lidar_{beams}"] = r
         print(
-            f"{beams:>6} {r['ours_us']:>10.1f} {r['pymunk_us']:>12.1f} {r['speedup']:>6.1f}x "
+            f"{beams:>6} {r['ours_us']:>10.1f} {r['numpy_us']:>11.1f} {r['pymunk_us']:>12.1f} "
+            f"{r['speedup']:>6.1f}x "
             f"{r['max_abs_diff_m']:>15.2e}"
         )
     return results

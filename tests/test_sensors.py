@@ -167,6 +167,33 @@ def test_raycaster_matches_pymunk_segment_queries_on_random_scenes():
     assert hits > 0.2 * checked  # the scenes do exercise hits
 
 
+@pytest.mark.parametrize("num_beams", [64, 360])
+def test_compiled_raycaster_gives_the_numpy_ranges_bit_for_bit(num_beams):
+    """The env casts with the compiled loop; its ranges are the numpy reference's to the last
+    bit (same operations, same rounding, BLAS's fused foot point included), on random scenes
+    with one disc (numpy's matrix-vector path) or many, sensors inside discs, no obstacles."""
+    rng = np.random.default_rng(7)
+    caster = RayCaster(-math.pi + 2 * math.pi / num_beams * np.arange(num_beams), 8.0)
+    kinds = {"one disc": 0, "inside a disc": 0, "hits": 0}
+    for trial in range(600):
+        n = 1 if trial % 5 == 0 else int(rng.integers(0, 14))
+        m = int(rng.integers(0, 8))
+        centres = rng.uniform(-6, 6, (n, 2))
+        radii = rng.uniform(0.05, 1.5, n)
+        segs = rng.uniform(-6, 6, (m, 4))
+        pose = (rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-4, 4))
+        ours = caster.cast(pose, centres, radii, segs)
+        ref = caster.cast_numpy(pose, centres, radii, segs)
+        assert ours.tobytes() == ref.tobytes(), (trial, pose, n, m)
+        kinds["one disc"] += n == 1
+        kinds["inside a disc"] += bool(
+            n and np.any(np.hypot(*(centres - pose[:2]).T) <= radii)
+        )
+        kinds["hits"] += int(np.isfinite(ref).sum())
+    assert kinds["one disc"] >= 100 and kinds["inside a disc"] >= 5
+    assert kinds["hits"] > 0.2 * 600 * num_beams
+
+
 def test_lidar_noise_dropout_and_rep117():
     cfg = LidarConfig(num_beams=360, range_noise_std_m=0.02, dropout_prob=0.05, max_range_m=8.0)
     s = LidarSensor(cfg, np.random.default_rng(0))

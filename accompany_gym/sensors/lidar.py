@@ -6,16 +6,22 @@ The scan follows ROS REP 117 before it is put into an observation: a hit gives i
 :func:`accompany_gym.observation.encode_scan` turns that into the observation's finite ranges.
 
 Ray casting transforms the few obstacles into the sensor frame once, then intersects every
-fixed beam direction with every disc and segment in a handful of numpy operations; a per-beam
-pymunk query costs about 3 us a beam, which is what the benchmark compares against.
+fixed beam direction with every disc and segment: :meth:`RayCaster.cast_numpy` in a handful of
+numpy operations (the reference), :func:`_cast_kernel` in one compiled loop (what the env runs; the
+same floating-point operations in the same order, so the same ranges bit for bit, a test). A
+per-beam pymunk query costs about 3 us a beam, which is what the benchmark compares against.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
+from numba.core import types
+from numba.extending import intrinsic
 
 from accompany_gym.config import LidarConfig
 from accompany_gym.geometry import compose_pose
@@ -25,6 +31,103 @@ from accompany_gym.sensors.base import SampleClock
 def beam_angles(cfg: LidarConfig) -> np.ndarray:
     """Beam angles in the sensor frame [rad], shape (num_beams,)."""
     return cfg.angle_min_rad + cfg.fov_rad / cfg.num_beams * np.arange(cfg.num_beams)
+
+
+@intrinsic
+def _fma_intrinsic(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's fma), as the BLAS kernel behind numpy's ``@`` does."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+#: :func:`_fma_intrinsic` as compiled code calls it (mypy sees the intrinsic's typing hook).
+_fma: Callable[[float, float, float], float] = _fma_intrinsic  # type: ignore[assignment]
+
+
+@njit(cache=True)
+def _cast_kernel(
+    x0: float,
+    y0: float,
+    c: float,
+    s: float,
+    cos_b: np.ndarray,
+    sin_b: np.ndarray,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    segments: np.ndarray,
+    rmax: float,
+    out: np.ndarray,
+) -> None:
+    """:meth:`RayCaster.cast` as one loop; every operation as numpy's in :meth:`RayCaster.cast_numpy`.
+
+    The foot point ``b`` of a beam on a disc is the only sum numpy hands to BLAS (the
+    ``(B, 2) @ (2, N)`` product): its kernel rounds it as ``fma(sin, y, cos * x)`` for two
+    discs or more and ``fma(cos, x, sin * y)`` for one (a matrix-vector product); the other
+    sums are numpy's element-wise ones, rounded after each operation, as here (numba does not
+    contract ``a * b + c`` unless asked to)."""
+    nb = cos_b.shape[0]
+    n = radii.shape[0]
+    m = segments.shape[0]
+    inf = np.inf
+    px = np.empty(n)
+    py = np.empty(n)
+    cc = np.empty(n)
+    for j in range(n):
+        dx = centres[j, 0] - x0
+        dy = centres[j, 1] - y0
+        cc[j] = dx * dx + dy * dy - radii[j] * radii[j]
+        px[j] = c * dx + s * dy
+        py[j] = c * dy - s * dx
+    sax = np.empty(m)
+    say = np.empty(m)
+    sex = np.empty(m)
+    sey = np.empty(m)
+    sxe = np.empty(m)
+    for k in range(m):
+        ax = segments[k, 0] - x0
+        ay = segments[k, 1] - y0
+        ex = segments[k, 2] - segments[k, 0]
+        ey = segments[k, 3] - segments[k, 1]
+        sax[k] = c * ax + s * ay
+        say[k] = c * ay - s * ax
+        sex[k] = c * ex + s * ey
+        sey[k] = c * ey - s * ex
+        sxe[k] = sax[k] * sey[k] - say[k] * sex[k]
+    for i in range(nb):
+        cb = cos_b[i]
+        sb = sin_b[i]
+        best = inf
+        for j in range(n):
+            if cc[j] <= 0.0:  # a sensor inside a disc sees it at range 0
+                q = 0.0
+            else:
+                if n == 1:
+                    b = _fma(cb, px[j], sb * py[j])
+                else:
+                    b = _fma(sb, py[j], cb * px[j])
+                q = b * b - cc[j]
+                if q < 0.0 or b <= 0.0:
+                    q = inf
+                else:
+                    q = b - math.sqrt(q)
+            if q < best:
+                best = q
+        for k in range(m):
+            denom = cb * sey[k] - sb * sex[k]
+            if abs(denom) < 1e-12:
+                continue
+            inv = 1.0 / denom
+            t = sxe[k] * inv
+            u = (sax[k] * sb - say[k] * cb) * inv
+            if t < 0.0 or u < 0.0 or u > 1.0:
+                continue
+            if t < best:
+                best = t
+        out[i] = inf if best > rmax else best
 
 
 class RayCaster:
@@ -58,8 +161,28 @@ class RayCaster:
             centres: (N, 2) disc centres; radii: (N,).
             segments: (M, 4) segments ``x0, y0, x1, y1``.
         Returns:
-            (B,) float64 ranges [m].
+            (B,) float64 ranges [m], a new array.
         """
+        x0, y0, yaw = pose
+        out = np.empty(self.angles.shape)
+        _cast_kernel(
+            float(x0), float(y0), math.cos(yaw), math.sin(yaw), self.cos, self.sin,
+            np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 2),
+            np.ascontiguousarray(radii, dtype=np.float64).reshape(-1),
+            np.ascontiguousarray(segments, dtype=np.float64).reshape(-1, 4),
+            self.max_range_m, out,
+        )
+        return out
+
+    def cast_numpy(
+        self,
+        pose: tuple[float, float, float],
+        centres: np.ndarray,
+        radii: np.ndarray,
+        segments: np.ndarray,
+    ) -> np.ndarray:
+        """:meth:`cast` in numpy (the reference its compiled loop is tested against, and the
+        caster of :func:`eval.bench_env.bench_floor`'s bare pymunk + numpy loop)."""
         x0, y0, yaw = pose
         c, s = math.cos(yaw), math.sin(yaw)
         rmax = self.max_range_m
