@@ -165,6 +165,37 @@ def test_a_moving_obstacle_constrains_where_it_will_be_with_a_growing_radius():
         rows.build(theta, f, op.zeta_op, zeta_now, u_h, [q_now], du0, [(*v, 0.0)] * 2)
 
 
+def test_recover_rate_asks_for_the_clearance_the_robot_has_plus_a_rate_not_the_whole_radius():
+    """``recover_rate_mps``: an obstacle nearer the robot now than the safety radius r gives
+    a side row asking for min(r, c_now + k t_i), c_now the robot's clearance now on the row's
+    normal; off (0) or with the robot clear, the whole radius."""
+    from agents.mpc.safety import SafetyRows
+
+    u_h = (1.0, 0.2)
+    tau, d, n_c, op, theta, f, zeta_now, cfg, rows, person0, du0 = _problem(u_h, 10.0)
+    e = (theta @ du0 + f)[27:30]
+    x0 = _axle(op.zeta_op, e, person0, u_h, 10, tau, d)
+    r_safe = 0.25 + cfg.margin_m
+    t10 = 10 * tau
+    for k in (0.3, 3.0):
+        fast = SafetyConfig(check_steps=(10,), max_obstacles=1, alongside_m=10.0, recover_rate_mps=k)
+        rec = SafetyRows(fast, 20, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
+        for q in ((x0[0] + 0.05, x0[1] - 0.4), (0.1, -0.3), (x0[0], x0[1] + 0.45)):
+            n_side = _side_normal(op.zeta_op, e, person0, u_h, tau, d, q, x0)
+            c_now = float(n_side @ (np.zeros(2) - np.array(q)))
+            full = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [q], du0)
+            got = rec.build(theta, f, op.zeta_op, zeta_now, u_h, [q], du0)
+            assert np.isfinite(full[1][1]) and np.any(full[0][1] != 0)  # a side row is built
+            assert np.array_equal(got[0], full[0])  # the same rows, only the bound moves
+            want = full[1][1] - r_safe + min(r_safe, max(c_now, 0.0) + k * t10)
+            assert got[1][1] == pytest.approx(want, abs=1e-12)
+    # One case each way: the robot nearer than r now (the bound drops), and clear of it.
+    n_side = _side_normal(op.zeta_op, e, person0, u_h, tau, d, (0.1, -0.3), x0)
+    assert float(n_side @ -np.array((0.1, -0.3))) + 0.3 * t10 < r_safe
+    with pytest.raises(ValueError, match="recover_rate_mps must be >= 0"):
+        SafetyConfig(recover_rate_mps=-0.1)
+
+
 def test_the_tracking_mpc_estimates_a_moving_obstacles_velocity():
     """mpc-track on a scene with one disc shuttling across the path: the velocity it gives the
     constraints for that disc's cluster is the disc's true velocity (robot frame)."""

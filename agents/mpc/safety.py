@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from accompany_gym.config_base import ConfigBase
+from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.geometry import relative_pose, unicycle_step
 from accompany_gym.interaction import robot_pose_from_zeta
 
@@ -61,6 +61,18 @@ class SafetyConfig(ConfigBase):
     #: Standard deviations of the velocity added to the safety radius per second ahead.
     uncertainty_sigmas: float = 2.0
     max_inflation_m: float = 0.5
+    #: Where the robot is already nearer an obstacle than the safety radius (it cut a corner,
+    #: or was pushed there), a side row asks for the clearance it has now plus this rate times
+    #: the time ahead, up to the radius, instead of the whole radius at once: no plan reaches
+    #: that in a tenth of a second, and the QP then stood still against the obstacle while the
+    #: person walked away [m/s]. 0: the whole radius from the first step.
+    recover_rate_mps: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.recover_rate_mps >= 0.0:
+            raise ConfigError(
+                f"SafetyConfig.recover_rate_mps must be >= 0 (0: off), got {self.recover_rate_mps!r}"
+            )
 
 
 class SafetyRows:
@@ -198,6 +210,12 @@ class SafetyRows:
                         nx, ny = side * lx, side * ly
                         coeff = nx * jt[0] + ny * jt[1]
                         rows[k] = coeff
-                        lo[k] = r_safe - (nx * (px - qx) + ny * (py - qy)) + coeff @ du0
+                        need = r_safe
+                        if cfg.recover_rate_mps > 0.0:
+                            # The robot's clearance now (it is at the origin) on this normal.
+                            ox, oy = obs[j]
+                            c_now = -(nx * ox + ny * oy)
+                            need = min(r_safe, max(c_now, 0.0) + cfg.recover_rate_mps * t_i)
+                        lo[k] = need - (nx * (px - qx) + ny * (py - qy)) + coeff @ du0
                 k += 1
         return rows, lo, np.full(self.n_rows, np.inf)
