@@ -39,47 +39,77 @@ def make_env(num_beams: int, env_id: str = "SideBySide-v0") -> gym.Env:
     )
 
 
+class _EnvRunner:
+    """Steps an env with seeded uniform random actions, a chunk at a time (resets included,
+    timed apart). ``numpy_caster``: the env casts its LiDAR with the numpy reference instead
+    of the compiled loop (the same ranges; the env before the loop)."""
+
+    def __init__(
+        self, num_beams: int, n_steps: int, seed: int, env_id: str, numpy_caster: bool
+    ) -> None:
+        self.env = make_env(num_beams, env_id)
+        self.numpy_caster = numpy_caster
+        rng = np.random.default_rng(seed)
+        self.actions = rng.uniform(-1, 1, size=(n_steps + 200, 2)).astype(np.float32)
+        self.k = 0
+        self.resets = 0
+        self.reset_s = 0.0
+        self._reset(seed)
+        self.run(200)  # warm-up
+        self.resets = 0
+        self.reset_s = 0.0
+
+    def _reset(self, seed: int | None = None) -> None:
+        self.env.reset(seed=seed)
+        if self.numpy_caster:  # the caster is built on reset: switch this one's method
+            caster = self.env.unwrapped.lidar.caster
+            caster.cast = caster.cast_numpy  # type: ignore[method-assign]
+
+    def run(self, n: int) -> tuple[float, float]:
+        """``n`` steps; returns (total, of which in reset) [s]."""
+        env, actions = self.env, self.actions
+        t_reset = 0.0
+        t0 = time.perf_counter()
+        for _ in range(n):
+            _, _, term, trunc, _ = env.step(actions[self.k % len(actions)])
+            self.k += 1
+            if term or trunc:
+                r0 = time.perf_counter()
+                self._reset()
+                t_reset += time.perf_counter() - r0
+                self.resets += 1
+        total = time.perf_counter() - t0
+        self.reset_s += t_reset
+        return total, t_reset
+
+
 def bench_steps(
-    num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5, env_id: str = "SideBySide-v0"
+    num_beams: int,
+    n_steps: int,
+    seed: int = 0,
+    repeats: int = 5,
+    env_id: str = "SideBySide-v0",
+    numpy_caster: bool = False,
 ) -> dict[str, float]:
     """Steps/s over ``repeats`` equal chunks; reports the median and the best chunk.
 
     Shared VMs are noisy (we have seen 40 % between identical runs); the best chunk is the
     machine's capability, the median what a run typically gets.
     """
-    env = make_env(num_beams, env_id)
-    rng = np.random.default_rng(seed)
-    actions = rng.uniform(-1, 1, size=(n_steps, 2)).astype(np.float32)
-    env.reset(seed=seed)
-    for k in range(200):  # warm-up
-        _, _, term, trunc, _ = env.step(actions[k])
-        if term or trunc:
-            env.reset()
+    runner = _EnvRunner(num_beams, n_steps, seed, env_id, numpy_caster)
     chunk = max(1, n_steps // repeats)
     rates, rates_no_reset = [], []
-    t_reset_all = 0.0
-    n_reset = 0
-    for rep in range(repeats):
-        t_reset = 0.0
-        t0 = time.perf_counter()
-        for k in range(rep * chunk, (rep + 1) * chunk):
-            _, _, term, trunc, _ = env.step(actions[k])
-            if term or trunc:
-                r0 = time.perf_counter()
-                env.reset()
-                t_reset += time.perf_counter() - r0
-                n_reset += 1
-        total = time.perf_counter() - t0
+    for _ in range(repeats):
+        total, t_reset = runner.run(chunk)
         rates.append(chunk / total)
         rates_no_reset.append(chunk / (total - t_reset))
-        t_reset_all += t_reset
-    env.close()
+    runner.env.close()
     return {
         "steps_per_s": float(np.median(rates)),
         "steps_per_s_best": float(np.max(rates)),
         "steps_per_s_no_reset": float(np.median(rates_no_reset)),
-        "resets": n_reset,
-        "reset_ms": 1e3 * t_reset_all / max(n_reset, 1),
+        "resets": runner.resets,
+        "reset_ms": 1e3 * runner.reset_s / max(runner.resets, 1),
     }
 
 
@@ -132,10 +162,9 @@ def bench_lidar(num_beams: int, n_scenes: int, seed: int = 0) -> dict[str, float
     }
 
 
-def bench_floor(
-    num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5, compiled: bool = False
-) -> dict[str, float]:
-    """The floor: a bare pymunk + numpy loop doing the env's physics and ray casts.
+class _FloorRunner:
+    """The floor: a bare pymunk + numpy loop doing the env's physics and ray casts, a chunk
+    at a time.
 
     The same scene as ``make_env(num_beams)`` after ``reset(seed)``: a pymunk space with the
     obstacles as static shapes, the robot a dynamic disc driven by unicycle velocities from
@@ -144,38 +173,49 @@ def bench_floor(
     ``compiled``, the env's own compiled caster) every third step (10 Hz at 30 Hz); the
     scan and the pose into a float32 vector. No person model, sensors' noise, reward, info or
     resets: what any env doing this physics and sensing must at least spend."""
-    env = make_env(num_beams).unwrapped
-    env.reset(seed=seed)
-    cfg = env.cfg
-    obs = env.world.obstacles
-    caster = env.lidar.caster
-    cast = caster.cast if compiled else caster.cast_numpy
-    space = pymunk.Space()
-    for (x, y), r in zip(obs.centres, obs.radii):
-        space.add(pymunk.Circle(space.static_body, float(r), (float(x), float(y))))
-    for x0, y0, x1, y1 in obs.segments:
-        space.add(pymunk.Segment(space.static_body, (x0, y0), (x1, y1), 0.0))
-    robot = pymunk.Body(30.0, pymunk.moment_for_circle(30.0, 0, 0.25))
-    robot.position = env.world.robot_pose()[:2]
-    space.add(robot, pymunk.Circle(robot, 0.25))
-    person = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-    person.position = (env.world.person.x, env.world.person.y)
-    space.add(person, pymunk.Circle(person, 0.2))
-    moving = int(np.flatnonzero(obs.moving)[0]) if obs.moving.any() else None
-    dt = cfg.ctrl_dt_s
-    rng = np.random.default_rng(seed)
-    actions = rng.uniform(-1, 1, size=(n_steps, 2))
-    centres = np.vstack([obs.centres, [[0.0, 0.0]]])
-    radii = np.append(obs.radii, 0.2)
-    segments = obs.segments
-    yaw = 0.0
-    chunk = max(1, n_steps // repeats)
-    rates = []
-    out = np.zeros(num_beams + 3, np.float32)
-    for rep in range(repeats):
+
+    def __init__(self, num_beams: int, n_steps: int, seed: int, compiled: bool) -> None:
+        env = make_env(num_beams).unwrapped
+        env.reset(seed=seed)
+        self.max_range_m = env.cfg.lidar.max_range_m
+        self.dt = env.cfg.ctrl_dt_s
+        self.obs = obs = env.world.obstacles
+        caster = env.lidar.caster
+        self.cast = caster.cast if compiled else caster.cast_numpy
+        self.space = space = pymunk.Space()
+        for (x, y), r in zip(obs.centres, obs.radii):
+            space.add(pymunk.Circle(space.static_body, float(r), (float(x), float(y))))
+        for x0, y0, x1, y1 in obs.segments:
+            space.add(pymunk.Segment(space.static_body, (x0, y0), (x1, y1), 0.0))
+        self.robot = pymunk.Body(30.0, pymunk.moment_for_circle(30.0, 0, 0.25))
+        self.robot.position = env.world.robot_pose()[:2]
+        space.add(self.robot, pymunk.Circle(self.robot, 0.25))
+        self.person = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        self.person.position = (env.world.person.x, env.world.person.y)
+        space.add(self.person, pymunk.Circle(self.person, 0.2))
+        self.moving = int(np.flatnonzero(obs.moving)[0]) if obs.moving.any() else None
+        rng = np.random.default_rng(seed)
+        self.actions = rng.uniform(-1, 1, size=(n_steps, 2))
+        self.centres = np.vstack([obs.centres, [[0.0, 0.0]]])
+        self.radii = np.append(obs.radii, 0.2)
+        self.segments = obs.segments
+        self.yaw = 0.0
+        self.out = np.zeros(num_beams + 3, np.float32)
+        self.num_beams = num_beams
+        self.k = 0
+
+    def run(self, n: int) -> float:
+        """``n`` steps; returns the time they took [s]."""
+        robot, person, space, cast = self.robot, self.person, self.space, self.cast
+        actions, centres, radii, segments = self.actions, self.centres, self.radii, self.segments
+        obs, moving, dt, out, nb = self.obs, self.moving, self.dt, self.out, self.num_beams
+        yaw = self.yaw
         t0 = time.perf_counter()
-        for k in range(rep * chunk, (rep + 1) * chunk):
-            v, w = 1.5 * actions[k, 0], 2.0 * actions[k, 1]
+        for _ in range(n):
+            k = self.k
+            self.k += 1
+            a = actions[k % len(actions)]
+            v, w = 1.5 * a[0], 2.0 * a[1]
             robot.velocity = (v * math.cos(yaw), v * math.sin(yaw))
             robot.angular_velocity = w
             person.velocity = (1.0, 0.0)
@@ -187,10 +227,47 @@ def bench_floor(
             if k % 3 == 0:
                 centres[-1] = person.position
                 ranges = cast((x, y, yaw), centres, radii, segments)
-                out[:num_beams] = np.minimum(ranges, cfg.lidar.max_range_m)
+                out[:nb] = np.minimum(ranges, self.max_range_m)
             out[-3:] = (x, y, yaw)
-        rates.append(chunk / (time.perf_counter() - t0))
+        self.yaw = yaw
+        return time.perf_counter() - t0
+
+
+def bench_floor(
+    num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5, compiled: bool = False
+) -> dict[str, float]:
+    """Steps/s of :class:`_FloorRunner` over ``repeats`` equal chunks (median and best)."""
+    runner = _FloorRunner(num_beams, n_steps, seed, compiled)
+    chunk = max(1, n_steps // repeats)
+    rates = [chunk / runner.run(chunk) for _ in range(repeats)]
     return {"steps_per_s": float(np.median(rates)), "steps_per_s_best": float(np.max(rates))}
+
+
+def bench_paired(num_beams: int, n_steps: int, seed: int = 0, blocks: int = 5) -> dict[str, float]:
+    """The env (compiled caster, then numpy caster) and the floor (numpy caster, then
+    compiled) in interleaved blocks of ``n_steps // blocks`` steps each, so that a slow spell
+    of the VM hits all four alike; per block the env's rate without resets over each of the
+    others, and the medians over the blocks."""
+    env = _EnvRunner(num_beams, n_steps, seed, "SideBySide-v0", numpy_caster=False)
+    env_np = _EnvRunner(num_beams, n_steps, seed, "SideBySide-v0", numpy_caster=True)
+    floor = _FloorRunner(num_beams, n_steps, seed, compiled=False)
+    floor_c = _FloorRunner(num_beams, n_steps, seed, compiled=True)
+    floor_c.run(50)  # the compiled caster's first call (loading it) is no step
+    chunk = max(1, n_steps // blocks)
+    rows: dict[str, list[float]] = {"env": [], "env_numpy": [], "floor": [], "floor_compiled": []}
+    for _ in range(blocks):
+        total, t_reset = env.run(chunk)
+        rows["env"].append(chunk / (total - t_reset))
+        total, t_reset = env_np.run(chunk)
+        rows["env_numpy"].append(chunk / (total - t_reset))
+        rows["floor"].append(chunk / floor.run(chunk))
+        rows["floor_compiled"].append(chunk / floor_c.run(chunk))
+    e = np.array(rows["env"])
+    out = {f"{k}_steps_per_s": float(np.median(v)) for k, v in rows.items()}
+    out["ratio"] = float(np.median(e / np.array(rows["floor"])))
+    out["ratio_compiled_floor"] = float(np.median(e / np.array(rows["floor_compiled"])))
+    out["speedup_vs_numpy_caster"] = float(np.median(e / np.array(rows["env_numpy"])))
+    return out
 
 
 class _ContractOnly(gym.Env):
@@ -277,21 +354,22 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         )
     print()
     print("The floor: a bare pymunk + numpy loop with the same physics and ray casts (no resets),")
-    print("against the env's steps without resets, in this run; the floor casts with our caster")
-    print("in numpy (the issue's floor), and, in the last two columns, with the env's compiled one:")
+    print("against the env's steps without resets; the floor casts with our caster in numpy (the")
+    print("issue's floor), and with the env's compiled one; the env also with the numpy caster (the")
+    print("env before its compiled loop). Interleaved blocks, per-block ratios, medians of 5:")
     print(
-        f"{'beams':>6} {'floor steps/s':>14} {'env w/o resets':>15} {'ratio':>6} "
-        f"{'compiled floor':>15} {'ratio':>6}"
+        f"{'beams':>6} {'env':>7} {'floor':>7} {'ratio':>6} {'compiled floor':>15} {'ratio':>6} "
+        f"{'env, numpy caster':>18} {'speed-up':>9}"
     )
     for beams in (64, 360):
-        f = bench_floor(beams, n_steps)
-        fc = bench_floor(beams, n_steps, compiled=True)
-        results[f"floor_{beams}"] = f
-        results[f"floor_compiled_{beams}"] = fc
-        ours = results[f"env_{beams}"]["steps_per_s_no_reset"]
+        r = bench_paired(beams, n_steps)
+        results[f"paired_{beams}"] = r
+        results[f"floor_{beams}"] = {"steps_per_s": r["floor_steps_per_s"]}
         print(
-            f"{beams:>6} {f['steps_per_s']:>14.0f} {ours:>15.0f} {ours / f['steps_per_s']:>5.2f}x "
-            f"{fc['steps_per_s']:>15.0f} {ours / fc['steps_per_s']:>5.2f}x"
+            f"{beams:>6} {r['env_steps_per_s']:>7.0f} {r['floor_steps_per_s']:>7.0f} "
+            f"{r['ratio']:>5.2f}x {r['floor_compiled_steps_per_s']:>15.0f} "
+            f"{r['ratio_compiled_floor']:>5.2f}x {r['env_numpy_steps_per_s']:>18.0f} "
+            f"{r['speedup_vs_numpy_caster']:>8.2f}x"
         )
     print()
     print("What a step may cost beyond the floor at the issue's targets (0.6x at 64 beams, 0.8x")
@@ -299,8 +377,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     print("built fresh each step behind gym.make's wrappers, nothing simulated), in this run:")
     print(f"{'beams':>6} {'target':>7} {'budget [us]':>12} {'env now [us]':>13} {'contract [us]':>14}")
     for beams, target in ((64, 0.6), (360, 0.8)):
-        floor_us = 1e6 / results[f"floor_{beams}"]["steps_per_s"]
-        env_us = 1e6 / results[f"env_{beams}"]["steps_per_s_no_reset"]
+        floor_us = 1e6 / results[f"paired_{beams}"]["floor_steps_per_s"]
+        env_us = 1e6 / results[f"paired_{beams}"]["env_steps_per_s"]
         c = bench_contract(beams, n_steps)
         results[f"contract_{beams}"] = c
         budget = floor_us / target - floor_us
