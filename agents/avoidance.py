@@ -112,6 +112,7 @@ class ScanClusterer:
         self._scan_key: bytes | None = None
         self._mask_key: bytes | None = None
         self._last: list[ScanObstacle] = []
+        self._last_points: list[tuple[np.ndarray, np.ndarray]] = []
 
     def __call__(
         self, ranges: np.ndarray, person_xy: tuple[float, float] | None
@@ -130,7 +131,7 @@ class ScanClusterer:
             )
         mask_key = valid.tobytes()
         if mask_key != self._mask_key:
-            self._last = self._cluster(self._r, self._x, self._y, valid)
+            self._last, self._last_points = self._cluster_points(self._r, self._x, self._y, valid)
             self._mask_key = mask_key
         return self._last
 
@@ -182,10 +183,43 @@ class ScanClusterer:
             groups.pop()
         return idx, groups
 
+    def representatives(self, spacing_m: float) -> list[tuple[float, float]]:
+        """Points standing for the clusters of the last call (robot frame): each cluster's
+        nearest return and, along the cluster in scan order, every return at least
+        ``spacing_m`` from the last one kept, and its last return (none nearer another than
+        half the spacing, none farther than 1.5 spacings plus a beam's step from the next): a
+        box or a wall is its outline, not one point. Call after :meth:`__call__` on the same
+        scan."""
+        out: list[tuple[float, float]] = []
+        for o, (gx, gy) in zip(self._last, self._last_points):
+            out.append((o.x, o.y))
+            kx, ky = float(gx[0]), float(gy[0])
+            keep = [(kx, ky)]
+            for px, py in zip(gx[1:].tolist(), gy[1:].tolist()):
+                if math.hypot(px - kx, py - ky) >= spacing_m:
+                    kx, ky = px, py
+                    keep.append((kx, ky))
+            last = (float(gx[-1]), float(gy[-1]))
+            if len(keep) > 1 and math.hypot(keep[-1][0] - last[0], keep[-1][1] - last[1]) < (
+                0.5 * spacing_m
+            ):
+                keep[-1] = last  # the end stands for a sample just short of it
+            elif keep[-1] != last:
+                keep.append(last)
+            out.extend(q for q in keep if math.hypot(q[0] - o.x, q[1] - o.y) >= 0.5 * spacing_m)
+        return out
+
     def _cluster(
         self, r: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray
     ) -> list[ScanObstacle]:
+        return self._cluster_points(r, x, y, valid)[0]
+
+    def _cluster_points(
+        self, r: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray
+    ) -> tuple[list[ScanObstacle], list[tuple[np.ndarray, np.ndarray]]]:
+        """The clusters and each one's returns (x, y) in scan order."""
         idx, groups = self._groups(r, x, y, valid)
+        points = [(x[idx[g]], y[idx[g]]) for g in groups]
         out = []
         for g in groups:
             k = g[int(np.argmin(r[idx[g]]))]
@@ -193,7 +227,7 @@ class ScanClusterer:
             out.append(
                 ScanObstacle(float(x[i]), float(y[i]), float(self.angles[i]), float(r[i]), len(g))
             )
-        return out
+        return out, points
 
 
 def scan_obstacles(

@@ -228,6 +228,35 @@ def test_cached_clustering_equals_clustering_every_call():
     assert sc(a, (0.0, 5.0))[0].range_m == 2.0 and sc(b, (0.0, 5.0))[0].range_m == 3.0
 
 
+def test_cluster_outline_points_span_each_cluster_at_the_spacing():
+    """ScanClusterer.representatives: per cluster its nearest return, then returns along it
+    at least the spacing apart, and its last return; on a straight wall 1 m to the left the
+    points lie on the wall, cover it end to end, and none is nearer another than half the
+    spacing; a one-beam cluster is one point."""
+    from agents.avoidance import ScanClusterer
+
+    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+    sc = ScanClusterer(angles, 10.0, 0.5, 0.3)
+    ranges = np.full(360, 10.0)
+    wall = (angles > math.radians(45)) & (angles < math.radians(135))
+    ranges[wall] = 1.0 / np.sin(angles[wall])  # the line y = 1 from x = -1 to 1
+    ranges[180] = 3.0  # a single return straight ahead (angle 0)
+    clusters = sc(ranges.astype(np.float32), None)
+    assert len(clusters) == 2
+    pts = np.array(sc.representatives(0.4))
+    on_wall = pts[np.abs(pts[:, 1] - 1.0) < 1e-3]
+    ahead = pts[np.abs(pts[:, 1] - 1.0) >= 1e-3]
+    assert len(ahead) == 1 and np.allclose(ahead, [[3.0, 0.0]], atol=1e-5)
+    xs = np.sort(on_wall[:, 0])
+    assert xs[0] < -0.95 and xs[-1] > 0.95  # both ends (the beams at 46 and 134 degrees)
+    assert np.any(np.abs(xs) < 1e-3)  # the nearest return (straight left)
+    assert np.all(np.diff(xs) >= 0.2 - 1e-9) and np.max(np.diff(xs)) <= 1.5 * 0.4 + 0.04
+    # A spacing near the wall's length: its nearest return and its two ends only; far
+    # longer, the ends are within half a spacing of the nearest return: that alone.
+    assert len(sc.representatives(1.5)) == 1 + 3
+    assert len(sc.representatives(1e9)) == 1 + 1
+
+
 def test_all_policies_follow_the_protocol():
     env = gym.make("SideBySideLine-v0")
     obs, _ = env.reset(seed=0)

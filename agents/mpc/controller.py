@@ -469,7 +469,12 @@ class MpcPolicy:
         du0 = np.zeros(n)
         if self.last_plan is not None and len(self.last_plan) == n:
             du0[:-2] = self.last_plan[2:]
-        points = [(o.x, o.y) for o in clusters]
+        spacing = self.safety_cfg.outline_spacing_m
+        points = (
+            self._clusterer.representatives(spacing)
+            if spacing > 0.0
+            else [(o.x, o.y) for o in clusters]
+        )
         motion = None
         if self.obstacle_tracker is not None and self.safety_cfg.predict_motion:
             motion = self._obstacle_motion(obs, points)

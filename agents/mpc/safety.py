@@ -67,8 +67,17 @@ class SafetyConfig(ConfigBase):
     #: that in a tenth of a second, and the QP then stood still against the obstacle while the
     #: person walked away [m/s]. 0: the whole radius from the first step.
     recover_rate_mps: float = 0.0
+    #: A LiDAR cluster enters the rows as its nearest return (0) or, with this spacing [m],
+    #: as its outline: the nearest return plus returns along the cluster this far apart and
+    #: its ends (``ScanClusterer.representatives``); ``max_obstacles`` nearest points count.
+    outline_spacing_m: float = 0.0
 
     def __post_init__(self) -> None:
+        if not self.outline_spacing_m >= 0.0:
+            raise ConfigError(
+                f"SafetyConfig.outline_spacing_m must be >= 0 (0: nearest return only), got "
+                f"{self.outline_spacing_m!r}"
+            )
         if not self.recover_rate_mps >= 0.0:
             raise ConfigError(
                 f"SafetyConfig.recover_rate_mps must be >= 0 (0: off), got {self.recover_rate_mps!r}"
