@@ -101,15 +101,15 @@ class FormationConfig(ConfigBase):
     #: the slot is not a doorway) [s].
     blocked_after_s: float = 0.2
     #: A side that has fitted this long ends single file [s] ...
-    rejoin_after_s: float = 0.1
+    rejoin_after_s: float = 0.5
     #: ... with the robot itself this far (surface to surface) from every return: out of
     #: the narrow place, not still in its door frame [m].
-    rejoin_clear_m: float = 0.25
+    rejoin_clear_m: float = 0.5
     #: In single file the robot follows the person's path (pure pursuit, this far ahead of
     #: its nearest footstep [m]) ...
     follow_lookahead_m: float = 0.8
     #: ... keeping its controlled point this far from the person [m] ...
-    follow_distance_m: float = 0.8
+    follow_distance_m: float = 1.0
     #: ... and only at least this far [m] (nearer, the MPC regulates to the slot behind them,
     #: with its rho >= rho_min constraints).
     follow_min_distance_m: float = 0.6
@@ -120,9 +120,6 @@ class FormationConfig(ConfigBase):
     #: The controller turns its regulated alpha_d to a new side at this rate [rad/s],
     #: starting from the robot's bearing.
     side_change_rate_radps: float = 1.5
-    #: ... and out of single file back to a side at this rate [rad/s] (the robot is behind
-    #: the person then, out of the narrow place: the faster swing is the faster rejoin).
-    rejoin_turn_rate_radps: float = 4.0
     #: When the person estimate is lost (the EMTM out of range or occluded), walk on beside
     #: where the person is predicted to be (straight on from their last estimate, at their
     #: last speed) for up to this long, until the estimate returns [s]; 0: stop at once.
@@ -138,8 +135,7 @@ class FormationConfig(ConfigBase):
             "switch_within_rad",
             "switch_margin_rad", "stop_speed_mps", "stop_after_s",
             "walk_speed_mps", "hold_band_m", "hold_turn_gain_per_s", "lookahead_s", "fit_step_s",
-            "rejoin_after_s", "blocked_after_s", "side_change_rate_radps", "rejoin_turn_rate_radps",
-            "follow_lookahead_m", "follow_distance_m", "follow_min_distance_m",
+            "rejoin_after_s", "blocked_after_s", "side_change_rate_radps", "follow_lookahead_m", "follow_distance_m", "follow_min_distance_m",
             "follow_gain_per_s", "static_after_s", "static_radius_m", "static_share", "confined_m",
         )
         if self.static_share > 1.0:
@@ -690,7 +686,6 @@ class AdaptiveFormation:
         self._every_pts: np.ndarray | None = None
         #: The side decided and the bearing regulated to now.
         self.alpha_target = self.alpha_home
-        self._rejoining = False
         self.alpha_d = self.alpha_home
         self.last: FormationStep | None = None
         #: Decisions taken since the reset.
@@ -763,14 +758,12 @@ class AdaptiveFormation:
         Returns the bearing it restarted at, or None."""
         restart = None
         if target != self.alpha_target:
-            self._rejoining = abs(wrap_angle(self.alpha_target - math.pi)) < 1e-9
             self.alpha_target = target
             restart = wrap_angle(alpha_now)
             self.alpha_d = restart
         gap = wrap_angle(target - self.alpha_d)
         if gap != 0.0:
-            rate = self.cfg.rejoin_turn_rate_radps if self._rejoining else self.cfg.side_change_rate_radps
-            step = float(rate) * self.dt
+            step = float(self.cfg.side_change_rate_radps) * self.dt
             self.alpha_d = (
                 target if abs(gap) <= step else wrap_angle(self.alpha_d + math.copysign(step, gap))
             )

@@ -11,7 +11,6 @@ import pytest
 
 import accompany_gym  # noqa: F401
 from accompany_gym.config_base import ConfigError
-from accompany_gym.geometry import wrap_angle
 from accompany_gym.metrics import EpisodeLog, episode_metrics
 from agents import make_policy
 from agents.formation import FormationConfig, FormationSupervisor
@@ -284,9 +283,7 @@ def test_footsteps_pursue_the_persons_path():
     assert fs.target((3.0, 0.9)) == pytest.approx((3.01, 1.0))
     limits = (1.5, 2.0)
     v, w = fs.command((1.0, 0.0, 0.0), 1.0, 1.2, limits)  # behind on the path, facing along
-    c = FormationConfig()  # v = v_h + gain (rho - follow distance), rho = 1.2 m here
-    assert v == pytest.approx(1.0 + c.follow_gain_per_s * (1.2 - c.follow_distance_m))
-    assert w == pytest.approx(0.0)
+    assert v == pytest.approx(1.0 + FormationConfig().follow_gain_per_s * 0.2) and w == pytest.approx(0.0)
     v, w = fs.command((1.0, 0.0, -HALF_PI), 1.0, 1.2, limits)  # facing away from the path: turn
     assert v == pytest.approx(0.0, abs=1e-12) and w == 2.0  # at full rate
     v, w = fs.command((1.0, 0.0, 0.9 * math.pi), 1.0, 1.2, limits)  # the way on is behind
@@ -463,14 +460,12 @@ def test_clear_heading_turns_away_from_a_jamb_and_matches_a_dense_search():
 
 
 def test_single_file_rejoins_only_with_the_robot_clear_of_the_narrow_place():
-    """A side fits and the line to it is clear, but a door frame is 5 cm inside
-    rejoin_clear_m of the robot's surface: no rejoin; the robot past it (frame 1 m away):
-    rejoin after rejoin_after_s."""
+    """A side fits and the line to it is clear, but a door frame is 0.3 m from the robot:
+    no rejoin; the robot past it (frame 1 m away): rejoin after rejoin_after_s."""
     s = _sup()
     person = (1.0, 0.0, 0.0)
     s.mode, s.alpha_d, s._side_before = "single-file", math.pi, HALF_PI
-    y = 0.25 + s.cfg.rejoin_clear_m - 0.05  # the robot's radius is 0.25 m
-    frame = np.array([[0.0, -y], [0.0, -y - 0.05]])
+    frame = np.array([[0.0, -0.55], [0.0, -0.6]])  # 0.3 m from the robot's surface
     for _ in range(60):
         d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), frame, person)
     assert d.mode == "single-file"
@@ -544,31 +539,3 @@ def test_a_lost_person_estimate_is_followed_up_not_waited_for(reacquire_s):
         assert "coasting" not in modes and set(modes) >= {"person-lost"}
         assert float(np.mean(speeds[-30:])) < 0.05  # stood still
         assert rho_end_blind > 2.0
-
-
-def test_out_of_single_file_the_bearing_swings_at_the_rejoin_rate():
-    """The regulated alpha_d turns towards a new side at side_change_rate_radps, but out of
-    single file (from pi, behind the person) at rejoin_turn_rate_radps; shipped bundles made
-    before the rejoin rate existed keep the side-change rate in their featurizer."""
-    from agents.formation import AdaptiveFormation
-
-    cfg = FormationConfig(side_change_rate_radps=1.5, rejoin_turn_rate_radps=4.0)
-    af = AdaptiveFormation(FormationSupervisor(cfg, 1.0, HALF_PI, DT), 1.0, HALF_PI, DT)
-    af._follow(math.pi, math.pi)  # into single file, the robot behind the person
-    assert abs(wrap_angle(af.alpha_d - math.pi)) < 1e-12
-    af._follow(HALF_PI, math.pi)  # rejoin: restarts at the robot's bearing, then swings
-    steps = [af.alpha_d]
-    for _ in range(5):
-        af._follow(HALF_PI, math.pi)
-        steps.append(af.alpha_d)
-    assert np.allclose(np.abs(np.diff(np.unwrap(steps))), 4.0 * DT)
-    while af.alpha_d != HALF_PI:
-        af._follow(HALF_PI, HALF_PI)
-    af._follow(-HALF_PI, HALF_PI)  # a side switch (a reversal): the side-change rate
-    a0 = af.alpha_d
-    af._follow(-HALF_PI, HALF_PI)
-    assert abs(wrap_angle(af.alpha_d - a0)) == pytest.approx(1.5 * DT)
-    env = gym.make("SideBySideDoorway-v0")
-    for name in ("dagger", "bc"):
-        shipped = make_policy(name, env).featurizer.formation.cfg
-        assert shipped.rejoin_turn_rate_radps == shipped.side_change_rate_radps

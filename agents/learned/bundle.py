@@ -169,15 +169,7 @@ class PolicyBundle:
             return meta[key]
 
         layers = need("layers", list)
-        spec_data = need("feature_spec", dict)
-        form = spec_data.get("formation")
-        if isinstance(form, dict) and "rejoin_turn_rate_radps" not in form:
-            # Bundles from before the rejoin had its own turn rate swung out of single file
-            # at the side-change rate: their featurizer keeps doing so.
-            spec_data = {**spec_data, "formation": {
-                **form, "rejoin_turn_rate_radps": form.get("side_change_rate_radps", 1.5)
-            }}
-        spec = FeatureSpec.from_dict(spec_data)
+        spec = FeatureSpec.from_dict(need("feature_spec", dict))
         activation = need("activation", str)
         if activation not in ("tanh", "relu"):
             raise BundleError(f"activation {activation!r}; allowed: tanh, relu")
