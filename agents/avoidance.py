@@ -112,7 +112,9 @@ class ScanClusterer:
         self._scan_key: bytes | None = None
         self._mask_key: bytes | None = None
         self._last: list[ScanObstacle] = []
-        self._last_points: list[tuple[np.ndarray, np.ndarray]] = []
+        #: The last clusters' returns: (x, y, valid beam indices, index groups), for
+        #: :meth:`representatives` (references, nothing copied per call).
+        self._last_groups: tuple[np.ndarray, np.ndarray, np.ndarray, list[list[int]]] | None = None
 
     def __call__(
         self, ranges: np.ndarray, person_xy: tuple[float, float] | None
@@ -131,7 +133,7 @@ class ScanClusterer:
             )
         mask_key = valid.tobytes()
         if mask_key != self._mask_key:
-            self._last, self._last_points = self._cluster_points(self._r, self._x, self._y, valid)
+            self._last, self._last_groups = self._cluster_groups(self._r, self._x, self._y, valid)
             self._mask_key = mask_key
         return self._last
 
@@ -191,7 +193,11 @@ class ScanClusterer:
         box or a wall is its outline, not one point. Call after :meth:`__call__` on the same
         scan."""
         out: list[tuple[float, float]] = []
-        for o, (gx, gy) in zip(self._last, self._last_points):
+        if self._last_groups is None:
+            return out
+        x, y, idx, groups = self._last_groups
+        for o, g in zip(self._last, groups):
+            gx, gy = x[idx[g]], y[idx[g]]
             out.append((o.x, o.y))
             kx, ky = float(gx[0]), float(gy[0])
             keep = [(kx, ky)]
@@ -212,14 +218,13 @@ class ScanClusterer:
     def _cluster(
         self, r: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray
     ) -> list[ScanObstacle]:
-        return self._cluster_points(r, x, y, valid)[0]
+        return self._cluster_groups(r, x, y, valid)[0]
 
-    def _cluster_points(
+    def _cluster_groups(
         self, r: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray
-    ) -> tuple[list[ScanObstacle], list[tuple[np.ndarray, np.ndarray]]]:
-        """The clusters and each one's returns (x, y) in scan order."""
+    ) -> tuple[list[ScanObstacle], tuple[np.ndarray, np.ndarray, np.ndarray, list[list[int]]]]:
+        """The clusters, and what locates each one's returns: (x, y, idx, groups)."""
         idx, groups = self._groups(r, x, y, valid)
-        points = [(x[idx[g]], y[idx[g]]) for g in groups]
         out = []
         for g in groups:
             k = g[int(np.argmin(r[idx[g]]))]
@@ -227,7 +232,7 @@ class ScanClusterer:
             out.append(
                 ScanObstacle(float(x[i]), float(y[i]), float(self.angles[i]), float(r[i]), len(g))
             )
-        return out, points
+        return out, (x, y, idx, groups)
 
 
 def scan_obstacles(

@@ -6,7 +6,7 @@ Run:  python -m eval.bench_env            (about a minute on one core)
 It prints, for 64 and 360 beams with 10 obstacles (7 discs, 2 boxes, 1 moving disc):
 steps/s including resets (uniform random actions, so episodes end often), steps/s of the
 steps alone, and the time per reset; the floor (a bare pymunk + numpy loop doing the same
-physics and ray casts, :func:`bench_floor`) and our ratio to it, and the same floor casting
+physics and ray casts, :class:`_FloorRunner`) and our ratio to it, and the same floor casting
 with the env's compiled caster; the crowd scenes; then the LiDAR scan time of our compiled
 caster, of its numpy reference and of pymunk's per-beam ``segment_query_first`` on the same
 scenes, with the compiled-to-pymunk ratio and the largest range difference between the two. Everything runs in this one process (one core).
@@ -89,14 +89,13 @@ def bench_steps(
     seed: int = 0,
     repeats: int = 5,
     env_id: str = "SideBySide-v0",
-    numpy_caster: bool = False,
 ) -> dict[str, float]:
     """Steps/s over ``repeats`` equal chunks; reports the median and the best chunk.
 
     Shared VMs are noisy (we have seen 40 % between identical runs); the best chunk is the
     machine's capability, the median what a run typically gets.
     """
-    runner = _EnvRunner(num_beams, n_steps, seed, env_id, numpy_caster)
+    runner = _EnvRunner(num_beams, n_steps, seed, env_id, numpy_caster=False)
     chunk = max(1, n_steps // repeats)
     rates, rates_no_reset = [], []
     for _ in range(repeats):
@@ -231,16 +230,6 @@ class _FloorRunner:
             out[-3:] = (x, y, yaw)
         self.yaw = yaw
         return time.perf_counter() - t0
-
-
-def bench_floor(
-    num_beams: int, n_steps: int, seed: int = 0, repeats: int = 5, compiled: bool = False
-) -> dict[str, float]:
-    """Steps/s of :class:`_FloorRunner` over ``repeats`` equal chunks (median and best)."""
-    runner = _FloorRunner(num_beams, n_steps, seed, compiled)
-    chunk = max(1, n_steps // repeats)
-    rates = [chunk / runner.run(chunk) for _ in range(repeats)]
-    return {"steps_per_s": float(np.median(rates)), "steps_per_s_best": float(np.max(rates))}
 
 
 def bench_paired(num_beams: int, n_steps: int, seed: int = 0, blocks: int = 5) -> dict[str, float]:

@@ -182,7 +182,7 @@ class RayCaster:
         segments: np.ndarray,
     ) -> np.ndarray:
         """:meth:`cast` in numpy (the reference its compiled loop is tested against, and the
-        caster of :func:`eval.bench_env.bench_floor`'s bare pymunk + numpy loop)."""
+        caster of the bare pymunk + numpy loop ``eval/bench_env.py`` measures the env against)."""
         x0, y0, yaw = pose
         c, s = math.cos(yaw), math.sin(yaw)
         rmax = self.max_range_m

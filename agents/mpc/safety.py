@@ -73,15 +73,11 @@ class SafetyConfig(ConfigBase):
     outline_spacing_m: float = 0.0
 
     def __post_init__(self) -> None:
-        if not self.outline_spacing_m >= 0.0:
-            raise ConfigError(
-                f"SafetyConfig.outline_spacing_m must be >= 0 (0: nearest return only), got "
-                f"{self.outline_spacing_m!r}"
-            )
-        if not self.recover_rate_mps >= 0.0:
-            raise ConfigError(
-                f"SafetyConfig.recover_rate_mps must be >= 0 (0: off), got {self.recover_rate_mps!r}"
-            )
+        for name in ("recover_rate_mps", "outline_spacing_m"):  # 0: off
+            if not getattr(self, name) >= 0.0:
+                raise ConfigError(
+                    f"SafetyConfig.{name} must be >= 0 (0: off), got {getattr(self, name)!r}"
+                )
 
 
 class SafetyRows:
