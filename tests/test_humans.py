@@ -135,6 +135,25 @@ def test_person_walks_around_an_obstacle_on_its_path():
     assert (np.hypot(free[:, 0] - 6.0, free[:, 1] - 0.05) - 0.4 - LIM.radius_m).min() < 0
 
 
+def test_a_person_squeezed_against_a_wall_walks_along_it_never_facing_into_it():
+    # A wall on the right and an obstacle ahead-left: stepping round the obstacle turns the
+    # person into the wall. Pressed against it they must walk along it, the way they go (a
+    # body sliding sideways while facing the wall breaks eq. 2, which the robot's estimate
+    # of the person's speed rests on), and leave it once past.
+    obs = ObstacleSet()
+    obs.add_segment(-5.0, -0.6, 30.0, -0.6)
+    obs.add_circle(5.0, 0.3, 0.4)
+    tr = _roll("line", {"speed_mps": 1.0}, seconds=14, obstacles=obs)
+    assert (tr[:, 1] - LIM.radius_m).min() >= -0.6 - 1e-9  # never into the wall
+    touching = tr[:, 1] - LIM.radius_m <= -0.6 + 1e-9
+    assert touching.any()  # the scene does press the person against the wall
+    assert np.sin(tr[touching, 2]).min() >= -1e-9  # ... never facing into it there
+    assert touching.sum() * DT < 0.5  # ... and not left hugging it
+    assert (np.hypot(tr[:, 0] - 5.0, tr[:, 1] - 0.3) - 0.4 - LIM.radius_m).min() > 0.0
+    assert tr[-1, 0] > 12.0 and abs(wrap_angle(tr[-1, 2])) < 0.1  # past, on its heading
+    assert np.max(np.abs(tr[:, 4])) <= LIM.max_turn_rate_radps + 1e-12
+
+
 def test_every_motion_is_registered():
     assert set(SCRIPTED) | {"replay"} == set(MOTIONS)
 

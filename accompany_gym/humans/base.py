@@ -146,8 +146,24 @@ class Walker:
         v = min(max(v_cmd, st.v - dv), st.v + dv)
         w = min(max(w_cmd, st.w - dw), st.w + dw)
         x, y, yaw = unicycle_step(st.x, st.y, st.yaw, v, w, dt)
-        if obstacles is not None:  # a person slides along a wall, never through it
-            x, y = obstacles.push_out_of_walls(x, y, lim.radius_m)
+        if obstacles is not None:  # a person slides along a wall, never through it ...
+            xw, yw = obstacles.push_out_of_walls(x, y, lim.radius_m)
+            nx, ny = xw - x, yw - y  # the wall's normal, out of it
+            push = math.hypot(nx, ny)
+            if push > 0.0:
+                # ... and walks along it, facing the way they are going, never into it (a
+                # body sliding sideways breaks the walk model the robot's estimate rests on,
+                # eq. 2; no person walks so).
+                nx, ny = nx / push, ny / push
+                hx, hy = math.cos(yaw), math.sin(yaw)
+                if hx * nx + hy * ny < 0.0:
+                    tx, ty = -ny, nx  # a tangent; the one along the intended way
+                    if tx * math.cos(self.intended_yaw) + ty * math.sin(self.intended_yaw) < 0.0:
+                        tx, ty = -tx, -ty
+                    yaw = math.atan2(ty, tx)
+                    w_max = lim.max_turn_rate_radps
+                    w = min(max(wrap_angle(yaw - st.yaw) / dt, -w_max), w_max)
+                x, y = xw, yw
         self.t += dt
         self.s += v * dt
         self.state = PersonState(x, y, yaw, v, w)
