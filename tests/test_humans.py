@@ -154,6 +154,20 @@ def test_a_person_squeezed_against_a_wall_walks_along_it_never_facing_into_it():
     assert np.max(np.abs(tr[:, 4])) <= LIM.max_turn_rate_radps + 1e-12
 
 
+def test_a_person_whose_way_meets_the_wall_beside_a_door_slides_along_it_and_through():
+    # A wall at y = 1.8 with a 1.2 m door at x = 11.4..12.6; the straight line to the next
+    # waypoint (12, 5) meets the wall right of the door. The person slides along the wall
+    # the way they mean to go and walks through (a walker facing into the wall stood there).
+    obs = ObstacleSet()
+    obs.add_segment(-10.0, 1.8, 11.4, 1.8)
+    obs.add_segment(12.6, 1.8, 30.0, 1.8)
+    for start_x in (13.4, 14.0, 10.6):
+        pts = ((start_x, -2.0), (start_x, 0.0), (12.0, 5.0))
+        tr = _roll("waypoints", {"points": pts}, seconds=20, obstacles=obs)
+        assert (np.abs(tr[:, 1] - 1.8) >= LIM.radius_m - 1e-9)[np.abs(tr[:, 0] - 12.0) > 0.6].all()
+        assert tr[-1, 1] > 4.5 and abs(tr[-1, 0] - 12.0) < 0.2, start_x
+
+
 def test_every_motion_is_registered():
     assert set(SCRIPTED) | {"replay"} == set(MOTIONS)
 

@@ -19,6 +19,10 @@ import numpy as np
 from accompany_gym.config import PersonConfig
 from accompany_gym.geometry import unicycle_step, wrap_angle
 
+#: A person pressed against a wall turns along it unless the heading's part along the wall is
+#: below this (facing it within ~15 degrees of square: they keep their heading).
+WALL_SQUARE_ALONG = 0.25
+
 
 @dataclass
 class PersonState:
@@ -156,9 +160,18 @@ class Walker:
                 # eq. 2; no person walks so).
                 nx, ny = nx / push, ny / push
                 hx, hy = math.cos(yaw), math.sin(yaw)
-                if hx * nx + hy * ny < 0.0:
-                    tx, ty = -ny, nx  # a tangent; the one along the intended way
-                    if tx * math.cos(self.intended_yaw) + ty * math.sin(self.intended_yaw) < 0.0:
+                tx, ty = -ny, nx
+                along = hx * tx + hy * ty
+                meant = tx * math.cos(self.intended_yaw) + ty * math.sin(self.intended_yaw)
+                if (
+                    hx * nx + hy * ny < 0.0
+                    and abs(along) >= WALL_SQUARE_ALONG
+                    and along * meant > 0.0
+                ):
+                    # The heading less its part into the wall, when it leans the way they
+                    # mean to go. Facing the wall nearly square, or leaning against their
+                    # way (about to turn round towards it), they keep their heading.
+                    if along < 0.0:
                         tx, ty = -tx, -ty
                     yaw = math.atan2(ty, tx)
                     w_max = lim.max_turn_rate_radps
