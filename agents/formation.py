@@ -37,7 +37,6 @@ Every decision is kept in ``events`` (step, mode, alpha_d) and the current one i
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -471,18 +470,32 @@ class Footsteps:
         return rho >= self.cfg.follow_min_distance_m
 
     def target(self, robot_xy: tuple[float, float]) -> tuple[float, float]:
-        """The pursuit point (odometry frame)."""
-        path = [*self.points, self.person_xy]
+        """The pursuit point (odometry frame): ``follow_lookahead_m`` along the path from the
+        point of it nearest the robot (on a segment, not only at a footstep: footsteps are not
+        kept while the estimate is lost, and a long gap between two must not put the point
+        behind a robot already half-way along it)."""
+        path = np.array([*self.points, self.person_xy], dtype=np.float64)
+        if len(path) == 1:
+            return float(path[0, 0]), float(path[0, 1])
         rx, ry = robot_xy
-        near = min(range(len(path)), key=lambda i: math.hypot(path[i][0] - rx, path[i][1] - ry))
+        a, e = path[:-1], np.diff(path, axis=0)
+        len2 = e[:, 0] ** 2 + e[:, 1] ** 2
+        t = np.clip(
+            ((rx - a[:, 0]) * e[:, 0] + (ry - a[:, 1]) * e[:, 1]) / np.maximum(len2, 1e-18), 0.0, 1.0
+        )
+        px, py = a[:, 0] + t * e[:, 0], a[:, 1] + t * e[:, 1]
+        i = int(np.argmin((px - rx) ** 2 + (py - ry) ** 2))  # the first, on a tie
         left = self.cfg.follow_lookahead_m
-        for a, b in itertools.pairwise(path[near:]):
-            seg = math.hypot(b[0] - a[0], b[1] - a[1])
+        x0, y0 = float(px[i]), float(py[i])
+        for j in range(i + 1, len(path)):
+            x1, y1 = float(path[j, 0]), float(path[j, 1])
+            seg = math.hypot(x1 - x0, y1 - y0)
             if seg >= left:
                 f = left / seg
-                return a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])
+                return x0 + f * (x1 - x0), y0 + f * (y1 - y0)
             left -= seg
-        return path[-1]
+            x0, y0 = x1, y1
+        return float(path[-1, 0]), float(path[-1, 1])
 
     def command(
         self,

@@ -281,6 +281,23 @@ def test_footsteps_pursue_the_persons_path():
     assert fs.target((2.7, 0.0)) == pytest.approx((3.01, 0.49), abs=0.02)
     # Nearer the person than the look-ahead: the person.
     assert fs.target((3.0, 0.9)) == pytest.approx((3.01, 1.0))
+    # A gap in the footsteps (none kept while the estimate was lost): the point is 0.8 m along
+    # the path from the robot's foot on the gap, not from the last footstep behind it; the
+    # same as the nearest point of the path resampled every millimetre.
+    gap = Footsteps(FormationConfig())
+    for x in (0.0, 0.05, 0.1, 3.1, 3.15):
+        gap.extend((x, 0.0, 0.0))
+    gap.extend((3.2, 0.3, 0.0))
+    dense = np.concatenate([
+        np.column_stack([np.linspace(0.0, 3.15, 3151), np.zeros(3151)]),
+        np.column_stack([np.linspace(3.15, 3.2, 400), np.linspace(0.0, 0.3, 400)]),
+    ])
+    walked = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(dense, axis=0).T))])
+    for robot in ((1.7, 0.3), (2.9, -0.2), (0.02, 0.5), (3.3, 0.2)):
+        k = int(np.argmin(np.hypot(dense[:, 0] - robot[0], dense[:, 1] - robot[1])))
+        want = dense[min(int(np.searchsorted(walked, walked[k] + 0.8)), len(dense) - 1)]
+        assert gap.target(robot) == pytest.approx(tuple(want), abs=2e-3), robot
+    assert gap.target((1.7, 0.3))[0] > 1.7  # ahead of the robot (the footstep at 0.1 is behind)
     limits = (1.5, 2.0)
     v, w = fs.command((1.0, 0.0, 0.0), 1.0, 1.2, limits)  # behind on the path, facing along
     assert v == pytest.approx(1.0 + FormationConfig().follow_gain_per_s * 0.2) and w == pytest.approx(0.0)
