@@ -104,8 +104,8 @@ class FormationConfig(ConfigBase):
     #: ... with the robot itself this far (surface to surface) from every return: out of
     #: the narrow place, not still in its door frame [m].
     rejoin_clear_m: float = 0.5
-    #: In single file the robot follows the person's path (pure pursuit, this far ahead of
-    #: its nearest footstep [m]) ...
+    #: In single file the robot follows the person's path (pure pursuit, this far along it
+    #: from the robot's nearest point of it [m]) ...
     follow_lookahead_m: float = 0.8
     #: ... keeping its controlled point this far from the person [m] ...
     follow_distance_m: float = 1.0
@@ -442,8 +442,8 @@ class Footsteps:
 
     :meth:`extend` keeps the person's positions (odometry frame), one per ``spacing_m`` walked
     (the last ``max_points``); :meth:`command` is pure pursuit along them: towards the point
-    ``follow_lookahead_m`` ahead of the robot's nearest footstep (the person themselves when
-    they are nearer), at the person's speed corrected by ``follow_gain_per_s (rho -
+    ``follow_lookahead_m`` along the path from its point nearest the robot (:meth:`target`;
+    the person themselves when they are nearer), at the person's speed corrected by ``follow_gain_per_s (rho -
     follow_distance_m)``, turning first when that point is to the side or behind.
     """
 
