@@ -156,6 +156,50 @@ class FormationConfig(ConfigBase):
             )
 
 
+class LostPersonPredictor:
+    """Where the person is taken to be while their estimate is lost (the EMTM out of range
+    or occluded): straight on from their last estimate, at their last forward speed (never
+    backwards), for up to ``reacquire_s`` [s]. The scene expert walks on beside this person,
+    and its learners' features read the same prediction (one definition for both).
+
+    Call :meth:`seen` on every step with a valid estimate and :meth:`predict` on a step
+    without; times are the caller's step clock [s].
+    """
+
+    def __init__(self, reacquire_s: float) -> None:
+        if not (reacquire_s >= 0.0 and math.isfinite(reacquire_s)):
+            raise ConfigError(f"reacquire_s must be a finite time >= 0 [s], got {reacquire_s!r}")
+        self.reacquire_s = float(reacquire_s)
+        self.reset()
+
+    def reset(self) -> None:
+        #: (time [s], person pose (odometry frame), forward speed [m/s]) of the last estimate.
+        self.last: tuple[float, tuple[float, float, float], float] | None = None
+
+    def seen(self, t_s: float, pose_odom: tuple[float, float, float], v_mps: float) -> None:
+        self.last = (t_s, pose_odom, v_mps)
+
+    def lost_for_s(self, t_s: float) -> float:
+        """How long the estimate has been lost at ``t_s`` (inf: never seen)."""
+        return math.inf if self.last is None else t_s - self.last[0]
+
+    def predict(
+        self, t_s: float
+    ) -> tuple[tuple[float, float, float], tuple[float, float]] | None:
+        """The predicted pose (odometry frame) and velocity (v, w) at ``t_s``; None when the
+        person was never seen or was lost longer than ``reacquire_s`` (the robot then brakes
+        to a stop)."""
+        if self.last is None:
+            return None
+        t_seen, (hx, hy, hyaw), v_h = self.last
+        lost_s = t_s - t_seen
+        if lost_s > self.reacquire_s:
+            return None
+        v = max(v_h, 0.0)
+        pose = (hx + v * lost_s * math.cos(hyaw), hy + v * lost_s * math.sin(hyaw), hyaw)
+        return pose, (v, 0.0)
+
+
 def slot_fits(
     points_xy: np.ndarray,
     person_pose: tuple[float, float, float],

@@ -556,3 +556,27 @@ def test_a_lost_person_estimate_is_followed_up_not_waited_for(reacquire_s):
         assert "coasting" not in modes and set(modes) >= {"person-lost"}
         assert float(np.mean(speeds[-30:])) < 0.05  # stood still
         assert rho_end_blind > 2.0
+
+
+def test_the_lost_person_is_predicted_straight_on_at_their_last_speed_until_the_time_is_up():
+    """LostPersonPredictor against the straight line worked out by hand: never seen -> None;
+    after a sighting at t = 1 s, (2, 1) heading 30 deg at 1.2 m/s, at t = 3.5 s they are
+    3 m further along the heading, still walking (1.2, 0); a backwards speed is not
+    extrapolated (they are taken as standing); past reacquire_s -> None; bad input refused."""
+    from agents.formation import LostPersonPredictor
+
+    p = LostPersonPredictor(4.0)
+    assert p.predict(0.5) is None and p.lost_for_s(0.5) == float("inf")
+    yaw = math.radians(30.0)
+    p.seen(1.0, (2.0, 1.0, yaw), 1.2)
+    pose, u = p.predict(3.5)
+    assert pose == pytest.approx((2.0 + 3.0 * math.cos(yaw), 1.0 + 3.0 * math.sin(yaw), yaw))
+    assert u == (1.2, 0.0) and p.lost_for_s(3.5) == 2.5
+    assert p.predict(5.0) is not None and p.predict(5.0 + 1e-9) is None
+    p.seen(6.0, (0.0, 0.0, 0.0), -0.4)
+    assert p.predict(7.0) == ((0.0, 0.0, 0.0), (0.0, 0.0))
+    p.reset()
+    assert p.predict(7.0) is None
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="reacquire_s"):
+            LostPersonPredictor(bad)

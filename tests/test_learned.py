@@ -505,7 +505,7 @@ def test_your_own_sb3_model_exports_as_a_bundle_that_acts_like_it(tmp_path):
 
 
 def test_a_scene_experts_learner_sees_its_decisions_and_a_standalone_featurizer_agrees():
-    """Features of mpc-adaptive's learner (version 2): the formation block is the expert's
+    """Features of mpc-adaptive's learner (version 3): the formation block is the expert's
     own decision (mode, side, the bearing it regulates to) and a featurizer on its own, fed
     the same observations, gives the same vector bit for bit, through a doorway where the
     expert walks in single file."""
@@ -513,8 +513,8 @@ def test_a_scene_experts_learner_sees_its_decisions_and_a_standalone_featurizer_
 
     env = ExpertLabelWrapper(gym.make("SideBySideDoorway-v0"), expert="mpc-adaptive")
     spec = env.feature_spec
-    assert spec.version == 2 and spec.formation is not None and spec.tracks == 4
-    assert spec.size == 12 + 16 + 12 + 20 and env.shared_formation
+    assert spec.version == 3 and spec.formation is not None and spec.tracks == 4
+    assert spec.size == 12 + 16 + 12 + 20 + 2 and env.shared_formation
     alone = Featurizer(spec)
     k = 12 + spec.lidar_sectors
     obs, info = env.reset(seed=1001)
@@ -536,6 +536,67 @@ def test_a_scene_experts_learner_sees_its_decisions_and_a_standalone_featurizer_
         if term or trunc:
             break
     assert {"side", "single-file"} <= modes  # both kinds of decision were compared
+
+
+def test_a_learner_sees_the_person_the_expert_coasts_beside_when_the_estimate_is_lost():
+    """Version 3: while the person's estimate is lost (SideBySide-v0, seed 1002: the EMTM
+    loses them for 220 steps, the expert coasts 180 of them), the features hold the coasting
+    flag, the time lost over reacquire_s, and zeta's error against the person predicted
+    straight on from their last estimate (worked out here from the tracker's last valid
+    estimate) and the expert's own feed-forward; a standalone featurizer agrees bit for bit
+    over the whole episode; a version-2 featurizer sees nothing there."""
+    import math
+
+    from accompany_gym.interaction import equilibrium, zeta_error, zeta_from_poses
+
+    env = ExpertLabelWrapper(gym.make("SideBySide-v0"), expert="mpc-adaptive")
+    spec = env.feature_spec
+    assert spec.version == 3 and spec.coasting and spec.size == 12 + 16 + 12 + 20 + 2
+    old = FeatureSpec.from_dict({**spec.to_dict(), "version": 2, "coasting": False})
+    alone, v2 = Featurizer(spec), Featurizer(old)
+    reacquire_s = spec.formation.reacquire_s
+    obs, info = env.reset(seed=1002)
+    alone.reset()
+    v2.reset()
+    last_valid, coasted, lost_not_coasting = None, 0, 0
+    while True:
+        f = info["features"]
+        assert np.array_equal(f, alone(obs))
+        g = v2(obs)
+        est = env.featurizer.tracker.last_estimate
+        t_s = env.expert.stats.steps * spec.ctrl_dt_s
+        if est.valid:
+            last_valid = (t_s, est.person_pose_odom, est.person_velocity[0])
+            assert f[-2] == 0.0 and f[-1] == 0.0
+        elif env.expert.stats.coasting:
+            coasted += 1
+            t0, (hx, hy, hyaw), v = last_valid
+            lost = t_s - t0
+            s = max(v, 0.0) * lost
+            zeta = zeta_from_poses(
+                (hx + s * math.cos(hyaw), hy + s * math.sin(hyaw), hyaw),
+                est.robot_pose_odom, spec.control_point_offset_m,
+            )
+            eq = equilibrium(spec.rho_d_m, spec.alpha_d_rad, max(v, 0.0), 0.0,
+                             spec.control_point_offset_m)
+            np.testing.assert_allclose(
+                f[:3], zeta_error(zeta, (spec.rho_d_m, spec.alpha_d_rad, eq.beta_d)), atol=1e-5
+            )
+            assert env.expert.stats.u_h == (max(v, 0.0), 0.0)
+            assert f[3] == np.float32(eq.v_d / spec.max_speed_mps)
+            assert f[-2] == 1.0 and f[-1] == pytest.approx(lost / reacquire_s, abs=1e-6)
+            assert f[9] == 0.0  # the estimate itself stays invalid
+            assert not g[:3].any()  # version 2 saw nothing of it
+        else:
+            lost_not_coasting += 1
+            assert not f[:5].any() and f[-2] == 0.0
+        action = info["expert_action"]
+        alone.observe_action(action)
+        v2.observe_action(action)
+        obs, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            break
+    assert coasted > 100 and lost_not_coasting > 0  # measured: 180 and 40
 
 
 def test_track_features_follow_the_bystanders_ground_truth():

@@ -270,7 +270,7 @@ class LearnedPolicy:
     ) -> None:
         layout = ObservationLayout.from_config(env.unwrapped.cfg).to_dict()
         b = bundle.feature_spec
-        spec = FeatureSpec.for_env(env, b.lidar_sectors, b.formation, b.tracks)
+        spec = FeatureSpec.for_env(env, b.lidar_sectors, b.formation, b.tracks, b.coasting)
         problems = [
             f"observation {k}: bundle has {bundle.obs_layout.get(k)!r}, env gives {layout[k]!r}"
             for k in layout
@@ -354,10 +354,14 @@ class LearnedPolicy:
         """The network's action through the braking shield (see the class docstring)."""
         est = self.featurizer.tracker.last_estimate
         person = None
-        u_h = (0.0, 0.0)
+        u_h: tuple[float, float] = (0.0, 0.0)
+        coast = self.featurizer.coasting_person
         if est is not None and est.valid:
             person = relative_pose(est.person_pose_odom, est.robot_pose_odom)
             u_h = est.person_velocity
+        elif est is not None and coast is not None:  # as the expert: the predicted person
+            person = relative_pose(coast[0], est.robot_pose_odom)
+            u_h = coast[1]
         v_max, w_max = self._u_max
         a = [x if math.isfinite(x) else 0.0 for x in action.tolist()]
         prev = self.featurizer.prev_action  # what was sent last, as the shield's start

@@ -31,8 +31,15 @@ Version 2 adds what the scene expert's decisions depend on, each block optional:
   (v_x, v_y) over the robot's speed limit (their motion over ground, in robot axes) and 1;
   zeros where there are fewer.
 
+Version 3 adds, after them, what the expert does when the person's estimate is lost
+(``coasting``, with a formation; 2 values): it walks on beside where the person is predicted
+to be (:class:`agents.formation.LostPersonPredictor`), and so do these features: while the
+prediction lasts, e_zeta and u_d (and the formation block) are computed against the
+predicted person, and the block holds 1 and the time lost over ``reacquire_s``; zeros when
+the estimate is valid or the prediction has run out. (``valid`` keeps telling the estimate.)
+
 The spec (:class:`FeatureSpec`) is stored in every policy bundle and checked on load; a
-version-1 bundle (no blocks) loads as before.
+version-1 or version-2 bundle loads as before.
 """
 
 from __future__ import annotations
@@ -45,13 +52,13 @@ import numpy as np
 
 from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.geometry import relative_pose, world_to_body
-from accompany_gym.interaction import equilibrium, zeta_error
+from accompany_gym.interaction import equilibrium, zeta_error, zeta_from_poses
 from accompany_gym.observation import EmtmPose, EmtmStatus, ObservationLayout
 from accompany_gym.perception import PersonEstimate, PersonTracker
-from agents.formation import FormationConfig
+from agents.formation import FormationConfig, LostPersonPredictor
 from agents.tracking import tracks_in_robot_frame
 
-FEATURE_VERSION = 2
+FEATURE_VERSION = 3
 #: Scales of the version-2 blocks.
 TRACK_RANGE_M = 5.0
 PURSUIT_RANGE_M = 2.0
@@ -79,6 +86,8 @@ class FeatureSpec(ConfigBase):
     formation: FormationConfig | None = None
     #: ... the K nearest LiDAR tracks (0: no track block) ...
     tracks: int = 0
+    #: ... the expert's coasting through a lost estimate (version 3; needs the formation) ...
+    coasting: bool = False
     #: ... and the scene facts they need (None in version 1).
     robot_radius_m: float | None = None
     person_radius_m: float | None = None
@@ -90,6 +99,12 @@ class FeatureSpec(ConfigBase):
     def __post_init__(self) -> None:
         if self.tracks < 0:
             raise ConfigError(f"FeatureSpec.tracks must be >= 0, got {self.tracks}")
+        if self.coasting and (self.formation is None or self.version < 3):
+            raise ConfigError(
+                "FeatureSpec.coasting needs version 3 and the formation block (the person is "
+                "predicted with FormationConfig.reacquire_s); build the spec with "
+                "FeatureSpec.for_env(env, formation=..., coasting=True)"
+            )
         extended = self.formation is not None or self.tracks > 0
         if extended and (self.version < 2 or self.robot_radius_m is None):
             raise ConfigError(
@@ -99,7 +114,13 @@ class FeatureSpec(ConfigBase):
 
     @property
     def size(self) -> int:
-        return 12 + self.lidar_sectors + (12 if self.formation is not None else 0) + 5 * self.tracks
+        return (
+            12
+            + self.lidar_sectors
+            + (12 if self.formation is not None else 0)
+            + 5 * self.tracks
+            + (2 if self.coasting else 0)
+        )
 
     @classmethod
     def for_env(
@@ -108,9 +129,11 @@ class FeatureSpec(ConfigBase):
         lidar_sectors: int = 16,
         formation: FormationConfig | None = None,
         tracks: int = 0,
+        coasting: bool = False,
     ) -> FeatureSpec:
         """The spec of ``env``'s observation; ``formation`` / ``tracks`` add the version-2
-        blocks (without them the spec is version 1, as every bundle before them)."""
+        blocks, ``coasting`` the version-3 one (without them the spec is version 1, as every
+        bundle before them)."""
         from agents.base import ControllerSpec
 
         layout = ObservationLayout.from_config(env.unwrapped.cfg)
@@ -140,7 +163,8 @@ class FeatureSpec(ConfigBase):
             max_speed_mps=c.max_speed_mps,
             max_turn_rate_radps=c.max_turn_rate_radps,
             tracker_sample_period_s=c.tracker_sample_period_s,
-            version=2 if extra else 1,
+            version=3 if coasting else 2 if extra else 1,
+            coasting=coasting,
             **extra,
         )
 
@@ -149,12 +173,14 @@ class FeatureSpec(ConfigBase):
         """The features a learner of ``expert`` (a built policy) needs on ``env``: what the
         expert's decisions depend on. An expert with the adaptive formation
         (``expert.formation``) or with LiDAR tracks (``expert.obstacle_tracker``) adds the
-        formation block (its own :class:`FormationConfig`) and :data:`EXPERT_TRACKS` tracks;
-        any other expert gives the version-1 features."""
+        formation block (its own :class:`FormationConfig`) and :data:`EXPERT_TRACKS` tracks,
+        and an expert that coasts through a lost estimate (``expert.lost_person``) the
+        coasting block; any other expert gives the version-1 features."""
         formation = getattr(expert, "formation", None)
         cfg = None if formation is None else formation.cfg
         tracked = cfg is not None or getattr(expert, "obstacle_tracker", None) is not None
-        return cls.for_env(env, lidar_sectors, cfg, EXPERT_TRACKS if tracked else 0)
+        coasts = cfg is not None and getattr(expert, "lost_person", None) is not None
+        return cls.for_env(env, lidar_sectors, cfg, EXPERT_TRACKS if tracked else 0, coasts)
 
     def beam_angles(self) -> np.ndarray:
         """The LiDAR's beam angles (sensor frame) of a version-2 spec."""
@@ -194,6 +220,10 @@ class Featurizer:
         self._base = 12 + spec.lidar_sectors
         self.formation: Any = None
         self.obstacle_tracker: Any = None
+        self.lost_person: LostPersonPredictor | None = None
+        if spec.coasting:
+            assert spec.formation is not None
+            self.lost_person = LostPersonPredictor(spec.formation.reacquire_s)
         if spec.formation is not None or spec.tracks > 0:
             assert spec.robot_radius_m is not None and spec.person_radius_m is not None
             r_robot, r_person = float(spec.robot_radius_m), float(spec.person_radius_m)
@@ -227,6 +257,11 @@ class Featurizer:
         #: The LiDAR tracks of the last features, robot frame (N, 6) rows of
         #: :func:`agents.tracking.tracks_in_robot_frame`; None: none (or no tracker).
         self.track_rows: np.ndarray | None = None
+        #: Coasting (version 3): the predicted person's pose (odometry frame) and velocity
+        #: of the last features; None when the estimate is valid or the prediction ran out.
+        self.coasting_person: tuple[tuple[float, float, float], tuple[float, float]] | None = None
+        if self.lost_person is not None:
+            self.lost_person.reset()
         if self.formation is not None:
             self.formation.reset()
         if self.obstacle_tracker is not None:
@@ -255,15 +290,29 @@ class Featurizer:
         sp = self.spec
         self.steps += 1
         out = np.zeros(sp.size, np.float32)
-        if est.valid:
+        # The person the expert regulates to: the estimate, or (coasting) the predicted one.
+        zeta, u_h, have = est.zeta, est.person_velocity, est.valid
+        self.coasting_person = None
+        if self.lost_person is not None:
+            t_s = self.steps * sp.ctrl_dt_s
+            if est.valid:
+                self.lost_person.seen(t_s, est.person_pose_odom, float(est.person_velocity[0]))
+            elif (pred := self.lost_person.predict(t_s)) is not None:
+                self.coasting_person = pred
+                u_h = pred[1]
+                zeta = zeta_from_poses(pred[0], est.robot_pose_odom, sp.control_point_offset_m)
+                have = True
+                lost = self.lost_person.lost_for_s(t_s) / max(self.lost_person.reacquire_s, 1e-9)
+                out[-2], out[-1] = 1.0, min(lost, 1.0)
+        if have:
             eq = equilibrium(
                 sp.rho_d_m,
                 sp.alpha_d_rad,
-                est.person_velocity[0],
-                est.person_velocity[1],
+                u_h[0],
+                u_h[1],
                 sp.control_point_offset_m,
             )
-            e = zeta_error(est.zeta, (sp.rho_d_m, sp.alpha_d_rad, eq.beta_d))
+            e = zeta_error(zeta, (sp.rho_d_m, sp.alpha_d_rad, eq.beta_d))
             out[0:3] = e
             out[3] = eq.v_d / self.u_max[0]
             out[4] = eq.w_d / self.u_max[1]
@@ -280,29 +329,37 @@ class Featurizer:
         )
         k = self._base
         if self.formation is not None:
-            self._formation_block(out[k : k + 12], obs, est, formation)
+            self._formation_block(out[k : k + 12], obs, est, formation, zeta, u_h)
             k += 12
         if self.obstacle_tracker is not None:
-            self._track_block(out[k:], obs, est)
+            self._track_block(out[k : k + 5 * sp.tracks], obs, est)
         if not np.isfinite(out).all():  # np.nan_to_num alone costs more than the rest here
             np.nan_to_num(out, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
         return out
 
     def _formation_block(
-        self, out: np.ndarray, obs: dict[str, np.ndarray], est: PersonEstimate, shared: Any
+        self,
+        out: np.ndarray,
+        obs: dict[str, np.ndarray],
+        est: PersonEstimate,
+        shared: Any,
+        zeta: tuple[float, float, float],
+        u_h: tuple[float, float],
     ) -> None:
         """The expert's formation decision (see the module docstring); the same calls, in
-        the same order and under the same conditions, as ``MpcPolicy.command`` makes."""
+        the same order and under the same conditions, as ``MpcPolicy.command`` makes.
+        ``zeta``/``u_h``: the person regulated to (the estimate's, or the predicted one's)."""
         if shared is None:
             f = self.formation
             if est.valid:
                 f.observe_person(est.person_pose_odom)
-            if not (est.valid and est.velocity_valid):
+            coast = self.coasting_person
+            if coast is None and not (est.valid and est.velocity_valid):
                 return
-            person = relative_pose(est.person_pose_odom, est.robot_pose_odom)
+            person_odom = est.person_pose_odom if coast is None else coast[0]
+            person = relative_pose(person_odom, est.robot_pose_odom)
             fst = f.step(
-                obs, self.steps * self.spec.ctrl_dt_s, est.zeta, est.person_velocity, person,
-                est.robot_pose_odom,
+                obs, self.steps * self.spec.ctrl_dt_s, zeta, u_h, person, est.robot_pose_odom
             )
         else:
             f = shared
@@ -314,9 +371,9 @@ class Featurizer:
         d = fst.decision
         out[MODES.index(d.mode)] = 1.0
         out[4] = float(d.hold)
-        v_h, w_h = est.person_velocity if d.mode == "side" else (0.0, 0.0)
+        v_h, w_h = u_h if d.mode == "side" else (0.0, 0.0)
         eq = equilibrium(sp.rho_d_m, fst.alpha_d_rad, v_h, w_h, sp.control_point_offset_m)
-        out[5:8] = zeta_error(est.zeta, (sp.rho_d_m, fst.alpha_d_rad, eq.beta_d))
+        out[5:8] = zeta_error(zeta, (sp.rho_d_m, fst.alpha_d_rad, eq.beta_d))
         out[8], out[9] = math.cos(d.alpha_d_rad), math.sin(d.alpha_d_rad)
         if d.mode == "single-file":
             rx, ry, ryaw = est.robot_pose_odom

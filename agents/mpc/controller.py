@@ -24,7 +24,7 @@ from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
 from agents.base import ControllerSpec
-from agents.formation import AdaptiveFormation
+from agents.formation import AdaptiveFormation, LostPersonPredictor
 from agents.mpc.ltv import PlanLinearizer, shifted_plan
 from agents.mpc.model import augment, operating_point, relinearize
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
@@ -192,6 +192,10 @@ class MpcPolicy:
                 self._clusterer if self.safety is not None else None,
                 robot_radius_m,
             )
+        #: Where the person is taken to be while their estimate is lost (with a formation).
+        self.lost_person = (
+            None if supervisor is None else LostPersonPredictor(supervisor.cfg.reacquire_s)
+        )
         needs_tracks = (safety is not None and safety.predict_motion) or (
             shield is not None and shield.predict_motion
         )
@@ -245,8 +249,8 @@ class MpcPolicy:
         self.stats = StepStats()
         self._shield_input = None
         self._robot_pose_odom = None
-        #: (time [s], person pose (odometry frame), speed [m/s]) of the last valid estimate.
-        self._last_seen: tuple[float, tuple[float, float, float], float] | None = None
+        if self.lost_person is not None:
+            self.lost_person.reset()
         self._person_odom: tuple[float, float, float] | None = None
         if self.obstacle_tracker is not None:
             self.obstacle_tracker.reset()
@@ -310,8 +314,12 @@ class MpcPolicy:
             st.coasting = False
             if self.formation is not None and valid:
                 self.formation.observe_person(est.person_pose_odom)
-                self._last_seen = (st.steps * self.dt, est.person_pose_odom, float(u_h[0]))
-            elif self.formation is not None and (pred := self._predicted_person()) is not None:
+                assert self.lost_person is not None
+                self.lost_person.seen(st.steps * self.dt, est.person_pose_odom, float(u_h[0]))
+            elif (
+                self.lost_person is not None
+                and (pred := self.lost_person.predict(st.steps * self.dt)) is not None
+            ):
                 # Lost (out of the EMTM's range, occluded): on beside where they were walking.
                 person_odom, u_h = pred
                 zeta = zeta_from_poses(person_odom, est.robot_pose_odom, self.d)
@@ -579,23 +587,6 @@ class MpcPolicy:
             px, py, pyaw = EmtmPose.decode(obs["emtm_pose"])
             return (float(px), float(py), float(pyaw))
         return relative_pose(est.person_pose_odom, est.robot_pose_odom)
-
-    def _predicted_person(
-        self,
-    ) -> tuple[tuple[float, float, float], tuple[float, float]] | None:
-        """With the person estimate lost, for up to ``FormationConfig.reacquire_s``: where the
-        person is taken to be (odometry frame), straight on from their last estimate at their
-        last speed, and that velocity; None when never seen or the time is up (the robot
-        then brakes to a stop)."""
-        if self.supervisor is None or self._last_seen is None:
-            return None
-        t_seen, (hx, hy, hyaw), v_h = self._last_seen
-        lost_s = self.stats.steps * self.dt - t_seen
-        if lost_s > self.supervisor.cfg.reacquire_s:
-            return None
-        v = max(v_h, 0.0)
-        pose = (hx + v * lost_s * math.cos(hyaw), hy + v * lost_s * math.sin(hyaw), hyaw)
-        return pose, (v, 0.0)
 
     def _hold(self, beta: float) -> np.ndarray:
         """Stands where it is, turning on the spot to face the way the person faces (beta ->
