@@ -158,26 +158,53 @@ class FormationConfig(ConfigBase):
 
 class LostPersonPredictor:
     """Where the person is taken to be while their estimate is lost (the EMTM out of range
-    or occluded): straight on from their last estimate, at their last forward speed (never
-    backwards), for up to ``reacquire_s`` [s]. The scene expert walks on beside this person,
-    and its learners' features read the same prediction (one definition for both).
+    or occluded), for up to ``reacquire_s`` [s] after the last estimate. The scene expert walks
+    on beside this person, and its learners' features read the same prediction (one
+    definition for both).
+
+    With ``scan`` (a :class:`agents.tracking.PersonScanTracker`, fed every step through
+    :meth:`observe_scan`) the person is followed in the LiDAR scan: where its filter was
+    tracking them when the EMTM lost them, the prediction is the filter's (position, and the
+    heading and speed of its velocity). Otherwise, or without a LiDAR: straight on from the
+    last estimate, at its forward speed (never backwards).
 
     Call :meth:`seen` on every step with a valid estimate and :meth:`predict` on a step
     without; times are the caller's step clock [s].
     """
 
-    def __init__(self, reacquire_s: float) -> None:
+    #: The scan filter must have seen the person this close to the last estimate [s].
+    SCAN_FRESH_S = 0.5
+    #: Slower than this, the scan's velocity tells no heading: the last estimate's is kept.
+    MIN_SCAN_SPEED_MPS = 0.2
+
+    def __init__(self, reacquire_s: float, scan: Any = None) -> None:
         if not (reacquire_s >= 0.0 and math.isfinite(reacquire_s)):
             raise ConfigError(f"reacquire_s must be a finite time >= 0 [s], got {reacquire_s!r}")
         self.reacquire_s = float(reacquire_s)
+        self.scan = scan
         self.reset()
 
     def reset(self) -> None:
         #: (time [s], person pose (odometry frame), forward speed [m/s]) of the last estimate.
         self.last: tuple[float, tuple[float, float, float], float] | None = None
+        if self.scan is not None:
+            self.scan.reset()
 
     def seen(self, t_s: float, pose_odom: tuple[float, float, float], v_mps: float) -> None:
         self.last = (t_s, pose_odom, v_mps)
+
+    def observe_scan(
+        self,
+        t_s: float,
+        ranges: np.ndarray,
+        robot_pose_odom: tuple[float, float, float],
+        person_pose_odom: tuple[float, float, float] | None,
+    ) -> None:
+        """Every step (before :meth:`seen` / :meth:`predict`): the LiDAR scan, the robot's
+        odometry pose and the person's estimated pose (None: lost)."""
+        if self.scan is not None:
+            person = None if person_pose_odom is None else (person_pose_odom[0], person_pose_odom[1])
+            self.scan.update(t_s, ranges, robot_pose_odom, person)
 
     def lost_for_s(self, t_s: float) -> float:
         """How long the estimate has been lost at ``t_s`` (inf: never seen)."""
@@ -195,6 +222,15 @@ class LostPersonPredictor:
         lost_s = t_s - t_seen
         if lost_s > self.reacquire_s:
             return None
+        scan = self.scan
+        if scan is not None and scan.last_hit_s >= t_seen - self.SCAN_FRESH_S:
+            state = scan.state(t_s)
+            if state is not None:
+                x, y, vx, vy = state
+                speed = math.hypot(vx, vy)
+                if speed >= self.MIN_SCAN_SPEED_MPS:
+                    return (x, y, math.atan2(vy, vx)), (speed, 0.0)
+                return (x, y, hyaw), (0.0, 0.0)
         v = max(v_h, 0.0)
         pose = (hx + v * lost_s * math.cos(hyaw), hy + v * lost_s * math.sin(hyaw), hyaw)
         return pose, (v, 0.0)
@@ -508,6 +544,12 @@ class Footsteps:
             pts.append((x, y))
         self.person_xy = (x, y)
 
+    def predict(self, person_pose_odom: tuple[float, float, float]) -> None:
+        """While the estimate is lost: the path ends at where the person is predicted to be
+        (:class:`LostPersonPredictor`), no footstep kept; the next real sighting replaces it.
+        Without it the robot stopped at the last footstep while the person walked on."""
+        self.person_xy = (float(person_pose_odom[0]), float(person_pose_odom[1]))
+
     def safe(self, rho: float) -> bool:
         """Followed only at a distance: nearer than ``follow_min_distance_m`` (a person who
         turns back into the robot) the controller regulates to the slot behind them instead."""
@@ -748,9 +790,16 @@ class AdaptiveFormation:
         #: Decisions taken since the reset.
         self.n_steps = 0
 
-    def observe_person(self, person_pose_odom: tuple[float, float, float]) -> None:
-        """Each step with a valid person estimate: the footsteps single file follows."""
-        self.footsteps.extend(person_pose_odom)
+    def observe_person(
+        self, person_pose_odom: tuple[float, float, float], predicted: bool = False
+    ) -> None:
+        """Each step with a valid person estimate: the footsteps single file follows; with
+        ``predicted``, a step coasting through a lost estimate: where the path now ends
+        (:meth:`Footsteps.predict`)."""
+        if predicted:
+            self.footsteps.predict(person_pose_odom)
+        else:
+            self.footsteps.extend(person_pose_odom)
 
     def step(
         self,

@@ -330,3 +330,161 @@ def tracks_in_robot_frame(
         out[i] = (bx, by, vx, vy, tr.radius_m, tr.velocity_std_mps)
     return out
 
+
+
+@dataclass(frozen=True)
+class PersonScanConfig(ConfigBase):
+    """How :class:`PersonScanTracker` finds the person in the LiDAR scan (SI units)."""
+
+    #: A detection is the person's when within this of where they are (the EMTM's estimate
+    #: while it has them) ...
+    gate_m: float = 0.5
+    #: ... or, while the EMTM has lost them, of the filter's prediction, the gate growing at
+    #: this rate with the time since the last detection, up to ``max_gate_m``.
+    gate_growth_mps: float = 0.5
+    max_gate_m: float = 1.0
+    #: Clusters wider than this are not a person (walls, boxes, two people side by side).
+    max_width_m: float = 0.8
+    cluster_gap_m: float = 0.3
+    measurement_std_m: float = 0.05
+    accel_std_mps2: float = 1.0
+    initial_speed_std_mps: float = 2.0
+
+    def __post_init__(self) -> None:
+        _positive(
+            self, "gate_m", "max_gate_m", "max_width_m", "cluster_gap_m", "measurement_std_m",
+            "accel_std_mps2", "initial_speed_std_mps",
+        )
+        if self.gate_growth_mps < 0:
+            raise ConfigError(
+                f"PersonScanConfig.gate_growth_mps must be >= 0, got {self.gate_growth_mps}"
+            )
+        if self.max_gate_m < self.gate_m:
+            raise ConfigError(
+                f"PersonScanConfig.max_gate_m ({self.max_gate_m}) must be >= gate_m ({self.gate_m})"
+            )
+
+
+class PersonScanTracker:
+    """The person as a LiDAR target: a constant-velocity Kalman filter on (x, y, vx, vy) in
+    the odometry frame, fed with the scan's cluster nearest to where the person is.
+
+    The EMTM reaches 4 m (and grows noisy well before); the LiDAR sees 10 m. While the EMTM
+    has the person, each new scan's detection nearest to its estimate (within ``gate_m``)
+    updates the filter, so its position and velocity are the LiDAR's when the EMTM loses them;
+    from then on the detection nearest to the filter's own prediction does, within a gate
+    that grows with the time since the last one. A detection is a compact cluster (at most
+    ``max_width_m`` wide), its centre the nearest return pushed back along its ray by the
+    person's radius. A person pressed against a wall or walking shoulder to shoulder with
+    someone is one wide cluster: no detection, the filter predicts on.
+    """
+
+    def __init__(
+        self,
+        angles: np.ndarray,
+        max_range_m: float,
+        person_radius_m: float,
+        cfg: PersonScanConfig | None = None,
+        mount_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
+        self.cfg = cfg or PersonScanConfig()
+        self.person_radius_m = float(person_radius_m)
+        self.mount_pose = mount_pose
+        # No exclusion radius: the person's own returns are what is looked for.
+        self._clusterer = ScanClusterer(angles, max_range_m, 0.0, self.cfg.cluster_gap_m, mount_pose)
+        self.reset()
+
+    def reset(self) -> None:
+        self.x: np.ndarray | None = None
+        self.P: np.ndarray | None = None
+        self.t_s = 0.0
+        #: Time of the last detection (-inf: none yet).
+        self.last_hit_s = -math.inf
+        self._key: bytes | None = None
+
+    def detections(
+        self, ranges: np.ndarray, robot_pose: tuple[float, float, float]
+    ) -> list[tuple[float, float]]:
+        """The scan's compact clusters as disc centres (the person's radius) in the frame of
+        ``robot_pose``."""
+        rx, ry, ryaw = robot_pose
+        cy, sy = math.cos(ryaw), math.sin(ryaw)
+        mx, my = self.mount_pose[0], self.mount_pose[1]
+        r = self.person_radius_m
+        out = []
+        for px, py in self._clusterer.segments(ranges, None):
+            if math.hypot(float(px[-1] - px[0]), float(py[-1] - py[0])) > self.cfg.max_width_m:
+                continue
+            d = np.hypot(px - mx, py - my)
+            k = int(np.argmin(d))
+            dk = max(float(d[k]), 1e-9)
+            bx = float(px[k]) + r * (float(px[k]) - mx) / dk
+            by = float(py[k]) + r * (float(py[k]) - my) / dk
+            out.append((rx + cy * bx - sy * by, ry + sy * bx + cy * by))
+        return out
+
+    def update(
+        self,
+        t_s: float,
+        ranges: np.ndarray,
+        robot_pose: tuple[float, float, float],
+        person_xy: tuple[float, float] | None = None,
+    ) -> bool:
+        """One step: a new scan (the same ranges as the last call: nothing to do) taken at
+        ``t_s`` with the robot at ``robot_pose`` (odometry frame); ``person_xy``: where the
+        EMTM has the person (None: lost). Returns whether the person was detected."""
+        key = np.asarray(ranges).tobytes()
+        if key == self._key:
+            return False
+        self._key = key
+        c = self.cfg
+        if person_xy is not None:
+            ref, gate = person_xy, c.gate_m
+        elif self.x is not None:
+            ref = self.state(t_s)[:2]  # type: ignore[index]
+            gate = min(c.gate_m + c.gate_growth_mps * (t_s - self.last_hit_s), c.max_gate_m)
+        else:
+            return False
+        best, best_d = None, gate
+        for dx, dy in self.detections(ranges, robot_pose):
+            dist = math.hypot(dx - ref[0], dy - ref[1])
+            if dist <= best_d:
+                best, best_d = (dx, dy), dist
+        if best is None:
+            return False
+        if self.x is not None:
+            px, py = self.state(t_s)[:2]  # type: ignore[index]
+            if math.hypot(best[0] - px, best[1] - py) > gate:
+                self.x = None  # the filter had drifted off the person: start again on them
+        self.observe(t_s, best)
+        return True
+
+    def observe(self, t_s: float, xy: tuple[float, float]) -> None:
+        """The filter's predict-and-correct with the person's position ``xy`` measured at
+        ``t_s`` (the first one starts it, at rest with ``initial_speed_std_mps``)."""
+        c = self.cfg
+        s2 = c.measurement_std_m**2
+        z = np.array([float(xy[0]), float(xy[1])])
+        if self.x is None or self.P is None:
+            v2 = c.initial_speed_std_mps**2
+            self.x = np.array([z[0], z[1], 0.0, 0.0])
+            self.P = np.diag([s2, s2, v2, v2])
+        else:
+            if t_s > self.t_s:
+                F, Q = _cv(t_s - self.t_s, c.accel_std_mps2)
+                self.x, self.P = F @ self.x, F @ self.P @ F.T + Q
+            S = self.P[:2, :2] + s2 * np.eye(2)
+            K = self.P[:, :2] @ np.linalg.inv(S)
+            self.x = self.x + K @ (z - self.x[:2])
+            IKH = np.eye(4) - K @ _H
+            self.P = IKH @ self.P @ IKH.T + s2 * (K @ K.T)  # Joseph form
+        self.t_s = t_s
+        self.last_hit_s = t_s
+
+    def state(self, t_s: float) -> tuple[float, float, float, float] | None:
+        """(x, y, vx, vy) predicted to ``t_s`` (constant velocity); None before a detection."""
+        if self.x is None:
+            return None
+        dt = t_s - self.t_s
+        x, y, vx, vy = (float(v) for v in self.x)
+        return x + vx * dt, y + vy * dt, vx, vy

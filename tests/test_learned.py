@@ -540,13 +540,13 @@ def test_a_scene_experts_learner_sees_its_decisions_and_a_standalone_featurizer_
 
 def test_a_learner_sees_the_person_the_expert_coasts_beside_when_the_estimate_is_lost():
     """Version 3: while the person's estimate is lost (SideBySide-v0, seed 1002: the EMTM
-    loses them for 220 steps, the expert coasts 180 of them), the features hold the coasting
-    flag, the time lost over reacquire_s, and zeta's error against the person predicted
-    straight on from their last estimate (worked out here from the tracker's last valid
-    estimate) and the expert's own feed-forward; a standalone featurizer agrees bit for bit
+    loses them and the expert coasts), the features hold the coasting flag, the time lost over
+    reacquire_s, and zeta's error against the predicted person, the one the expert regulates
+    to (its own predictor, built apart, gives the same pose bit for bit); that person is where
+    the real one is (zeta against the env's truth); a standalone featurizer agrees bit for bit
     over the whole episode; a version-2 featurizer sees nothing there."""
-    import math
 
+    from accompany_gym.geometry import wrap_angle
     from accompany_gym.interaction import equilibrium, zeta_error, zeta_from_poses
 
     env = ExpertLabelWrapper(gym.make("SideBySide-v0"), expert="mpc-adaptive")
@@ -558,7 +558,7 @@ def test_a_learner_sees_the_person_the_expert_coasts_beside_when_the_estimate_is
     obs, info = env.reset(seed=1002)
     alone.reset()
     v2.reset()
-    last_valid, coasted, lost_not_coasting = None, 0, 0
+    coasted, rho_err, alpha_err = 0, [], []
     while True:
         f = info["features"]
         assert np.array_equal(f, alone(obs))
@@ -566,29 +566,27 @@ def test_a_learner_sees_the_person_the_expert_coasts_beside_when_the_estimate_is
         est = env.featurizer.tracker.last_estimate
         t_s = env.expert.stats.steps * spec.ctrl_dt_s
         if est.valid:
-            last_valid = (t_s, est.person_pose_odom, est.person_velocity[0])
-            assert f[-2] == 0.0 and f[-1] == 0.0
+            assert f[-2] == 0.0 and f[-1] == 0.0 and env.featurizer.coasting_person is None
         elif env.expert.stats.coasting:
             coasted += 1
-            t0, (hx, hy, hyaw), v = last_valid
-            lost = t_s - t0
-            s = max(v, 0.0) * lost
-            zeta = zeta_from_poses(
-                (hx + s * math.cos(hyaw), hy + s * math.sin(hyaw), hyaw),
-                est.robot_pose_odom, spec.control_point_offset_m,
-            )
-            eq = equilibrium(spec.rho_d_m, spec.alpha_d_rad, max(v, 0.0), 0.0,
-                             spec.control_point_offset_m)
+            pred = env.featurizer.coasting_person
+            assert pred == env.expert.lost_person.predict(t_s)
+            (pose, (v, w)) = pred
+            zeta = zeta_from_poses(pose, est.robot_pose_odom, spec.control_point_offset_m)
+            eq = equilibrium(spec.rho_d_m, spec.alpha_d_rad, v, w, spec.control_point_offset_m)
             np.testing.assert_allclose(
                 f[:3], zeta_error(zeta, (spec.rho_d_m, spec.alpha_d_rad, eq.beta_d)), atol=1e-5
             )
-            assert env.expert.stats.u_h == (max(v, 0.0), 0.0)
+            assert env.expert.stats.u_h == (v, w)
             assert f[3] == np.float32(eq.v_d / spec.max_speed_mps)
-            assert f[-2] == 1.0 and f[-1] == pytest.approx(lost / reacquire_s, abs=1e-6)
+            lost = env.featurizer.lost_person.lost_for_s(t_s)
+            assert f[-2] == 1.0 and f[-1] == pytest.approx(min(lost / reacquire_s, 1.0), abs=1e-6)
             assert f[9] == 0.0  # the estimate itself stays invalid
             assert not g[:3].any()  # version 2 saw nothing of it
+            true = info["zeta"]
+            rho_err.append(abs(zeta[0] - true[0]))
+            alpha_err.append(abs(wrap_angle(zeta[1] - true[1])))
         else:
-            lost_not_coasting += 1
             assert not f[:5].any() and f[-2] == 0.0
         action = info["expert_action"]
         alone.observe_action(action)
@@ -596,7 +594,9 @@ def test_a_learner_sees_the_person_the_expert_coasts_beside_when_the_estimate_is
         obs, _, term, trunc, info = env.step(action)
         if term or trunc:
             break
-    assert coasted > 100 and lost_not_coasting > 0  # measured: 180 and 40
+    assert coasted > 50  # measured: 66 steps
+    # Measured: medians 0.010 m and 0.064 rad (the person followed in the LiDAR scan).
+    assert np.median(rho_err) < 0.1 and np.median(alpha_err) < 0.1
 
 
 def test_track_features_follow_the_bystanders_ground_truth():

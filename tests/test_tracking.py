@@ -181,3 +181,88 @@ def test_against_the_env_ground_truth():
     assert m["matched_fraction"] > 0.85
     legs = evaluate("SideBySideCrowd-v0", seed=1, legs=True, steps=600)
     assert legs["matched_fraction"] > 0.85 and legs["vel_rmse_mps"] < 0.35
+
+
+# ------------------------------------------------------------------ the person in the scan
+
+
+def test_the_person_filter_without_process_noise_is_the_least_squares_line():
+    """PersonScanTracker.observe: no process noise and a vague velocity prior give the
+    least-squares line through the measured positions (np.polyfit), at the last time."""
+    from agents.tracking import PersonScanConfig, PersonScanTracker
+
+    cfg = PersonScanConfig(accel_std_mps2=1e-9, measurement_std_m=0.05, initial_speed_std_mps=1e4)
+    trk = PersonScanTracker(ANGLES, 10.0, 0.25, cfg)
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0.0, 2.0, 25))  # uneven scan times
+    truth = np.column_stack([0.5 - 1.1 * t, 2.0 + 0.4 * t])
+    z = truth + 0.05 * rng.standard_normal(truth.shape)
+    for k in range(len(t)):
+        trk.observe(float(t[k]), (float(z[k, 0]), float(z[k, 1])))
+    x, y, vx, vy = trk.state(float(t[-1]))
+    for axis, (pos, vel) in enumerate(((x, vx), (y, vy))):
+        slope, intercept = np.polyfit(t, z[:, axis], 1)
+        assert pos == pytest.approx(intercept + slope * t[-1], abs=1e-6)
+        assert vel == pytest.approx(slope, abs=1e-6)
+    assert trk.last_hit_s == t[-1]
+
+
+def test_the_person_detection_is_the_disc_nearest_the_reference_within_the_gate():
+    """Discs in the scan: the detection taken is the one nearest to the EMTM's position,
+    its centre found within 3 cm; a person beyond the gate, or pressed into one wide cluster
+    with a wall, is no detection; a new scan is needed for a new update."""
+    from agents.tracking import PersonScanTracker
+
+    person, other = (2.0, 1.0, 0.25), (2.0, -0.2, 0.25)
+    trk = PersonScanTracker(ANGLES, 10.0, 0.25)
+    scan = _scan([person, other])
+    assert trk.update(0.0, scan, (0.0, 0.0, 0.0), (2.1, 0.9))
+    x, y, _, _ = trk.state(0.0)
+    assert math.hypot(x - 2.0, y - 1.0) < 0.03
+    assert not trk.update(0.1, scan, (0.0, 0.0, 0.0), (2.1, 0.9))  # the same scan again
+    far = PersonScanTracker(ANGLES, 10.0, 0.25)
+    assert not far.update(0.0, scan, (0.0, 0.0, 0.0), (3.0, 2.5))  # 1.6 m off: nobody
+    # A wall of touching discs through the person: one cluster over 0.8 m wide.
+    wall = [(2.4, y, 0.15) for y in np.arange(-1.0, 3.0, 0.2)]
+    pressed = PersonScanTracker(ANGLES, 10.0, 0.25)
+    assert not pressed.update(0.0, _scan([(2.0, 1.0, 0.25), *wall]), (0.0, 0.0, 0.0), (2.0, 1.0))
+
+
+def test_the_person_is_followed_in_the_scan_after_the_emtm_loses_them():
+    """Against the env's ground truth (SideBySide-v0, seed 5, the robot pursuing the slot):
+    fed the true position for 2 s and then nothing (the EMTM lost), the filter keeps on the
+    person for the next 8 s: position within 5 cm and velocity within 0.15 m/s (medians;
+    measured 0.027 m and 0.093 m/s over 80 scans), never more than 0.3 m off where it detects
+    them (measured 0.076 m)."""
+    import gymnasium as gym
+
+    import accompany_gym  # noqa: F401
+    from agents import make_policy
+    from agents.base import ControllerSpec
+    from agents.tracking import PersonScanTracker
+
+    env = gym.make("SideBySide-v0")
+    spec = ControllerSpec.from_env(env)
+    policy = make_policy("scripted", env)
+    trk = PersonScanTracker(
+        spec.require_lidar("test"), spec.lidar_max_range_m, spec.person_radius_m,
+        mount_pose=spec.lidar_mount_pose,
+    )
+    obs, info = env.reset(seed=5)
+    pos_err, vel_err, hits = [], [], 0
+    for _ in range(300):
+        t = info["t_s"]
+        px, py, pyaw = info["person_pose"]
+        ref = (px, py) if t < 2.0 else None
+        if trk.update(t, obs["lidar_ranges"], tuple(info["robot_pose"]), ref) and t >= 2.0:
+            hits += 1
+            x, y, vx, vy = trk.state(t)
+            pos_err.append(math.hypot(x - px, y - py))
+            v = info["person_velocity"][0]
+            vel_err.append(math.hypot(vx - v * math.cos(pyaw), vy - v * math.sin(pyaw)))
+        action, _ = policy.predict(obs)
+        obs, _, term, trunc, info = env.step(action)
+        assert not (term or trunc)
+    assert hits > 60  # the scans of 8 s (10 Hz), most of them
+    assert np.median(pos_err) < 0.05 and max(pos_err) < 0.3
+    assert np.median(vel_err) < 0.15

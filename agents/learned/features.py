@@ -222,8 +222,14 @@ class Featurizer:
         self.obstacle_tracker: Any = None
         self.lost_person: LostPersonPredictor | None = None
         if spec.coasting:
-            assert spec.formation is not None
-            self.lost_person = LostPersonPredictor(spec.formation.reacquire_s)
+            assert spec.formation is not None and spec.person_radius_m is not None
+            from agents.tracking import PersonScanTracker
+
+            scan = PersonScanTracker(
+                spec.beam_angles(), spec.lidar_max_range_m, float(spec.person_radius_m),
+                mount_pose=spec.lidar_mount_pose or (0.0, 0.0, 0.0),
+            )
+            self.lost_person = LostPersonPredictor(spec.formation.reacquire_s, scan)
         if spec.formation is not None or spec.tracks > 0:
             assert spec.robot_radius_m is not None and spec.person_radius_m is not None
             r_robot, r_person = float(spec.robot_radius_m), float(spec.person_radius_m)
@@ -295,6 +301,10 @@ class Featurizer:
         self.coasting_person = None
         if self.lost_person is not None:
             t_s = self.steps * sp.ctrl_dt_s
+            self.lost_person.observe_scan(
+                t_s, obs["lidar_ranges"], est.robot_pose_odom,
+                est.person_pose_odom if est.valid else None,
+            )
             if est.valid:
                 self.lost_person.seen(t_s, est.person_pose_odom, float(est.person_velocity[0]))
             elif (pred := self.lost_person.predict(t_s)) is not None:
@@ -351,9 +361,11 @@ class Featurizer:
         ``zeta``/``u_h``: the person regulated to (the estimate's, or the predicted one's)."""
         if shared is None:
             f = self.formation
+            coast = self.coasting_person
             if est.valid:
                 f.observe_person(est.person_pose_odom)
-            coast = self.coasting_person
+            elif coast is not None:
+                f.observe_person(coast[0], predicted=True)
             if coast is None and not (est.valid and est.velocity_valid):
                 return
             person_odom = est.person_pose_odom if coast is None else coast[0]

@@ -31,7 +31,7 @@ from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig,
 from agents.mpc.qp import make_qp
 from agents.mpc.safety import SafetyConfig, SafetyRows
 from agents.mpc.shield import BrakingShield, ShieldConfig
-from agents.tracking import tracks_in_robot_frame
+from agents.tracking import PersonScanTracker, tracks_in_robot_frame
 
 
 @dataclass
@@ -193,9 +193,15 @@ class MpcPolicy:
                 robot_radius_m,
             )
         #: Where the person is taken to be while their estimate is lost (with a formation).
-        self.lost_person = (
-            None if supervisor is None else LostPersonPredictor(supervisor.cfg.reacquire_s)
-        )
+        self.lost_person: LostPersonPredictor | None = None
+        if supervisor is not None:
+            scan = None
+            if spec.lidar_angles is not None:  # followed in the LiDAR scan while lost
+                scan = PersonScanTracker(
+                    np.asarray(spec.lidar_angles, dtype=np.float64), lidar_max_range_m,
+                    person_radius_m, mount_pose=lidar_mount_pose,
+                )
+            self.lost_person = LostPersonPredictor(supervisor.cfg.reacquire_s, scan)
         needs_tracks = (safety is not None and safety.predict_motion) or (
             shield is not None and shield.predict_motion
         )
@@ -312,6 +318,10 @@ class MpcPolicy:
             self._robot_pose_odom = est.robot_pose_odom
             person_odom = est.person_pose_odom if valid else None
             st.coasting = False
+            if self.lost_person is not None:
+                self.lost_person.observe_scan(
+                    st.steps * self.dt, obs["lidar_ranges"], est.robot_pose_odom, person_odom
+                )
             if self.formation is not None and valid:
                 self.formation.observe_person(est.person_pose_odom)
                 assert self.lost_person is not None
@@ -324,6 +334,8 @@ class MpcPolicy:
                 person_odom, u_h = pred
                 zeta = zeta_from_poses(person_odom, est.robot_pose_odom, self.d)
                 valid = st.coasting = True
+                if self.formation is not None:
+                    self.formation.observe_person(person_odom, predicted=True)
             self._person_odom = person_odom
             if self.shield is not None:
                 person = (
