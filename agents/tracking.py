@@ -33,6 +33,7 @@ import numpy as np
 
 from accompany_gym.config_base import ConfigBase, ConfigError, _at_most, _positive
 from accompany_gym.geometry import world_to_body
+from accompany_gym.observation import ScanPoints
 from agents.avoidance import ScanClusterer
 
 
@@ -129,6 +130,7 @@ def _cv(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 _H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+_I4 = np.eye(4)
 
 
 @dataclass
@@ -390,8 +392,9 @@ class PersonScanTracker:
         self.cfg = cfg or PersonScanConfig()
         self.person_radius_m = float(person_radius_m)
         self.mount_pose = mount_pose
-        # No exclusion radius: the person's own returns are what is looked for.
-        self._clusterer = ScanClusterer(angles, max_range_m, 0.0, self.cfg.cluster_gap_m, mount_pose)
+        self._scan = ScanPoints(angles, max_range_m, mount_pose)
+        a = self._scan.angles
+        self._full_circle = len(a) > 1 and abs((a[-1] - a[0]) + (a[1] - a[0]) - 2 * math.pi) < 1e-6
         self.reset()
 
     def reset(self) -> None:
@@ -403,23 +406,60 @@ class PersonScanTracker:
         self._key: bytes | None = None
 
     def detections(
-        self, ranges: np.ndarray, robot_pose: tuple[float, float, float]
+        self,
+        ranges: np.ndarray,
+        robot_pose: tuple[float, float, float],
+        near_xy: tuple[float, float] | None = None,
+        within_m: float = math.inf,
     ) -> list[tuple[float, float]]:
         """The scan's compact clusters as disc centres (the person's radius) in the frame of
-        ``robot_pose``."""
+        ``robot_pose``; with ``near_xy`` only those of the returns within ``within_m`` of it
+        (plus ``2 max_width_m``, so that a wall cut off by that circle still counts as wide)
+        are formed: the person is looked for near where they are, not in the whole scan."""
+        c = self.cfg
+        scan = self._scan
+        r = np.asarray(ranges, dtype=np.float64)
+        x, y = scan.xy(r)
         rx, ry, ryaw = robot_pose
         cy, sy = math.cos(ryaw), math.sin(ryaw)
+        keep = scan.returns(r, x, y)
+        if near_xy is not None:
+            # The reference in the robot frame.
+            dx, dy = near_xy[0] - rx, near_xy[1] - ry
+            qx, qy = cy * dx + sy * dy, -sy * dx + cy * dy
+            reach = within_m + 2.0 * c.max_width_m
+            keep &= (x - qx) ** 2 + (y - qy) ** 2 <= reach * reach
+        idx = keep.nonzero()[0]
+        if not len(idx):
+            return []
+        px, py = x[idx], y[idx]
+        split = (np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) > c.cluster_gap_m) | (
+            (idx[1:] - idx[:-1]) > 1
+        )
+        starts = [0, *(split.nonzero()[0] + 1).tolist()]
+        groups = [list(range(a, b)) for a, b in zip(starts, [*starts[1:], len(idx)])]
+        n = len(r)
+        if (  # a full-circle scan: the last and first clusters may be one across the seam
+            self._full_circle
+            and len(groups) > 1
+            and idx[0] == 0
+            and idx[-1] == n - 1
+            and math.hypot(px[0] - px[-1], py[0] - py[-1]) <= c.cluster_gap_m
+        ):
+            groups[0] = groups.pop() + groups[0]
         mx, my = self.mount_pose[0], self.mount_pose[1]
-        r = self.person_radius_m
+        rad = self.person_radius_m
         out = []
-        for px, py in self._clusterer.segments(ranges, None):
-            if math.hypot(float(px[-1] - px[0]), float(py[-1] - py[0])) > self.cfg.max_width_m:
+        for g in groups:
+            a, b = g[0], g[-1]
+            if math.hypot(float(px[b] - px[a]), float(py[b] - py[a])) > c.max_width_m:
                 continue
-            d = np.hypot(px - mx, py - my)
+            gx, gy = px[g], py[g]
+            d = np.hypot(gx - mx, gy - my)
             k = int(np.argmin(d))
             dk = max(float(d[k]), 1e-9)
-            bx = float(px[k]) + r * (float(px[k]) - mx) / dk
-            by = float(py[k]) + r * (float(py[k]) - my) / dk
+            bx = float(gx[k]) + rad * (float(gx[k]) - mx) / dk
+            by = float(gy[k]) + rad * (float(gy[k]) - my) / dk
             out.append((rx + cy * bx - sy * by, ry + sy * bx + cy * by))
         return out
 
@@ -446,7 +486,7 @@ class PersonScanTracker:
         else:
             return False
         best, best_d = None, gate
-        for dx, dy in self.detections(ranges, robot_pose):
+        for dx, dy in self.detections(ranges, robot_pose, ref, gate):
             dist = math.hypot(dx - ref[0], dy - ref[1])
             if dist <= best_d:
                 best, best_d = (dx, dy), dist
@@ -476,7 +516,7 @@ class PersonScanTracker:
             S = self.P[:2, :2] + s2 * np.eye(2)
             K = self.P[:, :2] @ np.linalg.inv(S)
             self.x = self.x + K @ (z - self.x[:2])
-            IKH = np.eye(4) - K @ _H
+            IKH = _I4 - K @ _H
             self.P = IKH @ self.P @ IKH.T + s2 * (K @ K.T)  # Joseph form
         self.t_s = t_s
         self.last_hit_s = t_s
