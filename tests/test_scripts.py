@@ -232,3 +232,20 @@ def test_the_contract_only_env_has_the_envs_observation_and_info_layout():
         if isinstance(v, np.ndarray):
             assert i1[k].shape == v.shape and i1[k] is not i2[k], k
     assert contract.observation_space.contains(o1)
+
+
+def test_coasting_script_compares_the_prediction_with_the_truth(capsys):
+    """eval.coasting on one corridor episode where the EMTM loses the person: a row with
+    coasting steps, most of them predicted from the scan, nearer the truth than the straight
+    line (measured: 139 steps, 83 % from the scan, 0.03 m against 1.9 m, medians)."""
+    from eval import coasting
+
+    coasting.main(["--scenes", "SideBySideCorridor-v0", "--seeds", "1", "--first-seed", "1026",
+                   "--workers", "1"])
+    row = next(line for line in capsys.readouterr().out.splitlines()
+               if line.startswith("| SideBySideCorridor-v0"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    steps, share = int(cells[1]), float(cells[2].rstrip(" %"))
+    err, line = float(cells[3].split("/")[0]), float(cells[4].split("/")[0])
+    assert steps > 20 and share > 50.0
+    assert err < 0.1 < line
