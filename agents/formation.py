@@ -190,6 +190,11 @@ class LostPersonPredictor:
         if self.scan is not None:
             self.scan.reset()
 
+    def config_key(self) -> tuple[Any, ...]:
+        """Everything that fixes the predictions: two predictors with equal keys fed the same
+        calls predict the same person (so one can serve both the expert and its features)."""
+        return (self.reacquire_s, None if self.scan is None else self.scan.config_key())
+
     def seen(self, t_s: float, pose_odom: tuple[float, float, float], v_mps: float) -> None:
         self.last = (t_s, pose_odom, v_mps)
 

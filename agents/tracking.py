@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -396,6 +397,17 @@ class PersonScanTracker:
         a = self._scan.angles
         self._full_circle = len(a) > 1 and abs((a[-1] - a[0]) + (a[1] - a[0]) - 2 * math.pi) < 1e-6
         self.reset()
+
+    def config_key(self) -> tuple[Any, ...]:
+        """Everything that fixes the filter's states: two trackers with equal keys fed the
+        same scans, poses and times follow the same person (so one can serve two users)."""
+        return (
+            self.cfg,
+            self.person_radius_m,
+            tuple(float(v) for v in self.mount_pose),
+            self._scan.angles.tobytes(),
+            self._scan.no_return,
+        )
 
     def reset(self) -> None:
         self.x: np.ndarray | None = None

@@ -552,6 +552,8 @@ def test_a_learner_sees_the_person_the_expert_coasts_beside_when_the_estimate_is
     env = ExpertLabelWrapper(gym.make("SideBySide-v0"), expert="mpc-adaptive")
     spec = env.feature_spec
     assert spec.version == 3 and spec.coasting and spec.size == 12 + 16 + 12 + 20 + 2
+    # The wrapper's featurizer reads the expert's own predictor (collection runs it once).
+    assert env.shared_lost_person and env.featurizer.lost_person is env.expert.lost_person
     old = FeatureSpec.from_dict({**spec.to_dict(), "version": 2, "coasting": False})
     alone, v2 = Featurizer(spec), Featurizer(old)
     reacquire_s = spec.formation.reacquire_s

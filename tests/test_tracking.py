@@ -266,3 +266,26 @@ def test_the_person_is_followed_in_the_scan_after_the_emtm_loses_them():
     assert hits > 60  # the scans of 8 s (10 Hz), most of them
     assert np.median(pos_err) < 0.05 and max(pos_err) < 0.3
     assert np.median(vel_err) < 0.15
+
+
+def test_person_predictors_share_only_when_every_setting_agrees():
+    """The collection wrapper runs one predictor for the expert and its features when their
+    keys agree: any setting that changes a prediction changes the key."""
+    from agents.formation import LostPersonPredictor
+    from agents.tracking import PersonScanConfig, PersonScanTracker
+
+    def key(reacquire_s=2.0, radius=0.25, cfg=None, mount=(0.0, 0.0, 0.0), angles=ANGLES, r=10.0):
+        scan = PersonScanTracker(angles, r, radius, cfg, mount_pose=mount)
+        return LostPersonPredictor(reacquire_s, scan).config_key()
+
+    assert key() == key()
+    for other in (
+        key(reacquire_s=2.5),
+        key(radius=0.3),
+        key(cfg=PersonScanConfig(gate_m=0.6)),
+        key(mount=(0.1, 0.0, 0.0)),
+        key(angles=ANGLES[:-1]),
+        key(r=8.0),
+        LostPersonPredictor(2.0, None).config_key(),
+    ):
+        assert other != key()

@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from accompany_gym.perception import PersonTracker
+from agents.formation import LostPersonPredictor
 from agents.learned.data import Demonstrations
 from agents.learned.features import FeatureSpec, Featurizer
 
@@ -75,6 +76,20 @@ class ExpertLabelWrapper(gym.Wrapper):
         ):
             self.featurizer.tracker = tracker
             self.shared_tracker = True
+        # The person the expert coasts beside while the estimate is lost: its predictor (and
+        # LiDAR filter) is the featurizer's too when they agree and the perception is shared;
+        # the featurizer's calls on it are then no-ops (the scan already seen, the same last
+        # estimate) or pure (the prediction).
+        lost = getattr(self.expert, "lost_person", None)
+        mine = self.featurizer.lost_person
+        self.shared_lost_person = (
+            self.shared_tracker
+            and isinstance(lost, LostPersonPredictor)
+            and mine is not None
+            and lost.config_key() == mine.config_key()
+        )
+        if self.shared_lost_person:
+            self.featurizer.lost_person = lost
 
     def _label(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, Any]:
         if self.slim_info:
