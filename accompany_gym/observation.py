@@ -188,13 +188,22 @@ class ScanPoints:
         # "no return" is max range as float32 in the observation: returns lie below it.
         self.no_return = float(np.float32(max_range_m))
 
-    def xy(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Every beam's point (B,), (B,) [m] for ranges ``r`` (float64)."""
+    def xy(
+        self, r: np.ndarray, origin: tuple[float, float, float] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Every beam's point (B,), (B,) [m] for ranges ``r`` (float64), in the robot frame
+        of the scan or, with ``origin`` (where the robot was when the scan was taken, in the
+        frame wanted: :meth:`accompany_gym.perception.PersonTracker.scan_origin`), in that
+        frame."""
         x = r * self.cos
         y = r * self.sin
         if self._offset:
             x += self.mount_xy[0]
             y += self.mount_xy[1]
+        if origin is not None:
+            ox, oy, oyaw = origin
+            c, s = math.cos(oyaw), math.sin(oyaw)
+            x, y = ox + c * x - s * y, oy + s * x + c * y
         return x, y
 
     def returns(

@@ -324,3 +324,87 @@ def test_the_mpc_hands_its_lidar_tracks_to_the_shield():
     true_speed = env.unwrapped.cfg.scenario.obstacles.moving_speed_mps
     assert len(speeds) >= 10
     assert float(np.median(speeds)) == pytest.approx(true_speed, abs=0.1)
+
+
+def _odom_obs(v, w):
+    """What the person tracker reads each step for odometry (no EMTM sample)."""
+    return {
+        "odom_twist": np.array([v, w], np.float32),
+        "emtm_pose": np.zeros(3, np.float32),
+        "emtm_status": np.array([0, 0, 1, 0, 5.0], np.float32),
+    }
+
+
+def test_the_robot_pose_some_time_ago_is_on_the_dead_reckoned_path():
+    """PersonTracker.robot_pose_at against a brute-force integration of the same twists in
+    1 ms steps, at ages that fall on and between control steps and beyond the history."""
+    from accompany_gym.geometry import relative_pose
+    from accompany_gym.perception import PersonTracker
+
+    rng = np.random.default_rng(3)
+    twists = [(float(rng.uniform(-0.5, 1.5)), float(rng.uniform(-2, 2))) for _ in range(60)]
+    twists = [(float(np.float32(v)), float(np.float32(w))) for v, w in twists]
+    trk = PersonTracker(DT, 0.2)
+    trk.update(_odom_obs(0.0, 0.0))
+    for v, w in twists:
+        trk.update(_odom_obs(v, w))
+    # Brute force: every step integrated in 100 slices (midpoint rule).
+    poses = [(0.0, 0.0, 0.0)]
+    x = y = th = 0.0
+    for v, w in twists:
+        h = DT / 100
+        for _ in range(100):
+            x += v * math.cos(th + w * h / 2) * h
+            y += v * math.sin(th + w * h / 2) * h
+            th += w * h
+        poses.append((x, y, th))
+    assert trk.robot[:2] == pytest.approx(poses[-1][:2], abs=1e-6)
+    for steps_ago, frac in [(0, 0.0), (1, 0.0), (2, 0.0), (2, 0.4), (5, 0.75), (29, 0.5)]:
+        k = len(twists) - steps_ago  # the pose after step k, then back by frac of a step
+        v, w = twists[k - 1]
+        bx, by, bth = poses[k - 1]
+        h = (1.0 - frac) * DT  # forward from the pose after step k - 1
+        for _ in range(1000):
+            bx += v * math.cos(bth + w * h / 2000) * h / 1000
+            by += v * math.sin(bth + w * h / 2000) * h / 1000
+            bth += w * h / 1000
+        got = trk.robot_pose_at((steps_ago + frac) * DT)
+        assert got[:2] == pytest.approx((bx, by), abs=1e-6)
+        assert math.remainder(got[2] - bth, 2 * math.pi) == pytest.approx(0.0, abs=1e-6)
+    # Beyond the history (1 s): stepped back along the oldest twist kept.
+    assert trk.robot_pose_at(2.0) != trk.robot_pose_at(1.0)
+    # The scan's origin is that pose seen from now; a scan of now has none.
+    assert trk.scan_origin(0.0) is None and trk.scan_origin(math.nan) is None
+    o = trk.scan_origin(2 * DT)
+    assert o == pytest.approx(relative_pose(trk.robot_pose_at(2 * DT), trk.robot))
+
+
+@pytest.mark.parametrize("latency_steps", [0, 3, 6])
+def test_a_10hz_scan_late_by_its_latency_still_stops_the_robot_clear_of_a_wall(latency_steps):
+    """The controller runs at 30 Hz, the LiDAR at 10 Hz and (here) 0, 0.1 or 0.2 s late: the
+    returns are moved to where they are now (the scan's origin from the dead-reckoned path),
+    and the robot driving at a wall at full speed stops as clear of it as with a fresh scan
+    every step. Without the move it stops on the wall (0 m left) or drives into it."""
+    from accompany_gym.perception import PersonTracker
+
+    def drive(compensate):
+        s, trk = _shield(), PersonTracker(DT, 0.2)
+        trk.update(_odom_obs(0.0, 0.0))
+        xs, v_prev, scan, taken = [0.0], 0.0, None, 0
+        for k in range(300):
+            if k % 3 == 0:  # a new scan, taken latency_steps ago
+                taken = max(0, len(xs) - 1 - latency_steps)
+                scan = _wall_scan(4.0, (xs[taken], 0.0, 0.0))
+            age = (len(xs) - 1 - taken) * DT
+            origin = trk.scan_origin(age) if compensate else None
+            v, _ = s.filter(1.5, 0.0, v_prev, 0.0, scan, None, (0.0, 0.0), None, origin)
+            v = min(max(v, v_prev - A * DT), v_prev + A * DT)
+            xs.append(xs[-1] + v * DT)
+            v_prev = v
+            trk.update(_odom_obs(v, 0.0))
+        return min(4.0 - x - 0.25 for x in xs), v_prev
+
+    clearance, v_end = drive(True)
+    assert clearance == pytest.approx(CFG.obstacle_margin_m, abs=0.01) and v_end == 0.0
+    stale, _ = drive(False)
+    assert stale <= 0.001  # what the move prevents

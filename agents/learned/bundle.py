@@ -365,9 +365,10 @@ class LearnedPolicy:
         v_max, w_max = self._u_max
         a = [x if math.isfinite(x) else 0.0 for x in action.tolist()]
         prev = self.featurizer.prev_action  # what was sent last, as the shield's start
+        origin = self.featurizer.tracker.scan_origin(float(obs["lidar_age"][0]))
         v, w = self.shield.filter(
             a[0] * v_max, a[1] * w_max, float(prev[0]) * v_max, float(prev[1]) * w_max,
-            obs["lidar_ranges"], person, u_h, self.featurizer.track_rows,
+            obs["lidar_ranges"], person, u_h, self.featurizer.track_rows, origin,
         )
         if not self.shield.active:
             return action  # passed on as it came

@@ -228,11 +228,12 @@ class MpcPolicy:
                 spec.max_angular_accel_radps2,
                 lidar_mount_pose,
             )
-        # (ranges, the person in the robot frame, their velocity, the LiDAR tracks or None)
+        # (ranges, the person in the robot frame, their velocity, the LiDAR tracks or None,
+        # where the robot was when the scan was taken, in its frame now, or None)
         self._shield_input: (
             tuple[
                 np.ndarray, tuple[float, float, float] | None, tuple[float, float],
-                np.ndarray | None,
+                np.ndarray | None, tuple[float, float, float] | None,
             ]
             | None
         ) = None
@@ -342,7 +343,8 @@ class MpcPolicy:
                     None if person_odom is None else relative_pose(person_odom, est.robot_pose_odom)
                 )
                 movers = self._movers(obs) if self.shield.cfg.predict_motion else None
-                self._shield_input = (obs["lidar_ranges"], person, u_h, movers)
+                origin = self.tracker.scan_origin(float(obs["lidar_age"][0]))
+                self._shield_input = (obs["lidar_ranges"], person, u_h, movers, origin)
             st.perception_s = time.perf_counter() - t0
             if valid and not st.coasting and not est.velocity_valid:
                 # One sample does not tell the person's velocity: hold the current motion.
@@ -632,7 +634,7 @@ class MpcPolicy:
         v_max, w_max = self._u_max
         u_cmd = np.array((min(max(v, -v_max), v_max), min(max(w, -w_max), w_max)))
         if self.shield is not None and self._shield_input is not None:
-            ranges, person, u_h, movers = self._shield_input
+            ranges, person, u_h, movers, origin = self._shield_input
             v, w = self.shield.filter(
                 float(u_cmd[0]),
                 float(u_cmd[1]),
@@ -642,6 +644,7 @@ class MpcPolicy:
                 person,
                 u_h,
                 movers,
+                origin,
             )
             u_cmd = np.clip(np.array([v, w]), self.u_min, self.u_max)
             self.stats.shielded = self.shield.active

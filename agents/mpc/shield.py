@@ -230,17 +230,24 @@ class BrakingShield:
         person_pose: tuple[float, float, float] | None,
         person_velocity: tuple[float, float],
         movers: np.ndarray | None = None,
+        scan_origin: tuple[float, float, float] | None = None,
     ) -> tuple[float, float]:
         """The shielded command; :attr:`active` says whether the speed was changed (a safe
         command is returned as it came). ``movers``: the LiDAR tracks now, robot frame, (M, 6)
         rows (x [m], y [m], vx [m/s], vy [m/s], radius [m], velocity std [m/s]); used with
-        ``predict_motion``."""
+        ``predict_motion``. ``scan_origin``: where the robot was when ``ranges`` were taken,
+        in its frame now (``PersonTracker.scan_origin`` of the scan's age);
+        the returns are checked where they are now, not where the robot saw them (None: a
+        scan of now)."""
         c = self.cfg
         v_lo, v_hi = v_prev - self.a * self.dt, v_prev + self.a * self.dt
         v_t = min(max(v_cmd, v_lo), v_hi)
         w_t = min(max(w_cmd, w_prev - self.aw * self.dt), w_prev + self.aw * self.dt)
         r = np.asarray(ranges, dtype=np.float64)
-        px, py = self.scan.xy(r)
+        px, py = self.scan.xy(r, scan_origin)
+        # Ranges are from where the scan was taken: a return that matters now is at most the
+        # robot's displacement since then farther.
+        shift = 0.0 if scan_origin is None else math.hypot(scan_origin[0], scan_origin[1])
         person_xy = None if person_pose is None else (person_pose[0], person_pose[1])
         near = self.scan.returns(r, px, py, person_xy, c.person_exclusion_m)
         mv = self._moving(movers)
@@ -249,7 +256,7 @@ class BrakingShield:
             gy = py[:, None] - mv[None, :, 1]
             reach = (mv[:, 4] + c.mover_returns_m) ** 2
             near &= ~np.any(gx * gx + gy * gy <= reach[None, :], axis=1)
-        keep = near & (r < self._reach(v_t))
+        keep = near & (r < self._reach(v_t) + shift)
         ox, oy = px[keep], py[keep]
         # The command itself first: it is kept whenever it is safe, and the other candidates
         # (slower, |v| <= |v_t|, so the same time grid) do not change that choice.
@@ -269,7 +276,7 @@ class BrakingShield:
             if self.sees_all_round and back < stop - 1e-9:
                 # Backing away, slowest first, checked against the returns its path can reach.
                 rev = np.linspace(stop, back, max(2, c.candidates))[1:]
-                keep = near & (r < self._reach(float(back)))
+                keep = near & (r < self._reach(float(back)) + shift)
                 s_rev = self.scores(
                     rev, w_t, px[keep], py[keep], person_pose, person_velocity, mv
                 )
