@@ -31,6 +31,12 @@ the shield.)
 Only the speed is changed (the turn rate is the MPC's): braking along the planned arc is
 always available, while a turn computed here would fight the MPC the way eqs. 11-13 do.
 
+**The scan's age**: the returns are checked where they are now. A scan is up to a LiDAR
+period old (67 ms at 10 Hz under a 30 Hz controller) plus its latency; ``filter`` takes where
+the robot was when it was taken (``scan_origin``, from the dead-reckoned path:
+:meth:`accompany_gym.perception.PersonTracker.scan_origin`) and moves the returns into the
+robot's frame now. Without it the robot stopped on a wall it drove at with a 10 Hz scan.
+
 **Moving obstacles** (``predict_motion``, given ``movers``: the LiDAR tracks of
 :mod:`agents.tracking` in the robot frame): a track faster than ``min_moving_speed_mps`` is a
 disc moving at its estimated velocity, its returns (within its radius + ``mover_returns_m``
