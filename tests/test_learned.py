@@ -596,9 +596,12 @@ def test_a_learner_sees_the_person_the_expert_coasts_beside_when_the_estimate_is
         obs, _, term, trunc, info = env.step(action)
         if term or trunc:
             break
-    assert coasted > 50  # measured: 66 steps
-    # Measured: medians 0.010 m and 0.064 rad (the person followed in the LiDAR scan).
-    assert np.median(rho_err) < 0.1 and np.median(alpha_err) < 0.1
+    assert coasted > 40  # measured: 52 steps (66 before the shield moved stale scans)
+    # Measured: medians 0.014 m and 0.120 rad (the person followed in the LiDAR scan; 0.010 m
+    # and 0.064 rad on the episode before the shield moved stale scans; over seeds 1000..1014
+    # the alpha median is 0.217 rad, 0.240 before). The straight line from the last estimate is
+    # off by ~0.6 m (docs/controllers.md, coasting).
+    assert np.median(rho_err) < 0.1 and np.median(alpha_err) < 0.15
 
 
 def test_track_features_follow_the_bystanders_ground_truth():
