@@ -338,6 +338,12 @@ class ObstacleConfig(ConfigBase):
     #: Keep random obstacles this far from the person's nominal path (surface to path).
     person_corridor_m: float = 0.6
     moving_speed_mps: float = 0.4
+    #: The LiDAR sees a wall's free end (a door jamb, a hallway's end) as a post of this
+    #: radius, set back along the wall so that it ends where the wall does: a wall segment has
+    #: no thickness, and seen along its own line (from inside a doorway) its end is edge-on to
+    #: every beam. Only the LiDAR sees the posts (contacts, the walkers and the crowd keep the
+    #: bare segments; the opening's width is the same). 0: bare segments.
+    wall_end_radius_m: float = 0.05
 
     def __post_init__(self) -> None:
         for c in self.circles_world + self.on_path:
@@ -359,7 +365,8 @@ class ObstacleConfig(ConfigBase):
             raise ConfigError(
                 f"ObstacleConfig.random_radius_m must be 0 < low <= high, got {self.random_radius_m}"
             )
-        _non_negative(self, "person_corridor_m", "moving_speed_mps")
+        _non_negative(self, "person_corridor_m", "moving_speed_mps", "wall_end_radius_m")
+        _at_most(self, 0.5, "wall_end_radius_m")
 
 
 @dataclass(frozen=True)

@@ -121,3 +121,50 @@ def test_drive_limits_and_delay():
     delayed = DiffDrive(RobotConfig(actuation_delay_s=0.1, max_accel_mps2=100.0), DT)
     out = [delayed.apply(1.0, 0.0)[0] for _ in range(5)]
     assert out == [0.0, 0.0, 0.0, 1.0, 1.0]  # three control steps late
+
+
+def test_free_wall_ends_get_posts_that_end_where_the_wall_does():
+    """Door jambs and hallway ends (ends touching no other wall) get a post set back by its
+    radius along the wall: its far point is the wall's end, so an opening keeps its width;
+    corners and T-junctions get none."""
+    from accompany_gym.scenarios import _ROOM_WALLS
+    from accompany_gym.world.obstacles import wall_end_posts
+
+    r = 0.05
+    posts = wall_end_posts(_ROOM_WALLS, r)
+    ends = [(-10.0, -1.2), (30.0, -1.2), (-10.0, 1.8), (11.4, 1.8), (12.6, 1.8), (30.0, 1.8)]
+    assert len(posts) == len(ends)
+    for (x, y, pr), (ex, ey) in zip(posts, ends):
+        assert pr == r and math.hypot(x - ex, y - ey) == pytest.approx(r)
+        assert abs(y - ey) < 1e-12  # on the wall's own line (these walls run along x)
+    joined = [(6.0, 1.8), (18.0, 1.8), (6.0, 10.0), (18.0, 10.0)]  # T-junctions and corners
+    assert all(math.hypot(x - jx, y - jy) > 1.0 for x, y, _ in posts for jx, jy in joined)
+    # The door's width is unchanged: the posts' surfaces reach the jambs, not beyond.
+    obs = ObstacleSet()
+    for seg in _ROOM_WALLS:
+        obs.add_segment(*seg)
+    bare = obs.min_distance(12.0, 1.8, 0.0)
+    for x, y, pr in posts:
+        obs.add_circle(x, y, pr)
+    assert obs.min_distance(12.0, 1.8, 0.0) == pytest.approx(bare) == pytest.approx(0.6)
+    # A wall shorter than a post's diameter, free at both ends: one post at its middle.
+    assert wall_end_posts(((0.0, 0.0, 0.05, 0.0),), r) == [(0.025, 0.0, r)]
+
+
+def test_the_lidar_sees_a_door_jamb_from_inside_the_doorway():
+    """From inside a doorway, in the wall's own line, a bare segment's end is edge-on to every
+    beam: the jamb 0.4 m ahead is invisible. Its post is seen where the jamb is."""
+    from accompany_gym.config import LidarConfig
+    from accompany_gym.sensors.lidar import RayCaster, beam_angles
+    from accompany_gym.world.obstacles import wall_end_posts
+
+    walls = ((12.0, -20.0, 12.0, -0.5), (12.0, 0.5, 12.0, 20.0))  # the doorway scene's wall
+    caster = RayCaster(beam_angles(LidarConfig(num_beams=360)), 10.0)
+    seg = np.array(walls)
+    pose = (12.0, 0.1, math.pi / 2)  # in the door, facing along the wall
+    ahead = int(np.argmin(np.abs(beam_angles(LidarConfig(num_beams=360)))))
+    bare = caster.cast(pose, np.zeros((0, 2)), np.zeros(0), seg)
+    assert not np.isfinite(bare[ahead])  # nothing seen straight ahead
+    posts = np.array(wall_end_posts(walls, 0.05))
+    seen = caster.cast(pose, posts[:, :2], posts[:, 2], seg)
+    assert seen[ahead] == pytest.approx(0.4, abs=1e-9)  # the jamb at y = 0.5

@@ -26,6 +26,7 @@ from accompany_gym.observation import (
 from accompany_gym.scenarios import PRESETS, resolve_config
 from accompany_gym.sensors import EmtmSensor, LidarSensor, Odometry
 from accompany_gym.world import CONTACT_TOLERANCE_M, DiffDrive, NominalPath, World, build_obstacles
+from accompany_gym.world.obstacles import wall_end_posts
 from accompany_gym.world.walls import Walls
 
 # Appending a stream keeps the others as they were (SeedSequence children are indexed).
@@ -236,6 +237,13 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         )
         # Where the formation fits: the map's walls across the person's heading.
         self._walls = Walls(np.asarray(obs_cfg.segments_world, dtype=np.float64))
+        # What the LiDAR sees of the walls' free ends (ObstacleConfig.wall_end_radius_m).
+        posts = wall_end_posts(obs_cfg.segments_world, obs_cfg.wall_end_radius_m)
+        self._wall_posts = (
+            (np.array([p[:2] for p in posts]), np.array([p[2] for p in posts]))
+            if posts and obs_cfg.wall_end_radius_m > 0.0
+            else None
+        )
         self.crowd: Crowd | ReplayCrowd | None = None
         if cfg.crowd.replay:
             track = getattr(motion, "track", None)
@@ -380,14 +388,19 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
     def scan_circles(self) -> tuple[np.ndarray, np.ndarray]:
         """Every disc the LiDAR sees now: centres (N, 2) [m], radii (N,) [m] (obstacles, the
-        person, and the bystanders' bodies or, with ``crowd.legs``, their legs)."""
+        person, the bystanders' bodies or, with ``crowd.legs``, their legs, and the posts at
+        the walls' free ends, ``ObstacleConfig.wall_end_radius_m``)."""
         centres, radii = self.world.lidar_circles()
-        if self._legs is None:
-            return centres, radii
-        keep = np.ones(len(radii), dtype=bool)
-        keep[self._bystanders] = False
-        legs, leg_r = self._legs.circles(centres[self._bystanders])
-        return np.concatenate([centres[keep], legs]), np.concatenate([radii[keep], leg_r])
+        if self._legs is not None:
+            keep = np.ones(len(radii), dtype=bool)
+            keep[self._bystanders] = False
+            legs, leg_r = self._legs.circles(centres[self._bystanders])
+            centres = np.concatenate([centres[keep], legs])
+            radii = np.concatenate([radii[keep], leg_r])
+        if self._wall_posts is not None:
+            centres = np.concatenate([centres, self._wall_posts[0]])
+            radii = np.concatenate([radii, self._wall_posts[1]])
+        return centres, radii
 
     def _lidar_update(self, warm: bool = False) -> None:
         world = self.world
