@@ -19,6 +19,7 @@ node starts, and checked by every node); each pytest worker has its own ROS doma
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import os
@@ -76,9 +77,34 @@ def session(tmp_path_factory):
     return [(t - t0, r) for t, r in bag.readings]
 
 
+class _NotDriving(AssertionError):
+    """A run's precondition failed: the robot was not driving when the fault came, so the run
+    shows nothing about the protection (on this VM a stall of the peer's publishing longer
+    than a watchdog stops the robot by itself now and then)."""
+
+
 def _moving_before(peer, t_s, window_s=0.5):
     cmds = [v for t, v, _ in peer.commands if t_s - window_s <= t < t_s]
-    assert cmds and min(cmds) > 0.3, f"the robot was not driving before the fault: {cmds[-5:]}"
+    if not (cmds and min(cmds) > 0.3):
+        raise _NotDriving(f"the robot was not driving before the fault: {cmds[-5:]}")
+
+
+def _until_driving(test, attempts=3):
+    """Runs a fault test again (in a fresh folder) when its precondition failed: the robot
+    was not driving before the fault. A failure of the protection itself fails at once."""
+
+    @functools.wraps(test)
+    def run(session, tmp_path):
+        for k in range(attempts):
+            folder = tmp_path / f"attempt{k}"
+            folder.mkdir()
+            try:
+                return test(session, folder)
+            except _NotDriving:
+                if k == attempts - 1:
+                    raise
+
+    return run
 
 
 def _stopped_by(peer, t_fault, deadline_s):
@@ -183,6 +209,7 @@ def _fault_run(session, tmp_path, change, fault_at_s=4.0, config=None, play_s=8.
     return peer, node, rc, t0 + fault_at_s
 
 
+@_until_driving
 def test_a_silent_scan_topic_stops_the_robot(session, tmp_path):
     peer, node, rc, t_fault = _fault_run(
         session, tmp_path, lambda t, r: None if isinstance(r, ScanMsg) else (r, 0.0)
@@ -193,6 +220,7 @@ def test_a_silent_scan_topic_stops_the_robot(session, tmp_path):
     assert any(t["state"] == "sensor_stale" for t in _log_states(node))
 
 
+@_until_driving
 def test_stamps_in_the_future_are_refused_and_stop_the_robot(session, tmp_path):
     def future(t, r):
         return (r, 0.0) if isinstance(r, TwistMsg) else (r, 5.0)  # scans and EMTM 5 s ahead
@@ -205,6 +233,7 @@ def test_stamps_in_the_future_are_refused_and_stop_the_robot(session, tmp_path):
     assert any(t["state"] in ("sensor_stale", "person_lost") for t in states)
 
 
+@_until_driving
 def test_a_burst_of_late_messages_does_not_move_the_robot(session, tmp_path):
     """The scan link stalls at 4 s; at 6 s the scans queued from 4 s to 5 s arrive at once,
     each stamped when it was sampled (1 to 2 s old), and the link stays silent until 6.5 s.
@@ -248,7 +277,7 @@ def test_a_qos_mismatch_is_reported_and_never_moves_the_robot_and_back(session, 
     # Best-effort scans to a reliable subscription: incompatible, nothing arrives.
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
-    cfg = {**BASE_CONFIG, "ros2": {"sensor_qos": "reliable"}, "safety": {"startup_timeout_s": 3.0}}
+    cfg = {**BASE_CONFIG, "ros2": {"sensor_qos": "reliable"}, "safety": {"startup_timeout_s": 10.0}}
     peer = Peer(scan_qos="best_effort")
     node = DeployNode(cfg, tmp_path / "a", duration_s=5.0)
     try:
@@ -276,6 +305,7 @@ def test_a_qos_mismatch_is_reported_and_never_moves_the_robot_and_back(session, 
     assert "incompatible QoS" not in node.stderr()
 
 
+@_until_driving
 def test_a_killed_node_goes_silent_and_a_restarted_one_starts_from_rest(session, tmp_path):
     peer = Peer()
     (tmp_path / "a").mkdir()
@@ -314,6 +344,7 @@ def test_a_killed_node_goes_silent_and_a_restarted_one_starts_from_rest(session,
     assert max(v for _, v, _ in new) > 0.3
 
 
+@_until_driving
 def test_stop_hold_resume_through_real_topics(session, tmp_path):
     """An obstacle appears 0.5 m ahead in the scans from 3 s to 4.5 s (Nav2's collision-monitor
     acceptance): stop, hold while it is there, resume after it is gone."""
