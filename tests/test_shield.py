@@ -336,8 +336,9 @@ def _odom_obs(v, w):
 
 
 def test_the_robot_pose_some_time_ago_is_on_the_dead_reckoned_path():
-    """PersonTracker.robot_pose_at against a brute-force integration of the same twists in
-    1 ms steps, at ages that fall on and between control steps and beyond the history."""
+    """PersonTracker.robot_pose_at against a brute-force (midpoint-rule) integration of the
+    same twists in slices of 0.33 ms or less, at ages that fall on and between control steps
+    and beyond the history."""
     from accompany_gym.geometry import relative_pose
     from accompany_gym.perception import PersonTracker
 

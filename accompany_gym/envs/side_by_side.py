@@ -238,11 +238,13 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         # Where the formation fits: the map's walls across the person's heading.
         self._walls = Walls(np.asarray(obs_cfg.segments_world, dtype=np.float64))
         # What the LiDAR sees of the walls' free ends (ObstacleConfig.wall_end_radius_m).
-        posts = wall_end_posts(obs_cfg.segments_world, obs_cfg.wall_end_radius_m)
+        posts = (
+            wall_end_posts(obs_cfg.segments_world, obs_cfg.wall_end_radius_m)
+            if obs_cfg.wall_end_radius_m > 0.0
+            else []
+        )
         self._wall_posts = (
-            (np.array([p[:2] for p in posts]), np.array([p[2] for p in posts]))
-            if posts and obs_cfg.wall_end_radius_m > 0.0
-            else None
+            (np.array([p[:2] for p in posts]), np.array([p[2] for p in posts])) if posts else None
         )
         self.crowd: Crowd | ReplayCrowd | None = None
         if cfg.crowd.replay:

@@ -287,30 +287,24 @@ def wall_end_posts(
     (not a corner, not a T-junction) gets a disc of ``radius_m`` whose centre is set back along
     its wall by the radius, so the post ends where the wall does (the wall's end face); a
     wall shorter than its post's diameter gets one post at its middle."""
-    segs = [tuple(float(v) for v in s) for s in segments]
-
-    def touches(px: float, py: float, skip: int) -> bool:
-        for j, (ax, ay, bx, by) in enumerate(segs):
-            if j == skip:
-                continue
-            ex, ey = bx - ax, by - ay
-            n2 = ex * ex + ey * ey
-            t = 0.0 if n2 == 0.0 else min(max(((px - ax) * ex + (py - ay) * ey) / n2, 0.0), 1.0)
-            if math.hypot(px - ax - t * ex, py - ay - t * ey) <= 1e-6:
-                return True
-        return False
-
+    segs = [(float(s[0]), float(s[1]), float(s[2]), float(s[3])) for s in segments]
     posts: list[tuple[float, float, float]] = []
     for i, (ax, ay, bx, by) in enumerate(segs):
+        others = ObstacleSet()  # the one point-to-wall distance: ObstacleSet.min_distance
+        for j, seg in enumerate(segs):
+            if j != i:
+                others.add_segment(*seg)
+        free_a = others.min_distance(ax, ay, 0.0) > 1e-6
+        free_b = others.min_distance(bx, by, 0.0) > 1e-6
         length = math.hypot(bx - ax, by - ay)
         if length <= 2.0 * radius_m:
-            if not (touches(ax, ay, i) and touches(bx, by, i)):
+            if free_a or free_b:
                 posts.append((0.5 * (ax + bx), 0.5 * (ay + by), radius_m))
             continue
         ux, uy = (bx - ax) / length, (by - ay) / length
-        if not touches(ax, ay, i):
+        if free_a:
             posts.append((ax + radius_m * ux, ay + radius_m * uy, radius_m))
-        if not touches(bx, by, i):
+        if free_b:
             posts.append((bx - radius_m * ux, by - radius_m * uy, radius_m))
     return posts
 
