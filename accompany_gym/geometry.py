@@ -12,6 +12,7 @@ where numpy's per-call overhead on 2- and 3-element arrays would dominate.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -88,3 +89,66 @@ def unicycle_chord(yaw: float, v: float, w: float, dt: float) -> tuple[float, fl
     # sin(h)/h -> 1 - h^2/6 for small h keeps the formula exact to round-off near w = 0.
     sinc = math.sin(half) / half if abs(half) > 1e-6 else 1.0 - half * half / 6.0
     return v * dt * sinc, yaw + half
+
+
+class OdometryPath:
+    """The robot's dead-reckoned path over its last ``maxlen`` samples: where it was at an
+    earlier time, in the odometry frame, and where it was seen from where it is now.
+
+    Each sample is ``(t [s], pose, twist)``, the twist ``(v [m/s], w [rad/s])`` being the one
+    held over the step that *led* to the pose (zero-order hold), so a pose between two samples
+    is exact under that hold (:func:`unicycle_step` from the earlier one). A time before the
+    oldest sample steps back along the oldest sample's twist.
+
+    The one definition for whoever must place an old reading (a scan taken before now) in the
+    robot's frame now: :class:`accompany_gym.perception.PersonTracker` and the deployment's
+    safety layer.
+    """
+
+    def __init__(self, maxlen: int) -> None:
+        if maxlen < 1:
+            raise ValueError(f"OdometryPath needs room for at least 1 sample, got maxlen={maxlen}")
+        self.samples: deque[tuple[float, tuple[float, float, float], tuple[float, float]]] = deque(
+            maxlen=maxlen
+        )
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def clear(self) -> None:
+        self.samples.clear()
+
+    def append(
+        self, t: float, pose: tuple[float, float, float], twist: tuple[float, float]
+    ) -> None:
+        self.samples.append((t, pose, twist))
+
+    @property
+    def latest(self) -> tuple[float, tuple[float, float, float]]:
+        """The newest ``(t, pose)``."""
+        t, pose, _ = self.samples[-1]
+        return t, pose
+
+    def pose_at(self, t: float) -> tuple[float, float, float]:
+        """The pose at time ``t`` [s] (the newest one for ``t`` at or after the newest sample)."""
+        path = self.samples
+        if not path:
+            raise ValueError("OdometryPath.pose_at: no sample yet (append one first)")
+        for k in range(len(path) - 1, -1, -1):
+            t_k, pose_k, _ = path[k]
+            if t_k <= t + 1e-12:
+                if k == len(path) - 1 or t - t_k <= 1e-12:
+                    return pose_k
+                v, w = path[k + 1][2]
+                return unicycle_step(*pose_k, v, w, t - t_k)
+        t_0, pose_0, (v, w) = path[0]
+        return unicycle_step(*pose_0, v, w, t - t_0)
+
+    def origin(self, age_s: float) -> tuple[float, float, float] | None:
+        """Where the robot was ``age_s`` [s] before the newest sample, in its frame at that
+        sample; None for no sample yet, an age of 0, or one that is not a finite time >= 0."""
+        age = float(age_s)
+        if not self.samples or not (0.0 < age < 1e3):
+            return None
+        t, pose = self.latest
+        return relative_pose(self.pose_at(t - age), pose)

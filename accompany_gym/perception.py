@@ -33,7 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from accompany_gym.geometry import compose_pose, relative_pose, unicycle_step, wrap_angle
+from accompany_gym.geometry import (
+    OdometryPath,
+    compose_pose,
+    unicycle_step,
+    wrap_angle,
+)
 from accompany_gym.interaction import zeta_from_poses
 from accompany_gym.observation import EmtmPose, EmtmStatus
 
@@ -111,10 +116,8 @@ class PersonTracker:
         self.twist = (0.0, 0.0)
         self.n_updates = 0
         self.last_estimate: PersonEstimate | None = None
-        # The dead-reckoned path of the last HISTORY_S: (t, pose, the twist that led there).
-        self._path: deque[tuple[float, Pose, tuple[float, float]]] = deque(
-            maxlen=math.ceil(self.HISTORY_S / self.dt) + 1
-        )
+        # The dead-reckoned path of the last HISTORY_S.
+        self._path = OdometryPath(maxlen=math.ceil(self.HISTORY_S / self.dt) + 1)
 
     #: How far back :meth:`robot_pose_at` follows the dead-reckoned path [s].
     HISTORY_S = 1.0
@@ -123,29 +126,16 @@ class PersonTracker:
         """The robot's odometry pose ``age_s`` [s] before now: on the dead-reckoned path
         (exact under its zero-order hold, between control steps too) for the last
         :attr:`HISTORY_S`, stepped back along the oldest twist before that."""
-        path = self._path
-        if not path or not age_s > 0.0:
+        if not self._path or not age_s > 0.0:
             return self.robot
-        t = self.t - age_s
-        for k in range(len(path) - 1, -1, -1):
-            t_k, pose_k, _ = path[k]
-            if t_k <= t + 1e-12:
-                if k == len(path) - 1 or t - t_k <= 1e-12:
-                    return pose_k
-                v, w = path[k + 1][2]
-                return unicycle_step(*pose_k, v, w, t - t_k)
-        t_0, pose_0, (v, w) = path[0]
-        return unicycle_step(*pose_0, v, w, t - t_0)
+        return self._path.pose_at(self.t - age_s)
 
     def scan_origin(self, age_s: float) -> Pose | None:
         """Where the robot was when a scan ``age_s`` old was taken, in its frame now (None
         for a scan of now, or an age that is not a finite time >= 0): a 10 Hz LiDAR under a
         30 Hz controller is up to 67 ms old, 0.1 m at 1.5 m/s, more than the braking
         shield's margin (``accompany_gym.observation.ScanPoints.xy`` moves the returns)."""
-        age = float(age_s)
-        if not (0.0 < age < 1e3):
-            return None
-        return relative_pose(self.robot_pose_at(age), self.robot)
+        return self._path.origin(age_s)
 
     def config_key(self) -> tuple[Any, ...]:
         """Everything that fixes the estimates: two trackers with equal keys fed the same
@@ -182,7 +172,7 @@ class PersonTracker:
         else:
             self.robot = unicycle_step(*self.robot, v_o, w_o, self.dt)
             self.t += self.dt
-        self._path.append((self.t, self.robot, (v_o, w_o)))
+        self._path.append(self.t, self.robot, (v_o, w_o))
         status = EmtmStatus.decode(obs["emtm_status"])
         pose_ok = bool(np.isfinite(obs["emtm_pose"]).all()) and all(map(math.isfinite, status))
         age = status.age_s if pose_ok else math.inf

@@ -71,6 +71,14 @@ MUTATIONS = [
         "obstacles in the stop zone do not stop the robot",
     ),
     Mutation(
+        "scan-motion", S, "origin = self.scan_origin(health.scan_age_s)", "origin = None",
+        "a late scan's returns are taken as seen now",
+    ),
+    Mutation(
+        "odom-path", P, "scan_age_s=max(now_s - self.scan_sample_s, 0.0),", "scan_age_s=0.0,",
+        "the pipeline does not tell how old the scan is",
+    ),
+    Mutation(
         "slow-zone", S, "elif n_slow >= c.stop_min_points:", "elif False:",
         "obstacles in the slow zone do not slow it",
     ),

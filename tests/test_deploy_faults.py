@@ -457,3 +457,122 @@ def test_readings_stamped_with_no_time_are_refused_not_a_crash():
     assert all(r.fault is None for r in res[1:])
     assert len(runner.refused) == 2 * len(res)
     assert "not a finite time" in runner.refused[0][1]
+
+
+# ----------------------------------------------------------------------------- late scans
+
+
+class _WallWorld:
+    """A closed loop for the safety layer: the robot's pose follows the commands it is sent
+    (an ideal drive, zero-order hold over each tick) towards a wall across its path at
+    x = ``wall_x_m``. The LiDAR samples the true pose every ``grid`` ticks (3: 10 Hz under
+    the 30 Hz loop), only every ``scan_every``-th scan is delivered, ``scan_latency_s`` after
+    it was taken; odometry reports the executed twist every tick; the person walks 1 m to the
+    robot's left."""
+
+    def __init__(self, scan_latency_s, scan_every, grid=3, wall_x_m=4.0):
+        from accompany_gym.sensors.lidar import RayCaster, beam_angles
+
+        self.lidar = LidarConfig(num_beams=360)
+        self.caster = RayCaster(beam_angles(self.lidar), self.lidar.max_range_m)
+        self.wall = np.array([[wall_x_m, -20.0, wall_x_m, 20.0]])
+        self.latency = scan_latency_s
+        self.scan_every = scan_every
+        self.grid = grid
+        self.pose = (0.0, 0.0, 0.0)
+        self.cmd = (0.0, 0.0)
+        self.t = 0.0
+        self.k = 0
+        self.queue = []  # scans taken, not yet arrived
+        self.poses = []
+
+    def send(self, v_mps, w_radps):  # the actuator
+        self.cmd = (v_mps, w_radps)
+
+    def poll(self, now_s):  # the drivers, at the start of each tick
+        from accompany_gym.geometry import compose_pose, unicycle_step
+
+        if now_s > self.t:  # the last command ran from the last tick to now
+            self.pose = unicycle_step(*self.pose, *self.cmd, now_s - self.t)
+            self.t = now_s
+        self.poses.append(self.pose)
+        out = [
+            TwistMsg(self.cmd[0], self.cmd[1], now_s),
+            EmtmPacket((0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0), True, 1.0, 0.0, self.k, now_s, 0.0),
+        ]
+        if self.k % self.grid == 0 and (self.k // self.grid) % self.scan_every == 0:
+            px, py, _ = compose_pose(self.pose, (0.0, 1.0, 0.0))
+            ranges = self.caster.cast(self.pose, np.array([[px, py]]), np.array([0.2]), self.wall)
+            self.queue.append(
+                ScanMsg(
+                    self.lidar.angle_min_rad,
+                    self.lidar.fov_rad / self.lidar.num_beams,
+                    self.lidar.min_range_m,
+                    self.lidar.max_range_m,
+                    ranges,
+                    now_s + self.latency,
+                    self.latency,
+                )
+            )
+        self.k += 1
+        out += [m for m in self.queue if m.arrival_s <= now_s + 1e-12]
+        self.queue = [m for m in self.queue if m.arrival_s > now_s + 1e-12]
+        return out
+
+    def clearance_m(self, radius_m):
+        """The smallest gap between the footprint and the wall over the run [m]."""
+        return min(self.wall[0, 0] - x for x, _, _ in self.poses) - radius_m
+
+
+def _drive_at_wall(safety, w_norm, latency_s, scan_every, grid=3, duration_s=6.0):
+    world = _WallWorld(latency_s, scan_every, grid)
+    cfg = Session(lidar=world.lidar).env_config()
+    runner = DeployRunner(
+        ConstPolicy((0.8, w_norm)),  # 1.2 m/s: the safety layer's speed limit
+        [world],
+        world,
+        1.0 / DT,
+        ObservationPipeline(cfg),
+        safety,
+        enforce_budget=False,
+    )
+    res = [runner.tick(k * DT) for k in range(int(duration_s / DT))]
+    return world.clearance_m(cfg.robot.radius_m), res
+
+
+#: The stop zone alone (the slow zone's cap at the speed limit): what a robot relies on when
+#: an obstacle appears inside the slow zone, or on a setup that slows down for nothing.
+STOP_ZONE_ONLY = dataclasses.replace(CFG, slow_speed_mps=CFG.max_speed_mps)
+
+
+@pytest.mark.parametrize("w_norm", [0.0, 0.1])
+@pytest.mark.parametrize("latency_s, scan_every", [(0.0, 1), (0.05, 1), (0.3, 1), (0.15, 3)])
+def test_a_late_scan_is_moved_by_the_odometry_so_the_robot_stops_as_with_a_fresh_one(
+    latency_s, scan_every, w_norm, monkeypatch
+):
+    """The robot drives at a wall at the speed limit (straight, or turning), with 10 Hz
+    scans on time, 50 ms or 0.3 s late, or 0.15 s late with two of three lost (returns up to
+    ~0.45 s old: 0.54 m at 1.2 m/s, about the whole stop zone). The layer places each return
+    where it is now from the odometry since the scan was taken, so it stops where it stops
+    with a fresh scan every tick (within one tick's travel), clear of the wall. Taking the
+    returns as seen now instead, the late robots drive into the wall."""
+    ideal, _ = _drive_at_wall(STOP_ZONE_ONLY, w_norm, 0.0, 1, grid=1)
+    assert ideal > 0.0
+    gap, res = _drive_at_wall(STOP_ZONE_ONLY, w_norm, latency_s, scan_every)
+    assert_command_stream_safe(res, STOP_ZONE_ONLY, DT)
+    assert max(r.safe.v_mps for r in res) == pytest.approx(CFG.max_speed_mps)
+    assert abs(gap - ideal) <= CFG.max_speed_mps * DT + 1e-9
+    assert res[-1].safe.state == "obstacle_stop" and res[-1].safe.v_mps == 0.0
+    assert not any(r.safe.state == "sensor_stale" for r in res[10:])
+    # With the default slow zone too, the late scan stops where the fresh one does.
+    ideal_slow, _ = _drive_at_wall(CFG, w_norm, 0.0, 1, grid=1)
+    gap_slow, _ = _drive_at_wall(CFG, w_norm, latency_s, scan_every)
+    assert abs(gap_slow - ideal_slow) <= CFG.max_speed_mps * DT + 1e-9
+
+    from accompany_gym.deploy.safety import SafetyLayer
+
+    monkeypatch.setattr(SafetyLayer, "scan_origin", lambda self, age: None)
+    old, _ = _drive_at_wall(STOP_ZONE_ONLY, w_norm, latency_s, scan_every)
+    if latency_s >= 0.15:
+        assert old < 0.0
+    assert old < gap - 0.02

@@ -1,7 +1,9 @@
 """Replay acceptance in the manner of Nav2's collision-monitor bag tests.
 
 A recorded session (a real ROS 2 bag file): the robot drives at 0.8 m/s beside the person,
-passing obstacles beside its path; a disc crosses its path ahead. Replayed through the
+passing obstacles beside its path; a disc crosses its path ahead. The scans and the odometry
+agree (what stands still in the world comes back at the robot's speed), as on a robot: the
+safety layer places late returns by the odometry. Replayed through the
 pipeline and the safety layer, the command must stop within 0.6 s of the hazard, hold the
 stop for >= 90 % of it, resume within 0.6 s after, and stop falsely for <= 5 % of the
 hazard-free time. The hazard intervals come from the geometry, not from the scan.
@@ -21,8 +23,12 @@ from accompany_gym.deploy.synthetic import Session, stop_acceptance, zone_hazard
 CFG = SafetyConfig()
 
 
-def crossing(t0, speed, x_ahead=0.75, r=0.2):
-    return lambda t: (x_ahead, -3.0 + speed * (t - t0), r)
+def crossing(t0, speed, x_ahead=0.75, r=0.2, v=0.8):
+    """A disc walking across the robot's path at ``speed`` from 3 m to its right, straight
+    ahead at ``x_ahead`` when it crosses; it keeps its place along the path in the world, so
+    in the robot frame (the robot drives at ``v``) it comes back at the robot's speed."""
+    t_cross = t0 + 3.0 / speed
+    return lambda t: (x_ahead + v * (t_cross - t), -3.0 + speed * (t - t0), r)
 
 
 def passing(x0, y, v=0.8, r=0.15):

@@ -160,4 +160,6 @@ class ObservationPipeline:
             odom_age_s=now_s - self.odom_arrival_s,
             person_xy_m=fresh_xy,
             lidar_fault=self.scan_fault,
+            scan_age_s=max(now_s - self.scan_sample_s, 0.0),
+            odom_twist=self.odom,
         )

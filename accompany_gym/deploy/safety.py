@@ -51,6 +51,7 @@ from accompany_gym.config_base import (
     _non_negative,
     _positive,
 )
+from accompany_gym.geometry import OdometryPath, unicycle_step
 from accompany_gym.observation import ScanPoints
 from accompany_gym.sensors.lidar import beam_angles
 
@@ -137,7 +138,9 @@ class SafetyConfig(ConfigBase):
         _at_least(self, 1.0, "stop_angular_decel_radps2", why="a gentler deceleration is no stop")
         _at_most(self, 2.0, "footprint_radius_m")
         _at_most(self, 1.0, "stop_margin_m")
-        _at_least(self, 0.1, "stop_length_m", "stop_half_width_m", why="a smaller zone stops nothing")
+        _at_least(
+            self, 0.1, "stop_length_m", "stop_half_width_m", why="a smaller zone stops nothing"
+        )
         _at_most(self, 5.0, "stop_length_m", "stop_half_width_m")
         _at_most(self, 10.0, "slow_length_m", "slow_half_width_m")
         _at_most(self, self.max_speed_mps, "slow_speed_mps")
@@ -182,6 +185,11 @@ class Health:
         lidar_age_s, odom_age_s: since the last scan / odometry message arrived.
         person_xy_m: the tracked person in the robot frame (None when unknown).
         lidar_fault: why the newest scan was refused (None: it was valid).
+        scan_age_s: how old the newest scan's data is: now minus the time it was *taken*
+            (its latency plus the time since it arrived). The layer moves its returns by
+            the robot's own motion since then, dead-reckoned from ``odom_twist``; 0 takes
+            the scan as taken now.
+        odom_twist: the newest odometry ``(v [m/s], w [rad/s])``, held until the next.
     """
 
     emtm_age_s: float
@@ -190,6 +198,8 @@ class Health:
     odom_age_s: float
     person_xy_m: tuple[float, float] | None = None
     lidar_fault: str | None = None
+    scan_age_s: float = 0.0
+    odom_twist: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -221,6 +231,10 @@ class SafetyLayer:
         )
         self.dt = dt_s
         self._scan = ScanPoints(beam_angles(lidar), lidar.max_range_m, lidar.mount_pose_robot)
+        # Covers the oldest scan the watchdogs let through (lidar_timeout_s after it arrived,
+        # max_input_latency_s after it was taken) at the control rate.
+        history_s = cfg.lidar_timeout_s + cfg.max_input_latency_s + 2 * dt_s
+        self._odom_path = OdometryPath(maxlen=math.ceil(history_s / dt_s) + 1)
         self._stop = _Zone(cfg.stop_length_m, cfg.stop_half_width_m)
         self._slow = _Zone(cfg.slow_length_m, cfg.slow_half_width_m)
         self.reset()
@@ -232,6 +246,8 @@ class SafetyLayer:
         self._clear_since = -math.inf
         self._stopping_for_obstacle = False
         self.counts: dict[str, int] = dict.fromkeys(STATES, 0)
+        self._odom_path.clear()
+        self._odom_pose = (0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------------ faults
 
@@ -246,12 +262,48 @@ class SafetyLayer:
 
     # ------------------------------------------------------------------ zones
 
-    def points(self, ranges: np.ndarray, person_xy: tuple[float, float] | None) -> np.ndarray:
-        """Scan returns as robot-frame points (2, K), the person's returns removed."""
+    def points(
+        self,
+        ranges: np.ndarray,
+        person_xy: tuple[float, float] | None,
+        origin: tuple[float, float, float] | None = None,
+    ) -> np.ndarray:
+        """Scan returns as robot-frame points (2, K), the person's returns removed.
+
+        ``origin``: where the robot was when the scan was taken, in its frame now
+        (:meth:`scan_origin`); the returns are moved into the frame of now. The person's
+        returns are picked out in the scan's own frame: the person walks with the robot, so
+        where they are seen from the robot now is where they were seen from it then.
+        """
         r = np.asarray(ranges, dtype=np.float64)
         x, y = self._scan.xy(r)
         keep = self._scan.returns(r, x, y, person_xy, self.cfg.person_exclusion_m)
-        return np.vstack([x[keep], y[keep]])
+        x, y = x[keep], y[keep]
+        if origin is not None:
+            ox, oy, oyaw = origin
+            c, s = math.cos(oyaw), math.sin(oyaw)
+            x, y = ox + c * x - s * y, oy + s * x + c * y
+        return np.vstack([x, y])
+
+    def track_odometry(self, twist: tuple[float, float], now_s: float) -> None:
+        """Dead-reckons the robot's pose from the odometry twist held since the last tick
+        (called by :meth:`filter` each tick; a non-finite twist counts as standing still)."""
+        v, w = float(twist[0]), float(twist[1])
+        if not (math.isfinite(v) and math.isfinite(w)):
+            v, w = 0.0, 0.0
+        path = self._odom_path
+        if path:
+            t_prev, _ = path.latest
+            dt = now_s - t_prev
+            if not dt > 0.0:  # the same tick again, or a clock that stepped back
+                return
+            self._odom_pose = unicycle_step(*self._odom_pose, v, w, dt)
+        path.append(now_s, self._odom_pose, (v, w))
+
+    def scan_origin(self, scan_age_s: float) -> tuple[float, float, float] | None:
+        """Where the robot was when a scan ``scan_age_s`` [s] old was taken, in its frame
+        now (on the odometry path :meth:`track_odometry` keeps; None for a scan of now)."""
+        return self._odom_path.origin(scan_age_s)
 
     def in_zone(self, pts: np.ndarray, zone: str, direction: float) -> int:
         """How many points lie in the "stop" or "slow" zone for travel direction +1 or -1."""
@@ -307,8 +359,12 @@ class SafetyLayer:
                 state, urgent = "sensor_stale", True
         direction = v_in if abs(v_in) > 1e-3 else self.v
         n_stop = n_slow = 0
+        self.track_odometry(health.odom_twist, now_s)
         if ranges is not None and health.lidar_age_s <= c.lidar_timeout_s:
-            pts = self.points(ranges, health.person_xy_m)
+            # A scan is up to lidar_timeout_s + its latency old: at 1.2 m/s that is further
+            # than the stop zone reaches, so its returns are placed where they are now.
+            origin = self.scan_origin(health.scan_age_s)
+            pts = self.points(ranges, health.person_xy_m, origin)
             n_stop = self.in_zone(pts, "stop", direction)
             n_slow = self.in_zone(pts, "slow", direction)
         if n_stop >= c.stop_min_points:
