@@ -33,6 +33,13 @@ of travel (forward or backward), ``stop_half_width_m`` wide each side; the slow 
 same with the ``slow_*`` sizes. Returns near the tracked person (within
 ``person_exclusion_m`` of the EMTM position) are not obstacles. A scan return reading 0 (REP
 117 ``-inf``, too close to measure) is an obstacle at the sensor.
+
+A scan is judged where its returns are *now*: it was taken ``Health.scan_age_s`` ago (its
+latency, plus up to a scan period, plus up to ``lidar_timeout_s`` when scans are lost), and at
+1.2 m/s even 0.3 s is more than the stop zone's length; the layer dead-reckons the robot's
+pose from the odometry twist each tick (:class:`accompany_gym.geometry.OdometryPath`) and
+moves the returns by the motion since the scan. That is exact for what stands still; what
+moves on its own is seen where it was when the scan was taken.
 """
 
 from __future__ import annotations
