@@ -201,10 +201,16 @@ class ScanPoints:
             x += self.mount_xy[0]
             y += self.mount_xy[1]
         if origin is not None:
-            ox, oy, oyaw = origin
-            c, s = math.cos(oyaw), math.sin(oyaw)
-            x, y = ox + c * x - s * y, oy + s * x + c * y
+            x, y = self.moved(x, y, origin)
         return x, y
+
+    @staticmethod
+    def moved(x: Any, y: Any, origin: tuple[float, float, float]) -> tuple[Any, Any]:
+        """Points (arrays or floats) in the robot frame of a scan, in the frame ``origin`` is
+        given in (where the robot was when the scan was taken, in its frame now)."""
+        ox, oy, oyaw = origin
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        return ox + c * x - s * y, oy + s * x + c * y
 
     def returns(
         self,

@@ -238,3 +238,44 @@ def test_the_tracking_mpc_estimates_a_moving_obstacles_velocity():
     # (just after the shuttle turns round).
     assert len(errs) > 30
     assert float(np.median(errs)) < 0.2
+
+
+def test_the_soft_constraints_place_a_late_scans_returns_where_they_are_now():
+    """The LiDAR runs at 10 Hz under the 30 Hz controller, so the scan the rows are built
+    from is up to 67 ms old (0.07 m at 1 m/s). Every return of the one disc on the path,
+    moved by the odometry since its scan, lies on that disc as it is seen now (noise-free
+    sensors: the dead-reckoned motion is the true one)."""
+    env = gym.make(
+        "SideBySideLine-v0",
+        noise_free=True,
+        scenario={"obstacles": {"on_path": ((8.0, 1.0, 0.3),)}},
+    )
+    pol = make_policy("mpc-robust", env)
+    obs, info = env.reset(seed=0)
+    pol.reset(0)
+    seen = []
+    build = pol.safety.build
+
+    def spy(theta, f, zeta_op, zeta, u_h, points, *rest):
+        seen.append((float(obs["lidar_age"][0]), list(points)))
+        return build(theta, f, zeta_op, zeta, u_h, points, *rest)
+
+    pol.safety.build = spy
+    world = env.unwrapped.world
+    c, r = world.obstacles.centres[0].copy(), float(world.obstacles.radii[0])
+    worst, moved = 0.0, 0
+    while True:
+        x, y, yaw = info["robot_pose"]
+        cx, cy = relative_pose((float(c[0]), float(c[1]), 0.0), (x, y, yaw))[:2]
+        n = len(seen)
+        action = pol.predict(obs)[0]
+        for age, points in seen[n:]:
+            for px, py in points:
+                worst = max(worst, abs(math.hypot(px - cx, py - cy) - r))
+            if points and age >= 0.05:
+                moved += 1
+        obs, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            break
+    assert moved > 20  # many steps built on a scan 50 ms old or more, beside the disc
+    assert worst < 1e-6

@@ -287,9 +287,7 @@ class SafetyLayer:
         keep = self._scan.returns(r, x, y, person_xy, self.cfg.person_exclusion_m)
         x, y = x[keep], y[keep]
         if origin is not None:
-            ox, oy, oyaw = origin
-            c, s = math.cos(oyaw), math.sin(oyaw)
-            x, y = ox + c * x - s * y, oy + s * x + c * y
+            x, y = ScanPoints.moved(x, y, origin)
         return np.vstack([x, y])
 
     def track_odometry(self, twist: tuple[float, float], now_s: float) -> None:
