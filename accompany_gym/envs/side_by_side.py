@@ -315,6 +315,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._ready = True
         self._max_steps = cfg.max_steps
         self._centres_before: np.ndarray | None = None
+        self._person_before: tuple[float, float] | None = None
         self._moving_circles = bool(np.any(self.world.obstacles.moving))
         state = self.state = self._step_state((v0, w0), (v0, w0), (v0, w0))
         info = self._info(state, {k: 0.0 for k in cfg.reward.to_dict()})
@@ -360,6 +361,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         # whom (a scene without them keeps None: nothing there moves).
         if self._moving_circles:
             self._centres_before = obstacles.centres.copy()
+        self._person_before = (world.person.x, world.person.y)
         crowd = self.crowd
         companion = cfg.person.companion
         for _ in range(cfg.sim_substeps):
@@ -533,7 +535,12 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         x, y, yaw = robot_pose
         if collision == "person":
             other = (person.x, person.y)
-            vo = (person.v * math.cos(person.yaw), person.v * math.sin(person.yaw))
+            before = self._person_before
+            if before is None:  # at reset: their walk
+                vo = (person.v * math.cos(person.yaw), person.v * math.sin(person.yaw))
+            else:  # how they moved over the step (a walker the walls push sideways too)
+                dt = self.cfg.ctrl_dt_s
+                vo = ((person.x - before[0]) / dt, (person.y - before[1]) / dt)
         else:
             obs = self.world.obstacles
             if not obs.num_circles:
