@@ -20,7 +20,7 @@ import numpy as np
 
 from accompany_gym.geometry import body_to_world, relative_pose, world_to_body, wrap_angle
 from accompany_gym.interaction import zeta_error, zeta_from_poses
-from accompany_gym.observation import EmtmPose, ScanPoints
+from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
 from agents.avoidance import ScanClusterer
 from agents.base import ControllerSpec
@@ -497,13 +497,6 @@ class MpcPolicy:
             if spacing > 0.0
             else [(o.x, o.y) for o in clusters]
         )
-        # The scan is up to a LiDAR period (and its latency) old: its returns where they are
-        # now, like the braking shield's (the person's own picked out in the scan's frame).
-        origin = (
-            self.tracker.scan_origin(float(obs["lidar_age"][0])) if "lidar_age" in obs else None
-        )
-        if origin is not None:
-            points = [ScanPoints.moved(x, y, origin) for x, y in points]
         motion = None
         if self.obstacle_tracker is not None and self.safety_cfg.predict_motion:
             motion = self._obstacle_motion(obs, points)
