@@ -238,4 +238,3 @@ def test_the_tracking_mpc_estimates_a_moving_obstacles_velocity():
     # (just after the shuttle turns round).
     assert len(errs) > 30
     assert float(np.median(errs)) < 0.2
-
