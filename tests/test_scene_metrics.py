@@ -153,8 +153,6 @@ def test_a_person_pushed_sideways_into_a_standing_robot_is_charged_to_the_person
     wall moves sideways while they walk straight on (room entrance, seed 1036: the person,
     heading along the robot, slid 0.12 m into it as it stood); the walk's own velocity
     would have put the contact on the robot."""
-    import math as _m
-
     env = gym.make("SideBySideLine-v0")
     env.reset(seed=0)
     u = env.unwrapped
@@ -162,10 +160,10 @@ def test_a_person_pushed_sideways_into_a_standing_robot_is_charged_to_the_person
     rx, ry, ryaw = u.world.robot_pose()
     # The person beside the robot, walking along its heading, came 0.1 m closer sideways.
     dx, dy = person.x - rx, person.y - ry
-    n = _m.hypot(dx, dy)
+    n = math.hypot(dx, dy)
     u._person_before = (person.x + 0.1 * dx / n, person.y + 0.1 * dy / n)
     assert u._collision_mover("person", (rx, ry, ryaw), person, 0.0) == "person"
     # The same contact with the person standing and the robot driving at them.
     u._person_before = (person.x, person.y)
-    heading_to_person = _m.atan2(dy, dx)
+    heading_to_person = math.atan2(dy, dx)
     assert u._collision_mover("person", (rx, ry, heading_to_person), person, 0.5) == "robot"

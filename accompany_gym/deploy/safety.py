@@ -254,7 +254,6 @@ class SafetyLayer:
         self._stopping_for_obstacle = False
         self.counts: dict[str, int] = dict.fromkeys(STATES, 0)
         self._odom_path.clear()
-        self._odom_pose = (0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------------ faults
 
@@ -297,13 +296,14 @@ class SafetyLayer:
         if not (math.isfinite(v) and math.isfinite(w)):
             v, w = 0.0, 0.0
         path = self._odom_path
+        pose = (0.0, 0.0, 0.0)  # the odometry frame starts where the first tick finds it
         if path:
-            t_prev, _ = path.latest
+            t_prev, pose = path.latest
             dt = now_s - t_prev
             if not dt > 0.0:  # the same tick again, or a clock that stepped back
                 return
-            self._odom_pose = unicycle_step(*self._odom_pose, v, w, dt)
-        path.append(now_s, self._odom_pose, (v, w))
+            pose = unicycle_step(*pose, v, w, dt)
+        path.append(now_s, pose, (v, w))
 
     def scan_origin(self, scan_age_s: float) -> tuple[float, float, float] | None:
         """Where the robot was when a scan ``scan_age_s`` [s] old was taken, in its frame
