@@ -20,8 +20,11 @@ Modes (``FormationSupervisor.mode``):
   ``static_filter``). If the other side fits, the robot takes that side
   instead; if neither has for ``blocked_after_s``, it falls in behind the person (alpha = pi,
   the controller following their footsteps), and rejoins
-  beside them (the configured side first) once a side has fitted, and the straight line from
-  the robot to that slot has been clear, for ``rejoin_after_s``.
+  beside them (the configured side first) once a side has fitted for ``rejoin_after_s``
+  (the person is out of the narrow place) and the robot can get there: itself
+  ``rejoin_clear_m`` clear of every return and the straight line to that slot clear. While it
+  waits it closes up behind the person (``rejoin_follow_distance_m``), and the side it
+  rejoins swings out at ``rejoin_turn_rate_radps``.
 * ``"standstill"``: the person has stood (speed below ``stop_speed_mps``) for
   ``stop_after_s``. The person walking again (above ``walk_speed_mps``) ends it, on the side
   the robot is nearer then.
@@ -104,6 +107,21 @@ class FormationConfig(ConfigBase):
     #: ... with the robot itself this far (surface to surface) from every return: out of
     #: the narrow place, not still in its door frame [m].
     rejoin_clear_m: float = 0.5
+    #: What the rejoin timer counts: "fits", the steps a side has fitted (whether the robot
+    #: can get there is asked when the time is up, and every step after: the wait for the
+    #: person to be out of the narrow place overlaps the robot's own way out of it); "free",
+    #: only the steps it fitted *and* the robot could get there (the rule before 2026-12-21,
+    #: kept for the bundles trained with it: the two wait in turn, 0.8 s longer in the doorway).
+    rejoin_timer: str = "fits"
+    #: While a side fits again (the person is out), the robot, still in their footsteps,
+    #: closes up to this distance behind them at ``rejoin_follow_gain_per_s``, so that it
+    #: rejoins from nearer (0: it keeps ``follow_distance_m``) [m] ...
+    rejoin_follow_distance_m: float = 0.6
+    rejoin_follow_gain_per_s: float = 3.0
+    #: ... and out of single file the regulated side swings from behind the person to the
+    #: side at this rate (0: ``side_change_rate_radps``; at that rate the slot the MPC
+    #: regulates to starts behind the closed-up robot, which brakes for it) [rad/s].
+    rejoin_turn_rate_radps: float = 10.0
     #: In single file the robot follows the person's path (pure pursuit, this far along it
     #: from the robot's nearest point of it [m]) ...
     follow_lookahead_m: float = 0.8
@@ -136,7 +154,13 @@ class FormationConfig(ConfigBase):
             "walk_speed_mps", "hold_band_m", "hold_turn_gain_per_s", "lookahead_s", "fit_step_s",
             "rejoin_after_s", "blocked_after_s", "side_change_rate_radps", "follow_lookahead_m", "follow_distance_m", "follow_min_distance_m",
             "follow_gain_per_s", "static_after_s", "static_radius_m", "static_share", "confined_m",
+            "rejoin_follow_gain_per_s",
         )
+        if self.rejoin_timer not in REJOIN_TIMERS:
+            raise ConfigError(
+                f"FormationConfig.rejoin_timer is one of {', '.join(REJOIN_TIMERS)}; "
+                f"got {self.rejoin_timer!r}"
+            )
         if self.static_share > 1.0:
             raise ConfigError(
                 f"FormationConfig.static_share is a share of a cluster's returns, in (0, 1]; "
@@ -144,7 +168,7 @@ class FormationConfig(ConfigBase):
             )
         for name in (
             "fit_margin_m", "rejoin_clear_m", "follow_clearance_m", "structure_min_extent_m",
-            "structure_link_m", "reacquire_s",
+            "structure_link_m", "reacquire_s", "rejoin_follow_distance_m", "rejoin_turn_rate_radps",
         ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"FormationConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -295,6 +319,19 @@ def segment_clear(
     return d2 > clearance_m * clearance_m
 
 
+#: The values of ``FormationConfig.rejoin_timer``.
+REJOIN_TIMERS = ("fits", "free")
+
+#: The rejoin as it was before these fields existed (2026-12-21): a bundle whose stored
+#: formation lacks them gets these, so its features are computed as when it was trained.
+REJOIN_BEFORE_2026_12_21 = {
+    "rejoin_timer": "free",
+    "rejoin_follow_distance_m": 0.0,
+    "rejoin_follow_gain_per_s": 1.0,
+    "rejoin_turn_rate_radps": 0.0,
+}
+
+
 @dataclass(frozen=True)
 class FormationDecision:
     """The formation for this step: its mode, the desired side, and whether to hold still."""
@@ -302,6 +339,8 @@ class FormationDecision:
     mode: str  # "side", "single-file", "pivot" or "standstill"
     alpha_d_rad: float
     hold: bool  # standstill and inside the hold band: stop where it is
+    #: In single file with a side fitting again: close up before rejoining.
+    closing: bool = False
 
 
 class FormationSupervisor:
@@ -412,7 +451,8 @@ class FormationSupervisor:
             self.mode = mode
             self.events.append((self.steps, mode, self.alpha_d))
         hold = mode in ("pivot", "standstill") and abs(rho - self.rho_d) <= c.hold_band_m
-        return FormationDecision(mode, self.alpha_d, hold)
+        closing = mode == "single-file" and self._fit_steps > 0
+        return FormationDecision(mode, self.alpha_d, hold, closing)
 
     def fits(
         self,
@@ -455,6 +495,16 @@ class FormationSupervisor:
             # A side is free when its slot fits ahead and the robot can get there now (a
             # straight line to it clear: past the doorway, not through its wall).
             first = self._side_before
+            if self.cfg.rejoin_timer == "fits":
+                fitting = [a for a in (first, -first) if self.fits(points, person, u_h, a)]
+                self._fit_steps = self._fit_steps + 1 if fitting else 0
+                if self._fit_steps < self.rejoin_steps:
+                    return mode
+                free = next((a for a in fitting if self._reachable(points, person, a)), None)
+                if free is not None:
+                    self._set_side(free)
+                    return "side"
+                return mode
             free = next(
                 (a for a in (first, -first) if self.fits(points, person, u_h, a)
                  and self._reachable(points, person, a)),
@@ -596,6 +646,7 @@ class Footsteps:
         limits: tuple[float, float],
         obstacles_xy: np.ndarray | None = None,
         robot_radius_m: float = 0.25,
+        closing: bool = False,
     ) -> tuple[float, float]:
         """(v [m/s], w [rad/s]) within ``limits`` = (v_max, w_max). With the LiDAR's returns
         ``obstacles_xy`` (N, 2, robot frame) it steers the nearest heading that keeps
@@ -610,7 +661,10 @@ class Footsteps:
         dist = max(math.hypot(bx, by), 0.3)
         v_max, w_max = limits
         c = self.cfg
-        v = max(v_h, 0.0) + c.follow_gain_per_s * (rho - c.follow_distance_m)
+        if closing and c.rejoin_follow_distance_m > 0.0:
+            v = max(v_h, 0.0) + c.rejoin_follow_gain_per_s * (rho - c.rejoin_follow_distance_m)
+        else:
+            v = max(v_h, 0.0) + c.follow_gain_per_s * (rho - c.follow_distance_m)
         v = min(max(v, 0.0), v_max) * max(math.cos(eta), 0.0)  # turn first, then drive
         if math.cos(eta) < 1e-9:  # the way on is beside or behind: turn to it at full rate
             return v, math.copysign(w_max, math.sin(eta) if math.sin(eta) != 0.0 else 1.0)
@@ -791,6 +845,7 @@ class AdaptiveFormation:
         #: The side decided and the bearing regulated to now.
         self.alpha_target = self.alpha_home
         self.alpha_d = self.alpha_home
+        self._rejoining = False
         self.last: FormationStep | None = None
         #: Decisions taken since the reset.
         self.n_steps = 0
@@ -869,12 +924,16 @@ class AdaptiveFormation:
         Returns the bearing it restarted at, or None."""
         restart = None
         if target != self.alpha_target:
+            self._rejoining = self.alpha_target == math.pi
             self.alpha_target = target
             restart = wrap_angle(alpha_now)
             self.alpha_d = restart
         gap = wrap_angle(target - self.alpha_d)
         if gap != 0.0:
-            step = float(self.cfg.side_change_rate_radps) * self.dt
+            rate = self.cfg.side_change_rate_radps
+            if self._rejoining and self.cfg.rejoin_turn_rate_radps > 0.0:
+                rate = self.cfg.rejoin_turn_rate_radps
+            step = float(rate) * self.dt
             self.alpha_d = (
                 target if abs(gap) <= step else wrap_angle(self.alpha_d + math.copysign(step, gap))
             )

@@ -11,6 +11,7 @@ import pytest
 
 import accompany_gym  # noqa: F401
 from accompany_gym.config_base import ConfigError
+from accompany_gym.geometry import wrap_angle
 from accompany_gym.metrics import EpisodeLog, episode_metrics
 from agents import make_policy
 from agents.formation import FormationConfig, FormationSupervisor
@@ -94,6 +95,11 @@ def test_supervisor_config_errors():
         FormationConfig(hold_band_m=0.0)
     with pytest.raises(ConfigError, match="alpha_d_rad"):
         FormationSupervisor(FormationConfig(), 1.0, 0.0, DT)
+    with pytest.raises(ConfigError, match="rejoin_timer is one of fits, free; got 'soon'"):
+        FormationConfig(rejoin_timer="soon")
+    for name in ("rejoin_follow_distance_m", "rejoin_turn_rate_radps", "rejoin_follow_gain_per_s"):
+        with pytest.raises(ConfigError, match=name):
+            FormationConfig(**{name: -1.0})
 
 
 def test_decision_metrics_from_a_hand_made_log():
@@ -263,6 +269,14 @@ def test_the_adaptive_expert_passes_the_doorway_in_single_file():
     rho = adaptive.log.arrays()["zeta"][:, 0]
     assert rho.max() < 2.0  # never near the EMTM's range (the fixed side lost it past 4 m)
     assert abs(rho[-30:] - 1.0).max() < 0.1  # in the slot again at the end
+    # Beside again within 3 s of the person being out (the issue's bar; 4.0 s before the
+    # rejoin timer overlapped the robot's way out), but only once the robot is out of the
+    # door: every rejoin from single file with the robot past the wall (x = 12 m) by more
+    # than its radius.
+    assert adaptive.metrics["rejoin_time_s"] <= 3.0
+    x = adaptive.log.arrays()["robot_pose"][:, 0]
+    rejoins = [k for k in range(1, len(modes)) if modes[k] == "side" and modes[k - 1] == "single-file"]
+    assert rejoins and all(x[k] > 12.0 + 0.25 + 0.25 for k in rejoins)
 
 
 def test_footsteps_pursue_the_persons_path():
@@ -478,20 +492,75 @@ def test_clear_heading_turns_away_from_a_jamb_and_matches_a_dense_search():
 
 def test_single_file_rejoins_only_with_the_robot_clear_of_the_narrow_place():
     """A side fits and the line to it is clear, but a door frame is 0.3 m from the robot:
-    no rejoin; the robot past it (frame 1 m away): rejoin after rejoin_after_s."""
+    no rejoin, and the robot closes up behind the person meanwhile; the robot past it (frame
+    1 m away): rejoin at once, since the side has fitted for rejoin_after_s already (the
+    wait for the person to be out overlapped the robot's way out)."""
     s = _sup()
     person = (1.0, 0.0, 0.0)
     s.mode, s.alpha_d, s._side_before = "single-file", math.pi, HALF_PI
     frame = np.array([[0.0, -0.55], [0.0, -0.6]])  # 0.3 m from the robot's surface
     for _ in range(60):
         d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), frame, person)
-    assert d.mode == "single-file"
+        assert d.mode == "single-file" and d.closing
     far = frame + np.array([-1.0, -0.5])
-    steps = 0
-    while d.mode == "single-file" and steps < 60:
-        d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), far, person)
-        steps += 1
-    assert d.mode == "side" and steps == s.rejoin_steps
+    d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), far, person)
+    assert d.mode == "side" and not d.closing and d.alpha_d_rad == HALF_PI
+    # The timer counts the side fitting: out of the frame before it is up, the robot waits
+    # for it (rejoin_after_s of the side fitting, no more).
+    s = _sup()
+    s.mode, s.alpha_d, s._side_before = "single-file", math.pi, HALF_PI
+    modes = []
+    for k in range(2 * s.rejoin_steps):
+        d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), frame if k < 3 else far, person)
+        modes.append(d.mode)
+    assert modes.index("side") == s.rejoin_steps - 1
+    # With the old rule (the timer counts only steps the robot can also get there), the
+    # same sequence rejoins rejoin_after_s after the robot is out.
+    s = _sup(rejoin_timer="free")
+    s.mode, s.alpha_d, s._side_before = "single-file", math.pi, HALF_PI
+    modes = []
+    for k in range(2 * s.rejoin_steps + 5):
+        d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), frame if k < 5 else far, person)
+        modes.append(d.mode)
+    assert modes.index("side") == 5 + s.rejoin_steps - 1
+
+
+def test_closing_up_and_swinging_out_to_rejoin():
+    """While a side fits again the single-file pursuit closes up to rejoin_follow_distance_m
+    at its own gain; out of single file the regulated side swings at the rejoin turn rate,
+    a side switch at the side-change rate."""
+    from agents.formation import AdaptiveFormation, Footsteps
+
+    c = FormationConfig()
+    assert c.rejoin_follow_distance_m < c.follow_distance_m
+    fs = Footsteps(c)
+    for k in range(20):
+        fs.extend((0.1 * k, 0.0, 0.0))
+    limits = (1.5, 2.0)
+    v, w = fs.command((0.5, 0.0, 0.0), 1.0, 0.9, limits)
+    assert v == pytest.approx(1.0 + c.follow_gain_per_s * (0.9 - c.follow_distance_m))
+    v, w = fs.command((0.5, 0.0, 0.0), 0.8, 0.7, limits, closing=True)
+    assert v == pytest.approx(0.8 + c.rejoin_follow_gain_per_s * (0.7 - c.rejoin_follow_distance_m))
+    assert v > 0.8 + c.follow_gain_per_s * (0.7 - c.follow_distance_m) + 0.5
+    assert w == pytest.approx(0.0)
+    v, _ = fs.command((0.5, 0.0, 0.0), 1.0, 0.9, limits, closing=True)
+    assert v == limits[0]  # capped at the robot's top speed
+
+    af = AdaptiveFormation(_sup(), 1.0, HALF_PI, DT)
+    af._follow(math.pi, HALF_PI)  # into single file: swings behind at the side-change rate
+    assert af.alpha_d == pytest.approx(HALF_PI + c.side_change_rate_radps * DT)
+    af.alpha_d = af.alpha_target = math.pi
+    restart = af._follow(-HALF_PI, math.pi)  # out of it: at the rejoin rate
+    assert restart is not None and wrap_angle(restart - math.pi) == pytest.approx(0.0)
+    # The short way from behind to the right side: the bearing grows past -pi.
+    assert af.alpha_d == pytest.approx(-math.pi + c.rejoin_turn_rate_radps * DT)
+    n = 1
+    while af.alpha_d != -HALF_PI:
+        af._follow(-HALF_PI, af.alpha_d)
+        n += 1
+    assert n == math.ceil(HALF_PI / (c.rejoin_turn_rate_radps * DT) - 1e-9)
+    af._follow(HALF_PI, -HALF_PI)  # a side switch: the side-change rate again
+    assert abs(wrap_angle(af.alpha_d + HALF_PI)) == pytest.approx(c.side_change_rate_radps * DT)
 
 
 class _EmtmBlackout(gym.Wrapper):

@@ -314,6 +314,29 @@ def test_pretrained_bundle_is_small_and_loads():
     assert env.action_space.contains(pol.predict(obs)[0])
 
 
+def test_a_bundle_keeps_the_rejoin_it_was_trained_with():
+    """A bundle whose stored formation predates the rejoin fields computes its features with
+    the rejoin of then (agents.formation.REJOIN_BEFORE_2026_12_21), not today's defaults; one
+    that stores them keeps its own."""
+    from agents.formation import REJOIN_BEFORE_2026_12_21, FormationConfig
+    from agents.learned.bundle import PolicyBundle
+
+    bundle = PolicyBundle.load(PRETRAINED / "dagger.npz")
+    cfg = bundle.feature_spec.formation
+    assert cfg is not None
+    for key, value in REJOIN_BEFORE_2026_12_21.items():
+        assert getattr(cfg, key) == value
+        assert getattr(FormationConfig(), key) != value  # today's default differs
+    meta = {"feature_spec": bundle.feature_spec.to_dict()}
+    assert set(REJOIN_BEFORE_2026_12_21) <= set(meta["feature_spec"]["formation"])
+    meta["feature_spec"]["formation"]["rejoin_turn_rate_radps"] = 7.0
+    from agents.learned.bundle import _with_formation_defaults
+
+    kept = _with_formation_defaults(meta["feature_spec"])
+    assert kept["formation"]["rejoin_turn_rate_radps"] == 7.0
+    assert kept["formation"]["rejoin_timer"] == "free"  # as stored, not filled
+
+
 def test_shipped_dagger_passes_the_obstacles_and_holds_the_formation():
     """The property the README claims for the shipped DAgger (labelled by the scene expert,
     behind its shield): no collision on held-out seeds of the figure-8 with obstacles, the

@@ -35,6 +35,19 @@ PREV_ACTION = slice(7, 9)
 FORMAT_VERSION = 1
 
 
+def _with_formation_defaults(spec: dict[str, Any]) -> dict[str, Any]:
+    """The stored feature spec, its formation's missing rejoin fields filled in as they
+    behaved when the bundle was made (:data:`agents.formation.REJOIN_BEFORE_2026_12_21`), not
+    with today's defaults: a network's features are computed as in its training."""
+    formation = spec.get("formation")
+    if not isinstance(formation, dict):
+        return spec
+    from agents.formation import REJOIN_BEFORE_2026_12_21
+
+    missing = {k: v for k, v in REJOIN_BEFORE_2026_12_21.items() if k not in formation}
+    return {**spec, "formation": {**formation, **missing}} if missing else spec
+
+
 class BundleError(ValueError):
     """A bundle cannot be used: unreadable, of another format, or for another layout."""
 
@@ -169,7 +182,7 @@ class PolicyBundle:
             return meta[key]
 
         layers = need("layers", list)
-        spec = FeatureSpec.from_dict(need("feature_spec", dict))
+        spec = FeatureSpec.from_dict(_with_formation_defaults(need("feature_spec", dict)))
         activation = need("activation", str)
         if activation not in ("tanh", "relu"):
             raise BundleError(f"activation {activation!r}; allowed: tanh, relu")

@@ -385,7 +385,7 @@ class MpcPolicy:
                 v, w = fs.command(
                     self._robot_pose_odom, u_h[0], zeta[0], self._u_max,
                     None if person is None else self.formation.returns(obs, person),
-                    self.r_robot,
+                    self.r_robot, decision.closing,
                 )
                 out = self._finish(self._toward(v, w), (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # beside again: the MPC starts from the twist
