@@ -111,7 +111,7 @@ class FormationConfig(ConfigBase):
     #: can get there is asked when the time is up, and every step after: the wait for the
     #: person to be out of the narrow place overlaps the robot's own way out of it); "free",
     #: only the steps it fitted *and* the robot could get there (the rule before 2026-12-21,
-    #: kept for the bundles trained with it: the two wait in turn, 0.8 s longer in the doorway).
+    #: kept for the bundles trained with it: the two wait in turn, 0.5 s longer in the doorway).
     rejoin_timer: str = "fits"
     #: While a side fits again (the person is out), the robot, still in their footsteps,
     #: closes up to this distance behind them at ``rejoin_follow_gain_per_s``, so that it
