@@ -314,27 +314,42 @@ def test_pretrained_bundle_is_small_and_loads():
     assert env.action_space.contains(pol.predict(obs)[0])
 
 
-def test_a_bundle_keeps_the_rejoin_it_was_trained_with():
+def test_a_bundle_keeps_the_rejoin_it_was_trained_with(tmp_path):
     """A bundle whose stored formation predates the rejoin fields computes its features with
     the rejoin of then (agents.formation.REJOIN_BEFORE_2026_12_21), not today's defaults; one
     that stores them keeps its own."""
     from agents.formation import REJOIN_BEFORE_2026_12_21, FormationConfig
-    from agents.learned.bundle import PolicyBundle
+    from agents.learned.bundle import PolicyBundle, _with_formation_defaults
+    from agents.learned.features import FeatureSpec
 
-    bundle = PolicyBundle.load(PRETRAINED / "dagger.npz")
-    cfg = bundle.feature_spec.formation
+    stored = PolicyBundle.load(PRETRAINED / "dagger.npz").feature_spec.to_dict()
+    assert set(REJOIN_BEFORE_2026_12_21) <= set(stored["formation"])
+    old = {**stored, "formation": {
+        k: v for k, v in stored["formation"].items() if k not in REJOIN_BEFORE_2026_12_21
+    }}
+    cfg = FeatureSpec.from_dict(_with_formation_defaults(old)).formation
     assert cfg is not None
     for key, value in REJOIN_BEFORE_2026_12_21.items():
         assert getattr(cfg, key) == value
         assert getattr(FormationConfig(), key) != value  # today's default differs
-    meta = {"feature_spec": bundle.feature_spec.to_dict()}
-    assert set(REJOIN_BEFORE_2026_12_21) <= set(meta["feature_spec"]["formation"])
-    meta["feature_spec"]["formation"]["rejoin_turn_rate_radps"] = 7.0
-    from agents.learned.bundle import _with_formation_defaults
+    mine = {**stored, "formation": {**stored["formation"], "rejoin_turn_rate_radps": 7.0}}
+    kept = _with_formation_defaults(mine)
+    assert kept["formation"] == mine["formation"]  # nothing filled in
+    assert FeatureSpec.from_dict(kept).formation.rejoin_turn_rate_radps == 7.0
+    # Through the loader: the shipped bundle saved without the fields loads with the old
+    # rejoin.
+    import json
 
-    kept = _with_formation_defaults(meta["feature_spec"])
-    assert kept["formation"]["rejoin_turn_rate_radps"] == 7.0
-    assert kept["formation"]["rejoin_timer"] == "free"  # as stored, not filled
+    with np.load(PRETRAINED / "dagger.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(arrays["meta"].tobytes().decode("utf-8"))
+    for key in REJOIN_BEFORE_2026_12_21:
+        del meta["feature_spec"]["formation"][key]
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
+    np.savez(tmp_path / "old.npz", **arrays)
+    loaded = PolicyBundle.load(tmp_path / "old.npz").feature_spec.formation
+    assert loaded is not None and loaded.rejoin_timer == "free"
+    assert loaded.rejoin_turn_rate_radps == 0.0
 
 
 def test_shipped_dagger_passes_the_obstacles_and_holds_the_formation():
