@@ -344,7 +344,7 @@ def test_a_bundle_keeps_the_rejoin_it_was_trained_with(tmp_path):
         arrays = {k: z[k] for k in z.files}
     meta = json.loads(arrays["meta"].tobytes().decode("utf-8"))
     for key in REJOIN_BEFORE_2026_12_21:
-        del meta["feature_spec"]["formation"][key]
+        meta["feature_spec"]["formation"].pop(key, None)  # absent from bundles made before
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
     np.savez(tmp_path / "old.npz", **arrays)
     loaded = PolicyBundle.load(tmp_path / "old.npz").feature_spec.formation
