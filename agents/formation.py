@@ -493,24 +493,20 @@ class FormationSupervisor:
             return "single-file"
         if mode == "single-file":
             # A side is free when its slot fits ahead and the robot can get there now (a
-            # straight line to it clear: past the doorway, not through its wall).
+            # straight line to it clear: past the doorway, not through its wall). The timer
+            # counts the steps a side fits ("fits") or only those it is also free ("free").
             first = self._side_before
-            if self.cfg.rejoin_timer == "fits":
-                fitting = [a for a in (first, -first) if self.fits(points, person, u_h, a)]
+            fitting = [a for a in (first, -first) if self.fits(points, person, u_h, a)]
+            counts_fit = self.cfg.rejoin_timer == "fits"
+            if counts_fit:
                 self._fit_steps = self._fit_steps + 1 if fitting else 0
-                if self._fit_steps < self.rejoin_steps:
-                    return mode
-                free = next((a for a in fitting if self._reachable(points, person, a)), None)
-                if free is not None:
-                    self._set_side(free)
-                    return "side"
-                return mode
-            free = next(
-                (a for a in (first, -first) if self.fits(points, person, u_h, a)
-                 and self._reachable(points, person, a)),
-                None,
+            free = (
+                next((a for a in fitting if self._reachable(points, person, a)), None)
+                if fitting and (not counts_fit or self._fit_steps >= self.rejoin_steps)
+                else None
             )
-            self._fit_steps = self._fit_steps + 1 if free is not None else 0
+            if not counts_fit:
+                self._fit_steps = self._fit_steps + 1 if free is not None else 0
             if free is not None and self._fit_steps >= self.rejoin_steps:
                 self._set_side(free)
                 return "side"
