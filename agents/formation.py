@@ -50,6 +50,8 @@ from numba import njit
 
 from accompany_gym.config_base import ConfigBase, ConfigError, _positive
 from accompany_gym.geometry import world_to_body, wrap_angle
+from accompany_gym.observation import EmtmPose
+from agents.tracking import tracks_in_robot_frame
 
 
 @dataclass(frozen=True)
@@ -107,6 +109,17 @@ class FormationConfig(ConfigBase):
     #: ... with the robot itself this far (surface to surface) from every return: out of
     #: the narrow place, not still in its door frame [m].
     rejoin_clear_m: float = 0.5
+    #: Before it rejoins, the slot must also stay clear of the LiDAR's moving tracks (each
+    #: walked on at its velocity, faster than ``mover_min_speed_mps``) for this long [s]:
+    #: someone coming the other way down a corridor would push it back into single file
+    #: (0: movers count only where they are now).
+    rejoin_movers_s: float = 3.0
+    mover_min_speed_mps: float = 0.3
+
+    @property
+    def uses_movers(self) -> bool:
+        """Whether the supervisor reads the LiDAR's tracks (it needs a tracker)."""
+        return self.rejoin_movers_s > 0.0
     #: What the rejoin timer counts: "fits", the steps a side has fitted (whether the robot
     #: can get there is asked when the time is up, and every step after: the wait for the
     #: person to be out of the narrow place overlaps the robot's own way out of it); "free",
@@ -118,6 +131,10 @@ class FormationConfig(ConfigBase):
     #: rejoins from nearer (0: it keeps ``follow_distance_m``) [m] ...
     rejoin_follow_distance_m: float = 0.6
     rejoin_follow_gain_per_s: float = 3.0
+    #: ... and steps out towards the side it will rejoin: its pursuit point moved this far
+    #: sideways where the returns leave room (0: straight behind; in a corridor the person
+    #: walks close to the wall, and a robot in their footsteps is never clear of it) [m].
+    rejoin_step_out_m: float = 0.4
     #: ... and out of single file the regulated side swings from behind the person to the
     #: side at this rate (0: ``side_change_rate_radps``; at that rate the slot the MPC
     #: regulates to starts behind the closed-up robot, which brakes for it) [rad/s].
@@ -169,6 +186,7 @@ class FormationConfig(ConfigBase):
         for name in (
             "fit_margin_m", "rejoin_clear_m", "follow_clearance_m", "structure_min_extent_m",
             "structure_link_m", "reacquire_s", "rejoin_follow_distance_m", "rejoin_turn_rate_radps",
+            "rejoin_movers_s", "mover_min_speed_mps", "rejoin_step_out_m",
         ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"FormationConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -281,6 +299,56 @@ def slot_fits(
     pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
     if len(pts) == 0:
         return True
+    hx, hy, ex, ey = _slot_segments(person_pose, u_h, rho_d_m, alpha_d_rad, times_s)
+    # Distance of every point to every segment (T, N).
+    wx = pts[None, :, 0] - hx[:, None]
+    wy = pts[None, :, 1] - hy[:, None]
+    d2 = _min_dist2(wx, wy, ex[:, None], ey[:, None], rho_d_m * rho_d_m)
+    return d2 > clearance_m * clearance_m
+
+
+def movers_clear(
+    movers: np.ndarray,
+    person_pose: tuple[float, float, float],
+    u_h: tuple[float, float],
+    rho_d_m: float,
+    alpha_d_rad: float,
+    clearance_m: float,
+    times_s: np.ndarray,
+    min_speed_mps: float = 0.0,
+) -> bool:
+    """Whether the slot at ``(rho_d, alpha_d)`` stays clear of moving targets while the
+    person walks on at ``u_h`` for ``times_s``: each row of ``movers`` (N, >= 5: x, y, vx, vy,
+    radius, as :func:`agents.tracking.tracks_in_robot_frame` gives them) walked on at its
+    velocity, its surface farther than ``clearance_m`` from the segment from the person to
+    the slot at every one of those times. Rows slower than ``min_speed_mps`` are left out
+    (standing things are in the scan's returns). All positions in the robot frame."""
+    m = np.asarray(movers, dtype=np.float64)
+    if m.size == 0:
+        return True
+    m = m.reshape(len(m), -1)
+    m = m[np.hypot(m[:, 2], m[:, 3]) > min_speed_mps]
+    if len(m) == 0:
+        return True
+    t = np.asarray(times_s, dtype=np.float64)
+    hx, hy, ex, ey = _slot_segments(person_pose, u_h, rho_d_m, alpha_d_rad, t)
+    # Each mover where it will be at each time, against that time's segment (T, N).
+    wx = m[None, :, 0] + m[None, :, 2] * t[:, None] - hx[:, None]
+    wy = m[None, :, 1] + m[None, :, 3] * t[:, None] - hy[:, None]
+    d2 = _min_dist2_each(wx, wy, ex[:, None], ey[:, None], rho_d_m * rho_d_m)
+    reach = clearance_m + m[None, :, 4]
+    return bool(np.all(d2 > reach * reach))
+
+
+def _slot_segments(
+    person_pose: tuple[float, float, float],
+    u_h: tuple[float, float],
+    rho_d_m: float,
+    alpha_d_rad: float,
+    times_s: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The person's predicted positions (walk model: constant ``u_h``) at ``times_s`` and the
+    vectors from them to the slot at ``(rho_d, alpha_d)``: (hx, hy, ex, ey), each (T,)."""
     x0, y0, th0 = person_pose
     v, w = u_h
     t = np.asarray(times_s, dtype=np.float64)
@@ -290,12 +358,8 @@ def slot_fits(
     else:
         hx = x0 + v / w * (np.sin(th) - math.sin(th0))
         hy = y0 - v / w * (np.cos(th) - math.cos(th0))
-    ex, ey = rho_d_m * np.cos(th + alpha_d_rad), rho_d_m * np.sin(th + alpha_d_rad)  # (T,)
-    # Distance of every point to every segment (T, N).
-    wx = pts[None, :, 0] - hx[:, None]
-    wy = pts[None, :, 1] - hy[:, None]
-    d2 = _min_dist2(wx, wy, ex[:, None], ey[:, None], rho_d_m * rho_d_m)
-    return d2 > clearance_m * clearance_m
+    ex, ey = rho_d_m * np.cos(th + alpha_d_rad), rho_d_m * np.sin(th + alpha_d_rad)
+    return hx, hy, ex, ey
 
 
 def _min_dist2(wx: np.ndarray, wy: np.ndarray, ex: Any, ey: Any, len2: float) -> float:
@@ -304,6 +368,14 @@ def _min_dist2(wx: np.ndarray, wy: np.ndarray, ex: Any, ey: Any, len2: float) ->
     u = np.clip((wx * ex + wy * ey) / len2, 0.0, 1.0)
     gx, gy = wx - u * ex, wy - u * ey
     return float(np.min(gx * gx + gy * gy))
+
+
+def _min_dist2_each(wx: np.ndarray, wy: np.ndarray, ex: Any, ey: Any, len2: float) -> np.ndarray:
+    """The squared distances of points ``w`` (relative to segments' starts) to the segments
+    ``e`` of squared length ``len2``, each (broadcast shape)."""
+    u = np.clip((wx * ex + wy * ey) / len2, 0.0, 1.0)
+    gx, gy = wx - u * ex, wy - u * ey
+    return gx * gx + gy * gy
 
 
 def segment_clear(
@@ -329,6 +401,8 @@ REJOIN_BEFORE_2026_12_21 = {
     "rejoin_follow_distance_m": 0.0,
     "rejoin_follow_gain_per_s": 1.0,
     "rejoin_turn_rate_radps": 0.0,
+    "rejoin_movers_s": 0.0,
+    "rejoin_step_out_m": 0.0,
 }
 
 
@@ -339,8 +413,10 @@ class FormationDecision:
     mode: str  # "side", "single-file", "pivot" or "standstill"
     alpha_d_rad: float
     hold: bool  # standstill and inside the hold band: stop where it is
-    #: In single file with a side fitting again: close up before rejoining.
+    #: In single file with a side fitting again: close up before rejoining ...
     closing: bool = False
+    #: ... towards this side (its alpha_d [rad]; 0: none).
+    closing_side_rad: float = 0.0
 
 
 class FormationSupervisor:
@@ -378,6 +454,9 @@ class FormationSupervisor:
         self.robot_radius_m = robot_radius_m
         n = max(1, round(cfg.lookahead_s / cfg.fit_step_s))
         self.fit_times_s = cfg.fit_step_s * np.arange(n + 1)
+        n_movers = round(cfg.rejoin_movers_s / cfg.fit_step_s)
+        #: The times the slot must stay clear of moving tracks before a rejoin (none: off).
+        self.mover_times_s = cfg.fit_step_s * np.arange(n_movers + 1) if n_movers > 0 else None
         self.reset()
 
     def reset(self) -> None:
@@ -393,6 +472,8 @@ class FormationSupervisor:
         self.switches = 0
         self.events: list[tuple[int, str, float]] = []
         self._near: np.ndarray = np.zeros((0, 2))
+        self._movers: np.ndarray | None = None
+        self._fitting_side = 0.0
 
     def update(
         self,
@@ -401,13 +482,17 @@ class FormationSupervisor:
         points_xy: np.ndarray | None = None,
         person_pose: tuple[float, float, float] | None = None,
         near_xy: np.ndarray | None = None,
+        movers: np.ndarray | None = None,
     ) -> FormationDecision:
         """One control step with the estimated ``zeta`` and person velocity ``u_h``; with the
         LiDAR's returns ``points_xy`` (N, 2) and the person's pose, both in the robot frame,
         it also judges whether the slot fits (single file). ``near_xy``: every return, for
         the robot's own clearance before it rejoins (None: ``points_xy``; a door jamb seen
-        from inside the door is too short to be structure, yet the robot is not out)."""
+        from inside the door is too short to be structure, yet the robot is not out).
+        ``movers``: the LiDAR's tracks in the robot frame ((N, 6) rows of
+        :func:`agents.tracking.tracks_in_robot_frame`), for ``rejoin_movers_s``."""
         c = self.cfg
+        self._movers = movers
         self.steps += 1
         v_h = abs(u_h[0])
         rho, alpha = zeta[0], zeta[1]
@@ -452,7 +537,8 @@ class FormationSupervisor:
             self.events.append((self.steps, mode, self.alpha_d))
         hold = mode in ("pivot", "standstill") and abs(rho - self.rho_d) <= c.hold_band_m
         closing = mode == "single-file" and self._fit_steps > 0
-        return FormationDecision(mode, self.alpha_d, hold, closing)
+        side = self._fitting_side if closing else 0.0
+        return FormationDecision(mode, self.alpha_d, hold, closing, side)
 
     def fits(
         self,
@@ -497,11 +583,12 @@ class FormationSupervisor:
             # counts the steps a side fits ("fits") or only those it is also free ("free").
             first = self._side_before
             fitting = [a for a in (first, -first) if self.fits(points, person, u_h, a)]
+            self._fitting_side = fitting[0] if fitting else 0.0
             counts_fit = self.cfg.rejoin_timer == "fits"
             if counts_fit:
                 self._fit_steps = self._fit_steps + 1 if fitting else 0
             free = (
-                next((a for a in fitting if self._reachable(points, person, a)), None)
+                next((a for a in fitting if self._reachable(points, person, u_h, a)), None)
                 if fitting and (not counts_fit or self._fit_steps >= self.rejoin_steps)
                 else None
             )
@@ -513,16 +600,28 @@ class FormationSupervisor:
         return mode
 
     def _reachable(
-        self, points: np.ndarray, person: tuple[float, float, float], alpha_d: float
+        self,
+        points: np.ndarray,
+        person: tuple[float, float, float],
+        u_h: tuple[float, float],
+        alpha_d: float,
     ) -> bool:
         x, y, th = person
         slot = (x + self.rho_d * math.cos(th + alpha_d), y + self.rho_d * math.sin(th + alpha_d))
         near = self._near
-        if len(near) and self.cfg.rejoin_clear_m > 0.0:
-            own = self.robot_radius_m + self.cfg.rejoin_clear_m
-            if float(np.min(near[:, 0] ** 2 + near[:, 1] ** 2)) < own * own:
+        c = self.cfg
+        if len(near) and c.rejoin_clear_m > 0.0:
+            own = self.robot_radius_m + c.rejoin_clear_m
+            if len(near) and float(np.min(near[:, 0] ** 2 + near[:, 1] ** 2)) < own * own:
                 return False
-        return segment_clear(points, (0.0, 0.0), slot, self.clearance_m)
+        if not segment_clear(points, (0.0, 0.0), slot, self.clearance_m):
+            return False
+        if self.mover_times_s is not None and self._movers is not None:
+            return movers_clear(
+                self._movers, person, u_h, self.rho_d, alpha_d, self.clearance_m,
+                self.mover_times_s, c.mover_min_speed_mps,
+            )
+        return True
 
     def _pick_nearer_side(self, alpha: float) -> None:
         a = abs(self.alpha_home)
@@ -643,20 +742,27 @@ class Footsteps:
         obstacles_xy: np.ndarray | None = None,
         robot_radius_m: float = 0.25,
         closing: bool = False,
+        closing_side_rad: float = 0.0,
     ) -> tuple[float, float]:
         """(v [m/s], w [rad/s]) within ``limits`` = (v_max, w_max). With the LiDAR's returns
         ``obstacles_xy`` (N, 2, robot frame) it steers the nearest heading that keeps
         ``robot_radius_m + follow_clearance_m`` from them (:func:`clear_heading`): a person who
-        brushes a door jamb leaves footsteps a wider robot cannot take."""
+        brushes a door jamb leaves footsteps a wider robot cannot take. ``closing``: a side
+        (``closing_side_rad``) fits again, the robot closes up and steps out towards it."""
         rx, ry, ryaw = robot_pose_odom
         tx, ty = self.target((rx, ry))
         bx, by = world_to_body(tx, ty, rx, ry, ryaw)
+        c = self.cfg
+        if closing and closing_side_rad != 0.0 and c.rejoin_step_out_m > 0.0:
+            bx, by = self._step_out(
+                bx, by, math.copysign(c.rejoin_step_out_m, closing_side_rad), obstacles_xy,
+                robot_radius_m + c.follow_clearance_m,
+            )
         eta = math.atan2(by, bx)
         if obstacles_xy is not None and len(obstacles_xy):
             eta = clear_heading(eta, obstacles_xy, robot_radius_m + self.cfg.follow_clearance_m)
         dist = max(math.hypot(bx, by), 0.3)
         v_max, w_max = limits
-        c = self.cfg
         if closing and c.rejoin_follow_distance_m > 0.0:
             v = max(v_h, 0.0) + c.rejoin_follow_gain_per_s * (rho - c.rejoin_follow_distance_m)
         else:
@@ -666,6 +772,24 @@ class Footsteps:
             return v, math.copysign(w_max, math.sin(eta) if math.sin(eta) != 0.0 else 1.0)
         w = min(max(2.0 * max(v, 0.3) * math.sin(eta) / dist, -w_max), w_max)
         return v, w
+
+
+    @staticmethod
+    def _step_out(
+        bx: float, by: float, offset_m: float, obstacles_xy: np.ndarray | None, clearance_m: float
+    ) -> tuple[float, float]:
+        """The pursuit point (robot frame) moved ``offset_m`` to the left (negative: right) of
+        the way to it, or half that, whichever first leaves the straight line to it
+        ``clearance_m`` clear of every return; unmoved if neither does."""
+        d = math.hypot(bx, by)
+        if d < 1e-9:
+            return bx, by
+        nx, ny = -by / d, bx / d
+        for f in (1.0, 0.5):
+            cx, cy = bx + f * offset_m * nx, by + f * offset_m * ny
+            if obstacles_xy is None or segment_clear(obstacles_xy, (0.0, 0.0), (cx, cy), clearance_m):
+                return cx, cy
+        return bx, by
 
 
 def slot_obstacles(
@@ -808,6 +932,9 @@ class AdaptiveFormation:
         clusterer: the LiDAR's :class:`agents.avoidance.ScanClusterer` (its scan and the
             person's exclusion radius); None without a LiDAR model (no single file).
         robot_radius_m: the robot's radius.
+        obstacle_tracker: an :class:`agents.tracking.MultiTargetTracker` of the same LiDAR,
+            for ``FormationConfig.rejoin_movers_s`` (it may be the controller's own: a scan
+            already seen is not tracked twice); None: movers count where they are.
     """
 
     def __init__(
@@ -818,7 +945,9 @@ class AdaptiveFormation:
         ctrl_dt_s: float,
         clusterer: Any = None,
         robot_radius_m: float = 0.25,
+        obstacle_tracker: Any = None,
     ) -> None:
+        self.obstacle_tracker = obstacle_tracker
         self.supervisor = supervisor
         self.cfg = supervisor.cfg
         self.rho_d = rho_d_m
@@ -833,6 +962,8 @@ class AdaptiveFormation:
     def reset(self) -> None:
         self.supervisor.reset()
         self.footsteps.reset()
+        if self.obstacle_tracker is not None:
+            self.obstacle_tracker.reset()
         if self.static_returns is not None:
             self.static_returns.reset()
         self._static_key: bytes | None = None
@@ -893,7 +1024,18 @@ class AdaptiveFormation:
                 room_points, near = self._static_pts, self._every_pts
             else:
                 room_points = self.returns(obs, room_person)
-        decision = self.supervisor.update(zeta, u_h, room_points, room_person, near)
+        movers = None
+        tracker = self.obstacle_tracker
+        if (
+            tracker is not None
+            and room_points is not None
+            and robot_pose_odom is not None
+            and self.cfg.uses_movers
+        ):
+            px, py, _ = EmtmPose.decode(obs["emtm_pose"])
+            tracks = tracker.update(t_s, obs["lidar_ranges"], robot_pose_odom, (float(px), float(py)))
+            movers = tracks_in_robot_frame(tracks, t_s, robot_pose_odom) if tracks else None
+        decision = self.supervisor.update(zeta, u_h, room_points, room_person, near, movers)
         restart = self._follow(decision.alpha_d_rad, zeta[1])
         self.n_steps += 1
         self.last = FormationStep(decision, self.alpha_d, restart, room_person)

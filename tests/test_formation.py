@@ -441,7 +441,8 @@ def test_a_passer_by_in_the_open_is_no_doorway():
     """SideBySideFrontal-v0 seed 1027: people walk head-on past the pair in the open. With the
     static filter the adaptive expert stays beside the person on its side all episode;
     slot-testing every return it changed side and fell into single file for the walkers
-    (3 single files in the measured run)."""
+    (measured: 1 single file and 4 side switches; 3 single files before the rejoin watched
+    the movers, which holds it in single file until the walkers are past)."""
     def run(static_filter):
         env = gym.make("SideBySideFrontal-v0")
         f = env.unwrapped.cfg
@@ -461,7 +462,7 @@ def test_a_passer_by_in_the_open_is_no_doorway():
     assert filtered.events == [] and not info["collision"] and not info["person_lost"]
     every, _ = run(False)
     modes = [m for _, m, _ in every.events]
-    assert modes.count("single-file") >= 2 and modes.count("switch") >= 3, every.events
+    assert modes.count("single-file") >= 1 and modes.count("switch") >= 3, every.events
 
 
 def test_clear_heading_turns_away_from_a_jamb_and_matches_a_dense_search():

@@ -183,15 +183,6 @@ class MpcPolicy:
             self._m0 = m0
             self.qp_layout = (a.copy(), mask)  # A's constant part and what may change
             self.qp = make_qp(c, a, a_mask=mask)
-        if supervisor is not None:
-            self.formation = AdaptiveFormation(
-                supervisor,
-                rho_d_m,
-                alpha_d_rad,
-                ctrl_dt_s,
-                self._clusterer if self.safety is not None else None,
-                robot_radius_m,
-            )
         #: Where the person is taken to be while their estimate is lost (with a formation).
         self.lost_person: LostPersonPredictor | None = None
         if supervisor is not None:
@@ -202,8 +193,16 @@ class MpcPolicy:
                     person_radius_m, mount_pose=lidar_mount_pose,
                 )
             self.lost_person = LostPersonPredictor(supervisor.cfg.reacquire_s, scan)
-        needs_tracks = (safety is not None and safety.predict_motion) or (
-            shield is not None and shield.predict_motion
+        # The formation's rejoin watches movers only where it judges the slot (a LiDAR model).
+        formation_movers = (
+            supervisor is not None
+            and supervisor.cfg.uses_movers
+            and self.safety is not None
+        )
+        needs_tracks = (
+            (safety is not None and safety.predict_motion)
+            or (shield is not None and shield.predict_motion)
+            or formation_movers
         )
         if needs_tracks and obstacle_tracker is None:
             from agents.tracking import MultiTargetTracker, TrackerConfig
@@ -213,6 +212,16 @@ class MpcPolicy:
                 TrackerConfig(pair_legs=spec.legs), spec.lidar_mount_pose,
             )
         self.obstacle_tracker = obstacle_tracker
+        if supervisor is not None:
+            self.formation = AdaptiveFormation(
+                supervisor,
+                rho_d_m,
+                alpha_d_rad,
+                ctrl_dt_s,
+                self._clusterer if self.safety is not None else None,
+                robot_radius_m,
+                obstacle_tracker if formation_movers else None,
+            )
         self._robot_pose_odom: tuple[float, float, float] | None = None
         self.shield: BrakingShield | None = None
         if shield is not None:
@@ -385,7 +394,7 @@ class MpcPolicy:
                 v, w = fs.command(
                     self._robot_pose_odom, u_h[0], zeta[0], self._u_max,
                     None if person is None else self.formation.returns(obs, person),
-                    self.r_robot, decision.closing,
+                    self.r_robot, decision.closing, decision.closing_side_rad,
                 )
                 out = self._finish(self._toward(v, w), (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # beside again: the MPC starts from the twist
