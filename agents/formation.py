@@ -933,8 +933,8 @@ class AdaptiveFormation:
             person's exclusion radius); None without a LiDAR model (no single file).
         robot_radius_m: the robot's radius.
         obstacle_tracker: an :class:`agents.tracking.MultiTargetTracker` of the same LiDAR,
-            for ``FormationConfig.rejoin_movers_s`` (it may be the controller's own: a scan
-            already seen is not tracked twice); None: movers count where they are.
+            for ``FormationConfig.rejoin_movers_s``: its own (it runs only in single file,
+            reset on entering it); None: movers count where they are.
     """
 
     def __init__(
@@ -964,6 +964,7 @@ class AdaptiveFormation:
         self.footsteps.reset()
         if self.obstacle_tracker is not None:
             self.obstacle_tracker.reset()
+        self._tracking = False
         if self.static_returns is not None:
             self.static_returns.reset()
         self._static_key: bytes | None = None
@@ -1026,15 +1027,22 @@ class AdaptiveFormation:
                 room_points = self.returns(obs, room_person)
         movers = None
         tracker = self.obstacle_tracker
+        in_file = self.supervisor.mode == "single-file"
         if (
             tracker is not None
+            and in_file
             and room_points is not None
             and robot_pose_odom is not None
-            and self.cfg.uses_movers
         ):
+            # Tracked only in single file (the rejoin is the only reader), from scratch each
+            # time: a fresh tracker, not tracks coasted over the steps beside the person.
+            if not self._tracking:
+                tracker.reset()
+                self._tracking = True
             px, py, _ = EmtmPose.decode(obs["emtm_pose"])
             tracks = tracker.update(t_s, obs["lidar_ranges"], robot_pose_odom, (float(px), float(py)))
             movers = tracks_in_robot_frame(tracks, t_s, robot_pose_odom) if tracks else None
+        self._tracking = self._tracking and in_file
         decision = self.supervisor.update(zeta, u_h, room_points, room_person, near, movers)
         restart = self._follow(decision.alpha_d_rad, zeta[1])
         self.n_steps += 1

@@ -564,6 +564,140 @@ def test_closing_up_and_swinging_out_to_rejoin():
     assert abs(wrap_angle(af.alpha_d + HALF_PI)) == pytest.approx(c.side_change_rate_radps * DT)
 
 
+def test_movers_clear_matches_dense_sampling_of_each_mover_walked_on():
+    """Each mover walked on at its velocity against the slot segment at the same times
+    (the person on the walk model's arc), distances by dense sampling; slow rows ignored."""
+    from agents.formation import movers_clear
+
+    rng = np.random.default_rng(11)
+    person, u_h, times = (0.5, -0.3, 0.4), (1.0, 0.6), np.array([0.0, 0.5, 1.0, 1.5, 2.0])
+    checked = 0
+    for _ in range(300):
+        m = np.column_stack([
+            rng.uniform(-3.0, 4.0, size=(3, 2)), rng.uniform(-1.5, 1.5, size=(3, 2)),
+            rng.uniform(0.1, 0.4, size=3), np.zeros(3),
+        ])
+        fast = np.hypot(m[:, 2], m[:, 3]) > 0.3
+        margin = math.inf  # the smallest surface distance minus the clearance, fast rows only
+        for t in times:
+            th = person[2] + u_h[1] * t
+            hx = person[0] + u_h[0] / u_h[1] * (math.sin(th) - math.sin(person[2]))
+            hy = person[1] - u_h[0] / u_h[1] * (math.cos(th) - math.cos(person[2]))
+            sx, sy = hx + math.cos(th + HALF_PI), hy + math.sin(th + HALF_PI)
+            for row in m[fast]:
+                at = np.array([[row[0] + row[2] * t, row[1] + row[3] * t]])
+                margin = min(margin, _brute_distance(at, (hx, hy), (sx, sy)) - row[4] - 0.3)
+        if abs(margin) > 2e-3:
+            checked += 1
+            assert movers_clear(m, person, u_h, 1.0, HALF_PI, 0.3, times, 0.3) == (margin > 0)
+    assert checked > 250
+    assert movers_clear(np.zeros((0, 6)), person, u_h, 1.0, HALF_PI, 0.3, times)
+    # A walker standing on the slot is no mover (the scan's returns hold it); walking, it is.
+    on_slot = np.array([[0.5 - math.sin(0.4), -0.3 + math.cos(0.4), 0.0, 0.0, 0.25, 0.0]])
+    assert movers_clear(on_slot, person, u_h, 1.0, HALF_PI, 0.3, times, 0.3)
+    on_slot[0, 2] = 0.5
+    assert not movers_clear(on_slot, person, u_h, 1.0, HALF_PI, 0.3, times, 0.3)
+
+
+def test_the_rejoin_waits_for_someone_coming_down_the_way_to_pass():
+    """In single file with the left side fitting (a wall 0.5 m right of the person closes
+    the other) and the robot clear: a walker 4 m ahead coming at 1.3 m/s along the slot's
+    line holds the rejoin (the slot 3 s ahead is where they will be); once they are past
+    and walking away it rejoins at once. Without the movers check (rejoin_movers_s = 0) it
+    rejoins with them still coming."""
+    person = (1.0, 0.0, 0.0)
+    coming = np.array([[5.0, 1.0, -1.3, 0.0, 0.25, 0.1]])
+    past = np.array([[-0.5, 1.0, -1.3, 0.0, 0.25, 0.1]])
+    wall = np.column_stack([np.linspace(-2.0, 6.0, 81), np.full(81, -0.5)])
+    nothing = np.zeros((0, 2))  # nothing near the robot itself
+
+    def run(cfg_kw, movers):
+        s = _sup(**cfg_kw)
+        s.mode, s.alpha_d, s._side_before = "single-file", math.pi, HALF_PI
+        modes = []
+        for k in range(2 * s.rejoin_steps):
+            d = s.update((1.0, math.pi, 0.0), (1.0, 0.0), wall, person, nothing, movers(k))
+            modes.append(d.mode)
+            if d.mode == "single-file":
+                assert d.closing and d.closing_side_rad == HALF_PI
+            else:
+                assert d.alpha_d_rad == HALF_PI
+        return s, modes
+
+    s, modes = run({}, lambda k: coming)
+    assert modes == ["single-file"] * len(modes)
+    s, modes = run({}, lambda k: coming if k < s.rejoin_steps + 4 else past)
+    assert modes.index("side") == s.rejoin_steps + 4  # the first step they are past
+    _, modes = run({"rejoin_movers_s": 0.0}, lambda k: coming)
+    assert modes.index("side") == s.rejoin_steps - 1
+
+
+def test_closing_up_steps_out_towards_the_side_where_there_is_room():
+    """While a side fits again, the single-file pursuit point moves rejoin_step_out_m
+    towards it (left: the robot turns left), half that where the full step would pass a
+    return nearer than the robot's radius + follow_clearance_m, none where neither fits;
+    not closing, it follows the footsteps straight."""
+    from agents.formation import Footsteps
+
+    c = FormationConfig()
+    fs = Footsteps(c)
+    for k in range(20):
+        fs.extend((0.1 * k, 0.0, 0.0))
+    pose, limits = (0.5, 0.0, 0.0), (1.5, 2.0)
+    tx, ty = fs.target((0.5, 0.0))
+    bx, by = tx - 0.5, ty
+    assert by == pytest.approx(0.0)
+    r = 0.25 + c.follow_clearance_m
+    free = np.zeros((0, 2))
+    assert Footsteps._step_out(bx, by, 0.4, free, r) == pytest.approx((bx, 0.4))
+    assert Footsteps._step_out(bx, by, -0.4, free, r) == pytest.approx((bx, -0.4))
+    # A return 0.7 m left of the straight line's end: the full step ends 0.3 m from it (less
+    # than r = 0.4 m), half of it 0.5 m.
+    post = np.array([[bx, 0.7]])
+    assert Footsteps._step_out(bx, by, 0.4, post, r) == pytest.approx((bx, 0.2))
+    wall = np.column_stack([np.linspace(0.0, 1.0, 21), np.full(21, 0.3)])
+    assert Footsteps._step_out(bx, by, 0.4, wall, r) == pytest.approx((bx, by))
+    _, w_straight = fs.command(pose, 1.0, 0.8, limits, free, 0.25, closing=False,
+                               closing_side_rad=HALF_PI)
+    _, w_left = fs.command(pose, 1.0, 0.8, limits, free, 0.25, closing=True,
+                           closing_side_rad=HALF_PI)
+    _, w_right = fs.command(pose, 1.0, 0.8, limits, free, 0.25, closing=True,
+                            closing_side_rad=-HALF_PI)
+    assert w_straight == pytest.approx(0.0) and w_left > 0.3 and w_right == pytest.approx(-w_left)
+
+
+def test_in_the_corridor_the_robot_steps_out_of_the_footsteps_and_rejoins():
+    """SideBySideCorridor-v0 seed 1003: the person walks about 0.3 m from the right wall, so
+    a robot in their footsteps is never 0.5 m clear of it; with the rejoin of before
+    (straight behind, no step out, movers where they are) it stayed in single file from
+    t = 9.9 s to the end. Stepping out it rejoins beside the person (measured: at 24.2 s,
+    in formation 26 % -> 52 % of the episode), and nobody is lost or touched."""
+    def run(**kw):
+        env = gym.make("SideBySideCorridor-v0")
+        f = env.unwrapped.cfg
+        sup = FormationSupervisor(
+            FormationConfig(**kw), f.formation.rho_d_m, f.formation.alpha_d_rad, f.ctrl_dt_s,
+            f.robot.radius_m,
+        )
+        pol = make_policy("mpc-adaptive", env, supervisor=sup)
+        obs, _ = env.reset(seed=1003)
+        pol.reset()
+        n = inside = 0
+        while True:
+            obs, _, term, trunc, info = env.step(pol.predict(obs)[0])
+            n += 1
+            inside += info["in_formation"]
+            if term or trunc:
+                break
+        assert not info["collision"] and not info["person_lost"]
+        return [m for _, m, _ in sup.events if m in ("side", "single-file")], inside / n
+
+    before, share_before = run(rejoin_step_out_m=0.0, rejoin_movers_s=0.0)
+    assert before == ["single-file"]
+    now, share_now = run()
+    assert now[:2] == ["single-file", "side"] and share_now > share_before + 0.15
+
+
 class _EmtmBlackout(gym.Wrapper):
     """The EMTM reports LOST from ``t0_s`` for ``span_s`` (the pose frozen at its last valid
     sample, its age growing): a receiver out of range or shielded by metal."""

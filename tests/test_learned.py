@@ -542,23 +542,29 @@ def test_your_own_sb3_model_exports_as_a_bundle_that_acts_like_it(tmp_path):
         export_sb3(object(), env)
 
 
-def test_a_scene_experts_learner_sees_its_decisions_and_a_standalone_featurizer_agrees():
+@pytest.mark.parametrize(
+    "env_id, seed, steps", [("SideBySideDoorway-v0", 1001, 700), ("SideBySideCorridor-v0", 1003, 780)]
+)
+def test_a_scene_experts_learner_sees_its_decisions_and_a_standalone_featurizer_agrees(
+    env_id, seed, steps
+):
     """Features of mpc-adaptive's learner (version 3): the formation block is the expert's
     own decision (mode, side, the bearing it regulates to) and a featurizer on its own, fed
     the same observations, gives the same vector bit for bit, through a doorway where the
-    expert walks in single file."""
+    expert walks in single file, and down a corridor where it rejoins once the people coming
+    the other way (its own tracker's movers) are past."""
     from agents.learned.features import MODES
 
-    env = ExpertLabelWrapper(gym.make("SideBySideDoorway-v0"), expert="mpc-adaptive")
+    env = ExpertLabelWrapper(gym.make(env_id), expert="mpc-adaptive")
     spec = env.feature_spec
     assert spec.version == 3 and spec.formation is not None and spec.tracks == 4
     assert spec.size == 12 + 16 + 12 + 20 + 2 and env.shared_formation
     alone = Featurizer(spec)
     k = 12 + spec.lidar_sectors
-    obs, info = env.reset(seed=1001)
+    obs, info = env.reset(seed=seed)
     alone.reset()
     modes = set()
-    for _ in range(700):
+    for _ in range(steps):
         f = info["features"]
         assert f.shape == (spec.size,) and np.array_equal(f, alone(obs))
         st = env.expert.stats

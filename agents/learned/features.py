@@ -235,18 +235,18 @@ class Featurizer:
             r_robot, r_person = float(spec.robot_radius_m), float(spec.person_radius_m)
             angles = spec.beam_angles()
             mount = spec.lidar_mount_pose or (0.0, 0.0, 0.0)
-        # The expert's LiDAR tracker: for the track block, and for a formation whose rejoin
-        # watches movers (one tracker for both, as the expert has).
-        movers = spec.formation is not None and spec.formation.uses_movers
-        tracker = None
-        if spec.tracks > 0 or movers:
+        # The expert's LiDAR trackers: one for the track block, and the formation's own for a
+        # rejoin that watches movers (it runs in single file only, as the expert's does).
+        if spec.tracks > 0 or (spec.formation is not None and spec.formation.uses_movers):
             from agents.tracking import MultiTargetTracker, TrackerConfig
 
-            tracker = MultiTargetTracker(
-                angles, spec.lidar_max_range_m, TrackerConfig(pair_legs=bool(spec.legs)), mount
-            )
+            def new_tracker() -> MultiTargetTracker:
+                return MultiTargetTracker(
+                    angles, spec.lidar_max_range_m, TrackerConfig(pair_legs=bool(spec.legs)),
+                    mount,
+                )
         if spec.tracks > 0:
-            self.obstacle_tracker = tracker
+            self.obstacle_tracker = new_tracker()
         if spec.formation is not None:
             from agents.avoidance import ScanClusterer
             from agents.formation import AdaptiveFormation, FormationSupervisor
@@ -258,7 +258,7 @@ class Featurizer:
             clusterer = ScanClusterer(angles, spec.lidar_max_range_m, r_person + 0.3, 0.3, mount)
             self.formation = AdaptiveFormation(
                 sup, spec.rho_d_m, spec.alpha_d_rad, spec.ctrl_dt_s, clusterer, r_robot,
-                tracker if movers else None,
+                new_tracker() if spec.formation.uses_movers else None,
             )
         self.reset()
 

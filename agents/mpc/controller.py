@@ -199,18 +199,19 @@ class MpcPolicy:
             and supervisor.cfg.uses_movers
             and self.safety is not None
         )
-        needs_tracks = (
-            (safety is not None and safety.predict_motion)
-            or (shield is not None and shield.predict_motion)
-            or formation_movers
+        needs_tracks = (safety is not None and safety.predict_motion) or (
+            shield is not None and shield.predict_motion
         )
-        if needs_tracks and obstacle_tracker is None:
-            from agents.tracking import MultiTargetTracker, TrackerConfig
+        from agents.tracking import MultiTargetTracker, TrackerConfig
 
-            obstacle_tracker = MultiTargetTracker(
+        def new_tracker() -> MultiTargetTracker:
+            return MultiTargetTracker(
                 spec.require_lidar("the obstacle tracker"), spec.lidar_max_range_m,
                 TrackerConfig(pair_legs=spec.legs), spec.lidar_mount_pose,
             )
+
+        if needs_tracks and obstacle_tracker is None:
+            obstacle_tracker = new_tracker()
         self.obstacle_tracker = obstacle_tracker
         if supervisor is not None:
             self.formation = AdaptiveFormation(
@@ -220,7 +221,7 @@ class MpcPolicy:
                 ctrl_dt_s,
                 self._clusterer if self.safety is not None else None,
                 robot_radius_m,
-                obstacle_tracker if formation_movers else None,
+                new_tracker() if formation_movers else None,  # its own: single file only
             )
         self._robot_pose_odom: tuple[float, float, float] | None = None
         self.shield: BrakingShield | None = None
