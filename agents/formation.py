@@ -22,9 +22,12 @@ Modes (``FormationSupervisor.mode``):
   the controller following their footsteps), and rejoins
   beside them (the configured side first) once a side has fitted for ``rejoin_after_s``
   (the person is out of the narrow place) and the robot can get there: itself
-  ``rejoin_clear_m`` clear of every return and the straight line to that slot clear. While it
-  waits it closes up behind the person (``rejoin_follow_distance_m``), and the side it
-  rejoins swings out at ``rejoin_turn_rate_radps``.
+  ``rejoin_clear_m`` clear of every return, the straight line to that slot clear, and the
+  slot clear of the LiDAR's moving tracks walked on at their velocity for
+  ``rejoin_movers_s`` (someone coming the other way down a corridor). While it waits it
+  closes up behind the person (``rejoin_follow_distance_m``) and steps out of their
+  footsteps towards that side (``rejoin_step_out_m``), and the side it rejoins swings out
+  at ``rejoin_turn_rate_radps``.
 * ``"standstill"``: the person has stood (speed below ``stop_speed_mps``) for
   ``stop_after_s``. The person walking again (above ``walk_speed_mps``) ends it, on the side
   the robot is nearer then.
