@@ -97,9 +97,15 @@ def test_supervisor_config_errors():
         FormationSupervisor(FormationConfig(), 1.0, 0.0, DT)
     with pytest.raises(ConfigError, match="rejoin_timer is one of fits, free; got 'soon'"):
         FormationConfig(rejoin_timer="soon")
-    for name in ("rejoin_follow_distance_m", "rejoin_turn_rate_radps", "rejoin_follow_gain_per_s"):
+    for name in (
+        "rejoin_follow_distance_m", "rejoin_turn_rate_radps", "rejoin_follow_gain_per_s",
+        "rejoin_movers_s", "mover_min_speed_mps", "rejoin_step_out_m",
+    ):
         with pytest.raises(ConfigError, match=name):
             FormationConfig(**{name: -1.0})
+    # 0 turns the movers check off: no tracker is asked for.
+    assert FormationConfig().uses_movers and not FormationConfig(rejoin_movers_s=0.0).uses_movers
+    assert FormationSupervisor(FormationConfig(rejoin_movers_s=0.0), 1.0, HALF_PI, DT).mover_times_s is None
 
 
 def test_decision_metrics_from_a_hand_made_log():
