@@ -118,11 +118,6 @@ class FormationConfig(ConfigBase):
     #: (0: movers count only where they are now).
     rejoin_movers_s: float = 3.0
     mover_min_speed_mps: float = 0.3
-
-    @property
-    def uses_movers(self) -> bool:
-        """Whether the supervisor reads the LiDAR's tracks (it needs a tracker)."""
-        return self.rejoin_movers_s > 0.0
     #: What the rejoin timer counts: "fits", the steps a side has fitted (whether the robot
     #: can get there is asked when the time is up, and every step after: the wait for the
     #: person to be out of the narrow place overlaps the robot's own way out of it); "free",
@@ -165,6 +160,11 @@ class FormationConfig(ConfigBase):
     hold_band_m: float = 0.35
     #: ... turning on the spot to face the person's way at this gain [1/s].
     hold_turn_gain_per_s: float = 2.0
+
+    @property
+    def uses_movers(self) -> bool:
+        """Whether the supervisor reads the LiDAR's tracks (it needs a tracker)."""
+        return self.rejoin_movers_s > 0.0
 
     def __post_init__(self) -> None:
         _positive(
@@ -368,9 +368,7 @@ def _slot_segments(
 def _min_dist2(wx: np.ndarray, wy: np.ndarray, ex: Any, ey: Any, len2: float) -> float:
     """The smallest squared distance of points ``w`` (relative to segments' starts) to the
     segments ``e`` of squared length ``len2`` (broadcast)."""
-    u = np.clip((wx * ex + wy * ey) / len2, 0.0, 1.0)
-    gx, gy = wx - u * ex, wy - u * ey
-    return float(np.min(gx * gx + gy * gy))
+    return float(np.min(_min_dist2_each(wx, wy, ex, ey, len2)))
 
 
 def _min_dist2_each(wx: np.ndarray, wy: np.ndarray, ex: Any, ey: Any, len2: float) -> np.ndarray:
@@ -457,9 +455,12 @@ class FormationSupervisor:
         self.robot_radius_m = robot_radius_m
         n = max(1, round(cfg.lookahead_s / cfg.fit_step_s))
         self.fit_times_s = cfg.fit_step_s * np.arange(n + 1)
-        n_movers = round(cfg.rejoin_movers_s / cfg.fit_step_s)
-        #: The times the slot must stay clear of moving tracks before a rejoin (none: off).
-        self.mover_times_s = cfg.fit_step_s * np.arange(n_movers + 1) if n_movers > 0 else None
+        #: The times the slot must stay clear of moving tracks before a rejoin (None: off).
+        self.mover_times_s = (
+            cfg.fit_step_s * np.arange(math.ceil(cfg.rejoin_movers_s / cfg.fit_step_s - 1e-9) + 1)
+            if cfg.uses_movers
+            else None
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -615,7 +616,7 @@ class FormationSupervisor:
         c = self.cfg
         if len(near) and c.rejoin_clear_m > 0.0:
             own = self.robot_radius_m + c.rejoin_clear_m
-            if len(near) and float(np.min(near[:, 0] ** 2 + near[:, 1] ** 2)) < own * own:
+            if float(np.min(near[:, 0] ** 2 + near[:, 1] ** 2)) < own * own:
                 return False
         if not segment_clear(points, (0.0, 0.0), slot, self.clearance_m):
             return False
@@ -775,7 +776,6 @@ class Footsteps:
             return v, math.copysign(w_max, math.sin(eta) if math.sin(eta) != 0.0 else 1.0)
         w = min(max(2.0 * max(v, 0.3) * math.sin(eta) / dist, -w_max), w_max)
         return v, w
-
 
     @staticmethod
     def _step_out(

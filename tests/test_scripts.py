@@ -237,9 +237,8 @@ def test_the_contract_only_env_has_the_envs_observation_and_info_layout():
 def test_coasting_script_compares_the_prediction_with_the_truth(capsys):
     """eval.coasting on one corridor episode where the EMTM loses the person: a row with
     coasting steps, most of them predicted from the scan, nearer the truth than the straight
-    line (measured: 91 steps, all from the scan, 0.027 m against 0.53 m, medians; seed 1026,
-    used before the rejoin closed up behind the person, now has 44 coasting steps predicted
-    0.56 m off)."""
+    line (measured with the rejoin that steps out: 29 steps, all from the scan, 0.018 m
+    against 0.20 m, medians; before it, 91 steps, 0.027 m against 0.53 m)."""
     from eval import coasting
 
     coasting.main(["--scenes", "SideBySideCorridor-v0", "--seeds", "1", "--first-seed", "1008",
