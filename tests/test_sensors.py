@@ -22,6 +22,7 @@ from accompany_gym.sensors import (
 )
 from accompany_gym.sensors.base import SampleClock
 from accompany_gym.sensors.emtm import STATUS_NAMES
+from accompany_gym.sensors.lidar import _NO_DRAWS, _finish_kernel, finish_scan_numpy
 
 
 def _emtm(seed=0, **kw):
@@ -193,6 +194,36 @@ def test_compiled_raycaster_gives_the_numpy_ranges_bit_for_bit(num_beams):
     assert kinds["one disc"] >= 100 and kinds["inside a disc"] >= 5
     assert kinds["hits"] > 0.2 * 600 * num_beams
 
+
+
+def test_compiled_scan_finishing_gives_the_numpy_scan_bit_for_bit():
+    """The sensor turns true ranges into a REP 117 scan (noise, no return past the maximum,
+    too close before and after the noise, dropouts) in one compiled loop; its scans are the
+    numpy reference's to the last bit, each code exercised, with noise and dropouts on or off."""
+    rng = np.random.default_rng(11)
+    seen = {"+inf": 0, "-inf": 0, "nan": 0, "noise pushed past max": 0, "noise pushed close": 0}
+    for trial in range(400):
+        b = int(rng.integers(1, 80))
+        true = rng.uniform(0.0, 8.3, b)
+        true[rng.random(b) < 0.2] = np.inf
+        true[rng.random(b) < 0.1] = rng.uniform(0.04, 0.06)  # about min_range_m
+        true[rng.random(b) < 0.1] = rng.uniform(7.95, 8.05)  # about max_range_m
+        noisy, dropping = trial % 4 in (0, 1), trial % 4 in (0, 2)
+        noise = rng.standard_normal(b) if noisy else _NO_DRAWS
+        drops = rng.random(b) if dropping else _NO_DRAWS
+        args = (noise, 0.05, drops, 0.1, 0.05, 8.0)
+        ref, ours = true.copy(), true.copy()
+        finish_scan_numpy(ref, *args)
+        _finish_kernel(ours, *args)
+        assert ours.tobytes() == ref.tobytes(), trial
+        seen["+inf"] += int(np.isposinf(ref).sum())
+        seen["-inf"] += int(np.isneginf(ref).sum())
+        seen["nan"] += int(np.isnan(ref).sum())
+        if noisy:
+            moved = true + 0.05 * noise
+            seen["noise pushed past max"] += int(((true <= 8.0) & (moved > 8.0)).sum())
+            seen["noise pushed close"] += int(((true >= 0.05) & (moved < 0.05)).sum())
+    assert min(seen.values()) >= 20, seen
 
 def test_lidar_noise_dropout_and_rep117():
     cfg = LidarConfig(num_beams=360, range_noise_std_m=0.02, dropout_prob=0.05, max_range_m=8.0)

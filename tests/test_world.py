@@ -105,6 +105,76 @@ def test_moving_obstacle_shuttles():
     assert body_x == pytest.approx(xs[-1], abs=1e-9)
 
 
+
+class _PublicApi:
+    """The Chipmunk calls ``World.step`` makes through pymunk's binding, made through pymunk's
+    public properties and ``Space.step`` instead."""
+
+    def __init__(self, world):
+        bodies = [world.robot_body, world.person_body, *(b for _, b in world.moving_bodies)]
+        self.bodies = {b._body: b for b in bodies}
+        self.space = world.space
+
+    def cpBodySetVelocity(self, ptr, v):
+        self.bodies[ptr].velocity = v
+
+    def cpBodySetAngularVelocity(self, ptr, w):
+        self.bodies[ptr].angular_velocity = w
+
+    def cpBodySetPosition(self, ptr, p):
+        self.bodies[ptr].position = p
+
+    def cpBodyGetPosition(self, ptr):
+        return self.bodies[ptr].position
+
+    def cpBodyGetAngle(self, ptr):
+        return self.bodies[ptr].angle
+
+    def cpSpaceStep(self, ptr, dt):
+        assert ptr == self.space._space
+        self.space.step(dt)
+
+
+def _pushing_scene():
+    """A robot driven at random against a wall, a box, a disc, a shuttling disc and a
+    person walking into it."""
+    obs = ObstacleSet()
+    obs.add_segment(1.5, -3.0, 1.5, 3.0)
+    obs.add_box(0.0, 1.6, 1.0, 1.0, 0.3)
+    obs.add_circle(-1.0, -1.0, 0.4)
+    obs.add_moving_circle((0.0, -0.2), (1.0, 0.0), amp_m=1.2, speed_mps=0.8, r=0.3)
+    person = PersonState(-2.0, 0.0, 0.0, 1.0, 0.0)
+    return World(obs, (0.0, 0.0, 0.0), 0.25, 30.0, person, 0.2), person
+
+
+def test_the_fast_chipmunk_calls_move_the_world_as_the_public_api_does(monkeypatch):
+    """``World.step`` sets and reads the bodies and steps the space through pymunk's cffi
+    binding; the same episode through the public properties gives the same poses and
+    distances to the last bit (contacts with every kind of obstacle and the person on the
+    way)."""
+    import accompany_gym.world.world as world_module
+
+    def run(public):
+        w, p = _pushing_scene()
+        if public:
+            monkeypatch.setattr(world_module, "_cp", _PublicApi(w))
+        rng = np.random.default_rng(3)
+        out, touched = [], 0
+        for _ in range(300):
+            p = PersonState(p.x + 0.6 * DT, p.y, 0.0, 0.6, 0.0)
+            w.step(rng.uniform(-0.5, 1.5), rng.uniform(-2, 2), p, DT)
+            out.append((*w.robot_pose(), w.robot_obstacle_distance(), w.robot_person_distance()))
+            touched += w.robot_obstacle_distance() <= CONTACT_TOLERANCE_M
+        monkeypatch.undo()
+        return np.array(out), touched, w
+
+    fast, touched, w = run(public=False)
+    public, _, _ = run(public=True)
+    assert touched > 10  # the robot did push against obstacles
+    assert fast.tobytes() == public.tobytes()
+    body = w.robot_body.position  # the body itself where the world says the robot is
+    assert (body.x, body.y) == w.robot_pose()[:2]
+
 def test_drive_limits_and_delay():
     cfg = RobotConfig(
         max_speed_mps=1.5, max_turn_rate_radps=2.0, max_accel_mps2=3.0, max_angular_accel_radps2=6.0

@@ -130,6 +130,65 @@ def _cast_kernel(
         out[i] = inf if best > rmax else best
 
 
+#: No draws (noise or dropouts off): what the finishing kernel gets instead.
+_NO_DRAWS = np.empty(0)
+
+
+def finish_scan_numpy(
+    ranges: np.ndarray,
+    noise: np.ndarray,
+    noise_std_m: float,
+    drops: np.ndarray,
+    dropout_prob: float,
+    min_range_m: float,
+    max_range_m: float,
+) -> None:
+    """True ranges (B,) -> a REP 117 scan, in place, in numpy (the reference of
+    :func:`_finish_kernel`, which the sensor runs).
+
+    ``noise``: standard normals (B,) or empty (no noise); ``drops``: uniforms (B,) or empty (no
+    dropouts). Too close is decided on the true range and again after the noise (-inf); a noisy
+    range past ``max_range_m`` is no return (+inf); a beam whose uniform is below
+    ``dropout_prob`` is invalid (NaN)."""
+    too_close = ranges < min_range_m
+    if len(noise):
+        ranges += noise_std_m * noise
+        ranges[ranges > max_range_m] = np.inf
+        too_close |= ranges < min_range_m
+    if len(drops):
+        ranges[drops < dropout_prob] = np.nan
+    ranges[too_close] = -np.inf
+
+
+@njit(cache=True)
+def _finish_kernel(
+    ranges: np.ndarray,
+    noise: np.ndarray,
+    noise_std_m: float,
+    drops: np.ndarray,
+    dropout_prob: float,
+    min_range_m: float,
+    max_range_m: float,
+) -> None:
+    """:func:`finish_scan_numpy` as one loop, the same operations per beam (bit for bit, a
+    test)."""
+    has_noise = noise.shape[0] > 0
+    has_drops = drops.shape[0] > 0
+    for i in range(ranges.shape[0]):
+        r = ranges[i]
+        close = r < min_range_m
+        if has_noise:
+            r = r + noise_std_m * noise[i]
+            if r > max_range_m:
+                r = np.inf
+            close = close or r < min_range_m
+        if has_drops and drops[i] < dropout_prob:
+            r = np.nan
+        if close:
+            r = -np.inf
+        ranges[i] = r
+
+
 class RayCaster:
     """Casts a fixed fan of beams from a pose against discs and segments.
 
@@ -267,14 +326,13 @@ class LidarSensor:
             else robot_pose
         )
         ranges = self.caster.cast(pose, centres, radii, segments)
-        too_close = ranges < cfg.min_range_m  # decided on the true range, before noise
-        if cfg.range_noise_std_m > 0:
-            ranges += cfg.range_noise_std_m * self.rng.standard_normal(ranges.shape)
-            ranges[ranges > cfg.max_range_m] = np.inf
-            too_close |= ranges < cfg.min_range_m
-        if cfg.dropout_prob > 0:
-            ranges[self.rng.random(ranges.shape) < cfg.dropout_prob] = np.nan
-        ranges[too_close] = -np.inf
+        # The draws in this order (noise, then dropouts) whatever the finishing runs on.
+        noise = self.rng.standard_normal(ranges.shape) if cfg.range_noise_std_m > 0 else _NO_DRAWS
+        drops = self.rng.random(ranges.shape) if cfg.dropout_prob > 0 else _NO_DRAWS
+        _finish_kernel(
+            ranges, noise, cfg.range_noise_std_m, drops, cfg.dropout_prob,
+            cfg.min_range_m, cfg.max_range_m,
+        )
         return LidarScan(ranges, t)
 
     def update(

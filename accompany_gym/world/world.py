@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 import pymunk
+from pymunk import _chipmunk
 
 from accompany_gym.geometry import unicycle_chord, wrap_angle
 from accompany_gym.humans.base import PersonState
@@ -28,9 +29,12 @@ from accompany_gym.world.obstacles import ObstacleSet
 #: Surface distance at or below which two bodies count as touching [m].
 CONTACT_TOLERANCE_M = 1e-3
 
-# pymunk 7 wraps attribute assignment in a typo check that costs time on every call; the hot
-# path assigns through the descriptors directly (same effect, no check).
-_set = object.__setattr__
+# The hot path calls Chipmunk through pymunk's cffi binding, as pymunk's own properties do
+# (``Body.velocity = v`` is ``lib.cpBodySetVelocity(body._body, v)`` behind a typo check and an
+# assert; ``Space.step`` adds its bookkeeping for callbacks and deferred adds, which this world
+# never has after its first step): the same calls, the same numbers, about a microsecond less
+# each. tests/test_world.py checks them against the public properties. pymunk is pinned < 8.
+_cp = _chipmunk.lib
 
 CAT_ROBOT = 0b0001
 CAT_PERSON = 0b0010
@@ -75,14 +79,6 @@ class World:
         space.add(body, shape)
         self.robot_body = body
         self._robot_pose = (float(robot_pose[0]), float(robot_pose[1]), wrap_angle(robot_pose[2]))
-        self._obstacle_distance = obstacles.min_distance(
-            robot_pose[0], robot_pose[1], robot_radius_m
-        )
-        self._person_distance = (
-            math.hypot(robot_pose[0] - person.x, robot_pose[1] - person.y)
-            - robot_radius_m
-            - person_radius_m
-        )
         self._obstacle_distance = obstacles.min_distance(
             robot_pose[0], robot_pose[1], robot_radius_m
         )
@@ -141,11 +137,6 @@ class World:
         """The robot's axle pose ``(x, y, yaw)``, read from the physics after each step."""
         return self._robot_pose
 
-    def _read_robot_pose(self) -> None:
-        b = self.robot_body
-        p = b.position
-        self._robot_pose = (p.x, p.y, wrap_angle(b.angle))
-
     def robot_obstacle_distance(self) -> float:
         """Surface distance from the robot to the nearest obstacle [m] after the last step
         (0 when touching, inf when there are no obstacles)."""
@@ -170,13 +161,14 @@ class World:
         ``driven_next`` (K, 2)."""
         b = self.robot_body
         chord, mid = unicycle_chord(self._robot_pose[2], v, w, dt)
-        _set(b, "velocity", (chord / dt * math.cos(mid), chord / dt * math.sin(mid)))
-        _set(b, "angular_velocity", w)
+        speed = chord / dt
+        _cp.cpBodySetVelocity(b._body, (speed * math.cos(mid), speed * math.sin(mid)))
+        _cp.cpBodySetAngularVelocity(b._body, w)
 
-        pb = self.person_body
+        pb = self.person_body._body
         cur = self.person
-        _set(pb, "position", (cur.x, cur.y))
-        _set(pb, "velocity", ((person_next.x - cur.x) / dt, (person_next.y - cur.y) / dt))
+        _cp.cpBodySetPosition(pb, (cur.x, cur.y))
+        _cp.cpBodySetVelocity(pb, ((person_next.x - cur.x) / dt, (person_next.y - cur.y) / dt))
 
         t_next = self.t + dt
         if self._driven_idx is not None:
@@ -185,15 +177,26 @@ class World:
             self.obstacles.move_driven(self._driven_idx, driven_next)
         if self.moving_bodies:
             obs = self.obstacles
+            circles = obs.circle_list()
             for i, mb in self.moving_bodies:
-                x0, y0 = float(obs.centres[i, 0]), float(obs.centres[i, 1])
+                x0, y0, _ = circles[i]
                 x1, y1 = obs.shuttle_position(i, t_next)
-                _set(mb, "position", (x0, y0))
-                _set(mb, "velocity", ((x1 - x0) / dt, (y1 - y0) / dt))
+                _cp.cpBodySetPosition(mb._body, (x0, y0))
+                _cp.cpBodySetVelocity(mb._body, ((x1 - x0) / dt, (y1 - y0) / dt))
                 obs.move_circle(i, x1, y1)
 
-        self.space.step(dt)
-        self._read_robot_pose()
+        space = self.space
+        if (
+            space._bodies_to_check
+            or space._add_later
+            or space._remove_later
+            or space._post_step_callbacks
+        ):
+            space.step(dt)  # the first step checks the bodies; nothing else defers work
+        else:
+            _cp.cpSpaceStep(space._space, dt)
+        p = _cp.cpBodyGetPosition(b._body)
+        self._robot_pose = (p.x, p.y, wrap_angle(_cp.cpBodyGetAngle(b._body)))
         self._resolve_penetration(person_next)
         self.person = person_next
         self.t = t_next
@@ -227,7 +230,7 @@ class World:
         self._obstacle_distance = max(d_obs, 0.0)
         self._person_distance = max(-pen, 0.0)
         if moved:
-            _set(self.robot_body, "position", (x, y))
+            _cp.cpBodySetPosition(self.robot_body._body, (x, y))
             self._robot_pose = (x, y, yaw)
 
     def lidar_circles(self) -> tuple[np.ndarray, np.ndarray]:
