@@ -34,7 +34,7 @@ import numpy as np
 from gymnasium import spaces
 
 from accompany_gym.config import EnvConfig
-from accompany_gym.sensors.emtm import LOST, EmtmReading
+from accompany_gym.sensors.emtm import LOST, TRACKING, UNCERTAIN, EmtmReading
 
 NUM_NEAREST_OBSTACLES = 4
 
@@ -249,31 +249,36 @@ def encode_scan(ranges: np.ndarray, max_range_m: float) -> np.ndarray:
     return out.astype(np.float32)
 
 
-def encode_emtm(
+def emtm_fields(
     latest: EmtmReading | None,
     last_valid: EmtmReading | None,
     t: float,
     layout: ObservationLayout,
-) -> tuple[np.ndarray, np.ndarray]:
-    """EMTM readings -> (``emtm_pose``, ``emtm_status``) float32 arrays."""
-    # The one-hot flags sit at the status codes (TRACKING, UNCERTAIN, LOST = 0, 1, 2).
-    flags = [0.0, 0.0, 0.0]
-    flags[LOST if latest is None else latest.status] = 1.0
+) -> tuple[float, ...]:
+    """EMTM readings -> the 8 numbers of ``emtm_pose`` then ``emtm_status``, in their order
+    (:class:`EmtmPose`, :class:`EmtmStatus`), as Python floats."""
+    status = LOST if latest is None else latest.status
     quality = 0.0 if latest is None else latest.quality
-    r = layout.emtm_max_range_m + 1.0
     if last_valid is None:
-        pose = EmtmPose(0.0, 0.0, 0.0)
+        x = y = yaw = 0.0
         age = layout.max_age_s
     else:
-        pose = EmtmPose(
-            min(max(last_valid.x_m, -r), r),
-            min(max(last_valid.y_m, -r), r),
-            # float32 rounding of a yaw near pi could step just outside [-pi, pi].
-            min(max(last_valid.yaw_rad, -_PI_F32), _PI_F32),
-        )
+        r = layout.emtm_max_range_m + 1.0
+        x = min(max(last_valid.x_m, -r), r)
+        y = min(max(last_valid.y_m, -r), r)
+        # float32 rounding of a yaw near pi could step just outside [-pi, pi].
+        yaw = min(max(last_valid.yaw_rad, -_PI_F32), _PI_F32)
         age = sample_age(t, last_valid.t_sample_s, layout.max_age_s)
-    status = EmtmStatus(flags[0], flags[1], flags[2], quality, age)
-    return np.array(pose, np.float32), np.array(status, np.float32)
+    return (
+        x,
+        y,
+        yaw,
+        1.0 if status == TRACKING else 0.0,
+        1.0 if status == UNCERTAIN else 0.0,
+        1.0 if status == LOST else 0.0,
+        quality,
+        age,
+    )
 
 
 def sensor_observation(
@@ -295,17 +300,25 @@ def sensor_observation(
         scan_ranges: the newest scan, already :func:`encode_scan`-ed (float32, (num_beams,)).
         scan_t: when that scan was taken [s].
         odom_twist: measured ``(v [m/s], w [rad/s])``.
+
+    The small entries are views of one float32 array made fresh for each call (one
+    conversion instead of four; no two entries share an element, no two calls an array).
     """
-    pose, status = encode_emtm(emtm_latest, emtm_last_valid, t, layout)
-    age = sample_age(t, scan_t, layout.max_age_s)
     v_lim, w_lim = layout.twist_limits
     v, w = float(odom_twist[0]), float(odom_twist[1])
-    return {
-        "emtm_pose": pose,
-        "emtm_status": status,
-        "lidar_ranges": scan_ranges.copy(),
-        "lidar_age": np.array([age], np.float32),
-        "odom_twist": np.array(
-            [min(max(v, -v_lim), v_lim), min(max(w, -w_lim), w_lim)], np.float32
+    small = np.array(
+        (
+            *emtm_fields(emtm_latest, emtm_last_valid, t, layout),
+            sample_age(t, scan_t, layout.max_age_s),
+            min(max(v, -v_lim), v_lim),
+            min(max(w, -w_lim), w_lim),
         ),
+        np.float32,
+    )
+    return {
+        "emtm_pose": small[0:3],
+        "emtm_status": small[3:8],
+        "lidar_ranges": scan_ranges.copy(),
+        "lidar_age": small[8:9],
+        "odom_twist": small[9:11],
     }

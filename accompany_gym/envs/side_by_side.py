@@ -565,15 +565,34 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         success = (
             not self.had_collision
         ) and self.steps_in_formation >= self.cfg.success_fraction * steps
+        # The vectors are views of one float64 array made fresh each step (one conversion
+        # instead of nine; no two share an element).
+        drive = self.drive
+        vec = np.array(
+            (
+                *state.zeta,
+                *state.zeta_desired,
+                *state.zeta_error,
+                person.v,
+                person.w,
+                *person.pose,
+                drive.v,
+                drive.w,
+                *state.robot_pose,
+                *state.u_desired,
+                *state.bystander_closing_mps,
+            ),
+            np.float64,
+        )
         return {
-            "zeta": np.array(state.zeta),
-            "zeta_desired": np.array(state.zeta_desired),
-            "zeta_error": np.array(state.zeta_error),
-            "person_velocity": np.array((person.v, person.w)),
-            "person_pose": np.array(person.pose),
-            "robot_velocity": np.array((self.drive.v, self.drive.w)),
-            "robot_pose": np.array(state.robot_pose),
-            "u_desired": np.array(state.u_desired),
+            "zeta": vec[0:3],
+            "zeta_desired": vec[3:6],
+            "zeta_error": vec[6:9],
+            "person_velocity": vec[9:11],
+            "person_pose": vec[11:14],
+            "robot_velocity": vec[14:16],
+            "robot_pose": vec[16:19],
+            "u_desired": vec[19:21],
             "min_obstacle_distance_m": float(state.min_obstacle_distance_m),
             "person_distance_m": float(state.person_distance_m),
             "bystander_distance_m": float(state.bystander_distance_m),
@@ -583,7 +602,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "collision_with": state.collision,
             "collision_mover": state.collision_mover,
             "bystander_between": bool(state.bystander_between),
-            "bystander_closing_mps": np.array(state.bystander_closing_mps),
+            "bystander_closing_mps": vec[21:23],
             "person_lost": bool(state.person_lost),
             "in_formation": bool(state.in_formation),
             "reward_terms": reward_terms,
