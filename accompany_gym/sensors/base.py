@@ -8,7 +8,7 @@ the sensor at time ``t`` gives the newest visible sample and its age ``t - t_s``
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Generic, TypeVar
 
 import numpy as np
@@ -53,9 +53,11 @@ class SampleClock(Generic[R]):
         self.latest = reading
         self.latest_t = t_sample
 
-    def release(self, t: float) -> list[R]:
+    def release(self, t: float) -> Sequence[R]:
         """Readings that became visible by ``t`` since the last call, oldest first."""
         pending = self.pending
+        if not pending or pending[0][0] > t + _EPS_T:
+            return ()  # most control steps: nothing new
         out = []
         while pending and pending[0][0] <= t + _EPS_T:
             _, ts, reading = pending.popleft()
@@ -83,23 +85,24 @@ class NoiseStream:
     def __init__(self, rng: np.random.Generator, block: int = 4096) -> None:
         self.rng = rng
         self.block = block
-        self._normals = rng.standard_normal(block)
-        self._uniforms = rng.random(block)
+        # Python lists: indexing one is faster than indexing an array and converting.
+        self._normals: list[float] = rng.standard_normal(block).tolist()
+        self._uniforms: list[float] = rng.random(block).tolist()
         self._i_n = 0
         self._i_u = 0
 
     def normal(self) -> float:
-        if self._i_n >= self.block:
-            self._normals = self.rng.standard_normal(self.block)
-            self._i_n = 0
-        x = self._normals[self._i_n]
-        self._i_n += 1
-        return float(x)
+        i = self._i_n
+        if i >= self.block:
+            self._normals = self.rng.standard_normal(self.block).tolist()
+            i = 0
+        self._i_n = i + 1
+        return self._normals[i]
 
     def uniform(self) -> float:
-        if self._i_u >= self.block:
-            self._uniforms = self.rng.random(self.block)
-            self._i_u = 0
-        x = self._uniforms[self._i_u]
-        self._i_u += 1
-        return float(x)
+        i = self._i_u
+        if i >= self.block:
+            self._uniforms = self.rng.random(self.block).tolist()
+            i = 0
+        self._i_u = i + 1
+        return self._uniforms[i]
