@@ -117,6 +117,24 @@ def _mpc_config(name: str) -> Any:
     return MpcConfig()
 
 
+def _safety_config(name: str) -> Any:
+    """The SafetyConfig a robust ``make_policy`` name uses (before any ``safety=`` override).
+
+    ``mpc-track`` predicts every LiDAR track over the horizon with a radius growing with the
+    velocity's uncertainty. The scene expert predicts only the tracks that cross its heading
+    (steeper than 45 degrees), at their velocity, with no growth: among people walking the
+    other way or the same way, predicting them (or growing their radius) made the plan hang
+    back from walkers who step aside anyway, while a mover crossing the pair's path is what
+    braking cannot escape (docs/experiments.md, "Predicting the movers that cross")."""
+    from agents.mpc.safety import SafetyConfig
+
+    if name == "mpc-track":
+        return SafetyConfig(predict_motion=True)
+    if name == "mpc-adaptive":
+        return SafetyConfig(predict_motion=True, uncertainty_sigmas=0.0, predict_crossing_deg=45.0)
+    return SafetyConfig()
+
+
 #: The names with soft safety constraints in the QP.
 _ROBUST = ("mpc-robust", "mpc-ltv", "mpc-track", "mpc-adaptive", "mpc-soft")
 
@@ -130,13 +148,12 @@ def _mpc(name: str) -> Callable[..., Any]:
 
             kwargs.setdefault("avoidance", BehaviouralAvoidance.for_env(env))
         if name in _ROBUST:
-            from agents.mpc.safety import SafetyConfig
             from agents.mpc.shield import ShieldConfig
 
             # With solver="osqp", changing constraint rows slow OSQP down: the robust variant
             # runs it at a looser tolerance and a higher iteration cap (docs/experiments.md).
             # DAQP, the default, ignores eps and solves these exactly.
-            kwargs.setdefault("safety", SafetyConfig(predict_motion=name == "mpc-track"))
+            kwargs.setdefault("safety", _safety_config(name))
             if name != "mpc-soft":
                 kwargs.setdefault("shield", ShieldConfig())
         if name == "mpc-adaptive" and "supervisor" not in kwargs:

@@ -194,6 +194,9 @@ def test_recover_rate_asks_for_the_clearance_the_robot_has_plus_a_rate_not_the_w
     assert float(n_side @ -np.array((0.1, -0.3))) + 0.3 * t10 < r_safe
     with pytest.raises(ValueError, match="recover_rate_mps must be >= 0"):
         SafetyConfig(recover_rate_mps=-0.1)
+    for bad in (-1.0, 90.0, 120.0):
+        with pytest.raises(ValueError, match=r"predict_crossing_deg must be in \[0, 90\)"):
+            SafetyConfig(predict_crossing_deg=bad)
 
 
 def test_the_tracking_mpc_estimates_a_moving_obstacles_velocity():
@@ -238,3 +241,61 @@ def test_the_tracking_mpc_estimates_a_moving_obstacles_velocity():
     # (just after the shuttle turns round).
     assert len(errs) > 30
     assert float(np.median(errs)) < 0.2
+
+
+def _fake_track(pose, point_robot, heading_rel_rad, speed_mps, t_s):
+    """A confirmed track at a cluster point given in the robot frame, moving at
+    ``heading_rel_rad`` from the robot's heading (the tracker's fields the MPC reads)."""
+    from types import SimpleNamespace
+
+    from accompany_gym.geometry import body_to_world
+
+    wx, wy = body_to_world(point_robot[0], point_robot[1], *pose)
+    a = pose[2] + heading_rel_rad
+    vx, vy = speed_mps * math.cos(a), speed_mps * math.sin(a)
+    return SimpleNamespace(
+        t_s=t_s, x=np.array([wx, wy, vx, vy]), radius_m=0.3, velocity=(vx, vy),
+        velocity_std_mps=0.05,
+    )
+
+
+@pytest.mark.parametrize("crossing_deg", [None, 0.0])
+def test_the_scene_expert_predicts_only_movers_crossing_its_heading(crossing_deg):
+    """mpc-adaptive gives its soft constraints the velocity of a track that crosses the robot's
+    heading more steeply than ``predict_crossing_deg`` and counts one moving along it
+    (oncoming, or the same way) where it is; with 0 every mover is predicted. No growth of the
+    radius with the velocity's uncertainty."""
+    env = gym.make("SideBySide-v0")
+    kwargs = {}
+    if crossing_deg is not None:
+        kwargs["safety"] = SafetyConfig(predict_motion=True, uncertainty_sigmas=0.0,
+                                        predict_crossing_deg=crossing_deg)
+    policy = make_policy("mpc-adaptive", env, **kwargs)
+    cfg = policy.safety_cfg
+    assert cfg.predict_motion and cfg.uncertainty_sigmas == 0.0
+    limit = cfg.predict_crossing_deg
+    if crossing_deg is None:
+        assert 0.0 < limit < 90.0  # the expert's default
+    obs, _ = env.reset(seed=0)
+    policy.reset(0)
+    pose = (1.0, 2.0, 0.3)  # the robot in the tracks' (odometry) frame
+    t_s = policy.stats.steps * policy.dt
+    cases = [  # point (robot frame), heading from the robot's [deg], predicted?
+        ((2.0, 0.0), 180.0, False),  # oncoming
+        ((-2.0, 0.0), 0.0, False),  # walking the same way
+        ((0.0, 2.0), -90.0, True),  # crossing
+        ((0.0, -2.0), limit + 5.0, True),
+        ((3.0, 1.0), limit - 5.0, False),
+        ((-1.0, 3.0), 180.0 - limit - 5.0, True),
+        ((1.0, -3.0), -(180.0 - limit + 5.0), False),
+    ]
+    tracks = [_fake_track(pose, p, math.radians(h), 0.8, t_s) for p, h, _ in cases]
+    policy._tracks = lambda o: (tracks, pose)
+    motion = policy._obstacle_motion(obs, [p for p, _, _ in cases])
+    for (p, h, predicted), m in zip(cases, motion):
+        if predicted or limit == 0.0:
+            want = (0.8 * math.cos(math.radians(h)), 0.8 * math.sin(math.radians(h)))
+            assert m[:2] == pytest.approx(want, abs=1e-12), (p, h)
+            assert m[2] == 0.05
+        else:
+            assert m == (0.0, 0.0, 0.0), (p, h)

@@ -580,6 +580,11 @@ class MpcPolicy:
                 continue
             v_wx, v_wy = best.velocity
             vx, vy = world_to_body(v_wx, v_wy, 0.0, 0.0, pose[2])  # a direction: rotate only
+            if cfg.predict_crossing_deg > 0.0 and abs(vy) < math.tan(
+                math.radians(cfg.predict_crossing_deg)
+            ) * abs(vx):
+                out.append((0.0, 0.0, 0.0))
+                continue
             out.append((vx, vy, best.velocity_std_mps))
         return out
 

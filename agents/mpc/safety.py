@@ -61,6 +61,9 @@ class SafetyConfig(ConfigBase):
     #: Standard deviations of the velocity added to the safety radius per second ahead.
     uncertainty_sigmas: float = 2.0
     max_inflation_m: float = 0.5
+    #: Only tracks crossing the robot's heading at least this steeply are predicted [deg];
+    #: those moving along it (oncoming, or the same way) count where they are. 0: all.
+    predict_crossing_deg: float = 0.0
     #: Where the robot is already nearer an obstacle than the safety radius (it cut a corner,
     #: or was pushed there), a side row asks for the clearance it has now plus this rate times
     #: the time ahead, up to the radius, instead of the whole radius at once: no plan reaches
@@ -78,6 +81,11 @@ class SafetyConfig(ConfigBase):
                 raise ConfigError(
                     f"SafetyConfig.{name} must be >= 0 (0: off), got {getattr(self, name)!r}"
                 )
+        if not 0.0 <= self.predict_crossing_deg < 90.0:
+            raise ConfigError(
+                "SafetyConfig.predict_crossing_deg must be in [0, 90) degrees (0: every moving "
+                f"track is predicted), got {self.predict_crossing_deg!r}"
+            )
 
 
 class SafetyRows:
