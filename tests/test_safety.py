@@ -299,3 +299,27 @@ def test_the_scene_expert_predicts_only_movers_crossing_its_heading(crossing_deg
             assert m[2] == 0.05
         else:
             assert m == (0.0, 0.0, 0.0), (p, h)
+
+
+def _first_contact(seed, steps, **policy_kwargs):
+    env = gym.make("SideBySide-v0")
+    policy = make_policy("mpc-adaptive", env, **policy_kwargs)
+    obs, _ = env.reset(seed=seed)
+    policy.reset(seed)
+    for k in range(steps):
+        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
+        if info["collision"]:
+            return k, info["collision_with"], info["collision_mover"]
+        if term or trunc:
+            break
+    return None
+
+
+def test_the_scene_expert_lets_a_disc_crossing_its_path_go_by():
+    """`SideBySide-v0` seed 1034: the shuttling disc, which never avoids anybody, crosses the
+    pair's path and hits the robot from the side 6.5 s in while the expert counts it where it
+    is (the motion check off, as before 2026-12-21); predicting it, the expert lets it pass:
+    no contact in the first 20 s."""
+    k, what, mover = _first_contact(1034, 600, safety=SafetyConfig())
+    assert what == "obstacle" and mover == "obstacle" and 150 < k < 250
+    assert _first_contact(1034, 600) is None
