@@ -250,7 +250,7 @@ for _name, _description in (
         "mpc-adaptive",
         "mpc-ltv with the adaptive formation (agents/formation.py): it switches "
         "sides when the person reverses, walks in single file where the pair does not fit and "
-        "stands beside a standing person",
+        "stands beside a standing person; LiDAR tracks crossing its heading predicted",
     ),
     ("mpc-paper", "the paper's MPC: operating point beta_d = 0, K_f = I"),
     ("mpc-bd", "mpc-exact + the paper's behavioural-dynamics avoidance (eqs. 11-13)"),
