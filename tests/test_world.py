@@ -136,8 +136,8 @@ class _PublicApi:
 
 
 def _pushing_scene():
-    """A robot driven at random against a wall, a box, a disc, a shuttling disc and a
-    person walking into it."""
+    """A robot driven at random among a wall, a box, a disc and a shuttling disc, a person
+    walking up behind it."""
     obs = ObstacleSet()
     obs.add_segment(1.5, -3.0, 1.5, 3.0)
     obs.add_box(0.0, 1.6, 1.0, 1.0, 0.3)
@@ -150,8 +150,8 @@ def _pushing_scene():
 def test_the_fast_chipmunk_calls_move_the_world_as_the_public_api_does(monkeypatch):
     """``World.step`` sets and reads the bodies and steps the space through pymunk's cffi
     binding; the same episode through the public properties gives the same poses and
-    distances to the last bit (contacts with every kind of obstacle and the person on the
-    way)."""
+    distances to the last bit (contacts with the wall or the box and with the shuttling disc
+    on the way, the person walking up to 0.03 m of the robot)."""
     import accompany_gym.world.world as world_module
 
     def run(public):
