@@ -163,6 +163,9 @@ class MpcPolicy:
                 ctrl_dt_s,
             )
             self.safety_cfg = safety
+            #: |vy| / |vx| (robot frame) below which a track moves along the heading and is
+            #: not predicted (``SafetyConfig.predict_crossing_deg``; 0: every track is).
+            self._crossing_slope = math.tan(math.radians(safety.predict_crossing_deg))
             self.lidar_angles = np.asarray(lidar_angles, dtype=np.float64)
             self.lidar_max_range = lidar_max_range_m
             self.r_person = person_radius_m
@@ -580,9 +583,7 @@ class MpcPolicy:
                 continue
             v_wx, v_wy = best.velocity
             vx, vy = world_to_body(v_wx, v_wy, 0.0, 0.0, pose[2])  # a direction: rotate only
-            if cfg.predict_crossing_deg > 0.0 and abs(vy) < math.tan(
-                math.radians(cfg.predict_crossing_deg)
-            ) * abs(vx):
+            if abs(vy) < self._crossing_slope * abs(vx):
                 out.append((0.0, 0.0, 0.0))
                 continue
             out.append((vx, vy, best.velocity_std_mps))
