@@ -79,6 +79,109 @@ def test_min_distance_matches_dense_computation():
         )
 
 
+def _push_out_python(obs, x, y, radius, iterations=3, circles=True):
+    """The plain-Python sweeps the compiled :meth:`ObstacleSet.push_out` replaced (with
+    ``math.hypot``): the reference it must reproduce bit for bit."""
+    segs = []
+    for k, (ax, ay, bx, by) in enumerate(obs.segments.tolist()):
+        ex, ey = bx - ax, by - ay
+        len2 = ex * ex + ey * ey
+        segs.append((ax, ay, ex, ey, 1.0 / len2 if len2 > 0 else 0.0, obs.segment_groups[k]))
+    boxes = obs.box_circles.tolist()
+    cl = list(zip(obs.centres[:, 0].tolist(), obs.centres[:, 1].tolist(), obs.radii.tolist()))
+    first = math.inf
+    for sweep in range(iterations):
+        changed = False
+        for cx, cy, r in cl if circles else ():
+            dx, dy = x - cx, y - cy
+            dist = math.hypot(dx, dy)
+            pen = r + radius - dist
+            if sweep == 0 and -pen < first:
+                first = -pen
+            if pen > 0.0:
+                if dist < 1e-12:
+                    dx, dy, dist = 1.0, 0.0, 1.0
+                x += dx / dist * pen
+                y += dy / dist * pen
+                changed = True
+        for ax, ay, ex, ey, inv, group in segs:
+            if group >= 0:
+                bx, by, br = boxes[group]
+                gap = math.hypot(bx - x, by - y) - br - radius
+                if gap >= (first if sweep == 0 and circles else 0.0) or (sweep > 0 and gap >= 0.0):
+                    continue
+            px, py = x - ax, y - ay
+            t = min(max((px * ex + py * ey) * inv, 0.0), 1.0)
+            dx, dy = px - t * ex, py - t * ey
+            dist = math.hypot(dx, dy)
+            pen = radius - dist
+            if sweep == 0 and -pen < first:
+                first = -pen
+            if pen > 0.0:
+                if dist < 1e-12:
+                    dx, dy, dist = -ey, ex, max(math.hypot(ex, ey), 1e-12)
+                x += dx / dist * pen
+                y += dy / dist * pen
+                changed = True
+        if not changed:
+            break
+    return x, y, first
+
+
+def _min_distance_python(obs, x, y, radius):
+    """The plain-Python loop the compiled :meth:`ObstacleSet.min_distance` replaced."""
+    best = math.inf
+    for (cx, cy), r in zip(obs.centres.tolist(), obs.radii.tolist()):
+        best = min(best, math.hypot(cx - x, cy - y) - r)
+    boxes = obs.box_circles.tolist()
+    for k, (ax, ay, bx, by) in enumerate(obs.segments.tolist()):
+        g = obs.segment_groups[k]
+        if g >= 0 and math.hypot(boxes[g][0] - x, boxes[g][1] - y) - boxes[g][2] >= best:
+            continue
+        ex, ey = bx - ax, by - ay
+        len2 = ex * ex + ey * ey
+        px, py = x - ax, y - ay
+        t = min(max((px * ex + py * ey) * (1.0 / len2 if len2 > 0 else 0.0), 0.0), 1.0)
+        best = min(best, math.hypot(px - t * ex, py - t * ey))
+    return best - radius
+
+
+@pytest.mark.parametrize("layout", ["mixed", "corridor", "circles only", "walls only", "empty"])
+def test_the_compiled_sweeps_are_the_python_loops_bit_for_bit(layout):
+    """Push-out and distance on random scenes and points (many overlapping, some at a
+    centre or on a wall exactly: the degenerate normals) against the plain-Python loops with
+    math.hypot, to the bit: the env's episodes did not change when they were compiled."""
+    rng = np.random.default_rng(len(layout))
+    for scene in range(20):
+        obs = ObstacleSet()
+        if layout in ("mixed", "circles only"):
+            for _ in range(rng.integers(1, 12)):
+                obs.add_circle(*rng.uniform(-4, 4, 2), rng.uniform(0.1, 1.0))
+        if layout in ("mixed", "walls only"):
+            for _ in range(rng.integers(1, 4)):
+                obs.add_box(*rng.uniform(-4, 4, 2), *rng.uniform(0.2, 2.0, 2), rng.uniform(-3, 3))
+            obs.add_segment(-5, -5, 5, -5)
+            obs.add_segment(1.0, 1.0, 1.0, 1.0)  # a segment of no length
+        if layout == "corridor":
+            obs.add_segment(-6, -0.6, 6, -0.6)
+            obs.add_segment(-6, 0.6, 6, 0.6)
+            obs.add_circle(0.0, 0.0, 0.3)
+        points = rng.uniform(-5.5, 5.5, (200, 2)).tolist()
+        points += [(float(c[0]), float(c[1])) for c in obs.centres]  # dead centre
+        points += [(-2.0, -5.0), (1.0, 1.0)]  # on a wall; on the point segment
+        for x, y in points:
+            for radius, circles in ((0.25, True), (0.2, False), (0.0, True)):
+                got = obs.push_out(x, y, radius, circles=circles)
+                ref = _push_out_python(obs, x, y, radius, circles=circles)
+                assert got == ref, (layout, scene, x, y, radius, circles, got, ref)
+                assert type(got[0]) is float
+            assert obs.min_distance(x, y, 0.25) == _min_distance_python(obs, x, y, 0.25)
+        # Moved circles are seen where they are now.
+        if obs.num_circles:
+            obs.move_circle(0, 0.5, -0.5)
+            assert obs.push_out(0.6, -0.4, 0.25) == _push_out_python(obs, 0.6, -0.4, 0.25)
+
+
 def test_the_person_pushes_the_robot_and_is_not_pushed():
     person = PersonState(-2.0, 0.0, 0.0, 1.0, 0.0)
     w = _world(person=person)

@@ -15,14 +15,12 @@ per-beam pymunk query costs about 3 us a beam, which is what the benchmark compa
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from numba.core import types
-from numba.extending import intrinsic
 
+from accompany_gym.compiled import fma as _fma
 from accompany_gym.config import LidarConfig
 from accompany_gym.geometry import compose_pose
 from accompany_gym.sensors.base import SampleClock
@@ -31,21 +29,6 @@ from accompany_gym.sensors.base import SampleClock
 def beam_angles(cfg: LidarConfig) -> np.ndarray:
     """Beam angles in the sensor frame [rad], shape (num_beams,)."""
     return cfg.angle_min_rad + cfg.fov_rad / cfg.num_beams * np.arange(cfg.num_beams)
-
-
-@intrinsic
-def _fma_intrinsic(typingctx, a, b, c):
-    """``a * b + c`` rounded once (LLVM's fma), as the BLAS kernel behind numpy's ``@`` does."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        return builder.fma(*args)
-
-    return sig, codegen
-
-
-#: :func:`_fma_intrinsic` as compiled code calls it (mypy sees the intrinsic's typing hook).
-_fma: Callable[[float, float, float], float] = _fma_intrinsic  # type: ignore[assignment]
 
 
 @njit(cache=True)

@@ -10,7 +10,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
+from accompany_gym.compiled import hypot
 from accompany_gym.config import ObstacleConfig
 
 
@@ -57,18 +59,17 @@ class ObstacleSet:
         circles = [(float(x), float(y), float(r)) for (x, y), r in zip(self.centres, self.radii)]
         circles += [(float(x), float(y), float(r)) for x, y, r in self.box_circles]
         self._circle_list = circles
-        self._moving_idx = [int(i) for i in np.flatnonzero(self.moving)]
         seg = self.segments
-        self._seg_a = seg[:, :2].copy()
-        self._seg_e = seg[:, 2:] - seg[:, :2]
-        len2 = np.einsum("ij,ij->i", self._seg_e, self._seg_e)
-        self._seg_inv_len2 = np.where(len2 > 0, 1.0 / np.where(len2 > 0, len2, 1.0), 0.0)
-        groups = self.segment_groups
-        self._seg_list = [
-            (float(a[0]), float(a[1]), float(e[0]), float(e[1]), float(inv), g)
-            for a, e, inv, g in zip(self._seg_a, self._seg_e, self._seg_inv_len2, groups)
-        ]
-        self._box_bounds = [(float(x), float(y), float(r)) for x, y, r in self.box_circles]
+        e = seg[:, 2:] - seg[:, :2]
+        len2 = np.einsum("ij,ij->i", e, e)
+        # Per segment, as the compiled sweeps read it: start, direction, 1/|e|^2 (0 for a
+        # point) and its box's index (-1 for a wall, stored as a float).
+        self._seg_arr = np.empty((len(seg), 6))
+        self._seg_arr[:, :2] = seg[:, :2]
+        self._seg_arr[:, 2:4] = e
+        self._seg_arr[:, 4] = np.where(len2 > 0, 1.0 / np.where(len2 > 0, len2, 1.0), 0.0)
+        self._seg_arr[:, 5] = self.segment_groups
+        self._box_arr = np.ascontiguousarray(self.box_circles, dtype=np.float64).reshape(-1, 3)
 
     @property
     def num_circles(self) -> int:
@@ -171,7 +172,7 @@ class ObstacleSet:
         the person slides along a wall instead of walking through it."""
         if self._dirty:
             self._rebuild()
-        if not self._seg_list:
+        if not len(self._seg_arr):
             return x, y
         x, y, _ = self.push_out(x, y, radius, circles=False)
         return x, y
@@ -183,51 +184,14 @@ class ObstacleSet:
 
         Returns the corrected position and the disc's smallest surface distance to any obstacle
         before the correction (negative: it overlapped and was moved; ``inf``: no obstacles).
-        A few Gauss-Seidel sweeps settle corners between two obstacles.
+        A few Gauss-Seidel sweeps settle corners between two obstacles (:func:`_push_out_kernel`).
         """
         if self._dirty:
             self._rebuild()
-        hypot = math.hypot
-        first = math.inf
-        for sweep in range(iterations):
-            changed = False
-            for cx, cy, r in self._circle_list[: len(self.radii)] if circles else ():
-                dx, dy = x - cx, y - cy
-                dist = hypot(dx, dy)
-                pen = r + radius - dist
-                if sweep == 0 and -pen < first:
-                    first = -pen
-                if pen > 0.0:
-                    if dist < 1e-12:
-                        dx, dy, dist = 1.0, 0.0, 1.0
-                    x += dx / dist * pen
-                    y += dy / dist * pen
-                    changed = True
-            for ax, ay, ex, ey, inv, group in self._seg_list:
-                if group >= 0:
-                    bx, by, br = self._box_bounds[group]
-                    gap = hypot(bx - x, by - y) - br - radius
-                    # A box whose bounding circle is clear of the disc cannot push it; in the
-                    # first sweep it also cannot be nearer than the nearest obstacle so far.
-                    if gap >= (first if sweep == 0 and circles else 0.0) or (sweep > 0 and gap >= 0.0):
-                        continue
-                px, py = x - ax, y - ay
-                t = (px * ex + py * ey) * inv
-                t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-                dx, dy = px - t * ex, py - t * ey
-                dist = hypot(dx, dy)
-                pen = radius - dist
-                if sweep == 0 and -pen < first:
-                    first = -pen
-                if pen > 0.0:
-                    if dist < 1e-12:
-                        dx, dy, dist = -ey, ex, max(hypot(ex, ey), 1e-12)
-                    x += dx / dist * pen
-                    y += dy / dist * pen
-                    changed = True
-            if not changed:
-                break
-        return x, y, first
+        return _push_out_kernel(
+            x, y, radius, iterations, circles, self.centres, self.radii, self._seg_arr,
+            self._box_arr,
+        )
 
     @property
     def wall_segments(self) -> np.ndarray:
@@ -238,29 +202,111 @@ class ObstacleSet:
     def min_distance(self, x: float, y: float, radius: float) -> float:
         """The smallest surface distance [m] from a disc at (x, y) to any obstacle (inf if none).
 
-        Plain-Python loops: with tens of obstacles they beat numpy's per-call overhead. A box's
-        edges are skipped when its circumcircle is already farther than the best so far.
+        A box's edges are skipped when its circumcircle is already farther than the best so far
+        (:func:`_min_distance_kernel`).
         """
         if self._dirty:
             self._rebuild()
-        best = math.inf
-        hypot = math.hypot
-        for cx, cy, r in self._circle_list[: len(self.radii)]:
-            d = hypot(cx - x, cy - y) - r
-            if d < best:
-                best = d
-        for ax, ay, ex, ey, inv, group in self._seg_list:
+        return _min_distance_kernel(
+            x, y, radius, self.centres, self.radii, self._seg_arr, self._box_arr
+        )
+
+
+# The two sweeps over every obstacle, compiled: they run twice a physics step (the robot's
+# push-out, the person's from the walls). CPython's math.hypot rounds differently from the C
+# library's, hence accompany_gym.compiled.hypot; tests/test_world.py checks both kernels
+# against the plain-Python loops they replaced, bit for bit.
+
+
+@njit(cache=True)
+def _push_out_kernel(
+    x: float,
+    y: float,
+    radius: float,
+    iterations: int,
+    use_circles: bool,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    segs: np.ndarray,
+    boxes: np.ndarray,
+) -> tuple[float, float, float]:
+    """:meth:`ObstacleSet.push_out` on the arrays: ``segs`` (M, 6) ``ax, ay, ex, ey, 1/|e|^2,
+    box index or -1``, ``boxes`` (G, 3) the boxes' bounding circles."""
+    first = math.inf
+    n_circles = radii.shape[0] if use_circles else 0
+    for sweep in range(iterations):
+        changed = False
+        for i in range(n_circles):
+            dx = x - centres[i, 0]
+            dy = y - centres[i, 1]
+            dist = hypot(dx, dy)
+            pen = radii[i] + radius - dist
+            if sweep == 0 and -pen < first:
+                first = -pen
+            if pen > 0.0:
+                if dist < 1e-12:
+                    dx, dy, dist = 1.0, 0.0, 1.0
+                x += dx / dist * pen
+                y += dy / dist * pen
+                changed = True
+        for k in range(segs.shape[0]):
+            ax, ay, ex, ey, inv = segs[k, 0], segs[k, 1], segs[k, 2], segs[k, 3], segs[k, 4]
+            group = int(segs[k, 5])
             if group >= 0:
-                bx, by, br = self._box_bounds[group]
-                if hypot(bx - x, by - y) - br >= best:
+                gap = hypot(boxes[group, 0] - x, boxes[group, 1] - y) - boxes[group, 2] - radius
+                # A box whose bounding circle is clear of the disc cannot push it; in the
+                # first sweep it also cannot be nearer than the nearest obstacle so far.
+                limit = first if sweep == 0 and use_circles else 0.0
+                if gap >= limit or (sweep > 0 and gap >= 0.0):
                     continue
             px, py = x - ax, y - ay
             t = (px * ex + py * ey) * inv
             t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-            d = hypot(px - t * ex, py - t * ey)
-            if d < best:
-                best = d
-        return best - radius
+            dx, dy = px - t * ex, py - t * ey
+            dist = hypot(dx, dy)
+            pen = radius - dist
+            if sweep == 0 and -pen < first:
+                first = -pen
+            if pen > 0.0:
+                if dist < 1e-12:
+                    dx, dy, dist = -ey, ex, max(hypot(ex, ey), 1e-12)
+                x += dx / dist * pen
+                y += dy / dist * pen
+                changed = True
+        if not changed:
+            break
+    return x, y, first
+
+
+@njit(cache=True)
+def _min_distance_kernel(
+    x: float,
+    y: float,
+    radius: float,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    segs: np.ndarray,
+    boxes: np.ndarray,
+) -> float:
+    """:meth:`ObstacleSet.min_distance` on the arrays of :func:`_push_out_kernel`."""
+    best = math.inf
+    for i in range(radii.shape[0]):
+        d = hypot(centres[i, 0] - x, centres[i, 1] - y) - radii[i]
+        if d < best:
+            best = d
+    for k in range(segs.shape[0]):
+        group = int(segs[k, 5])
+        if group >= 0:
+            if hypot(boxes[group, 0] - x, boxes[group, 1] - y) - boxes[group, 2] >= best:
+                continue
+        ex, ey = segs[k, 2], segs[k, 3]
+        px, py = x - segs[k, 0], y - segs[k, 1]
+        t = (px * ex + py * ey) * segs[k, 4]
+        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+        d = hypot(px - t * ex, py - t * ey)
+        if d < best:
+            best = d
+    return best - radius
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,109 @@
+"""Floating-point primitives for compiled (numba) code that round as the interpreter does.
+
+Compiled hot loops must give the same numbers as the Python and numpy code they replace, bit
+for bit (the env's episodes must not change when a loop is compiled). Two operations do not
+come out the same by default:
+
+* :func:`hypot`: CPython's ``math.hypot`` is not the C library's. Since Python 3.10 it scales
+  the coordinates by a power of two, squares them exactly (a double-length product), sums with
+  error terms and applies one Newton correction to the square root, which makes it correctly
+  rounded in practice; the C library's ``hypot`` (what compiled code calls) differs from it in
+  about one pair in 200. This is the same computation, written for numba (CPython 3.11 and
+  later; 3.12 changed only the branch for pairs below 2**-1024, followed here by version):
+  tests/test_compiled.py checks it against ``math.hypot`` on millions of pairs and the edge
+  cases (zeros, subnormals, infinities, NaN).
+* :func:`fma`: ``a * b + c`` rounded once, as the BLAS kernel behind numpy's ``@`` computes a
+  dot product of two on this machine (the LiDAR's caster needs it to match numpy's).
+
+Everything else compiled code uses (``+ - * /``, ``sqrt``, ``%``, ``math.sin`` and friends
+through the same C library) rounds as the interpreter does; numba does not contract or
+reorder floating-point operations unless asked (``fastmath``), and no kernel here asks.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable
+
+from numba import njit
+from numba.core import types
+from numba.extending import intrinsic
+
+#: The smallest positive normal float64.
+_DBL_MIN = 2.2250738585072014e-308
+#: How ``math.hypot`` treats a pair below 2**-1024 (the one branch that changed in 3.12).
+_SUBNORMALS_SCALED = sys.version_info >= (3, 12)
+
+
+@intrinsic
+def _fma_intrinsic(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's fma)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+#: :func:`_fma_intrinsic` as compiled code calls it (mypy sees the intrinsic's typing hook).
+fma: Callable[[float, float, float], float] = _fma_intrinsic  # type: ignore[assignment]
+
+
+@njit(cache=True, inline="always")
+def _norm_scaled(a: float, b: float, big: float) -> float:
+    """sqrt(a^2 + b^2) for finite ``0 <= a, b <= big``, ``0 < big`` with ``2**-e`` finite
+    (``e`` its binary exponent), as CPython's ``vector_norm`` computes it."""
+    _, e = math.frexp(big)
+    scale = math.ldexp(1.0, -e)  # big * scale in [0.5, 1): the scaling loses nothing
+    csum = 1.0
+    frac1 = 0.0
+    frac2 = 0.0
+    for x in (a * scale, b * scale):
+        hi = x * x  # x^2 = hi + lo exactly
+        lo = fma(x, x, -hi)
+        s = csum + hi  # csum + hi = s + err exactly (|csum| >= |hi|)
+        err = (csum - s) + hi
+        csum = s
+        frac1 += lo
+        frac2 += err
+    h = math.sqrt(csum - 1.0 + (frac1 + frac2))
+    hi = -h * h  # one Newton step on the rounding error of the square root
+    lo = fma(-h, h, -hi)
+    s = csum + hi
+    err = (csum - s) + hi
+    csum = s
+    frac1 += lo
+    frac2 += err
+    x = csum - 1.0 + (frac1 + frac2)
+    h += x / (2.0 * h)
+    return h / scale
+
+
+@njit(cache=True)
+def hypot(x: float, y: float) -> float:
+    """``math.hypot(x, y)`` as CPython 3.10+ computes it, for compiled code (bit for bit)."""
+    a = abs(x)
+    b = abs(y)
+    big = a if a > b else b
+    if math.isinf(a) or math.isinf(b):
+        return math.inf
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    if big == 0.0:
+        return big
+    _, e = math.frexp(big)
+    if e < -1023:  # 2**-e would overflow
+        if _SUBNORMALS_SCALED:  # CPython 3.12+: scale them into the normal range
+            return _DBL_MIN * _norm_scaled(a / _DBL_MIN, b / _DBL_MIN, big / _DBL_MIN)
+        # CPython 3.11: divide by the larger instead, with a plainer sum
+        csum = 1.0
+        frac = 0.0
+        for x in (a / big, b / big):
+            x = x * x
+            old = csum
+            csum += x
+            frac += (old - csum) + x
+        return big * math.sqrt(csum - 1.0 + frac)
+    return _norm_scaled(a, b, big)
