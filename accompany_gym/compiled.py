@@ -4,7 +4,8 @@ Compiled hot loops must give the same numbers as the Python and numpy code they 
 for bit (the env's episodes must not change when a loop is compiled). Two operations do not
 come out the same by default:
 
-* :func:`hypot`: CPython's ``math.hypot`` is not the C library's. Since Python 3.10 it scales
+* :func:`hypot`: CPython's ``math.hypot`` is not the C library's (which is what numba's
+  ``math.hypot`` calls). Since Python 3.10 it scales
   the coordinates by a power of two, squares them exactly (a double-length product), sums with
   error terms and applies one Newton correction to the square root, which makes it correctly
   rounded in practice; the C library's ``hypot`` (what compiled code calls) differs from it in
@@ -17,7 +18,11 @@ come out the same by default:
 
 Everything else compiled code uses (``+ - * /``, ``sqrt``, ``%``, ``math.sin`` and friends
 through the same C library) rounds as the interpreter does; numba does not contract or
-reorder floating-point operations unless asked (``fastmath``), and no kernel here asks.
+reorder floating-point operations unless asked (``fastmath``), and no kernel here asks. Two
+traps remain, for whoever writes a kernel: ``x ** 4`` with an integer exponent is repeated
+multiplication in numba and the C library's ``pow`` in CPython (write ``math.pow(x, 4.0)``
+where it must match), and the builtin ``min``/``max`` keep their first argument on a tie,
+which decides the sign of a zero (:func:`py_min`, :func:`py_max`).
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ from collections.abc import Callable
 
 from numba import njit
 from numba.core import types
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload, register_jitable
 
 #: The smallest positive normal float64.
 _DBL_MIN = 2.2250738585072014e-308
@@ -82,8 +87,8 @@ def _norm_scaled(a: float, b: float, big: float) -> float:
 
 
 @njit(cache=True)
-def hypot(x: float, y: float) -> float:
-    """``math.hypot(x, y)`` as CPython 3.10+ computes it, for compiled code (bit for bit)."""
+def _hypot_exact(x: float, y: float) -> float:
+    """``math.hypot(x, y)`` as CPython 3.11+ computes it, for compiled code (bit for bit)."""
     a = abs(x)
     b = abs(y)
     big = a if a > b else b
@@ -107,3 +112,27 @@ def hypot(x: float, y: float) -> float:
             frac += (old - csum) + x
         return big * math.sqrt(csum - 1.0 + frac)
     return _norm_scaled(a, b, big)
+
+
+def hypot(x: float, y: float) -> float:
+    """``math.hypot(x, y)``: in the interpreter CPython's own, in compiled code (a kernel, or a
+    :func:`numba.extending.register_jitable` function compiled into one) the port above. Code
+    written once with this runs the same both ways."""
+    return math.hypot(x, y)
+
+
+@overload(hypot)
+def _hypot_compiled(x, y):
+    return lambda x, y: _hypot_exact(x, y)
+
+
+@register_jitable
+def py_min(a: float, b: float) -> float:
+    """The builtin ``min(a, b)`` (``b`` only when ``b < a``), signed zeros included."""
+    return b if b < a else a
+
+
+@register_jitable
+def py_max(a: float, b: float) -> float:
+    """The builtin ``max(a, b)`` (``b`` only when ``b > a``), signed zeros included."""
+    return b if b > a else a

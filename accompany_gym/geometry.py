@@ -6,7 +6,9 @@ variable names: ``pose_world`` is a pose in the world frame, ``p_rel_robot`` a p
 expressed in the robot's body frame.
 
 The scalar helpers use :mod:`math` on purpose: they run on the environment's hot path,
-where numpy's per-call overhead on 2- and 3-element arrays would dominate.
+where numpy's per-call overhead on 2- and 3-element arrays would dominate. Those marked
+``register_jitable`` also compile into the env's kernels unchanged (the same source, the same
+floating-point operations; :mod:`accompany_gym.compiled`).
 """
 
 from __future__ import annotations
@@ -15,11 +17,13 @@ import math
 from collections import deque
 
 import numpy as np
+from numba.extending import register_jitable
 from numpy.typing import ArrayLike, NDArray
 
 TWO_PI = 2.0 * math.pi
 
 
+@register_jitable
 def wrap_angle(angle: float) -> float:
     """Wraps a scalar angle [rad] to [-pi, pi)."""
     return (angle + math.pi) % TWO_PI - math.pi
@@ -67,6 +71,7 @@ def compose_pose(
     return x, y, wrap_angle(ref_world[2] + pose_rel[2])
 
 
+@register_jitable
 def unicycle_step(
     x: float, y: float, yaw: float, v: float, w: float, dt: float
 ) -> tuple[float, float, float]:
@@ -83,6 +88,7 @@ def unicycle_step(
     )
 
 
+@register_jitable
 def unicycle_chord(yaw: float, v: float, w: float, dt: float) -> tuple[float, float]:
     """Length and direction of the chord travelled by a unicycle in one ZOH step."""
     half = 0.5 * w * dt

@@ -75,17 +75,23 @@ def test_the_c_library_hypot_is_not_math_hypot() -> None:
     assert (~_same_bits(np.hypot(a, b), ref)).sum() > 100
 
 
+@njit(cache=True)
+def _hypot_one(x: float, y: float) -> float:
+    return hypot(x, y)
+
+
 def test_hypot_special_values() -> None:
     special = [0.0, -0.0, math.inf, -math.inf, math.nan, 5e-324, 2.2250738585072014e-308,
                1.7976931348623157e308, 1.0, -3.0, 1e-320, 4.0]
     for x in special:
         for y in special:
-            got, ref = hypot(x, y), math.hypot(x, y)
+            got, ref = _hypot_one(x, y), math.hypot(x, y)
             if math.isnan(ref):
                 assert math.isnan(got), (x, y, got)
             else:
                 assert got == ref and math.copysign(1, got) == math.copysign(1, ref), (x, y)
-    assert hypot(3.0, 4.0) == 5.0
+    assert _hypot_one(3.0, 4.0) == 5.0
+    assert hypot(0.1, 0.7) == math.hypot(0.1, 0.7)  # the interpreter's own
 
 
 def test_fma_rounds_once() -> None:

@@ -422,3 +422,132 @@ def test_a_companion_steps_around_a_robot_in_its_way():
         math.hypot(w.step().x - 3.0, w.state.y - 0.05) for _ in range(180)
     )
     assert closest > 0.25 + walker_cfg.radius_m  # passed without touching
+
+
+def _walk_step_python(st, intended, v_i, w_ff, yaw_i, dt, lim, obstacles, companion):
+    """The walk step as it was written in plain Python before it was compiled (math.hypot,
+    the builtins min/max): the reference the compiled step must reproduce bit for bit. Also
+    returns whether a wall pushed the person (how often the test reaches that branch)."""
+    pushed = False
+    intended = wrap_angle(intended + w_ff * dt) if yaw_i is None else yaw_i
+    w_avoid, avoiding = 0.0, False
+    if (obstacles is not None or companion is not None) and lim.avoid_obstacles:
+        margin = lim.radius_m + lim.avoid_clearance_m
+        reach = lim.avoid_lookahead_m
+        c, s = math.cos(st.yaw), math.sin(st.yaw)
+        circles = []
+        if obstacles is not None:
+            circles = [*zip(obstacles.centres[:, 0].tolist(), obstacles.centres[:, 1].tolist(),
+                            obstacles.radii.tolist()), *map(tuple, obstacles.box_circles.tolist())]
+        if companion is not None:
+            circles.append(companion)
+        for ox, oy, r in circles:
+            dx, dy = ox - st.x, oy - st.y
+            fwd = dx * c + dy * s
+            if fwd <= 0.0:
+                continue
+            need = r + margin
+            dist = math.hypot(dx, dy)
+            gap = dist - need
+            if gap > reach:
+                continue
+            lat = -dx * s + dy * c
+            theta_clear = math.asin(min(1.0, need / dist))
+            p = math.atan2(lat, fwd)
+            if abs(p) >= theta_clear:
+                continue
+            avoiding = True
+            side = -1.0 if p >= 0.0 else 1.0
+            w_avoid += side * 4.0 * (theta_clear - abs(p)) * (0.5 + max(0.0, 1.0 - gap / reach))
+    if avoiding:
+        w_cmd = w_ff + w_avoid
+    else:
+        w_cmd = w_ff + lim.heading_gain_per_s * wrap_angle(intended - st.yaw)
+    v_cmd = min(max(v_i, 0.0), lim.max_speed_mps)
+    w_cmd = min(max(w_cmd, -lim.max_turn_rate_radps), lim.max_turn_rate_radps)
+    dv, dw = lim.max_accel_mps2 * dt, lim.max_turn_accel_radps2 * dt
+    v = min(max(v_cmd, st.v - dv), st.v + dv)
+    w = min(max(w_cmd, st.w - dw), st.w + dw)
+    half = 0.5 * w * dt
+    sinc = math.sin(half) / half if abs(half) > 1e-6 else 1.0 - half * half / 6.0
+    chord = v * dt * sinc
+    x, y = st.x + chord * math.cos(st.yaw + half), st.y + chord * math.sin(st.yaw + half)
+    yaw = wrap_angle(st.yaw + w * dt)
+    if obstacles is not None:
+        xw, yw = obstacles.push_out_of_walls(x, y, lim.radius_m)  # the compiled sweep
+        nx, ny = xw - x, yw - y
+        push = math.hypot(nx, ny)
+        if push > 0.0:
+            pushed = True
+            nx, ny = nx / push, ny / push
+            hx, hy = math.cos(yaw), math.sin(yaw)
+            tx, ty = -ny, nx
+            along = hx * tx + hy * ty
+            meant = tx * math.cos(intended) + ty * math.sin(intended)
+            if hx * nx + hy * ny < 0.0 and abs(along) >= 0.25 and along * meant > 0.0:
+                if along < 0.0:
+                    tx, ty = -tx, -ty
+                yaw = math.atan2(ty, tx)
+                w_max = lim.max_turn_rate_radps
+                w = min(max(wrap_angle(yaw - st.yaw) / dt, -w_max), w_max)
+            x, y = xw, yw
+    return (x, y, yaw, v, w), intended, avoiding, pushed
+
+
+class _Intent:
+    """A motion whose intent is set from outside, one step at a time."""
+
+    kinematic = False
+
+    def __init__(self):
+        self.value = (0.0, 0.0, None)
+
+    def start(self):
+        from accompany_gym.humans import PersonState
+
+        return PersonState(0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def intent(self, t, s, state):
+        return self.value
+
+
+@pytest.mark.parametrize("scene", ["open", "walls and boxes", "companion", "nothing"])
+def test_the_compiled_walk_step_is_the_python_step_bit_for_bit(scene):
+    """Random states and intents (speeds beyond the limits, headings given or not) near
+    circles, boxes, walls and a companion's robot, against the walk step in plain Python."""
+    from accompany_gym.humans import PersonState
+
+    rng = np.random.default_rng(len(scene))
+    lim = PersonConfig(companion=scene == "companion")
+    obs = None
+    if scene != "nothing":
+        obs = ObstacleSet()
+        for _ in range(6):
+            obs.add_circle(*rng.uniform(-3, 3, 2), rng.uniform(0.1, 0.6))
+        if scene == "walls and boxes":
+            obs.add_box(1.0, 1.0, 1.0, 0.6, 0.4)
+            obs.add_segment(-4, -1.0, 4, -1.0)
+            obs.add_segment(-4, 1.5, 4, 1.5)
+    motion = _Intent()
+    walker = Walker(motion, lim, DT)
+    checked = avoided = slid = 0
+    for _ in range(3000):
+        st = PersonState(*rng.uniform(-3, 3, 2).tolist(), float(rng.uniform(-4, 4)),
+                         float(rng.uniform(0, 2.2)), float(rng.uniform(-3, 3)))
+        yaw_i = None if rng.random() < 0.5 else float(rng.uniform(-4, 4))
+        motion.value = (float(rng.uniform(-0.5, 2.5)), float(rng.uniform(-2, 2)), yaw_i)
+        intended = float(rng.uniform(-3.2, 3.2))
+        companion = (*rng.uniform(-2, 2, 2).tolist(), 0.25) if lim.companion else None
+        walker.state, walker.intended_yaw, walker.companion = st, intended, companion
+        new = walker.step(obs)
+        v_i = motion.value[0] * (walker.pace * lim.speed_scale)  # a companion's pace
+        ref, ref_intended, ref_avoiding, pushed = _walk_step_python(
+            st, intended, v_i, motion.value[1], yaw_i, DT, lim, obs, companion
+        )
+        assert (new.x, new.y, new.yaw, new.v, new.w) == ref
+        assert walker.intended_yaw == ref_intended and walker.avoiding == ref_avoiding
+        checked += 1
+        avoided += ref_avoiding
+        slid += pushed
+    assert checked == 3000 and (avoided > 100 or scene == "nothing")
+    assert slid > 100 or scene != "walls and boxes", slid

@@ -15,9 +15,12 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
+from accompany_gym.compiled import hypot, py_max, py_min
 from accompany_gym.config import PersonConfig
 from accompany_gym.geometry import unicycle_step, wrap_angle
+from accompany_gym.world.obstacles import _push_out_kernel
 
 #: A person pressed against a wall turns along it unless the heading's part along the wall is
 #: below this (facing it within ~15 degrees of square: they keep their heading).
@@ -40,15 +43,19 @@ class PersonState:
 
 
 class ObstacleView(Protocol):
-    """What a walker needs to know about obstacles: circles that bound them, world frame."""
+    """What a walker needs to know about obstacles (:class:`accompany_gym.world.ObstacleSet`
+    is one), world frame, as the compiled walk step reads them."""
 
-    def circle_list(self) -> list[tuple[float, float, float]]:
-        """``(x, y, radius)`` [m] of a circle around every obstacle (walls excluded)."""
+    def walker_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``centres`` (N, 2) and ``radii`` (N,) of the circles, the segments (M, 6) as
+        ``ax, ay, ex, ey, 1/|e|^2, box index or -1`` (walls and box edges: the person is
+        pushed out of these) and the boxes' bounding circles (G, 3) ``x, y, r`` (the person
+        steers round these and the circles) [m]."""
         ...
 
-    def push_out_of_walls(self, x: float, y: float, radius: float) -> tuple[float, float]:
-        """The position moved out of any wall it overlaps."""
-        ...
+
+#: A walker among no obstacles.
+_NO_OBSTACLES = (np.zeros((0, 2)), np.zeros(0), np.zeros((0, 6)), np.zeros((0, 3)))
 
 
 class Motion:
@@ -102,6 +109,8 @@ class Walker:
         self.companion: tuple[float, float, float] | None = None
         #: The companion's pace: 1 walking as the motion says, 0 waiting.
         self.pace = 1.0
+        self._lim_src, self._lim_dt = limits, dt
+        self._lim = _kernel_limits(limits, dt)
 
     def _companion_pace(self) -> float:
         """How fast a companion walks: 1 while the robot keeps up, down to 0 (waiting) as it
@@ -129,54 +138,20 @@ class Walker:
             self.s += self.state.v * dt
             return self.state
         v_i, w_ff, yaw_i = self.motion.intent(self.t, self.s, st)
-        v_i *= rate
-        if yaw_i is None:
-            self.intended_yaw = wrap_angle(self.intended_yaw + w_ff * dt)
-        else:
-            self.intended_yaw = yaw_i
-        w_avoid = 0.0
-        self.avoiding = False
-        partner = self.companion is not None and lim.companion
-        if (obstacles is not None or partner) and lim.avoid_obstacles:
-            w_avoid = self._avoidance(obstacles)
-        if self.avoiding:
-            w_cmd = w_ff + w_avoid
-        else:
-            w_cmd = w_ff + lim.heading_gain_per_s * wrap_angle(self.intended_yaw - st.yaw)
-        v_cmd = min(max(v_i, 0.0), lim.max_speed_mps)
-        w_cmd = min(max(w_cmd, -lim.max_turn_rate_radps), lim.max_turn_rate_radps)
-        dv = lim.max_accel_mps2 * dt
-        dw = lim.max_turn_accel_radps2 * dt
-        v = min(max(v_cmd, st.v - dv), st.v + dv)
-        w = min(max(w_cmd, st.w - dw), st.w + dw)
-        x, y, yaw = unicycle_step(st.x, st.y, st.yaw, v, w, dt)
-        if obstacles is not None:  # a person slides along a wall, never through it ...
-            xw, yw = obstacles.push_out_of_walls(x, y, lim.radius_m)
-            nx, ny = xw - x, yw - y  # the wall's normal, out of it
-            push = math.hypot(nx, ny)
-            if push > 0.0:
-                # ... and walks along it, facing the way they are going, never into it (a
-                # body sliding sideways breaks the walk model the robot's estimate rests on,
-                # eq. 2; no person walks so).
-                nx, ny = nx / push, ny / push
-                hx, hy = math.cos(yaw), math.sin(yaw)
-                tx, ty = -ny, nx
-                along = hx * tx + hy * ty
-                meant = tx * math.cos(self.intended_yaw) + ty * math.sin(self.intended_yaw)
-                if (
-                    hx * nx + hy * ny < 0.0
-                    and abs(along) >= WALL_SQUARE_ALONG
-                    and along * meant > 0.0
-                ):
-                    # The heading less its part into the wall, when it leans the way they
-                    # mean to go. Facing the wall nearly square, or leaning against their
-                    # way (about to turn round towards it), they keep their heading.
-                    if along < 0.0:
-                        tx, ty = -tx, -ty
-                    yaw = math.atan2(ty, tx)
-                    w_max = lim.max_turn_rate_radps
-                    w = min(max(wrap_angle(yaw - st.yaw) / dt, -w_max), w_max)
-                x, y = xw, yw
+        if self._lim_src is not lim or self._lim_dt != dt:  # limits or step replaced
+            self._lim = _kernel_limits(lim, dt)
+            self._lim_src, self._lim_dt = lim, dt
+        comp = self.companion if lim.companion else None
+        centres, radii, segs, boxes = (
+            obstacles.walker_arrays() if obstacles is not None else _NO_OBSTACLES
+        )
+        x, y, yaw, v, w, self.intended_yaw, self.avoiding = _walk_kernel(
+            st.x, st.y, st.yaw, st.v, st.w, self.intended_yaw,
+            v_i * rate, w_ff, yaw_i is not None, 0.0 if yaw_i is None else yaw_i, dt, self._lim,
+            lim.avoid_obstacles and (obstacles is not None or comp is not None),
+            obstacles is not None, comp is not None, comp if comp is not None else (0.0, 0.0, 0.0),
+            centres, radii, segs, boxes,
+        )  # fmt: skip
         self.t += dt
         self.s += v * dt
         self.state = PersonState(x, y, yaw, v, w)
@@ -229,40 +204,118 @@ class Walker:
                 break
         return ss, xs, ys, yaws
 
-    def _avoidance(self, obstacles: ObstacleView | None) -> float:
-        """Turn rate that makes the person pass every obstacle ahead with a clearance.
 
-        For each bounding circle within the look-ahead and in front, the heading must make an
-        angle of at least ``asin((R + r_person + clearance) / distance)`` with the line to the
-        obstacle's centre. The person turns away from the obstacle (to the right at a dead-on
-        tie) by the missing angle, weighted by proximity; contributions add up.
-        """
-        lim = self.limits
-        st = self.state
-        margin = lim.radius_m + lim.avoid_clearance_m
-        reach = lim.avoid_lookahead_m
-        c, s = math.cos(st.yaw), math.sin(st.yaw)
-        w_total = 0.0
-        circles = obstacles.circle_list() if obstacles is not None else []
-        if self.companion is not None and lim.companion:  # a partner steps around the robot
-            circles = [*circles, self.companion]
-        for ox, oy, r in circles:
-            dx, dy = ox - st.x, oy - st.y
+_Limits = tuple[float, float, float, float, float, float, float, float]
+
+
+def _kernel_limits(lim: PersonConfig, dt: float) -> _Limits:
+    """The limits as :func:`_walk_kernel` reads them."""
+    return (
+        lim.radius_m, lim.radius_m + lim.avoid_clearance_m, lim.avoid_lookahead_m,
+        lim.heading_gain_per_s, lim.max_speed_mps, lim.max_turn_rate_radps,
+        lim.max_accel_mps2 * dt, lim.max_turn_accel_radps2 * dt,
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _walk_kernel(
+    x: float,
+    y: float,
+    yaw: float,
+    v0: float,
+    w0: float,
+    intended_yaw: float,
+    v_i: float,
+    w_ff: float,
+    has_yaw_i: bool,
+    yaw_i: float,
+    dt: float,
+    lim: _Limits,
+    avoid: bool,
+    walls: bool,
+    has_companion: bool,
+    companion: tuple[float, float, float],
+    centres: np.ndarray,
+    radii: np.ndarray,
+    segs: np.ndarray,
+    boxes: np.ndarray,
+) -> tuple[float, float, float, float, float, float, bool]:
+    """One step of :meth:`Walker.step` after the motion's intent, compiled: the avoidance,
+    the limits, the exact unicycle step and the slide along a wall. ``lim`` is ``radius,
+    radius + clearance, look-ahead, heading gain, max speed, max turn rate, max speed change
+    and max turn-rate change in a step``. Returns the new ``x, y, yaw, v, w``, the intended
+    heading and whether the person is avoiding something."""
+    radius, margin, reach, gain, v_max, w_max, dv, dw = lim
+    intended = intended_yaw + 0.0
+    if has_yaw_i:
+        intended = yaw_i
+    else:
+        intended = wrap_angle(intended + w_ff * dt)
+    # Avoidance: for each bounding circle within the look-ahead and in front, the heading
+    # must make an angle of at least asin((R + r_person + clearance) / distance) with the line
+    # to its centre. The person turns away (to the right at a dead-on tie) by the missing
+    # angle, weighted by proximity; contributions add up. Circles, then the boxes' bounding
+    # circles, then the companion's robot.
+    w_avoid = 0.0
+    avoiding = False
+    if avoid:
+        c, s = math.cos(yaw), math.sin(yaw)
+        n_c = radii.shape[0] if walls else 0
+        n_b = boxes.shape[0] if walls else 0
+        for k in range(n_c + n_b + (1 if has_companion else 0)):
+            if k < n_c:
+                ox, oy, r = centres[k, 0], centres[k, 1], radii[k]
+            elif k < n_c + n_b:
+                ox, oy, r = boxes[k - n_c, 0], boxes[k - n_c, 1], boxes[k - n_c, 2]
+            else:
+                ox, oy, r = companion
+            dx, dy = ox - x, oy - y
             fwd = dx * c + dy * s
             if fwd <= 0.0:
                 continue  # behind
             need = r + margin
-            dist = math.hypot(dx, dy)
+            dist = hypot(dx, dy)
             gap = dist - need
             if gap > reach:
                 continue
             lat = -dx * s + dy * c
-            theta_clear = math.asin(min(1.0, need / dist))
+            theta_clear = math.asin(py_min(1.0, need / dist))
             p = math.atan2(lat, fwd)
             if abs(p) >= theta_clear:
                 continue
-            self.avoiding = True
+            avoiding = True
             side = -1.0 if p >= 0.0 else 1.0  # obstacle on the left -> turn right
-            proximity = max(0.0, 1.0 - gap / reach)
-            w_total += side * 4.0 * (theta_clear - abs(p)) * (0.5 + proximity)
-        return w_total
+            proximity = py_max(0.0, 1.0 - gap / reach)
+            w_avoid += side * 4.0 * (theta_clear - abs(p)) * (0.5 + proximity)
+    if avoiding:
+        w_cmd = w_ff + w_avoid
+    else:
+        w_cmd = w_ff + gain * wrap_angle(intended - yaw)
+    v_cmd = py_min(py_max(v_i, 0.0), v_max)
+    w_cmd = py_min(py_max(w_cmd, -w_max), w_max)
+    v = py_min(py_max(v_cmd, v0 - dv), v0 + dv)
+    w = py_min(py_max(w_cmd, w0 - dw), w0 + dw)
+    x1, y1, yaw1 = unicycle_step(x, y, yaw, v, w, dt)
+    if walls and segs.shape[0] > 0:  # a person slides along a wall, never through it ...
+        xw, yw, _ = _push_out_kernel(x1, y1, radius, 3, False, centres, radii, segs, boxes)
+        nx, ny = xw - x1, yw - y1  # the wall's normal, out of it
+        push = hypot(nx, ny)
+        if push > 0.0:
+            # ... and walks along it, facing the way they are going, never into it (a body
+            # sliding sideways breaks the walk model the robot's estimate rests on, eq. 2; no
+            # person walks so).
+            nx, ny = nx / push, ny / push
+            hx, hy = math.cos(yaw1), math.sin(yaw1)
+            tx, ty = -ny, nx
+            along = hx * tx + hy * ty
+            meant = tx * math.cos(intended) + ty * math.sin(intended)
+            if hx * nx + hy * ny < 0.0 and abs(along) >= WALL_SQUARE_ALONG and along * meant > 0.0:
+                # The heading less its part into the wall, when it leans the way they mean to
+                # go. Facing the wall nearly square, or leaning against their way (about to
+                # turn round towards it), they keep their heading.
+                if along < 0.0:
+                    tx, ty = -tx, -ty
+                yaw1 = math.atan2(ty, tx)
+                w = py_min(py_max(wrap_angle(yaw1 - yaw) / dt, -w_max), w_max)
+            x1, y1 = xw, yw
+    return x1, y1, yaw1, v, w, intended, avoiding

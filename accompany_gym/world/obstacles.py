@@ -167,6 +167,13 @@ class ObstacleSet:
             self._rebuild()
         return self._circle_list
 
+    def walker_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What the walk step reads (:class:`accompany_gym.humans.base.ObstacleView`):
+        centres, radii, segments (M, 6) and the boxes' bounding circles (G, 3)."""
+        if self._dirty:
+            self._rebuild()
+        return self.centres, self.radii, self._seg_arr, self._box_arr
+
     def push_out_of_walls(self, x: float, y: float, radius: float) -> tuple[float, float]:
         """Moves a disc out of the walls and box edges it overlaps (not out of circles): how
         the person slides along a wall instead of walking through it."""

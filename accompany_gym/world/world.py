@@ -17,14 +17,17 @@ internal contact state.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pymunk
 from pymunk import _chipmunk
 
 from accompany_gym.geometry import unicycle_chord, wrap_angle
-from accompany_gym.humans.base import PersonState
 from accompany_gym.world.obstacles import ObstacleSet
+
+if TYPE_CHECKING:  # the walker's module imports the obstacle sweeps from this package
+    from accompany_gym.humans.base import PersonState
 
 #: Surface distance at or below which two bodies count as touching [m].
 CONTACT_TOLERANCE_M = 1e-3
