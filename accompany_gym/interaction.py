@@ -29,18 +29,23 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
+from numba.extending import register_jitable
 from numpy.typing import NDArray
 
+from accompany_gym.compiled import hypot
 from accompany_gym.geometry import wrap_angle
 
 Vec3 = tuple[float, float, float]
 
 
+@register_jitable
 def controlled_point(x_r: float, y_r: float, yaw_r: float, d: float) -> tuple[float, float]:
     """The point P a distance ``d`` [m] ahead of the robot's axle midpoint, in the same frame."""
     return x_r + d * math.cos(yaw_r), y_r + d * math.sin(yaw_r)
 
 
+@register_jitable
 def zeta_from_poses(person_pose: Vec3, robot_pose: Vec3, d: float) -> Vec3:
     """``(rho, alpha, beta)`` from the person's pose and the robot's axle pose (same frame).
 
@@ -52,7 +57,7 @@ def zeta_from_poses(person_pose: Vec3, robot_pose: Vec3, d: float) -> Vec3:
     px, py = controlled_point(robot_pose[0], robot_pose[1], robot_pose[2], d)
     dx = px - person_pose[0]
     dy = py - person_pose[1]
-    rho = math.hypot(dx, dy)
+    rho = hypot(dx, dy)
     alpha = wrap_angle(math.atan2(dy, dx) - person_pose[2])
     beta = wrap_angle(person_pose[2] - robot_pose[2])
     return rho, alpha, beta
@@ -68,6 +73,7 @@ def robot_pose_from_zeta(person_pose: Vec3, zeta: Vec3, d: float) -> Vec3:
     return px - d * math.cos(yaw_r), py - d * math.sin(yaw_r), yaw_r
 
 
+@register_jitable
 def zeta_error(zeta: Vec3, zeta_d: Vec3) -> Vec3:
     """``zeta - zeta_d`` with both angle errors wrapped to [-pi, pi)."""
     return (
@@ -186,21 +192,54 @@ def equilibrium(rho_d: float, alpha_d: float, v_h: float, w_h: float, d: float) 
     one with ``beta_d`` nearest zero (the robot facing the person's way) is returned.
     For a person at rest the formation is ``beta_d = 0``, ``v_d = w_d = 0``.
     """
+    beta_d, v_d, w_d, exact = equilibrium_values(rho_d, alpha_d, v_h, w_h, d)
+    return Equilibrium(beta_d, v_d, w_d, exact)
+
+
+@register_jitable
+def equilibrium_values(
+    rho_d: float, alpha_d: float, v_h: float, w_h: float, d: float
+) -> tuple[float, float, float, bool]:
+    """:func:`equilibrium` as a plain tuple ``(beta_d, v_d, w_d, exact)`` (also compiled into
+    the env's kernels)."""
     t1 = v_h * math.cos(alpha_d)
     t2 = rho_d * w_h - v_h * math.sin(alpha_d)
     t_sq = t1 * t1 + t2 * t2
     dw = d * w_h
     disc = t_sq - dw * dw
     if t_sq < 1e-18:
-        return Equilibrium(0.0, 0.0, w_h, exact=abs(w_h) < 1e-12 or d == 0.0)
+        return 0.0, 0.0, w_h, abs(w_h) < 1e-12 or d == 0.0
     exact = disc >= 0.0
     mag = math.sqrt(disc) if exact else 0.0
     phi_t = math.atan2(t2, t1)
-    best: tuple[float, float] | None = None
-    for v in (mag, -mag) if mag > 0.0 else (mag,):
-        gamma = math.atan2(dw, v) - phi_t
-        beta = wrap_angle(gamma - alpha_d)
-        if best is None or abs(beta) < abs(best[0]):
-            best = (beta, v)
-    assert best is not None
-    return Equilibrium(best[0], best[1], w_h, exact)
+    beta = wrap_angle(math.atan2(dw, mag) - phi_t - alpha_d)
+    v = mag
+    if mag > 0.0:  # the other root, where its beta is nearer zero
+        beta_neg = wrap_angle(math.atan2(dw, -mag) - phi_t - alpha_d)
+        if abs(beta_neg) < abs(beta):
+            beta, v = beta_neg, -mag
+    return beta, v, w_h, exact
+
+
+@register_jitable
+def formation_state(
+    person_pose: Vec3,
+    v_h: float,
+    w_h: float,
+    robot_pose: Vec3,
+    d: float,
+    rho_d: float,
+    alpha_d: float,
+) -> tuple[Vec3, Vec3, tuple[float, float], Vec3, bool]:
+    """Where the pair stands against its formation, in one call: ``zeta``, the desired
+    ``zeta_d = (rho_d, alpha_d, beta_d)`` for the person's velocity, the equilibrium's
+    ``(v_d, w_d)``, the error :func:`zeta_error` and whether the equilibrium is exact."""
+    zeta = zeta_from_poses(person_pose, robot_pose, d)
+    beta_d, v_d, w_d, exact = equilibrium_values(rho_d, alpha_d, v_h, w_h, d)
+    zeta_d = (rho_d, alpha_d, beta_d)
+    return zeta, zeta_d, (v_d, w_d), zeta_error(zeta, zeta_d), exact
+
+
+#: :func:`formation_state` compiled: the env's step calls it once instead of the four
+#: functions in the interpreter (the same source, the same numbers).
+formation_state_kernel = njit(cache=True)(formation_state)

@@ -223,3 +223,37 @@ def test_equilibrium_holds_in_a_long_brute_force_rollout():
                 robot = unicycle_step(*robot, eq.v_d, eq.w_d, tau)
             z = zeta_from_poses(person, robot, d)
             assert np.allclose(zeta_error(z, (1.0, math.pi / 2, eq.beta_d)), 0, atol=1e-9)
+
+
+def test_the_compiled_formation_state_is_the_interpreted_model_bit_for_bit():
+    """The env's one compiled call (zeta, the equilibrium, the error) against the same
+    functions run by the interpreter, on random poses and walks: standing and turning on the
+    spot, both roots, the inexact case (|T| < d |w_h|), d = 0, the person on the robot."""
+    from accompany_gym.interaction import (
+        equilibrium,
+        formation_state,
+        formation_state_kernel,
+        zeta_error,
+        zeta_from_poses,
+    )
+
+    rng = np.random.default_rng(11)
+    inexact = 0
+    for k in range(20_000):
+        person = tuple(rng.uniform(-5, 5, 2).tolist()) + (float(rng.uniform(-4, 4)),)
+        robot = tuple(rng.uniform(-5, 5, 2).tolist()) + (float(rng.uniform(-4, 4)),)
+        if k % 50 == 0:
+            robot = person  # rho = 0 at d = 0
+        v_h = [0.0, float(rng.uniform(-0.2, 2.0))][k % 7 != 0]
+        w_h = [0.0, float(rng.uniform(-3, 3))][k % 5 != 0]
+        d = [0.0, 0.2, float(rng.uniform(0, 1.0))][k % 3]
+        rho_d, alpha_d = float(rng.uniform(0.3, 1.5)), float(rng.choice([-1, 1]) * math.pi / 2)
+        got = formation_state_kernel(person, v_h, w_h, robot, d, rho_d, alpha_d)
+        zeta = zeta_from_poses(person, robot, d)
+        eq = equilibrium(rho_d, alpha_d, v_h, w_h, d)
+        zeta_d = (rho_d, alpha_d, eq.beta_d)
+        ref = (zeta, zeta_d, (eq.v_d, eq.w_d), zeta_error(zeta, zeta_d), eq.exact)
+        assert got == ref, (person, robot, v_h, w_h, d, got, ref)
+        assert formation_state(person, v_h, w_h, robot, d, rho_d, alpha_d) == ref
+        inexact += not eq.exact
+    assert inexact > 100

@@ -16,7 +16,11 @@ from accompany_gym.geometry import world_to_body
 from accompany_gym.humans import PersonState, Walker, make_motion
 from accompany_gym.humans.crowd import Crowd, Legs
 from accompany_gym.humans.replay_crowd import ReplayCrowd
-from accompany_gym.interaction import equilibrium, robot_pose_from_zeta, zeta_error, zeta_from_poses
+from accompany_gym.interaction import (
+    equilibrium,
+    formation_state_kernel,
+    robot_pose_from_zeta,
+)
 from accompany_gym.observation import (
     NUM_NEAREST_OBSTACLES,
     ObservationLayout,
@@ -425,11 +429,11 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         world = self.world
         person = world.person
         robot_pose = world.robot_pose()
-        zeta = zeta_from_poses(person.pose, robot_pose, self._d)
         rho_d = self.cfg.formation.rho_d_m
-        eq = equilibrium(rho_d, self._alpha_d, person.v, person.w, self._d)
-        zeta_d = (rho_d, self._alpha_d, eq.beta_d)
-        err = zeta_error(zeta, zeta_d)
+        zeta, zeta_d, u_d, err, _ = formation_state_kernel(
+            (person.x, person.y, person.yaw), person.v, person.w, robot_pose, self._d, rho_d,
+            self._alpha_d,
+        )
         tol = self.cfg.formation_tolerance
         d_obs = world.robot_obstacle_distance()
         d_person = world.robot_person_distance()
@@ -460,7 +464,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             zeta=zeta,
             zeta_desired=zeta_d,
             zeta_error=err,
-            u_desired=(eq.v_d, eq.w_d),
+            u_desired=u_d,
             robot_pose=robot_pose,
             person=person,
             min_obstacle_distance_m=d_obs,
