@@ -240,8 +240,8 @@ def test_the_compiled_formation_state_is_the_interpreted_model_bit_for_bit():
     rng = np.random.default_rng(11)
     inexact = 0
     for k in range(20_000):
-        person = tuple(rng.uniform(-5, 5, 2).tolist()) + (float(rng.uniform(-4, 4)),)
-        robot = tuple(rng.uniform(-5, 5, 2).tolist()) + (float(rng.uniform(-4, 4)),)
+        person = (*rng.uniform(-5, 5, 2).tolist(), float(rng.uniform(-4, 4)))
+        robot = (*rng.uniform(-5, 5, 2).tolist(), float(rng.uniform(-4, 4)))
         if k % 50 == 0:
             robot = person  # rho = 0 at d = 0
         v_h = [0.0, float(rng.uniform(-0.2, 2.0))][k % 7 != 0]

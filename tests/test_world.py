@@ -341,3 +341,42 @@ def test_the_lidar_sees_a_door_jamb_from_inside_the_doorway():
     posts = np.array(wall_end_posts(walls, 0.05))
     seen = caster.cast(pose, posts[:, :2], posts[:, 2], seg)
     assert seen[ahead] == pytest.approx(0.4, abs=1e-9)  # the jamb at y = 0.5
+
+
+def test_the_compiled_separation_is_the_python_one_bit_for_bit():
+    """The robot pushed out of the obstacles and the person (World._resolve_penetration,
+    compiled) against the same steps in plain Python on random overlaps, the person dead on
+    the robot included."""
+    from accompany_gym.world.world import _separate_kernel
+
+    rng = np.random.default_rng(4)
+    obs = ObstacleSet()
+    for _ in range(6):
+        obs.add_circle(*rng.uniform(-2, 2, 2), rng.uniform(0.1, 0.5))
+    obs.add_box(0.5, -1.0, 1.0, 0.5, 0.3)
+    obs.add_segment(-3, 1.2, 3, 1.2)
+    r, pr = 0.25, 0.2
+    pushed_off_person = 0
+    for k in range(5000):
+        x, y = rng.uniform(-2.5, 2.5, 2).tolist()
+        px, py = (x, y) if k % 100 == 0 else tuple((np.array([x, y]) + rng.normal(0, 0.4, 2)).tolist())
+        pyaw = float(rng.uniform(-3, 3))
+        # The reference: the loop as written before it was compiled.
+        rx, ry, d_obs = obs.push_out(x, y, r)
+        moved = d_obs < 0.0
+        dx, dy = rx - px, ry - py
+        dist = math.hypot(dx, dy)
+        pen = r + pr - dist
+        if pen > 0.0:
+            if dist < 1e-12:
+                side = pyaw + math.pi / 2
+                dx, dy, dist = math.cos(side), math.sin(side), 1.0
+            rx += dx / dist * pen
+            ry += dy / dist * pen
+            rx, ry, d2 = obs.push_out(rx, ry, r)
+            d_obs = min(d_obs, d2)
+            moved = True
+            pushed_off_person += 1
+        ref = (rx, ry, max(d_obs, 0.0), max(-pen, 0.0), moved)
+        assert _separate_kernel(x, y, r, px, py, pyaw, pr, *obs.sweep_arrays()) == ref
+    assert pushed_off_person > 1000

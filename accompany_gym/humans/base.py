@@ -46,7 +46,7 @@ class ObstacleView(Protocol):
     """What a walker needs to know about obstacles (:class:`accompany_gym.world.ObstacleSet`
     is one), world frame, as the compiled walk step reads them."""
 
-    def walker_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def sweep_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``centres`` (N, 2) and ``radii`` (N,) of the circles, the segments (M, 6) as
         ``ax, ay, ex, ey, 1/|e|^2, box index or -1`` (walls and box edges: the person is
         pushed out of these) and the boxes' bounding circles (G, 3) ``x, y, r`` (the person
@@ -143,7 +143,7 @@ class Walker:
             self._lim_src, self._lim_dt = lim, dt
         comp = self.companion if lim.companion else None
         centres, radii, segs, boxes = (
-            obstacles.walker_arrays() if obstacles is not None else _NO_OBSTACLES
+            obstacles.sweep_arrays() if obstacles is not None else _NO_OBSTACLES
         )
         x, y, yaw, v, w, self.intended_yaw, self.avoiding = _walk_kernel(
             st.x, st.y, st.yaw, st.v, st.w, self.intended_yaw,

@@ -59,6 +59,18 @@ class ObstacleSet:
         circles = [(float(x), float(y), float(r)) for (x, y), r in zip(self.centres, self.radii)]
         circles += [(float(x), float(y), float(r)) for x, y, r in self.box_circles]
         self._circle_list = circles
+        # Per circle: amplitude, origin, phase, speed, direction of its shuttle (Python floats).
+        self._shuttles = list(
+            zip(
+                self.shuttle_amp_m.tolist(),
+                self.shuttle_origin[:, 0].tolist(),
+                self.shuttle_origin[:, 1].tolist(),
+                self.shuttle_phase_m.tolist(),
+                self.shuttle_speed_mps.tolist(),
+                self.shuttle_dir[:, 0].tolist(),
+                self.shuttle_dir[:, 1].tolist(),
+            )
+        )
         seg = self.segments
         e = seg[:, 2:] - seg[:, :2]
         len2 = np.einsum("ij,ij->i", e, e)
@@ -134,15 +146,14 @@ class ObstacleSet:
 
     def shuttle_position(self, i: int, t: float) -> tuple[float, float]:
         """Triangle-wave position of moving circle ``i`` at time ``t`` [s]."""
-        amp = float(self.shuttle_amp_m[i])
-        ox, oy = float(self.shuttle_origin[i, 0]), float(self.shuttle_origin[i, 1])
+        if self._dirty:
+            self._rebuild()
+        amp, ox, oy, phase, speed, dx, dy = self._shuttles[i]
         if amp <= 0:
             return ox, oy
-        u = (float(self.shuttle_phase_m[i]) + float(self.shuttle_speed_mps[i]) * t) % (4 * amp)
+        u = (phase + speed * t) % (4 * amp)
         offset = u if u < amp else (2 * amp - u if u < 3 * amp else u - 4 * amp)
-        return ox + offset * float(self.shuttle_dir[i, 0]), oy + offset * float(
-            self.shuttle_dir[i, 1]
-        )
+        return ox + offset * dx, oy + offset * dy
 
     def move_circle(self, i: int, x: float, y: float) -> None:
         """Puts circle ``i`` at (x, y) (moving obstacles)."""
@@ -167,9 +178,10 @@ class ObstacleSet:
             self._rebuild()
         return self._circle_list
 
-    def walker_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """What the walk step reads (:class:`accompany_gym.humans.base.ObstacleView`):
-        centres, radii, segments (M, 6) and the boxes' bounding circles (G, 3)."""
+    def sweep_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What the compiled sweeps read (the walk step's
+        :class:`accompany_gym.humans.base.ObstacleView`, the world's push-out): centres,
+        radii, segments (M, 6) and the boxes' bounding circles (G, 3)."""
         if self._dirty:
             self._rebuild()
         return self.centres, self.radii, self._seg_arr, self._box_arr

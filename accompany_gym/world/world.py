@@ -21,10 +21,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pymunk
+from numba import njit
 from pymunk import _chipmunk
 
+from accompany_gym.compiled import hypot, py_max, py_min
 from accompany_gym.geometry import unicycle_chord, wrap_angle
-from accompany_gym.world.obstacles import ObstacleSet
+from accompany_gym.world.obstacles import ObstacleSet, _push_out_kernel
 
 if TYPE_CHECKING:  # the walker's module imports the obstacle sweeps from this package
     from accompany_gym.humans.base import PersonState
@@ -214,24 +216,10 @@ class World:
         shoved by the person, never through them. The same sweep gives the distances.
         """
         x, y, yaw = self._robot_pose
-        r = self.robot_radius_m
-        x, y, d_obs = self.obstacles.push_out(x, y, r)
-        moved = d_obs < 0.0
-        dx, dy = x - person.x, y - person.y
-        dist = math.hypot(dx, dy)
-        pen = r + self.person_radius_m - dist
-        if pen > 0.0:
-            if dist < 1e-12:
-                side = person.yaw + math.pi / 2
-                dx, dy, dist = math.cos(side), math.sin(side), 1.0
-            x += dx / dist * pen
-            y += dy / dist * pen
-            x, y, d2 = self.obstacles.push_out(x, y, r)
-            d_obs = min(d_obs, d2)
-            moved = True
-        # After a correction the robot touches the surface: report contact (0), not the overlap.
-        self._obstacle_distance = max(d_obs, 0.0)
-        self._person_distance = max(-pen, 0.0)
+        x, y, self._obstacle_distance, self._person_distance, moved = _separate_kernel(
+            x, y, self.robot_radius_m, person.x, person.y, person.yaw, self.person_radius_m,
+            *self.obstacles.sweep_arrays(),
+        )  # fmt: skip
         if moved:
             _cp.cpBodySetPosition(self.robot_body._body, (x, y))
             self._robot_pose = (x, y, yaw)
@@ -246,3 +234,40 @@ class World:
         radii[:-1] = obs.radii
         radii[-1] = self.person_radius_m
         return centres, radii
+
+
+@njit(cache=True)
+def _separate_kernel(
+    x: float,
+    y: float,
+    r: float,
+    px: float,
+    py: float,
+    p_yaw: float,
+    p_r: float,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    segs: np.ndarray,
+    boxes: np.ndarray,
+) -> tuple[float, float, float, float, bool]:
+    """:meth:`World._resolve_penetration` for a robot disc (x, y, r) and the person's disc
+    (px, py, p_r) heading ``p_yaw``: out of the obstacles, then out of the person (sideways
+    to their heading when exactly on them) and out of the obstacles again. Returns the new
+    position, the surface distances to the obstacles and to the person (0 when touching) and
+    whether the robot was moved."""
+    x, y, d_obs = _push_out_kernel(x, y, r, 3, True, centres, radii, segs, boxes)
+    moved = d_obs < 0.0
+    dx, dy = x - px, y - py
+    dist = hypot(dx, dy)
+    pen = r + p_r - dist
+    if pen > 0.0:
+        if dist < 1e-12:
+            side = p_yaw + math.pi / 2
+            dx, dy, dist = math.cos(side), math.sin(side), 1.0
+        x += dx / dist * pen
+        y += dy / dist * pen
+        x, y, d2 = _push_out_kernel(x, y, r, 3, True, centres, radii, segs, boxes)
+        d_obs = py_min(d_obs, d2)
+        moved = True
+    # After a correction the robot touches the surface: report contact (0), not the overlap.
+    return x, y, py_max(d_obs, 0.0), py_max(-pen, 0.0), moved
