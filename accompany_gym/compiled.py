@@ -4,15 +4,14 @@ Compiled hot loops must give the same numbers as the Python and numpy code they 
 for bit (the env's episodes must not change when a loop is compiled). Two operations do not
 come out the same by default:
 
-* :func:`hypot`: CPython's ``math.hypot`` is not the C library's (which is what numba's
-  ``math.hypot`` calls). Since Python 3.10 it scales
-  the coordinates by a power of two, squares them exactly (a double-length product), sums with
-  error terms and applies one Newton correction to the square root, which makes it correctly
-  rounded in practice; the C library's ``hypot`` (what compiled code calls) differs from it in
-  about one pair in 200. This is the same computation, written for numba (CPython 3.11 and
-  later; 3.12 changed only the branch for pairs below 2**-1024, followed here by version):
-  tests/test_compiled.py checks it against ``math.hypot`` on millions of pairs and the edge
-  cases (zeros, subnormals, infinities, NaN).
+* :func:`hypot`: CPython's ``math.hypot`` is not the C library's ``hypot`` (which is what
+  numba's ``math.hypot`` calls): it scales the coordinates by a power of two, squares them
+  exactly (a double-length product), sums with error terms and applies one Newton correction
+  to the square root, which makes it correctly rounded in practice; the two differ in about
+  one pair in 200. This is the same computation, written for numba, as CPython 3.11 has it
+  (3.12 changed only the branch for pairs below 2**-1024, followed here by version; 3.10 is
+  not checked, having no 3.10 here): tests/test_compiled.py checks it against ``math.hypot``
+  on 1.2 million pairs and the edge cases (zeros, subnormals, infinities, NaN).
 * :func:`fma`: ``a * b + c`` rounded once, as the BLAS kernel behind numpy's ``@`` computes a
   dot product of two on this machine (the LiDAR's caster needs it to match numpy's).
 

@@ -13,7 +13,7 @@ from numba import njit
 from accompany_gym.compiled import fma, hypot
 
 pytestmark = pytest.mark.skipif(
-    sys.version_info < (3, 11), reason="math.hypot before CPython 3.11 sums the squares differently"
+    sys.version_info < (3, 11), reason="the port follows CPython 3.11+ (3.10 is not checked)"
 )
 
 
