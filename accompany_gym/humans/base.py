@@ -159,8 +159,8 @@ class Walker:
 
     def preview(self, horizon_s: float, dt: float) -> tuple[list[float], ...]:
         """The walk from the motion's start without obstacles, at step ``dt``, for up to
-        ``horizon_s``: lists ``(s, x, y, yaw)``. The same law as :meth:`step` in a lean loop;
-        this walker's own state is not touched."""
+        ``horizon_s``: lists ``(s, x, y, yaw)``. The same walk step as :meth:`step` (its
+        kernel, with nothing to avoid); this walker's own state is not touched."""
         motion = self.motion
         lim = self.limits
         st = motion.start()
@@ -180,20 +180,17 @@ class Walker:
         x, y, yaw, v, w = st.x, st.y, st.yaw, st.v, st.w
         intended = yaw
         t = s_walk = 0.0
-        gain = lim.heading_gain_per_s
-        vmax, wmax = lim.max_speed_mps, lim.max_turn_rate_radps
-        dv, dw = lim.max_accel_mps2 * dt, lim.max_turn_accel_radps2 * dt
+        lim_k = _kernel_limits(lim, dt)
+        centres, radii, segs, boxes = _NO_OBSTACLES
         ss, xs, ys, yaws = [0.0], [x], [y], [yaw]
         for _ in range(int(math.ceil(horizon_s / dt))):
             v_i, w_ff, yaw_i = motion.intent(t, s_walk, PersonState(x, y, yaw, v, w))
-            v_i *= scale
-            intended = wrap_angle(intended + w_ff * dt) if yaw_i is None else yaw_i
-            w_cmd = w_ff + gain * wrap_angle(intended - yaw)
-            v_cmd = min(max(v_i, 0.0), vmax)
-            w_cmd = min(max(w_cmd, -wmax), wmax)
-            v = min(max(v_cmd, v - dv), v + dv)
-            w = min(max(w_cmd, w - dw), w + dw)
-            x, y, yaw = unicycle_step(x, y, yaw, v, w, dt)
+            # The walk step of :meth:`step` with nothing to avoid, at the motion's own pace.
+            x, y, yaw, v, w, intended, _ = _walk_kernel(
+                x, y, yaw, v, w, intended, v_i * scale, w_ff, yaw_i is not None,
+                0.0 if yaw_i is None else yaw_i, dt, lim_k, False, False, False, (0.0, 0.0, 0.0),
+                centres, radii, segs, boxes,
+            )  # fmt: skip
             t += dt
             s_walk += v * dt
             ss.append(s_walk)
@@ -246,11 +243,7 @@ def _walk_kernel(
     and max turn-rate change in a step``. Returns the new ``x, y, yaw, v, w``, the intended
     heading and whether the person is avoiding something."""
     radius, margin, reach, gain, v_max, w_max, dv, dw = lim
-    intended = intended_yaw + 0.0
-    if has_yaw_i:
-        intended = yaw_i
-    else:
-        intended = wrap_angle(intended + w_ff * dt)
+    intended = yaw_i if has_yaw_i else wrap_angle(intended_yaw + w_ff * dt)
     # Avoidance: for each bounding circle within the look-ahead and in front, the heading
     # must make an angle of at least asin((R + r_person + clearance) / distance) with the line
     # to its centre. The person turns away (to the right at a dead-on tie) by the missing
