@@ -30,6 +30,7 @@ import math
 import sys
 from collections.abc import Callable
 
+import numpy as np
 from numba import njit
 from numba.core import types
 from numba.extending import intrinsic, overload, register_jitable
@@ -135,3 +136,28 @@ def py_min(a: float, b: float) -> float:
 def py_max(a: float, b: float) -> float:
     """The builtin ``max(a, b)`` (``b`` only when ``b > a``), signed zeros included."""
     return b if b > a else a
+
+
+@njit(cache=True)
+def blas_ddot(x: np.ndarray, y: np.ndarray) -> float:
+    """numpy's ``x @ y`` for 1-D float64 arrays as this machine's OpenBLAS computes it (its
+    Haswell ``ddot`` kernel, which numpy calls): blocks of 16 accumulated with ``fma`` in 16
+    lanes (4 vectors of 4), each vector's high half added onto its low half, the vectors summed
+    in pairs, the two lanes added, then the remainder summed plainly in order. Another OpenBLAS
+    kernel (an AVX-512 CPU) rounds its own way; tests/test_compiled.py checks this one."""
+    n = x.shape[0]
+    n1 = n - n % 16
+    s = 0.0
+    if n1:
+        acc = np.zeros(16)  # acc[4 i + l]: vector i, lane l
+        for k in range(n1):
+            j = k % 16
+            acc[j] = fma(x[k], y[k], acc[j])
+        f0 = (acc[0] + acc[2]) + (acc[4] + acc[6])
+        f1 = (acc[8] + acc[10]) + (acc[12] + acc[14])
+        g0 = (acc[1] + acc[3]) + (acc[5] + acc[7])
+        g1 = (acc[9] + acc[11]) + (acc[13] + acc[15])
+        s = (f0 + f1) + (g0 + g1)
+    for k in range(n1, n):
+        s += y[k] * x[k]
+    return s

@@ -323,3 +323,112 @@ def test_the_scene_expert_lets_a_disc_crossing_its_path_go_by():
     k, what, mover = _first_contact(1034, 600, safety=SafetyConfig())
     assert what == "obstacle" and mover == "obstacle" and 150 < k < 250
     assert _first_contact(1034, 600) is None
+
+
+def _rows_python(sr, theta, f, zeta_op, zeta_now, u_h, obs, vel, du0):
+    """The rows as :meth:`SafetyRows.build` computed them in plain Python and numpy before its
+    loop was compiled (``obs``, ``vel``: the obstacles in use, nearest first): the reference
+    the compiled rows must reproduce bit for bit."""
+    cfg = sr.cfg
+    rows = np.zeros((sr.n_rows, 2 * sr.n_c))
+    lo = np.full(sr.n_rows, -np.inf)
+    if obs:
+        person0 = relative_pose((0.0, 0.0, 0.0), robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, sr.d))
+        e0 = theta @ du0 + f
+    r_safe0 = sr.r_robot + cfg.margin_m
+    k = 0
+    for i in sr.steps:
+        th_i = theta[3 * (i - 1) : 3 * i]
+        rows[k] = th_i[0]
+        lo[k] = cfg.rho_min_m - zeta_op[0] - f[3 * (i - 1)]
+        k += 1
+        if not obs:
+            k += cfg.max_obstacles
+            continue
+        hx, hy, hyaw = unicycle_step(*person0, u_h[0], u_h[1], i * sr.tau)
+        rho, alpha, beta = (zeta_op[m] + e0[3 * (i - 1) + m] for m in range(3))
+        phi, th_r = hyaw + alpha, hyaw - beta
+        px = hx + rho * math.cos(phi) - sr.d * math.cos(th_r)
+        py = hy + rho * math.sin(phi) - sr.d * math.sin(th_r)
+        jt = None
+        tx, ty = math.cos(th_r), math.sin(th_r)
+        lx, ly = -ty, tx
+        t_i = i * sr.tau
+        for j in range(cfg.max_obstacles):
+            if j < len(obs):
+                qx, qy = obs[j]
+                vx, vy, sv = vel[j]
+                r_safe = r_safe0
+                if vx or vy or sv:
+                    qx, qy = qx + vx * t_i, qy + vy * t_i
+                    r_safe = r_safe0 + min(cfg.uncertainty_sigmas * sv * t_i, cfg.max_inflation_m)
+                along = tx * (qx - px) + ty * (qy - py)
+                lat = lx * (px - qx) + ly * (py - qy)
+                behind = -r_safe - cfg.alongside_m <= along < -r_safe and abs(lat) < r_safe
+                beside = -r_safe <= along <= r_safe + cfg.alongside_m
+                if jt is None and (behind or beside):
+                    jac = np.array([[math.cos(phi), -rho * math.sin(phi), -sr.d * math.sin(th_r)],
+                                    [math.sin(phi), rho * math.cos(phi), sr.d * math.cos(th_r)]])
+                    jt = jac @ th_i
+                if behind:
+                    coeff = tx * jt[0] + ty * jt[1]
+                    rows[k] = coeff
+                    lo[k] = r_safe + along + coeff @ du0
+                elif beside:
+                    side = math.copysign(1.0, lat) if abs(lat) > 0.05 else sr.s
+                    if side != sr.s and math.hypot(qx - hx, qy - hy) - sr.r_person < (
+                        2 * sr.r_robot + cfg.squeeze_margin_m
+                    ):
+                        side = sr.s
+                    nx, ny = side * lx, side * ly
+                    coeff = nx * jt[0] + ny * jt[1]
+                    rows[k] = coeff
+                    need = r_safe
+                    if cfg.recover_rate_mps > 0.0:
+                        ox, oy = obs[j]
+                        need = min(r_safe, max(-(nx * ox + ny * oy), 0.0) + cfg.recover_rate_mps * t_i)
+                    lo[k] = need - (nx * (px - qx) + ny * (py - qy)) + coeff @ du0
+            k += 1
+    return rows, lo
+
+
+@pytest.mark.parametrize("variant", ["static", "moving", "recover", "no obstacles"])
+def test_the_compiled_rows_are_the_python_rows_bit_for_bit(variant):
+    """Random problems (the expert's 40-step horizon and 10 control steps) with obstacles
+    scattered round the predicted path, static, moving with an uncertainty, or with the
+    recovery rate, against the rows computed in plain Python and numpy: the same rows and
+    bounds to the bit (the compiled loop reproduces numpy's products as they round here)."""
+    rng = np.random.default_rng(len(variant))
+    tau, d, n_p, n_c = 1 / 30, 0.2, 40, 10
+    cfg = SafetyConfig(
+        check_steps=(1, 3, 5, 10, 15, 20, 30, 40), max_obstacles=6,
+        recover_rate_mps=0.5 if variant == "recover" else 0.0,
+        uncertainty_sigmas=2.0 if variant == "moving" else 0.0,
+    )  # fmt: skip
+    built = behind_or_beside = 0
+    for _ in range(150):
+        u_h = (float(rng.uniform(0.0, 1.5)), float(rng.uniform(-0.8, 0.8)))
+        op = operating_point(1.0, math.pi / 2 * rng.choice([-1, 1]), u_h, d, tau)
+        theta, phi, g = Condenser(n_p, n_c).condense(*augment(op.A, op.B, op.c))
+        delta = rng.normal(0, 0.1, 5)
+        f = phi @ delta + g
+        zeta_now = tuple((np.array(op.zeta_op) + delta[:3]).tolist())
+        du0 = rng.normal(0, 0.05, 2 * n_c)
+        sr = SafetyRows(cfg, n_p, n_c, 0.25, 0.2, d, 1.0, op.zeta_op[1], tau)
+        sr.set_side(float(rng.choice([-1, 1]) * math.pi / 2))
+        m = 0 if variant == "no obstacles" else int(rng.integers(1, 9))
+        obs = [tuple(rng.uniform(-1.0, 4.0, 2).tolist()) for _ in range(m)]
+        vel = [
+            (*rng.normal(0, 0.5, 2).tolist(), float(rng.uniform(0, 0.3))) if variant == "moving"
+            else (0.0, 0.0, 0.0)
+            for _ in range(m)
+        ]  # fmt: skip
+        got = sr.build(theta, f, op.zeta_op, zeta_now, u_h, obs, du0, vel)
+        order = sorted(range(m), key=lambda j: math.hypot(*obs[j]))
+        order = [j for j in order if math.hypot(*obs[j]) < cfg.consider_within_m][: cfg.max_obstacles]
+        ref = _rows_python(sr, theta, f, op.zeta_op, zeta_now, u_h, [obs[j] for j in order],
+                           [vel[j] for j in order], du0)
+        assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+        built += 1
+        behind_or_beside += int(np.isfinite(ref[1]).sum() - len(sr.steps))
+    assert built == 150 and (behind_or_beside > 200 or variant == "no obstacles"), behind_or_beside

@@ -31,7 +31,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
+from accompany_gym.compiled import blas_ddot, fma, hypot, py_max, py_min
 from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.geometry import relative_pose, unicycle_step
 from accompany_gym.interaction import robot_pose_from_zeta
@@ -119,6 +121,7 @@ class SafetyRows:
         self.s = math.sin(alpha_d)
         self.tau = tau
         self.n_rows = len(self.steps) * (cfg.max_obstacles + 1)
+        self._steps = np.array(self.steps, dtype=np.int64)
 
     def set_side(self, alpha_d: float) -> None:
         """The side the formation is on (the preferred side to pass obstacles); in line with
@@ -162,73 +165,120 @@ class SafetyRows:
             robot_in_person = robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, self.d)
             person0 = relative_pose((0.0, 0.0, 0.0), robot_in_person)
             e0 = theta @ du0 + f
-        r_safe0 = self.r_robot + cfg.margin_m
-        k = 0
-        for i in self.steps:
-            th_i = theta[3 * (i - 1) : 3 * i]
-            # rho_i >= rho_min
-            rows[k] = th_i[0]
-            lo[k] = cfg.rho_min_m - zeta_op[0] - f[3 * (i - 1)]
-            k += 1
-            if not obs:  # no obstacle rows in use: they stay zero with no bound
-                k += cfg.max_obstacles
-                continue
-            hx, hy, hyaw = unicycle_step(*person0, u_h[0], u_h[1], i * self.tau)
-            rho = zeta_op[0] + e0[3 * (i - 1)]
-            alpha = zeta_op[1] + e0[3 * (i - 1) + 1]
-            beta = zeta_op[2] + e0[3 * (i - 1) + 2]
-            phi = hyaw + alpha
-            th_r = hyaw - beta
-            px = hx + rho * math.cos(phi) - self.d * math.cos(th_r)
-            py = hy + rho * math.sin(phi) - self.d * math.sin(th_r)
-            jt = None  # (2, 2 Nc): d position / d dU, formed when a row needs it
-            tx, ty = math.cos(th_r), math.sin(th_r)  # predicted heading
-            lx, ly = -ty, tx  # its left normal
-            t_i = i * self.tau
-            for j in range(cfg.max_obstacles):
-                if j < len(obs):
-                    qx, qy = obs[j]
-                    vx, vy, sv = vel[j]
-                    r_safe = r_safe0
-                    if vx or vy or sv:
-                        qx, qy = qx + vx * t_i, qy + vy * t_i
-                        r_safe = r_safe0 + min(cfg.uncertainty_sigmas * sv * t_i, cfg.max_inflation_m)
-                    along = tx * (qx - px) + ty * (qy - py)
-                    lat = lx * (px - qx) + ly * (py - qy)
-                    behind = -r_safe - cfg.alongside_m <= along < -r_safe and abs(lat) < r_safe
-                    beside = -r_safe <= along <= r_safe + cfg.alongside_m
-                    if jt is None and (behind or beside):
-                        jac = np.array(
-                            [
-                                [math.cos(phi), -rho * math.sin(phi), -self.d * math.sin(th_r)],
-                                [math.sin(phi), rho * math.cos(phi), self.d * math.cos(th_r)],
-                            ]
-                        )
-                        jt = jac @ th_i
-                    if behind:
-                        assert jt is not None
-                        # Passed, and in the robot's lane behind it: do not back into it.
-                        coeff = tx * jt[0] + ty * jt[1]
-                        rows[k] = coeff
-                        lo[k] = r_safe + along + coeff @ du0
-                    elif beside:
-                        assert jt is not None
-                        # Alongside (or about to be): stay to one side of it.
-                        side = math.copysign(1.0, lat) if abs(lat) > 0.05 else self.s
-                        if side != self.s:
-                            # Between obstacle and person: only with room to spare.
-                            gap = math.hypot(qx - hx, qy - hy) - self.r_person
-                            if gap < 2 * self.r_robot + cfg.squeeze_margin_m:
-                                side = self.s
-                        nx, ny = side * lx, side * ly
-                        coeff = nx * jt[0] + ny * jt[1]
-                        rows[k] = coeff
-                        need = r_safe
-                        if cfg.recover_rate_mps > 0.0:
-                            # The robot's clearance now (it is at the origin) on this normal.
-                            ox, oy = obs[j]
-                            c_now = -(nx * ox + ny * oy)
-                            need = min(r_safe, max(c_now, 0.0) + cfg.recover_rate_mps * t_i)
-                        lo[k] = need - (nx * (px - qx) + ny * (py - qy)) + coeff @ du0
-                k += 1
+        _rows_kernel(
+            theta, f, e0 if obs else f, zeta_op, person0 if obs else (0.0, 0.0, 0.0), u_h,
+            np.array(obs, dtype=np.float64).reshape(-1, 2),
+            np.array(vel, dtype=np.float64).reshape(-1, 3), du0, self._steps, self.tau,
+            self.d, self.s, self.r_person, self.r_robot, cfg.rho_min_m, cfg.max_obstacles,
+            self.r_robot + cfg.margin_m, cfg.uncertainty_sigmas, cfg.max_inflation_m,
+            cfg.alongside_m, cfg.squeeze_margin_m, cfg.recover_rate_mps, rows, lo,
+        )  # fmt: skip
         return rows, lo, np.full(self.n_rows, np.inf)
+
+
+@njit(cache=True)
+def _rows_kernel(
+    theta: np.ndarray,
+    f: np.ndarray,
+    e0: np.ndarray,
+    zeta_op: tuple[float, float, float],
+    person0: tuple[float, float, float],
+    u_h: tuple[float, float],
+    obs: np.ndarray,
+    vel: np.ndarray,
+    du0: np.ndarray,
+    steps: np.ndarray,
+    tau: float,
+    d: float,
+    s_side: float,
+    r_person: float,
+    r_robot: float,
+    rho_min: float,
+    max_obstacles: int,
+    r_safe0: float,
+    sigmas: float,
+    max_inflation: float,
+    alongside: float,
+    squeeze: float,
+    recover: float,
+    rows: np.ndarray,
+    lo: np.ndarray,
+) -> None:
+    """The rows of :meth:`SafetyRows.build`, compiled, into ``rows`` (zeros) and ``lo``
+    (-inf): ``obs`` (K, 2) the obstacles in use, nearest first, ``vel`` (K, 3) their velocity
+    and its std, ``e0 = theta @ du0 + f`` (numpy's product, passed in). numpy's products are
+    reproduced as numpy rounds them here: the Jacobian's ``(2, 3) @ (3, 2 Nc)`` as an ``fma``
+    chain, the 1-D ``@`` as :func:`accompany_gym.compiled.blas_ddot`; tests/test_safety.py
+    checks the rows against the Python loop they replaced, bit for bit."""
+    n = theta.shape[1]
+    n_obs = obs.shape[0]
+    jt = np.empty((2, n))
+    coeff = np.empty(n)
+    k = 0
+    for i in steps:
+        b = 3 * (i - 1)
+        # rho_i >= rho_min
+        for c in range(n):
+            rows[k, c] = theta[b, c]
+        lo[k] = rho_min - zeta_op[0] - f[b]
+        k += 1
+        if n_obs == 0:  # no obstacle rows in use: they stay zero with no bound
+            k += max_obstacles
+            continue
+        hx, hy, hyaw = unicycle_step(person0[0], person0[1], person0[2], u_h[0], u_h[1], i * tau)
+        rho = zeta_op[0] + e0[b]
+        alpha = zeta_op[1] + e0[b + 1]
+        beta = zeta_op[2] + e0[b + 2]
+        phi = hyaw + alpha
+        th_r = hyaw - beta
+        px = hx + rho * math.cos(phi) - d * math.cos(th_r)
+        py = hy + rho * math.sin(phi) - d * math.sin(th_r)
+        have_jt = False  # d position / d dU, formed when a row needs it
+        tx, ty = math.cos(th_r), math.sin(th_r)  # predicted heading
+        lx, ly = -ty, tx  # its left normal
+        t_i = i * tau
+        for j in range(max_obstacles):
+            if j < n_obs:
+                qx, qy = obs[j, 0], obs[j, 1]
+                vx, vy, sv = vel[j, 0], vel[j, 1], vel[j, 2]
+                r_safe = r_safe0
+                if vx != 0.0 or vy != 0.0 or sv != 0.0:
+                    qx, qy = qx + vx * t_i, qy + vy * t_i
+                    r_safe = r_safe0 + py_min(sigmas * sv * t_i, max_inflation)
+                along = tx * (qx - px) + ty * (qy - py)
+                lat = lx * (px - qx) + ly * (py - qy)
+                behind = -r_safe - alongside <= along < -r_safe and abs(lat) < r_safe
+                beside = -r_safe <= along <= r_safe + alongside
+                if not have_jt and (behind or beside):
+                    a00, a01, a02 = math.cos(phi), -rho * math.sin(phi), -d * math.sin(th_r)
+                    a10, a11, a12 = math.sin(phi), rho * math.cos(phi), d * math.cos(th_r)
+                    for c in range(n):
+                        t0, t1, t2 = theta[b, c], theta[b + 1, c], theta[b + 2, c]
+                        jt[0, c] = fma(a02, t2, fma(a01, t1, a00 * t0))
+                        jt[1, c] = fma(a12, t2, fma(a11, t1, a10 * t0))
+                    have_jt = True
+                if behind:
+                    # Passed, and in the robot's lane behind it: do not back into it.
+                    for c in range(n):
+                        coeff[c] = tx * jt[0, c] + ty * jt[1, c]
+                        rows[k, c] = coeff[c]
+                    lo[k] = r_safe + along + blas_ddot(coeff, du0)
+                elif beside:
+                    # Alongside (or about to be): stay to one side of it.
+                    side = math.copysign(1.0, lat) if abs(lat) > 0.05 else s_side
+                    if side != s_side:
+                        # Between obstacle and person: only with room to spare.
+                        gap = hypot(qx - hx, qy - hy) - r_person
+                        if gap < 2 * r_robot + squeeze:
+                            side = s_side
+                    nx, ny = side * lx, side * ly
+                    for c in range(n):
+                        coeff[c] = nx * jt[0, c] + ny * jt[1, c]
+                        rows[k, c] = coeff[c]
+                    need = r_safe
+                    if recover > 0.0:
+                        # The robot's clearance now (it is at the origin) on this normal.
+                        c_now = -(nx * obs[j, 0] + ny * obs[j, 1])
+                        need = py_min(r_safe, py_max(c_now, 0.0) + recover * t_i)
+                    lo[k] = need - (nx * (px - qx) + ny * (py - qy)) + blas_ddot(coeff, du0)
+            k += 1
