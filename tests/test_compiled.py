@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from accompany_gym.compiled import fma, hypot
+from accompany_gym.compiled import blas_ddot, fma, hypot
 
 pytestmark = pytest.mark.skipif(
     sys.version_info < (3, 11), reason="the port follows CPython 3.11+ (3.10 is not checked)"
@@ -107,3 +107,24 @@ def test_fma_rounds_once() -> None:
     )
     assert np.array_equal(out, exact)
     assert not np.array_equal(out, a * b + c)  # two roundings differ somewhere
+
+
+@njit(cache=True)
+def _ddot(x: np.ndarray, y: np.ndarray) -> float:
+    return blas_ddot(x, y)
+
+
+def test_blas_ddot_is_numpys_1d_product_here():
+    """numpy's ``x @ y`` on this machine's OpenBLAS (its Haswell ddot kernel), bit for bit, for
+    every length from 0 to 70 and a few longer, and rows of a matrix (what the MPC's safety
+    rows need); a plain sequential sum differs once there is a block of 16."""
+    rng = np.random.default_rng(9)
+    seq_differs = 0
+    for n in [*range(71), 100, 257]:
+        for _ in range(200):
+            x, y = rng.normal(size=n), rng.normal(size=n)
+            assert _ddot(x, y) == x @ y, n
+            seq_differs += n >= 16 and float(np.cumsum(x * y)[-1]) != x @ y
+    big = rng.normal(size=(40, 20))
+    assert _ddot(big[3], big[7]) == big[3] @ big[7]
+    assert seq_differs > 1000
