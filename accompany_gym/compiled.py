@@ -161,3 +161,21 @@ def blas_ddot(x: np.ndarray, y: np.ndarray) -> float:
     for k in range(n1, n):
         s += y[k] * x[k]
     return s
+
+
+def blas_like_haswell() -> bool:
+    """Whether numpy's products round as :func:`blas_ddot` (and the ``fma`` chains of the
+    compiled MPC rows) reproduce them: numpy on OpenBLAS, on an x86-64 CPU with AVX2 and FMA
+    but not AVX-512 (OpenBLAS then runs its Haswell kernels). Elsewhere the compiled code is
+    as deterministic, but numpy rounds its products its own way."""
+    import platform
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    try:
+        blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
+        with open("/proc/cpuinfo") as fh:
+            flags = set(fh.read().split())
+    except (OSError, KeyError, TypeError):
+        return False
+    return "openblas" in str(blas.get("name", "")) and {"avx2", "fma"} <= flags and "avx512f" not in flags

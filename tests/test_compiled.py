@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from accompany_gym.compiled import blas_ddot, fma, hypot
+from accompany_gym.compiled import blas_ddot, blas_like_haswell, fma, hypot
 
 pytestmark = pytest.mark.skipif(
     sys.version_info < (3, 11), reason="the port follows CPython 3.11+ (3.10 is not checked)"
@@ -114,6 +114,9 @@ def _ddot(x: np.ndarray, y: np.ndarray) -> float:
     return blas_ddot(x, y)
 
 
+@pytest.mark.skipif(
+    not blas_like_haswell(), reason="numpy's BLAS here is not OpenBLAS's Haswell kernels"
+)
 def test_blas_ddot_is_numpys_1d_product_here():
     """numpy's ``x @ y`` on this machine's OpenBLAS (its Haswell ddot kernel), bit for bit, for
     every length from 0 to 70 and a few longer, and rows of a matrix (what the MPC's safety

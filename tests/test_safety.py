@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import accompany_gym  # noqa: F401
+from accompany_gym.compiled import blas_like_haswell
 from accompany_gym.geometry import relative_pose, unicycle_step
 from accompany_gym.interaction import robot_pose_from_zeta
 from agents import make_policy
@@ -392,6 +393,9 @@ def _rows_python(sr, theta, f, zeta_op, zeta_now, u_h, obs, vel, du0):
     return rows, lo
 
 
+@pytest.mark.skipif(
+    not blas_like_haswell(), reason="numpy's BLAS here is not OpenBLAS's Haswell kernels"
+)
 @pytest.mark.parametrize("variant", ["static", "moving", "recover", "no obstacles"])
 def test_the_compiled_rows_are_the_python_rows_bit_for_bit(variant):
     """Random problems (the expert's 40-step horizon and 10 control steps) with obstacles
