@@ -149,14 +149,30 @@ def blas_ddot(x: np.ndarray, y: np.ndarray) -> float:
     n1 = n - n % 16
     s = 0.0
     if n1:
-        acc = np.zeros(16)  # acc[4 i + l]: vector i, lane l
-        for k in range(n1):
-            j = k % 16
-            acc[j] = fma(x[k], y[k], acc[j])
-        f0 = (acc[0] + acc[2]) + (acc[4] + acc[6])
-        f1 = (acc[8] + acc[10]) + (acc[12] + acc[14])
-        g0 = (acc[1] + acc[3]) + (acc[5] + acc[7])
-        g1 = (acc[9] + acc[11]) + (acc[13] + acc[15])
+        # The 16 lanes as scalars (lane l of vector i is a{4 i + l}): no allocation a call.
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
+        a8 = a9 = a10 = a11 = a12 = a13 = a14 = a15 = 0.0
+        for b in range(0, n1, 16):
+            a0 = fma(x[b + 0], y[b + 0], a0)
+            a1 = fma(x[b + 1], y[b + 1], a1)
+            a2 = fma(x[b + 2], y[b + 2], a2)
+            a3 = fma(x[b + 3], y[b + 3], a3)
+            a4 = fma(x[b + 4], y[b + 4], a4)
+            a5 = fma(x[b + 5], y[b + 5], a5)
+            a6 = fma(x[b + 6], y[b + 6], a6)
+            a7 = fma(x[b + 7], y[b + 7], a7)
+            a8 = fma(x[b + 8], y[b + 8], a8)
+            a9 = fma(x[b + 9], y[b + 9], a9)
+            a10 = fma(x[b + 10], y[b + 10], a10)
+            a11 = fma(x[b + 11], y[b + 11], a11)
+            a12 = fma(x[b + 12], y[b + 12], a12)
+            a13 = fma(x[b + 13], y[b + 13], a13)
+            a14 = fma(x[b + 14], y[b + 14], a14)
+            a15 = fma(x[b + 15], y[b + 15], a15)
+        f0 = (a0 + a2) + (a4 + a6)
+        f1 = (a8 + a10) + (a12 + a14)
+        g0 = (a1 + a3) + (a5 + a7)
+        g1 = (a9 + a11) + (a13 + a15)
         s = (f0 + f1) + (g0 + g1)
     for k in range(n1, n):
         s += y[k] * x[k]

@@ -20,7 +20,7 @@ from numba import njit
 from accompany_gym.compiled import hypot, py_max, py_min
 from accompany_gym.config import PersonConfig
 from accompany_gym.geometry import unicycle_step, wrap_angle
-from accompany_gym.world.obstacles import _push_out_kernel
+from accompany_gym.world.obstacles import push_out_kernel
 
 #: A person pressed against a wall turns along it unless the heading's part along the wall is
 #: below this (facing it within ~15 degrees of square: they keep their heading).
@@ -290,7 +290,7 @@ def _walk_kernel(
     w = py_min(py_max(w_cmd, w0 - dw), w0 + dw)
     x1, y1, yaw1 = unicycle_step(x, y, yaw, v, w, dt)
     if walls and segs.shape[0] > 0:  # a person slides along a wall, never through it ...
-        xw, yw, _ = _push_out_kernel(x1, y1, radius, 3, False, centres, radii, segs, boxes)
+        xw, yw, _ = push_out_kernel(x1, y1, radius, 3, False, centres, radii, segs, boxes)
         nx, ny = xw - x1, yw - y1  # the wall's normal, out of it
         push = hypot(nx, ny)
         if push > 0.0:

@@ -51,14 +51,13 @@ class ObstacleSet:
         self._refresh_bounding()
 
     def _refresh_bounding(self) -> None:
-        """Marks the cached Python views stale; they are rebuilt on next use."""
+        """Marks the cached views (segments and boxes as the sweeps read them, the shuttles'
+        parameters) stale; they are rebuilt on next use. Moving a circle needs no rebuild: the
+        sweeps read ``centres`` itself."""
         self._dirty = True
 
     def _rebuild(self) -> None:
         self._dirty = False
-        circles = [(float(x), float(y), float(r)) for (x, y), r in zip(self.centres, self.radii)]
-        circles += [(float(x), float(y), float(r)) for x, y, r in self.box_circles]
-        self._circle_list = circles
         # Per circle: amplitude, origin, phase, speed, direction of its shuttle (Python floats).
         self._shuttles = list(
             zip(
@@ -157,26 +156,12 @@ class ObstacleSet:
 
     def move_circle(self, i: int, x: float, y: float) -> None:
         """Puts circle ``i`` at (x, y) (moving obstacles)."""
-        if self._dirty:
-            self._rebuild()
         self.centres[i, 0] = x
         self.centres[i, 1] = y
-        self._circle_list[i] = (x, y, self._circle_list[i][2])
 
     def move_driven(self, idx: np.ndarray, positions: np.ndarray) -> None:
         """Puts the driven circles ``idx`` (K,) at ``positions`` (K, 2) [m]."""
-        if self._dirty:
-            self._rebuild()
         self.centres[idx] = positions
-        lst = self._circle_list
-        for i, (x, y) in zip(idx.tolist(), positions.tolist()):
-            lst[i] = (x, y, lst[i][2])
-
-    def circle_list(self) -> list[tuple[float, float, float]]:
-        """``(x, y, r)`` of a circle around every obstacle but walls (boxes: circumcircle)."""
-        if self._dirty:
-            self._rebuild()
-        return self._circle_list
 
     def sweep_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """What the compiled sweeps read (the walk step's
@@ -203,11 +188,11 @@ class ObstacleSet:
 
         Returns the corrected position and the disc's smallest surface distance to any obstacle
         before the correction (negative: it overlapped and was moved; ``inf``: no obstacles).
-        A few Gauss-Seidel sweeps settle corners between two obstacles (:func:`_push_out_kernel`).
+        A few Gauss-Seidel sweeps settle corners between two obstacles (:func:`push_out_kernel`).
         """
         if self._dirty:
             self._rebuild()
-        return _push_out_kernel(
+        return push_out_kernel(
             x, y, radius, iterations, circles, self.centres, self.radii, self._seg_arr,
             self._box_arr,
         )
@@ -237,8 +222,19 @@ class ObstacleSet:
 # against the plain-Python loops they replaced, bit for bit.
 
 
+@njit(cache=True, inline="always")
+def _from_segment(x: float, y: float, segs: np.ndarray, k: int) -> tuple[float, float]:
+    """(x, y) less its nearest point on segment ``k`` of ``segs`` (the rows of
+    :func:`push_out_kernel`)."""
+    ex, ey = segs[k, 2], segs[k, 3]
+    px, py = x - segs[k, 0], y - segs[k, 1]
+    t = (px * ex + py * ey) * segs[k, 4]
+    t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+    return px - t * ex, py - t * ey
+
+
 @njit(cache=True)
-def _push_out_kernel(
+def push_out_kernel(
     x: float,
     y: float,
     radius: float,
@@ -269,7 +265,6 @@ def _push_out_kernel(
                 y += dy / dist * pen
                 changed = True
         for k in range(segs.shape[0]):
-            ax, ay, ex, ey, inv = segs[k, 0], segs[k, 1], segs[k, 2], segs[k, 3], segs[k, 4]
             group = int(segs[k, 5])
             if group >= 0:
                 gap = hypot(boxes[group, 0] - x, boxes[group, 1] - y) - boxes[group, 2] - radius
@@ -278,16 +273,14 @@ def _push_out_kernel(
                 limit = first if sweep == 0 and use_circles else 0.0
                 if gap >= limit or (sweep > 0 and gap >= 0.0):
                     continue
-            px, py = x - ax, y - ay
-            t = (px * ex + py * ey) * inv
-            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-            dx, dy = px - t * ex, py - t * ey
+            dx, dy = _from_segment(x, y, segs, k)
             dist = hypot(dx, dy)
             pen = radius - dist
             if sweep == 0 and -pen < first:
                 first = -pen
             if pen > 0.0:
                 if dist < 1e-12:
+                    ex, ey = segs[k, 2], segs[k, 3]
                     dx, dy, dist = -ey, ex, max(hypot(ex, ey), 1e-12)
                 x += dx / dist * pen
                 y += dy / dist * pen
@@ -307,7 +300,7 @@ def _min_distance_kernel(
     segs: np.ndarray,
     boxes: np.ndarray,
 ) -> float:
-    """:meth:`ObstacleSet.min_distance` on the arrays of :func:`_push_out_kernel`."""
+    """:meth:`ObstacleSet.min_distance` on the arrays of :func:`push_out_kernel`."""
     best = math.inf
     for i in range(radii.shape[0]):
         d = hypot(centres[i, 0] - x, centres[i, 1] - y) - radii[i]
@@ -318,11 +311,8 @@ def _min_distance_kernel(
         if group >= 0:
             if hypot(boxes[group, 0] - x, boxes[group, 1] - y) - boxes[group, 2] >= best:
                 continue
-        ex, ey = segs[k, 2], segs[k, 3]
-        px, py = x - segs[k, 0], y - segs[k, 1]
-        t = (px * ex + py * ey) * segs[k, 4]
-        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-        d = hypot(px - t * ex, py - t * ey)
+        dx, dy = _from_segment(x, y, segs, k)
+        d = hypot(dx, dy)
         if d < best:
             best = d
     return best - radius

@@ -26,7 +26,7 @@ from pymunk import _chipmunk
 
 from accompany_gym.compiled import hypot, py_max, py_min
 from accompany_gym.geometry import unicycle_chord, wrap_angle
-from accompany_gym.world.obstacles import ObstacleSet, _push_out_kernel
+from accompany_gym.world.obstacles import ObstacleSet, push_out_kernel
 
 if TYPE_CHECKING:  # the walker's module imports the obstacle sweeps from this package
     from accompany_gym.humans.base import PersonState
@@ -104,6 +104,8 @@ class World:
         self.person = person
 
         self.moving_bodies: list[tuple[int, pymunk.Body]] = []
+        #: Where each of them is now (as the geometry has it), in the same order.
+        self._moving_xy: list[tuple[float, float]] = []
         driven = np.flatnonzero(obstacles.driven)
         self._driven_idx = driven if len(driven) else None
         static = space.static_body
@@ -120,6 +122,7 @@ class World:
                 cs = pymunk.Circle(mb, r)
                 space.add(mb, cs)
                 self.moving_bodies.append((i, mb))
+                self._moving_xy.append((float(c[0]), float(c[1])))
             else:
                 cs = pymunk.Circle(static, r, offset=(float(c[0]), float(c[1])))
                 space.add(cs)
@@ -182,13 +185,14 @@ class World:
             self.obstacles.move_driven(self._driven_idx, driven_next)
         if self.moving_bodies:
             obs = self.obstacles
-            circles = obs.circle_list()
-            for i, mb in self.moving_bodies:
-                x0, y0, _ = circles[i]
+            moved_xy = self._moving_xy
+            for k, (i, mb) in enumerate(self.moving_bodies):
+                x0, y0 = moved_xy[k]
                 x1, y1 = obs.shuttle_position(i, t_next)
                 _cp.cpBodySetPosition(mb._body, (x0, y0))
                 _cp.cpBodySetVelocity(mb._body, ((x1 - x0) / dt, (y1 - y0) / dt))
                 obs.move_circle(i, x1, y1)
+                moved_xy[k] = (x1, y1)
 
         space = self.space
         if (
@@ -255,7 +259,7 @@ def _separate_kernel(
     to their heading when exactly on them) and out of the obstacles again. Returns the new
     position, the surface distances to the obstacles and to the person (0 when touching) and
     whether the robot was moved."""
-    x, y, d_obs = _push_out_kernel(x, y, r, 3, True, centres, radii, segs, boxes)
+    x, y, d_obs = push_out_kernel(x, y, r, 3, True, centres, radii, segs, boxes)
     moved = d_obs < 0.0
     dx, dy = x - px, y - py
     dist = hypot(dx, dy)
@@ -266,7 +270,7 @@ def _separate_kernel(
             dx, dy, dist = math.cos(side), math.sin(side), 1.0
         x += dx / dist * pen
         y += dy / dist * pen
-        x, y, d2 = _push_out_kernel(x, y, r, 3, True, centres, radii, segs, boxes)
+        x, y, d2 = push_out_kernel(x, y, r, 3, True, centres, radii, segs, boxes)
         d_obs = py_min(d_obs, d2)
         moved = True
     # After a correction the robot touches the surface: report contact (0), not the overlap.
