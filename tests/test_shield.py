@@ -409,3 +409,129 @@ def test_a_10hz_scan_late_by_its_latency_still_stops_the_robot_clear_of_a_wall(l
     assert clearance == pytest.approx(CFG.obstacle_margin_m, abs=0.01) and v_end == 0.0
     stale, _ = drive(False)
     assert stale <= 0.001  # what the move prevents
+
+# ---------------------------------------------------------------- the dodge
+
+
+def _dodger(**kw):
+    return BrakingShield(
+        ShieldConfig(dodge=True, **kw), ANGLES, 10.0, 0.25, 0.2, DT, A, 6.0,
+        max_speed_mps=1.5, max_turn_rate_radps=1.5,
+    )
+
+
+def _closed_loop_dodge(shield, disc0, disc_v, r_disc=0.3, steps=150, wall_y=None):
+    """Closed loop in the world frame: the MPC asks the robot to stand still; a disc starts
+    at ``disc0`` and moves at ``disc_v`` regardless; the robot executes the shield's command
+    within the drive's limits (exact unicycle over each period). Returns the least surface
+    gap to the disc and to the wall ``y = wall_y`` (if any) over the run, and the dodges."""
+    from accompany_gym.geometry import unicycle_step, world_to_body
+
+    x = y = yaw = 0.0
+    v_prev = w_prev = 0.0
+    gap_disc = gap_wall = math.inf
+    caster = RayCaster(ANGLES, 10.0)
+    segs = np.zeros((0, 4)) if wall_y is None else np.array([[-10.0, wall_y, 10.0, wall_y]])
+    for k in range(steps):
+        cx, cy = disc0[0] + disc_v[0] * k * DT, disc0[1] + disc_v[1] * k * DT
+        r = caster.cast((x, y, yaw), np.array([[cx, cy]]), np.array([r_disc]), segs)
+        ranges = np.where(np.isfinite(r), r, 10.0).astype(np.float32)
+        bx, by = world_to_body(cx, cy, x, y, yaw)
+        bvx, bvy = world_to_body(disc_v[0], disc_v[1], 0.0, 0.0, yaw)
+        mover = np.array([[bx, by, bvx, bvy, r_disc, 0.05]])
+        v, w = shield.filter(0.0, 0.0, v_prev, w_prev, ranges, None, (0.0, 0.0), mover)
+        v = min(max(v, v_prev - A * DT), v_prev + A * DT)
+        w = min(max(w, w_prev - 6.0 * DT), w_prev + 6.0 * DT)
+        x, y, yaw = unicycle_step(x, y, yaw, v, w, DT)
+        v_prev, w_prev = v, w
+        cx, cy = disc0[0] + disc_v[0] * (k + 1) * DT, disc0[1] + disc_v[1] * (k + 1) * DT
+        gap_disc = min(gap_disc, math.hypot(cx - x, cy - y) - r_disc - 0.25)
+        if wall_y is not None:
+            gap_wall = min(gap_wall, abs(y - wall_y) - 0.25)
+    return gap_disc, gap_wall, shield.dodges
+
+
+@pytest.mark.parametrize("turns", [1, 5])
+@pytest.mark.parametrize(
+    "disc0, disc_v",
+    [
+        ((1.5, 0.0), (-0.5, 0.0)),  # head-on along the heading
+        ((0.0, 1.2), (0.0, -0.5)),  # from the side, across the heading
+        ((-1.2, 0.6), (0.45, -0.2)),  # from behind, at an angle
+        ((0.8, 0.9), (-0.3, -0.4)),  # diagonally ahead
+    ],
+)
+def test_a_disc_that_never_yields_is_dodged_where_braking_is_hit(disc0, disc_v, turns):
+    """The dodge steps out of a disc's way that would hit a standing robot (by its speed
+    alone, or with the turn grid); without it the shield (static returns) is hit."""
+    gap, _, dodges = _closed_loop_dodge(_dodger(dodge_turns=turns), disc0, disc_v)
+    assert dodges > 0 and gap > 0.0
+    gap_brake, _, _ = _closed_loop_dodge(_shield(), disc0, disc_v)
+    assert gap_brake < 0.0
+
+
+@pytest.mark.parametrize("turns", [1, 5])
+def test_the_dodge_keeps_clear_of_a_wall_beside_it(turns):
+    """A disc comes from the left with a wall 0.6 m to the right: the dodge may not escape
+    into the wall (it is in the scan), so it goes ahead or back, clear of both."""
+    gap, gap_wall, dodges = _closed_loop_dodge(
+        _dodger(dodge_turns=turns), (0.0, 1.2), (0.0, -0.5), wall_y=-0.6
+    )
+    assert dodges > 0
+    assert gap > 0.0 and gap_wall > 0.0
+
+
+def test_the_dodge_leaves_the_command_alone_when_standing_is_safe():
+    s = _dodger()
+    ranges = np.full(360, 10.0, np.float32)
+    passing = np.array([[2.0, 1.5, 0.0, 0.5, 0.3, 0.05]])  # moves away sideways
+    slow = np.array([[0.9, 0.0, -0.1, 0.0, 0.3, 0.05]])  # slower than min_moving_speed_mps
+    for movers in (passing, slow, np.zeros((0, 6))):
+        assert s.filter(0.8, 0.2, 0.8, 0.2, ranges, None, (0.0, 0.0), movers) == (0.8, 0.2)
+        assert not s.active
+    assert s.dodges == 0
+
+
+def test_the_dodge_needs_the_robot_limits_and_valid_settings():
+    with pytest.raises(ValueError, match="max_speed_mps"):
+        BrakingShield(ShieldConfig(dodge=True), ANGLES, 10.0, 0.25, 0.2, DT, A, 6.0)
+    for name in ("dodge_trigger_s", "dodge_horizon_s"):
+        with pytest.raises(ValueError, match=name):
+            ShieldConfig(**{name: 0.0})
+    with pytest.raises(ValueError, match="dodge_speeds"):
+        ShieldConfig(dodge_speeds=1)
+
+
+def _closed_loop_person(shield, person0, person_v, steps=120):
+    """The MPC asks the robot to stand; the person walks straight at constant velocity
+    (world frame = the robot's start frame), seen exactly; the least surface gap."""
+    from accompany_gym.geometry import unicycle_step, world_to_body
+
+    x = y = yaw = 0.0
+    v_prev = w_prev = 0.0
+    gap = math.inf
+    heading = math.atan2(person_v[1], person_v[0])
+    speed = math.hypot(*person_v)
+    free = np.full(360, 10.0, np.float32)
+    for k in range(steps):
+        hx, hy = person0[0] + person_v[0] * k * DT, person0[1] + person_v[1] * k * DT
+        bx, by = world_to_body(hx, hy, x, y, yaw)
+        person = (bx, by, heading - yaw)
+        v, w = shield.filter(0.0, 0.0, v_prev, w_prev, free, person, (speed, 0.0), None)
+        v = min(max(v, v_prev - A * DT), v_prev + A * DT)
+        w = min(max(w, w_prev - 6.0 * DT), w_prev + 6.0 * DT)
+        x, y, yaw = unicycle_step(x, y, yaw, v, w, DT)
+        v_prev, w_prev = v, w
+        hx, hy = person0[0] + person_v[0] * (k + 1) * DT, person0[1] + person_v[1] * (k + 1) * DT
+        gap = min(gap, math.hypot(hx - x, hy - y) - 0.45)
+    return gap, shield.dodges
+
+
+def test_a_person_walking_into_the_standing_robot_is_dodged_only_with_dodge_person():
+    """The person crosses the robot's place from its left at 0.8 m/s: with ``dodge_person``
+    the robot gets out of the way by its speed; without it the shield lets it stand (its
+    braking path is safe) and the person walks into it."""
+    gap, dodges = _closed_loop_person(_dodger(), (0.0, 1.3), (0.0, -0.8))
+    assert dodges > 0 and gap > 0.0
+    gap_off, dodges_off = _closed_loop_person(_dodger(dodge_person=False), (0.0, 1.3), (0.0, -0.8))
+    assert dodges_off == 0 and gap_off < 0.0

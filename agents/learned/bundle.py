@@ -312,6 +312,8 @@ class LearnedPolicy:
                 c.max_accel_mps2,
                 c.max_angular_accel_radps2,
                 c.lidar_mount_pose,
+                c.max_speed_mps,
+                c.max_turn_rate_radps,
             )
             self._u_max = (float(c.max_speed_mps), float(c.max_turn_rate_radps))
         #: With a formation block: the side and mode its featurizer's formation decided (the

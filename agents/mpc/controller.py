@@ -203,7 +203,7 @@ class MpcPolicy:
             and self.safety is not None
         )
         needs_tracks = (safety is not None and safety.predict_motion) or (
-            shield is not None and shield.predict_motion
+            shield is not None and (shield.predict_motion or shield.dodge)
         )
         from agents.tracking import MultiTargetTracker, TrackerConfig
 
@@ -240,6 +240,8 @@ class MpcPolicy:
                 spec.max_accel_mps2,
                 spec.max_angular_accel_radps2,
                 lidar_mount_pose,
+                spec.max_speed_mps,
+                spec.max_turn_rate_radps,
             )
         # (ranges, the person in the robot frame, their velocity, the LiDAR tracks or None,
         # where the robot was when the scan was taken, in its frame now, or None)
@@ -355,7 +357,8 @@ class MpcPolicy:
                 person = (
                     None if person_odom is None else relative_pose(person_odom, est.robot_pose_odom)
                 )
-                movers = self._movers(obs) if self.shield.cfg.predict_motion else None
+                sc = self.shield.cfg
+                movers = self._movers(obs) if sc.predict_motion or sc.dodge else None
                 origin = self.tracker.scan_origin(float(obs["lidar_age"][0]))
                 self._shield_input = (obs["lidar_ranges"], person, u_h, movers, origin)
             st.perception_s = time.perf_counter() - t0

@@ -45,6 +45,16 @@ where it will be at each instant, over at least ``motion_horizon_s`` (a robot th
 still stands in the way of a disc that keeps coming), with a radius grown by the track's
 velocity uncertainty times the time ahead. A disc closing in on a robot that cannot brake away
 makes every forward speed unsafe, and the shield backs away (the branch above).
+
+**The dodge** (``dodge``, given ``movers``): braking is the wrong answer to a disc that would
+hit the robot even once it stands. When a tracked disc faster than ``min_moving_speed_mps``,
+kept at its velocity, comes within ``dodge_margin_m`` of the robot braked to a standstill
+within ``dodge_trigger_s``, the shield steps out of its way: it rolls out commands reached at
+the drive's limits, held for ``dodge_horizon_s`` and then braked, against the discs' predicted
+positions, the static returns and the person's predicted walk, and takes the safe one nearest
+the MPC's command (the one that keeps the most clearance if none is safe). Speeds at the MPC's
+turn rate come first (faster past the disc, or back); a grid of turn rates only when no speed
+alone is safe, since swerving among walkers who would have stepped aside loses the person.
 """
 
 from __future__ import annotations
@@ -56,6 +66,10 @@ import numpy as np
 
 from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.observation import ScanPoints
+
+
+#: A disc inside the dodge's margin triggers it by coming at least this much closer [m].
+_DODGE_CLOSING_M = 0.02
 
 
 @dataclass(frozen=True)
@@ -90,19 +104,50 @@ class ShieldConfig(ConfigBase):
     mover_returns_m: float = 0.15
     #: A moving disc's radius grows by this times its velocity std times the time ahead.
     mover_std_scale: float = 1.0
+    #: Step out of the way of a mover that would hit the robot even if it stopped: when a
+    #: tracked disc (``movers``, faster than ``min_moving_speed_mps``), kept at its velocity,
+    #: or (``dodge_person``) the person on their predicted walk, comes within
+    #: ``dodge_margin_m`` (the person: ``person_margin_m``) of the robot braked to a standstill
+    #: within ``dodge_trigger_s``, the shield picks the reachable command whose path over
+    #: ``dodge_horizon_s`` (then braking) keeps clear of the movers' predicted discs, the
+    #: static returns and the person. Off here; the scene expert (``mpc-adaptive``) has it on.
+    dodge: bool = False
+    dodge_trigger_s: float = 0.6
+    dodge_horizon_s: float = 1.5
+    dodge_margin_m: float = 0.05
+    #: The threat must hold this long, step after step, before the robot dodges [s].
+    dodge_persist_s: float = 0.0
+    #: Only discs moving across the robot's heading at more than this angle threaten (0: all).
+    dodge_crossing_deg: float = 0.0
+    dodge_person: bool = True
+    #: The dodge's speeds, from ``-evade_speed_mps`` (with an all-round LiDAR; else 0) to the
+    #: top speed, at the MPC's turn rate ...
+    dodge_speeds: int = 7
+    #: ... and, with ``dodge_turns`` > 1, when no speed alone is safe, those speeds times this
+    #: many turn rates from -max to +max (1: never turn; swerving among walkers who would have
+    #: stepped aside loses the person: docs/experiments.md).
+    dodge_turns: int = 1
 
     def __post_init__(self) -> None:
         for name in (
             "obstacle_margin_m", "person_margin_m", "person_exclusion_m", "evade_speed_mps",
             "min_moving_speed_mps", "motion_horizon_s", "mover_returns_m", "mover_std_scale",
+            "dodge_margin_m", "dodge_persist_s",
         ):
             if not getattr(self, name) >= 0.0:
                 raise ConfigError(f"ShieldConfig.{name} must be >= 0, got {getattr(self, name)!r}")
-        for name in ("brake_decel_mps2", "brake_angular_decel_radps2", "sim_dt_s"):
+        for name in (
+            "brake_decel_mps2", "brake_angular_decel_radps2", "sim_dt_s", "dodge_trigger_s",
+            "dodge_horizon_s",
+        ):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"ShieldConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if self.candidates < 2:
-            raise ConfigError(f"ShieldConfig.candidates must be >= 2, got {self.candidates!r}")
+        for name in ("candidates", "dodge_speeds", "dodge_turns"):
+            low = 1 if name == "dodge_turns" else 2
+            if getattr(self, name) < low:
+                raise ConfigError(
+                    f"ShieldConfig.{name} must be >= {low}, got {getattr(self, name)!r}"
+                )
 
 
 class BrakingShield:
@@ -127,8 +172,17 @@ class BrakingShield:
         max_accel_mps2: float,
         max_angular_accel_radps2: float,
         mount_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        max_speed_mps: float | None = None,
+        max_turn_rate_radps: float | None = None,
     ) -> None:
+        if cfg.dodge and (max_speed_mps is None or max_turn_rate_radps is None):
+            raise ValueError(
+                "ShieldConfig(dodge=True) needs the robot's max_speed_mps and "
+                "max_turn_rate_radps (BrakingShield(..., max_speed_mps=, max_turn_rate_radps=))"
+            )
         self.cfg = cfg
+        self.v_max = max_speed_mps
+        self.w_max = max_turn_rate_radps
         self.scan = ScanPoints(angles, max_range_m, mount_pose)
         self.r_robot = robot_radius_m
         self.r_person = person_radius_m
@@ -144,11 +198,15 @@ class BrakingShield:
         gaps = np.diff(np.concatenate([a, a[:1] + 2 * math.pi])) if len(a) else np.array([7.0])
         self.sees_all_round = bool(np.max(gaps) <= 0.25)
         self.evasions = 0
+        self.dodges = 0
+        self._threat_steps = 0
 
     def reset(self) -> None:
         self.active = False
         self.activations = 0
         self.evasions = 0
+        self.dodges = 0
+        self._threat_steps = 0
 
     def _paths(
         self, v0: np.ndarray, w0: float, horizon_s: float = 0.0
@@ -262,6 +320,16 @@ class BrakingShield:
             gy = py[:, None] - mv[None, :, 1]
             reach = (mv[:, 4] + c.mover_returns_m) ** 2
             near &= ~np.any(gx * gx + gy * gy <= reach[None, :], axis=1)
+        if c.dodge:
+            dodged = self._dodge(
+                v_cmd, w_cmd, v_prev, w_prev, px[near], py[near], person_pose, person_velocity,
+                None if movers is None else np.asarray(movers, dtype=np.float64).reshape(-1, 6),
+            )
+            if dodged is not None:
+                self.active = True
+                self.activations += 1
+                self.dodges += 1
+                return dodged
         keep = near & (r < self._reach(v_t) + shift)
         ox, oy = px[keep], py[keep]
         # The command itself first: it is kept whenever it is safe, and the other candidates
@@ -301,6 +369,181 @@ class BrakingShield:
             return float(v_cmd), float(w_cmd)
         self.activations += 1
         return float(cands[i]), float(w_t)
+
+    def _dodge(
+        self,
+        v_cmd: float,
+        w_cmd: float,
+        v_prev: float,
+        w_prev: float,
+        px: np.ndarray,
+        py: np.ndarray,
+        person_pose: tuple[float, float, float] | None,
+        person_velocity: tuple[float, float],
+        movers: np.ndarray | None,
+    ) -> tuple[float, float] | None:
+        """The dodge (``ShieldConfig.dodge``): None unless a moving track would reach the robot
+        braked to a standstill within ``dodge_trigger_s``; then the reachable command towards
+        the grid's best (v, w). ``px, py``: the returns that are not the person's, robot frame
+        (the movers' own are dropped here)."""
+        c = self.cfg
+        assert self.v_max is not None and self.w_max is not None
+        m = None
+        if movers is not None:
+            vx, vy = movers[:, 2], movers[:, 3]
+            fast = np.hypot(vx, vy) >= c.min_moving_speed_mps
+            if c.dodge_crossing_deg > 0.0:
+                fast &= np.abs(vy) >= math.tan(math.radians(c.dodge_crossing_deg)) * np.abs(vx)
+            m = movers[fast]
+        if m is None:
+            m = np.zeros((0, 6))
+        if not len(m) and not (c.dodge_person and person_pose is not None):
+            self._threat_steps = 0
+            return None
+        dt, a, aw = self.dt, self.a, self.aw
+        v_lo, v_hi = v_prev - a * dt, v_prev + a * dt
+        w_lo, w_hi = w_prev - aw * dt, w_prev + aw * dt
+        stop = min(max(0.0, v_lo), v_hi)
+        w_t = min(max(w_cmd, w_lo), w_hi)
+        # The trigger: the hardest braking, then standing, against the movers kept at their
+        # velocity.
+        x, y, t, _ = self._paths(np.array([stop]), w_t, c.dodge_trigger_s)
+        keep_t = t <= max(c.dodge_trigger_s, t[0]) + 1e-9  # at least the first instant
+        threat = False
+        if len(m):
+            d_stop = self._mover_clearance(x[:, keep_t], y[:, keep_t], t[keep_t], m)
+            # A disc already within the margin triggers only by closing in further.
+            d_now = float(np.min(np.hypot(m[:, 0], m[:, 1]) - m[:, 4])) - self.r_robot
+            threat = bool(d_stop[0] < min(c.dodge_margin_m, d_now - _DODGE_CLOSING_M))
+        if not threat and c.dodge_person and person_pose is not None:
+            d_p = self._person_clearance(
+                x[:, keep_t], y[:, keep_t], t[keep_t], person_pose, person_velocity
+            )
+            threat = bool(d_p[0] < -_DODGE_CLOSING_M)
+        if not threat:
+            self._threat_steps = 0
+            return None
+        self._threat_steps += 1
+        if self._threat_steps * dt < c.dodge_persist_s - 1e-9:
+            return None
+        # The grid, and the MPC's own command, each reached at the drive's limits, held over
+        # dodge_horizon_s, then braked.
+        vs = np.linspace(-c.evade_speed_mps if self.sees_all_round else 0.0, self.v_max, c.dodge_speeds)
+        # The speeds first, at the MPC's turn rate; the grid of turn rates only when no speed
+        # alone is safe (swerving among walkers who step aside anyway loses the person).
+        stages = [(np.append(vs, v_cmd), np.full(len(vs) + 1, w_cmd))]
+        if c.dodge_turns > 1:
+            ws = np.linspace(-self.w_max, self.w_max, c.dodge_turns)
+            stages.append((np.repeat(vs, len(ws)), np.tile(ws, len(vs))))
+        best, best_score = None, -math.inf
+        for vc, wc in stages:
+            score = self._dodge_scores(vc, wc, v_prev, w_prev, px, py, person_pose, person_velocity, m)
+            ok = np.flatnonzero(score >= 0.0)
+            if len(ok):  # the safe command nearest the MPC's
+                far = ((vc[ok] - v_cmd) / self.v_max) ** 2 + ((wc[ok] - w_cmd) / self.w_max) ** 2
+                i = int(ok[int(np.argmin(far))])
+                best = (float(vc[i]), float(wc[i]))
+                break
+            i = int(np.argmax(score))
+            if score[i] > best_score:
+                best, best_score = (float(vc[i]), float(wc[i])), float(score[i])
+        assert best is not None
+        if best == (v_cmd, w_cmd):
+            return None  # the MPC's command is the one: pass it on
+        return min(max(best[0], v_lo), v_hi), min(max(best[1], w_lo), w_hi)
+
+    def _dodge_scores(
+        self,
+        vc: np.ndarray,
+        wc: np.ndarray,
+        v_prev: float,
+        w_prev: float,
+        px: np.ndarray,
+        py: np.ndarray,
+        person_pose: tuple[float, float, float] | None,
+        person_velocity: tuple[float, float],
+        m: np.ndarray,
+    ) -> np.ndarray:
+        """Clearance (K,) left along the dodge paths of commands (vc, wc) (K,) from the moving
+        discs ``m`` beyond ``dodge_margin_m``, from the static returns (not the discs' own)
+        and from the person beyond their margins (or, inside one, beyond the distance now)."""
+        c = self.cfg
+        x, y, t = self._dodge_paths(v_prev, w_prev, vc, wc)
+        score = self._mover_clearance(x, y, t, m) - c.dodge_margin_m
+        if len(px):
+            gx = px[:, None] - m[None, :, 0]
+            gy = py[:, None] - m[None, :, 1]
+            own = np.any(gx * gx + gy * gy <= ((m[:, 4] + c.mover_returns_m) ** 2)[None, :], axis=1)
+            sx, sy = px[~own], py[~own]
+            if len(sx):
+                d_now = float(np.min(np.hypot(sx, sy))) - self.r_robot
+                need = min(c.obstacle_margin_m, d_now)
+                dx = x[:, :, None] - sx[None, None, :]
+                dy = y[:, :, None] - sy[None, None, :]
+                d = np.sqrt(np.min(dx * dx + dy * dy, axis=(1, 2))) - self.r_robot
+                score = np.minimum(score, d - need)
+        if person_pose is not None:
+            score = np.minimum(score, self._person_clearance(x, y, t, person_pose, person_velocity))
+        return score
+
+    def _dodge_paths(
+        self, v_prev: float, w_prev: float, vc: np.ndarray, wc: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Paths (K, T) of commands (vc, wc) (K,) reached from (v_prev, w_prev) at the drive's
+        limits, held until ``dodge_horizon_s``, then braked to a stop; times (T,)."""
+        c = self.cfg
+        h = c.sim_dt_s
+        n_hold = math.ceil(c.dodge_horizon_s / h - 1e-9)
+        v_top = float(np.max(np.abs(vc))) if len(vc) else 0.0
+        n = n_hold + math.ceil(max(v_top, abs(v_prev)) / self.brake / h) + 1
+        t0 = h * np.arange(n)  # the start of each sub-step
+        ramp = np.minimum(t0, c.dodge_horizon_s)[None, :]
+        v = v_prev + np.clip(vc[:, None] - v_prev, -self.a * ramp, self.a * ramp)
+        w = w_prev + np.clip(wc[:, None] - w_prev, -self.aw * ramp, self.aw * ramp)
+        tb = np.maximum(t0 - c.dodge_horizon_s, 0.0)[None, :]
+        v = np.sign(v) * np.maximum(np.abs(v) - self.brake * tb, 0.0)
+        w = np.sign(w) * np.maximum(np.abs(w) - self.brake_w * tb, 0.0)
+        yaw = np.cumsum(w, axis=1) * h - w * h  # heading at the start of each sub-step
+        x = np.cumsum(v * np.cos(yaw) * h, axis=1)
+        y = np.cumsum(v * np.sin(yaw) * h, axis=1)
+        return x, y, t0 + h
+
+    def _mover_clearance(
+        self, x: np.ndarray, y: np.ndarray, t: np.ndarray, m: np.ndarray
+    ) -> np.ndarray:
+        """Least surface distance (K,) between paths (K, T) at times t (T,) and the discs
+        ``m`` (M, 6) moving at their velocity (inf without discs)."""
+        if not len(m):
+            return np.full(x.shape[0], np.inf)
+        qx = m[None, :, 0] + m[None, :, 2] * t[:, None]  # (T, M)
+        qy = m[None, :, 1] + m[None, :, 3] * t[:, None]
+        dx = x[:, :, None] - qx[None, :, :]
+        dy = y[:, :, None] - qy[None, :, :]
+        d = np.sqrt(dx * dx + dy * dy) - m[None, None, :, 4]
+        return np.min(d, axis=(1, 2)) - self.r_robot
+
+    def _person_clearance(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        t: np.ndarray,
+        person_pose: tuple[float, float, float],
+        person_velocity: tuple[float, float],
+    ) -> np.ndarray:
+        """Clearance (K,) beyond the person margin (or, inside it, beyond the distance now)
+        between paths (K, T) and the person walking on at (v_h, w_h)."""
+        hx, hy, hyaw = person_pose
+        vh, wh = person_velocity
+        if abs(wh) > 1e-6:
+            yaw = hyaw + wh * t
+            qx = hx + vh / wh * (np.sin(yaw) - math.sin(hyaw))
+            qy = hy - vh / wh * (np.cos(yaw) - math.cos(hyaw))
+        else:
+            qx = hx + vh * t * math.cos(hyaw)
+            qy = hy + vh * t * math.sin(hyaw)
+        gap = self.r_robot + self.r_person
+        need = min(self.cfg.person_margin_m, math.hypot(hx, hy) - gap)
+        return np.min(np.hypot(x - qx[None, :], y - qy[None, :]), axis=1) - gap - need
 
     def _moving(self, movers: np.ndarray | None) -> np.ndarray | None:
         """The rows of ``movers`` that count as moving (``predict_motion``), or None."""
