@@ -155,11 +155,11 @@ def _mpc(name: str) -> Callable[..., Any]:
             # DAQP, the default, ignores eps and solves these exactly.
             kwargs.setdefault("safety", _safety_config(name))
             if name != "mpc-soft":
-                # The scene expert also steps out of the way of what would hit it standing
-                # (ShieldConfig.dodge; docs/experiments.md, "The shield's dodge").
-                kwargs.setdefault(
-                    "shield", ShieldConfig(dodge=True) if name == "mpc-adaptive" else ShieldConfig()
-                )
+                # (ShieldConfig(dodge=True), stepping out of the way of what would hit the
+                # robot standing, is not on for the scene expert: it cost successes and added
+                # contacts of the robot's own in narrow places; docs/experiments.md, "The
+                # shield's dodge".)
+                kwargs.setdefault("shield", ShieldConfig())
         if name == "mpc-adaptive" and "supervisor" not in kwargs:
             from agents.formation import FormationConfig, FormationSupervisor
 
@@ -254,8 +254,7 @@ for _name, _description in (
         "mpc-adaptive",
         "mpc-ltv with the adaptive formation (agents/formation.py): it switches "
         "sides when the person reverses, walks in single file where the pair does not fit and "
-        "stands beside a standing person; LiDAR tracks crossing its heading predicted; its "
-        "shield steps out of the way of movers and the person",
+        "stands beside a standing person; LiDAR tracks crossing its heading predicted",
     ),
     ("mpc-paper", "the paper's MPC: operating point beta_d = 0, K_f = I"),
     ("mpc-bd", "mpc-exact + the paper's behavioural-dynamics avoidance (eqs. 11-13)"),

@@ -51,10 +51,15 @@ hit the robot even once it stands. When a tracked disc faster than ``min_moving_
 kept at its velocity, comes within ``dodge_margin_m`` of the robot braked to a standstill
 within ``dodge_trigger_s``, the shield steps out of its way: it rolls out commands reached at
 the drive's limits, held for ``dodge_horizon_s`` and then braked, against the discs' predicted
-positions, the static returns and the person's predicted walk, and takes the safe one nearest
-the MPC's command (the one that keeps the most clearance if none is safe). Speeds at the MPC's
-turn rate come first (faster past the disc, or back); a grid of turn rates only when no speed
-alone is safe, since swerving among walkers who would have stepped aside loses the person.
+positions (each disc anywhere between where it is and where its velocity takes it: it may slow
+down or stop), the static returns and the person (walking on as predicted or stopping), and
+takes the safe one nearest the MPC's command; if none is safe, the one that keeps the most
+clearance when it keeps at least 0.05 m more than braking (else the braking check decides).
+Speeds at the MPC's turn rate come first (faster past the disc, or back); a grid of turn rates
+(``dodge_turns`` > 1) only when no speed alone is safe, since swerving among walkers who would
+have stepped aside loses the person. Off by default and for every registered controller: on
+the scene expert it took contacts away in the open and in crowds but cost successes and added
+contacts of the robot's own in narrow places (docs/experiments.md, "The shield's dodge").
 """
 
 from __future__ import annotations
@@ -67,9 +72,10 @@ import numpy as np
 from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.observation import ScanPoints
 
-
 #: A disc inside the dodge's margin triggers it by coming at least this much closer [m].
 _DODGE_CLOSING_M = 0.02
+#: With no clear dodge, the best must keep this much more clearance than braking [m].
+_DODGE_GAIN_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -110,7 +116,7 @@ class ShieldConfig(ConfigBase):
     #: ``dodge_margin_m`` (the person: ``person_margin_m``) of the robot braked to a standstill
     #: within ``dodge_trigger_s``, the shield picks the reachable command whose path over
     #: ``dodge_horizon_s`` (then braking) keeps clear of the movers' predicted discs, the
-    #: static returns and the person. Off here; the scene expert (``mpc-adaptive``) has it on.
+    #: static returns and the person. Off, also for the scene expert: docs/experiments.md.
     dodge: bool = False
     dodge_trigger_s: float = 0.6
     dodge_horizon_s: float = 1.5
@@ -431,25 +437,28 @@ class BrakingShield:
         vs = np.linspace(-c.evade_speed_mps if self.sees_all_round else 0.0, self.v_max, c.dodge_speeds)
         # The speeds first, at the MPC's turn rate; the grid of turn rates only when no speed
         # alone is safe (swerving among walkers who step aside anyway loses the person).
-        stages = [(np.append(vs, v_cmd), np.full(len(vs) + 1, w_cmd))]
+        # (The last of the first stage is standing: what braking gives.)
+        stages = [(np.append(vs, (v_cmd, 0.0)), np.full(len(vs) + 2, w_cmd))]
         if c.dodge_turns > 1:
             ws = np.linspace(-self.w_max, self.w_max, c.dodge_turns)
             stages.append((np.repeat(vs, len(ws)), np.tile(ws, len(vs))))
-        best, best_score = None, -math.inf
-        for vc, wc in stages:
+        best, best_score, standing = None, -math.inf, -math.inf
+        for k, (vc, wc) in enumerate(stages):
             score = self._dodge_scores(vc, wc, v_prev, w_prev, px, py, person_pose, person_velocity, m)
+            if k == 0:
+                standing = float(score[-1])
             ok = np.flatnonzero(score >= 0.0)
             if len(ok):  # the safe command nearest the MPC's
                 far = ((vc[ok] - v_cmd) / self.v_max) ** 2 + ((wc[ok] - w_cmd) / self.w_max) ** 2
                 i = int(ok[int(np.argmin(far))])
-                best = (float(vc[i]), float(wc[i]))
+                best, best_score = (float(vc[i]), float(wc[i])), math.inf
                 break
             i = int(np.argmax(score))
             if score[i] > best_score:
                 best, best_score = (float(vc[i]), float(wc[i])), float(score[i])
         assert best is not None
-        if best == (v_cmd, w_cmd):
-            return None  # the MPC's command is the one: pass it on
+        if best == (v_cmd, w_cmd) or best_score < standing + _DODGE_GAIN_M:
+            return None  # the MPC's command, or nothing much better than braking: the shield's
         return min(max(best[0], v_lo), v_hi), min(max(best[1], w_lo), w_hi)
 
     def _dodge_scores(
@@ -469,7 +478,7 @@ class BrakingShield:
         and from the person beyond their margins (or, inside one, beyond the distance now)."""
         c = self.cfg
         x, y, t = self._dodge_paths(v_prev, w_prev, vc, wc)
-        score = self._mover_clearance(x, y, t, m) - c.dodge_margin_m
+        score = self._mover_clearance(x, y, t, m, swept=True) - c.dodge_margin_m
         if len(px):
             gx = px[:, None] - m[None, :, 0]
             gy = py[:, None] - m[None, :, 1]
@@ -483,7 +492,10 @@ class BrakingShield:
                 d = np.sqrt(np.min(dx * dx + dy * dy, axis=(1, 2))) - self.r_robot
                 score = np.minimum(score, d - need)
         if person_pose is not None:
-            score = np.minimum(score, self._person_clearance(x, y, t, person_pose, person_velocity))
+            # Walking on as predicted, or stopping where they are: clear of both.
+            walk = self._person_clearance(x, y, t, person_pose, person_velocity)
+            stand = self._person_clearance(x, y, t, person_pose, (0.0, 0.0))
+            score = np.minimum(score, np.minimum(walk, stand))
         return score
 
     def _dodge_paths(
@@ -509,16 +521,25 @@ class BrakingShield:
         return x, y, t0 + h
 
     def _mover_clearance(
-        self, x: np.ndarray, y: np.ndarray, t: np.ndarray, m: np.ndarray
+        self, x: np.ndarray, y: np.ndarray, t: np.ndarray, m: np.ndarray, swept: bool = False
     ) -> np.ndarray:
         """Least surface distance (K,) between paths (K, T) at times t (T,) and the discs
-        ``m`` (M, 6) moving at their velocity (inf without discs)."""
+        ``m`` (M, 6) moving at their velocity (inf without discs); ``swept``: at each instant
+        the disc may be anywhere between where it is now and where its velocity takes it (it
+        may slow down or stop)."""
         if not len(m):
             return np.full(x.shape[0], np.inf)
-        qx = m[None, :, 0] + m[None, :, 2] * t[:, None]  # (T, M)
-        qy = m[None, :, 1] + m[None, :, 3] * t[:, None]
-        dx = x[:, :, None] - qx[None, :, :]
-        dy = y[:, :, None] - qy[None, :, :]
+        ex = m[None, :, 2] * t[:, None]  # (T, M): the way each disc goes by then
+        ey = m[None, :, 3] * t[:, None]
+        wx = x[:, :, None] - m[None, None, :, 0]  # (K, T, M): from the disc now to the path
+        wy = y[:, :, None] - m[None, None, :, 1]
+        if swept:
+            e2 = np.maximum(ex * ex + ey * ey, 1e-12)
+            f = np.clip((wx * ex[None] + wy * ey[None]) / e2[None], 0.0, 1.0)
+        else:
+            f = 1.0
+        dx = wx - f * ex[None]
+        dy = wy - f * ey[None]
         d = np.sqrt(dx * dx + dy * dy) - m[None, None, :, 4]
         return np.min(d, axis=(1, 2)) - self.r_robot
 
