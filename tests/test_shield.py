@@ -535,3 +535,13 @@ def test_a_person_walking_into_the_standing_robot_is_dodged_only_with_dodge_pers
     assert dodges > 0 and gap > 0.0
     gap_off, dodges_off = _closed_loop_person(_dodger(dodge_person=False), (0.0, 1.3), (0.0, -0.8))
     assert dodges_off == 0 and gap_off < 0.0
+
+
+def test_the_dodge_stands_down_near_a_wall_with_dodge_clear():
+    """``dodge_clear_m``: a static return within it (the wall 0.35 m from the robot's
+    surface) keeps the dodge off, and the disc from the side hits the braking robot; in the
+    open the same setting dodges it."""
+    gap, _, _ = _closed_loop_dodge(_dodger(dodge_clear_m=1.0), (0.0, 1.2), (0.0, -0.5), wall_y=-0.6)
+    assert gap < 0.0  # (once the disc has passed through, nothing threatens: dodges after)
+    gap_open, _, dodges_open = _closed_loop_dodge(_dodger(dodge_clear_m=1.0), (0.0, 1.2), (0.0, -0.5))
+    assert dodges_open > 0 and gap_open > 0.0

@@ -126,6 +126,9 @@ class ShieldConfig(ConfigBase):
     #: Only discs moving across the robot's heading at more than this angle threaten (0: all).
     dodge_crossing_deg: float = 0.0
     dodge_person: bool = True
+    #: Stand down where a static return (not a track's own, not the person's) is within this
+    #: of the robot's surface [m]: along walls and in narrow places (0: never stand down).
+    dodge_clear_m: float = 0.0
     #: The dodge's speeds, from ``-evade_speed_mps`` (with an all-round LiDAR; else 0) to the
     #: top speed, at the MPC's turn rate ...
     dodge_speeds: int = 7
@@ -138,7 +141,7 @@ class ShieldConfig(ConfigBase):
         for name in (
             "obstacle_margin_m", "person_margin_m", "person_exclusion_m", "evade_speed_mps",
             "min_moving_speed_mps", "motion_horizon_s", "mover_returns_m", "mover_std_scale",
-            "dodge_margin_m", "dodge_persist_s",
+            "dodge_margin_m", "dodge_persist_s", "dodge_clear_m",
         ):
             if not getattr(self, name) >= 0.0:
                 raise ConfigError(f"ShieldConfig.{name} must be >= 0, got {getattr(self, name)!r}")
@@ -388,10 +391,11 @@ class BrakingShield:
         person_velocity: tuple[float, float],
         movers: np.ndarray | None,
     ) -> tuple[float, float] | None:
-        """The dodge (``ShieldConfig.dodge``): None unless a moving track would reach the robot
-        braked to a standstill within ``dodge_trigger_s``; then the reachable command towards
-        the grid's best (v, w). ``px, py``: the returns that are not the person's, robot frame
-        (the movers' own are dropped here)."""
+        """The dodge (``ShieldConfig.dodge``): None unless a moving track (or, with
+        ``dodge_person``, the person) would reach the robot braked to a standstill within
+        ``dodge_trigger_s`` and no static return is within ``dodge_clear_m``; then the
+        reachable command towards the best candidate (v, w). ``px, py``: the returns that are
+        not the person's, robot frame (the movers' own are dropped here)."""
         c = self.cfg
         assert self.v_max is not None and self.w_max is not None
         m = None
@@ -426,6 +430,12 @@ class BrakingShield:
                 x[:, keep_t], y[:, keep_t], t[keep_t], person_pose, person_velocity
             )
             threat = bool(d_p[0] < -_DODGE_CLOSING_M)
+        if threat and c.dodge_clear_m > 0.0 and len(px):
+            gx = px[:, None] - m[None, :, 0]
+            gy = py[:, None] - m[None, :, 1]
+            own = np.any(gx * gx + gy * gy <= ((m[:, 4] + c.mover_returns_m) ** 2)[None, :], axis=1)
+            d = np.hypot(px[~own], py[~own])
+            threat = not (len(d) and float(np.min(d)) - self.r_robot < c.dodge_clear_m)
         if not threat:
             self._threat_steps = 0
             return None
