@@ -28,6 +28,16 @@ Modes (``FormationSupervisor.mode``):
   closes up behind the person (``rejoin_follow_distance_m``) and steps out of their
   footsteps towards that side (``rejoin_step_out_m``), and the side it rejoins swings out
   at ``rejoin_turn_rate_radps``.
+* **cut off** (still ``"single-file"``, with ``FormationSupervisor.cut_off`` set and a
+  ``"cut-off"`` event): beside the person, a return (any: a box or a pillar in the open,
+  which the slot test leaves to the MPC) has lain on the straight line from the robot to its
+  slot for ``cutoff_after_s`` while the robot has fallen more than ``cutoff_margin_m``
+  behind (rho > rho_d + that). The MPC sees only its horizon and pressed against the
+  obstacle while the person walked away; now the robot steers along a path planned round
+  every return to the person (:meth:`AdaptiveFormation.detour`, ``agents/planning.py``) at
+  the follow speed (the person's speed away from it), and goes back to its own side as soon
+  as it has caught up (rho within half the margin) or the line to the slot is clear of every
+  return and the side has fitted for ``rejoin_after_s``.
 * ``"standstill"``: the person has stood (speed below ``stop_speed_mps``) for
   ``stop_after_s``. The person walking again (above ``walk_speed_mps``) ends it, on the side
   the robot is nearer then.
@@ -54,6 +64,7 @@ from numba import njit
 from accompany_gym.config_base import ConfigBase, ConfigError, _positive
 from accompany_gym.geometry import world_to_body, wrap_angle
 from accompany_gym.observation import EmtmPose
+from agents.planning import min_dist2, min_dist2_each, plan_path, segment_clear, waypoint
 from agents.tracking import tracks_in_robot_frame
 
 
@@ -137,6 +148,21 @@ class FormationConfig(ConfigBase):
     #: side at this rate (0: ``side_change_rate_radps``; at that rate the slot the MPC
     #: regulates to starts behind the closed-up robot, which brakes for it) [rad/s].
     rejoin_turn_rate_radps: float = 10.0
+    #: Cut off from the slot: beside the person, when the straight line from the robot to
+    #: its slot passes within its radius + ``fit_margin_m`` of any return (a box or a pillar
+    #: in the open too, which the slot test leaves to the MPC) while the robot is more than
+    #: ``cutoff_margin_m`` farther from the person than ``rho_d``, for this long, it falls in
+    #: behind them (single file: the way the person walked is clear) and rejoins as after a
+    #: narrow place, the line to the slot then clear of every return. Without it the MPC,
+    #: which sees only its horizon, pressed against the obstacle while the person walked away
+    #: (0: never) [s].
+    cutoff_after_s: float = 0.5
+    cutoff_margin_m: float = 0.3
+    #: Cut off, the robot steers along a path planned round every return
+    #: (agents/planning.py) with this clearance beyond its radius [m], to the farthest point
+    #: of it in a straight line within ``detour_reach_m`` [m].
+    detour_clearance_m: float = 0.12
+    detour_reach_m: float = 1.5
     #: In single file the robot follows the person's path (pure pursuit, this far along it
     #: from the robot's nearest point of it [m]) ...
     follow_lookahead_m: float = 0.8
@@ -174,7 +200,7 @@ class FormationConfig(ConfigBase):
             "walk_speed_mps", "hold_band_m", "hold_turn_gain_per_s", "lookahead_s", "fit_step_s",
             "rejoin_after_s", "blocked_after_s", "side_change_rate_radps", "follow_lookahead_m", "follow_distance_m", "follow_min_distance_m",
             "follow_gain_per_s", "static_after_s", "static_radius_m", "static_share", "confined_m",
-            "rejoin_follow_gain_per_s",
+            "rejoin_follow_gain_per_s", "detour_reach_m",
         )
         if self.rejoin_timer not in REJOIN_TIMERS:
             raise ConfigError(
@@ -189,7 +215,8 @@ class FormationConfig(ConfigBase):
         for name in (
             "fit_margin_m", "rejoin_clear_m", "follow_clearance_m", "structure_min_extent_m",
             "structure_link_m", "reacquire_s", "rejoin_follow_distance_m", "rejoin_turn_rate_radps",
-            "rejoin_movers_s", "mover_min_speed_mps", "rejoin_step_out_m",
+            "rejoin_movers_s", "mover_min_speed_mps", "rejoin_step_out_m", "cutoff_after_s",
+            "cutoff_margin_m", "detour_clearance_m",
         ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"FormationConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -306,7 +333,7 @@ def slot_fits(
     # Distance of every point to every segment (T, N).
     wx = pts[None, :, 0] - hx[:, None]
     wy = pts[None, :, 1] - hy[:, None]
-    d2 = _min_dist2(wx, wy, ex[:, None], ey[:, None], rho_d_m * rho_d_m)
+    d2 = min_dist2(wx, wy, ex[:, None], ey[:, None], rho_d_m * rho_d_m)
     return d2 > clearance_m * clearance_m
 
 
@@ -338,7 +365,7 @@ def movers_clear(
     # Each mover where it will be at each time, against that time's segment (T, N).
     wx = m[None, :, 0] + m[None, :, 2] * t[:, None] - hx[:, None]
     wy = m[None, :, 1] + m[None, :, 3] * t[:, None] - hy[:, None]
-    d2 = _min_dist2_each(wx, wy, ex[:, None], ey[:, None], rho_d_m * rho_d_m)
+    d2 = min_dist2_each(wx, wy, ex[:, None], ey[:, None], rho_d_m * rho_d_m)
     reach = clearance_m + m[None, :, 4]
     return bool(np.all(d2 > reach * reach))
 
@@ -365,32 +392,17 @@ def _slot_segments(
     return hx, hy, ex, ey
 
 
-def _min_dist2(wx: np.ndarray, wy: np.ndarray, ex: Any, ey: Any, len2: float) -> float:
-    """The smallest squared distance of points ``w`` (relative to segments' starts) to the
-    segments ``e`` of squared length ``len2`` (broadcast)."""
-    return float(np.min(_min_dist2_each(wx, wy, ex, ey, len2)))
-
-
-def _min_dist2_each(wx: np.ndarray, wy: np.ndarray, ex: Any, ey: Any, len2: float) -> np.ndarray:
-    """The squared distances of points ``w`` (relative to segments' starts) to the segments
-    ``e`` of squared length ``len2``, each (broadcast shape)."""
-    u = np.clip((wx * ex + wy * ey) / len2, 0.0, 1.0)
-    gx, gy = wx - u * ex, wy - u * ey
-    return gx * gx + gy * gy
-
-
-def segment_clear(
-    points_xy: np.ndarray, a: tuple[float, float], b: tuple[float, float], clearance_m: float
-) -> bool:
-    """No point of ``points_xy`` (N, 2) within ``clearance_m`` of the segment a-b."""
-    pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
-    if len(pts) == 0:
-        return True
-    ex, ey = b[0] - a[0], b[1] - a[1]
-    wx, wy = pts[:, 0] - a[0], pts[:, 1] - a[1]
-    d2 = _min_dist2(wx, wy, ex, ey, max(ex * ex + ey * ey, 1e-12))
-    return d2 > clearance_m * clearance_m
-
+#: Steering to a planned waypoint, the arc there must keep the robot's radius + this from
+#: every return (the braking shield's margin) [m]; where it does not, the robot turns on the
+#: spot while the waypoint is more than 0.6 rad off its heading and drives at full speed only
+#: facing it.
+_ARC_MARGIN_M = 0.08
+#: A waypoint behind the robot and this near it is backed to, at most this fast.
+_REVERSE_WITHIN_M = 0.8
+_REVERSE_SPEED_MPS = 0.5
+_DETOUR_COS = math.cos(0.6)
+#: ... turning to it at this gain on its bearing [1/s].
+_DETOUR_TURN_GAIN_PER_S = 3.0
 
 #: The values of ``FormationConfig.rejoin_timer``.
 REJOIN_TIMERS = ("fits", "free")
@@ -405,6 +417,14 @@ REJOIN_BEFORE_2026_12_21 = {
     "rejoin_movers_s": 0.0,
     "rejoin_step_out_m": 0.0,
 }
+
+
+#: The cut-off from the slot did not exist before 2026-12-22: a bundle whose stored formation
+#: lacks it gets it off (its features are computed as when it was trained).
+CUTOFF_BEFORE_2026_12_22 = {"cutoff_after_s": 0.0}
+
+#: Every formation field a bundle's stored formation may lack, as it behaved before it.
+FORMATION_BEFORE = {**REJOIN_BEFORE_2026_12_21, **CUTOFF_BEFORE_2026_12_22}
 
 
 @dataclass(frozen=True)
@@ -450,6 +470,9 @@ class FormationSupervisor:
         self.rejoin_steps = max(1, math.ceil(cfg.rejoin_after_s / ctrl_dt_s - 1e-9))
         self.pivot_steps = max(1, math.ceil(cfg.pivot_after_s / ctrl_dt_s - 1e-9))
         self.blocked_steps = max(1, math.ceil(cfg.blocked_after_s / ctrl_dt_s - 1e-9))
+        self.cutoff_steps = (
+            max(1, math.ceil(cfg.cutoff_after_s / ctrl_dt_s - 1e-9)) if cfg.cutoff_after_s > 0 else 0
+        )
         self.hold_side_steps = max(1, math.ceil(cfg.side_hold_s / ctrl_dt_s - 1e-9))
         self.clearance_m = robot_radius_m + cfg.fit_margin_m
         self.robot_radius_m = robot_radius_m
@@ -470,6 +493,11 @@ class FormationSupervisor:
         self._fit_steps = 0
         self._turn_steps = 0
         self._blocked = 0
+        self._cut = 0
+        #: The single file now was entered cut off from the slot (not for a narrow place).
+        self.cut_off = False
+        self.cutoffs = 0
+        self._rho = self.rho_d
         self._last_switch = -(10**9)
         self._side_before = self.alpha_home  # the side single file left
         self.steps = 0
@@ -525,6 +553,7 @@ class FormationSupervisor:
         if room:
             assert person_pose is not None
             self._near = pts if near_xy is None else np.asarray(near_xy, dtype=np.float64)
+            self._rho = rho
             mode = self._room(mode, pts, person_pose, u_h)
         settled = self.steps - self._last_switch >= self.hold_side_steps
         if mode == "side" and c.switch_sides and settled:
@@ -565,6 +594,12 @@ class FormationSupervisor:
     ) -> str:
         """Side or single file, from whether the slots fit."""
         if mode == "side":
+            if self._cut_off_now(person):
+                self._blocked = 0
+                self.cut_off = True
+                self.cutoffs += 1
+                self.events.append((self.steps, "cut-off", self.alpha_d))
+                return self._into_single_file()
             if self.fits(points, person, u_h, self.alpha_d):
                 self._blocked = 0
                 return mode
@@ -577,16 +612,20 @@ class FormationSupervisor:
             if self._blocked < self.blocked_steps:
                 return mode
             self._blocked = 0
-            self._side_before = self.alpha_d
-            self.alpha_d = math.pi  # neither: in line, behind the person
-            self._fit_steps = 0
-            return "single-file"
+            self.cut_off = False
+            return self._into_single_file()
+        if mode == "single-file" and self.cut_off and self._rho <= self.rho_d + 0.5 * self.cfg.cutoff_margin_m:
+            self._set_side(self._side_before)  # caught up: the MPC takes it to the side again
+            return "side"
         if mode == "single-file":
             # A side is free when its slot fits ahead and the robot can get there now (a
             # straight line to it clear: past the doorway, not through its wall). The timer
             # counts the steps a side fits ("fits") or only those it is also free ("free").
             first = self._side_before
-            fitting = [a for a in (first, -first) if self.fits(points, person, u_h, a)]
+            # Cut off beside the person (not in a narrow place), it goes back to its side:
+            # it is still nearer that one than the other, round behind the person.
+            sides = (first,) if self.cut_off else (first, -first)
+            fitting = [a for a in sides if self.fits(points, person, u_h, a)]
             self._fitting_side = fitting[0] if fitting else 0.0
             counts_fit = self.cfg.rejoin_timer == "fits"
             if counts_fit:
@@ -603,6 +642,33 @@ class FormationSupervisor:
                 return "side"
         return mode
 
+    def _into_single_file(self) -> str:
+        self._side_before = self.alpha_d
+        self.alpha_d = math.pi  # in line, behind the person
+        self._fit_steps = 0
+        self._cut = 0
+        return "single-file"
+
+    def _slot_xy(self, person: tuple[float, float, float], alpha_d: float) -> tuple[float, float]:
+        x, y, th = person
+        return x + self.rho_d * math.cos(th + alpha_d), y + self.rho_d * math.sin(th + alpha_d)
+
+    def _cut_off_now(self, person: tuple[float, float, float]) -> bool:
+        """``cutoff_after_s``: the robot, fallen behind, has had a return on the straight
+        line to its slot for that long (counted here, one call a step beside the person)."""
+        c = self.cfg
+        if not self.cutoff_steps:
+            return False
+        blocked = (
+            self._rho > self.rho_d + c.cutoff_margin_m
+            and len(self._near) > 0
+            and not segment_clear(
+                self._near, (0.0, 0.0), self._slot_xy(person, self.alpha_d), self.clearance_m
+            )
+        )
+        self._cut = self._cut + 1 if blocked else 0
+        return self._cut >= self.cutoff_steps
+
     def _reachable(
         self,
         points: np.ndarray,
@@ -610,15 +676,17 @@ class FormationSupervisor:
         u_h: tuple[float, float],
         alpha_d: float,
     ) -> bool:
-        x, y, th = person
-        slot = (x + self.rho_d * math.cos(th + alpha_d), y + self.rho_d * math.sin(th + alpha_d))
+        slot = self._slot_xy(person, alpha_d)
         near = self._near
         c = self.cfg
         if len(near) and c.rejoin_clear_m > 0.0:
             own = self.robot_radius_m + c.rejoin_clear_m
             if float(np.min(near[:, 0] ** 2 + near[:, 1] ** 2)) < own * own:
                 return False
-        if not segment_clear(points, (0.0, 0.0), slot, self.clearance_m):
+        # Cut off by a box in the open, the way back must be clear of it too (the structure
+        # the slot test counts leaves it out).
+        line = near if self.cut_off and len(near) else points
+        if not segment_clear(line, (0.0, 0.0), slot, self.clearance_m):
             return False
         if self.mover_times_s is not None and self._movers is not None:
             return movers_clear(
@@ -666,7 +734,7 @@ def clear_heading(
     for off in [0.0] + [sign * j * step_rad for j in range(1, n + 1) for sign in (first, -first)]:
         h = eta + off
         ex, ey = reach_m * math.cos(h), reach_m * math.sin(h)
-        if _min_dist2(pts[:, 0], pts[:, 1], ex, ey, reach_m * reach_m) >= need2:
+        if min_dist2(pts[:, 0], pts[:, 1], ex, ey, reach_m * reach_m) >= need2:
             return h
     return eta
 
@@ -747,16 +815,24 @@ class Footsteps:
         robot_radius_m: float = 0.25,
         closing: bool = False,
         closing_side_rad: float = 0.0,
+        waypoint_xy: tuple[float, float] | None = None,
     ) -> tuple[float, float]:
         """(v [m/s], w [rad/s]) within ``limits`` = (v_max, w_max). With the LiDAR's returns
         ``obstacles_xy`` (N, 2, robot frame) it steers the nearest heading that keeps
         ``robot_radius_m + follow_clearance_m`` from them (:func:`clear_heading`): a person who
         brushes a door jamb leaves footsteps a wider robot cannot take. ``closing``: a side
-        (``closing_side_rad``) fits again, the robot closes up and steps out towards it."""
+        (``closing_side_rad``) fits again, the robot closes up and steps out towards it.
+        ``waypoint_xy``: steer to this point (robot frame; a planned way round an obstacle,
+        :meth:`AdaptiveFormation.detour`) instead of the footsteps, as it is."""
         rx, ry, ryaw = robot_pose_odom
-        tx, ty = self.target((rx, ry))
-        bx, by = world_to_body(tx, ty, rx, ry, ryaw)
         c = self.cfg
+        if waypoint_xy is not None:
+            return self._to_waypoint(
+                waypoint_xy, v_h, rho, limits, obstacles_xy, robot_radius_m + _ARC_MARGIN_M
+            )
+        else:
+            tx, ty = self.target((rx, ry))
+            bx, by = world_to_body(tx, ty, rx, ry, ryaw)
         if closing and closing_side_rad != 0.0 and c.rejoin_step_out_m > 0.0:
             bx, by = self._step_out(
                 bx, by, math.copysign(c.rejoin_step_out_m, closing_side_rad), obstacles_xy,
@@ -777,6 +853,44 @@ class Footsteps:
         w = min(max(2.0 * max(v, 0.3) * math.sin(eta) / dist, -w_max), w_max)
         return v, w
 
+    def _to_waypoint(
+        self,
+        waypoint_xy: tuple[float, float],
+        v_h: float,
+        rho: float,
+        limits: tuple[float, float],
+        obstacles_xy: np.ndarray | None,
+        clearance_m: float,
+    ) -> tuple[float, float]:
+        """Towards a planned waypoint (robot frame) at the follow speed: along the arc
+        tangent to the heading that ends there, when that arc keeps ``clearance_m`` from every
+        return (turning as it drives); otherwise on the spot until it faces the waypoint (the
+        straight line to it is the planned one), then along it."""
+        bx, by = waypoint_xy
+        v_max, w_max = limits
+        c = self.cfg
+        v = min(max(max(v_h, 0.0) + c.follow_gain_per_s * (rho - c.follow_distance_m), 0.0), v_max)
+        d2 = bx * bx + by * by
+        eta = math.atan2(by, bx)
+        if d2 < 1e-12:
+            return 0.0, 0.0
+        kappa = 2.0 * by / d2  # the arc through the robot, tangent to its heading, and the point
+        if abs(eta) < 0.5 * math.pi and _arc_clear(bx, by, kappa, obstacles_xy, clearance_m):
+            if abs(kappa) * v > w_max:
+                v = w_max / abs(kappa)
+            return v, v * kappa
+        if (
+            bx < 0.0
+            and d2 <= _REVERSE_WITHIN_M**2
+            and _arc_clear(bx, by, kappa, obstacles_xy, clearance_m)
+        ):  # just behind (backing off an obstacle it faces): backwards along the arc
+            v = min(v, _REVERSE_SPEED_MPS)
+            if abs(kappa) * v > w_max:
+                v = w_max / abs(kappa)
+            return -v, -v * kappa
+        v *= min(max((math.cos(eta) - _DETOUR_COS) / (1.0 - _DETOUR_COS), 0.0), 1.0)
+        return v, min(max(_DETOUR_TURN_GAIN_PER_S * eta, -w_max), w_max)
+
     @staticmethod
     def _step_out(
         bx: float, by: float, offset_m: float, obstacles_xy: np.ndarray | None, clearance_m: float
@@ -793,6 +907,30 @@ class Footsteps:
             if obstacles_xy is None or segment_clear(obstacles_xy, (0.0, 0.0), (cx, cy), clearance_m):
                 return cx, cy
         return bx, by
+
+
+def _arc_clear(
+    bx: float, by: float, kappa: float, obstacles_xy: np.ndarray | None, clearance_m: float
+) -> bool:
+    """Whether the short arc of curvature ``kappa`` from the robot (origin, heading +x; driven
+    backwards when ``bx`` < 0) to (bx, by) keeps ``clearance_m`` from every point of ``obstacles_xy`` (sampled every 5 cm;
+    a robot already nearer than that to a point: no nearer than it is)."""
+    if obstacles_xy is None or not len(obstacles_xy):
+        return True
+    pts = np.asarray(obstacles_xy, dtype=np.float64).reshape(-1, 2)
+    if abs(kappa) < 1e-9:
+        length = math.hypot(bx, by)
+    else:
+        length = abs(2.0 * math.asin(min(abs(kappa) * math.hypot(bx, by) / 2.0, 1.0)) / kappa)
+    # Forward to a point ahead, backwards (the same circle, the other way) to one behind.
+    s = math.copysign(1.0, bx) * np.linspace(0.0, length, max(2, int(length / 0.05) + 1))
+    if abs(kappa) < 1e-9:
+        ax, ay = s, np.zeros_like(s)
+    else:
+        ax, ay = np.sin(kappa * s) / kappa, (1.0 - np.cos(kappa * s)) / kappa
+    d2 = (pts[None, :, 0] - ax[:, None]) ** 2 + (pts[None, :, 1] - ay[:, None]) ** 2
+    need = min(clearance_m * clearance_m, float(np.min(d2[0])) - 1e-9)
+    return bool(np.min(d2[1:]) >= need)
 
 
 def slot_obstacles(
@@ -1047,10 +1185,31 @@ class AdaptiveFormation:
             movers = tracks_in_robot_frame(tracks, t_s, robot_pose_odom) if tracks else None
         self._tracking = self._tracking and in_file
         decision = self.supervisor.update(zeta, u_h, room_points, room_person, near, movers)
+
         restart = self._follow(decision.alpha_d_rad, zeta[1])
         self.n_steps += 1
         self.last = FormationStep(decision, self.alpha_d, restart, room_person)
         return self.last
+
+    def detour(
+        self, obs: dict[str, np.ndarray], person: tuple[float, float, float]
+    ) -> tuple[float, float] | None:
+        """Cut off from the slot (``FormationConfig.cutoff_after_s``): the point to steer to
+        (robot frame) along the shortest way to the person (``person``, robot frame) that
+        keeps the robot ``detour_clearance_m`` clear of every LiDAR return
+        (:func:`agents.planning.plan_path`, :func:`agents.planning.waypoint`); None when
+        not cut off or no way is found inside the planner's grid (the footsteps then)."""
+        sup = self.supervisor
+        if not (sup.mode == "single-file" and sup.cut_off) or self.clusterer is None:
+            return None
+        pts = self.returns(obs, person)
+        clearance = self.robot_radius_m + self.cfg.detour_clearance_m
+        path = plan_path(
+            pts, (person[0], person[1]), clearance, goal_tolerance_m=self.cfg.follow_min_distance_m
+        )
+        if path is None or len(path) < 2:
+            return None
+        return waypoint(path, pts, clearance, self.cfg.detour_reach_m)
 
     def returns(
         self, obs: dict[str, np.ndarray], person: tuple[float, float, float] | None = None

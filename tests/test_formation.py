@@ -472,7 +472,8 @@ def test_a_passer_by_in_the_open_is_no_doorway():
 
 
 def test_clear_heading_turns_away_from_a_jamb_and_matches_a_dense_search():
-    from agents.formation import _min_dist2, clear_heading
+    from agents.formation import clear_heading
+    from agents.planning import min_dist2
 
     assert clear_heading(0.3, np.zeros((0, 2)), 0.4) == 0.3
     # A door jamb's corner 0.29 m away on the front right (the pinned robot of
@@ -483,7 +484,7 @@ def test_clear_heading_turns_away_from_a_jamb_and_matches_a_dense_search():
 
     def dist(pts, heading, reach=0.6):
         ex, ey = reach * math.cos(heading), reach * math.sin(heading)
-        return math.sqrt(_min_dist2(pts[:, 0], pts[:, 1], ex, ey, reach * reach))
+        return math.sqrt(min_dist2(pts[:, 0], pts[:, 1], ex, ey, reach * reach))
 
     need = min(0.4, float(np.min(np.hypot(jamb[:, 0], jamb[:, 1]))))
     assert dist(jamb, h) >= need - 1e-12 and dist(jamb, 0.0) < need
@@ -790,3 +791,130 @@ def test_the_lost_person_is_predicted_straight_on_at_their_last_speed_until_the_
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ConfigError, match="reacquire_s"):
             LostPersonPredictor(bad)
+
+
+def test_cut_off_from_the_slot_it_falls_in_behind_and_goes_back_to_its_side():
+    """A box (not structure: only among every return) on the line from the robot to its
+    slot while the robot has fallen behind: single file after cutoff_after_s, logged as a
+    cut-off; back to the side it left (never the other) once the line is clear, or at once
+    when it has caught up."""
+    person = (0.0, -1.6, 0.0)  # the robot at the origin, 1.6 m on the person's left
+    box = np.column_stack([np.linspace(-0.3, 0.3, 13), np.full(13, -0.3)])  # on the line to the slot
+    none = np.zeros((0, 2))
+    s = _sup()
+    assert s.cutoff_steps == round(0.5 / DT)
+    for k in range(s.cutoff_steps):
+        d = s.update((1.6, HALF_PI, 0.0), (1.0, 0.0), none, person, near_xy=box)
+        assert d.mode == ("single-file" if k + 1 == s.cutoff_steps else "side")
+    assert s.cut_off and s.cutoffs == 1 and ("cut-off" in [m for _, m, _ in s.events])
+    # The box still on the line: no rejoin, however long the side has fitted.
+    for _ in range(3 * s.rejoin_steps):
+        d = s.update((1.6, math.pi, 0.0), (1.0, 0.0), none, person, near_xy=box)
+    assert d.mode == "single-file"
+    # Line clear (the box behind the robot now) and the robot out of it: back to its side.
+    for _ in range(s.rejoin_steps):
+        d = s.update((1.6, math.pi, 0.0), (1.0, 0.0), none, person, near_xy=box + np.array([-2.0, 2.0]))
+    assert d.mode == "side" and d.alpha_d_rad == HALF_PI
+    # Caught up (rho within half the margin of rho_d): beside again at once, box or not.
+    s = _sup()
+    for _ in range(s.cutoff_steps):
+        s.update((1.6, HALF_PI, 0.0), (1.0, 0.0), none, person, near_xy=box)
+    d = s.update((1.1, math.pi, 0.0), (1.0, 0.0), none, person, near_xy=box)
+    assert d.mode == "side" and d.alpha_d_rad == HALF_PI
+    # Not fallen behind (rho within the margin), the box off the line, or the rule off: never.
+    for kw, rho, pts in (({}, 1.25, box), ({}, 1.6, box + np.array([3.0, 0.0])), ({"cutoff_after_s": 0.0}, 1.6, box)):
+        s = _sup(**kw)
+        for _ in range(3 * max(s.cutoff_steps, 15)):
+            d = s.update((rho, HALF_PI, 0.0), (1.0, 0.0), none, person, near_xy=pts)
+        assert d.mode == "side" and s.cutoffs == 0 and not s.cut_off
+
+
+def test_a_cut_off_single_file_rejoins_only_its_own_side():
+    """In a narrow place either side may be rejoined (the robot is behind the person); cut
+    off beside them, the robot is still nearer its own, and the other is not offered."""
+    person = (2.0, -2.0, 0.0)  # slots at (2, -1) (left, the side it left) and (2, -3)
+    none = np.zeros((0, 2))
+    # A box on the line to the left slot only (0.55 m off the line to the right one), 1.1 m
+    # from the robot (clear of it by rejoin_clear_m).
+    block_own = np.array([[1.0, -0.5], [1.05, -0.45], [0.95, -0.55]])
+    for cut in (True, False):
+        s = _sup()
+        s.mode, s.alpha_d, s._side_before, s.cut_off = "single-file", math.pi, HALF_PI, cut
+        for _ in range((3 if cut else 1) * s.rejoin_steps):
+            d = s.update((2.8, math.pi, 0.0), (1.0, 0.0), none, person, near_xy=block_own)
+        if cut:  # its own side blocked, the other not offered: it waits
+            assert d.mode == "single-file"
+        else:  # a narrow place's rule: the line is judged on structure only, and it rejoins
+            assert d.mode == "side" and d.alpha_d_rad == HALF_PI
+
+
+def test_arc_clear_matches_dense_sampling_of_the_arc():
+    from agents.formation import _arc_clear
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        bx, by = rng.uniform(-1.5, 1.5, 2)
+        if bx * bx + by * by < 0.04:
+            continue
+        k = 2.0 * by / (bx * bx + by * by)
+        pts = rng.uniform(-2, 2, (rng.integers(1, 6), 2))
+        if np.min(np.hypot(pts[:, 0], pts[:, 1])) < 0.4:
+            continue  # the robot starts clear (the "no nearer" rule is tested below)
+        # The short arc, driven forwards to a point ahead and backwards to one behind.
+        th = np.linspace(0.0, 1.0, 4001)
+        if abs(k) < 1e-9:
+            ax, ay = th * bx, th * by
+        else:
+            phi = 2.0 * math.atan2(by, bx) if bx > 0 else 2.0 * (math.atan2(by, bx) - math.copysign(math.pi, by))
+            ax, ay = np.sin(phi * th) / k, (1.0 - np.cos(phi * th)) / k
+        np.testing.assert_allclose([ax[-1], ay[-1]], [bx, by], atol=1e-9)
+        d = np.min(np.hypot(ax[:, None] - pts[:, 0], ay[:, None] - pts[:, 1]))
+        if abs(d - 0.3) < 0.02:
+            continue  # the 5 cm samples decide near the limit
+        assert _arc_clear(bx, by, k, pts, 0.3) == (d >= 0.3), (bx, by, pts)
+    # Inside the clearance already: clear while it gets no nearer.
+    behind = np.array([[-0.1, 0.2]])  # 0.22 m away, behind-left: the arc ahead leaves it
+    assert _arc_clear(0.8, 0.3, 2 * 0.3 / 0.73, behind, 0.35)
+    ahead = np.array([[0.25, 0.1]])  # 0.27 m away, ahead: the arc passes nearer
+    assert not _arc_clear(0.8, 0.3, 2 * 0.3 / 0.73, ahead, 0.35)
+
+
+def test_to_a_waypoint_it_drives_the_clear_arc_turns_on_the_spot_or_backs_off():
+    from agents.formation import Footsteps
+
+    fs = Footsteps(FormationConfig())
+    limits = (1.5, 2.0)
+    # Open way ahead-left: along the arc to it (w = v * curvature).
+    v, w = fs._to_waypoint((1.0, 0.5), 1.0, 2.0, limits, np.zeros((0, 2)), 0.33)
+    assert v > 0 and w == pytest.approx(v * 2 * 0.5 / 1.25)
+    # A post on that arc: on the spot first (the waypoint 0.46 rad off: slowed, not stopped).
+    post = np.array([[0.55, 0.12]])
+    v2, w2 = fs._to_waypoint((1.0, 0.5), 1.0, 2.0, limits, post, 0.33)
+    assert 0 <= v2 < v and w2 > 0
+    v3, w3 = fs._to_waypoint((0.2, 1.0), 1.0, 2.0, limits, np.array([[0.3, 0.3]]), 0.33)
+    assert v3 == 0.0 and w3 == pytest.approx(2.0)
+    # Just behind, the arc back clear: backwards along it.
+    v4, w4 = fs._to_waypoint((-0.4, -0.3), 1.0, 2.0, limits, np.array([[0.35, 0.0]]), 0.33)
+    assert v4 < 0 and w4 == pytest.approx(v4 * 2 * -0.3 / 0.25)
+
+
+def test_cut_off_behind_a_box_the_expert_goes_round_and_keeps_the_person():
+    """SideBySide-v0 seed 1043: the person walks past a box on the far side; the robot,
+    beside them, ends up with the box between it and its slot. Without the cut-off the MPC
+    presses against the box (the braking shield holding it) until the person is lost, 10 s
+    in; with it the robot plans its way round (agents/planning.py) and walks on with them."""
+    from agents.base import ControllerSpec
+    from agents.formation import FormationSupervisor
+    from eval.common import rollout
+
+    def run(cfg: FormationConfig):
+        spec = ControllerSpec.from_env(gym.make("SideBySide-v0"))
+        sup = FormationSupervisor(cfg, spec.rho_d_m, spec.alpha_d_rad, spec.ctrl_dt_s, spec.robot_radius_m)
+        return rollout("SideBySide-v0", "mpc-adaptive", 1043, None, {"supervisor": sup}), sup
+
+    without, sup0 = run(FormationConfig(cutoff_after_s=0.0))
+    assert without.log.person_lost[-1] and len(without.log.person_lost) < 12 * 30
+    with_it, sup1 = run(FormationConfig())
+    assert sup0.cutoffs == 0 and sup1.cutoffs >= 1
+    assert not with_it.log.person_lost[-1] and with_it.metrics["collisions"] == 0
+    assert len(with_it.log.person_lost) > 3 * len(without.log.person_lost)

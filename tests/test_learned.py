@@ -352,6 +352,22 @@ def test_a_bundle_keeps_the_rejoin_it_was_trained_with(tmp_path):
     assert loaded.rejoin_turn_rate_radps == 0.0
 
 
+def test_the_shipped_bundles_keep_the_formation_without_the_cut_off():
+    """The shipped BC and DAgger were trained before the cut-off from the slot existed: their
+    features' formation has it off (agents.formation.CUTOFF_BEFORE_2026_12_22), while the
+    expert's default has it on."""
+    from agents.formation import CUTOFF_BEFORE_2026_12_22, FormationConfig
+    from agents.learned.bundle import PolicyBundle
+
+    assert FormationConfig().cutoff_after_s > 0.0
+    for name in ("bc.npz", "dagger.npz"):
+        bundle = PolicyBundle.load(PRETRAINED / name)
+        cfg = bundle.feature_spec.formation
+        assert cfg is not None
+        for key, value in CUTOFF_BEFORE_2026_12_22.items():
+            assert getattr(cfg, key) == value, name
+
+
 def test_shipped_dagger_passes_the_obstacles_and_holds_the_formation():
     """The property the README claims for the shipped DAgger (labelled by the scene expert,
     behind its shield): no collision on held-out seeds of the figure-8 with obstacles, the

@@ -320,8 +320,18 @@ def test_the_scene_expert_lets_a_disc_crossing_its_path_go_by():
     """`SideBySide-v0` seed 1034: the shuttling disc, which never avoids anybody, crosses the
     pair's path and hits the robot from the side 6.5 s in while the expert counts it where it
     is (the motion check off, as before 2026-12-21); predicting it, the expert lets it pass:
-    no contact in the first 20 s."""
-    k, what, mover = _first_contact(1034, 600, safety=SafetyConfig())
+    no contact in the first 20 s. (The comparison runs without the formation's cut-off from
+    the slot, which came later and changes this episode's path: with static rows and the
+    cut-off the disc happens to miss.)"""
+    from agents.base import ControllerSpec
+    from agents.formation import FormationConfig, FormationSupervisor
+
+    spec = ControllerSpec.from_env(gym.make("SideBySide-v0"))
+    before = FormationSupervisor(
+        FormationConfig(cutoff_after_s=0.0), spec.rho_d_m, spec.alpha_d_rad, spec.ctrl_dt_s,
+        spec.robot_radius_m,
+    )
+    k, what, mover = _first_contact(1034, 600, safety=SafetyConfig(), supervisor=before)
     assert what == "obstacle" and mover == "obstacle" and 150 < k < 250
     assert _first_contact(1034, 600) is None
 

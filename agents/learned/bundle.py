@@ -36,15 +36,15 @@ FORMAT_VERSION = 1
 
 
 def _with_formation_defaults(spec: dict[str, Any]) -> dict[str, Any]:
-    """The stored feature spec, its formation's missing rejoin fields filled in as they
-    behaved when the bundle was made (:data:`agents.formation.REJOIN_BEFORE_2026_12_21`), not
-    with today's defaults: a network's features are computed as in its training."""
+    """The stored feature spec, its formation's missing fields (the rejoin's, the cut-off)
+    filled in as they behaved when the bundle was made (:data:`agents.formation.FORMATION_BEFORE`),
+    not with today's defaults: a network's features are computed as in its training."""
     formation = spec.get("formation")
     if not isinstance(formation, dict):
         return spec
-    from agents.formation import REJOIN_BEFORE_2026_12_21
+    from agents.formation import FORMATION_BEFORE
 
-    missing = {k: v for k, v in REJOIN_BEFORE_2026_12_21.items() if k not in formation}
+    missing = {k: v for k, v in FORMATION_BEFORE.items() if k not in formation}
     return {**spec, "formation": {**formation, **missing}} if missing else spec
 
 

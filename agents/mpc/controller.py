@@ -397,11 +397,20 @@ class MpcPolicy:
                 and fs.safe(zeta[0])
             ):
                 st.mode, st.status = "single-file", "in the person's footsteps"
+                st.u_h = (float(u_h[0]), float(u_h[1]))  # the person's velocity this step
                 person = fst.person_in_robot
+                way = None if person is None else self.formation.detour(obs, person)
+                v_h = u_h[0]
+                if way is not None:
+                    assert person is not None
+                    st.status = "round an obstacle to the person"
+                    # Only the person's speed away from the robot: one who turns back towards
+                    # it is not run into.
+                    v_h *= math.cos(person[2] - math.atan2(person[1], person[0]))
                 v, w = fs.command(
-                    self._robot_pose_odom, u_h[0], zeta[0], self._u_max,
+                    self._robot_pose_odom, v_h, zeta[0], self._u_max,
                     None if person is None else self.formation.returns(obs, person),
-                    self.r_robot, decision.closing, decision.closing_side_rad,
+                    self.r_robot, decision.closing, decision.closing_side_rad, way,
                 )
                 out = self._finish(self._toward(v, w), (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # beside again: the MPC starts from the twist
