@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -121,7 +122,7 @@ class ObservationLayout:
     def keys(self) -> tuple[str, ...]:
         return SENSOR_KEYS + (PRIVILEGED_KEYS if self.privileged else ())
 
-    @property
+    @cached_property
     def twist_limits(self) -> tuple[float, float]:
         """Bounds of ``odom_twist``: |v| [m/s] and |w| [rad/s] (twice the robot's limits + 1,
         room for odometry noise and slip)."""
@@ -232,10 +233,40 @@ class ScanPoints:
 AGE_DECIMALS = 6
 
 
+_SCALE_US = 10.0**AGE_DECIMALS
+#: Below this |x * 1e6| the product's rounding error (under 2**-22) cannot move it across a
+#: half-integer that ``_TIE_GUARD`` keeps it away from.
+_FAST_LIMIT = 2.0**31
+_TIE_GUARD = 0.4999
+
+
+def round_to_us(x: float) -> float:
+    """``round(x, AGE_DECIMALS)``, bit for bit, without its decimal conversion.
+
+    CPython rounds a float to ``n`` decimals through a correctly rounded decimal string and
+    back (about a microsecond). The result is the double nearest to ``N / 10**6``, ``N`` the
+    integer nearest to the exact ``x * 10**6`` (ties to even); IEEE division of the exact
+    ``N`` by the exact ``10**6`` rounds to that same double. ``N`` is ``round(x * 1e6)``
+    unless the product lies within about 2**-22 of a half-integer: there (and for huge,
+    infinite or NaN ``x``) this falls back to ``round``. ``N == 0`` keeps the sign of ``x``,
+    as ``round`` does. Checked against ``round`` in tests/test_sensors.py.
+    """
+    y = x * _SCALE_US
+    if -_FAST_LIMIT < y < _FAST_LIMIT:
+        n = round(y)
+        d = y - n
+        if -_TIE_GUARD < d < _TIE_GUARD:
+            return n / _SCALE_US if n else math.copysign(0.0, x)
+    return round(x, AGE_DECIMALS)
+
+
 def sample_age(t: float, t_sample: float, max_age_s: float) -> float:
     """Age of a sample taken at ``t_sample`` seen at ``t`` [s]: in [0, ``max_age_s``],
     rounded to 1 us (see the module docstring)."""
-    return min(max(round(t - t_sample, AGE_DECIMALS), 0.0), max_age_s)
+    # min(max(a, 0.0), max_age_s) with the builtins' ties (the first argument wins).
+    a = round_to_us(t - t_sample)
+    a = 0.0 if 0.0 > a else a
+    return max_age_s if max_age_s < a else a
 
 
 def encode_scan(ranges: np.ndarray, max_range_m: float) -> np.ndarray:

@@ -199,7 +199,8 @@ def test_compiled_raycaster_gives_the_numpy_ranges_bit_for_bit(num_beams):
 def test_compiled_scan_finishing_gives_the_numpy_scan_bit_for_bit():
     """The sensor turns true ranges into a REP 117 scan (noise, no return past the maximum,
     too close before and after the noise, dropouts) in one compiled loop; its scans are the
-    numpy reference's to the last bit, each code exercised, with noise and dropouts on or off."""
+    numpy reference's to the last bit, each code exercised, with noise and dropouts on or off,
+    and the float32 ranges it encodes with them are ``encode_scan``'s."""
     rng = np.random.default_rng(11)
     seen = {"+inf": 0, "-inf": 0, "nan": 0, "noise pushed past max": 0, "noise pushed close": 0}
     for trial in range(400):
@@ -214,8 +215,10 @@ def test_compiled_scan_finishing_gives_the_numpy_scan_bit_for_bit():
         args = (noise, 0.05, drops, 0.1, 0.05, 8.0)
         ref, ours = true.copy(), true.copy()
         finish_scan_numpy(ref, *args)
-        _finish_kernel(ours, *args)
+        observed = np.empty(b, np.float32)
+        _finish_kernel(ours, *args, observed)
         assert ours.tobytes() == ref.tobytes(), trial
+        assert observed.tobytes() == encode_scan(ref, 8.0).tobytes(), trial
         seen["+inf"] += int(np.isposinf(ref).sum())
         seen["-inf"] += int(np.isneginf(ref).sum())
         seen["nan"] += int(np.isnan(ref).sum())
@@ -320,3 +323,43 @@ def test_scan_points_are_the_one_scan_to_obstacle_conversion():
     assert sp.returns(r, x, y).tolist() == [True, False, True, True]
     person = (0.1, 0.8)  # where beam 0's return lies
     assert sp.returns(r, x, y, person, 0.45).tolist() == [False, False, True, True]
+
+
+def _ages_to_check(rng: np.random.Generator) -> np.ndarray:
+    """Ages as the env makes them (differences of sample clocks), near-ties of the rounding
+    to 1 us, exact ties, zeros of both signs, huge, infinite and NaN values, random bits."""
+    grid = np.arange(-40, 400) / 30.0
+    clock = (grid[:, None] - grid[None, ::7]).ravel()
+    k = rng.integers(-(10**9), 10**9, 200_000).astype(np.float64)
+    near_half = (k + 0.5) / 1e6 + rng.integers(-3, 4, k.size) * 1e-16
+    ties = np.array([0.0078125, -0.0078125, 0.5078125, 1.0 / 64, 3.0 / 128, 2.0**-7 * 5**6])
+    specials = np.array([0.0, -0.0, 1e-9, -1e-9, 4.9e-7, 5e-7, -5e-7, 2147.48, 2147.49, 1e300, -1e300,
+                         np.inf, -np.inf, np.nan, 5e-324, -5e-324])
+    uniform = rng.uniform(-3.0, 3.0, 200_000)
+    bits = rng.integers(0, 2**63, 200_000, dtype=np.uint64).view(np.float64)
+    return np.concatenate([clock, near_half, ties, specials, uniform, bits])
+
+
+def test_round_to_us_is_pythons_round_to_6_decimals_bit_for_bit():
+    from accompany_gym.observation import round_to_us
+
+    values = _ages_to_check(np.random.default_rng(7)).tolist()
+    got = np.array([round_to_us(x) for x in values])
+    want = np.array([round(x, 6) for x in values])
+    assert got.view(np.uint64).tolist() == want.view(np.uint64).tolist()
+    # The fallback is taken where it must be: exactly on a tie and next to one.
+    assert round_to_us(0.0078125) == round(0.0078125, 6) == 0.007812
+    assert math.copysign(1.0, round_to_us(-1e-9)) == -1.0
+
+
+def test_sample_age_clamps_like_min_of_max():
+    from accompany_gym.observation import round_to_us, sample_age
+
+    rng = np.random.default_rng(8)
+    for t, ts in zip(rng.uniform(-1, 5, 20_000).tolist(), rng.uniform(-2, 5, 20_000).tolist()):
+        want = min(max(round(t - ts, 6), 0.0), 1.0)
+        got = sample_age(t, ts, 1.0)
+        assert np.float64(got).tobytes() == np.float64(want).tobytes()
+    assert sample_age(1.0, -math.inf, 0.5) == 0.5
+    assert math.isnan(sample_age(math.nan, 0.0, 0.5))
+    assert math.copysign(1.0, sample_age(1.0, 1.0 + 1e-9, 0.5)) == math.copysign(1.0, round_to_us(-1e-9))

@@ -620,7 +620,10 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         scan, t_scan = self.lidar.read(self.t)
         if self._lidar_obs is None or t_scan != self._lidar_obs_t:
             assert scan is not None
-            self._lidar_obs = encode_scan(scan.ranges, layout.lidar_max_range_m)
+            enc = scan.observed  # encoded with the scan (the same numbers, a test)
+            self._lidar_obs = (
+                encode_scan(scan.ranges, layout.lidar_max_range_m) if enc is None else enc
+            )
             self._lidar_obs_t = t_scan
         obs = sensor_observation(
             layout, latest, last_valid, self._lidar_obs, t_scan, self._odom, self.t

@@ -152,9 +152,11 @@ def _finish_kernel(
     dropout_prob: float,
     min_range_m: float,
     max_range_m: float,
+    observed: np.ndarray,
 ) -> None:
     """:func:`finish_scan_numpy` as one loop, the same operations per beam (bit for bit, a
-    test)."""
+    test); ``observed`` (B,) float32 gets the scan as the observation carries it,
+    :func:`accompany_gym.observation.encode_scan` of the result (bit for bit, a test)."""
     has_noise = noise.shape[0] > 0
     has_drops = drops.shape[0] > 0
     for i in range(ranges.shape[0]):
@@ -170,6 +172,9 @@ def _finish_kernel(
         if close:
             r = -np.inf
         ranges[i] = r
+        # encode_scan: NaN and +inf fail "r <= max" and read max range; -inf reads 0.
+        e = r if r <= max_range_m else max_range_m
+        observed[i] = e if e >= 0.0 else 0.0
 
 
 class RayCaster:
@@ -279,10 +284,13 @@ class RayCaster:
 
 @dataclass(frozen=True)
 class LidarScan:
-    """One scan: REP 117 ranges (B,) float64 [m] and when it was taken [s]."""
+    """One scan: REP 117 ranges (B,) float64 [m] and when it was taken [s]; ``observed``, when
+    known, the ranges as the observation carries them (``encode_scan`` of ``ranges``, float32,
+    made with the scan by the simulator's finishing loop)."""
 
     ranges: np.ndarray
     t_sample_s: float
+    observed: np.ndarray | None = None
 
 
 class LidarSensor:
@@ -312,11 +320,12 @@ class LidarSensor:
         # The draws in this order (noise, then dropouts) whatever the finishing runs on.
         noise = self.rng.standard_normal(ranges.shape) if cfg.range_noise_std_m > 0 else _NO_DRAWS
         drops = self.rng.random(ranges.shape) if cfg.dropout_prob > 0 else _NO_DRAWS
+        observed = np.empty(ranges.shape, np.float32)
         _finish_kernel(
             ranges, noise, cfg.range_noise_std_m, drops, cfg.dropout_prob,
-            cfg.min_range_m, cfg.max_range_m,
+            cfg.min_range_m, cfg.max_range_m, observed,
         )
-        return LidarScan(ranges, t)
+        return LidarScan(ranges, t, observed)
 
     def update(
         self,
