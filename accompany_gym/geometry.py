@@ -35,6 +35,7 @@ def wrap_angles(angles: ArrayLike) -> NDArray[np.float64]:
     return np.mod(a + math.pi, TWO_PI) - math.pi
 
 
+@register_jitable
 def world_to_body(
     x_world: float, y_world: float, body_x: float, body_y: float, body_yaw: float
 ) -> tuple[float, float]:
@@ -46,6 +47,7 @@ def world_to_body(
     return c * dx + s * dy, -s * dx + c * dy
 
 
+@register_jitable
 def body_to_world(
     x_body: float, y_body: float, body_x: float, body_y: float, body_yaw: float
 ) -> tuple[float, float]:
@@ -55,6 +57,7 @@ def body_to_world(
     return body_x + c * x_body - s * y_body, body_y + s * x_body + c * y_body
 
 
+@register_jitable
 def relative_pose(
     pose_world: tuple[float, float, float], ref_world: tuple[float, float, float]
 ) -> tuple[float, float, float]:
@@ -63,6 +66,7 @@ def relative_pose(
     return x, y, wrap_angle(pose_world[2] - ref_world[2])
 
 
+@register_jitable
 def compose_pose(
     ref_world: tuple[float, float, float], pose_rel: tuple[float, float, float]
 ) -> tuple[float, float, float]:

@@ -363,3 +363,35 @@ def test_sample_age_clamps_like_min_of_max():
     assert sample_age(1.0, -math.inf, 0.5) == 0.5
     assert math.isnan(sample_age(math.nan, 0.0, 0.5))
     assert math.copysign(1.0, sample_age(1.0, 1.0 + 1e-9, 0.5)) == math.copysign(1.0, round_to_us(-1e-9))
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {},
+        {"transmitter_pose_robot": (0.12, -0.05, 0.3)},
+        {"bias_amplitude_m": 0.0, "yaw_noise_std_rad": 0.0},
+        {"pos_noise_std_m": 0.0, "dropout_start_prob": 0.05, "reject_quality": 0.05},
+    ],
+)
+def test_compiled_emtm_sample_is_the_interpreted_one_bit_for_bit(kw):
+    """The EMTM's sample runs as one compiled call; two sensors of one seed, one compiled and
+    one interpreted, give the same readings to the bit and leave their noise streams in the
+    same place, over ranges inside, about and beyond the uncertain and maximum ranges,
+    through dropout bursts and across the noise blocks' ends (where the compiled path hands
+    over to the interpreted one)."""
+    a, b = _emtm(5, **kw), _emtm(5, **kw)
+    rng = np.random.default_rng(9)
+    statuses = set()
+    for k in range(6000):
+        robot = (float(rng.uniform(-5, 5)), float(rng.uniform(-5, 5)), float(rng.uniform(-4, 4)))
+        r, phi = float(rng.uniform(0.0, 5.0)), float(rng.uniform(-math.pi, math.pi))
+        person = (robot[0] + r * math.cos(phi), robot[1] + r * math.sin(phi), float(rng.uniform(-4, 4)))
+        t = k / 30.0
+        got = a.measure(t, robot, person)
+        want = b.measure_python(t, robot, person)
+        assert np.array(got).tobytes() == np.array(want).tobytes(), k
+        assert a.in_burst == b.in_burst and a.noise.positions == b.noise.positions, k
+        statuses.add(got.status)
+    assert statuses == {TRACKING, UNCERTAIN, LOST}
+    assert a.noise.rng.bit_generator.state == b.noise.rng.bit_generator.state  # blocks refilled alike

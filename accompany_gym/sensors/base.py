@@ -85,16 +85,20 @@ class NoiseStream:
     def __init__(self, rng: np.random.Generator, block: int = 4096) -> None:
         self.rng = rng
         self.block = block
-        # Python lists: indexing one is faster than indexing an array and converting.
-        self._normals: list[float] = rng.standard_normal(block).tolist()
-        self._uniforms: list[float] = rng.random(block).tolist()
+        # Python lists: indexing one is faster than indexing an array and converting. The
+        # arrays hold the same numbers for compiled code (:meth:`remaining`).
+        self.normals_array = rng.standard_normal(block)
+        self.uniforms_array = rng.random(block)
+        self._normals: list[float] = self.normals_array.tolist()
+        self._uniforms: list[float] = self.uniforms_array.tolist()
         self._i_n = 0
         self._i_u = 0
 
     def normal(self) -> float:
         i = self._i_n
         if i >= self.block:
-            self._normals = self.rng.standard_normal(self.block).tolist()
+            self.normals_array = self.rng.standard_normal(self.block)
+            self._normals = self.normals_array.tolist()
             i = 0
         self._i_n = i + 1
         return self._normals[i]
@@ -102,7 +106,25 @@ class NoiseStream:
     def uniform(self) -> float:
         i = self._i_u
         if i >= self.block:
-            self._uniforms = self.rng.random(self.block).tolist()
+            self.uniforms_array = self.rng.random(self.block)
+            self._uniforms = self.uniforms_array.tolist()
             i = 0
         self._i_u = i + 1
         return self._uniforms[i]
+
+    def remaining(self) -> tuple[int, int]:
+        """How many normals and uniforms are left in the current blocks: compiled code may
+        take that many from ``normals_array[i_normal:]`` / ``uniforms_array[i_uniform:]`` and
+        hand back the new positions (:meth:`advance`); the sequence stays the one
+        :meth:`normal` and :meth:`uniform` give."""
+        return self.block - self._i_n, self.block - self._i_u
+
+    @property
+    def positions(self) -> tuple[int, int]:
+        """Where the next normal and the next uniform are in their blocks."""
+        return self._i_n, self._i_u
+
+    def advance(self, i_normal: int, i_uniform: int) -> None:
+        """Sets the positions compiled code reached (within the current blocks)."""
+        self._i_n = i_normal
+        self._i_u = i_uniform

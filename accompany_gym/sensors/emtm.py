@@ -23,7 +23,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
+from accompany_gym.compiled import hypot, py_max, py_min
 from accompany_gym.config import EmtmConfig
 from accompany_gym.geometry import compose_pose, relative_pose, wrap_angle
 from accompany_gym.sensors.base import NoiseStream, SampleClock
@@ -58,6 +60,72 @@ class EmtmReading(NamedTuple):
         return self.status != LOST
 
 
+#: Positions of the numbers :func:`_measure_kernel` reads from its ``params`` array.
+_P_START, _P_END, _P_MAX_R, _P_REF_R, _P_POS_STD, _P_POS_CAP = 0, 1, 2, 3, 4, 5
+_P_YAW_STD, _P_YAW_CAP, _P_UNCERTAIN_R, _P_REJECT, _P_BIAS_SCALE = 6, 7, 8, 9, 10
+#: The most numbers one sample draws: a uniform, then up to three normals.
+_MAX_NORMALS = 3
+
+
+@njit(cache=True)
+def _measure_kernel(
+    robot: tuple[float, float, float],
+    person: tuple[float, float, float],
+    tx_pose: tuple[float, float, float],
+    tx_offset: bool,
+    params: np.ndarray,
+    waves: np.ndarray,
+    in_burst: bool,
+    normals: np.ndarray,
+    i_n: int,
+    uniforms: np.ndarray,
+    i_u: int,
+) -> tuple[float, float, float, int, float, bool, int, int]:
+    """:meth:`EmtmSensor.measure_python` as one compiled call, the same operations in the
+    same order (bit for bit, tests/test_sensors.py): (x, y, yaw, status, quality, in_burst,
+    next normal, next uniform). The caller guarantees one uniform and three normals left."""
+    tx = compose_pose(robot, tx_pose) if tx_offset else robot
+    rx, ry, ryaw = relative_pose(person, tx)
+    r = hypot(rx, ry)
+    u = uniforms[i_u]
+    i_u += 1
+    if in_burst:
+        if u < params[_P_END]:
+            in_burst = False
+    elif u < params[_P_START]:
+        in_burst = True
+    if in_burst or r > params[_P_MAX_R]:
+        return 0.0, 0.0, 0.0, LOST, 0.0, in_burst, i_n, i_u
+    g = math.pow(py_max(1.0, r / params[_P_REF_R]), 4.0)
+    s_pos = py_min(params[_P_POS_STD] * g, params[_P_POS_CAP])
+    s_yaw = py_min(params[_P_YAW_STD] * g, params[_P_YAW_CAP])
+    bx = 0.0
+    by = 0.0
+    scale = params[_P_BIAS_SCALE]
+    if scale != 0.0:
+        for i in range(waves.shape[1]):
+            bx += math.sin(waves[0, i, 0] * rx + waves[0, i, 1] * ry + waves[0, i, 2])
+        for i in range(waves.shape[1]):
+            by += math.sin(waves[1, i, 0] * rx + waves[1, i, 1] * ry + waves[1, i, 2])
+        bx = scale * bx
+        by = scale * by
+    mx, my, myaw = rx + bx, ry + by, ryaw
+    if s_pos > 0.0:
+        mx += s_pos * normals[i_n]
+        my += s_pos * normals[i_n + 1]
+        i_n += 2
+    if s_yaw > 0.0:
+        myaw = wrap_angle(ryaw + s_yaw * normals[i_n])
+        i_n += 1
+    if tx_offset:
+        mx, my, myaw = compose_pose(tx_pose, (mx, my, myaw))
+    quality = py_min(1.0, math.pow(params[_P_REF_R] / py_max(r, 1e-9), 4.0))
+    if quality < params[_P_REJECT]:
+        return 0.0, 0.0, 0.0, LOST, 0.0, in_burst, i_n, i_u
+    status = TRACKING if r <= params[_P_UNCERTAIN_R] else UNCERTAIN
+    return mx, my, myaw, status, quality, in_burst, i_n, i_u
+
+
 class EmtmSensor:
     """The EMTM model. Call :meth:`update` every physics step and :meth:`read` at control steps."""
 
@@ -80,6 +148,18 @@ class EmtmSensor:
             for a in range(2)
         ]
         self._bias_scale = cfg.bias_amplitude_m / math.sqrt(_N_BIAS / 2)
+        # What the compiled sample reads (the same numbers as the fields above).
+        self._waves = np.array(self._bias_waves, dtype=np.float64)
+        self._params = np.array(
+            [
+                cfg.dropout_start_prob, cfg.dropout_end_prob, cfg.max_range_m, cfg.ref_range_m,
+                cfg.pos_noise_std_m, cfg.pos_noise_cap_m, cfg.yaw_noise_std_rad,
+                cfg.yaw_noise_cap_rad, cfg.uncertain_range_m, cfg.reject_quality,
+                self._bias_scale,
+            ],
+            dtype=np.float64,
+        )
+        self._tx_pose = tuple(float(v) for v in cfg.transmitter_pose_robot)
 
     def bias(self, x: float, y: float) -> tuple[float, float]:
         """The static bias [m] at receiver position (x, y) in the transmitter frame.
@@ -114,7 +194,31 @@ class EmtmSensor:
         robot_pose: tuple[float, float, float],
         person_pose: tuple[float, float, float],
     ) -> EmtmReading:
-        """One sample at time ``t`` from the true robot axle pose and person pose (world)."""
+        """One sample at time ``t`` from the true robot axle pose and person pose (world):
+        :meth:`measure_python` in one compiled call (the same numbers; near the end of a
+        noise block, where the draws would refill it, the interpreted one)."""
+        noise = self.noise
+        left_n, left_u = noise.remaining()
+        if left_n < _MAX_NORMALS or left_u < 1:
+            return self.measure_python(t, robot_pose, person_pose)
+        i_n, i_u = noise.positions
+        x, y, yaw, status, quality, self.in_burst, i_n, i_u = _measure_kernel(
+            robot_pose if type(robot_pose) is tuple else tuple(map(float, robot_pose)),
+            person_pose if type(person_pose) is tuple else tuple(map(float, person_pose)),
+            self._tx_pose, self._tx_offset, self._params, self._waves, self.in_burst,
+            noise.normals_array, i_n, noise.uniforms_array, i_u,
+        )
+        noise.advance(i_n, i_u)
+        return EmtmReading(x, y, yaw, status, quality, t)
+
+    def measure_python(
+        self,
+        t: float,
+        robot_pose: tuple[float, float, float],
+        person_pose: tuple[float, float, float],
+    ) -> EmtmReading:
+        """:meth:`measure` in the interpreter (the reference its compiled call is tested
+        against)."""
         c = self.cfg
         tx = compose_pose(robot_pose, c.transmitter_pose_robot) if self._tx_offset else robot_pose
         rx, ry, ryaw = relative_pose(person_pose, tx)
