@@ -294,11 +294,19 @@ def emtm_fields(
         x = y = yaw = 0.0
         age = layout.max_age_s
     else:
+        # Each clamp is min(max(value, lo), hi) written out, the builtins' ties and NaN
+        # kept (max takes lo only when lo > value, min hi only when hi < it).
         r = layout.emtm_max_range_m + 1.0
-        x = min(max(last_valid.x_m, -r), r)
-        y = min(max(last_valid.y_m, -r), r)
+        x = last_valid.x_m
+        x = -r if -r > x else x
+        x = r if r < x else x
+        y = last_valid.y_m
+        y = -r if -r > y else y
+        y = r if r < y else y
         # float32 rounding of a yaw near pi could step just outside [-pi, pi].
-        yaw = min(max(last_valid.yaw_rad, -_PI_F32), _PI_F32)
+        yaw = last_valid.yaw_rad
+        yaw = -_PI_F32 if -_PI_F32 > yaw else yaw
+        yaw = _PI_F32 if _PI_F32 < yaw else yaw
         age = sample_age(t, last_valid.t_sample_s, layout.max_age_s)
     return (
         x,
@@ -337,12 +345,17 @@ def sensor_observation(
     """
     v_lim, w_lim = layout.twist_limits
     v, w = float(odom_twist[0]), float(odom_twist[1])
+    # min(max(v, -v_lim), v_lim) written out (see emtm_fields).
+    v = -v_lim if -v_lim > v else v
+    v = v_lim if v_lim < v else v
+    w = -w_lim if -w_lim > w else w
+    w = w_lim if w_lim < w else w
     small = np.array(
         (
             *emtm_fields(emtm_latest, emtm_last_valid, t, layout),
             sample_age(t, scan_t, layout.max_age_s),
-            min(max(v, -v_lim), v_lim),
-            min(max(w, -w_lim), w_lim),
+            v,
+            w,
         ),
         np.float32,
     )

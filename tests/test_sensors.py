@@ -395,3 +395,27 @@ def test_compiled_emtm_sample_is_the_interpreted_one_bit_for_bit(kw):
         statuses.add(got.status)
     assert statuses == {TRACKING, UNCERTAIN, LOST}
     assert a.noise.rng.bit_generator.state == b.noise.rng.bit_generator.state  # blocks refilled alike
+
+
+def test_observation_clamps_are_min_of_max_bit_for_bit():
+    """emtm_fields and sensor_observation write their clamps out; against min(max(.)) on
+    poses and twists beyond the bounds, at them, signed zeros, infinities and NaN."""
+    from accompany_gym.config import EnvConfig
+    from accompany_gym.observation import ObservationLayout, emtm_fields, sensor_observation
+    from accompany_gym.sensors.emtm import EmtmReading
+
+    layout = ObservationLayout.from_config(EnvConfig())
+    r = layout.emtm_max_range_m + 1.0
+    pi32 = float(np.nextafter(np.float32(math.pi), np.float32(0.0)))
+    v_lim, w_lim = layout.twist_limits
+    values = [0.0, -0.0, 1.0, -1.0, r, -r, 7.0, -7.0, 3.2, -3.2, math.inf, -math.inf, math.nan]
+    scan = np.zeros(layout.num_beams, np.float32)
+    for x in values:
+        for yaw in values:
+            reading = EmtmReading(x, -x, yaw, TRACKING, 0.5, 0.9)
+            got = emtm_fields(reading, reading, 1.0, layout)[:3]
+            want = (min(max(x, -r), r), min(max(-x, -r), r), min(max(yaw, -pi32), pi32))
+            assert np.array(got).tobytes() == np.array(want).tobytes(), (x, yaw)
+            obs = sensor_observation(layout, reading, reading, scan, 0.9, (x * 3, yaw * 5), 1.0)
+            twist = (min(max(x * 3, -v_lim), v_lim), min(max(yaw * 5, -w_lim), w_lim))
+            assert obs["odom_twist"].tobytes() == np.array(twist, np.float32).tobytes(), (x, yaw)

@@ -380,3 +380,27 @@ def test_the_compiled_separation_is_the_python_one_bit_for_bit():
         ref = (rx, ry, max(d_obs, 0.0), max(-pen, 0.0), moved)
         assert _separate_kernel(x, y, r, px, py, pyaw, pr, *obs.sweep_arrays()) == ref
     assert pushed_off_person > 1000
+
+
+def test_drive_apply_is_the_min_max_law_bit_for_bit():
+    """DiffDrive.apply writes its clamps out; against the law as min/max (saturation, then
+    the acceleration limits about the wheels' velocity) on random, signed-zero, infinite and
+    NaN commands, to the bit."""
+    import math
+
+    cfg = RobotConfig()
+    drive = DiffDrive(cfg, DT)
+    v = w = 0.0
+    rng = np.random.default_rng(3)
+    special = [0.0, -0.0, math.inf, -math.inf, math.nan, 1e-300, -1e-300]
+    for k in range(5000):
+        a = float(rng.uniform(-3, 3)) if k % 7 else special[k // 7 % len(special)]
+        b = float(rng.uniform(-4, 4)) if k % 5 else special[k // 5 % len(special)]
+        vs = min(max(a, -cfg.max_speed_mps), cfg.max_speed_mps)
+        ws = min(max(b, -cfg.max_turn_rate_radps), cfg.max_turn_rate_radps)
+        dv, dw = cfg.max_accel_mps2 * DT, cfg.max_angular_accel_radps2 * DT
+        v, w = min(max(vs, v - dv), v + dv), min(max(ws, w - dw), w + dw)
+        got = drive.apply(a, b)
+        assert np.array(got).tobytes() == np.array((v, w)).tobytes(), (k, a, b)
+        if not (math.isfinite(v) and math.isfinite(w)):
+            drive.v, drive.w, v, w = 0.0, 0.0, 0.0, 0.0  # NaN sticks: start again

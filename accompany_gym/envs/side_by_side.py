@@ -686,11 +686,19 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
 
 def _validate_action(action: Any) -> tuple[float, float]:
-    if type(action) is np.ndarray and action.shape == (2,) and action.dtype.kind == "f":
-        # What a policy gives: read the two numbers as they are (float32 -> float is exact).
-        a0, a1 = float(action[0]), float(action[1])
+    if (
+        type(action) is np.ndarray
+        and action.shape == (2,)
+        and action.dtype.kind == "f"
+        and action.dtype.itemsize <= 8  # tolist() gives Python floats (not long doubles)
+    ):
+        # What a policy gives: read the two numbers as they are (float32 -> float is exact),
+        # clamped as min(max(a, -1.0), 1.0) is (NaN is refused below).
+        a0, a1 = action.tolist()
         if a0 == a0 and a1 == a1:
-            return min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
+            a0 = -1.0 if -1.0 > a0 else a0
+            a1 = -1.0 if -1.0 > a1 else a1
+            return (1.0 if 1.0 < a0 else a0), (1.0 if 1.0 < a1 else a1)
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:

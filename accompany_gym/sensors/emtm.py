@@ -126,6 +126,14 @@ def _measure_kernel(
     return mx, my, myaw, status, quality, in_burst, i_n, i_u
 
 
+def _as_pose(pose: tuple[float, float, float]) -> tuple[float, float, float]:
+    """A pose as the compiled sample takes it: a tuple of three floats (an array or a list
+    converted; a tuple as it is)."""
+    if type(pose) is tuple:
+        return pose
+    return (float(pose[0]), float(pose[1]), float(pose[2]))
+
+
 class EmtmSensor:
     """The EMTM model. Call :meth:`update` every physics step and :meth:`read` at control steps."""
 
@@ -159,7 +167,7 @@ class EmtmSensor:
             ],
             dtype=np.float64,
         )
-        self._tx_pose = tuple(float(v) for v in cfg.transmitter_pose_robot)
+        self._tx_pose = _as_pose(cfg.transmitter_pose_robot)
 
     def bias(self, x: float, y: float) -> tuple[float, float]:
         """The static bias [m] at receiver position (x, y) in the transmitter frame.
@@ -203,8 +211,8 @@ class EmtmSensor:
             return self.measure_python(t, robot_pose, person_pose)
         i_n, i_u = noise.positions
         x, y, yaw, status, quality, self.in_burst, i_n, i_u = _measure_kernel(
-            robot_pose if type(robot_pose) is tuple else tuple(map(float, robot_pose)),
-            person_pose if type(person_pose) is tuple else tuple(map(float, person_pose)),
+            _as_pose(robot_pose),
+            _as_pose(person_pose),
             self._tx_pose, self._tx_offset, self._params, self._waves, self.in_burst,
             noise.normals_array, i_n, noise.uniforms_array, i_u,
         )
