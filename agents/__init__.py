@@ -170,6 +170,7 @@ def _mpc(name: str) -> Callable[..., Any]:
                 spec.alpha_d_rad,
                 spec.ctrl_dt_s,
                 spec.robot_radius_m,
+                spec.max_speed_mps,
             )
         if name in _ROBUST or name == "mpc-paper":
             kwargs.setdefault("config", _mpc_config(name))

@@ -7,7 +7,10 @@ Modes (``FormationSupervisor.mode``):
   the robot's bearing is within ``switch_within_rad`` of the *other* side and nearer it than
   its own by ``switch_margin_rad``, it takes that side (**side switch**), if that side fits.
   Falling back behind the person (bearing near pi, both sides equally far) never switches. A
-  side once taken is kept for ``side_hold_s`` (no flapping), unless it stops fitting.
+  side once taken is kept for ``side_hold_s`` (no flapping), unless it stops fitting. On a
+  curve whose outer slot moves faster than the robot can drive (``outer_speed_fraction`` of
+  its top speed, for ``outer_switch_after_s``) while the inner one does not, it takes the
+  inner side (the **slot out of reach**).
 * ``"pivot"``: the person turns on the spot (turn rate above ``pivot_turn_rate_radps`` at a
   speed below ``pivot_speed_mps`` for ``pivot_after_s``), e.g. a U-turn. The slot then
   sweeps round them faster than any partner walks; a human partner stands and lets the person turn, and so does the
@@ -29,8 +32,9 @@ Modes (``FormationSupervisor.mode``):
   footsteps towards that side (``rejoin_step_out_m``), and the side it rejoins swings out
   at ``rejoin_turn_rate_radps``.
 * **cut off** (still ``"single-file"``, with ``FormationSupervisor.cut_off`` set and a
-  ``"cut-off"`` event): beside the person, a return (any: a box or a pillar in the open,
-  which the slot test leaves to the MPC) has lain on the straight line from the robot to its
+  ``"cut-off"`` event): beside the person, a return (any that persisted,
+  ``cutoff_persisted_only``: a box or a pillar in the open, which the slot test leaves to
+  the MPC, not a passer-by) has lain on the straight line from the robot to its
   slot for ``cutoff_after_s`` while the robot has fallen more than ``cutoff_margin_m``
   behind (rho > rho_d + that). The MPC sees only its horizon and pressed against the
   obstacle while the person walked away; now the robot steers along a path planned round
@@ -85,6 +89,16 @@ class FormationConfig(ConfigBase):
     switch_within_rad: float = 0.9
     #: ... and smaller than the own side's by at least this [rad] (hysteresis).
     switch_margin_rad: float = 0.6
+    #: The slot out of reach: on a curve the outer slot moves faster than the person (its
+    #: speed ``hypot(v_h - w_h rho_d sin alpha_d, w_h rho_d cos alpha_d)``); when it has stayed
+    #: above ``outer_speed_fraction`` of the robot's top speed for ``outer_switch_after_s``
+    #: while the other slot's is not, the robot takes the other (inner) side, if it fits and
+    #: the side has been held ``side_hold_s``. Without it a robot that fell behind outside a
+    #: curve hardly caught up with a brisk walker (it gains only its top speed minus theirs;
+    #: ``SideBySide-v0``'s walkers reach 1.6 m/s, the robot 1.5). 0: never (nor when the
+    #: supervisor is not told the robot's top speed) [s].
+    outer_switch_after_s: float = 2.0
+    outer_speed_fraction: float = 1.1
     standstill: bool = True
     stop_speed_mps: float = 0.15
     stop_after_s: float = 0.5
@@ -158,6 +172,10 @@ class FormationConfig(ConfigBase):
     #: (0: never) [s].
     cutoff_after_s: float = 0.5
     cutoff_margin_m: float = 0.3
+    #: Only returns that persisted count for the cut-off (within ``static_radius_m`` of a
+    #: return of the scan ``static_after_s`` earlier, odometry frame; needs ``static_filter``):
+    #: a bystander walking across the line to the slot does not cut the robot off, a box does.
+    cutoff_persisted_only: bool = True
     #: Cut off, the robot steers along a path planned round every return
     #: (agents/planning.py) with this clearance beyond its radius [m], to the farthest point
     #: of it in a straight line within ``detour_reach_m`` [m].
@@ -200,7 +218,7 @@ class FormationConfig(ConfigBase):
             "walk_speed_mps", "hold_band_m", "hold_turn_gain_per_s", "lookahead_s", "fit_step_s",
             "rejoin_after_s", "blocked_after_s", "side_change_rate_radps", "follow_lookahead_m", "follow_distance_m", "follow_min_distance_m",
             "follow_gain_per_s", "static_after_s", "static_radius_m", "static_share", "confined_m",
-            "rejoin_follow_gain_per_s", "detour_reach_m",
+            "rejoin_follow_gain_per_s", "detour_reach_m", "outer_speed_fraction",
         )
         if self.rejoin_timer not in REJOIN_TIMERS:
             raise ConfigError(
@@ -216,7 +234,7 @@ class FormationConfig(ConfigBase):
             "fit_margin_m", "rejoin_clear_m", "follow_clearance_m", "structure_min_extent_m",
             "structure_link_m", "reacquire_s", "rejoin_follow_distance_m", "rejoin_turn_rate_radps",
             "rejoin_movers_s", "mover_min_speed_mps", "rejoin_step_out_m", "cutoff_after_s",
-            "cutoff_margin_m", "detour_clearance_m",
+            "cutoff_margin_m", "detour_clearance_m", "outer_switch_after_s",
         ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"FormationConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -393,7 +411,8 @@ def _slot_segments(
 
 
 #: Steering to a planned waypoint, the arc there must keep the robot's radius + this from
-#: every return (the braking shield's margin) [m]; where it does not, the robot turns on the
+#: every return (the braking shield's default ``obstacle_margin_m``; the controller passes its
+#: shield's own) [m]; where it does not, the robot turns on the
 #: spot while the waypoint is more than 0.6 rad off its heading and drives at full speed only
 #: facing it.
 _ARC_MARGIN_M = 0.08
@@ -423,8 +442,11 @@ REJOIN_BEFORE_2026_12_21 = {
 #: lacks it gets it off (its features are computed as when it was trained).
 CUTOFF_BEFORE_2026_12_22 = {"cutoff_after_s": 0.0}
 
+#: Nor the switch to the inner side when the outer slot is out of reach (2026-12-22).
+OUTER_BEFORE_2026_12_22 = {"outer_switch_after_s": 0.0}
+
 #: Every formation field a bundle's stored formation may lack, as it behaved before it.
-FORMATION_BEFORE = {**REJOIN_BEFORE_2026_12_21, **CUTOFF_BEFORE_2026_12_22}
+FORMATION_BEFORE = {**REJOIN_BEFORE_2026_12_21, **CUTOFF_BEFORE_2026_12_22, **OUTER_BEFORE_2026_12_22}
 
 
 @dataclass(frozen=True)
@@ -456,6 +478,7 @@ class FormationSupervisor:
         alpha_d_rad: float,
         ctrl_dt_s: float,
         robot_radius_m: float = 0.25,
+        max_speed_mps: float = math.inf,
     ) -> None:
         if not 0.0 < abs(alpha_d_rad) < math.pi:
             raise ConfigError(
@@ -474,6 +497,13 @@ class FormationSupervisor:
             max(1, math.ceil(cfg.cutoff_after_s / ctrl_dt_s - 1e-9)) if cfg.cutoff_after_s > 0 else 0
         )
         self.hold_side_steps = max(1, math.ceil(cfg.side_hold_s / ctrl_dt_s - 1e-9))
+        #: Steps the own slot must stay out of reach before a switch (0: never).
+        self.outer_steps = (
+            max(1, math.ceil(cfg.outer_switch_after_s / ctrl_dt_s - 1e-9))
+            if cfg.outer_switch_after_s > 0 and math.isfinite(max_speed_mps)
+            else 0
+        )
+        self.max_speed_mps = max_speed_mps
         self.clearance_m = robot_radius_m + cfg.fit_margin_m
         self.robot_radius_m = robot_radius_m
         n = max(1, round(cfg.lookahead_s / cfg.fit_step_s))
@@ -493,6 +523,7 @@ class FormationSupervisor:
         self._fit_steps = 0
         self._turn_steps = 0
         self._blocked = 0
+        self._outer = 0
         self._cut = 0
         #: The single file now was entered cut off from the slot (not for a narrow place).
         self.cut_off = False
@@ -505,6 +536,7 @@ class FormationSupervisor:
         self.events: list[tuple[int, str, float]] = []
         self._near: np.ndarray = np.zeros((0, 2))
         self._movers: np.ndarray | None = None
+        self._persisted: np.ndarray | None = None
         self._fitting_side = 0.0
 
     def update(
@@ -515,6 +547,7 @@ class FormationSupervisor:
         person_pose: tuple[float, float, float] | None = None,
         near_xy: np.ndarray | None = None,
         movers: np.ndarray | None = None,
+        persisted_xy: np.ndarray | None = None,
     ) -> FormationDecision:
         """One control step with the estimated ``zeta`` and person velocity ``u_h``; with the
         LiDAR's returns ``points_xy`` (N, 2) and the person's pose, both in the robot frame,
@@ -522,9 +555,12 @@ class FormationSupervisor:
         the robot's own clearance before it rejoins (None: ``points_xy``; a door jamb seen
         from inside the door is too short to be structure, yet the robot is not out).
         ``movers``: the LiDAR's tracks in the robot frame ((N, 6) rows of
-        :func:`agents.tracking.tracks_in_robot_frame`), for ``rejoin_movers_s``."""
+        :func:`agents.tracking.tracks_in_robot_frame`), for ``rejoin_movers_s``.
+        ``persisted_xy``: the returns that persisted (:attr:`StaticReturns.persisted`), for
+        ``cutoff_persisted_only`` (None: every return counts)."""
         c = self.cfg
         self._movers = movers
+        self._persisted = persisted_xy
         self.steps += 1
         v_h = abs(u_h[0])
         rho, alpha = zeta[0], zeta[1]
@@ -556,15 +592,15 @@ class FormationSupervisor:
             self._rho = rho
             mode = self._room(mode, pts, person_pose, u_h)
         settled = self.steps - self._last_switch >= self.hold_side_steps
+        outer = self._out_of_reach(mode, u_h)
         if mode == "side" and c.switch_sides and settled:
             own = abs(wrap_angle(alpha - self.alpha_d))
             other = abs(wrap_angle(alpha + self.alpha_d))
             if (
-                other < c.switch_within_rad
-                and other < own - c.switch_margin_rad
-                and (not room or self.fits(pts, person_pose, u_h, -self.alpha_d))  # type: ignore[arg-type]
-            ):
+                (other < c.switch_within_rad and other < own - c.switch_margin_rad) or outer
+            ) and (not room or self.fits(pts, person_pose, u_h, -self.alpha_d)):  # type: ignore[arg-type]
                 self._set_side(-self.alpha_d)
+                self._outer = 0
         if mode != self.mode:
             self.mode = mode
             self.events.append((self.steps, mode, self.alpha_d))
@@ -572,6 +608,19 @@ class FormationSupervisor:
         closing = mode == "single-file" and self._fit_steps > 0
         side = self._fitting_side if closing else 0.0
         return FormationDecision(mode, self.alpha_d, hold, closing, side)
+
+    def _out_of_reach(self, mode: str, u_h: tuple[float, float]) -> bool:
+        """``outer_switch_after_s``: the own slot has moved faster than the robot can drive,
+        and the other not, for that long (counted here, one call a step)."""
+        if not self.outer_steps or mode != "side" or abs(math.sin(self.alpha_d)) < 1e-9:
+            self._outer = 0
+            return False
+        limit = self.cfg.outer_speed_fraction * self.max_speed_mps
+        v, w = u_h
+        own = slot_speed_mps(v, w, self.rho_d, self.alpha_d)
+        other = slot_speed_mps(v, w, self.rho_d, -self.alpha_d)
+        self._outer = self._outer + 1 if own > limit >= other else 0
+        return self._outer >= self.outer_steps
 
     def fits(
         self,
@@ -659,11 +708,14 @@ class FormationSupervisor:
         c = self.cfg
         if not self.cutoff_steps:
             return False
+        pts = self._near
+        if c.cutoff_persisted_only and self._persisted is not None:
+            pts = self._persisted
         blocked = (
             self._rho > self.rho_d + c.cutoff_margin_m
-            and len(self._near) > 0
+            and len(pts) > 0
             and not segment_clear(
-                self._near, (0.0, 0.0), self._slot_xy(person, self.alpha_d), self.clearance_m
+                pts, (0.0, 0.0), self._slot_xy(person, self.alpha_d), self.clearance_m
             )
         )
         self._cut = self._cut + 1 if blocked else 0
@@ -707,6 +759,14 @@ class FormationSupervisor:
                 self.switches += 1
             self.alpha_d = alpha_d
             self.events.append((self.steps, "switch", alpha_d))
+
+
+def slot_speed_mps(v_h: float, w_h: float, rho_m: float, alpha_rad: float) -> float:
+    """How fast the point at ``(rho, alpha)`` in the frame of a person walking at ``v_h``
+    [m/s] and turning at ``w_h`` [rad/s] moves [m/s]: ``v_h`` ahead plus ``w_h`` times its
+    offset ``rho (cos alpha, sin alpha)`` turned a quarter (the outer side of a curve is the
+    faster one)."""
+    return math.hypot(v_h - w_h * rho_m * math.sin(alpha_rad), w_h * rho_m * math.cos(alpha_rad))
 
 
 def clear_heading(
@@ -816,6 +876,7 @@ class Footsteps:
         closing: bool = False,
         closing_side_rad: float = 0.0,
         waypoint_xy: tuple[float, float] | None = None,
+        arc_margin_m: float = _ARC_MARGIN_M,
     ) -> tuple[float, float]:
         """(v [m/s], w [rad/s]) within ``limits`` = (v_max, w_max). With the LiDAR's returns
         ``obstacles_xy`` (N, 2, robot frame) it steers the nearest heading that keeps
@@ -823,12 +884,14 @@ class Footsteps:
         brushes a door jamb leaves footsteps a wider robot cannot take. ``closing``: a side
         (``closing_side_rad``) fits again, the robot closes up and steps out towards it.
         ``waypoint_xy``: steer to this point (robot frame; a planned way round an obstacle,
-        :meth:`AdaptiveFormation.detour`) instead of the footsteps, as it is."""
+        :meth:`AdaptiveFormation.detour`) instead of the footsteps, as it is, the arc there
+        keeping ``robot_radius_m + arc_margin_m`` from every return (the braking shield's
+        ``obstacle_margin_m``: an arc the shield would stop on is not taken)."""
         rx, ry, ryaw = robot_pose_odom
         c = self.cfg
         if waypoint_xy is not None:
             return self._to_waypoint(
-                waypoint_xy, v_h, rho, limits, obstacles_xy, robot_radius_m + _ARC_MARGIN_M
+                waypoint_xy, v_h, rho, limits, obstacles_xy, robot_radius_m + arc_margin_m
             )
         else:
             tx, ty = self.target((rx, ry))
@@ -843,15 +906,22 @@ class Footsteps:
             eta = clear_heading(eta, obstacles_xy, robot_radius_m + self.cfg.follow_clearance_m)
         dist = max(math.hypot(bx, by), 0.3)
         v_max, w_max = limits
-        if closing and c.rejoin_follow_distance_m > 0.0:
-            v = max(v_h, 0.0) + c.rejoin_follow_gain_per_s * (rho - c.rejoin_follow_distance_m)
-        else:
-            v = max(v_h, 0.0) + c.follow_gain_per_s * (rho - c.follow_distance_m)
-        v = min(max(v, 0.0), v_max) * max(math.cos(eta), 0.0)  # turn first, then drive
+        v = self._follow_speed(v_h, rho, v_max, closing) * max(math.cos(eta), 0.0)  # turn first
         if math.cos(eta) < 1e-9:  # the way on is beside or behind: turn to it at full rate
             return v, math.copysign(w_max, math.sin(eta) if math.sin(eta) != 0.0 else 1.0)
         w = min(max(2.0 * max(v, 0.3) * math.sin(eta) / dist, -w_max), w_max)
         return v, w
+
+    def _follow_speed(self, v_h: float, rho: float, v_max: float, closing: bool = False) -> float:
+        """The speed that keeps the robot ``follow_distance_m`` behind a person walking at
+        ``v_h`` (``rejoin_follow_distance_m`` while closing up for a rejoin, when set), in
+        [0, ``v_max``], ``rho`` their distance now [m/s]."""
+        c = self.cfg
+        if closing and c.rejoin_follow_distance_m > 0.0:
+            v = max(v_h, 0.0) + c.rejoin_follow_gain_per_s * (rho - c.rejoin_follow_distance_m)
+        else:
+            v = max(v_h, 0.0) + c.follow_gain_per_s * (rho - c.follow_distance_m)
+        return min(max(v, 0.0), v_max)
 
     def _to_waypoint(
         self,
@@ -868,8 +938,7 @@ class Footsteps:
         straight line to it is the planned one), then along it."""
         bx, by = waypoint_xy
         v_max, w_max = limits
-        c = self.cfg
-        v = min(max(max(v_h, 0.0) + c.follow_gain_per_s * (rho - c.follow_distance_m), 0.0), v_max)
+        v = self._follow_speed(v_h, rho, v_max)
         d2 = bx * bx + by * by
         eta = math.atan2(by, bx)
         if d2 < 1e-12:
@@ -966,9 +1035,14 @@ class StaticReturns:
     def __init__(self, cfg: FormationConfig) -> None:
         self.cfg = cfg
         self.history: deque[tuple[float, np.ndarray]] = deque()
+        #: The newest scan's returns that persisted (robot frame, (N, 2)): within
+        #: ``static_radius_m`` of a return of the scan ``static_after_s`` earlier, whatever
+        #: their extent; every return until such a scan exists.
+        self.persisted: np.ndarray = np.zeros((0, 2))
 
     def reset(self) -> None:
         self.history.clear()
+        self.persisted = np.zeros((0, 2))
 
     def update(
         self,
@@ -991,8 +1065,10 @@ class StaticReturns:
             self.history.popleft()
         self.history.append((t_s, odom))
         if not parts:
+            self.persisted = pts
             return pts, pts
         near = None if ref is None else _has_neighbour(odom, ref, c.static_radius_m**2)
+        self.persisted = pts if near is None else pts[near]
         wide = _wide_groups(parts, c.structure_link_m, c.structure_min_extent_m)
         keep = np.zeros(len(pts), dtype=bool)
         start = 0
@@ -1166,6 +1242,9 @@ class AdaptiveFormation:
                 room_points, near = self._static_pts, self._every_pts
             else:
                 room_points = self.returns(obs, room_person)
+        persisted = None
+        if self.static_returns is not None and near is not None:
+            persisted = self.static_returns.persisted
         movers = None
         tracker = self.obstacle_tracker
         in_file = self.supervisor.mode == "single-file"
@@ -1184,7 +1263,9 @@ class AdaptiveFormation:
             tracks = tracker.update(t_s, obs["lidar_ranges"], robot_pose_odom, (float(px), float(py)))
             movers = tracks_in_robot_frame(tracks, t_s, robot_pose_odom) if tracks else None
         self._tracking = self._tracking and in_file
-        decision = self.supervisor.update(zeta, u_h, room_points, room_person, near, movers)
+        decision = self.supervisor.update(
+            zeta, u_h, room_points, room_person, near, movers, persisted
+        )
 
         restart = self._follow(decision.alpha_d_rad, zeta[1])
         self.n_steps += 1

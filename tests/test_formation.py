@@ -829,6 +829,98 @@ def test_cut_off_from_the_slot_it_falls_in_behind_and_goes_back_to_its_side():
         assert d.mode == "side" and s.cutoffs == 0 and not s.cut_off
 
 
+def test_slot_speed_is_the_slots_speed_along_the_persons_walk():
+    """slot_speed_mps against finite differences of the slot's world position while the
+    person walks the exact unicycle (v_h, w_h)."""
+    from accompany_gym.geometry import unicycle_step
+    from agents.formation import slot_speed_mps
+
+    rng = np.random.default_rng(4)
+    h = 1e-6
+    for _ in range(200):
+        v, w = rng.uniform(-0.5, 2.0), rng.uniform(-2.0, 2.0)
+        rho, a, yaw = rng.uniform(0.3, 2.0), rng.uniform(-math.pi, math.pi), rng.uniform(-3, 3)
+
+        def slot(t, v=v, w=w, rho=rho, a=a, yaw=yaw):
+            x, y, th = unicycle_step(0.0, 0.0, yaw, v, w, t)
+            return np.array([x + rho * math.cos(th + a), y + rho * math.sin(th + a)])
+
+        fd = np.linalg.norm(slot(h) - slot(0.0)) / h
+        assert slot_speed_mps(v, w, rho, a) == pytest.approx(fd, rel=1e-5, abs=1e-6)
+
+
+def test_the_outer_slot_out_of_reach_takes_the_inner_side():
+    """A brisk walker on a curve: the outer slot moves at v_h + |w_h| rho_d, above the
+    robot's top speed, the inner one below: after outer_switch_after_s the robot takes the
+    inner side. Not when the own side is the inner one, nor when both slots are out of reach
+    (too fast a walker: no side helps), nor without the robot's top speed, nor with the rule
+    off."""
+    steps = round(FormationConfig().outer_switch_after_s / DT)
+    # The robot's top speed 1.5 m/s, out of reach above 1.1 times that (1.65 m/s).
+    cases = (
+        # (u_h, supervisor kwargs, switches)
+        ((1.4, -0.5), {}, True),  # right turn, robot on the left: outer (1.9 m/s vs 0.9)
+        ((1.4, 0.5), {}, False),  # left turn: the left is the inner side
+        ((1.9, -0.2), {}, False),  # both out of reach (2.1 and 1.7 m/s)
+        ((1.4, -0.2), {}, False),  # 1.6 m/s: within the margin
+        ((1.4, -0.05), {}, False),  # nearly straight: 1.45 m/s
+        ((1.4, -0.5), {"max_speed_mps": math.inf}, False),
+        ((1.4, -0.5), {"outer_switch_after_s": 0.0}, False),
+    )
+    for u_h, kw, switches in cases:
+        vmax = kw.pop("max_speed_mps", 1.5)
+        s = FormationSupervisor(FormationConfig(**kw), 1.0, HALF_PI, DT, 0.25, vmax)
+        s._last_switch = -(10**9)
+        modes = [s.update((1.0, HALF_PI, 0.0), u_h).alpha_d_rad for _ in range(steps + 1)]
+        if switches:
+            # Not before outer_switch_after_s; then the inner side, logged as a switch.
+            assert modes[steps - 2] == HALF_PI and modes[-1] == -HALF_PI, (u_h, kw)
+            assert s.switches == 1 and s.events[-1][1] == "switch"
+        else:
+            assert set(modes) == {HALF_PI} and s.switches == 0, (u_h, kw)
+
+
+def test_only_returns_that_persisted_cut_the_robot_off():
+    """cutoff_persisted_only: a bystander on the line to the slot (among every return, not
+    among those that persisted) does not cut the robot off, however long; a box that
+    persisted does; with the rule off, every return counts (the passer-by too)."""
+    person = (0.0, -1.6, 0.0)
+    box = np.column_stack([np.linspace(-0.3, 0.3, 13), np.full(13, -0.3)])
+    none = np.zeros((0, 2))
+    for kw, persisted, cut in (
+        ({}, none, False),  # walking by: nothing of it persisted
+        ({}, box, True),
+        ({"cutoff_persisted_only": False}, none, True),
+    ):
+        s = _sup(**kw)
+        for _ in range(3 * s.cutoff_steps):
+            s.update((1.6, HALF_PI, 0.0), (1.0, 0.0), none, person, near_xy=box, persisted_xy=persisted)
+        assert (s.cutoffs > 0) == cut and s.cut_off == cut, kw
+
+
+def test_static_returns_persisted_are_the_returns_that_stayed_put():
+    """StaticReturns.persisted: of the newest scan, the returns within static_radius_m of a
+    return of the scan static_after_s earlier (odometry frame, the robot moving), whatever
+    the cluster's extent; every return before such a scan exists."""
+    from agents.formation import StaticReturns
+
+    sr = StaticReturns(FormationConfig())
+    post = (np.array([1.0, 1.02]), np.array([0.5, 0.5]))  # a small box: too short for structure
+    walker = lambda t: (np.array([2.0, 2.02]), np.array([-1.0 + 1.2 * t, -1.0 + 1.2 * t]))  # noqa: E731
+    pose = lambda t: (0.4 * t, 0.0, 0.0)  # noqa: E731 (the robot drives along x)
+    for k in range(12):
+        t = k / 10.0
+        x0 = pose(t)[0]
+        # Robot frame: the world points shifted by the robot's x.
+        clusters = [(post[0] - x0, post[1]), (walker(t)[0] - x0, walker(t)[1])]
+        structure, every = sr.update(t, clusters, pose(t))
+        if t < 0.5 - 1e-9:
+            assert len(sr.persisted) == 4  # no scan old enough yet: all of them
+        else:
+            np.testing.assert_allclose(sr.persisted, np.column_stack(clusters[0]))
+        assert len(every) == 4 and len(structure) == 0  # neither is wide enough for structure
+
+
 def test_a_cut_off_single_file_rejoins_only_its_own_side():
     """In a narrow place either side may be rejoined (the robot is behind the person); cut
     off beside them, the robot is still nearer its own, and the other is not offered."""
