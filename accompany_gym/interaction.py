@@ -240,6 +240,12 @@ def formation_state(
     return zeta, zeta_d, (v_d, w_d), zeta_error(zeta, zeta_d), exact
 
 
-#: :func:`formation_state` compiled: the env's step calls it once instead of the four
-#: functions in the interpreter (the same source, the same numbers).
-formation_state_kernel = njit(cache=True)(formation_state)
+@njit(cache=True)
+def formation_state_flat(
+    px: float, py: float, pyaw: float, v_h: float, w_h: float,
+    rx: float, ry: float, ryaw: float, d: float, rho_d: float, alpha_d: float,
+) -> tuple[Vec3, Vec3, tuple[float, float], Vec3, bool]:
+    """:func:`formation_state` compiled, the two poses as six floats (a call with tuple
+    arguments costs more to dispatch): the env's step calls it once instead of the four
+    functions in the interpreter (the same source, the same numbers)."""
+    return formation_state((px, py, pyaw), v_h, w_h, (rx, ry, ryaw), d, rho_d, alpha_d)

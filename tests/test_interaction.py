@@ -232,7 +232,7 @@ def test_the_compiled_formation_state_is_the_interpreted_model_bit_for_bit():
     from accompany_gym.interaction import (
         equilibrium,
         formation_state,
-        formation_state_kernel,
+        formation_state_flat,
         zeta_error,
         zeta_from_poses,
     )
@@ -248,7 +248,7 @@ def test_the_compiled_formation_state_is_the_interpreted_model_bit_for_bit():
         w_h = [0.0, float(rng.uniform(-3, 3))][k % 5 != 0]
         d = [0.0, 0.2, float(rng.uniform(0, 1.0))][k % 3]
         rho_d, alpha_d = float(rng.uniform(0.3, 1.5)), float(rng.choice([-1, 1]) * math.pi / 2)
-        got = formation_state_kernel(person, v_h, w_h, robot, d, rho_d, alpha_d)
+        got = formation_state_flat(*person, v_h, w_h, *robot, d, rho_d, alpha_d)
         zeta = zeta_from_poses(person, robot, d)
         eq = equilibrium(rho_d, alpha_d, v_h, w_h, d)
         zeta_d = (rho_d, alpha_d, eq.beta_d)

@@ -18,7 +18,7 @@ from accompany_gym.humans.crowd import Crowd, Legs
 from accompany_gym.humans.replay_crowd import ReplayCrowd
 from accompany_gym.interaction import (
     equilibrium,
-    formation_state_kernel,
+    formation_state_flat,
     robot_pose_from_zeta,
 )
 from accompany_gym.observation import (
@@ -430,8 +430,9 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         person = world.person
         robot_pose = world.robot_pose()
         rho_d = self.cfg.formation.rho_d_m
-        zeta, zeta_d, u_d, err, _ = formation_state_kernel(
-            (person.x, person.y, person.yaw), person.v, person.w, robot_pose, self._d, rho_d,
+        rx, ry, ryaw = robot_pose
+        zeta, zeta_d, u_d, err, _ = formation_state_flat(
+            person.x, person.y, person.yaw, person.v, person.w, rx, ry, ryaw, self._d, rho_d,
             self._alpha_d,
         )
         tol = self.cfg.formation_tolerance

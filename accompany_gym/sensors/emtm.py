@@ -69,8 +69,12 @@ _MAX_NORMALS = 3
 
 @njit(cache=True)
 def _measure_kernel(
-    robot: tuple[float, float, float],
-    person: tuple[float, float, float],
+    robot_x: float,
+    robot_y: float,
+    robot_yaw: float,
+    person_x: float,
+    person_y: float,
+    person_yaw: float,
     tx_pose: tuple[float, float, float],
     tx_offset: bool,
     params: np.ndarray,
@@ -83,9 +87,11 @@ def _measure_kernel(
 ) -> tuple[float, float, float, int, float, bool, int, int]:
     """:meth:`EmtmSensor.measure_python` as one compiled call, the same operations in the
     same order (bit for bit, tests/test_sensors.py): (x, y, yaw, status, quality, in_burst,
-    next normal, next uniform). The caller guarantees one uniform and three normals left."""
+    next normal, next uniform). The caller guarantees one uniform and three normals left.
+    (The poses come as six floats: a tuple argument costs the call more.)"""
+    robot = (robot_x, robot_y, robot_yaw)
     tx = compose_pose(robot, tx_pose) if tx_offset else robot
-    rx, ry, ryaw = relative_pose(person, tx)
+    rx, ry, ryaw = relative_pose((person_x, person_y, person_yaw), tx)
     r = hypot(rx, ry)
     u = uniforms[i_u]
     i_u += 1
@@ -210,9 +216,10 @@ class EmtmSensor:
         if left_n < _MAX_NORMALS or left_u < 1:
             return self.measure_python(t, robot_pose, person_pose)
         i_n, i_u = noise.positions
+        rx, ry, ryaw = _as_pose(robot_pose)
+        px, py, pyaw = _as_pose(person_pose)
         x, y, yaw, status, quality, self.in_burst, i_n, i_u = _measure_kernel(
-            _as_pose(robot_pose),
-            _as_pose(person_pose),
+            rx, ry, ryaw, px, py, pyaw,
             self._tx_pose, self._tx_offset, self._params, self._waves, self.in_burst,
             noise.normals_array, i_n, noise.uniforms_array, i_u,
         )
