@@ -202,15 +202,16 @@ class Walker:
         return ss, xs, ys, yaws
 
 
-_Limits = tuple[float, float, float, float, float, float, float, float]
-
-
-def _kernel_limits(lim: PersonConfig, dt: float) -> _Limits:
-    """The limits as :func:`_walk_kernel` reads them."""
-    return (
-        lim.radius_m, lim.radius_m + lim.avoid_clearance_m, lim.avoid_lookahead_m,
-        lim.heading_gain_per_s, lim.max_speed_mps, lim.max_turn_rate_radps,
-        lim.max_accel_mps2 * dt, lim.max_turn_accel_radps2 * dt,
+def _kernel_limits(lim: PersonConfig, dt: float) -> np.ndarray:
+    """The limits as :func:`_walk_kernel` reads them, (8,) float64 (an array: a tuple
+    argument costs the compiled call more)."""
+    return np.array(
+        (
+            lim.radius_m, lim.radius_m + lim.avoid_clearance_m, lim.avoid_lookahead_m,
+            lim.heading_gain_per_s, lim.max_speed_mps, lim.max_turn_rate_radps,
+            lim.max_accel_mps2 * dt, lim.max_turn_accel_radps2 * dt,
+        ),
+        dtype=np.float64,
     )  # fmt: skip
 
 
@@ -227,7 +228,7 @@ def _walk_kernel(
     has_yaw_i: bool,
     yaw_i: float,
     dt: float,
-    lim: _Limits,
+    lim: np.ndarray,
     avoid: bool,
     walls: bool,
     has_companion: bool,
@@ -242,7 +243,8 @@ def _walk_kernel(
     radius + clearance, look-ahead, heading gain, max speed, max turn rate, max speed change
     and max turn-rate change in a step``. Returns the new ``x, y, yaw, v, w``, the intended
     heading and whether the person is avoiding something."""
-    radius, margin, reach, gain, v_max, w_max, dv, dw = lim
+    radius, margin, reach, gain = lim[0], lim[1], lim[2], lim[3]
+    v_max, w_max, dv, dw = lim[4], lim[5], lim[6], lim[7]
     intended = yaw_i if has_yaw_i else wrap_angle(intended_yaw + w_ff * dt)
     # Avoidance: for each bounding circle within the look-ahead and in front, the heading
     # must make an angle of at least asin((R + r_person + clearance) / distance) with the line
