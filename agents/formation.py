@@ -32,9 +32,9 @@ Modes (``FormationSupervisor.mode``):
   footsteps towards that side (``rejoin_step_out_m``), and the side it rejoins swings out
   at ``rejoin_turn_rate_radps``.
 * **cut off** (still ``"single-file"``, with ``FormationSupervisor.cut_off`` set and a
-  ``"cut-off"`` event): beside the person, a return (any that persisted,
-  ``cutoff_persisted_only``: a box or a pillar in the open, which the slot test leaves to
-  the MPC, not a passer-by) has lain on the straight line from the robot to its
+  ``"cut-off"`` event): beside the person, a return (any: a box or a pillar in the open,
+  which the slot test leaves to the MPC; with ``cutoff_persisted_only``, only those that
+  persisted, not a passer-by) has lain on the straight line from the robot to its
   slot for ``cutoff_after_s`` while the robot has fallen more than ``cutoff_margin_m``
   behind (rho > rho_d + that). The MPC sees only its horizon and pressed against the
   obstacle while the person walked away; now the robot steers along a path planned round
@@ -175,7 +175,9 @@ class FormationConfig(ConfigBase):
     #: Only returns that persisted count for the cut-off (within ``static_radius_m`` of a
     #: return of the scan ``static_after_s`` earlier, odometry frame; needs ``static_filter``):
     #: a bystander walking across the line to the slot does not cut the robot off, a box does.
-    cutoff_persisted_only: bool = True
+    #: Off: on 100 seeds of the bystander scenes it gave back 11 successes and lost 9 more
+    #: people (docs/results.md ``scene-persist-100``); a person lost is the worse failure.
+    cutoff_persisted_only: bool = False
     #: Cut off, the robot steers along a path planned round every return
     #: (agents/planning.py) with this clearance beyond its radius [m], to the farthest point
     #: of it in a straight line within ``detour_reach_m`` [m].

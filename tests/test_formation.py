@@ -883,14 +883,16 @@ def test_the_outer_slot_out_of_reach_takes_the_inner_side():
 def test_only_returns_that_persisted_cut_the_robot_off():
     """cutoff_persisted_only: a bystander on the line to the slot (among every return, not
     among those that persisted) does not cut the robot off, however long; a box that
-    persisted does; with the rule off, every return counts (the passer-by too)."""
+    persisted does; with the rule off (the default), every return counts (the passer-by
+    too)."""
     person = (0.0, -1.6, 0.0)
     box = np.column_stack([np.linspace(-0.3, 0.3, 13), np.full(13, -0.3)])
     none = np.zeros((0, 2))
+    on = {"cutoff_persisted_only": True}
     for kw, persisted, cut in (
-        ({}, none, False),  # walking by: nothing of it persisted
-        ({}, box, True),
-        ({"cutoff_persisted_only": False}, none, True),
+        (on, none, False),  # walking by: nothing of it persisted
+        (on, box, True),
+        ({}, none, True),  # the default: every return counts
     ):
         s = _sup(**kw)
         for _ in range(3 * s.cutoff_steps):
