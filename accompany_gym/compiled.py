@@ -138,6 +138,14 @@ def py_max(a: float, b: float) -> float:
     return b if b > a else a
 
 
+@register_jitable
+def py_clamp(x: float, lo: float, hi: float) -> float:
+    """``min(max(x, lo), hi)`` with the builtins' ties and NaN (``lo`` only when ``lo > x``,
+    then ``hi`` only when ``hi <`` that), in one call instead of two."""
+    x = lo if lo > x else x
+    return hi if hi < x else x
+
+
 @njit(cache=True)
 def blas_ddot(x: np.ndarray, y: np.ndarray) -> float:
     """numpy's ``x @ y`` for 1-D float64 arrays as this machine's OpenBLAS computes it (its

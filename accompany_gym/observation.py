@@ -34,6 +34,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from gymnasium import spaces
 
+from accompany_gym.compiled import py_clamp
 from accompany_gym.config import EnvConfig
 from accompany_gym.sensors.emtm import LOST, TRACKING, UNCERTAIN, EmtmReading
 
@@ -263,10 +264,7 @@ def round_to_us(x: float) -> float:
 def sample_age(t: float, t_sample: float, max_age_s: float) -> float:
     """Age of a sample taken at ``t_sample`` seen at ``t`` [s]: in [0, ``max_age_s``],
     rounded to 1 us (see the module docstring)."""
-    # min(max(a, 0.0), max_age_s) with the builtins' ties (the first argument wins).
-    a = round_to_us(t - t_sample)
-    a = 0.0 if 0.0 > a else a
-    return max_age_s if max_age_s < a else a
+    return py_clamp(round_to_us(t - t_sample), 0.0, max_age_s)
 
 
 def encode_scan(ranges: np.ndarray, max_range_m: float) -> np.ndarray:
@@ -294,19 +292,11 @@ def emtm_fields(
         x = y = yaw = 0.0
         age = layout.max_age_s
     else:
-        # Each clamp is min(max(value, lo), hi) written out, the builtins' ties and NaN
-        # kept (max takes lo only when lo > value, min hi only when hi < it).
         r = layout.emtm_max_range_m + 1.0
-        x = last_valid.x_m
-        x = -r if -r > x else x
-        x = r if r < x else x
-        y = last_valid.y_m
-        y = -r if -r > y else y
-        y = r if r < y else y
+        x = py_clamp(last_valid.x_m, -r, r)
+        y = py_clamp(last_valid.y_m, -r, r)
         # float32 rounding of a yaw near pi could step just outside [-pi, pi].
-        yaw = last_valid.yaw_rad
-        yaw = -_PI_F32 if -_PI_F32 > yaw else yaw
-        yaw = _PI_F32 if _PI_F32 < yaw else yaw
+        yaw = py_clamp(last_valid.yaw_rad, -_PI_F32, _PI_F32)
         age = sample_age(t, last_valid.t_sample_s, layout.max_age_s)
     return (
         x,
@@ -344,18 +334,12 @@ def sensor_observation(
     conversion instead of four; no two entries share an element, no two calls an array).
     """
     v_lim, w_lim = layout.twist_limits
-    v, w = float(odom_twist[0]), float(odom_twist[1])
-    # min(max(v, -v_lim), v_lim) written out (see emtm_fields).
-    v = -v_lim if -v_lim > v else v
-    v = v_lim if v_lim < v else v
-    w = -w_lim if -w_lim > w else w
-    w = w_lim if w_lim < w else w
     small = np.array(
         (
             *emtm_fields(emtm_latest, emtm_last_valid, t, layout),
             sample_age(t, scan_t, layout.max_age_s),
-            v,
-            w,
+            py_clamp(float(odom_twist[0]), -v_lim, v_lim),
+            py_clamp(float(odom_twist[1]), -w_lim, w_lim),
         ),
         np.float32,
     )

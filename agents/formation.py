@@ -878,7 +878,7 @@ class Footsteps:
         closing: bool = False,
         closing_side_rad: float = 0.0,
         waypoint_xy: tuple[float, float] | None = None,
-        arc_margin_m: float = _ARC_MARGIN_M,
+        arc_margin_m: float | None = None,
     ) -> tuple[float, float]:
         """(v [m/s], w [rad/s]) within ``limits`` = (v_max, w_max). With the LiDAR's returns
         ``obstacles_xy`` (N, 2, robot frame) it steers the nearest heading that keeps
@@ -888,12 +888,14 @@ class Footsteps:
         ``waypoint_xy``: steer to this point (robot frame; a planned way round an obstacle,
         :meth:`AdaptiveFormation.detour`) instead of the footsteps, as it is, the arc there
         keeping ``robot_radius_m + arc_margin_m`` from every return (the braking shield's
-        ``obstacle_margin_m``: an arc the shield would stop on is not taken)."""
+        ``obstacle_margin_m``: an arc the shield would stop on is not taken; None: its
+        default, ``_ARC_MARGIN_M``)."""
         rx, ry, ryaw = robot_pose_odom
         c = self.cfg
         if waypoint_xy is not None:
             return self._to_waypoint(
-                waypoint_xy, v_h, rho, limits, obstacles_xy, robot_radius_m + arc_margin_m
+                waypoint_xy, v_h, rho, limits, obstacles_xy,
+                robot_radius_m + (_ARC_MARGIN_M if arc_margin_m is None else arc_margin_m),
             )
         else:
             tx, ty = self.target((rx, ry))

@@ -131,3 +131,22 @@ def test_blas_ddot_is_numpys_1d_product_here():
     big = rng.normal(size=(40, 20))
     assert _ddot(big[3], big[7]) == big[3] @ big[7]
     assert seq_differs > 1000
+
+
+def test_py_clamp_is_min_of_max_interpreted_and_compiled():
+    """py_clamp(x, lo, hi) is min(max(x, lo), hi) to the bit, in the interpreter and compiled
+    into a kernel: signed zeros, infinities, NaN and values at the bounds."""
+    import math
+
+    from numba import njit
+
+    from accompany_gym.compiled import py_clamp
+
+    compiled = njit(lambda x, lo, hi: py_clamp(x, lo, hi))
+    vals = [0.0, -0.0, 1.0, -1.0, 2.5, -2.5, math.inf, -math.inf, math.nan, 5e-324]
+    for x in vals:
+        for lo in vals:
+            for hi in vals:
+                want = np.float64(min(max(x, lo), hi)).tobytes()
+                assert np.float64(py_clamp(x, lo, hi)).tobytes() == want, (x, lo, hi)
+                assert np.float64(compiled(x, lo, hi)).tobytes() == want, (x, lo, hi)

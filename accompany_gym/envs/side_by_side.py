@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from accompany_gym.compiled import py_clamp
 from accompany_gym.config import EnvConfig, RewardConfig
 from accompany_gym.geometry import world_to_body
 from accompany_gym.humans import PersonState, Walker, make_motion
@@ -693,13 +694,10 @@ def _validate_action(action: Any) -> tuple[float, float]:
         and action.dtype.kind == "f"
         and action.dtype.itemsize <= 8  # tolist() gives Python floats (not long doubles)
     ):
-        # What a policy gives: read the two numbers as they are (float32 -> float is exact),
-        # clamped as min(max(a, -1.0), 1.0) is (NaN is refused below).
+        # What a policy gives: read the two numbers as they are (float32 -> float is exact).
         a0, a1 = action.tolist()
         if a0 == a0 and a1 == a1:
-            a0 = -1.0 if -1.0 > a0 else a0
-            a1 = -1.0 if -1.0 > a1 else a1
-            return (1.0 if 1.0 < a0 else a0), (1.0 if 1.0 < a1 else a1)
+            return py_clamp(a0, -1.0, 1.0), py_clamp(a1, -1.0, 1.0)
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -713,7 +711,7 @@ def _validate_action(action: Any) -> tuple[float, float]:
     a0, a1 = float(a[0]), float(a[1])
     if a0 != a0 or a1 != a1:
         raise ValueError(f"action contains NaN: {a.tolist()}; give finite values in [-1, 1]")
-    return min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
+    return py_clamp(a0, -1.0, 1.0), py_clamp(a1, -1.0, 1.0)
 
 
 def _nominal_path(walker: Walker, horizon_s: float) -> NominalPath:

@@ -86,7 +86,7 @@ class NoiseStream:
         self.rng = rng
         self.block = block
         # Python lists: indexing one is faster than indexing an array and converting. The
-        # arrays hold the same numbers for compiled code (:meth:`remaining`).
+        # arrays hold the same numbers for compiled code (:attr:`positions`).
         self.normals_array = rng.standard_normal(block)
         self.uniforms_array = rng.random(block)
         self._normals: list[float] = self.normals_array.tolist()
@@ -112,16 +112,12 @@ class NoiseStream:
         self._i_u = i + 1
         return self._uniforms[i]
 
-    def remaining(self) -> tuple[int, int]:
-        """How many normals and uniforms are left in the current blocks: compiled code may
-        take that many from ``normals_array[i_normal:]`` / ``uniforms_array[i_uniform:]`` and
-        hand back the new positions (:meth:`advance`); the sequence stays the one
-        :meth:`normal` and :meth:`uniform` give."""
-        return self.block - self._i_n, self.block - self._i_u
-
     @property
     def positions(self) -> tuple[int, int]:
-        """Where the next normal and the next uniform are in their blocks."""
+        """Where the next normal and the next uniform are in their blocks: compiled code may
+        take the numbers from there to the block's end (``normals_array[i_normal:]``,
+        ``uniforms_array[i_uniform:]``) and hand back the new positions (:meth:`advance`); the
+        sequence stays the one :meth:`normal` and :meth:`uniform` give."""
         return self._i_n, self._i_u
 
     def advance(self, i_normal: int, i_uniform: int) -> None:

@@ -212,10 +212,9 @@ class EmtmSensor:
         :meth:`measure_python` in one compiled call (the same numbers; near the end of a
         noise block, where the draws would refill it, the interpreted one)."""
         noise = self.noise
-        left_n, left_u = noise.remaining()
-        if left_n < _MAX_NORMALS or left_u < 1:
-            return self.measure_python(t, robot_pose, person_pose)
         i_n, i_u = noise.positions
+        if noise.block - i_n < _MAX_NORMALS or noise.block - i_u < 1:
+            return self.measure_python(t, robot_pose, person_pose)
         rx, ry, ryaw = _as_pose(robot_pose)
         px, py, pyaw = _as_pose(person_pose)
         x, y, yaw, status, quality, self.in_burst, i_n, i_u = _measure_kernel(

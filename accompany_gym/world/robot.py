@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import deque
 
+from accompany_gym.compiled import py_clamp
 from accompany_gym.config import RobotConfig
 
 
@@ -26,8 +27,8 @@ class DiffDrive:
 
     def saturate(self, v: float, w: float) -> tuple[float, float]:
         c = self.cfg
-        v = min(max(v, -c.max_speed_mps), c.max_speed_mps)
-        w = min(max(w, -c.max_turn_rate_radps), c.max_turn_rate_radps)
+        v = py_clamp(v, -c.max_speed_mps, c.max_speed_mps)
+        w = py_clamp(w, -c.max_turn_rate_radps, c.max_turn_rate_radps)
         if c.max_wheel_speed_mps is not None:
             need = abs(v) + abs(w) * 0.5 * c.wheel_base_m
             if need > c.max_wheel_speed_mps:
@@ -38,27 +39,12 @@ class DiffDrive:
     def apply(self, v_cmd: float, w_cmd: float) -> tuple[float, float]:
         """Takes the command for this control step; returns the wheels' ``(v, w)`` for it."""
         c = self.cfg
-        if c.max_wheel_speed_mps is None:
-            # saturate() written out: min(max(x, -lim), lim), the builtins' ties and NaN kept
-            # (max takes its second argument only when greater, min only when smaller).
-            lim = c.max_speed_mps
-            v_cmd = -lim if -lim > v_cmd else v_cmd
-            v_cmd = lim if lim < v_cmd else v_cmd
-            lim = c.max_turn_rate_radps
-            w_cmd = -lim if -lim > w_cmd else w_cmd
-            w_cmd = lim if lim < w_cmd else w_cmd
-        else:
-            v_cmd, w_cmd = self.saturate(v_cmd, w_cmd)
+        v_cmd, w_cmd = self.saturate(v_cmd, w_cmd)
         if self.queue:
             self.queue.append((v_cmd, w_cmd))
             v_cmd, w_cmd = self.queue.popleft()
-        # min(max(cmd, now - step), now + step), written out alike.
-        step = c.max_accel_mps2 * self.ctrl_dt
-        lo, hi = self.v - step, self.v + step
-        v = lo if lo > v_cmd else v_cmd
-        self.v = v = hi if hi < v else v
-        step = c.max_angular_accel_radps2 * self.ctrl_dt
-        lo, hi = self.w - step, self.w + step
-        w = lo if lo > w_cmd else w_cmd
-        self.w = w = hi if hi < w else w
+        dv = c.max_accel_mps2 * self.ctrl_dt
+        dw = c.max_angular_accel_radps2 * self.ctrl_dt
+        self.v = v = py_clamp(v_cmd, self.v - dv, self.v + dv)
+        self.w = w = py_clamp(w_cmd, self.w - dw, self.w + dw)
         return v, w

@@ -411,7 +411,7 @@ class MpcPolicy:
                     self._robot_pose_odom, v_h, zeta[0], self._u_max,
                     None if person is None else self.formation.returns(obs, person),
                     self.r_robot, decision.closing, decision.closing_side_rad, way,
-                    *(() if self.shield is None else (self.shield.cfg.obstacle_margin_m,)),
+                    None if self.shield is None else self.shield.cfg.obstacle_margin_m,
                 )
                 out = self._finish(self._toward(v, w), (0.0, 0.0), 0.0, t0)
                 self.u_tilde = None  # beside again: the MPC starts from the twist
