@@ -56,6 +56,8 @@ class ObstacleView(Protocol):
 
 #: A walker among no obstacles.
 _NO_OBSTACLES = (np.zeros((0, 2)), np.zeros(0), np.zeros((0, 6)), np.zeros((0, 3)))
+#: The companion argument of :func:`_walk_kernel` when there is none (x, y, radius).
+_NO_COMPANION = (0.0, 0.0, 0.0)
 
 
 class Motion:
@@ -149,7 +151,7 @@ class Walker:
             st.x, st.y, st.yaw, st.v, st.w, self.intended_yaw,
             v_i * rate, w_ff, yaw_i is not None, 0.0 if yaw_i is None else yaw_i, dt, self._lim,
             lim.avoid_obstacles and (obstacles is not None or comp is not None),
-            obstacles is not None, comp is not None, comp if comp is not None else (0.0, 0.0, 0.0),
+            obstacles is not None, comp is not None, *(comp if comp is not None else _NO_COMPANION),
             centres, radii, segs, boxes,
         )  # fmt: skip
         self.t += dt
@@ -188,7 +190,7 @@ class Walker:
             # The walk step of :meth:`step` with nothing to avoid, at the motion's own pace.
             x, y, yaw, v, w, intended, _ = _walk_kernel(
                 x, y, yaw, v, w, intended, v_i * scale, w_ff, yaw_i is not None,
-                0.0 if yaw_i is None else yaw_i, dt, lim_k, False, False, False, (0.0, 0.0, 0.0),
+                0.0 if yaw_i is None else yaw_i, dt, lim_k, False, False, False, *_NO_COMPANION,
                 centres, radii, segs, boxes,
             )  # fmt: skip
             t += dt
@@ -232,7 +234,9 @@ def _walk_kernel(
     avoid: bool,
     walls: bool,
     has_companion: bool,
-    companion: tuple[float, float, float],
+    companion_x: float,
+    companion_y: float,
+    companion_r: float,
     centres: np.ndarray,
     radii: np.ndarray,
     segs: np.ndarray,
@@ -242,7 +246,8 @@ def _walk_kernel(
     the limits, the exact unicycle step and the slide along a wall. ``lim`` is ``radius,
     radius + clearance, look-ahead, heading gain, max speed, max turn rate, max speed change
     and max turn-rate change in a step``. Returns the new ``x, y, yaw, v, w``, the intended
-    heading and whether the person is avoiding something."""
+    heading and whether the person is avoiding something. The companion's robot (x, y,
+    radius) comes as three floats (a tuple argument costs the call more)."""
     radius, margin, reach, gain = lim[0], lim[1], lim[2], lim[3]
     v_max, w_max, dv, dw = lim[4], lim[5], lim[6], lim[7]
     intended = yaw_i if has_yaw_i else wrap_angle(intended_yaw + w_ff * dt)
@@ -263,7 +268,7 @@ def _walk_kernel(
             elif k < n_c + n_b:
                 ox, oy, r = boxes[k - n_c, 0], boxes[k - n_c, 1], boxes[k - n_c, 2]
             else:
-                ox, oy, r = companion
+                ox, oy, r = companion_x, companion_y, companion_r
             dx, dy = ox - x, oy - y
             fwd = dx * c + dy * s
             if fwd <= 0.0:

@@ -60,9 +60,13 @@ class EmtmReading(NamedTuple):
         return self.status != LOST
 
 
-#: Positions of the numbers :func:`_measure_kernel` reads from its ``params`` array.
+#: Positions of the numbers :func:`_measure_kernel` reads from its ``params`` array: the
+#: config's, the transmitter's pose on the robot (x, y, yaw), then the bias waves (per axis x,
+#: y, ``_N_BIAS`` rows of (kx, ky, phase)), all in one array (each array or tuple argument
+#: costs the compiled call more).
 _P_START, _P_END, _P_MAX_R, _P_REF_R, _P_POS_STD, _P_POS_CAP = 0, 1, 2, 3, 4, 5
 _P_YAW_STD, _P_YAW_CAP, _P_UNCERTAIN_R, _P_REJECT, _P_BIAS_SCALE = 6, 7, 8, 9, 10
+_P_TX_X, _P_TX_Y, _P_TX_YAW, _P_WAVES = 11, 12, 13, 14
 #: The most numbers one sample draws: a uniform, then up to three normals.
 _MAX_NORMALS = 3
 
@@ -75,10 +79,9 @@ def _measure_kernel(
     person_x: float,
     person_y: float,
     person_yaw: float,
-    tx_pose: tuple[float, float, float],
     tx_offset: bool,
     params: np.ndarray,
-    waves: np.ndarray,
+    n_waves: int,
     in_burst: bool,
     normals: np.ndarray,
     i_n: int,
@@ -88,7 +91,9 @@ def _measure_kernel(
     """:meth:`EmtmSensor.measure_python` as one compiled call, the same operations in the
     same order (bit for bit, tests/test_sensors.py): (x, y, yaw, status, quality, in_burst,
     next normal, next uniform). The caller guarantees one uniform and three normals left.
-    (The poses come as six floats: a tuple argument costs the call more.)"""
+    (The poses come as six floats: a tuple argument costs the call more.) ``params``: see
+    ``_P_*``; ``n_waves`` bias waves per axis."""
+    tx_pose = (params[_P_TX_X], params[_P_TX_Y], params[_P_TX_YAW])
     robot = (robot_x, robot_y, robot_yaw)
     tx = compose_pose(robot, tx_pose) if tx_offset else robot
     rx, ry, ryaw = relative_pose((person_x, person_y, person_yaw), tx)
@@ -109,10 +114,12 @@ def _measure_kernel(
     by = 0.0
     scale = params[_P_BIAS_SCALE]
     if scale != 0.0:
-        for i in range(waves.shape[1]):
-            bx += math.sin(waves[0, i, 0] * rx + waves[0, i, 1] * ry + waves[0, i, 2])
-        for i in range(waves.shape[1]):
-            by += math.sin(waves[1, i, 0] * rx + waves[1, i, 1] * ry + waves[1, i, 2])
+        for i in range(n_waves):
+            j = _P_WAVES + 3 * i
+            bx += math.sin(params[j] * rx + params[j + 1] * ry + params[j + 2])
+        for i in range(n_waves):
+            j = _P_WAVES + 3 * (n_waves + i)
+            by += math.sin(params[j] * rx + params[j + 1] * ry + params[j + 2])
         bx = scale * bx
         by = scale * by
     mx, my, myaw = rx + bx, ry + by, ryaw
@@ -162,18 +169,17 @@ class EmtmSensor:
             for a in range(2)
         ]
         self._bias_scale = cfg.bias_amplitude_m / math.sqrt(_N_BIAS / 2)
-        # What the compiled sample reads (the same numbers as the fields above).
-        self._waves = np.array(self._bias_waves, dtype=np.float64)
+        # What the compiled sample reads (the same numbers as the fields above; _P_*).
         self._params = np.array(
             [
                 cfg.dropout_start_prob, cfg.dropout_end_prob, cfg.max_range_m, cfg.ref_range_m,
                 cfg.pos_noise_std_m, cfg.pos_noise_cap_m, cfg.yaw_noise_std_rad,
                 cfg.yaw_noise_cap_rad, cfg.uncertain_range_m, cfg.reject_quality,
-                self._bias_scale,
+                self._bias_scale, *_as_pose(cfg.transmitter_pose_robot),
+                *(v for axis in self._bias_waves for wave in axis for v in wave),
             ],
             dtype=np.float64,
         )
-        self._tx_pose = _as_pose(cfg.transmitter_pose_robot)
 
     def bias(self, x: float, y: float) -> tuple[float, float]:
         """The static bias [m] at receiver position (x, y) in the transmitter frame.
@@ -219,7 +225,7 @@ class EmtmSensor:
         px, py, pyaw = _as_pose(person_pose)
         x, y, yaw, status, quality, self.in_burst, i_n, i_u = _measure_kernel(
             rx, ry, ryaw, px, py, pyaw,
-            self._tx_pose, self._tx_offset, self._params, self._waves, self.in_burst,
+            self._tx_offset, self._params, _N_BIAS, self.in_burst,
             noise.normals_array, i_n, noise.uniforms_array, i_u,
         )
         noise.advance(i_n, i_u)
