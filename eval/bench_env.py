@@ -347,7 +347,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     print("issue's floor), and with the env's compiled one; the env also with the numpy caster (the")
     print("env before its compiled loop). Interleaved blocks, per-block ratios, medians of 5:")
     print(
-        f"{'beams':>6} {'env':>7} {'floor':>7} {'ratio':>6} {'compiled floor':>15} {'ratio':>6} "
+        f"{'beams':>6} {'env':>7} {'floor':>7} {'ratio':>7} {'compiled floor':>15} {'ratio':>6} "
         f"{'env, numpy caster':>18} {'speed-up':>9}"
     )
     for beams in (64, 360):
@@ -356,7 +356,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         results[f"floor_{beams}"] = {"steps_per_s": r["floor_steps_per_s"]}
         print(
             f"{beams:>6} {r['env_steps_per_s']:>7.0f} {r['floor_steps_per_s']:>7.0f} "
-            f"{r['ratio']:>5.2f}x {r['floor_compiled_steps_per_s']:>15.0f} "
+            f"{r['ratio']:>6.3f}x {r['floor_compiled_steps_per_s']:>15.0f} "
             f"{r['ratio_compiled_floor']:>5.2f}x {r['env_numpy_steps_per_s']:>18.0f} "
             f"{r['speedup_vs_numpy_caster']:>8.2f}x"
         )
