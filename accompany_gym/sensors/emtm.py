@@ -81,7 +81,6 @@ def _measure_kernel(
     person_yaw: float,
     tx_offset: bool,
     params: np.ndarray,
-    n_waves: int,
     in_burst: bool,
     normals: np.ndarray,
     i_n: int,
@@ -92,7 +91,7 @@ def _measure_kernel(
     same order (bit for bit, tests/test_sensors.py): (x, y, yaw, status, quality, in_burst,
     next normal, next uniform). The caller guarantees one uniform and three normals left.
     (The poses come as six floats: a tuple argument costs the call more.) ``params``: see
-    ``_P_*``; ``n_waves`` bias waves per axis."""
+    ``_P_*`` (``_N_BIAS`` bias waves per axis)."""
     tx_pose = (params[_P_TX_X], params[_P_TX_Y], params[_P_TX_YAW])
     robot = (robot_x, robot_y, robot_yaw)
     tx = compose_pose(robot, tx_pose) if tx_offset else robot
@@ -114,11 +113,11 @@ def _measure_kernel(
     by = 0.0
     scale = params[_P_BIAS_SCALE]
     if scale != 0.0:
-        for i in range(n_waves):
+        for i in range(_N_BIAS):
             j = _P_WAVES + 3 * i
             bx += math.sin(params[j] * rx + params[j + 1] * ry + params[j + 2])
-        for i in range(n_waves):
-            j = _P_WAVES + 3 * (n_waves + i)
+        for i in range(_N_BIAS):
+            j = _P_WAVES + 3 * (_N_BIAS + i)
             by += math.sin(params[j] * rx + params[j + 1] * ry + params[j + 2])
         bx = scale * bx
         by = scale * by
@@ -225,7 +224,7 @@ class EmtmSensor:
         px, py, pyaw = _as_pose(person_pose)
         x, y, yaw, status, quality, self.in_burst, i_n, i_u = _measure_kernel(
             rx, ry, ryaw, px, py, pyaw,
-            self._tx_offset, self._params, _N_BIAS, self.in_burst,
+            self._tx_offset, self._params, self.in_burst,
             noise.normals_array, i_n, noise.uniforms_array, i_u,
         )
         noise.advance(i_n, i_u)
