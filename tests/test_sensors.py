@@ -22,7 +22,13 @@ from accompany_gym.sensors import (
 )
 from accompany_gym.sensors.base import SampleClock
 from accompany_gym.sensors.emtm import STATUS_NAMES
-from accompany_gym.sensors.lidar import _NO_DRAWS, _finish_kernel, finish_scan_numpy
+from accompany_gym.sensors.lidar import (
+    _NO_DRAWS,
+    _cast_culled_kernel,
+    _cast_kernel,
+    _finish_kernel,
+    finish_scan_numpy,
+)
 
 
 def _emtm(seed=0, **kw):
@@ -195,6 +201,69 @@ def test_compiled_raycaster_gives_the_numpy_ranges_bit_for_bit(num_beams):
     assert kinds["hits"] > 0.2 * 600 * num_beams
 
 
+
+def test_culled_cast_gives_the_full_loops_ranges_bit_for_bit():
+    """The caster tries each shape only on the beams within its angular extent (plus two
+    beams); the ranges are the full loop's (every beam against every shape) to the last bit:
+    fans of 2 to 1,000 beams, whole turns starting anywhere and partial fans, discs straddling
+    the fan's seam and its edges, sensors inside or on a disc, segments through the sensor or
+    along its line, far and near shapes."""
+    rng = np.random.default_rng(1)
+    seen = {"inside a disc": 0, "on a segment's line": 0, "partial fan": 0, "hits": 0}
+    for trial in range(1500):
+        nb = int(rng.choice([2, 3, 7, 16, 64, 100, 360, 1000]))
+        kind = trial % 4
+        a0, fov = [(-math.pi, 2 * math.pi), (0.0, 2 * math.pi), (-0.75 * math.pi, 1.5 * math.pi),
+                   (rng.uniform(-4, 4), rng.uniform(0.1, 2 * math.pi))][kind]  # fmt: skip
+        caster = RayCaster(a0 + fov / nb * np.arange(nb), 8.0)
+        assert caster.fan is not None
+        n, m = int(rng.integers(0, 14)), int(rng.integers(0, 10))
+        centres, radii = rng.uniform(-12, 12, (n, 2)), rng.uniform(0.01, 2.0, n)
+        segs = rng.uniform(-12, 12, (m, 4))
+        x, y, yaw = rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-7, 7)
+        if m and trial % 7 == 0:  # a segment through the sensor, or ending on its line
+            t, (dx, dy) = rng.uniform(-2, 2), rng.normal(size=2)
+            segs[0] = [x - dx, y - dy, x + t * dx, y + t * dy]
+            seen["on a segment's line"] += 1
+        if n and trial % 5 == 0:  # inside a disc, on its surface, just outside
+            centres[0] = (x, y) + rng.normal(size=2) * 0.3
+            d = math.hypot(centres[0, 0] - x, centres[0, 1] - y)
+            radii[0] = d * rng.choice([0.999999, 1.0, 1.000001, 2.0])
+            seen["inside a disc"] += bool(radii[0] >= d)
+        full, culled = np.empty(nb), np.empty(nb)
+        args = (x, y, math.cos(yaw), math.sin(yaw), caster.cos, caster.sin)
+        _cast_kernel(*args, centres, radii, segs, 8.0, full)
+        _cast_culled_kernel(*args, *caster.fan, centres, radii, segs, 8.0, culled)
+        assert culled.tobytes() == full.tobytes(), (trial, nb, a0, fov)
+        assert caster.cast((x, y, yaw), centres, radii, segs).tobytes() == full.tobytes()
+        seen["partial fan"] += fov < 2 * math.pi - 1e-9
+        seen["hits"] += int(np.isfinite(full).sum())
+    assert min(seen.values()) >= 50, seen
+    assert seen["hits"] > 100_000
+
+
+def test_caster_casts_uneven_fans_with_the_full_loop_and_rejects_bad_shapes():
+    """Beams not evenly spaced (or decreasing, or a single one) are cast with the full loop,
+    still the numpy reference's ranges; arrays of the wrong shape are an error that says so."""
+    rng = np.random.default_rng(3)
+    uneven = np.sort(rng.uniform(-math.pi, math.pi, 50))
+    for angles in (uneven, np.array([0.5 * math.pi, -0.5 * math.pi]), np.array([0.3])):
+        caster = RayCaster(angles, 8.0)
+        assert caster.fan is None
+        for _ in range(50):
+            centres, radii, segs = _random_scene(rng)
+            pose = (rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-4, 4))
+            ours = caster.cast(pose, centres, radii, segs)
+            assert ours.tobytes() == caster.cast_numpy(pose, centres, radii, segs).tobytes()
+    caster = RayCaster(np.linspace(-1.0, 1.0, 20), 8.0)
+    assert caster.fan is not None
+    # Lists and other dtypes are converted; (N, 3) centres are not centres.
+    assert np.array_equal(
+        caster.cast((0.0, 0.0, 0.0), [[2.0, 0.0]], [0.5], np.zeros((0, 4), np.float32)),
+        caster.cast((0.0, 0.0, 0.0), np.array([[2.0, 0.0]]), np.array([0.5]), np.zeros((0, 4))),
+    )
+    with pytest.raises(ValueError, match=r"centres \(N, 2\)"):
+        caster.cast((0.0, 0.0, 0.0), np.zeros((2, 3)), np.ones(2), np.zeros((0, 4)))
 
 def test_compiled_scan_finishing_gives_the_numpy_scan_bit_for_bit():
     """The sensor turns true ranges into a REP 117 scan (noise, no return past the maximum,

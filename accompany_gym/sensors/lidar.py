@@ -7,9 +7,12 @@ The scan follows ROS REP 117 before it is put into an observation: a hit gives i
 
 Ray casting transforms the few obstacles into the sensor frame once, then intersects every
 fixed beam direction with every disc and segment: :meth:`RayCaster.cast_numpy` in a handful of
-numpy operations (the reference), :func:`_cast_kernel` in one compiled loop (what the env runs; the
-same floating-point operations in the same order, so the same ranges bit for bit, a test). A
-per-beam pymunk query costs about 3 us a beam, which is what the benchmark compares against.
+numpy operations (the reference), :func:`_cast_kernel` in one compiled loop (the same
+floating-point operations in the same order, so the same ranges bit for bit, a test), and
+:func:`_cast_culled_kernel`, what the env runs for its evenly spaced fan: the same loop trying
+each shape only on the beams within its angular extent (the same ranges bit for bit, a test;
+at 360 beams about a third of the full loop's time). A per-beam pymunk query costs about 3 us
+a beam, which is what the benchmark compares against.
 """
 
 from __future__ import annotations
@@ -113,6 +116,130 @@ def _cast_kernel(
         out[i] = inf if best > rmax else best
 
 
+#: Beams of margin on each side of a shape's angular extent in the culled cast: a beam this far
+#: outside it misses the shape by far more than rounding can bridge (docstring below).
+_CULL_MARGIN_BEAMS = 2.0
+
+
+@njit(cache=True, inline="always")
+def _beam_spans(
+    lo: float, width: float, angle0: float, step: float, nb: int
+) -> tuple[int, int, int, int]:
+    """The beams whose angle lies in ``[lo, lo + width]`` (``width < 2 pi``), beam ``i`` at
+    ``angle0 + i * step``: two index ranges ``[a0, a1)`` and ``[b0, b1)`` within ``[0, nb)``
+    (the second the interval one turn round, for a fan that wraps)."""
+    off = (lo - angle0) % (2.0 * math.pi)
+    a0 = max(0, int(math.ceil(off / step)))
+    a1 = min(nb, int(math.floor((off + width) / step)) + 1)
+    b0 = max(0, int(math.ceil((off - 2.0 * math.pi) / step)))
+    b1 = min(nb, int(math.floor((off + width - 2.0 * math.pi) / step)) + 1)
+    return a0, a1, b0, b1
+
+
+@njit(cache=True)
+def _cast_culled_kernel(
+    x0: float,
+    y0: float,
+    c: float,
+    s: float,
+    cos_b: np.ndarray,
+    sin_b: np.ndarray,
+    angle0: float,
+    step: float,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    segments: np.ndarray,
+    rmax: float,
+    out: np.ndarray,
+) -> None:
+    """:func:`_cast_kernel` for a fan of evenly spaced beams (beam ``i`` at ``angle0 + i *
+    step``), each shape tried only against the beams within its angular extent: the same
+    ranges bit for bit (a test), in a fraction of the work.
+
+    Every (beam, shape) pair it tries is computed with :func:`_cast_kernel`'s operations, and
+    each beam's range is the minimum over the shapes, in any order; a pair it skips is a beam
+    at least ``_CULL_MARGIN_BEAMS`` beams outside the shape's extent, a miss there: for a
+    disc at distance ``d``, radius ``r`` (extent ``asin(r / d)`` about its direction), such a
+    beam passes it at least ``d * sin(asin(r / d) + 2 step)`` from its centre, or points away
+    from it (``b < -d sin(step / 2)``), by a margin of order ``d**2 * step**2`` against roundings
+    of order ``1e-16 d**2``; a segment's extent is the arc between its ends' directions, the
+    short way. A sensor inside a disc, or on or very near a segment's line, tries every beam."""
+    nb = cos_b.shape[0]
+    n = radii.shape[0]
+    m = segments.shape[0]
+    inf = np.inf
+    two_pi = 2.0 * math.pi
+    margin = _CULL_MARGIN_BEAMS * step
+    for i in range(nb):
+        out[i] = inf
+    for j in range(n):
+        dx = centres[j, 0] - x0
+        dy = centres[j, 1] - y0
+        ccj = dx * dx + dy * dy - radii[j] * radii[j]
+        pxj = c * dx + s * dy
+        pyj = c * dy - s * dx
+        if ccj <= 0.0:  # a sensor inside a disc sees it at range 0
+            for i in range(nb):
+                if 0.0 < out[i]:
+                    out[i] = 0.0
+            continue
+        d = math.sqrt(pxj * pxj + pyj * pyj)
+        half = math.asin(min(radii[j] / d, 1.0)) + margin
+        if not 2.0 * half < two_pi:  # (NaN too: every beam, as the full loop)
+            a0, a1, b0, b1 = 0, nb, 0, 0
+        else:
+            a0, a1, b0, b1 = _beam_spans(math.atan2(pyj, pxj) - half, 2.0 * half, angle0, step, nb)
+        for lo, hi in ((a0, a1), (b0, b1)):
+            for i in range(lo, hi):
+                if n == 1:
+                    b = _fma(cos_b[i], pxj, sin_b[i] * pyj)
+                else:
+                    b = _fma(sin_b[i], pyj, cos_b[i] * pxj)
+                q = b * b - ccj
+                if q < 0.0 or b <= 0.0:
+                    continue
+                q = b - math.sqrt(q)
+                if q < out[i]:
+                    out[i] = q
+    for k in range(m):
+        ax = segments[k, 0] - x0
+        ay = segments[k, 1] - y0
+        ex = segments[k, 2] - segments[k, 0]
+        ey = segments[k, 3] - segments[k, 1]
+        sax = c * ax + s * ay
+        say = c * ay - s * ax
+        sex = c * ex + s * ey
+        sey = c * ey - s * ex
+        sxe = sax * sey - say * sex
+        a_start = math.atan2(say, sax)
+        arc = (math.atan2(say + sey, sax + sex) - a_start + math.pi) % two_pi - math.pi
+        scale = (abs(sax) + abs(say) + abs(sex) + abs(sey)) ** 2
+        if abs(sxe) <= 1e-9 * scale or not abs(arc) + 2.0 * margin < math.pi:
+            a0, a1, b0, b1 = 0, nb, 0, 0  # the sensor on or near the segment's line
+        else:
+            lo_angle = (a_start if arc >= 0.0 else a_start + arc) - margin
+            a0, a1, b0, b1 = _beam_spans(lo_angle, abs(arc) + 2.0 * margin, angle0, step, nb)
+        for lo, hi in ((a0, a1), (b0, b1)):
+            for i in range(lo, hi):
+                cb = cos_b[i]
+                sb = sin_b[i]
+                denom = cb * sey - sb * sex
+                if abs(denom) < 1e-12:
+                    continue
+                inv = 1.0 / denom
+                t = sxe * inv
+                u = (sax * sb - say * cb) * inv
+                if t < 0.0 or u < 0.0 or u > 1.0:
+                    continue
+                if t < out[i]:
+                    out[i] = t
+    for i in range(nb):
+        if out[i] > rmax:
+            out[i] = inf
+
+
+_F64 = np.dtype(np.float64)
+
 #: No draws (noise or dropouts off): what the finishing kernel gets instead.
 _NO_DRAWS = np.empty(0)
 
@@ -177,6 +304,21 @@ def _finish_kernel(
         observed[i] = e if e >= 0.0 else 0.0
 
 
+def _even_fan(angles: np.ndarray) -> tuple[float, float] | None:
+    """``(angle0, step)`` when beam ``i`` is at ``angle0 + i * step`` (to 1e-9 rad), ``step >
+    0``, and the fan spans less than a turn; None otherwise (also for fewer than 2 beams)."""
+    nb = len(angles)
+    if nb < 2:
+        return None
+    angle0 = float(angles[0])
+    step = (float(angles[-1]) - angle0) / (nb - 1)
+    if not (step > 0.0 and (nb - 1) * step < 2 * math.pi - 1e-9):
+        return None
+    if float(np.max(np.abs(angles - (angle0 + step * np.arange(nb))))) > 1e-9:
+        return None
+    return angle0, step
+
+
 class RayCaster:
     """Casts a fixed fan of beams from a pose against discs and segments.
 
@@ -193,6 +335,9 @@ class RayCaster:
         self._cos_col = self.cos[:, None]
         self._sin_col = self.sin[:, None]
         self.max_range_m = float(max_range_m)
+        #: Evenly spaced beams, increasing, spanning less than a turn: cast with
+        #: :func:`_cast_culled_kernel` (beam ``i`` at ``angle0 + i * step``); else None.
+        self.fan: tuple[float, float] | None = _even_fan(self.angles)
 
     def cast(
         self,
@@ -212,13 +357,28 @@ class RayCaster:
         """
         x0, y0, yaw = pose
         out = np.empty(self.angles.shape)
-        _cast_kernel(
-            float(x0), float(y0), math.cos(yaw), math.sin(yaw), self.cos, self.sin,
-            np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 2),
-            np.ascontiguousarray(radii, dtype=np.float64).reshape(-1),
-            np.ascontiguousarray(segments, dtype=np.float64).reshape(-1, 4),
-            self.max_range_m, out,
-        )
+        # float64 arrays of the right shapes as they come (the env's); anything else converted.
+        if not (type(centres) is np.ndarray and centres.dtype is _F64 and centres.ndim == 2):
+            centres = np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 2)
+        if not (type(radii) is np.ndarray and radii.dtype is _F64 and radii.ndim == 1):
+            radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
+        if not (type(segments) is np.ndarray and segments.dtype is _F64 and segments.ndim == 2):
+            segments = np.ascontiguousarray(segments, dtype=np.float64).reshape(-1, 4)
+        if centres.shape[1] != 2 or segments.shape[1] != 4 or len(radii) != len(centres):
+            raise ValueError(
+                f"RayCaster.cast needs centres (N, 2), radii (N,) and segments (M, 4); got "
+                f"{centres.shape}, {radii.shape} and {segments.shape}"
+            )
+        if self.fan is None:
+            _cast_kernel(
+                float(x0), float(y0), math.cos(yaw), math.sin(yaw), self.cos, self.sin,
+                centres, radii, segments, self.max_range_m, out,
+            )
+        else:
+            _cast_culled_kernel(
+                float(x0), float(y0), math.cos(yaw), math.sin(yaw), self.cos, self.sin,
+                *self.fan, centres, radii, segments, self.max_range_m, out,
+            )
         return out
 
     def cast_numpy(
