@@ -232,11 +232,21 @@ class _FloorRunner:
         return time.perf_counter() - t0
 
 
-def bench_paired(num_beams: int, n_steps: int, seed: int = 0, blocks: int = 5) -> dict[str, float]:
-    """The env (compiled caster, then numpy caster) and the floor (numpy caster, then
-    compiled) in interleaved blocks of ``n_steps // blocks`` steps each, so that a slow spell
-    of the VM hits all four alike; per block the env's rate without resets over each of the
-    others, and the medians over the blocks."""
+#: Interleaved blocks of :func:`bench_paired`: short blocks (about 0.2 s each at 30,000 steps),
+#: so that a slow spell of the VM (they last about a second here) falls on the env and the
+#: floor alike; with 5 blocks of a second each, single blocks' ratios ranged 0.60-0.79 at 64
+#: beams and 0.67-1.09 at 360 in one run (2026-12-23).
+PAIRED_BLOCKS = 25
+
+
+def bench_paired(
+    num_beams: int, n_steps: int, seed: int = 0, blocks: int = PAIRED_BLOCKS
+) -> dict[str, float]:
+    """The env and the floor (numpy caster), then the env with the numpy caster and the floor
+    with the compiled one, in interleaved blocks of ``n_steps // blocks`` steps each, so that a
+    slow spell of the VM hits all four alike; per block the env's rate without resets over
+    each of the others, and the medians over the blocks (with the quartiles of the floor
+    ratio: its spread from block to block)."""
     env = _EnvRunner(num_beams, n_steps, seed, "SideBySide-v0", numpy_caster=False)
     env_np = _EnvRunner(num_beams, n_steps, seed, "SideBySide-v0", numpy_caster=True)
     floor = _FloorRunner(num_beams, n_steps, seed, compiled=False)
@@ -247,13 +257,15 @@ def bench_paired(num_beams: int, n_steps: int, seed: int = 0, blocks: int = 5) -
     for _ in range(blocks):
         total, t_reset = env.run(chunk)
         rows["env"].append(chunk / (total - t_reset))
+        rows["floor"].append(chunk / floor.run(chunk))
         total, t_reset = env_np.run(chunk)
         rows["env_numpy"].append(chunk / (total - t_reset))
-        rows["floor"].append(chunk / floor.run(chunk))
         rows["floor_compiled"].append(chunk / floor_c.run(chunk))
     e = np.array(rows["env"])
     out = {f"{k}_steps_per_s": float(np.median(v)) for k, v in rows.items()}
-    out["ratio"] = float(np.median(e / np.array(rows["floor"])))
+    ratios = e / np.array(rows["floor"])
+    out["ratio"] = float(np.median(ratios))
+    out["ratio_q25"], out["ratio_q75"] = (float(q) for q in np.quantile(ratios, [0.25, 0.75]))
     out["ratio_compiled_floor"] = float(np.median(e / np.array(rows["floor_compiled"])))
     out["speedup_vs_numpy_caster"] = float(np.median(e / np.array(rows["env_numpy"])))
     return out
@@ -345,10 +357,14 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     print("The floor: a bare pymunk + numpy loop with the same physics and ray casts (no resets),")
     print("against the env's steps without resets; the floor casts with our caster in numpy (the")
     print("issue's floor), and with the env's compiled one; the env also with the numpy caster (the")
-    print("env before its compiled loop). Interleaved blocks, per-block ratios, medians of 5:")
     print(
-        f"{'beams':>6} {'env':>7} {'floor':>7} {'ratio':>7} {'compiled floor':>15} {'ratio':>6} "
-        f"{'env, numpy caster':>18} {'speed-up':>9}"
+        f"env before its compiled loop). {PAIRED_BLOCKS} interleaved blocks, per-block ratios, "
+        "medians (the floor"
+    )
+    print("ratio's quartiles over the blocks beside it):")
+    print(
+        f"{'beams':>6} {'env':>7} {'floor':>7} {'ratio':>7} {'quartiles':>12} "
+        f"{'compiled floor':>15} {'ratio':>6} {'env, numpy caster':>18} {'speed-up':>9}"
     )
     for beams in (64, 360):
         r = bench_paired(beams, n_steps)
@@ -356,7 +372,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         results[f"floor_{beams}"] = {"steps_per_s": r["floor_steps_per_s"]}
         print(
             f"{beams:>6} {r['env_steps_per_s']:>7.0f} {r['floor_steps_per_s']:>7.0f} "
-            f"{r['ratio']:>6.3f}x {r['floor_compiled_steps_per_s']:>15.0f} "
+            f"{r['ratio']:>6.3f}x {r['ratio_q25']:>6.3f}-{r['ratio_q75']:.3f} "
+            f"{r['floor_compiled_steps_per_s']:>15.0f} "
             f"{r['ratio_compiled_floor']:>5.2f}x {r['env_numpy_steps_per_s']:>18.0f} "
             f"{r['speedup_vs_numpy_caster']:>8.2f}x"
         )
