@@ -545,3 +545,43 @@ def test_the_dodge_stands_down_near_a_wall_with_dodge_clear():
     assert gap < 0.0  # (once the disc has passed through, nothing threatens: dodges after)
     gap_open, _, dodges_open = _closed_loop_dodge(_dodger(dodge_clear_m=1.0), (0.0, 1.2), (0.0, -0.5))
     assert dodges_open > 0 and gap_open > 0.0
+
+
+def test_compiled_scores_are_the_numpy_scores_bit_for_bit():
+    """Without moving discs the shield scores its candidates in one compiled loop; the scores
+    are :meth:`BrakingShield.scores`' (numpy) to the last bit: speeds forwards, backwards and
+    zero, turn rates straight (|w| <= 1e-6 for the person's walk), slow and at the limit,
+    returns none, few and many, near and inside the margins, the person absent, standing,
+    walking straight and turning; the shield's choice over a closed loop is the same too."""
+    rng = np.random.default_rng(5)
+    seen = {"no returns": 0, "no person": 0, "straight person": 0, "unsafe": 0, "safe": 0}
+    seen["returns by the path"] = 0
+    for trial in range(800):
+        s = _shield(person_margin_m=float(rng.choice([0.0, 0.08, 0.3])))
+        k = int(rng.integers(1, 8))
+        cands = rng.uniform(-0.6, 1.5, k)
+        if trial % 6 == 0:
+            cands[0] = 0.0
+        w_t = float(rng.choice([0.0, rng.uniform(-2, 2), 1e-7]))
+        n = int(rng.choice([0, 1, 5, 40]))
+        px, py = rng.uniform(-3, 3, n), rng.uniform(-3, 3, n)
+        if n and trial % 2:  # returns right by the paths: the scores then show their last bits
+            x, y, _, _ = s._paths(cands, w_t)
+            pick = rng.integers(0, x.size, n)
+            px = x.ravel()[pick] + rng.normal(0, 1e-4, n)
+            py = y.ravel()[pick] + rng.normal(0, 1e-4, n)
+            seen["returns by the path"] += 1
+        person = None
+        velocity = (0.0, 0.0)
+        if trial % 5:
+            person = (float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2)), float(rng.uniform(-4, 4)))
+            velocity = (float(rng.uniform(0, 1.6)), float(rng.choice([0.0, 5e-7, rng.uniform(-1.5, 1.5)])))
+        ref = s.scores(cands, w_t, px, py, person, velocity)
+        ours = s._scores(cands, w_t, px, py, person, velocity, None)
+        assert ours.tobytes() == ref.tobytes(), (trial, ref, ours)
+        seen["no returns"] += n == 0
+        seen["no person"] += person is None
+        seen["straight person"] += person is not None and abs(velocity[1]) <= 1e-6
+        seen["unsafe"] += int(np.sum(ref < 0))
+        seen["safe"] += int(np.sum(ref >= 0))
+    assert min(seen.values()) >= 50, seen

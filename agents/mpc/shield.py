@@ -68,6 +68,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.observation import ScanPoints
@@ -76,6 +77,109 @@ from accompany_gym.observation import ScanPoints
 _DODGE_CLOSING_M = 0.02
 #: With no clear dodge, the best must keep this much more clearance than braking [m].
 _DODGE_GAIN_M = 0.05
+
+
+@njit(cache=True)
+def _static_scores_kernel(
+    cands: np.ndarray,
+    w0: float,
+    h: float,
+    n_first: int,
+    brake: float,
+    brake_w: float,
+    px: np.ndarray,
+    py: np.ndarray,
+    has_person: bool,
+    hx: float,
+    hy: float,
+    hyaw: float,
+    vh: float,
+    wh: float,
+    need_person: float,
+    r_robot: float,
+    gap: float,
+    obstacle_margin_m: float,
+    out: np.ndarray,
+) -> None:
+    """:meth:`BrakingShield.scores` without moving discs, in one compiled loop: the braking
+    paths of :meth:`BrakingShield._paths` and the clearances from the returns and the person,
+    every operation as numpy's there (the same scores bit for bit, a test). ``need_person``:
+    the person margin, or less inside it (the distance now, CPython's ``math.hypot``)."""
+    k_n = cands.shape[0]
+    v_top = 0.0
+    for k in range(k_n):
+        a = abs(cands[k])
+        if a > v_top or a != a:
+            v_top = a
+    t_stop = v_top / brake if k_n else 0.0
+    n = n_first + math.ceil(t_stop / h) + 1
+    first = n_first * h
+    t = np.empty(n)
+    tb = np.empty(n)
+    yaw = np.empty(n)
+    w_sum = 0.0
+    sign_w = math.copysign(1.0, w0)
+    for i in range(n):
+        t[i] = h * (i + 1)
+        b = t[i] - first
+        tb[i] = b if (b > 0.0 or b != b) else 0.0
+        wi = abs(w0) - brake_w * tb[i]
+        wi = sign_w * (wi if (wi > 0.0 or wi != wi) else 0.0)
+        w_sum += wi
+        yaw[i] = w_sum * h - wi * h
+    cos_y = np.cos(yaw)
+    sin_y = np.sin(yaw)
+    n_p = px.shape[0]
+    need_obs = 0.0
+    if n_p:
+        d_min = np.inf
+        for p in range(n_p):
+            dp = math.hypot(px[p], py[p])
+            if dp < d_min or dp != dp:
+                d_min = dp
+        d_now = d_min - r_robot
+        need_obs = d_now if d_now < obstacle_margin_m else obstacle_margin_m
+    if has_person:
+        qx = np.empty(n)
+        qy = np.empty(n)
+        for i in range(n):
+            if abs(wh) > 1e-6:
+                yaw_h = hyaw + wh * t[i]
+                qx[i] = hx + vh / wh * (math.sin(yaw_h) - math.sin(hyaw))
+                qy[i] = hy - vh / wh * (math.cos(yaw_h) - math.cos(hyaw))
+            else:
+                qx[i] = hx + vh * t[i] * math.cos(hyaw)
+                qy[i] = hy + vh * t[i] * math.sin(hyaw)
+    for k in range(k_n):
+        v0 = cands[k]
+        sign_v = 1.0 if v0 > 0.0 else (-1.0 if v0 < 0.0 else (0.0 if v0 == 0.0 else v0))
+        x = 0.0
+        y = 0.0
+        d2_min = np.inf
+        dp_min = np.inf
+        for i in range(n):
+            vi = abs(v0) - brake * tb[i]
+            vi = sign_v * (vi if (vi > 0.0 or vi != vi) else 0.0)
+            x += vi * cos_y[i] * h
+            y += vi * sin_y[i] * h
+            for p in range(n_p):
+                dx = x - px[p]
+                dy = y - py[p]
+                d2 = dx * dx + dy * dy
+                if d2 < d2_min or d2 != d2:
+                    d2_min = d2
+            if has_person:
+                dh = math.hypot(x - qx[i], y - qy[i])
+                if dh < dp_min or dh != dh:
+                    dp_min = dh
+        score = np.inf
+        if n_p:
+            score = math.sqrt(d2_min) - r_robot - need_obs
+        if has_person:
+            sp = dp_min - gap - need_person
+            if sp < score or sp != sp:
+                score = sp
+        out[k] = score
 
 
 @dataclass(frozen=True)
@@ -293,6 +397,39 @@ class BrakingShield:
             score = np.minimum(score, dp - need)
         return score
 
+    def _scores(
+        self,
+        cands: np.ndarray,
+        w_t: float,
+        px: np.ndarray,
+        py: np.ndarray,
+        person_pose: tuple[float, float, float] | None,
+        person_velocity: tuple[float, float],
+        movers: np.ndarray | None,
+    ) -> np.ndarray:
+        """:meth:`scores`, compiled when no disc moves (:func:`_static_scores_kernel`, the
+        same numbers)."""
+        if movers is not None and len(movers):
+            return self.scores(cands, w_t, px, py, person_pose, person_velocity, movers)
+        c = self.cfg
+        h = c.sim_dt_s
+        out = np.empty(len(cands))
+        if person_pose is None:
+            hx = hy = hyaw = vh = wh = need_person = 0.0
+        else:
+            hx, hy, hyaw = person_pose
+            vh, wh = person_velocity
+            need_person = min(c.person_margin_m, math.hypot(hx, hy) - (self.r_robot + self.r_person))
+        _static_scores_kernel(
+            np.ascontiguousarray(cands, dtype=np.float64), float(w_t), h,
+            max(1, round(self.dt / h)), self.brake, self.brake_w,
+            np.ascontiguousarray(px, dtype=np.float64), np.ascontiguousarray(py, dtype=np.float64),
+            person_pose is not None, float(hx), float(hy), float(hyaw), float(vh), float(wh),
+            float(need_person), self.r_robot, self.r_robot + self.r_person, c.obstacle_margin_m,
+            out,
+        )  # fmt: skip
+        return out
+
     def filter(
         self,
         v_cmd: float,
@@ -343,13 +480,13 @@ class BrakingShield:
         ox, oy = px[keep], py[keep]
         # The command itself first: it is kept whenever it is safe, and the other candidates
         # (slower, |v| <= |v_t|, so the same time grid) do not change that choice.
-        score = self.scores(np.array([v_t]), w_t, ox, oy, person_pose, person_velocity, mv)
+        score = self._scores(np.array([v_t]), w_t, ox, oy, person_pose, person_velocity, mv)
         if score[0] >= 0.0:
             self.active = False
             return float(v_cmd), float(w_cmd)
         stop = min(max(0.0, v_lo), v_hi)  # the hardest reachable braking
         cands = np.linspace(v_t, stop, max(2, c.candidates))
-        score = self.scores(cands, w_t, ox, oy, person_pose, person_velocity, mv)
+        score = self._scores(cands, w_t, ox, oy, person_pose, person_velocity, mv)
         ok = np.flatnonzero(score >= 0.0)
         if len(ok):
             i = int(ok[0])
@@ -360,7 +497,7 @@ class BrakingShield:
                 # Backing away, slowest first, checked against the returns its path can reach.
                 rev = np.linspace(stop, back, max(2, c.candidates))[1:]
                 keep = near & (r < self._reach(float(back)) + shift)
-                s_rev = self.scores(
+                s_rev = self._scores(
                     rev, w_t, px[keep], py[keep], person_pose, person_velocity, mv
                 )
                 ok_rev = np.flatnonzero(s_rev >= 0.0)
