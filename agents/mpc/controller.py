@@ -581,15 +581,20 @@ class MpcPolicy:
             return [(0.0, 0.0, 0.0)] * len(points)
         t_s = self.stats.steps * self.dt
         cfg = self.safety_cfg
+        # Each track where it is now and how near a point must be, once (the same floats the
+        # per-point loop computed from them).
+        where = []
+        for tr in tracks:
+            dt = t_s - tr.t_s
+            x0, y0, vx0, vy0 = tr.x.tolist()
+            where.append((tr, x0 + vx0 * dt, y0 + vy0 * dt, tr.radius_m + cfg.track_match_m))
         out = []
         for qx, qy in points:
             wx, wy = body_to_world(qx, qy, *pose)
             best, best_d = None, math.inf
-            for tr in tracks:
-                dt = t_s - tr.t_s
-                tx, ty = tr.x[0] + tr.x[2] * dt, tr.x[1] + tr.x[3] * dt
+            for tr, tx, ty, reach in where:
                 dist = math.hypot(wx - tx, wy - ty)
-                if dist < tr.radius_m + cfg.track_match_m and dist < best_d:
+                if dist < reach and dist < best_d:
                     best, best_d = tr, dist
             if best is None or math.hypot(*best.velocity) < cfg.min_moving_speed_mps:
                 out.append((0.0, 0.0, 0.0))
