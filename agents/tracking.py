@@ -269,7 +269,7 @@ class MultiTargetTracker:
         K = tr.P[:, :2] @ S_inv  # P H^T S^-1
         nu = np.array([d.x - tr.x[0], d.y - tr.x[1]])
         tr.x = tr.x + K @ nu
-        IKH = np.eye(4) - K @ _H
+        IKH = _I4 - K @ _H
         tr.P = IKH @ tr.P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive
         tr.radius_m = 0.8 * tr.radius_m + 0.2 * d.radius_m
         tr.hits += 1
