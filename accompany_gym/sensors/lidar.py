@@ -11,7 +11,7 @@ numpy operations (the reference), :func:`_cast_kernel` in one compiled loop (the
 floating-point operations in the same order, so the same ranges bit for bit, a test), and
 :func:`_cast_culled_kernel`, what the env runs for its evenly spaced fan: the same loop trying
 each shape only on the beams within its angular extent (the same ranges bit for bit, a test;
-at 360 beams about a third of the full loop's time). A per-beam pymunk query costs about 3 us
+at 360 beams about a quarter of the full loop's time). A per-beam pymunk query costs about 3 us
 a beam, which is what the benchmark compares against.
 """
 
