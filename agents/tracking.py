@@ -31,9 +31,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
+from accompany_gym.compiled import fma, hypot
 from accompany_gym.config_base import ConfigBase, ConfigError, _at_most, _positive
-from accompany_gym.geometry import world_to_body
+from accompany_gym.geometry import body_to_world, world_to_body
 from accompany_gym.observation import ScanPoints
 from agents.avoidance import ScanClusterer
 
@@ -100,8 +102,7 @@ class Track:
 
     def predict(self, dt: float, accel_std_mps2: float) -> tuple[np.ndarray, np.ndarray]:
         """The state and covariance ``dt`` ahead under the constant-velocity model."""
-        F, Q = _cv(dt, accel_std_mps2)
-        return F @ self.x, F @ self.P @ F.T + Q
+        return _cv_predict(self.x, self.P, float(dt), float(accel_std_mps2))
 
     @property
     def velocity_std_mps(self) -> float:
@@ -132,6 +133,96 @@ def _cv(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
 
 _H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 _I4 = np.eye(4)
+
+
+# ----------------------------------------------------------------------------- compiled filter
+#
+# The filter's algebra compiled, rounding as numpy's ``@`` does on this machine (OpenBLAS's
+# Haswell kernels, :func:`accompany_gym.compiled.blas_like_haswell`): a matrix product's entry
+# is an ``fma`` chain over the inner index in order, from +0 (dgemm); a 4-vector product's is
+# the two pairs (0, 2) and (1, 3) summed plainly, then added to +0 (dgemv); a 2-vector product's
+# ``fma(a0, x0, a1 x1)`` added to +0. tests/test_tracking.py checks them against the numpy
+# expressions below (``_cv``, ``_correct_numpy``) bit for bit, signed zeros included; a
+# Python call of numpy's small products costs ~1 us each, and a step ran ~25 of them per track.
+
+
+@njit(cache=True)
+def _gemm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    n, k = a.shape
+    m = b.shape[1]
+    c = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for l in range(k):
+                s = fma(a[i, l], b[l, j], s)
+            c[i, j] = s
+    return c
+
+
+@njit(cache=True)
+def _gemv4(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    c = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        c[i] = ((a[i, 0] * x[0] + a[i, 2] * x[2]) + (a[i, 1] * x[1] + a[i, 3] * x[3])) + 0.0
+    return c
+
+
+@njit(cache=True)
+def _gemv2(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    c = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        c[i] = fma(a[i, 0], x[0], a[i, 1] * x[1]) + 0.0
+    return c
+
+
+@njit(cache=True)
+def _cv_predict(x: np.ndarray, P: np.ndarray, dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """``F @ x, F @ P @ F.T + Q`` with ``F, Q = _cv(dt, q)``."""
+    F = np.eye(4)
+    F[0, 2] = dt
+    F[1, 3] = dt
+    g = np.zeros((4, 2))
+    g[0, 0] = g[1, 1] = 0.5 * dt * dt
+    g[2, 0] = g[3, 1] = dt
+    Q = (q * q) * _gemm(g, g.T.copy())
+    return _gemv4(F, x), _gemm(_gemm(F, P), F.T.copy()) + Q
+
+
+@njit(cache=True)
+def _kalman_correct(
+    x: np.ndarray, P: np.ndarray, zx: float, zy: float, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The position measurement (zx, zy) with covariance R, Joseph form (``_correct_numpy``)."""
+    S = P[:2, :2] + R
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    S_inv = np.empty((2, 2))
+    S_inv[0, 0] = S[1, 1] / det
+    S_inv[0, 1] = -S[0, 1] / det
+    S_inv[1, 0] = -S[1, 0] / det
+    S_inv[1, 1] = S[0, 0] / det
+    K = _gemm(P[:, :2], S_inv)
+    nu = np.empty(2)
+    nu[0] = zx - x[0]
+    nu[1] = zy - x[1]
+    H = np.zeros((2, 4))
+    H[0, 0] = H[1, 1] = 1.0
+    IKH = np.eye(4) - _gemm(K, H)
+    KR = _gemm(K, R)
+    return x + _gemv2(K, nu), _gemm(_gemm(IKH, P), IKH.T.copy()) + _gemm(KR, K.T.copy())
+
+
+def _correct_numpy(
+    x: np.ndarray, P: np.ndarray, zx: float, zy: float, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The reference of :func:`_kalman_correct`, in numpy."""
+    S = P[:2, :2] + R
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    S_inv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+    K = P[:, :2] @ S_inv  # P H^T S^-1
+    nu = np.array([zx - x[0], zy - x[1]])
+    IKH = _I4 - K @ _H
+    return x + K @ nu, IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive
 
 
 @dataclass
@@ -263,14 +354,7 @@ class MultiTargetTracker:
         return self.confirmed
 
     def _correct(self, tr: Track, d: Detection, R: np.ndarray, t_s: float) -> None:
-        S = tr.P[:2, :2] + R
-        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-        S_inv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
-        K = tr.P[:, :2] @ S_inv  # P H^T S^-1
-        nu = np.array([d.x - tr.x[0], d.y - tr.x[1]])
-        tr.x = tr.x + K @ nu
-        IKH = _I4 - K @ _H
-        tr.P = IKH @ tr.P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive
+        tr.x, tr.P = _kalman_correct(tr.x, tr.P, float(d.x), float(d.y), R)
         tr.radius_m = 0.8 * tr.radius_m + 0.2 * d.radius_m
         tr.hits += 1
         tr.last_update_s = t_s
@@ -523,8 +607,7 @@ class PersonScanTracker:
             self.P = np.diag([s2, s2, v2, v2])
         else:
             if t_s > self.t_s:
-                F, Q = _cv(t_s - self.t_s, c.accel_std_mps2)
-                self.x, self.P = F @ self.x, F @ self.P @ F.T + Q
+                self.x, self.P = _cv_predict(self.x, self.P, t_s - self.t_s, c.accel_std_mps2)
             S = self.P[:2, :2] + s2 * np.eye(2)
             K = self.P[:, :2] @ np.linalg.inv(S)
             self.x = self.x + K @ (z - self.x[:2])
@@ -540,3 +623,63 @@ class PersonScanTracker:
         dt = t_s - self.t_s
         x, y, vx, vy = (float(v) for v in self.x)
         return x + vx * dt, y + vy * dt, vx, vy
+
+
+def moving_track_at_points(
+    points_xy: np.ndarray,
+    robot_pose: tuple[float, float, float],
+    tracks: list[Track],
+    t_s: float,
+    match_m: float,
+    min_speed_mps: float,
+    crossing_slope: float,
+) -> np.ndarray:
+    """Per point (robot frame, (N, 2)): the velocity in the robot frame and its standard
+    deviation, (vx, vy, std), of the nearest track predicted to ``t_s`` (constant velocity) whose
+    centre lies within its radius + ``match_m`` of the point and which moves faster than
+    ``min_speed_mps`` and crosses the robot's heading (``|vy| >= crossing_slope |vx|``); zeros
+    where none does. (N, 3). The tracks run in the frame of ``robot_pose`` (odometry)."""
+    n = len(tracks)
+    where = np.empty((n, 7))
+    for k, tr in enumerate(tracks):
+        dt = t_s - tr.t_s
+        x0, y0, vx0, vy0 = tr.x.tolist()
+        where[k] = (
+            x0 + vx0 * dt, y0 + vy0 * dt, tr.radius_m + match_m, math.hypot(vx0, vy0), vx0, vy0,
+            tr.velocity_std_mps,
+        )
+    pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    return _match_kernel(pts, robot_pose, where, min_speed_mps, crossing_slope)
+
+
+@njit(cache=True)
+def _match_kernel(
+    pts: np.ndarray,
+    pose: tuple[float, float, float],
+    where: np.ndarray,
+    min_speed: float,
+    slope: float,
+) -> np.ndarray:
+    """:func:`moving_track_at_points` compiled (``where``: per track its predicted x, y, the
+    matching reach, its speed, vx, vy (tracking frame) and velocity std), in the arithmetic of
+    the Python loop it replaced (tests/test_tracking.py checks it, bit for bit)."""
+    out = np.zeros((pts.shape[0], 3))
+    px, py, yaw = pose
+    for p in range(pts.shape[0]):
+        wx, wy = body_to_world(pts[p, 0], pts[p, 1], px, py, yaw)
+        best = -1
+        best_d = math.inf
+        for k in range(where.shape[0]):
+            dist = hypot(wx - where[k, 0], wy - where[k, 1])
+            if dist < where[k, 2] and dist < best_d:
+                best = k
+                best_d = dist
+        if best < 0 or where[best, 3] < min_speed:
+            continue
+        vx, vy = world_to_body(where[best, 4], where[best, 5], 0.0, 0.0, yaw)
+        if abs(vy) < slope * abs(vx):
+            continue
+        out[p, 0] = vx
+        out[p, 1] = vy
+        out[p, 2] = where[best, 6]
+    return out

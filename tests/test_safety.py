@@ -296,10 +296,10 @@ def test_the_scene_expert_predicts_only_movers_crossing_its_heading(crossing_deg
     for (p, h, predicted), m in zip(cases, motion):
         if predicted or limit == 0.0:
             want = (0.8 * math.cos(math.radians(h)), 0.8 * math.sin(math.radians(h)))
-            assert m[:2] == pytest.approx(want, abs=1e-12), (p, h)
+            assert tuple(m[:2]) == pytest.approx(want, abs=1e-12), (p, h)
             assert m[2] == 0.05
         else:
-            assert m == (0.0, 0.0, 0.0), (p, h)
+            assert tuple(m) == (0.0, 0.0, 0.0), (p, h)
 
 
 def _first_contact(seed, steps, **policy_kwargs):

@@ -289,3 +289,165 @@ def test_person_predictors_share_only_when_every_setting_agrees():
         LostPersonPredictor(2.0, None).config_key(),
     ):
         assert other != key()
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.int64)
+
+
+def _filter_cases(n: int, seed: int):
+    """Tracker-like states (fresh tracks with zero velocities and diagonal covariances, filtered
+    ones, signed zeros, large and tiny entries) and random steps and measurements."""
+    rng = np.random.default_rng(seed)
+    for k in range(n):
+        kind = k % 4
+        if kind == 0:  # a fresh track: the birth's diagonal prior, zero velocity
+            x = np.array([rng.normal(scale=5.0), rng.normal(scale=5.0), 0.0, 0.0])
+            P = np.diag([0.01, 0.01, 4.0, 4.0])
+        else:
+            x = rng.normal(scale=[5.0, 5.0, 1.0, 1.0])
+            A = rng.normal(size=(4, 4)) * rng.choice([1e-3, 0.1, 1.0, 30.0])
+            P = A @ A.T + 1e-6 * np.eye(4)
+            if kind == 2:  # exact zeros and negative zeros, as the filter's products make them
+                x[rng.random(4) < 0.3] = -0.0
+                P[np.triu(rng.random((4, 4)) < 0.3, 1)] = 0.0
+                P = np.triu(P) + np.triu(P, 1).T
+            if kind == 3:
+                P = np.ascontiguousarray(P.T)  # not exactly symmetric after rounding
+        yield x, P, rng.uniform(0.0, 0.5), rng.choice([0.3, 0.7, 2.0]), x[:2] + rng.normal(size=2)
+
+
+def test_the_compiled_filter_is_the_numpy_filter():
+    """The compiled predict and Joseph update (``_cv_predict``, ``_kalman_correct``) against
+    their numpy expressions on 4,000 tracker-like cases: equal to 1e-12 everywhere; bit for bit
+    (signed zeros included) where numpy's BLAS is the Haswell OpenBLAS the kernels follow."""
+    from accompany_gym.compiled import blas_like_haswell
+    from agents.tracking import _correct_numpy, _cv_predict, _kalman_correct
+
+    exact = blas_like_haswell()
+    R = 0.1**2 * np.eye(2)
+    for x, P, dt, q, z in _filter_cases(4000, 11):
+        F, Q = _cv(dt, q)
+        want = (F @ x, F @ P @ F.T + Q)
+        got = _cv_predict(x, P, dt, q)
+        want_c = _correct_numpy(x, P, float(z[0]), float(z[1]), R)
+        got_c = _kalman_correct(x, P, float(z[0]), float(z[1]), R)
+        for w, g in zip((*want, *want_c), (*got, *got_c)):
+            assert g.shape == w.shape
+            np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12)
+            if exact:
+                assert np.array_equal(_bits(g), _bits(w)), (x, P, dt, q, z)
+
+
+@pytest.mark.skipif(
+    not __import__("accompany_gym.compiled").compiled.blas_like_haswell(),
+    reason="numpy's BLAS here is not OpenBLAS's Haswell kernels",
+)
+def test_the_compiled_products_are_numpys_products_here():
+    """The kernels' small products against numpy's ``@`` on dense random matrices with exact
+    zeros, negative zeros and ones, bit for bit: 4x4 and 4x2 by 2x2 / 2x4 (dgemm), 4x4 by a
+    4-vector and 4x2 by a 2-vector (dgemv). Regrouping a 4-vector sum or dropping the final
+    +0 of a vector product fails it."""
+    from agents.tracking import _gemm, _gemv2, _gemv4
+
+    rng = np.random.default_rng(13)
+
+    def mat(*shape):
+        a = rng.normal(size=shape)
+        zero = rng.random(shape) < 0.3
+        a[zero] = np.where(rng.random(shape) < 0.5, 0.0, -0.0)[zero]
+        a[rng.random(shape) < 0.1] = 1.0
+        return a
+
+    for _ in range(3000):
+        a4, b4, a42, b22, b24 = mat(4, 4), mat(4, 4), mat(4, 2), mat(2, 2), mat(2, 4)
+        v4, v2 = mat(4), mat(2)
+        for got, want in (
+            (_gemm(a4, b4), a4 @ b4),
+            (_gemm(a42, b22), a42 @ b22),
+            (_gemm(a42, b24), a42 @ b24),
+            (_gemm(a4[:, :2], b22), a4[:, :2] @ b22),
+            (_gemm(a4, b4.T.copy()), a4 @ b4.T),
+            (_gemv4(a4, v4), a4 @ v4),
+            (_gemv2(a42, v2), a42 @ v2),
+        ):
+            assert np.array_equal(_bits(got), _bits(want))
+
+
+def test_the_numpy_filter_update_is_the_textbook_update():
+    """``_correct_numpy`` (the reference above) against the textbook gain with a dense inverse:
+    K = P H^T (H P H^T + R)^-1, x + K (z - H x), (I - K H) P (I - K H)^T + K R K^T."""
+    from agents.tracking import _correct_numpy
+
+    R = 0.05**2 * np.eye(2)
+    for x, P, _, _, z in _filter_cases(200, 12):
+        K = P @ _H.T @ np.linalg.inv(_H @ P @ _H.T + R)
+        IKH = np.eye(4) - K @ _H
+        xn, Pn = _correct_numpy(x, P, float(z[0]), float(z[1]), R)
+        np.testing.assert_allclose(xn, x + K @ (z - _H @ x), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(Pn, IKH @ P @ IKH.T + K @ R @ K.T, rtol=1e-9, atol=1e-9)
+
+
+def _motion_loop(points, pose, tracks, t_s, match_m, min_speed, slope):
+    """The controller's per-point loop that ``moving_track_at_points`` replaced (the
+    reference), in Python floats."""
+    from accompany_gym.geometry import body_to_world, world_to_body
+
+    where = []
+    for tr in tracks:
+        dt = t_s - tr.t_s
+        x0, y0, vx0, vy0 = tr.x.tolist()
+        where.append((tr, x0 + vx0 * dt, y0 + vy0 * dt, tr.radius_m + match_m))
+    out = []
+    for qx, qy in points:
+        wx, wy = body_to_world(qx, qy, *pose)
+        best, best_d = None, math.inf
+        for tr, tx, ty, reach in where:
+            dist = math.hypot(wx - tx, wy - ty)
+            if dist < reach and dist < best_d:
+                best, best_d = tr, dist
+        if best is None or math.hypot(*best.velocity) < min_speed:
+            out.append((0.0, 0.0, 0.0))
+            continue
+        vx, vy = world_to_body(*best.velocity, 0.0, 0.0, pose[2])
+        if abs(vy) < slope * abs(vx):
+            out.append((0.0, 0.0, 0.0))
+            continue
+        out.append((vx, vy, best.velocity_std_mps))
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
+
+
+def test_moving_tracks_at_points_is_the_per_point_loop():
+    """``moving_track_at_points`` (compiled) against the Python loop it replaced, bit for bit, on
+    1,500 random scenes: points near and far from 0-8 tracks (some overlapping, so the nearest
+    must win; some slow, some along the heading), slopes 0 and tan 45 degrees."""
+    from agents.tracking import moving_track_at_points
+
+    rng = np.random.default_rng(21)
+    matched = 0
+    for k in range(1500):
+        n_tr = int(rng.integers(0, 9))
+        tracks = []
+        for i in range(n_tr):
+            x = np.array([*rng.uniform(-4, 4, 2), *rng.normal(scale=0.8, size=2)])
+            if rng.random() < 0.2:
+                x[2:] = rng.normal(scale=0.05, size=2)  # slower than the threshold
+            A = rng.normal(size=(4, 4)) * 0.1
+            tracks.append(
+                Track(i, x, A @ A.T, t_s=float(rng.uniform(0.0, 0.3)), radius_m=float(rng.uniform(0.1, 0.4)))
+            )
+        pose = (float(rng.normal()), float(rng.normal()), float(rng.uniform(-math.pi, math.pi)))
+        pts = [(float(a), float(b)) for a, b in rng.uniform(-5, 5, size=(int(rng.integers(0, 40)), 2))]
+        # Points on the tracks' predicted centres (in the robot frame), so that matches happen.
+        from accompany_gym.geometry import world_to_body
+
+        for tr in tracks[:3]:
+            wx, wy = tr.x[0] + tr.x[2] * (0.3 - tr.t_s), tr.x[1] + tr.x[3] * (0.3 - tr.t_s)
+            bx, by = world_to_body(float(wx), float(wy), *pose)
+            pts.append((bx + 0.05 * float(rng.normal()), by + 0.05 * float(rng.normal())))
+        slope = (0.0, 1.0)[k % 2]
+        want = _motion_loop(pts, pose, tracks, 0.3, 0.3, 0.15, slope)
+        got = moving_track_at_points(np.array(pts).reshape(-1, 2), pose, tracks, 0.3, 0.3, 0.15, slope)
+        assert np.array_equal(_bits(got), _bits(want)), k
+        matched += int(np.count_nonzero(want[:, 2]))
+    assert matched > 1000  # the comparison saw many matched points, not only zeros

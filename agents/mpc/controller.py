@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from accompany_gym.geometry import body_to_world, relative_pose, world_to_body, wrap_angle
+from accompany_gym.geometry import relative_pose, wrap_angle
 from accompany_gym.interaction import zeta_error, zeta_from_poses
 from accompany_gym.observation import EmtmPose
 from accompany_gym.perception import PersonTracker
@@ -31,7 +31,7 @@ from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig,
 from agents.mpc.qp import make_qp
 from agents.mpc.safety import SafetyConfig, SafetyRows
 from agents.mpc.shield import BrakingShield, ShieldConfig
-from agents.tracking import PersonScanTracker, tracks_in_robot_frame
+from agents.tracking import PersonScanTracker, moving_track_at_points, tracks_in_robot_frame
 
 
 @dataclass
@@ -572,40 +572,19 @@ class MpcPolicy:
         self,
         obs: dict[str, np.ndarray],
         points: list[tuple[float, float]],
-    ) -> list[tuple[float, float, float]]:
+    ) -> np.ndarray:
         """Per cluster (nearest point, robot frame): the velocity (robot frame) and its standard
-        deviation of the moving track it belongs to, or (0, 0, 0). Tracks run in the odometry
-        frame, updated once per new scan on the controller's clock."""
+        deviation of the moving track it belongs to, or (0, 0, 0), (N, 3)
+        (:func:`agents.tracking.moving_track_at_points`). Tracks run in the odometry frame,
+        updated once per new scan on the controller's clock."""
         tracks, pose = self._tracks(obs)
         if pose is None:
-            return [(0.0, 0.0, 0.0)] * len(points)
-        t_s = self.stats.steps * self.dt
-        cfg = self.safety_cfg
-        # Each track where it is now and how near a point must be, once (the same floats the
-        # per-point loop computed from them).
-        where = []
-        for tr in tracks:
-            dt = t_s - tr.t_s
-            x0, y0, vx0, vy0 = tr.x.tolist()
-            where.append((tr, x0 + vx0 * dt, y0 + vy0 * dt, tr.radius_m + cfg.track_match_m))
-        out = []
-        for qx, qy in points:
-            wx, wy = body_to_world(qx, qy, *pose)
-            best, best_d = None, math.inf
-            for tr, tx, ty, reach in where:
-                dist = math.hypot(wx - tx, wy - ty)
-                if dist < reach and dist < best_d:
-                    best, best_d = tr, dist
-            if best is None or math.hypot(*best.velocity) < cfg.min_moving_speed_mps:
-                out.append((0.0, 0.0, 0.0))
-                continue
-            v_wx, v_wy = best.velocity
-            vx, vy = world_to_body(v_wx, v_wy, 0.0, 0.0, pose[2])  # a direction: rotate only
-            if abs(vy) < self._crossing_slope * abs(vx):
-                out.append((0.0, 0.0, 0.0))
-                continue
-            out.append((vx, vy, best.velocity_std_mps))
-        return out
+            return np.zeros((len(points), 3))
+        return moving_track_at_points(
+            np.array(points, dtype=np.float64).reshape(-1, 2), pose, tracks,
+            self.stats.steps * self.dt, self.safety_cfg.track_match_m,
+            self.safety_cfg.min_moving_speed_mps, self._crossing_slope,
+        )  # fmt: skip
 
     def _steer_side(self, alpha_d: float) -> None:
         """A small move of the regulated alpha_d: the plan and u~ stay (the control law's

@@ -139,7 +139,7 @@ class SafetyRows:
         u_h: tuple[float, float],
         obstacles_xy: list[tuple[float, float]],
         du0: np.ndarray,
-        motion: list[tuple[float, float, float]] | None = None,
+        motion: np.ndarray | list[tuple[float, float, float]] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rows ``G`` (n_rows, 2 Nc) and bounds: ``lo <= G dU + eps_s`` (upper bound +inf).
 
@@ -152,7 +152,7 @@ class SafetyRows:
         n = 2 * self.n_c
         rows = np.zeros((self.n_rows, n))
         lo = np.full(self.n_rows, -np.inf)
-        moves = motion if motion is not None else [(0.0, 0.0, 0.0)] * len(obstacles_xy)
+        moves = motion if motion is not None else np.zeros((len(obstacles_xy), 3))
         if len(moves) != len(obstacles_xy):
             raise ValueError(f"motion has {len(moves)} entries for {len(obstacles_xy)} obstacles")
         order = sorted(range(len(obstacles_xy)), key=lambda j: math.hypot(*obstacles_xy[j]))
