@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from accompany_gym.compiled import fma, hypot
+from accompany_gym.compiled import fma, hypot, py_clamp, py_max
 from accompany_gym.config_base import ConfigBase, ConfigError, _at_most, _positive
 from accompany_gym.geometry import body_to_world, world_to_body
 from accompany_gym.observation import ScanPoints
@@ -278,20 +278,13 @@ class MultiTargetTracker:
         c = self.cfg
         rx, ry, ryaw = robot_pose
         cy, sy = math.cos(ryaw), math.sin(ryaw)
-        mx, my = self.mount_pose[0], self.mount_pose[1]
-        out: list[tuple[float, float, float]] = []
-        for px, py in self._clusterer.segments(ranges, person_xy_robot):
-            width = math.hypot(float(px[-1] - px[0]), float(py[-1] - py[0]))
-            if width > c.max_width_m:
-                continue
-            radius = min(max(0.5 * width, c.min_radius_m), c.max_radius_m)
-            d = np.hypot(px - mx, py - my)
-            k = int(np.argmin(d))
-            ux, uy = (
-                (float(px[k]) - mx) / max(float(d[k]), 1e-9),
-                (float(py[k]) - my) / max(float(d[k]), 1e-9),
-            )
-            out.append((float(px[k]) + radius * ux, float(py[k]) + radius * uy, radius))
+        cl = self._clusterer
+        xs, ys, valid = cl._points(np.asarray(ranges, dtype=np.float64), person_xy_robot)
+        found = _detections_kernel(
+            xs, ys, valid, cl.gap, cl.full_circle, float(self.mount_pose[0]),
+            float(self.mount_pose[1]), c.max_width_m, c.min_radius_m, c.max_radius_m,
+        )  # fmt: skip
+        out: list[tuple[float, float, float]] = [(a, b, rad) for a, b, rad in found.tolist()]
         if c.pair_legs:
             out = _pair_legs(out, c.leg_pair_m)
         return [Detection(rx + cy * x - sy * y, ry + sy * x + cy * y, r) for x, y, r in out]
@@ -376,6 +369,75 @@ class MultiTargetTracker:
         )
         self._next_id += 1
         self.tracks.append(tr)
+
+
+@njit(cache=True)
+def _detections_kernel(
+    x: np.ndarray,
+    y: np.ndarray,
+    valid: np.ndarray,
+    gap: float,
+    full_circle: bool,
+    mx: float,
+    my: float,
+    max_width: float,
+    min_radius: float,
+    max_radius: float,
+) -> np.ndarray:
+    """The detections of one scan, (N, 3) rows (x, y, radius) in the robot frame, in the
+    order of the clusters (:meth:`agents.avoidance.ScanClusterer.segments`, with the first and
+    last merged across a full circle's seam): the per-cluster loop of
+    ``MultiTargetTracker.detect`` compiled, in its arithmetic (CPython's ``math.hypot`` for
+    the chord and the seam, the C library's for numpy's ``np.hypot``, the builtins' min and
+    max); tests/test_tracking.py checks it against that loop, bit for bit."""
+    idx = np.flatnonzero(valid)
+    n = len(idx)
+    out = np.empty((0, 3))
+    if n == 0:
+        return out
+    px = x[idx]
+    py = y[idx]
+    # Cluster bounds (positions into idx): a gap wider than ``gap`` or a missing beam splits.
+    groups = []
+    s0 = 0
+    for k in range(n - 1):
+        if math.hypot(px[k + 1] - px[k], py[k + 1] - py[k]) > gap or idx[k + 1] - idx[k] > 1:
+            groups.append(np.arange(s0, k + 1))
+            s0 = k + 1
+    groups.append(np.arange(s0, n))
+    if (
+        full_circle
+        and len(groups) > 1
+        and idx[0] == 0
+        and idx[-1] == len(x) - 1
+        and hypot(px[0] - px[-1], py[0] - py[-1]) <= gap
+    ):
+        groups[0] = np.concatenate((groups[-1], groups[0]))
+        groups.pop()
+    out = np.empty((len(groups), 3))
+    m = 0
+    for g in groups:
+        gx = px[g]
+        gy = py[g]
+        width = hypot(gx[-1] - gx[0], gy[-1] - gy[0])
+        if width > max_width:
+            continue
+        radius = py_clamp(0.5 * width, min_radius, max_radius)
+        k = 0
+        best = math.hypot(gx[0] - mx, gy[0] - my)
+        for j in range(1, len(g)):
+            d = math.hypot(gx[j] - mx, gy[j] - my)
+            if d < best:
+                best = d
+                k = j
+        dk = py_max(best, 1e-9)
+        ux = (gx[k] - mx) / dk
+        uy = (gy[k] - my) / dk
+        out[m, 0] = gx[k] + radius * ux
+        out[m, 1] = gy[k] + radius * uy
+        out[m, 2] = radius
+        m += 1
+    return out[:m]
 
 
 def _pair_legs(

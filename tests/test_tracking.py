@@ -451,3 +451,57 @@ def test_moving_tracks_at_points_is_the_per_point_loop():
         assert np.array_equal(_bits(got), _bits(want)), k
         matched += int(np.count_nonzero(want[:, 2]))
     assert matched > 1000  # the comparison saw many matched points, not only zeros
+
+
+def _detect_reference(trk, ranges, robot_pose, person_xy_robot=None):
+    """``MultiTargetTracker.detect`` as it was in Python (the reference of the compiled loop)."""
+    from agents.tracking import _pair_legs
+
+    c = trk.cfg
+    rx, ry, ryaw = robot_pose
+    cy, sy = math.cos(ryaw), math.sin(ryaw)
+    mx, my = trk.mount_pose[0], trk.mount_pose[1]
+    out = []
+    for px, py in trk._clusterer.segments(ranges, person_xy_robot):
+        width = math.hypot(float(px[-1] - px[0]), float(py[-1] - py[0]))
+        if width > c.max_width_m:
+            continue
+        radius = min(max(0.5 * width, c.min_radius_m), c.max_radius_m)
+        d = np.hypot(px - mx, py - my)
+        k = int(np.argmin(d))
+        ux, uy = (
+            (float(px[k]) - mx) / max(float(d[k]), 1e-9),
+            (float(py[k]) - my) / max(float(d[k]), 1e-9),
+        )
+        out.append((float(px[k]) + radius * ux, float(py[k]) + radius * uy, radius))
+    if c.pair_legs:
+        out = _pair_legs(out, c.leg_pair_m)
+    return [(rx + cy * x - sy * y, ry + sy * x + cy * y, r) for x, y, r in out]
+
+
+@pytest.mark.parametrize("fan", ["full", "front"])
+def test_compiled_detections_are_the_python_loops(fan):
+    """``detect`` (its per-cluster loop compiled) against the Python loop it replaced, bit for
+    bit, on 400 random scans of discs and walls (a full turn with discs over its seam, or a
+    front fan), an offset mount, the person's returns excluded or not, legs paired or not."""
+    rng = np.random.default_rng(31 if fan == "full" else 32)
+    angles = ANGLES if fan == "full" else ANGLES[200:520]
+    caster = RayCaster(angles, LIDAR.max_range_m)
+    n_dets = 0
+    for k in range(400):
+        discs = rng.uniform([-6, -6, 0.03], [6, 6, 0.5], size=(int(rng.integers(0, 12)), 3))
+        if fan == "full" and k % 3 == 0:  # a disc behind the sensor, over the scan's seam
+            discs = np.vstack([discs, [-rng.uniform(0.6, 4.0), rng.normal(scale=0.05), 0.3]])
+        walls = rng.uniform(-8, 8, size=(int(rng.integers(0, 3)), 4))
+        ranges = caster.cast((0.0, 0.0, 0.0), discs[:, :2].copy(), discs[:, 2].copy(), walls)
+        ranges = np.minimum(ranges, LIDAR.max_range_m).astype(np.float32)
+        cfg = TrackerConfig(pair_legs=bool(k % 2), max_width_m=float(rng.choice([0.3, 1.0, 3.0])))
+        mount = (0.1, -0.05, 0.0) if k % 4 == 1 else (0.0, 0.0, 0.0)
+        trk = MultiTargetTracker(angles, LIDAR.max_range_m, cfg, mount)
+        pose = (float(rng.normal()), float(rng.normal()), float(rng.uniform(-3, 3)))
+        person = None if k % 5 == 0 else (float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2)))
+        want = _detect_reference(trk, ranges, pose, person)
+        got = [(d.x, d.y, d.radius_m) for d in trk.detect(ranges, pose, person)]
+        assert np.array_equal(_bits(np.array(got).reshape(-1, 3)), _bits(np.array(want).reshape(-1, 3))), k
+        n_dets += len(want)
+    assert n_dets > 800
