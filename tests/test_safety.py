@@ -223,7 +223,8 @@ def test_the_tracking_mpc_estimates_a_moving_obstacles_velocity():
     policy._obstacle_motion = spy
     for _ in range(400):
         action, _ = policy.predict(obs)
-        motion = captured.get("motion") or []
+        motion = captured.get("motion")
+        motion = [] if motion is None else motion
         moving = [m for m in motion if m[0] or m[1]]
         if moving:
             i = int(np.flatnonzero(world.obstacles.moving)[0])
