@@ -65,6 +65,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from accompany_gym.compiled import hypot
 from accompany_gym.config_base import ConfigBase, ConfigError, _positive
 from accompany_gym.geometry import world_to_body, wrap_angle
 from accompany_gym.observation import EmtmPose
@@ -1057,14 +1058,51 @@ class StaticReturns:
         c = self.cfg
         x0, y0, th = pose_odom
         cs, sn = math.cos(th), math.sin(th)
-        parts = [np.column_stack([x, y]) for x, y in clusters]
-        pts = np.concatenate(parts) if parts else np.zeros((0, 2))
+        if clusters:
+            pts = np.column_stack(
+                [np.concatenate([x for x, _ in clusters]), np.concatenate([y for _, y in clusters])]
+            )
+        else:
+            pts = np.zeros((0, 2))
         odom = np.column_stack([x0 + cs * pts[:, 0] - sn * pts[:, 1], y0 + sn * pts[:, 0] + cs * pts[:, 1]])
         ref = None
         for t_old, old in self.history:  # oldest first: the newest one old enough
             if t_old <= t_s - c.static_after_s + 1e-9:
                 ref = old
         # Keep what a later scan may still need as its reference, and this scan.
+        while len(self.history) > 1 and self.history[1][0] <= t_s - c.static_after_s + 1e-9:
+            self.history.popleft()
+        self.history.append((t_s, odom))
+        if not clusters:
+            self.persisted = pts
+            return pts, pts
+        near = None if ref is None else _has_neighbour(odom, ref, c.static_radius_m**2)
+        self.persisted = pts if near is None else pts[near]
+        ends = np.cumsum(np.array([len(x) for x, _ in clusters], dtype=np.int64))
+        keep = _structure_kernel(
+            pts, ends, np.zeros(0, dtype=np.bool_) if near is None else near, near is not None,
+            c.structure_link_m, c.structure_min_extent_m, c.static_share,
+        )  # fmt: skip
+        return pts[keep], pts
+
+    def update_python(
+        self,
+        t_s: float,
+        clusters: list[tuple[np.ndarray, np.ndarray]],
+        pose_odom: tuple[float, float, float],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`update` in Python and numpy, as it was before its per-cluster loops were
+        compiled (the reference tests/test_formation.py checks it against, bit for bit)."""
+        c = self.cfg
+        x0, y0, th = pose_odom
+        cs, sn = math.cos(th), math.sin(th)
+        parts = [np.column_stack([x, y]) for x, y in clusters]
+        pts = np.concatenate(parts) if parts else np.zeros((0, 2))
+        odom = np.column_stack([x0 + cs * pts[:, 0] - sn * pts[:, 1], y0 + sn * pts[:, 0] + cs * pts[:, 1]])
+        ref = None
+        for t_old, old in self.history:
+            if t_old <= t_s - c.static_after_s + 1e-9:
+                ref = old
         while len(self.history) > 1 and self.history[1][0] <= t_s - c.static_after_s + 1e-9:
             self.history.popleft()
         self.history.append((t_s, odom))
@@ -1107,6 +1145,67 @@ def _wide_groups(
         lo[g] = np.minimum(lo[g], a) if g in lo else a
         hi[g] = np.maximum(hi[g], b) if g in hi else b
     return [float(np.hypot(*(hi[g] - lo[g]))) >= min_extent_m for g in group]
+
+
+@njit(cache=True)
+def _structure_kernel(
+    pts: np.ndarray,
+    ends: np.ndarray,
+    near: np.ndarray,
+    have_near: bool,
+    link_m: float,
+    min_extent_m: float,
+    share: float,
+) -> np.ndarray:
+    """Which points (N, 2; the clusters' points one after another, cluster k ending at
+    ``ends[k]``) belong to clusters kept as structure: their piece is wide
+    (:func:`_wide_groups`) and, with ``have_near``, at least ``share`` of their points
+    persisted (``near``). The loops of :meth:`StaticReturns.update_python` compiled in their
+    arithmetic (CPython's ``math.hypot`` for the links, the C library's for numpy's
+    ``np.hypot`` of the extent)."""
+    n = len(ends)
+    starts = np.empty(n, dtype=np.int64)
+    starts[0] = 0
+    starts[1:] = ends[:-1]
+    wide = np.ones(n, dtype=np.bool_)
+    if min_extent_m > 0.0:
+        group = np.arange(n)
+        for i in range(n - 1):
+            j, k = starts[i + 1], ends[i] - 1
+            if hypot(pts[j, 0] - pts[k, 0], pts[j, 1] - pts[k, 1]) < link_m:
+                group[i + 1] = group[i]
+        k = ends[n - 1] - 1
+        if n > 1 and group[n - 1] != group[0] and hypot(pts[0, 0] - pts[k, 0], pts[0, 1] - pts[k, 1]) < link_m:
+            last = group[n - 1]
+            for i in range(n):
+                if group[i] == last:
+                    group[i] = group[0]
+        lo = np.full((n, 2), np.inf)
+        hi = np.full((n, 2), -np.inf)
+        for i in range(n):
+            g = group[i]
+            for p in range(starts[i], ends[i]):
+                for a in range(2):
+                    v = pts[p, a]
+                    if v < lo[g, a]:
+                        lo[g, a] = v
+                    if v > hi[g, a]:
+                        hi[g, a] = v
+        for i in range(n):
+            g = group[i]
+            wide[i] = math.hypot(hi[g, 0] - lo[g, 0], hi[g, 1] - lo[g, 1]) >= min_extent_m
+    keep = np.zeros(pts.shape[0], dtype=np.bool_)
+    for i in range(n):
+        if not wide[i]:
+            continue
+        if have_near:
+            count = 0
+            for p in range(starts[i], ends[i]):
+                count += near[p]
+            if count / (ends[i] - starts[i]) < share:
+                continue
+        keep[starts[i] : ends[i]] = True
+    return keep
 
 
 @njit(cache=True)

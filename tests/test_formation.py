@@ -1012,3 +1012,57 @@ def test_cut_off_behind_a_box_the_expert_goes_round_and_keeps_the_person():
     assert sup0.cutoffs == 0 and sup1.cutoffs >= 1
     assert not with_it.log.person_lost[-1] and with_it.metrics["collisions"] == 0
     assert len(with_it.log.person_lost) > 3 * len(without.log.person_lost)
+
+
+def test_compiled_static_returns_are_the_python_ones():
+    """``StaticReturns.update`` (its per-cluster loops compiled) against ``update_python`` (the
+    numpy code it replaced), bit for bit, over 300 sequences of 8 scans: walls broken into
+    clusters a link apart (and linked over a full turn's seam), boxes, passers-by, the robot
+    driving so that some returns persist and some do not, shares and extents that bite."""
+    from agents.formation import StaticReturns
+
+    rng = np.random.default_rng(41)
+    kept_some = dropped_some = 0
+    for k in range(300):
+        cfg = FormationConfig(
+            structure_min_extent_m=float(rng.choice([0.0, 0.8, 1.5, 3.0])),
+            static_share=float(rng.choice([0.2, 0.5, 0.9])),
+            structure_link_m=float(rng.choice([0.3, 0.7])),
+        )
+        fast, ref = StaticReturns(cfg), StaticReturns(cfg)
+        # The world's points: wall pieces, boxes and walkers (who move between scans).
+        pieces = []
+        for _ in range(int(rng.integers(0, 6))):
+            x0, y0, ang, length = *rng.uniform(-5, 5, 2), rng.uniform(-3, 3), rng.uniform(0.05, 4)
+            n = int(rng.integers(1, 25))
+            s = np.linspace(0.0, length, n)
+            pieces.append((x0 + s * math.cos(ang), y0 + s * math.sin(ang), rng.random() < 0.3))
+        pose = np.array([0.0, 0.0, 0.0])
+        for step in range(8):
+            t = 0.1 * step + (0.05 if k % 3 == 0 else 0.0)
+            clusters = []
+            for x, y, walker in pieces:
+                if walker:
+                    x, y = x + 0.8 * t, y - 0.3 * t
+                c, s_ = math.cos(pose[2]), math.sin(pose[2])
+                dx, dy = x - pose[0], y - pose[1]
+                bx, by = c * dx + s_ * dy, -s_ * dx + c * dy
+                if rng.random() < 0.3 and len(bx) > 3:  # a piece the beams break in two
+                    cut = int(rng.integers(1, len(bx) - 1))
+                    clusters += [(bx[:cut], by[:cut]), (bx[cut:], by[cut:])]
+                else:
+                    clusters.append((bx, by))
+            if len(clusters) > 1 and k % 5 == 0:  # the last and the first touch (a full turn)
+                clusters[-1] = (
+                    np.append(clusters[-1][0], clusters[0][0][0] + 0.1),
+                    np.append(clusters[-1][1], clusters[0][1][0]),
+                )
+            odom = (float(pose[0]), float(pose[1]), float(pose[2]))
+            got = fast.update(t, clusters, odom)
+            want = ref.update_python(t, clusters, odom)
+            for g, w in zip((*got, fast.persisted), (*want, ref.persisted)):
+                assert g.shape == w.shape and np.array_equal(g.view(np.int64), w.view(np.int64)), (k, step)
+            kept_some += len(got[0]) > 0
+            dropped_some += len(got[0]) < len(got[1])
+            pose += rng.normal(scale=[0.05, 0.05, 0.05])
+    assert kept_some > 300 and dropped_some > 300
