@@ -44,7 +44,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
+from accompany_gym.compiled import hypot
 from accompany_gym.config_base import ConfigBase
 from accompany_gym.observation import EmtmPose, EmtmStatus, OdomTwist, ScanPoints
 from accompany_gym.sensors.lidar import beam_angles
@@ -114,7 +116,7 @@ class ScanClusterer:
         self._last: list[ScanObstacle] = []
         #: The last clusters' returns: (x, y, valid beam indices, index groups), for
         #: :meth:`representatives` (references, nothing copied per call).
-        self._last_groups: tuple[np.ndarray, np.ndarray, np.ndarray, list[list[int]]] | None = None
+        self._last_groups: tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]] | None = None
 
     def __call__(
         self, ranges: np.ndarray, person_xy: tuple[float, float] | None
@@ -161,29 +163,14 @@ class ScanClusterer:
 
     def _groups(
         self, r: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray
-    ) -> tuple[np.ndarray, list[list[int]]]:
-        """Indices of the valid beams and the clusters as positions into them: a gap of more
-        than ``cluster_gap_m`` between neighbouring returns, or a missing beam, splits."""
-        idx = valid.nonzero()[0]
-        if len(idx) == 0:
-            return idx, []
-        px, py = x[idx], y[idx]
-        jump = np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) > self.gap
-        jump |= (idx[1:] - idx[:-1]) > 1
-        starts = np.concatenate([[0], jump.nonzero()[0] + 1])
-        ends = np.concatenate([starts[1:], [len(idx)]])
-        groups = [list(range(s, e)) for s, e in zip(starts, ends)]
-        # A full-circle scan: the last and first clusters may be one obstacle across the seam.
-        if (
-            self.full_circle
-            and len(groups) > 1
-            and idx[0] == 0
-            and idx[-1] == len(r) - 1
-            and math.hypot(px[0] - px[-1], py[0] - py[-1]) <= self.gap
-        ):
-            groups[0] = groups[-1] + groups[0]
-            groups.pop()
-        return idx, groups
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Indices of the valid beams and the clusters as positions into them (int arrays, in
+        scan order): a gap of more than ``cluster_gap_m`` between neighbouring returns, or a
+        missing beam, splits; on a full-circle scan the last and first clusters are one when
+        they meet across the seam (:func:`_groups_kernel`)."""
+        idx, order, bounds = _groups_kernel(x, y, valid, self.gap, self.full_circle)
+        b = bounds.tolist()
+        return idx, [order[b[i] : b[i + 1]] for i in range(len(b) - 1)]
 
     def representatives(self, spacing_m: float) -> list[tuple[float, float]]:
         """Points standing for the clusters of the last call (robot frame): each cluster's
@@ -222,7 +209,7 @@ class ScanClusterer:
 
     def _cluster_groups(
         self, r: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray
-    ) -> tuple[list[ScanObstacle], tuple[np.ndarray, np.ndarray, np.ndarray, list[list[int]]]]:
+    ) -> tuple[list[ScanObstacle], tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]]:
         """The clusters, and what locates each one's returns: (x, y, idx, groups)."""
         idx, groups = self._groups(r, x, y, valid)
         out = []
@@ -233,6 +220,49 @@ class ScanClusterer:
                 ScanObstacle(float(x[i]), float(y[i]), float(self.angles[i]), float(r[i]), len(g))
             )
         return out, (x, y, idx, groups)
+
+
+@njit(cache=True)
+def _groups_kernel(
+    x: np.ndarray, y: np.ndarray, valid: np.ndarray, gap: float, full_circle: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The valid beams ``idx`` and their clusters, as positions into ``idx``: cluster ``i`` is
+    ``order[bounds[i]:bounds[i + 1]]``. Neighbouring returns split where their distance
+    exceeds ``gap`` (the C library's ``hypot``, as ``np.hypot``) or a beam is missing; on a
+    full circle the last cluster joins the first (its returns first) when their ends lie
+    within ``gap`` across the seam (CPython's ``math.hypot``), as the numpy code before
+    did (tests/test_controllers.py checks the clusters against it)."""
+    idx = np.flatnonzero(valid)
+    n = len(idx)
+    order = np.arange(n)
+    if n == 0:
+        return idx, order, np.zeros(1, dtype=np.int64)
+    px = x[idx]
+    py = y[idx]
+    starts = [0]
+    for k in range(n - 1):
+        if math.hypot(px[k + 1] - px[k], py[k + 1] - py[k]) > gap or idx[k + 1] - idx[k] > 1:
+            starts.append(k + 1)
+    g = len(starts)
+    bounds = np.empty(g + 1, dtype=np.int64)
+    for i in range(g):
+        bounds[i] = starts[i]
+    bounds[g] = n
+    if (
+        full_circle
+        and g > 1
+        and idx[0] == 0
+        and idx[-1] == len(valid) - 1
+        and hypot(px[0] - px[-1], py[0] - py[-1]) <= gap
+    ):
+        last = starts[g - 1]
+        shift = n - last
+        order = np.concatenate((np.arange(last, n), np.arange(0, last)))
+        bounds = np.empty(g, dtype=np.int64)
+        bounds[0] = 0
+        for i in range(1, g):
+            bounds[i] = starts[i] + shift
+    return idx, order, bounds
 
 
 def scan_obstacles(

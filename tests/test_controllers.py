@@ -387,3 +387,64 @@ def test_the_policy_registry_takes_new_names_and_refuses_taken_ones():
         from agents import _REGISTRY
 
         del _REGISTRY["test-slow-pursuit"], POLICIES["test-slow-pursuit"]
+
+
+def _groups_numpy(clusterer, r, x, y, valid):
+    """``ScanClusterer._groups`` as it was in numpy (the reference of its compiled kernel)."""
+    idx = valid.nonzero()[0]
+    if len(idx) == 0:
+        return idx, []
+    px, py = x[idx], y[idx]
+    jump = np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) > clusterer.gap
+    jump |= (idx[1:] - idx[:-1]) > 1
+    starts = np.concatenate([[0], jump.nonzero()[0] + 1])
+    ends = np.concatenate([starts[1:], [len(idx)]])
+    groups = [list(range(s, e)) for s, e in zip(starts, ends)]
+    if (
+        clusterer.full_circle
+        and len(groups) > 1
+        and idx[0] == 0
+        and idx[-1] == len(r) - 1
+        and math.hypot(px[0] - px[-1], py[0] - py[-1]) <= clusterer.gap
+    ):
+        groups[0] = groups[-1] + groups[0]
+        groups.pop()
+    return idx, groups
+
+
+@pytest.mark.parametrize("fan", ["full", "front"])
+def test_compiled_scan_clusters_are_the_numpy_ones(fan):
+    """The clusters of ``ScanClusterer`` (their split compiled) against the numpy code it
+    replaced, index for index, on 500 random scans of discs and walls: a full turn (clusters
+    over its seam, a scan with every beam a return) or a front fan, the person's returns
+    excluded; and the clusters' nearest points (``__call__``) follow from them."""
+    from accompany_gym.config import LidarConfig
+    from accompany_gym.sensors.lidar import RayCaster, beam_angles
+    from agents.avoidance import ScanClusterer
+
+    lidar = LidarConfig(num_beams=360, max_range_m=8.0)
+    angles = beam_angles(lidar) if fan == "full" else beam_angles(lidar)[90:270]
+    caster = RayCaster(angles, lidar.max_range_m)
+    rng = np.random.default_rng(51 if fan == "full" else 52)
+    seams = 0
+    for k in range(500):
+        discs = rng.uniform([-5, -5, 0.05], [5, 5, 0.6], size=(int(rng.integers(0, 10)), 3))
+        if fan == "full" and k % 3 == 0:
+            discs = np.vstack([discs, [-rng.uniform(0.6, 3.0), 0.0, 0.4]])  # over the seam
+        walls = rng.uniform(-6, 6, size=(int(rng.integers(0, 3)), 4))
+        if k % 50 == 0:  # a closed room: every beam a return
+            walls = np.array([[-3, -3, 3, -3], [3, -3, 3, 3], [3, 3, -3, 3], [-3, 3, -3, -3.0]])
+        ranges = caster.cast((0.0, 0.0, 0.0), discs[:, :2].copy(), discs[:, 2].copy(), walls)
+        ranges = np.minimum(ranges, lidar.max_range_m).astype(np.float32)
+        cl = ScanClusterer(angles, lidar.max_range_m, 0.55, float(rng.choice([0.2, 0.3, 0.5])))
+        person = None if k % 4 == 0 else (float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2)))
+        r = np.asarray(ranges, dtype=np.float64)
+        x, y, valid = cl._points(r, person)
+        idx, groups = cl._groups(r, x, y, valid)
+        idx0, groups0 = _groups_numpy(cl, r, x, y, valid)
+        assert np.array_equal(idx, idx0)
+        assert [g.tolist() for g in groups] == groups0, k
+        seams += any(g[0] > g[-1] for g in groups0 if len(g) > 1)
+        obstacles = cl(ranges, person)
+        assert [o.n_returns for o in obstacles] == [len(g) for g in groups0]
+    assert fan == "front" or seams > 50
