@@ -1049,21 +1049,14 @@ class StaticReturns:
         self.history.clear()
         self.persisted = np.zeros((0, 2))
 
-    def update(
-        self,
-        t_s: float,
-        clusters: list[tuple[np.ndarray, np.ndarray]],
-        pose_odom: tuple[float, float, float],
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _remember(
+        self, t_s: float, pts: np.ndarray, pose_odom: tuple[float, float, float]
+    ) -> np.ndarray | None:
+        """Keeps this scan's points (robot frame) in the odometry frame and sets
+        :attr:`persisted`; returns which points persisted (None: no scan old enough yet)."""
         c = self.cfg
         x0, y0, th = pose_odom
         cs, sn = math.cos(th), math.sin(th)
-        if clusters:
-            pts = np.column_stack(
-                [np.concatenate([x for x, _ in clusters]), np.concatenate([y for _, y in clusters])]
-            )
-        else:
-            pts = np.zeros((0, 2))
         odom = np.column_stack([x0 + cs * pts[:, 0] - sn * pts[:, 1], y0 + sn * pts[:, 0] + cs * pts[:, 1]])
         ref = None
         for t_old, old in self.history:  # oldest first: the newest one old enough
@@ -1073,11 +1066,26 @@ class StaticReturns:
         while len(self.history) > 1 and self.history[1][0] <= t_s - c.static_after_s + 1e-9:
             self.history.popleft()
         self.history.append((t_s, odom))
-        if not clusters:
-            self.persisted = pts
-            return pts, pts
-        near = None if ref is None else _has_neighbour(odom, ref, c.static_radius_m**2)
+        near = None if ref is None or not len(pts) else _has_neighbour(odom, ref, c.static_radius_m**2)
         self.persisted = pts if near is None else pts[near]
+        return near
+
+    def update(
+        self,
+        t_s: float,
+        clusters: list[tuple[np.ndarray, np.ndarray]],
+        pose_odom: tuple[float, float, float],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        c = self.cfg
+        if clusters:
+            pts = np.column_stack(
+                [np.concatenate([x for x, _ in clusters]), np.concatenate([y for _, y in clusters])]
+            )
+        else:
+            pts = np.zeros((0, 2))
+        near = self._remember(t_s, pts, pose_odom)
+        if not clusters:
+            return pts, pts
         ends = np.cumsum(np.array([len(x) for x, _ in clusters], dtype=np.int64))
         keep = _structure_kernel(
             pts, ends, np.zeros(0, dtype=np.bool_) if near is None else near, near is not None,
@@ -1094,23 +1102,11 @@ class StaticReturns:
         """:meth:`update` in Python and numpy, as it was before its per-cluster loops were
         compiled (the reference tests/test_formation.py checks it against, bit for bit)."""
         c = self.cfg
-        x0, y0, th = pose_odom
-        cs, sn = math.cos(th), math.sin(th)
         parts = [np.column_stack([x, y]) for x, y in clusters]
         pts = np.concatenate(parts) if parts else np.zeros((0, 2))
-        odom = np.column_stack([x0 + cs * pts[:, 0] - sn * pts[:, 1], y0 + sn * pts[:, 0] + cs * pts[:, 1]])
-        ref = None
-        for t_old, old in self.history:
-            if t_old <= t_s - c.static_after_s + 1e-9:
-                ref = old
-        while len(self.history) > 1 and self.history[1][0] <= t_s - c.static_after_s + 1e-9:
-            self.history.popleft()
-        self.history.append((t_s, odom))
+        near = self._remember(t_s, pts, pose_odom)
         if not parts:
-            self.persisted = pts
             return pts, pts
-        near = None if ref is None else _has_neighbour(odom, ref, c.static_radius_m**2)
-        self.persisted = pts if near is None else pts[near]
         wide = _wide_groups(parts, c.structure_link_m, c.structure_min_extent_m)
         keep = np.zeros(len(pts), dtype=bool)
         start = 0
