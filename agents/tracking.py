@@ -37,7 +37,7 @@ from accompany_gym.compiled import fma, hypot, py_clamp, py_max
 from accompany_gym.config_base import ConfigBase, ConfigError, _at_most, _positive
 from accompany_gym.geometry import body_to_world, world_to_body
 from accompany_gym.observation import ScanPoints
-from agents.avoidance import ScanClusterer
+from agents.avoidance import ScanClusterer, _groups_kernel
 
 
 @dataclass(frozen=True)
@@ -385,38 +385,18 @@ def _detections_kernel(
     max_radius: float,
 ) -> np.ndarray:
     """The detections of one scan, (N, 3) rows (x, y, radius) in the robot frame, in the
-    order of the clusters (:meth:`agents.avoidance.ScanClusterer.segments`, with the first and
-    last merged across a full circle's seam): the per-cluster loop of
+    order of the clusters (:func:`agents.avoidance._groups_kernel`, the split every
+    ``ScanClusterer`` uses): the per-cluster loop of
     ``MultiTargetTracker.detect`` compiled, in its arithmetic (CPython's ``math.hypot`` for
     the chord and the seam, the C library's for numpy's ``np.hypot``, the builtins' min and
     max); tests/test_tracking.py checks it against that loop, bit for bit."""
-    idx = np.flatnonzero(valid)
-    n = len(idx)
-    out = np.empty((0, 3))
-    if n == 0:
-        return out
+    idx, order, bounds = _groups_kernel(x, y, valid, gap, full_circle)
     px = x[idx]
     py = y[idx]
-    # Cluster bounds (positions into idx): a gap wider than ``gap`` or a missing beam splits.
-    groups = []
-    s0 = 0
-    for k in range(n - 1):
-        if math.hypot(px[k + 1] - px[k], py[k + 1] - py[k]) > gap or idx[k + 1] - idx[k] > 1:
-            groups.append(np.arange(s0, k + 1))
-            s0 = k + 1
-    groups.append(np.arange(s0, n))
-    if (
-        full_circle
-        and len(groups) > 1
-        and idx[0] == 0
-        and idx[-1] == len(x) - 1
-        and hypot(px[0] - px[-1], py[0] - py[-1]) <= gap
-    ):
-        groups[0] = np.concatenate((groups[-1], groups[0]))
-        groups.pop()
-    out = np.empty((len(groups), 3))
+    out = np.empty((len(bounds) - 1, 3))
     m = 0
-    for g in groups:
+    for i in range(len(bounds) - 1):
+        g = order[bounds[i] : bounds[i + 1]]
         gx = px[g]
         gy = py[g]
         width = hypot(gx[-1] - gx[0], gy[-1] - gy[0])
