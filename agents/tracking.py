@@ -388,7 +388,7 @@ def _detections_kernel(
     order of the clusters (:func:`agents.avoidance._groups_kernel`, the split every
     ``ScanClusterer`` uses): the per-cluster loop of
     ``MultiTargetTracker.detect`` compiled, in its arithmetic (CPython's ``math.hypot`` for
-    the chord and the seam, the C library's for numpy's ``np.hypot``, the builtins' min and
+    the chord, the C library's for numpy's ``np.hypot`` to the sensor, the builtins' min and
     max); tests/test_tracking.py checks it against that loop, bit for bit."""
     idx, order, bounds = _groups_kernel(x, y, valid, gap, full_circle)
     px = x[idx]
