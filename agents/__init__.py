@@ -125,13 +125,18 @@ def _safety_config(name: str) -> Any:
     (steeper than 45 degrees), at their velocity, with no growth: among people walking the
     other way or the same way, predicting them (or growing their radius) made the plan hang
     back from walkers who step aside anyway, while a mover crossing the pair's path is what
-    braking cannot escape (docs/experiments.md, "Predicting the movers that cross")."""
+    braking cannot escape (docs/experiments.md, "Predicting the movers that cross"). Past a
+    point of an obstacle its rows keep the plan off a disc round it, not off the line along
+    the heading (``round_past``: a plan that has passed a pillar may curve back to the slot;
+    docs/experiments.md, "Passing a pillar")."""
     from agents.mpc.safety import SafetyConfig
 
     if name == "mpc-track":
         return SafetyConfig(predict_motion=True)
     if name == "mpc-adaptive":
-        return SafetyConfig(predict_motion=True, uncertainty_sigmas=0.0, predict_crossing_deg=45.0)
+        return SafetyConfig(
+            predict_motion=True, uncertainty_sigmas=0.0, predict_crossing_deg=45.0, round_past=True
+        )
     return SafetyConfig()
 
 

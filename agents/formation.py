@@ -67,7 +67,7 @@ from numba import njit
 
 from accompany_gym.compiled import hypot
 from accompany_gym.config_base import ConfigBase, ConfigError, _positive
-from accompany_gym.geometry import world_to_body, wrap_angle
+from accompany_gym.geometry import unicycle_step, world_to_body, wrap_angle
 from accompany_gym.observation import EmtmPose
 from agents.planning import min_dist2, min_dist2_each, plan_path, segment_clear, waypoint
 from agents.tracking import tracks_in_robot_frame
@@ -179,6 +179,13 @@ class FormationConfig(ConfigBase):
     #: Off: on 100 seeds of the bystander scenes it gave back 11 successes and lost 9 more
     #: people (docs/results.md ``scene-persist-100``); a person lost is the worse failure.
     cutoff_persisted_only: bool = False
+    #: The line must also be blocked from where the robot will be this long ahead (straight
+    #: on at its odometry's speed and turn rate) to where the slot will be (the person walked
+    #: on at their velocity) [s], while the robot drives at least half the person's speed: a
+    #: robot driving past a pillar beside the person is not cut off by it, one held at a box
+    #: is (0: the line now only, the rule before 2026-12-24; docs/experiments.md, "Passing a
+    #: pillar").
+    cutoff_lookahead_s: float = 1.0
     #: Cut off, the robot steers along a path planned round every return
     #: (agents/planning.py) with this clearance beyond its radius [m], to the farthest point
     #: of it in a straight line within ``detour_reach_m`` [m].
@@ -237,7 +244,7 @@ class FormationConfig(ConfigBase):
             "fit_margin_m", "rejoin_clear_m", "follow_clearance_m", "structure_min_extent_m",
             "structure_link_m", "reacquire_s", "rejoin_follow_distance_m", "rejoin_turn_rate_radps",
             "rejoin_movers_s", "mover_min_speed_mps", "rejoin_step_out_m", "cutoff_after_s",
-            "cutoff_margin_m", "detour_clearance_m", "outer_switch_after_s",
+            "cutoff_margin_m", "detour_clearance_m", "outer_switch_after_s", "cutoff_lookahead_s",
         ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"FormationConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -448,8 +455,14 @@ CUTOFF_BEFORE_2026_12_22 = {"cutoff_after_s": 0.0}
 #: Nor the switch to the inner side when the outer slot is out of reach (2026-12-22).
 OUTER_BEFORE_2026_12_22 = {"outer_switch_after_s": 0.0}
 
+#: Nor the cut-off's look-ahead (2026-12-24).
+LOOKAHEAD_BEFORE_2026_12_24 = {"cutoff_lookahead_s": 0.0}
+
 #: Every formation field a bundle's stored formation may lack, as it behaved before it.
-FORMATION_BEFORE = {**REJOIN_BEFORE_2026_12_21, **CUTOFF_BEFORE_2026_12_22, **OUTER_BEFORE_2026_12_22}
+FORMATION_BEFORE = {
+    **REJOIN_BEFORE_2026_12_21, **CUTOFF_BEFORE_2026_12_22, **OUTER_BEFORE_2026_12_22,
+    **LOOKAHEAD_BEFORE_2026_12_24,
+}
 
 
 @dataclass(frozen=True)
@@ -539,6 +552,8 @@ class FormationSupervisor:
         self.events: list[tuple[int, str, float]] = []
         self._near: np.ndarray = np.zeros((0, 2))
         self._movers: np.ndarray | None = None
+        self._twist: tuple[float, float] | None = None
+        self._u_h: tuple[float, float] | None = None
         self._persisted: np.ndarray | None = None
         self._fitting_side = 0.0
 
@@ -551,6 +566,7 @@ class FormationSupervisor:
         near_xy: np.ndarray | None = None,
         movers: np.ndarray | None = None,
         persisted_xy: np.ndarray | None = None,
+        robot_twist: tuple[float, float] | None = None,
     ) -> FormationDecision:
         """One control step with the estimated ``zeta`` and person velocity ``u_h``; with the
         LiDAR's returns ``points_xy`` (N, 2) and the person's pose, both in the robot frame,
@@ -560,9 +576,12 @@ class FormationSupervisor:
         ``movers``: the LiDAR's tracks in the robot frame ((N, 6) rows of
         :func:`agents.tracking.tracks_in_robot_frame`), for ``rejoin_movers_s``.
         ``persisted_xy``: the returns that persisted (:attr:`StaticReturns.persisted`), for
-        ``cutoff_persisted_only`` (None: every return counts)."""
+        ``cutoff_persisted_only`` (None: every return counts). ``robot_twist``: the robot's
+        (v, w) from its odometry, for ``cutoff_lookahead_s`` (None: the line now only)."""
         c = self.cfg
         self._movers = movers
+        self._twist = robot_twist
+        self._u_h = u_h
         self._persisted = persisted_xy
         self.steps += 1
         v_h = abs(u_h[0])
@@ -721,6 +740,19 @@ class FormationSupervisor:
                 pts, (0.0, 0.0), self._slot_xy(person, self.alpha_d), self.clearance_m
             )
         )
+        if (
+            blocked
+            and c.cutoff_lookahead_s > 0.0
+            and self._twist is not None
+            and self._u_h is not None
+            and self._twist[0] >= 0.5 * abs(self._u_h[0])  # driving on, not held at it
+        ):
+            t = c.cutoff_lookahead_s
+            rx, ry, _ = unicycle_step(0.0, 0.0, 0.0, self._twist[0], self._twist[1], t)
+            ahead = unicycle_step(person[0], person[1], person[2], self._u_h[0], self._u_h[1], t)
+            blocked = not segment_clear(
+                pts, (rx, ry), self._slot_xy(ahead, self.alpha_d), self.clearance_m
+            )
         self._cut = self._cut + 1 if blocked else 0
         return self._cut >= self.cutoff_steps
 
@@ -1363,7 +1395,8 @@ class AdaptiveFormation:
             movers = tracks_in_robot_frame(tracks, t_s, robot_pose_odom) if tracks else None
         self._tracking = self._tracking and in_file
         decision = self.supervisor.update(
-            zeta, u_h, room_points, room_person, near, movers, persisted
+            zeta, u_h, room_points, room_person, near, movers, persisted,
+            (float(obs["odom_twist"][0]), float(obs["odom_twist"][1])) if "odom_twist" in obs else None,
         )
 
         restart = self._follow(decision.alpha_d_rad, zeta[1])

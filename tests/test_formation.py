@@ -994,24 +994,57 @@ def test_to_a_waypoint_it_drives_the_clear_arc_turns_on_the_spot_or_backs_off():
 
 def test_cut_off_behind_a_box_the_expert_goes_round_and_keeps_the_person():
     """SideBySide-v0 seed 1043: the person walks past a box on the far side; the robot,
-    beside them, ends up with the box between it and its slot. Without the cut-off the MPC
+    beside them, ends up with the box between it and its slot. Without the cut-off (and
+    with its safety rows along the heading past the box, as before 2026-12-24) the MPC
     presses against the box (the braking shield holding it) until the person is lost, 10 s
-    in; with it the robot plans its way round (agents/planning.py) and walks on with them."""
+    in; with it the robot plans its way round (agents/planning.py) and walks on with them.
+    The cut-off still fires with its look-ahead: the robot is held at the box, not driving
+    past it. The disc rows past a point (``round_past``) alone also get it round here."""
+    import dataclasses
+
+    from agents import _safety_config
     from agents.base import ControllerSpec
     from agents.formation import FormationSupervisor
     from eval.common import rollout
 
-    def run(cfg: FormationConfig):
+    def run(cfg: FormationConfig, round_past: bool):
         spec = ControllerSpec.from_env(gym.make("SideBySide-v0"))
         sup = FormationSupervisor(cfg, spec.rho_d_m, spec.alpha_d_rad, spec.ctrl_dt_s, spec.robot_radius_m)
-        return rollout("SideBySide-v0", "mpc-adaptive", 1043, None, {"supervisor": sup}), sup
+        safety = dataclasses.replace(_safety_config("mpc-adaptive"), round_past=round_past)
+        kw = {"supervisor": sup, "safety": safety}
+        return rollout("SideBySide-v0", "mpc-adaptive", 1043, None, kw), sup
 
-    without, sup0 = run(FormationConfig(cutoff_after_s=0.0))
+    without, sup0 = run(FormationConfig(cutoff_after_s=0.0), False)
     assert without.log.person_lost[-1] and len(without.log.person_lost) < 12 * 30
-    with_it, sup1 = run(FormationConfig())
+    with_it, sup1 = run(FormationConfig(), True)  # the expert as shipped
     assert sup0.cutoffs == 0 and sup1.cutoffs >= 1
     assert not with_it.log.person_lost[-1] and with_it.metrics["collisions"] == 0
     assert len(with_it.log.person_lost) > 3 * len(without.log.person_lost)
+    rows_only, _ = run(FormationConfig(cutoff_after_s=0.0), True)
+    assert not rows_only.log.person_lost[-1] and rows_only.metrics["collisions"] == 0
+
+
+def test_the_cut_off_looks_ahead_only_for_a_robot_driving_on():
+    """cutoff_lookahead_s: a box beside the robot on the line to its slot now, but clear of
+    the line from where the robot will be (driving on at its odometry's speed) to where the
+    slot will be, does not cut it off; the same box cuts off a robot held still (slower than
+    half the person's speed), a wall along the whole way cuts off a driving robot too, and
+    without the look-ahead (0) or without the robot's twist the line now decides."""
+    person = (0.0, -1.6, 0.0)  # the robot at the origin, 1.6 m on the person's left
+    box = np.column_stack([np.linspace(-0.3, 0.3, 13), np.full(13, -0.3)])  # on the line now
+    wall = np.column_stack([np.linspace(-0.3, 2.5, 57), np.full(57, -0.3)])
+    none = np.zeros((0, 2))
+    for kw, pts, twist, cut in (
+        ({}, box, (1.0, 0.0), False),  # driving past it
+        ({}, box, (0.3, 0.0), True),  # held at it
+        ({}, wall, (1.0, 0.0), True),  # blocked all along
+        ({"cutoff_lookahead_s": 0.0}, box, (1.0, 0.0), True),
+        ({}, box, None, True),
+    ):
+        s = _sup(**kw)
+        for _ in range(3 * s.cutoff_steps):
+            s.update((1.6, HALF_PI, 0.0), (1.0, 0.0), none, person, near_xy=pts, robot_twist=twist)
+        assert (s.cutoffs > 0) == cut and s.cut_off == cut, (kw, len(pts), twist)
 
 
 def test_compiled_static_returns_are_the_python_ones():

@@ -139,6 +139,55 @@ def test_lane_behind_row_keeps_the_robot_ahead_of_a_passed_obstacle():
     assert lo_far == -np.inf and lo_off == -np.inf
 
 
+def test_round_past_keeps_a_plan_past_a_point_off_a_disc_round_it():
+    """``round_past``: at a step where the nominal position has passed an obstacle's point
+    (beside it, the point behind along the heading) on the side asked for, the row is
+    n . (x(dU) - q) >= r with n the unit vector from q to the nominal position (checked
+    against finite differences), so the bound is r - |x0 - q| at dU0; a point still ahead
+    keeps the row along the heading; without the option every beside row is along the
+    heading."""
+    import dataclasses
+
+    u_h = (1.0, 0.2)
+    tau, d, n_c, op, theta, f, zeta_now, cfg, _, person0, du0 = _problem(u_h, 0.3)
+    e0 = (theta @ du0 + f)[27:30]
+    x0 = _axle(op.zeta_op, e0, person0, u_h, 10, tau, d)
+    _hx, _hy, hyaw = unicycle_step(*person0, u_h[0], u_h[1], 10 * tau)
+    th_r = hyaw - (op.zeta_op[2] + e0[2])
+    t = np.array([math.cos(th_r), math.sin(th_r)])
+    left = np.array([-t[1], t[0]])
+    r_safe = 0.25 + cfg.margin_m
+
+    def row(round_past, q):
+        c = dataclasses.replace(cfg, round_past=round_past)
+        rows = SafetyRows(c, 20, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
+        g_rows, lo, _ = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [tuple(q)], du0)
+        return g_rows[1], lo[1]
+
+    def grad(n):
+        eps, num = 1e-6, np.zeros(2 * n_c)
+        for j in range(2 * n_c):
+            e_j = np.zeros(2 * n_c)
+            e_j[j] = eps
+            xp = _axle(op.zeta_op, (theta @ e_j + f)[27:30], person0, u_h, 10, tau, d)
+            xm = _axle(op.zeta_op, (theta @ -e_j + f)[27:30], person0, u_h, 10, tau, d)
+            num[j] = n @ (xp - xm) / (2 * eps)
+        return num
+
+    q_past = x0 - 0.2 * t - 0.4 * left  # passed, on the robot's right (the side asked: left)
+    coeff, lo = row(True, q_past)
+    n = (x0 - q_past) / np.linalg.norm(x0 - q_past)
+    assert np.allclose(coeff, grad(n), atol=1e-6) and np.any(coeff != 0)
+    assert lo == pytest.approx(r_safe - np.linalg.norm(x0 - q_past), abs=1e-12)
+    coeff_line, lo_line = row(False, q_past)
+    assert np.allclose(coeff_line, grad(left), atol=1e-6)
+    assert lo_line == pytest.approx(r_safe - 0.4, abs=1e-12) and lo_line > lo
+    # A point still ahead: along the heading with or without the option.
+    q_ahead = x0 + 0.2 * t - 0.4 * left
+    assert np.array_equal(row(True, q_ahead)[0], row(False, q_ahead)[0])
+    assert row(True, q_ahead)[1] == row(False, q_ahead)[1]
+
+
 def test_a_moving_obstacle_constrains_where_it_will_be_with_a_growing_radius():
     """With ``motion`` an obstacle at q moving at v gives, at check step i, the rows of a
     static obstacle at q + v t_i (the prediction), its safety radius grown by
@@ -393,6 +442,9 @@ def _rows_python(sr, theta, f, zeta_op, zeta_now, u_h, obs, vel, du0):
                     ):
                         side = sr.s
                     nx, ny = side * lx, side * ly
+                    if cfg.round_past and along < 0.0 and side * lat > 0.0:
+                        dist = math.hypot(px - qx, py - qy)
+                        nx, ny = (px - qx) / dist, (py - qy) / dist
                     coeff = nx * jt[0] + ny * jt[1]
                     rows[k] = coeff
                     need = r_safe
@@ -407,18 +459,19 @@ def _rows_python(sr, theta, f, zeta_op, zeta_now, u_h, obs, vel, du0):
 @pytest.mark.skipif(
     not blas_like_haswell(), reason="numpy's BLAS here is not OpenBLAS's Haswell kernels"
 )
-@pytest.mark.parametrize("variant", ["static", "moving", "recover", "no obstacles"])
+@pytest.mark.parametrize("variant", ["static", "moving", "recover", "round past", "no obstacles"])
 def test_the_compiled_rows_are_the_python_rows_bit_for_bit(variant):
     """Random problems (the expert's 40-step horizon and 10 control steps) with obstacles
     scattered round the predicted path, static, moving with an uncertainty, or with the
-    recovery rate, against the rows computed in plain Python and numpy: the same rows and
-    bounds to the bit (the compiled loop reproduces numpy's products as they round here)."""
+    recovery rate, or with the disc rows past a point, against the rows computed in plain
+    Python and numpy: the same rows and bounds to the bit (the compiled loop reproduces numpy's products as they round here)."""
     rng = np.random.default_rng(len(variant))
     tau, d, n_p, n_c = 1 / 30, 0.2, 40, 10
     cfg = SafetyConfig(
         check_steps=(1, 3, 5, 10, 15, 20, 30, 40), max_obstacles=6,
         recover_rate_mps=0.5 if variant == "recover" else 0.0,
         uncertainty_sigmas=2.0 if variant == "moving" else 0.0,
+        round_past=variant == "round past",
     )  # fmt: skip
     built = behind_or_beside = 0
     for _ in range(150):

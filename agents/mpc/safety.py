@@ -76,6 +76,13 @@ class SafetyConfig(ConfigBase):
     #: as its outline: the nearest return plus returns along the cluster this far apart and
     #: its ends (``ScanClusterer.representatives``); ``max_obstacles`` nearest points count.
     outline_spacing_m: float = 0.0
+    #: At a step where the nominal plan has already passed an obstacle's point (beside it,
+    #: but ahead of it along the heading) on the side the row asks for, the row keeps the
+    #: robot off a disc round the point (its normal from the point to the nominal position)
+    #: instead of off the line along the heading: a robot past a pillar may curve back
+    #: towards the person. With the line, a slow nominal kept every step beside the pillar
+    #: and the plan crept along it while the person walked on.
+    round_past: bool = False
 
     def __post_init__(self) -> None:
         for name in ("recover_rate_mps", "outline_spacing_m"):  # 0: off
@@ -171,7 +178,7 @@ class SafetyRows:
             np.array(vel, dtype=np.float64).reshape(-1, 3), du0, self._steps, self.tau,
             self.d, self.s, self.r_person, self.r_robot, cfg.rho_min_m, cfg.max_obstacles,
             self.r_robot + cfg.margin_m, cfg.uncertainty_sigmas, cfg.max_inflation_m,
-            cfg.alongside_m, cfg.squeeze_margin_m, cfg.recover_rate_mps, rows, lo,
+            cfg.alongside_m, cfg.squeeze_margin_m, cfg.recover_rate_mps, cfg.round_past, rows, lo,
         )  # fmt: skip
         return rows, lo, np.full(self.n_rows, np.inf)
 
@@ -201,6 +208,7 @@ def _rows_kernel(
     alongside: float,
     squeeze: float,
     recover: float,
+    round_past: bool,
     rows: np.ndarray,
     lo: np.ndarray,
 ) -> None:
@@ -272,6 +280,10 @@ def _rows_kernel(
                         if gap < 2 * r_robot + squeeze:
                             side = s_side
                     nx, ny = side * lx, side * ly
+                    if round_past and along < 0.0 and side * lat > 0.0:
+                        # Past the point on this side: off the disc round it.
+                        dist = hypot(px - qx, py - qy)
+                        nx, ny = (px - qx) / dist, (py - qy) / dist
                     for c in range(n):
                         coeff[c] = nx * jt[0, c] + ny * jt[1, c]
                         rows[k, c] = coeff[c]
