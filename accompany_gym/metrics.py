@@ -172,6 +172,18 @@ def episode_metrics(
     }
 
 
+def chosen_formation(
+    a: dict[str, np.ndarray],
+    rho_d: float,
+    d: float | None,
+    tol: tuple[float, float, float] | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per step of an episode's arrays (:meth:`EpisodeLog.arrays`): the desired zeta (T, 3)
+    and whether the robot was in formation (T,), against the side the controller chose (the
+    figures ``in_formation_chosen`` and ``rmse_alpha_chosen_rad`` average these)."""
+    return _chosen_formation(a, rho_d, d, tol)
+
+
 def _chosen_formation(
     a: dict[str, np.ndarray],
     rho_d: float,
