@@ -680,9 +680,7 @@ def moving_track_at_points(
     deviation, (vx, vy, std), of the nearest track predicted to ``t_s`` (constant velocity) whose
     centre lies within its radius + ``match_m`` of the point and which moves faster than
     ``min_speed_mps`` and crosses the robot's heading (``|vy| >= crossing_slope |vx|``); zeros
-    where none does; and a fourth column, 1 where that nearest track moves faster than
-    ``min_speed_mps`` whether it crosses or not (the point is a mover's), else 0. (N, 4). The
-    tracks run in the frame of ``robot_pose`` (odometry)."""
+    where none does. (N, 3). The tracks run in the frame of ``robot_pose`` (odometry)."""
     n = len(tracks)
     where = np.empty((n, 7))
     for k, tr in enumerate(tracks):
@@ -707,7 +705,7 @@ def _match_kernel(
     """:func:`moving_track_at_points` compiled (``where``: per track its predicted x, y, the
     matching reach, its speed, vx, vy (tracking frame) and velocity std), in the arithmetic of
     the Python loop it replaced (tests/test_tracking.py checks it, bit for bit)."""
-    out = np.zeros((pts.shape[0], 4))
+    out = np.zeros((pts.shape[0], 3))
     px, py, yaw = pose
     for p in range(pts.shape[0]):
         wx, wy = body_to_world(pts[p, 0], pts[p, 1], px, py, yaw)
@@ -720,7 +718,6 @@ def _match_kernel(
                 best_d = dist
         if best < 0 or where[best, 3] < min_speed:
             continue
-        out[p, 3] = 1.0
         vx, vy = world_to_body(where[best, 4], where[best, 5], 0.0, 0.0, yaw)
         if abs(vy) < slope * abs(vx):
             continue

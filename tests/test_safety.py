@@ -144,8 +144,8 @@ def test_round_past_keeps_a_plan_past_a_point_off_a_disc_round_it():
     (beside it, the point behind along the heading) on the side asked for, the row is
     n . (x(dU) - q) >= r with n the unit vector from q to the nominal position (checked
     against finite differences), so the bound is r - |x0 - q| at dU0; a point still ahead
-    keeps the row along the heading, and so does a point of a moving track; without the
-    option every beside row is along the heading."""
+    keeps the row along the heading; without the option every beside row is along the
+    heading."""
     import dataclasses
 
     u_h = (1.0, 0.2)
@@ -182,14 +182,6 @@ def test_round_past_keeps_a_plan_past_a_point_off_a_disc_round_it():
     coeff_line, lo_line = row(False, q_past)
     assert np.allclose(coeff_line, grad(left), atol=1e-6)
     assert lo_line == pytest.approx(r_safe - 0.4, abs=1e-12) and lo_line > lo
-    # A mover's point (flagged, no velocity: along the heading) keeps the line.
-    c = dataclasses.replace(cfg, round_past=True)
-    rows = SafetyRows(c, 20, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
-    g_m, lo_m, _ = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [tuple(q_past)], du0,
-                              [(0.0, 0.0, 0.0, 1.0)])
-    assert np.array_equal(g_m[1], coeff_line) and lo_m[1] == lo_line
-    with pytest.raises(ValueError, match="motion's entries"):
-        rows.build(theta, f, op.zeta_op, zeta_now, u_h, [tuple(q_past)], du0, [(0.0, 0.0)])
     # A point still ahead: along the heading with or without the option.
     q_ahead = x0 + 0.2 * t - 0.4 * left
     assert np.array_equal(row(True, q_ahead)[0], row(False, q_ahead)[0])
@@ -357,8 +349,7 @@ def test_the_scene_expert_predicts_only_movers_crossing_its_heading(crossing_deg
             assert tuple(m[:2]) == pytest.approx(want, abs=1e-12), (p, h)
             assert m[2] == 0.05
         else:
-            assert tuple(m[:3]) == (0.0, 0.0, 0.0), (p, h)
-        assert m[3] == 1.0  # every one a mover's point
+            assert tuple(m) == (0.0, 0.0, 0.0), (p, h)
 
 
 def _first_contact(seed, steps, **policy_kwargs):
@@ -395,7 +386,7 @@ def test_the_scene_expert_lets_a_disc_crossing_its_path_go_by():
     assert _first_contact(1034, 600) is None
 
 
-def _rows_python(sr, theta, f, zeta_op, zeta_now, u_h, obs, vel, du0, mover=None):
+def _rows_python(sr, theta, f, zeta_op, zeta_now, u_h, obs, vel, du0):
     """The rows as :meth:`SafetyRows.build` computed them in plain Python and numpy before its
     loop was compiled (``obs``, ``vel``: the obstacles in use, nearest first): the reference
     the compiled rows must reproduce bit for bit."""
@@ -451,8 +442,7 @@ def _rows_python(sr, theta, f, zeta_op, zeta_now, u_h, obs, vel, du0, mover=None
                     ):
                         side = sr.s
                     nx, ny = side * lx, side * ly
-                    is_mover = vx or vy or sv or (mover is not None and mover[j])
-                    if cfg.round_past and not is_mover and along < 0.0 and side * lat > 0.0:
+                    if cfg.round_past and along < 0.0 and side * lat > 0.0:
                         dist = math.hypot(px - qx, py - qy)
                         nx, ny = (px - qx) / dist, (py - qy) / dist
                     coeff = nx * jt[0] + ny * jt[1]
@@ -501,15 +491,11 @@ def test_the_compiled_rows_are_the_python_rows_bit_for_bit(variant):
             else (0.0, 0.0, 0.0)
             for _ in range(m)
         ]  # fmt: skip
-        # With the disc rows: some points a mover's along the heading (no velocity, flagged).
-        flags = [float(rng.random() < 0.3) for _ in range(m)]
-        motion = [(*v, fl) for v, fl in zip(vel, flags)] if variant == "round past" else vel
-        got = sr.build(theta, f, op.zeta_op, zeta_now, u_h, obs, du0, motion)
+        got = sr.build(theta, f, op.zeta_op, zeta_now, u_h, obs, du0, vel)
         order = sorted(range(m), key=lambda j: math.hypot(*obs[j]))
         order = [j for j in order if math.hypot(*obs[j]) < cfg.consider_within_m][: cfg.max_obstacles]
         ref = _rows_python(sr, theta, f, op.zeta_op, zeta_now, u_h, [obs[j] for j in order],
-                           [vel[j] for j in order], du0,
-                           [flags[j] for j in order] if variant == "round past" else None)
+                           [vel[j] for j in order], du0)
         assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
         built += 1
         behind_or_beside += int(np.isfinite(ref[1]).sum() - len(sr.steps))

@@ -255,13 +255,13 @@ def test_coasting_script_compares_the_prediction_with_the_truth(capsys):
 def test_pillar_script_judges_the_passage_of_one_pillar():
     """eval.pillar on the pillar straight on the robot's path, one seed: the expert keeps
     clear of it and, with its rows round the point it has passed and the cut-off's look-ahead,
-    is in formation for part of the passage and never stops (measured, 2026-12-24: 46 % of
-    the window, lowest speed 0.45 m/s; before both, 29 % and a standstill, 0.00 m/s)."""
+    is in formation for part of the passage and never stops (measured, 2026-12-24: 58 % of
+    the window, lowest speed 0.61 m/s; before both, 29 % and a standstill, 0.00 m/s)."""
     from eval import pillar
 
     res = pillar.main(["--policies", "mpc-adaptive", "--offsets", "0.0", "--seeds", "1",
                        "--workers", "1"])
     m = res["mpc-adaptive/+0.0"]
     assert m["collided"] == 0 and m["min_clearance_m"] > 0.05
-    assert 0.35 < m["in_formation"] < 1.0 and m["min_speed_mps"] > 0.2
+    assert 0.4 < m["in_formation"] < 1.0 and m["min_speed_mps"] > 0.3
     assert res["mpc-adaptive/all"]["in_formation"] == m["in_formation"]

@@ -407,25 +407,24 @@ def _motion_loop(points, pose, tracks, t_s, match_m, min_speed, slope):
             if dist < reach and dist < best_d:
                 best, best_d = tr, dist
         if best is None or math.hypot(*best.velocity) < min_speed:
-            out.append((0.0, 0.0, 0.0, 0.0))
+            out.append((0.0, 0.0, 0.0))
             continue
         vx, vy = world_to_body(*best.velocity, 0.0, 0.0, pose[2])
         if abs(vy) < slope * abs(vx):
-            out.append((0.0, 0.0, 0.0, 1.0))  # a mover's point, along the heading
+            out.append((0.0, 0.0, 0.0))
             continue
-        out.append((vx, vy, best.velocity_std_mps, 1.0))
-    return np.array(out, dtype=np.float64).reshape(-1, 4)
+        out.append((vx, vy, best.velocity_std_mps))
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
 
 
 def test_moving_tracks_at_points_is_the_per_point_loop():
     """``moving_track_at_points`` (compiled) against the Python loop it replaced, bit for bit, on
     1,500 random scenes: points near and far from 0-8 tracks (some overlapping, so the nearest
-    must win; some slow, some along the heading), slopes 0 and tan 45 degrees; the fourth
-    column flags every point of a moving track, predicted or not."""
+    must win; some slow, some along the heading), slopes 0 and tan 45 degrees."""
     from agents.tracking import moving_track_at_points
 
     rng = np.random.default_rng(21)
-    matched = flagged_only = 0
+    matched = 0
     for k in range(1500):
         n_tr = int(rng.integers(0, 9))
         tracks = []
@@ -451,9 +450,7 @@ def test_moving_tracks_at_points_is_the_per_point_loop():
         got = moving_track_at_points(np.array(pts).reshape(-1, 2), pose, tracks, 0.3, 0.3, 0.15, slope)
         assert np.array_equal(_bits(got), _bits(want)), k
         matched += int(np.count_nonzero(want[:, 2]))
-        flagged_only += int(np.count_nonzero((want[:, 3] == 1.0) & (want[:, 2] == 0.0)))
     assert matched > 1000  # the comparison saw many matched points, not only zeros
-    assert flagged_only > 100  # and movers along the heading, flagged without a velocity
 
 
 def _detect_reference(trk, ranges, robot_pose, person_xy_robot=None):

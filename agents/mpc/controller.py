@@ -574,13 +574,12 @@ class MpcPolicy:
         points: list[tuple[float, float]],
     ) -> np.ndarray:
         """Per cluster (nearest point, robot frame): the velocity (robot frame) and its standard
-        deviation of the moving track it belongs to, or (0, 0, 0), and 1 where it is a
-        mover's (predicted or not), (N, 4)
+        deviation of the moving track it belongs to, or (0, 0, 0), (N, 3)
         (:func:`agents.tracking.moving_track_at_points`). Tracks run in the odometry frame,
         updated once per new scan on the controller's clock."""
         tracks, pose = self._tracks(obs)
         if pose is None:
-            return np.zeros((len(points), 4))
+            return np.zeros((len(points), 3))
         return moving_track_at_points(
             np.array(points, dtype=np.float64).reshape(-1, 2), pose, tracks,
             self.stats.steps * self.dt, self.safety_cfg.track_match_m,

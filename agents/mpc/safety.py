@@ -81,9 +81,10 @@ class SafetyConfig(ConfigBase):
     #: robot off a disc round the point (its normal from the point to the nominal position)
     #: instead of off the line along the heading: a robot past a pillar may curve back
     #: towards the person. With the line, a slow nominal kept every step beside the pillar
-    #: and the plan crept along it while the person walked on. Static points only: off a
-    #: disc round someone walking by, the plan fled forwards (in a corridor, into the back
-    #: of the person it followed and on into the wall).
+    #: and the plan crept along it while the person walked on. Only while the formation is
+    #: beside the person: behind them (single file, the robot nearer than its follow
+    #: distance), off a disc round a walker passing by the plan fled forwards, into the back
+    #: of the person and on into a wall (the corridor, seed 1047).
     round_past: bool = False
 
     def __post_init__(self) -> None:
@@ -128,15 +129,17 @@ class SafetyRows:
         self.d = d
         self.rho_d = rho_d
         self.s = math.sin(alpha_d)
+        self.beside = abs(self.s) >= 0.5
         self.tau = tau
         self.n_rows = len(self.steps) * (cfg.max_obstacles + 1)
         self._steps = np.array(self.steps, dtype=np.int64)
 
     def set_side(self, alpha_d: float) -> None:
         """The side the formation is on (the preferred side to pass obstacles); in line with
-        the person (behind or ahead) it keeps the side it was on."""
+        the person (behind or ahead) it keeps the side it was on (and ``round_past`` is off)."""
         s = math.sin(alpha_d)
-        if abs(s) >= 0.5:
+        self.beside = abs(s) >= 0.5
+        if self.beside:
             self.s = s
 
     def build(
@@ -155,37 +158,20 @@ class SafetyRows:
         ``f = Phi delta + G_affine`` (3 Np,) is the free response; ``du0`` (2 Nc,) the nominal
         increments the linearisation is taken around. ``motion`` (one per obstacle, or None):
         its velocity (vx, vy) [m/s] in the robot frame now and that velocity's standard
-        deviation [m/s], (0, 0, 0) for one taken as static; a fourth entry, when given, is 1
-        for a point of a moving track the velocity is not given for (a mover along the
-        heading), which ``round_past`` leaves to the line along the heading as well.
+        deviation [m/s]; (0, 0, 0) is a static obstacle.
         """
         cfg = self.cfg
         n = 2 * self.n_c
         rows = np.zeros((self.n_rows, n))
         lo = np.full(self.n_rows, -np.inf)
-        moves = np.asarray(
-            motion if motion is not None else np.zeros((len(obstacles_xy), 3)), dtype=np.float64
-        )
-        if moves.ndim != 2:  # an empty list, or entries of no fixed length
-            moves = moves.reshape(len(moves), -1) if moves.size else np.zeros((len(moves), 3))
+        moves = motion if motion is not None else np.zeros((len(obstacles_xy), 3))
         if len(moves) != len(obstacles_xy):
             raise ValueError(f"motion has {len(moves)} entries for {len(obstacles_xy)} obstacles")
-        if moves.shape[1] not in (3, 4):
-            raise ValueError(
-                f"motion's entries are (vx, vy, std) or (vx, vy, std, mover), got {moves.shape[1]} values"
-            )
         order = sorted(range(len(obstacles_xy)), key=lambda j: math.hypot(*obstacles_xy[j]))
         order = [j for j in order if math.hypot(*obstacles_xy[j]) < cfg.consider_within_m]
         order = order[: cfg.max_obstacles]
         obs = [obstacles_xy[j] for j in order]
-        vel = [moves[j, :3] for j in order]
-        # Points of movers: those given a velocity, and those flagged (a mover along the heading).
-        mover = np.array(
-            [float(moves[j, 3] != 0.0 or np.any(moves[j, :3] != 0.0)) for j in order]
-            if moves.shape[1] == 4
-            else [float(np.any(moves[j, :3] != 0.0)) for j in order],
-            dtype=np.float64,
-        )
+        vel = [moves[j] for j in order]
         if obs:
             # The person's pose in the robot frame now, and predicted with the walk model.
             robot_in_person = robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, self.d)
@@ -197,7 +183,8 @@ class SafetyRows:
             np.array(vel, dtype=np.float64).reshape(-1, 3), du0, self._steps, self.tau,
             self.d, self.s, self.r_person, self.r_robot, cfg.rho_min_m, cfg.max_obstacles,
             self.r_robot + cfg.margin_m, cfg.uncertainty_sigmas, cfg.max_inflation_m,
-            cfg.alongside_m, cfg.squeeze_margin_m, cfg.recover_rate_mps, cfg.round_past, mover, rows, lo,
+            cfg.alongside_m, cfg.squeeze_margin_m, cfg.recover_rate_mps,
+            cfg.round_past and self.beside, rows, lo,
         )  # fmt: skip
         return rows, lo, np.full(self.n_rows, np.inf)
 
@@ -228,7 +215,6 @@ def _rows_kernel(
     squeeze: float,
     recover: float,
     round_past: bool,
-    mover: np.ndarray,
     rows: np.ndarray,
     lo: np.ndarray,
 ) -> None:
@@ -300,7 +286,7 @@ def _rows_kernel(
                         if gap < 2 * r_robot + squeeze:
                             side = s_side
                     nx, ny = side * lx, side * ly
-                    if round_past and mover[j] == 0.0 and along < 0.0 and side * lat > 0.0:
+                    if round_past and along < 0.0 and side * lat > 0.0:
                         # Past the point on this side: off the disc round it.
                         dist = hypot(px - qx, py - qy)
                         nx, ny = (px - qx) / dist, (py - qy) / dist
