@@ -144,8 +144,8 @@ def test_round_past_keeps_a_plan_past_a_point_off_a_disc_round_it():
     (beside it, the point behind along the heading) on the side asked for, the row is
     n . (x(dU) - q) >= r with n the unit vector from q to the nominal position (checked
     against finite differences), so the bound is r - |x0 - q| at dU0; a point still ahead
-    keeps the row along the heading; without the option every beside row is along the
-    heading."""
+    keeps the row along the heading, and so does every row while the formation is behind the
+    person (single file); without the option every beside row is along the heading."""
     import dataclasses
 
     u_h = (1.0, 0.2)
@@ -182,6 +182,14 @@ def test_round_past_keeps_a_plan_past_a_point_off_a_disc_round_it():
     coeff_line, lo_line = row(False, q_past)
     assert np.allclose(coeff_line, grad(left), atol=1e-6)
     assert lo_line == pytest.approx(r_safe - 0.4, abs=1e-12) and lo_line > lo
+    # Behind the person (single file): lines, with the option or not.
+    c = dataclasses.replace(cfg, round_past=True)
+    behind = SafetyRows(c, 20, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
+    behind.set_side(math.pi)
+    g_b, lo_b, _ = behind.build(theta, f, op.zeta_op, zeta_now, u_h, [tuple(q_past)], du0)
+    assert np.array_equal(g_b[1], coeff_line) and lo_b[1] == lo_line
+    behind.set_side(math.pi / 2)  # beside again: the disc
+    assert np.array_equal(behind.build(theta, f, op.zeta_op, zeta_now, u_h, [tuple(q_past)], du0)[0][1], coeff)
     # A point still ahead: along the heading with or without the option.
     q_ahead = x0 + 0.2 * t - 0.4 * left
     assert np.array_equal(row(True, q_ahead)[0], row(False, q_ahead)[0])

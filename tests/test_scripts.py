@@ -255,8 +255,8 @@ def test_coasting_script_compares_the_prediction_with_the_truth(capsys):
 def test_pillar_script_judges_the_passage_of_one_pillar():
     """eval.pillar on the pillar straight on the robot's path, one seed: the expert keeps
     clear of it and, with its rows round the point it has passed and the cut-off's look-ahead,
-    is in formation for part of the passage and never stops (measured, 2026-12-24: 58 % of
-    the window, lowest speed 0.61 m/s; before both, 29 % and a standstill, 0.00 m/s)."""
+    is in formation for part of the passage and never stops (measured, 2026-12-24: 60 % of
+    the window, lowest speed 0.67 m/s; before both, 29 % and a standstill, 0.00 m/s)."""
     from eval import pillar
 
     res = pillar.main(["--policies", "mpc-adaptive", "--offsets", "0.0", "--seeds", "1",
