@@ -143,7 +143,7 @@ def episode_metrics(
     du_h = a["robot_velocity"] - a["person_velocity"]
     du_d = a["robot_velocity"] - a["u_desired"]
     clear = a["min_obstacle_distance_m"]
-    chosen = _chosen_formation(a, rho_d, control_point_offset_m, tolerance)
+    chosen = chosen_formation(a, rho_d, control_point_offset_m, tolerance)
     return {
         "steps": float(len(z)),
         "rmse_rho_m": _rms(e[:, 0]),
@@ -179,19 +179,7 @@ def chosen_formation(
     tol: tuple[float, float, float] | None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per step of an episode's arrays (:meth:`EpisodeLog.arrays`): the desired zeta (T, 3)
-    and whether the robot was in formation (T,), against the side the controller chose (the
-    figures ``in_formation_chosen`` and ``rmse_alpha_chosen_rad`` average these)."""
-    return _chosen_formation(a, rho_d, d, tol)
-
-
-def _chosen_formation(
-    a: dict[str, np.ndarray],
-    rho_d: float,
-    d: float | None,
-    tol: tuple[float, float, float] | None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The desired zeta (T, 3) and the in-formation flags (T,) against the side the controller
-    chose each step (its recorded ``alpha_chosen``, with that side's exact equilibrium beta_d,
+    and the in-formation flags (T,) against the side the controller chose each step (its recorded ``alpha_chosen``, with that side's exact equilibrium beta_d,
     and the env's test of ``info["in_formation"]``); a step in line with the person (single
     file, alpha near 0 or pi) is not in formation: the formation is side by side. Where it chose the env's own side, or
     made no decision, or ``d``/``tol`` are not given: the env's ``zeta_desired`` and
@@ -277,7 +265,7 @@ def _scene_metrics(
     a: dict[str, np.ndarray], ex: np.ndarray, zd: np.ndarray, inf: np.ndarray
 ) -> dict[str, float]:
     """Social and narrow-place figures; the formation (in formation, its score, the rejoin)
-    judged against the chosen formation ``zd`` / ``inf`` (:func:`_chosen_formation`)."""
+    judged against the chosen formation ``zd`` / ``inf`` (:func:`chosen_formation`)."""
     by = a["bystander_distance_m"]
     fits = a["formation_fits"].astype(bool)
     n = len(by)

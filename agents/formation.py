@@ -553,7 +553,6 @@ class FormationSupervisor:
         self._near: np.ndarray = np.zeros((0, 2))
         self._movers: np.ndarray | None = None
         self._twist: tuple[float, float] | None = None
-        self._u_h: tuple[float, float] | None = None
         self._persisted: np.ndarray | None = None
         self._fitting_side = 0.0
 
@@ -581,7 +580,6 @@ class FormationSupervisor:
         c = self.cfg
         self._movers = movers
         self._twist = robot_twist
-        self._u_h = u_h
         self._persisted = persisted_xy
         self.steps += 1
         v_h = abs(u_h[0])
@@ -665,7 +663,7 @@ class FormationSupervisor:
     ) -> str:
         """Side or single file, from whether the slots fit."""
         if mode == "side":
-            if self._cut_off_now(person):
+            if self._cut_off_now(person, u_h):
                 self._blocked = 0
                 self.cut_off = True
                 self.cutoffs += 1
@@ -724,7 +722,7 @@ class FormationSupervisor:
         x, y, th = person
         return x + self.rho_d * math.cos(th + alpha_d), y + self.rho_d * math.sin(th + alpha_d)
 
-    def _cut_off_now(self, person: tuple[float, float, float]) -> bool:
+    def _cut_off_now(self, person: tuple[float, float, float], u_h: tuple[float, float]) -> bool:
         """``cutoff_after_s``: the robot, fallen behind, has had a return on the straight
         line to its slot for that long (counted here, one call a step beside the person)."""
         c = self.cfg
@@ -744,12 +742,11 @@ class FormationSupervisor:
             blocked
             and c.cutoff_lookahead_s > 0.0
             and self._twist is not None
-            and self._u_h is not None
-            and self._twist[0] >= 0.5 * abs(self._u_h[0])  # driving on, not held at it
+            and self._twist[0] >= 0.5 * abs(u_h[0])  # driving on, not held at it
         ):
             t = c.cutoff_lookahead_s
             rx, ry, _ = unicycle_step(0.0, 0.0, 0.0, self._twist[0], self._twist[1], t)
-            ahead = unicycle_step(person[0], person[1], person[2], self._u_h[0], self._u_h[1], t)
+            ahead = unicycle_step(person[0], person[1], person[2], u_h[0], u_h[1], t)
             blocked = not segment_clear(
                 pts, (rx, ry), self._slot_xy(ahead, self.alpha_d), self.clearance_m
             )

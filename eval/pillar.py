@@ -18,16 +18,16 @@ over the episode and the episodes with a collision. The row "all" is the mean ov
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 import accompany_gym  # noqa: F401
 from accompany_gym.backends import add_arguments, map_jobs
-from accompany_gym.metrics import EpisodeLog, chosen_formation
-from agents import make_policy
-from eval.common import cli, fmt
+from accompany_gym.metrics import chosen_formation
+from accompany_gym.scenarios import config_for_id
+from eval.common import cli, fmt, rollout
+
+ENV_ID = "SideBySideLine-v0"
 
 OFFSETS = (-0.6, -0.4, -0.2, 0.0, 0.2, 0.4, 0.6)
 #: The window judged [s]: the pillar is 8 m along the walk, reached at about 8 s.
@@ -37,26 +37,9 @@ WINDOW_S = (5.0, 12.0)
 def episode(job: tuple[str, float, float, int]) -> dict[str, float]:
     """One walk past the pillar: the window's figures."""
     policy_name, offset_m, radius_m, seed = job
-    env = gym.make(
-        "SideBySideLine-v0",
-        scenario={"obstacles": {"on_path": ((8.0, 1.0 + offset_m, radius_m),)}},
-    )
-    cfg = env.unwrapped.cfg
-    policy: Any = make_policy(policy_name, env)
-    obs, info = env.reset(seed=seed)
-    policy.reset(seed)
-    log = EpisodeLog()
-    while True:
-        action, _ = policy.predict(obs)
-        obs, _, terminated, truncated, info = env.step(action)
-        stats = getattr(policy, "stats", None)
-        if stats is not None and hasattr(stats, "alpha_d"):
-            log.record_decision(stats.alpha_d, stats.formation)
-        log.append(info)
-        if terminated or truncated:
-            break
-    env.close()
-    a = log.arrays()
+    env_kwargs = {"scenario": {"obstacles": {"on_path": ((8.0, 1.0 + offset_m, radius_m),)}}}
+    cfg = config_for_id(ENV_ID, env_kwargs)
+    a = rollout(ENV_ID, policy_name, seed, env_kwargs).log.arrays()
     _, ok = chosen_formation(
         a, cfg.formation.rho_d_m, cfg.robot.control_point_offset_m, cfg.formation_tolerance
     )

@@ -30,6 +30,18 @@ def _axle(zeta_op, e, person0, u_h, i, tau, d):
     )
 
 
+def _fd_gradient(n, op, theta, f, person0, u_h, tau, d, n_c, eps=1e-6):
+    """d (n . x_10) / dU by central differences of the predicted axle position at step 10."""
+    num = np.zeros(2 * n_c)
+    for j in range(2 * n_c):
+        e_j = np.zeros(2 * n_c)
+        e_j[j] = eps
+        xp = _axle(op.zeta_op, (theta @ e_j + f)[27:30], person0, u_h, 10, tau, d)
+        xm = _axle(op.zeta_op, (theta @ -e_j + f)[27:30], person0, u_h, 10, tau, d)
+        num[j] = n @ (xp - xm) / (2 * eps)
+    return num
+
+
 def _problem(u_h, alongside_m):
     """A condensed MPC problem at a perturbed state, and safety rows checking step 10."""
     tau, d, n_p, n_c = 1 / 30, 0.2, 20, 5
@@ -122,14 +134,7 @@ def test_lane_behind_row_keeps_the_robot_ahead_of_a_passed_obstacle():
 
     q = x0 - t * (r_safe + 0.1)  # 0.1 m beyond the safety radius, behind, in the lane
     coeff, lo = row_for(q)
-    eps = 1e-6
-    num = np.zeros(2 * n_c)
-    for j in range(2 * n_c):
-        e_j = np.zeros(2 * n_c)
-        e_j[j] = eps
-        xp = _axle(op.zeta_op, (theta @ e_j + f)[27:30], person0, u_h, 10, tau, d)
-        xm = _axle(op.zeta_op, (theta @ -e_j + f)[27:30], person0, u_h, 10, tau, d)
-        num[j] = t @ (xp - xm) / (2 * eps)
+    num = _fd_gradient(t, op, theta, f, person0, u_h, tau, d, n_c)
     assert np.allclose(coeff, num, atol=1e-6) and np.any(coeff != 0)
     assert lo == pytest.approx(r_safe - t @ (x0 - q), abs=1e-12)  # = -0.1: satisfied at dU0
     # Far behind (beyond the alongside window) or off the lane: no constraint.
@@ -165,14 +170,7 @@ def test_round_past_keeps_a_plan_past_a_point_off_a_disc_round_it():
         return g_rows[1], lo[1]
 
     def grad(n):
-        eps, num = 1e-6, np.zeros(2 * n_c)
-        for j in range(2 * n_c):
-            e_j = np.zeros(2 * n_c)
-            e_j[j] = eps
-            xp = _axle(op.zeta_op, (theta @ e_j + f)[27:30], person0, u_h, 10, tau, d)
-            xm = _axle(op.zeta_op, (theta @ -e_j + f)[27:30], person0, u_h, 10, tau, d)
-            num[j] = n @ (xp - xm) / (2 * eps)
-        return num
+        return _fd_gradient(n, op, theta, f, person0, u_h, tau, d, n_c)
 
     q_past = x0 - 0.2 * t - 0.4 * left  # passed, on the robot's right (the side asked: left)
     coeff, lo = row(True, q_past)
