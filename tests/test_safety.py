@@ -194,6 +194,120 @@ def test_round_past_keeps_a_plan_past_a_point_off_a_disc_round_it():
     assert row(True, q_ahead)[1] == row(False, q_ahead)[1]
 
 
+@pytest.mark.parametrize("own_slack", [False, True])
+def test_an_obstacle_row_that_cannot_be_met_lets_the_persons_rows_go_only_with_one_slack(own_slack):
+    """``person_slack``: the person's rows (rho_i >= rho_min) have a slack of their own. Made
+    to conflict with the tracking (each person row asks rho >= 1.05 m where the formation is
+    at 1.0 m) while one obstacle row cannot be met at all (0 . dU >= 0.3): with one shared
+    slack the obstacle row pays eps_s = 0.3 m and the person's rows take it for free (the plan
+    stays at the formation, every person row 0.05 m short); with their own slack the rows
+    hold from the third check step on (the first two cannot be reached that fast) and their
+    slack is only what the first one lacks. Measured on the QP's solution against the rows
+    the QP was given."""
+    import dataclasses
+
+    from agents import _safety_config
+
+    env = gym.make("SideBySideLine-v0", noise_free=True)
+    cfg = dataclasses.replace(_safety_config("mpc-adaptive"), person_slack=own_slack)
+    pol = make_policy("mpc-adaptive", env, safety=cfg)
+    seen: dict = {}
+    build, solve = pol.safety.build, pol.qp.solve
+
+    def conflicting_build(*args, **kwargs):
+        rows, lo, hi = build(*args, **kwargs)
+        mine = pol.safety.person_rows
+        f, zeta_op = args[1], args[2]
+        steps = np.array(pol.safety.steps)
+        lo = lo.copy()
+        lo[mine] = 1.05 - zeta_op[0] - f[3 * (steps - 1)]  # rho_i >= 1.05 m
+        rows = rows.copy()
+        obstacle_row = np.flatnonzero(~mine)[0]
+        rows[obstacle_row] = 0.0
+        lo[obstacle_row] = 0.3  # 0 . dU + eps_s >= 0.3: met only by the slack
+        seen["rows"] = (rows, lo, mine)
+        return rows, lo, hi
+
+    def capture(*args, **kwargs):
+        res = solve(*args, **kwargs)
+        seen["x"] = res.x
+        return res
+
+    pol.safety.build, pol.qp.solve = conflicting_build, capture
+    obs, _ = env.reset(seed=0)
+    pol.reset(0)
+    for _ in range(5):
+        obs, *_ = env.step(pol.predict(obs)[0])
+    assert pol.stats.mode == "mpc"
+    rows, lo, mine = seen["rows"]
+    n = 2 * pol.cfg.horizon_ctrl
+    x = seen["x"]
+    assert len(x) == n + (3 if own_slack else 2)
+    short = lo - rows @ x[:n]  # what each row lacks before its slack
+    assert short[~mine].max() == pytest.approx(0.3, abs=1e-6)  # the unmeetable row
+    assert x[n + 1] == pytest.approx(0.3, abs=1e-4)  # eps_s pays for it
+    if own_slack:
+        assert short[mine][2:].max() < 0.002  # held from the third check step on
+        assert 0.0 < short[mine][0] < 0.05
+        assert x[n + 2] == pytest.approx(short[mine].max(), abs=1e-4)  # eps_p: the first's lack
+    else:
+        assert short[mine].min() > 0.04  # every person row let go: the shared 0.3 m
+
+
+def test_axle_distance_is_the_distance_of_the_robots_body_from_the_person():
+    """:func:`axle_distance` against the poses: the axle from
+    :func:`robot_pose_from_zeta`, its distance from the person's centre, and the derivatives
+    by central differences, on random zeta; a robot ahead facing the person's way has its
+    body d nearer than rho, facing them d farther."""
+    from accompany_gym.interaction import axle_distance
+
+    rng = np.random.default_rng(7)
+    d = 0.2
+    for _ in range(300):
+        zeta = (float(rng.uniform(0.3, 3.0)), float(rng.uniform(-4, 4)), float(rng.uniform(-4, 4)))
+        person = tuple(rng.normal(0, 2, 3).tolist())
+        x, y, _ = robot_pose_from_zeta(person, zeta, d)
+        dist, g_rho, g_alpha = axle_distance(zeta, d)
+        assert dist == pytest.approx(math.hypot(x - person[0], y - person[1]), abs=1e-12)
+        h = 1e-6
+        for k, g in ((0, g_rho), (1, g_alpha), (2, g_alpha)):
+            zp, zm = list(zeta), list(zeta)
+            zp[k] += h
+            zm[k] -= h
+            num = (axle_distance(tuple(zp), d)[0] - axle_distance(tuple(zm), d)[0]) / (2 * h)
+            assert g == pytest.approx(num, abs=1e-6)
+    assert axle_distance((0.6, 0.0, 0.0), d)[0] == pytest.approx(0.4)
+    assert axle_distance((0.6, 0.0, math.pi), d)[0] == pytest.approx(0.8)
+
+
+def test_the_person_axle_row_matches_finite_differences_of_the_predicted_bodies():
+    """``person_axle``: the person's row at a check step is D(x_i(dU)) >= rho_min with D the
+    distance between the predicted axle and the person's predicted centre, linearised at the
+    nominal dU0: its coefficients are the finite-difference gradient of that distance (the
+    poses rolled out from the condensed prediction and the walk model, not from zeta's
+    formula), its bound rho_min - D(dU0) + coeff . dU0. Without the option the row is rho's."""
+    import dataclasses
+
+    u_h = (1.0, 0.3)
+    tau, d, n_c, op, theta, f, zeta_now, cfg, _, person0, _ = _problem(u_h, 0.3)
+    du0 = np.random.default_rng(3).normal(0.0, 0.05, 2 * n_c)
+    hx, hy, _ = unicycle_step(*person0, u_h[0], u_h[1], 10 * tau)
+
+    def dist(du):
+        x = _axle(op.zeta_op, (theta @ du + f)[27:30], person0, u_h, 10, tau, d)
+        return math.hypot(x[0] - hx, x[1] - hy)
+
+    c = dataclasses.replace(cfg, person_axle=True)
+    rows = SafetyRows(c, 20, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
+    g_rows, lo, _ = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [], du0)
+    num = np.array([(dist(du0 + e) - dist(du0 - e)) / 2e-6 for e in np.eye(2 * n_c) * 1e-6])
+    assert np.allclose(g_rows[0], num, atol=1e-6) and np.any(g_rows[0] != 0)
+    assert lo[0] == pytest.approx(c.rho_min_m - dist(du0) + g_rows[0] @ du0, abs=1e-12)
+    plain = SafetyRows(cfg, 20, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
+    g_p, lo_p, _ = plain.build(theta, f, op.zeta_op, zeta_now, u_h, [], du0)
+    assert np.array_equal(g_p[0], theta[27]) and lo_p[0] == cfg.rho_min_m - op.zeta_op[0] - f[27]
+
+
 def test_a_moving_obstacle_constrains_where_it_will_be_with_a_growing_radius():
     """With ``motion`` an obstacle at q moving at v gives, at check step i, the rows of a
     static obstacle at q + v t_i (the prediction), its safety radius grown by

@@ -47,6 +47,8 @@ class StepStats:
     qp_s: float = 0.0  # QP update + solve, wall time
     step_time_s: float = 0.0
     slack: float = 0.0
+    #: The safety rows' slack (the largest, with a slack of the person's own) [m].
+    safety_slack: float = 0.0
     #: The braking shield reduced the speed this step.
     shielded: bool = False
     fallbacks: int = 0
@@ -176,10 +178,18 @@ class MpcPolicy:
             n = 2 * c.horizon_ctrl
             m0 = a_base.shape[0]
             k = self.safety.n_rows
-            a = np.zeros((m0 + k + 1, n + 2))
+            # Decision [dU; eps; eps_s] or, with a slack of the person's own, [...; eps_p].
+            n_slack = 2 if self.safety_cfg.person_slack else 1
+            a = np.zeros((m0 + k + n_slack, n + 1 + n_slack))
             a[:m0, : n + 1] = a_base
-            a[m0 : m0 + k, n + 1] = 1.0  # + eps_s relaxes every safety row
-            a[m0 + k, n + 1] = 1.0  # 0 <= eps_s <= M_s
+            if n_slack == 2:
+                mine = self.safety.person_rows
+                a[m0 : m0 + k, n + 1] = ~mine  # + eps_s relaxes the obstacles' rows
+                a[m0 : m0 + k, n + 2] = mine  # + eps_p the person's
+            else:
+                a[m0 : m0 + k, n + 1] = 1.0  # + eps_s relaxes every safety row
+            for j in range(n_slack):
+                a[m0 + k + j, n + 1 + j] = 1.0  # 0 <= eps_s, eps_p <= M_s
             mask = np.zeros_like(a, dtype=bool)
             mask[m0 : m0 + k, :n] = True
             self._a_full = a
@@ -475,6 +485,7 @@ class MpcPolicy:
             du0 = res.x[:2]
             self.last_plan = res.x[:n].copy()
             st.slack = float(res.x[n])
+            st.safety_slack = float(np.max(res.x[n + 1 :])) if len(res.x) > n + 1 else 0.0
             st.mode = "mpc"
             st.prediction = (theta, self.last_plan, phi, delta, g, np.asarray(op.zeta_op))
             st.u_d, st.u_h = op.u_d, u_h
@@ -527,16 +538,20 @@ class MpcPolicy:
         if self.obstacle_tracker is not None and self.safety_cfg.predict_motion:
             motion = self._obstacle_motion(obs, points)
         rows, lo_s, hi_s = self.safety.build(theta, f, zeta_op, zeta, u_h, points, du0, motion)
-        p2 = np.zeros((n + 2, n + 2))
+        cfg = self.safety_cfg
+        n_slack = 2 if cfg.person_slack else 1
+        p2 = np.zeros((n + 1 + n_slack, n + 1 + n_slack))
         p2[: n + 1, : n + 1] = p
-        p2[n + 1, n + 1] = 2.0 * self.safety_cfg.slack_weight
-        q2 = np.concatenate([q, [0.0]])
+        p2[n + 1, n + 1] = 2.0 * cfg.slack_weight
+        if n_slack == 2:
+            p2[n + 2, n + 2] = 2.0 * cfg.person_slack_weight
+        q2 = np.concatenate([q, np.zeros(n_slack)])
         a = self._a_full
         m0 = self._m0
         k = self.safety.n_rows
         a[m0 : m0 + k, :n] = rows
-        lo2 = np.concatenate([lo, lo_s, [0.0]])
-        hi2 = np.concatenate([hi, hi_s, [self.safety_cfg.slack_max]])
+        lo2 = np.concatenate([lo, lo_s, np.zeros(n_slack)])
+        hi2 = np.concatenate([hi, hi_s, np.full(n_slack, cfg.slack_max)])
         return p2, q2, lo2, hi2, a
 
     def _tracks(
