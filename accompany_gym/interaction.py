@@ -74,26 +74,6 @@ def robot_pose_from_zeta(person_pose: Vec3, zeta: Vec3, d: float) -> Vec3:
 
 
 @register_jitable
-def axle_distance(zeta: Vec3, d: float) -> tuple[float, float, float]:
-    """The distance from the person's centre to the robot's axle midpoint (the centre of its
-    body) as a function of ``zeta``, and its derivatives by ``rho`` and by ``alpha`` (the same
-    as by ``beta``): the axle is ``d`` behind ``P`` along the robot's heading, so with
-    ``gamma = alpha + beta``::
-
-        D = sqrt(rho^2 + d^2 - 2 rho d cos(gamma)),  dD/drho = (rho - d cos gamma) / D,
-        dD/dalpha = dD/dbeta = rho d sin(gamma) / D
-
-    (``D = |rho - d|`` for a robot ahead of the person facing their way, ``rho + d`` facing
-    them). The derivatives are 0 where ``D`` is 0."""
-    rho, gamma = zeta[0], zeta[1] + zeta[2]
-    c = math.cos(gamma)
-    dist = math.sqrt(max(rho * rho + d * d - 2.0 * rho * d * c, 0.0))
-    if dist <= 0.0:
-        return 0.0, 0.0, 0.0
-    return dist, (rho - d * c) / dist, rho * d * math.sin(gamma) / dist
-
-
-@register_jitable
 def zeta_error(zeta: Vec3, zeta_d: Vec3) -> Vec3:
     """``zeta - zeta_d`` with both angle errors wrapped to [-pi, pi)."""
     return (

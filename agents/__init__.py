@@ -128,14 +128,20 @@ def _safety_config(name: str) -> Any:
     braking cannot escape (docs/experiments.md, "Predicting the movers that cross"). Past a
     point of an obstacle its rows keep the plan off a disc round it, not off the line along
     the heading (``round_past``: a plan that has passed a pillar may curve back to the slot;
-    docs/experiments.md, "Passing a pillar")."""
+    docs/experiments.md, "Passing a pillar"). The person's rows have a slack of their own
+    (``person_slack``): an obstacle row it cannot meet no longer lets the plan come as much
+    nearer the person (docs/experiments.md, "The person's own slack")."""
     from agents.mpc.safety import SafetyConfig
 
     if name == "mpc-track":
         return SafetyConfig(predict_motion=True)
     if name == "mpc-adaptive":
         return SafetyConfig(
-            predict_motion=True, uncertainty_sigmas=0.0, predict_crossing_deg=45.0, round_past=True
+            predict_motion=True,
+            uncertainty_sigmas=0.0,
+            predict_crossing_deg=45.0,
+            round_past=True,
+            person_slack=True,
         )
     return SafetyConfig()
 

@@ -254,60 +254,6 @@ def test_an_obstacle_row_that_cannot_be_met_lets_the_persons_rows_go_only_with_o
         assert short[mine].min() > 0.04  # every person row let go: the shared 0.3 m
 
 
-def test_axle_distance_is_the_distance_of_the_robots_body_from_the_person():
-    """:func:`axle_distance` against the poses: the axle from
-    :func:`robot_pose_from_zeta`, its distance from the person's centre, and the derivatives
-    by central differences, on random zeta; a robot ahead facing the person's way has its
-    body d nearer than rho, facing them d farther."""
-    from accompany_gym.interaction import axle_distance
-
-    rng = np.random.default_rng(7)
-    d = 0.2
-    for _ in range(300):
-        zeta = (float(rng.uniform(0.3, 3.0)), float(rng.uniform(-4, 4)), float(rng.uniform(-4, 4)))
-        person = tuple(rng.normal(0, 2, 3).tolist())
-        x, y, _ = robot_pose_from_zeta(person, zeta, d)
-        dist, g_rho, g_alpha = axle_distance(zeta, d)
-        assert dist == pytest.approx(math.hypot(x - person[0], y - person[1]), abs=1e-12)
-        h = 1e-6
-        for k, g in ((0, g_rho), (1, g_alpha), (2, g_alpha)):
-            zp, zm = list(zeta), list(zeta)
-            zp[k] += h
-            zm[k] -= h
-            num = (axle_distance(tuple(zp), d)[0] - axle_distance(tuple(zm), d)[0]) / (2 * h)
-            assert g == pytest.approx(num, abs=1e-6)
-    assert axle_distance((0.6, 0.0, 0.0), d)[0] == pytest.approx(0.4)
-    assert axle_distance((0.6, 0.0, math.pi), d)[0] == pytest.approx(0.8)
-
-
-def test_the_person_axle_row_matches_finite_differences_of_the_predicted_bodies():
-    """``person_axle``: the person's row at a check step is D(x_i(dU)) >= rho_min with D the
-    distance between the predicted axle and the person's predicted centre, linearised at the
-    nominal dU0: its coefficients are the finite-difference gradient of that distance (the
-    poses rolled out from the condensed prediction and the walk model, not from zeta's
-    formula), its bound rho_min - D(dU0) + coeff . dU0. Without the option the row is rho's."""
-    import dataclasses
-
-    u_h = (1.0, 0.3)
-    tau, d, n_c, op, theta, f, zeta_now, cfg, _, person0, _ = _problem(u_h, 0.3)
-    du0 = np.random.default_rng(3).normal(0.0, 0.05, 2 * n_c)
-    hx, hy, _ = unicycle_step(*person0, u_h[0], u_h[1], 10 * tau)
-
-    def dist(du):
-        x = _axle(op.zeta_op, (theta @ du + f)[27:30], person0, u_h, 10, tau, d)
-        return math.hypot(x[0] - hx, x[1] - hy)
-
-    c = dataclasses.replace(cfg, person_axle=True)
-    rows = SafetyRows(c, 20, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
-    g_rows, lo, _ = rows.build(theta, f, op.zeta_op, zeta_now, u_h, [], du0)
-    num = np.array([(dist(du0 + e) - dist(du0 - e)) / 2e-6 for e in np.eye(2 * n_c) * 1e-6])
-    assert np.allclose(g_rows[0], num, atol=1e-6) and np.any(g_rows[0] != 0)
-    assert lo[0] == pytest.approx(c.rho_min_m - dist(du0) + g_rows[0] @ du0, abs=1e-12)
-    plain = SafetyRows(cfg, 20, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
-    g_p, lo_p, _ = plain.build(theta, f, op.zeta_op, zeta_now, u_h, [], du0)
-    assert np.array_equal(g_p[0], theta[27]) and lo_p[0] == cfg.rho_min_m - op.zeta_op[0] - f[27]
-
-
 def test_a_moving_obstacle_constrains_where_it_will_be_with_a_growing_radius():
     """With ``motion`` an obstacle at q moving at v gives, at check step i, the rows of a
     static obstacle at q + v t_i (the prediction), its safety radius grown by

@@ -46,6 +46,7 @@ class StepStats:
     build_s: float = 0.0  # operating point, condensing, cost and bounds
     qp_s: float = 0.0  # QP update + solve, wall time
     step_time_s: float = 0.0
+    #: The slack of the soft input bounds (the paper's eps; not the safety rows').
     slack: float = 0.0
     #: The safety rows' slack (the largest, with a slack of the person's own) [m].
     safety_slack: float = 0.0

@@ -19,9 +19,8 @@ relaxed by one heavily weighted safety slack ``eps_s``:
   safety radius grows with the velocity's uncertainty, ``+ min(k sigma_v t_i, max_inflation)``;
   the same side/behind rows then make the plan step aside of (or hang back from) where the
   obstacle *will* be, instead of braking where it is.
-* **the person**: ``rho_i >= rho_min`` at the checked steps (``person_axle``: the axle's
-  distance from the person, a function of zeta, instead of the control point's ``rho``), with
-  a slack of their own (``person_slack``) or the obstacles' one.
+* **the person**: ``rho_i >= rho_min`` at the checked steps, with a slack of their own
+  (``person_slack``) or the obstacles' one.
 
 Rows are a fixed number (unused ones have zero coefficients and no bound), so the QP's
 sparsity pattern never changes.
@@ -38,7 +37,7 @@ from numba import njit
 from accompany_gym.compiled import blas_ddot, fma, hypot, py_max, py_min
 from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.geometry import relative_pose, unicycle_step
-from accompany_gym.interaction import axle_distance, robot_pose_from_zeta
+from accompany_gym.interaction import robot_pose_from_zeta
 
 
 @dataclass(frozen=True)
@@ -96,14 +95,6 @@ class SafetyConfig(ConfigBase):
     #: 0.12 m where 0.6 m was asked).
     person_slack: bool = False
     person_slack_weight: float = 1e5
-    #: The person's rows keep the robot's axle (the centre of its body), not its control
-    #: point, ``rho_min_m`` from the person: ``D(zeta) = sqrt(rho^2 + d^2 - 2 rho d
-    #: cos(alpha + beta)) >= rho_min_m``, linearised along the nominal plan. ``rho`` is the
-    #: control point's distance, ``d`` ahead of the axle: a robot ahead of the person and
-    #: facing their way has its body ``d`` nearer than ``rho`` (at ``rho = 0.6 m`` its axle
-    #: was 0.4 m from the person's centre, the two bodies touching); beside them it differs
-    #: little, facing them it is farther.
-    person_axle: bool = False
 
     def __post_init__(self) -> None:
         for name in ("recover_rate_mps", "outline_spacing_m"):  # 0: off
@@ -200,17 +191,15 @@ class SafetyRows:
             # The person's pose in the robot frame now, and predicted with the walk model.
             robot_in_person = robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, self.d)
             person0 = relative_pose((0.0, 0.0, 0.0), robot_in_person)
-        nominal = bool(obs) or cfg.person_axle
-        if nominal:
             e0 = theta @ du0 + f
         _rows_kernel(
-            theta, f, e0 if nominal else f, zeta_op, person0 if obs else (0.0, 0.0, 0.0), u_h,
+            theta, f, e0 if obs else f, zeta_op, person0 if obs else (0.0, 0.0, 0.0), u_h,
             np.array(obs, dtype=np.float64).reshape(-1, 2),
             np.array(vel, dtype=np.float64).reshape(-1, 3), du0, self._steps, self.tau,
             self.d, self.s, self.r_person, self.r_robot, cfg.rho_min_m, cfg.max_obstacles,
             self.r_robot + cfg.margin_m, cfg.uncertainty_sigmas, cfg.max_inflation_m,
             cfg.alongside_m, cfg.squeeze_margin_m, cfg.recover_rate_mps,
-            cfg.round_past and self.beside, cfg.person_axle, rows, lo,
+            cfg.round_past and self.beside, rows, lo,
         )  # fmt: skip
         return rows, lo, np.full(self.n_rows, np.inf)
 
@@ -241,7 +230,6 @@ def _rows_kernel(
     squeeze: float,
     recover: float,
     round_past: bool,
-    person_axle: bool,
     rows: np.ndarray,
     lo: np.ndarray,
 ) -> None:
@@ -258,23 +246,10 @@ def _rows_kernel(
     k = 0
     for i in steps:
         b = 3 * (i - 1)
-        axle = False
-        if person_axle:
-            # |axle_i - person_i| = D(zeta_i) >= rho_min, D linearised at the nominal zeta.
-            dist, g_rho, g_ab = axle_distance(
-                (zeta_op[0] + e0[b], zeta_op[1] + e0[b + 1], zeta_op[2] + e0[b + 2]), d
-            )
-            if dist > 1e-6:
-                for c in range(n):
-                    coeff[c] = g_rho * theta[b, c] + g_ab * (theta[b + 1, c] + theta[b + 2, c])
-                    rows[k, c] = coeff[c]
-                lo[k] = rho_min - dist + blas_ddot(coeff, du0)
-                axle = True
-        if not axle:
-            # rho_i >= rho_min
-            for c in range(n):
-                rows[k, c] = theta[b, c]
-            lo[k] = rho_min - zeta_op[0] - f[b]
+        # rho_i >= rho_min
+        for c in range(n):
+            rows[k, c] = theta[b, c]
+        lo[k] = rho_min - zeta_op[0] - f[b]
         k += 1
         if n_obs == 0:  # no obstacle rows in use: they stay zero with no bound
             k += max_obstacles
