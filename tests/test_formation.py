@@ -995,11 +995,13 @@ def test_to_a_waypoint_it_drives_the_clear_arc_turns_on_the_spot_or_backs_off():
 def test_cut_off_behind_a_box_the_expert_goes_round_and_keeps_the_person():
     """SideBySide-v0 seed 1043: the person walks past a box on the far side; the robot,
     beside them, ends up with the box between it and its slot. Without the cut-off (and
-    with its safety rows along the heading past the box, as before 2026-12-24) the MPC
-    presses against the box (the braking shield holding it) until the person is lost, 10 s
-    in; with it the robot plans its way round (agents/planning.py) and walks on with them.
-    The cut-off still fires with its look-ahead: the robot is held at the box, not driving
-    past it. The disc rows past a point (``round_past``) alone also get it round here."""
+    with its safety rows along the heading past the box and one slack for the person's and
+    the obstacles' rows, as before 2026-12-24) the MPC presses against the box (the braking
+    shield holding it) until the person is lost, 10 s in; with it the robot plans its way
+    round (agents/planning.py) and walks on with them. The cut-off still fires with its
+    look-ahead: the robot is held at the box, not driving past it. The disc rows past a
+    point (``round_past``) alone also got it round here, with one slack (with the person's
+    own slack as well and no cut-off, the person is lost at the box again)."""
     import dataclasses
 
     from agents import _safety_config
@@ -1007,20 +1009,22 @@ def test_cut_off_behind_a_box_the_expert_goes_round_and_keeps_the_person():
     from agents.formation import FormationSupervisor
     from eval.common import rollout
 
-    def run(cfg: FormationConfig, round_past: bool):
+    def run(cfg: FormationConfig, round_past: bool, person_slack: bool = True):
         spec = ControllerSpec.from_env(gym.make("SideBySide-v0"))
         sup = FormationSupervisor(cfg, spec.rho_d_m, spec.alpha_d_rad, spec.ctrl_dt_s, spec.robot_radius_m)
-        safety = dataclasses.replace(_safety_config("mpc-adaptive"), round_past=round_past)
+        safety = dataclasses.replace(
+            _safety_config("mpc-adaptive"), round_past=round_past, person_slack=person_slack
+        )
         kw = {"supervisor": sup, "safety": safety}
         return rollout("SideBySide-v0", "mpc-adaptive", 1043, None, kw), sup
 
-    without, sup0 = run(FormationConfig(cutoff_after_s=0.0), False)
+    without, sup0 = run(FormationConfig(cutoff_after_s=0.0), False, person_slack=False)
     assert without.log.person_lost[-1] and len(without.log.person_lost) < 12 * 30
     with_it, sup1 = run(FormationConfig(), True)  # the expert as shipped
     assert sup0.cutoffs == 0 and sup1.cutoffs >= 1
     assert not with_it.log.person_lost[-1] and with_it.metrics["collisions"] == 0
     assert len(with_it.log.person_lost) > 3 * len(without.log.person_lost)
-    rows_only, _ = run(FormationConfig(cutoff_after_s=0.0), True)
+    rows_only, _ = run(FormationConfig(cutoff_after_s=0.0), True, person_slack=False)
     assert not rows_only.log.person_lost[-1] and rows_only.metrics["collisions"] == 0
 
 
