@@ -179,9 +179,10 @@ def chosen_formation(
     tol: tuple[float, float, float] | None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per step of an episode's arrays (:meth:`EpisodeLog.arrays`): the desired zeta (T, 3)
-    and the in-formation flags (T,) against the side the controller chose each step (its recorded ``alpha_chosen``, with that side's exact equilibrium beta_d,
-    and the env's test of ``info["in_formation"]``); a step in line with the person (single
-    file, alpha near 0 or pi) is not in formation: the formation is side by side. Where it chose the env's own side, or
+    and the in-formation flags (T,) against the side the controller chose each step (its
+    recorded ``alpha_chosen``, with that side's exact equilibrium beta_d, and the env's test of
+    ``info["in_formation"]``); a step in line with the person (single file, alpha near 0 or
+    pi) is not in formation: the formation is side by side. Where it chose the env's own side, or
     made no decision, or ``d``/``tol`` are not given: the env's ``zeta_desired`` and
     ``in_formation``, bit for bit."""
     from accompany_gym.interaction import equilibrium

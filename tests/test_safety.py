@@ -68,19 +68,10 @@ def test_linearised_rows_match_finite_differences_of_the_predicted_position():
     coeff = g_rows[1]
     assert np.isfinite(lo[1]) and np.any(coeff != 0)
     # Exact check: the row equals n . J Theta for the side normal n of the predicted heading.
-    eps = 1e-6
-    num = np.zeros(2 * n_c)
-    for j in range(2 * n_c):
-        e_j = np.zeros(2 * n_c)
-        e_j[j] = eps
-        xp = _axle(op.zeta_op, (theta @ e_j + f)[27:30], person0, u_h, 10, tau, d)
-        xm = _axle(op.zeta_op, (theta @ -e_j + f)[27:30], person0, u_h, 10, tau, d)
-        num[j] = ((xp - xm) / (2 * eps)) @ _side_normal(
-            op.zeta_op, (theta @ du0 + f)[27:30], person0, u_h, tau, d, q, x0
-        )
+    n_side = _side_normal(op.zeta_op, (theta @ du0 + f)[27:30], person0, u_h, tau, d, q, x0)
+    num = _fd_gradient(n_side, op, theta, f, person0, u_h, tau, d, n_c)
     assert np.allclose(coeff, num, atol=1e-6)
     # And the bound: n . (x0 - q) >= R_robot + margin, moved to the right-hand side at dU0 = 0.
-    n_side = _side_normal(op.zeta_op, (theta @ du0 + f)[27:30], person0, u_h, tau, d, q, x0)
     assert lo[1] == pytest.approx(0.25 + cfg.margin_m - n_side @ (x0 - np.array(q)), abs=1e-12)
 
 

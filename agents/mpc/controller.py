@@ -180,7 +180,8 @@ class MpcPolicy:
             m0 = a_base.shape[0]
             k = self.safety.n_rows
             # Decision [dU; eps; eps_s] or, with a slack of the person's own, [...; eps_p].
-            n_slack = 2 if self.safety_cfg.person_slack else 1
+            # The safety slacks: eps_s, and eps_p with ``person_slack``.
+            self._n_slack = n_slack = 2 if self.safety_cfg.person_slack else 1
             a = np.zeros((m0 + k + n_slack, n + 1 + n_slack))
             a[:m0, : n + 1] = a_base
             if n_slack == 2:
@@ -540,7 +541,7 @@ class MpcPolicy:
             motion = self._obstacle_motion(obs, points)
         rows, lo_s, hi_s = self.safety.build(theta, f, zeta_op, zeta, u_h, points, du0, motion)
         cfg = self.safety_cfg
-        n_slack = 2 if cfg.person_slack else 1
+        n_slack = self._n_slack
         p2 = np.zeros((n + 1 + n_slack, n + 1 + n_slack))
         p2[: n + 1, : n + 1] = p
         p2[n + 1, n + 1] = 2.0 * cfg.slack_weight
