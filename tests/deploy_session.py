@@ -47,6 +47,10 @@ class ConstPolicy:
 def run_session(
     session: Session, policy, safety: SafetyConfig | None = None, **runner_kw
 ) -> tuple[list[TickResult], DeployRunner]:
+    # A replayed session runs the policy without its wall-clock deadline unless a test asks
+    # for it: on a loaded machine one late thread switch would latch a fault and change the
+    # whole session. The deadline has its own tests (enforce_budget=True).
+    runner_kw.setdefault("enforce_budget", False)
     cfg = session.env_config()
     pipe = ObservationPipeline(cfg)
     runner = DeployRunner(

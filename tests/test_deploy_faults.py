@@ -267,7 +267,7 @@ def test_policy_overrunning_its_budget_is_a_latched_fault():
         return (0.5, 0.0)
 
     pol = ConstPolicy(action)
-    res, runner = run_session(Session(duration_s=1.5), pol)
+    res, runner = run_session(Session(duration_s=1.5), pol, enforce_budget=True)
     assert runner.overruns == 1
     assert "deadline" in res[19].fault
     assert all(r.safe.state == "fault" for r in res[19:])
