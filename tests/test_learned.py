@@ -352,20 +352,33 @@ def test_a_bundle_keeps_the_rejoin_it_was_trained_with(tmp_path):
     assert loaded.rejoin_turn_rate_radps == 0.0
 
 
-def test_the_shipped_bundles_keep_the_formation_without_the_cut_off():
-    """The shipped BC and DAgger were trained before the cut-off from the slot existed: their
-    features' formation has it off (agents.formation.CUTOFF_BEFORE_2026_12_22), while the
-    expert's default has it on."""
-    from agents.formation import CUTOFF_BEFORE_2026_12_22, FormationConfig
+def test_the_shipped_bundles_compute_their_features_with_their_experts_formation(tmp_path):
+    """The shipped BC and DAgger were labelled by the scene expert as it is now: their stored
+    formation has every field the loader would otherwise fill in as it was before
+    (agents.formation.FORMATION_BEFORE), and equals the formation mpc-adaptive runs with. The
+    same bundle saved without those fields loads with each of them off, as it then was."""
+    import json
+
+    from agents.formation import FORMATION_BEFORE, FormationConfig
     from agents.learned.bundle import PolicyBundle
 
-    assert FormationConfig().cutoff_after_s > 0.0
+    expert = make_policy("mpc-adaptive", gym.make("SideBySide-v0")).supervisor.cfg
+    assert expert == FormationConfig()
     for name in ("bc.npz", "dagger.npz"):
-        bundle = PolicyBundle.load(PRETRAINED / name)
-        cfg = bundle.feature_spec.formation
-        assert cfg is not None
-        for key, value in CUTOFF_BEFORE_2026_12_22.items():
-            assert getattr(cfg, key) == value, name
+        with np.load(PRETRAINED / name) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(arrays["meta"].tobytes().decode("utf-8"))
+        assert set(FORMATION_BEFORE) <= set(meta["feature_spec"]["formation"]), name
+        assert PolicyBundle.load(PRETRAINED / name).feature_spec.formation == expert, name
+        for key in FORMATION_BEFORE:
+            meta["feature_spec"]["formation"].pop(key)
+        arrays["meta"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
+        np.savez(tmp_path / name, **arrays)
+        old = PolicyBundle.load(tmp_path / name).feature_spec.formation
+        assert old is not None
+        for key, value in FORMATION_BEFORE.items():
+            assert getattr(old, key) == value, (name, key)
+        assert old != expert
 
 
 def test_shipped_dagger_passes_the_obstacles_and_holds_the_formation():
