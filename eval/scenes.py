@@ -5,6 +5,7 @@ metrics over seeded episodes (the baseline the next expert must beat).
 Run:  python -m eval.scenes                          (scripted, mpc, pid; 10 seeds each)
       python -m eval.scenes --policies mpc dagger --seeds 20 --markdown docs/results.md
       python -m eval.scenes --companion ...      (the person waits for the robot)
+      python -m eval.scenes --invisible-robot ... (the simulated crowd does not avoid the robot)
 
 Two tables per run (:mod:`accompany_gym.metrics` defines every figure):
 
@@ -43,13 +44,31 @@ SCENES = (
 OUTCOMES = ("success", "collision:obstacle", "collision:bystander", "collision:person", "person_lost", "timeout")
 
 
-def _run(job: tuple[str, str, int, bool]) -> Episode:
-    env, policy, seed, companion = job
+def _run(job: tuple[str, str, int, bool] | tuple[str, str, int, bool, bool]) -> Episode:
+    env, policy, seed, companion = job[:4]
+    invisible = bool(job[4]) if len(job) > 4 else False
     # The replayed crowd draws its walk among the recording's tracks: one per seed.
     kwargs: dict = {"random_track": True} if "Replay" in env else {}
     if companion:  # the person waits for a robot that falls behind (PersonConfig.companion)
         kwargs["person"] = {"companion": True}
+    if invisible:  # the stress row: bystanders walk as if the robot were not there
+        kwargs["crowd"] = {"see_robot": False}
     return rollout(env, policy, seed, kwargs or None)
+
+
+def _without_a_simulated_crowd(scenes: list[str]) -> list[str]:
+    """The scenes whose bystanders could not see the robot anyway: none at all, or a replayed
+    recording (its walkers never react)."""
+    import gymnasium as gym
+
+    out = []
+    for env_id in scenes:
+        env = gym.make(env_id)
+        crowd = env.unwrapped.cfg.crowd
+        env.close()
+        if not crowd.count or crowd.replay:
+            out.append(env_id)
+    return out
 
 
 def _nanmedian(values: list[float]) -> float:
@@ -70,13 +89,29 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         action="store_true",
         help="the companion person: waits for a robot that falls behind, steps round it",
     )
+    p.add_argument(
+        "--invisible-robot",
+        action="store_true",
+        help="the simulated crowd does not see the robot (a stress row; crowd scenes only)",
+    )
     p.add_argument("--workers", type=int, default=2)
     add_arguments(p)
     a = p.parse_args(argv)
     if a.seeds < 1:
         p.error(f"--seeds must be >= 1, got {a.seeds}")
+    if a.invisible_robot:
+        idle = _without_a_simulated_crowd(a.scenes)
+        if idle:
+            p.error(
+                f"--invisible-robot changes nothing in {', '.join(idle)}: no simulated crowd "
+                "(none, or a replayed recording). Give crowd scenes only, e.g. "
+                "SideBySideCrowd-v0 SideBySideCrossing-v0 SideBySideFrontal-v0 SideBySideOvertaking-v0"
+            )
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
-    jobs = [(env, pol, s, a.companion) for env in a.scenes for pol in a.policies for s in seeds]
+    jobs = [
+        (env, pol, s, a.companion, a.invisible_robot)
+        for env in a.scenes for pol in a.policies for s in seeds
+    ]
     eps = map_jobs(_run, jobs, a.backend, a.workers, a.address)
     out: dict[str, dict[str, float]] = {}
     rows_outcome, rows_social = [], []
@@ -113,6 +148,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
                 f"{fmt(m['rejoin_time_s'], 1)} |"
             )
     who = ", the companion person" if a.companion else ""
+    who += ", the robot invisible to the crowd" if a.invisible_robot else ""
     print(f"\n### Outcomes: seeds {seeds[0]}..{seeds[-1]}, default noisy sensors{who}\n")
     print(
         "| scene | policy | success | collision obstacle / bystander / person | "

@@ -204,11 +204,38 @@ def test_scenes_companion_flag_reaches_the_env(monkeypatch):
     scenes._run(("SideBySideCrowd-v0", "mpc", 3, True))
     scenes._run(("SideBySideCrowdReplay-v0", "mpc", 3, True))
     scenes._run(("SideBySideCrowd-v0", "mpc", 3, False))
+    scenes._run(("SideBySideCrossing-v0", "mpc", 3, False, True))
     assert seen == [
         {"person": {"companion": True}},
         {"random_track": True, "person": {"companion": True}},
         None,
+        {"crowd": {"see_robot": False}},
     ]
+
+
+def test_scenes_invisible_robot_refuses_scenes_without_a_simulated_crowd(capsys):
+    """The stress row changes nothing where nobody could see the robot anyway: asked for one,
+    the script says which scenes and what to give instead, before running anything."""
+    from eval import scenes
+
+    with pytest.raises(SystemExit):
+        scenes.main(["--invisible-robot", "--scenes", "SideBySideCrowd-v0", "SideBySide-v0",
+                     "SideBySideCrowdReplay-v0", "--seeds", "1"])
+    err = capsys.readouterr().err
+    assert "SideBySide-v0, SideBySideCrowdReplay-v0" in err and "crowd scenes only" in err
+
+
+def test_an_invisible_robot_changes_the_crowds_walk():
+    """The bystanders of the crossing scene walk round the robot; with --invisible-robot they
+    walk as if it were not there: the same seed, another episode."""
+    from eval import scenes
+
+    def nearest(invisible):
+        ep = scenes._run(("SideBySideCrossing-v0", "scripted", 1000, False, invisible))
+        return ep.metrics["min_bystander_distance_m"], ep.metrics["steps"]
+
+    assert nearest(False) == nearest(False)  # the same episode again, to the bit
+    assert nearest(True) != nearest(False)
 
 
 def test_the_contract_only_env_has_the_envs_observation_and_info_layout():
