@@ -718,3 +718,73 @@ def test_track_features_follow_the_bystanders_ground_truth():
     assert len(pos_err) > 200
     assert np.median(pos_err) < 0.2  # measured 0.06 m (seed 3)
     assert len(vel_err) > 150 and np.median(vel_err) < 0.2  # measured 0.06 m/s
+
+
+class _FullAhead:
+    """A network that asks for full speed straight ahead, whatever it sees."""
+
+    def __call__(self, features):
+        f = np.asarray(features)
+        return np.tile(np.array([1.0, 0.0], np.float32), (len(f), 1)) if f.ndim == 2 else (
+            np.array([1.0, 0.0], np.float32)
+        )
+
+
+def test_the_shield_stops_a_network_asking_full_speed_into_a_wall():
+    """The doorway, seed 0: the robot beside the person drives at the wall beside the door.
+    Behind the shield a network asking for full speed ahead tick after tick stops short of it
+    and stays stopped (the braking path starts from the odometry's speed: from the last
+    command, at a standstill full speed was taken as the speed reached, every slower candidate
+    looked out of reach, and the robot crept into the wall, a contact of its own at step 259)."""
+    env = gym.make("SideBySideDoorway-v0")
+    pol = make_policy("dagger", env)
+    pol.bundle.forward = _FullAhead()
+    obs, _ = env.reset(seed=0)
+    pol.reset()
+    braked = 0
+    for _ in range(900):
+        a, _ = pol.predict(obs)
+        braked += pol.shield.active
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+    assert not info["collision"], info.get("collision_with")
+    assert braked > 100 and a[0] == 0.0  # it had to hold the robot, and held it
+    assert info["person_lost"]  # (the person walked on through the door)
+
+
+def test_collection_can_execute_the_actions_the_shielded_learner_would_send():
+    """ExpertLabelWrapper(shield_executed=True) puts every executed action through the same
+    shield as LearnedPolicy: the same network's actions, shielded in the collection worker,
+    are bit for bit those the shipped policy sends on the same episode."""
+    from agents.learned.collect import ExpertLabelWrapper
+
+    class Sent(gym.Wrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self.sent = []
+
+        def step(self, action):
+            self.sent.append(np.array(action, np.float32))
+            return self.env.step(action)
+
+    inner = Sent(gym.make("SideBySideFigure8Obstacles-v0"))
+    labelled = ExpertLabelWrapper(inner, "mpc-adaptive", slim_info=True, shield_executed=True)
+    env = gym.make("SideBySideFigure8Obstacles-v0")
+    pol = make_policy("dagger", env)
+    pol.bundle.forward = _FullAhead()
+    obs, _ = env.reset(seed=0)
+    pol.reset()
+    labelled.reset(seed=0)
+    mine = []
+    for _ in range(150):
+        a, _ = pol.predict(obs)
+        mine.append(a)
+        obs, _, term, trunc, _ = env.step(a)
+        _, _, term2, trunc2, _ = labelled.step(np.array([1.0, 0.0], np.float32))
+        assert (term, trunc) == (term2, trunc2)
+        if term or trunc:
+            break
+    assert len(mine) > 100
+    assert np.array_equal(np.array(mine), np.array(inner.sent))
+    assert labelled.executed_shield.shield.activations > 0

@@ -53,6 +53,9 @@ class Args:
         progress: progress bars.
         backend, address: where the collection parts run ("local" or "ray"; see
             accompany_gym.backends); the rows are the same either way.
+        shield_executed: in the DAgger rounds, the executed actions (the learner's, the
+            expert's noisy ones) go through the braking shield the shipped networks run
+            behind, so the rounds visit the states the deployed learner visits.
     """
 
     # The scenes the scene expert walks (crowds, narrow places, turns, traffic) and the
@@ -91,6 +94,7 @@ class Args:
     progress: bool = True
     backend: str = "local"
     address: str | None = None
+    shield_executed: bool = False
 
 
 def main(args: Args) -> dict:
@@ -133,6 +137,7 @@ def main(args: Args) -> dict:
             n_envs=args.n_envs,
             backend=args.backend,
             address=args.address,
+            shield_executed=args.shield_executed,
         )
         bundle, demos, history = dagger(
             args.env_ids,
@@ -208,6 +213,11 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--install", action="store_true")
     p.add_argument("--out", default=None)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--shield-executed",
+        action="store_true",
+        help="DAgger rounds: the learner drives behind the braking shield it is deployed with",
+    )
     add_arguments(p)
     a = p.parse_args(argv)
     return Args(
@@ -230,6 +240,7 @@ def parse(argv: list[str] | None = None) -> Args:
         progress=not a.no_progress,
         backend=a.backend,
         address=a.address,
+        shield_executed=a.shield_executed,
     )
 
 

@@ -152,6 +152,9 @@ class DaggerConfig:
     #: where the pool's parts run: "local" (this machine) or "ray" (address: a cluster).
     backend: str = "local"
     address: str | None = None
+    #: the learner's (and the expert's noisy) executed actions through the braking shield the
+    #: shipped networks run behind: the rounds visit the states the shielded learner visits.
+    shield_executed: bool = False
 
 
 def dagger(
@@ -188,6 +191,7 @@ def dagger(
             progress=progress,
             backend=cfg.backend,
             address=cfg.address,
+            shield_executed=cfg.shield_executed,
         )
         # How far the learner's actions are from the expert's on the states it visits itself.
         on_policy_mse = float(np.mean((bundle.forward(new.features) - new.actions) ** 2))

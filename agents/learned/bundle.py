@@ -261,6 +261,82 @@ class FormationStats:
     solve_time_s: float = 0.0
 
 
+class NetworkShield:
+    """The expert's braking shield for a network's normalised action, reading what it needs
+    from the network's :class:`Featurizer` after it featurized ``obs``: the person (or the
+    predicted one the expert coasts beside), the LiDAR tracks; the braking path starts from
+    the odometry's twist. One definition for the shipped networks (``LearnedPolicy``) and
+    for collection that executes shielded actions (``ExpertLabelWrapper``)."""
+
+    def __init__(self, config: Any, env: Any) -> None:
+        from agents.base import ControllerSpec
+        from agents.mpc.shield import BrakingShield
+
+        c = ControllerSpec.from_env(env)
+        self.shield = BrakingShield(
+            config,
+            c.require_lidar("the braking shield"),
+            c.lidar_max_range_m,
+            c.robot_radius_m,
+            c.person_radius_m,
+            c.ctrl_dt_s,
+            c.max_accel_mps2,
+            c.max_angular_accel_radps2,
+            c.lidar_mount_pose,
+            c.max_speed_mps,
+            c.max_turn_rate_radps,
+        )
+        self._u_max = (float(c.max_speed_mps), float(c.max_turn_rate_radps))
+
+    def reset(self) -> None:
+        self.shield.reset()
+
+    @property
+    def cfg(self) -> Any:
+        """The shield's :class:`agents.mpc.shield.ShieldConfig`."""
+        return self.shield.cfg
+
+    @property
+    def active(self) -> bool:
+        """Whether the last call changed the action."""
+        return bool(self.shield.active)
+
+    def __call__(
+        self, featurizer: Featurizer, obs: dict[str, np.ndarray], action: np.ndarray
+    ) -> np.ndarray:
+        est = featurizer.tracker.last_estimate
+        person = None
+        u_h: tuple[float, float] = (0.0, 0.0)
+        coast = featurizer.coasting_person
+        if est is not None and est.valid:
+            person = relative_pose(est.person_pose_odom, est.robot_pose_odom)
+            u_h = est.person_velocity
+        elif est is not None and coast is not None:  # as the expert: the predicted person
+            person = relative_pose(coast[0], est.robot_pose_odom)
+            u_h = coast[1]
+        v_max, w_max = self._u_max
+        a = [x if math.isfinite(x) else 0.0 for x in np.asarray(action).tolist()]
+        # The braking path starts from the drive's speed now: the wheel odometry's, not the
+        # last command (a network's command can jump where the drive only ramps: from a
+        # standstill, full speed asked tick after tick was taken as the speed reached, every
+        # slower candidate looked out of reach, and the robot crept into the wall it had
+        # stopped at). Without odometry, the last command, as the MPC uses.
+        twist = obs.get("odom_twist")
+        if twist is not None and np.all(np.isfinite(twist)):
+            v0, w0 = float(twist[0]), float(twist[1])
+        else:
+            prev = featurizer.prev_action
+            v0, w0 = float(prev[0]) * v_max, float(prev[1]) * w_max
+        origin = featurizer.tracker.scan_origin(float(obs["lidar_age"][0]))
+        v, w = self.shield.filter(
+            a[0] * v_max, a[1] * w_max, v0, w0,
+            obs["lidar_ranges"], person, u_h, featurizer.track_rows, origin,
+        )
+        if not self.shield.active:
+            return action  # passed on as it came
+        return np.array([v / v_max, w / w_max], dtype=np.float32)
+
+
 class LearnedPolicy:
     """A bundle bound to an env: checks the layout, keeps the featurizer's state.
 
@@ -296,26 +372,7 @@ class LearnedPolicy:
             )
         self.bundle = bundle
         self.featurizer = Featurizer(bundle.feature_spec)
-        self.shield: Any = None
-        if shield is not None:
-            from agents.base import ControllerSpec
-            from agents.mpc.shield import BrakingShield
-
-            c = ControllerSpec.from_env(env)
-            self.shield = BrakingShield(
-                shield,
-                c.require_lidar("the braking shield"),
-                c.lidar_max_range_m,
-                c.robot_radius_m,
-                c.person_radius_m,
-                c.ctrl_dt_s,
-                c.max_accel_mps2,
-                c.max_angular_accel_radps2,
-                c.lidar_mount_pose,
-                c.max_speed_mps,
-                c.max_turn_rate_radps,
-            )
-            self._u_max = (float(c.max_speed_mps), float(c.max_turn_rate_radps))
+        self.shield: NetworkShield | None = None if shield is None else NetworkShield(shield, env)
         #: With a formation block: the side and mode its featurizer's formation decided (the
         #: evaluation judges the formation against them, as for the expert); else None.
         f = self.featurizer.formation
@@ -367,24 +424,5 @@ class LearnedPolicy:
 
     def _shielded(self, obs: dict[str, np.ndarray], action: np.ndarray) -> np.ndarray:
         """The network's action through the braking shield (see the class docstring)."""
-        est = self.featurizer.tracker.last_estimate
-        person = None
-        u_h: tuple[float, float] = (0.0, 0.0)
-        coast = self.featurizer.coasting_person
-        if est is not None and est.valid:
-            person = relative_pose(est.person_pose_odom, est.robot_pose_odom)
-            u_h = est.person_velocity
-        elif est is not None and coast is not None:  # as the expert: the predicted person
-            person = relative_pose(coast[0], est.robot_pose_odom)
-            u_h = coast[1]
-        v_max, w_max = self._u_max
-        a = [x if math.isfinite(x) else 0.0 for x in action.tolist()]
-        prev = self.featurizer.prev_action  # what was sent last, as the shield's start
-        origin = self.featurizer.tracker.scan_origin(float(obs["lidar_age"][0]))
-        v, w = self.shield.filter(
-            a[0] * v_max, a[1] * w_max, float(prev[0]) * v_max, float(prev[1]) * w_max,
-            obs["lidar_ranges"], person, u_h, self.featurizer.track_rows, origin,
-        )
-        if not self.shield.active:
-            return action  # passed on as it came
-        return np.array([v / v_max, w / w_max], dtype=np.float32)
+        assert self.shield is not None
+        return self.shield(self.featurizer, obs, action)

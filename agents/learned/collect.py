@@ -46,6 +46,7 @@ class ExpertLabelWrapper(gym.Wrapper):
         expert: str = DEFAULT_EXPERT,
         lidar_sectors: int = 16,
         slim_info: bool = False,
+        shield_executed: bool = False,
     ) -> None:
         super().__init__(env)
         # slim_info: return only the labels (and collision/lost flags) in info; merging ~20 info
@@ -90,10 +91,21 @@ class ExpertLabelWrapper(gym.Wrapper):
         )
         if self.shared_lost_person:
             self.featurizer.lost_person = lost
+        # shield_executed: every executed action goes through the braking shield the shipped
+        # networks run behind (LearnedPolicy's NetworkShield, ShieldConfig()), so the learner
+        # drives during collection as it will when deployed; the labels stay the expert's.
+        self.executed_shield: Any = None
+        if shield_executed:
+            from agents.learned.bundle import NetworkShield
+            from agents.mpc.shield import ShieldConfig
+
+            self.executed_shield = NetworkShield(ShieldConfig(), env)
+        self._last_obs: dict[str, np.ndarray] | None = None
 
     def _label(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, Any]:
         if self.slim_info:
             info = {k: info[k] for k in ("collision", "person_lost", "is_success") if k in info}
+        self._last_obs = obs
         tracker = self.featurizer.tracker
         before = tracker.n_updates
         info["expert_action"] = self.expert.predict(obs)[0].astype(np.float32)
@@ -113,10 +125,16 @@ class ExpertLabelWrapper(gym.Wrapper):
         obs, info = self.env.reset(**kwargs)
         self.expert.reset()
         self.featurizer.reset()
+        if self.executed_shield is not None:
+            self.executed_shield.reset()
         return obs, self._label(obs, info)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         a = np.asarray(action, dtype=np.float32)
+        if self.executed_shield is not None and self._last_obs is not None:
+            # The featurizer has just featurized _last_obs: the shield reads its state.
+            a = np.asarray(self.executed_shield(self.featurizer, self._last_obs, a), np.float32)
+            action = a
         self.featurizer.observe_action(a)
         observe = getattr(self.expert, "observe_action", None)
         if observe is not None:
@@ -126,13 +144,21 @@ class ExpertLabelWrapper(gym.Wrapper):
 
 
 def make_labelled_env(
-    env_id: str, expert: str = DEFAULT_EXPERT, lidar_sectors: int = 16, **env_kwargs: Any
+    env_id: str,
+    expert: str = DEFAULT_EXPERT,
+    lidar_sectors: int = 16,
+    shield_executed: bool = False,
+    **env_kwargs: Any,
 ) -> Callable[[], gym.Env]:
     def thunk() -> gym.Env:
         import accompany_gym  # noqa: F401  (registers the ids in a fresh worker)
 
         return ExpertLabelWrapper(
-            gym.make(env_id, **env_kwargs), expert, lidar_sectors, slim_info=True
+            gym.make(env_id, **env_kwargs),
+            expert,
+            lidar_sectors,
+            slim_info=True,
+            shield_executed=shield_executed,
         )
 
     return thunk
@@ -155,6 +181,7 @@ def collect(
     action_noise: float = 0.0,
     backend: str = "local",
     address: str | None = None,
+    shield_executed: bool = False,
 ) -> Demonstrations:
     """Runs ``n_steps`` vector steps and returns every visited state with the expert's label.
 
@@ -165,7 +192,9 @@ def collect(
     them, while the labels stay the clean expert actions. ``vectorization="pool"`` runs whole
     loops in worker processes instead (see :func:`_collect_pool`; the fastest here), on this
     machine (``backend="local"``) or on a Ray cluster (``backend="ray"``, ``address`` to join
-    one): the same rows, bit for bit, either way.
+    one): the same rows, bit for bit, either way. With ``shield_executed`` every executed
+    action (the learner's, the expert's noisy one) goes through the braking shield the shipped
+    networks run behind (:class:`ExpertLabelWrapper`).
     """
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
@@ -188,11 +217,13 @@ def collect(
             progress,
             backend,
             address,
+            shield_executed,
         )
-    venv = make_vector_env(env_ids, n_envs, vectorization, expert, env_kwargs)
+    venv = make_vector_env(env_ids, n_envs, vectorization, expert, env_kwargs, shield_executed)
     try:
         return collect_from(
-            venv, env_ids, n_steps, seed, learner, beta, expert, progress, action_noise
+            venv, env_ids, n_steps, seed, learner, beta, expert, progress, action_noise,
+            shield_executed,
         )
     finally:
         venv.close()
@@ -204,10 +235,14 @@ def make_vector_env(
     vectorization: str = "async",
     expert: str = DEFAULT_EXPERT,
     env_kwargs: dict[str, Any] | None = None,
+    shield_executed: bool = False,
 ) -> gym.vector.VectorEnv:
     """A gymnasium vector env of :class:`ExpertLabelWrapper` sub-envs."""
     fns = [
-        make_labelled_env(env_ids[i % len(env_ids)], expert, **(env_kwargs or {}))
+        make_labelled_env(
+            env_ids[i % len(env_ids)], expert, shield_executed=shield_executed,
+            **(env_kwargs or {}),
+        )
         for i in range(n_envs)
     ]
     if vectorization == "async":
@@ -406,9 +441,10 @@ def collect_from(
     expert: str = DEFAULT_EXPERT,
     progress: bool = True,
     action_noise: float = 0.0,
+    shield_executed: bool = False,
 ) -> Demonstrations:
     """The collection loop of :func:`collect` on an existing gymnasium vector env (reset with
-    ``seed``)."""
+    ``seed``); ``shield_executed`` only says, in the rows' meta, how ``venv`` was built."""
     steps: Any = range(n_steps)
     if progress:
         try:
@@ -428,6 +464,7 @@ def collect_from(
             "beta": beta,
             "n_envs": venv.num_envs,
             "action_noise": action_noise,
+            "shield_executed": shield_executed,
         }
     )
 
@@ -449,12 +486,13 @@ def collect_single(
     env_kwargs: dict[str, Any] | None = None,
     action_noise: float = 0.0,
     report: Callable[[int], None] | None = None,
+    shield_executed: bool = False,
 ) -> Demonstrations:
     """:func:`collect_from` on one env without a vector env around it: the same rows, bit for
     bit, as a one-env ``SyncVectorEnv`` (the same loop; the reset step after an episode's end
     is one iteration here too). ``report(n)`` is called every 256 steps with the steps done
     since the last call (progress bars across processes)."""
-    env = make_labelled_env(env_id, expert, **(env_kwargs or {}))()
+    env = make_labelled_env(env_id, expert, shield_executed=shield_executed, **(env_kwargs or {}))()
     t0 = time.perf_counter()
     try:
         rows = _collect_loop(
@@ -470,6 +508,7 @@ def collect_single(
             "beta": beta,
             "n_envs": 1,
             "action_noise": action_noise,
+            "shield_executed": shield_executed,
             "loop_s": time.perf_counter() - t0,  # reset + loop, not the env's construction
         }
     )
@@ -484,22 +523,24 @@ def _parts(
     expert: str,
     env_kwargs: dict[str, Any] | None,
     action_noise: float,
+    shield_executed: bool = False,
 ) -> list[tuple]:
     """The collection parts: part ``i`` runs ``env_ids[i % len]`` from seed ``seed + 7919 i``
     (one definition for both backends, so they collect the same rows)."""
     return [
         (env_ids[i % len(env_ids)], n_steps, seed + 7919 * i, beta, expert, env_kwargs,
-         action_noise)
+         action_noise, shield_executed)
         for i in range(n_envs)
     ]
 
 
 def _task_worker(part: tuple, learner: Learner | None, queue: Any = None) -> Demonstrations:
     """One part's loop; the learner comes once per worker (``shared``), progress to ``queue``."""
-    env_id, n_steps, seed, beta, expert, env_kwargs, action_noise = part
+    env_id, n_steps, seed, beta, expert, env_kwargs, action_noise, shield_executed = part
     report = None if queue is None else queue.put
     return collect_single(
-        env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise, report
+        env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise, report,
+        shield_executed,
     )
 
 
@@ -516,6 +557,7 @@ def _collect_pool(
     progress: bool = False,
     backend: str = "local",
     address: str | None = None,
+    shield_executed: bool = False,
 ) -> Demonstrations:
     """Each worker process runs its own env, expert and learner for ``n_steps``: no per-step
     inter-process traffic (gymnasium's AsyncVectorEnv spends more time merging infos and
@@ -525,12 +567,16 @@ def _collect_pool(
     Part ``i`` runs ``env_ids[i % len]`` from seed ``seed + 7919 i``; on Ray each part is a
     task (``n_envs`` of them, on as many workers as the cluster has), the learner sent once
     per worker: the parts, and so the rows, are the same as here."""
-    tasks = _parts(env_ids, n_envs, n_steps, seed, beta, expert, env_kwargs, action_noise)
+    tasks = _parts(
+        env_ids, n_envs, n_steps, seed, beta, expert, env_kwargs, action_noise, shield_executed
+    )
     if backend == "ray":
         from accompany_gym.backends import map_jobs
 
         parts = map_jobs(_task_worker, tasks, "ray", n_envs, address, progress, shared=learner)
-        return _merge_parts(parts, env_ids, expert, seed, beta, n_envs, action_noise)
+        return _merge_parts(
+            parts, env_ids, expert, seed, beta, n_envs, action_noise, shield_executed
+        )
     import multiprocessing
     import queue as queue_mod
     from concurrent.futures import ProcessPoolExecutor
@@ -568,7 +614,7 @@ def _collect_pool(
             bar.close()
         if manager is not None:
             manager.shutdown()
-    return _merge_parts(parts, env_ids, expert, seed, beta, n_envs, action_noise)
+    return _merge_parts(parts, env_ids, expert, seed, beta, n_envs, action_noise, shield_executed)
 
 
 def _merge_parts(
@@ -579,6 +625,7 @@ def _merge_parts(
     beta: float,
     n_envs: int,
     action_noise: float,
+    shield_executed: bool = False,
 ) -> Demonstrations:
     out = parts[0]
     for part in parts[1:]:
@@ -590,6 +637,7 @@ def _merge_parts(
         "beta": beta,
         "n_envs": n_envs,
         "action_noise": action_noise,
+        "shield_executed": shield_executed,
         "vectorization": "pool",
         "worker_loop_s": [float(p.meta.get("loop_s", float("nan"))) for p in parts],
     }
