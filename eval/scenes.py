@@ -44,9 +44,8 @@ SCENES = (
 OUTCOMES = ("success", "collision:obstacle", "collision:bystander", "collision:person", "person_lost", "timeout")
 
 
-def _run(job: tuple[str, str, int, bool] | tuple[str, str, int, bool, bool]) -> Episode:
-    env, policy, seed, companion = job[:4]
-    invisible = bool(job[4]) if len(job) > 4 else False
+def _run(job: tuple[str, str, int, bool, bool]) -> Episode:
+    env, policy, seed, companion, invisible = job
     # The replayed crowd draws its walk among the recording's tracks: one per seed.
     kwargs: dict = {"random_track": True} if "Replay" in env else {}
     if companion:  # the person waits for a robot that falls behind (PersonConfig.companion)

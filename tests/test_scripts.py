@@ -201,9 +201,9 @@ def test_scenes_companion_flag_reaches_the_env(monkeypatch):
 
     seen = []
     monkeypatch.setattr(scenes, "rollout", lambda env, pol, seed, kw: seen.append(kw))
-    scenes._run(("SideBySideCrowd-v0", "mpc", 3, True))
-    scenes._run(("SideBySideCrowdReplay-v0", "mpc", 3, True))
-    scenes._run(("SideBySideCrowd-v0", "mpc", 3, False))
+    scenes._run(("SideBySideCrowd-v0", "mpc", 3, True, False))
+    scenes._run(("SideBySideCrowdReplay-v0", "mpc", 3, True, False))
+    scenes._run(("SideBySideCrowd-v0", "mpc", 3, False, False))
     scenes._run(("SideBySideCrossing-v0", "mpc", 3, False, True))
     assert seen == [
         {"person": {"companion": True}},
