@@ -167,6 +167,13 @@ class _Tee(io.TextIOBase):
         self.out.flush()
 
 
+_CLI_HELP = """
+options of every eval script:
+  --markdown FILE       also write the printed tables into FILE (e.g. docs/results.md), in the
+                        section named after the script, headed by the exact command
+  --section NAME        with --markdown: the section's name instead of the script's"""
+
+
 def cli(main: Callable[[list[str] | None], Any], module: str, argv: Sequence[str] | None = None) -> Any:
     """Runs a script's ``main`` with two more options: ``--markdown FILE`` also writes what the
     script prints (its tables) into FILE's section named after the script (or ``--section
@@ -180,6 +187,11 @@ def cli(main: Callable[[list[str] | None], Any], module: str, argv: Sequence[str
                 raise SystemExit(f"{module}: {flag} needs a value, e.g. --markdown docs/results.md")
             opts[flag] = args[i + 1]
             del args[i : i + 2]
+    if "-h" in args or "--help" in args:
+        try:
+            return main(args)  # argparse prints the script's own options and exits
+        finally:
+            print(_CLI_HELP)
     target = opts.get("--markdown")
     if target is None:
         if "--section" in opts:

@@ -41,7 +41,14 @@ SCENES = (
     "SideBySideRoomEntrance-v0",
     "SideBySideCrowdReplay-v0",
 )
-OUTCOMES = ("success", "collision:obstacle", "collision:bystander", "collision:person", "person_lost", "timeout")
+OUTCOMES = (
+    "success",
+    "collision:obstacle",
+    "collision:bystander",
+    "collision:person",
+    "person_lost",
+    "timeout",
+)
 
 
 def _run(job: tuple[str, str, int, bool, bool]) -> Episode:
@@ -79,10 +86,24 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--policies", nargs="+", default=["scripted", "mpc", "pid"])
-    p.add_argument("--scenes", nargs="+", default=list(SCENES))
-    p.add_argument("--seeds", type=int, default=10)
-    p.add_argument("--first-seed", type=int, default=100)
+    p.add_argument(
+        "--policies",
+        nargs="+",
+        default=["scripted", "mpc", "pid"],
+        help="agents.make_policy names or bundle paths (default %(default)s)",
+    )
+    p.add_argument(
+        "--scenes", nargs="+", default=list(SCENES), help="env ids (default: every scene)"
+    )
+    p.add_argument(
+        "--seeds", type=int, default=10, help="episodes per policy and scene (default 10)"
+    )
+    p.add_argument(
+        "--first-seed",
+        type=int,
+        default=100,
+        help="seeds first-seed .. first-seed+seeds-1 (default 100)",
+    )
     p.add_argument(
         "--companion",
         action="store_true",
@@ -93,7 +114,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         action="store_true",
         help="the simulated crowd does not see the robot (a stress row; crowd scenes only)",
     )
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
     add_arguments(p)
     a = p.parse_args(argv)
     if a.seeds < 1:
@@ -109,7 +130,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     jobs = [
         (env, pol, s, a.companion, a.invisible_robot)
-        for env in a.scenes for pol in a.policies for s in seeds
+        for env in a.scenes
+        for pol in a.policies
+        for s in seeds
     ]
     eps = map_jobs(_run, jobs, a.backend, a.workers, a.address)
     out: dict[str, dict[str, float]] = {}
@@ -124,8 +147,13 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             m["min_bystander_distance_m"] = float(
                 np.min([e.metrics["min_bystander_distance_m"] for e in group])
             )
-            for key in ("collisions_robot_caused", "collisions_other_caused", "intimate_entries_robot",
-                        "intimate_entries_bystander", "cut_throughs"):
+            for key in (
+                "collisions_robot_caused",
+                "collisions_other_caused",
+                "intimate_entries_robot",
+                "intimate_entries_bystander",
+                "cut_throughs",
+            ):
                 m[key] = float(np.sum([e.metrics[key] for e in group]))
             m["rejoin_time_s"] = _nanmedian([e.metrics["rejoin_time_s"] for e in group])
             m["formation_score"] = _nanmedian([e.metrics["formation_score"] for e in group])

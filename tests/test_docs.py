@@ -86,6 +86,19 @@ def test_generated_sections_are_replaced_in_place_with_their_command(tmp_path, c
         cli(main, "eval.fake", ["--markdown"])
 
 
+def test_a_scripts_help_names_the_markdown_options_the_wrapper_takes(capsys):
+    """``--markdown``/``--section`` are taken off before the script's parser sees them, so
+    its own ``--help`` cannot list them: the wrapper adds them after it."""
+    from eval.scenes import main
+
+    with pytest.raises(SystemExit) as done:
+        cli(main, "eval.scenes", ["--help"])
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert "--invisible-robot" in out and "--markdown FILE" in out and "--section NAME" in out
+    assert out.index("--invisible-robot") < out.index("--markdown FILE")
+
+
 def test_every_test_the_docs_name_exists():
     """The fault table and the model page cite tests by name: each one must exist."""
     cited = set()

@@ -196,23 +196,64 @@ def parse(argv: list[str] | None = None) -> Args:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     d = Args()
-    p.add_argument("--env-ids", nargs="+", default=d.env_ids)
-    p.add_argument("--expert", default=d.expert)
-    p.add_argument("--expert-steps", type=int, default=d.expert_steps)
-    p.add_argument("--n-envs", type=int, default=d.n_envs)
-    p.add_argument("--rounds", type=int, default=d.rounds)
-    p.add_argument("--steps-per-round", type=int, default=d.steps_per_round)
-    p.add_argument("--epochs", type=int, default=d.epochs)
-    p.add_argument("--hidden", type=int, nargs="+", default=list(d.hidden))
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--eval-env", default=d.eval_env)
-    p.add_argument("--eval-seeds", type=int, nargs="+", default=list(d.eval_seeds))
-    p.add_argument("--action-noise", type=float, default=d.action_noise)
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--install", action="store_true")
-    p.add_argument("--out", default=None)
-    p.add_argument("--no-progress", action="store_true")
+    h = " (default %(default)s)"
+    p.add_argument(
+        "--env-ids",
+        nargs="+",
+        default=d.env_ids,
+        help="training envs, sub-env i uses env i %% len; the first names the bundle" + h,
+    )
+    p.add_argument(
+        "--expert", default=d.expert, help="the labelling policy (agents.make_policy name)" + h
+    )
+    p.add_argument(
+        "--expert-steps",
+        type=int,
+        default=d.expert_steps,
+        help="vector steps of expert-driven collection; rows = steps x n-envs" + h,
+    )
+    p.add_argument("--n-envs", type=int, default=d.n_envs, help="parallel sub-environments" + h)
+    p.add_argument(
+        "--rounds", type=int, default=d.rounds, help="DAgger rounds after BC; 0 = BC only" + h
+    )
+    p.add_argument(
+        "--steps-per-round",
+        type=int,
+        default=d.steps_per_round,
+        help="vector steps collected per DAgger round" + h,
+    )
+    p.add_argument("--epochs", type=int, default=d.epochs, help="training epochs per fit" + h)
+    p.add_argument(
+        "--hidden",
+        type=int,
+        nargs="+",
+        default=list(d.hidden),
+        help="hidden layer widths of the network" + h,
+    )
+    p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate" + h)
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="minibatch rows" + h)
+    p.add_argument("--eval-env", default=d.eval_env, help="held-out evaluation env" + h)
+    p.add_argument(
+        "--eval-seeds",
+        type=int,
+        nargs="+",
+        default=list(d.eval_seeds),
+        help="held-out evaluation seeds, distinct from the training seeds" + h,
+    )
+    p.add_argument(
+        "--action-noise",
+        type=float,
+        default=d.action_noise,
+        help="std of the noise on the executed expert action (DART; labels stay clean)" + h,
+    )
+    p.add_argument("--seed", type=int, default=d.seed, help="master seed" + h)
+    p.add_argument(
+        "--install",
+        action="store_true",
+        help="copy the bundle to agents/learned/pretrained/<algo>.npz (the replaced one is kept in the run folder)",
+    )
+    p.add_argument("--out", default=None, help="root folder of the run directories (default runs/)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
         "--shield-executed",
         action="store_true",
