@@ -667,6 +667,12 @@ class PersonScanTracker:
         return x + vx * dt, y + vy * dt, vx, vy
 
 
+def crossing_slope(deg: float) -> float:
+    """The slope that says a velocity (robot frame, x along the heading) crosses the robot's
+    heading at least ``deg`` steeply: ``|vy| >= slope |vx|``. 0 for 0 degrees: every track."""
+    return math.tan(math.radians(deg))
+
+
 def moving_track_at_points(
     points_xy: np.ndarray,
     robot_pose: tuple[float, float, float],

@@ -282,6 +282,30 @@ def test_a_disc_moving_away_does_not_stop_the_robot_but_static_returns_would():
     assert v_slow == v_static
 
 
+def test_only_tracks_crossing_the_heading_are_predicted_with_predict_crossing_deg():
+    """``predict_crossing_deg``: a disc whose velocity crosses the heading steeper than the
+    angle is a mover (its returns are the disc: moving away across, it no longer stops the
+    robot), one moving along the heading counts where it is (the same speed as with no
+    tracks at all); the two velocity directions are the only difference."""
+    ranges = _disc_scan(0.75, 0.0, 0.3)  # 0.2 m gap: less than the robot's braking needs
+    v_static, _ = _shield().filter(1.0, 0.0, 1.0, 0.0, ranges, None, (0.0, 0.0), None)
+    assert v_static < 1.0
+    across = np.array([[0.75, 0.0, 0.3, 1.5, 0.3, 0.05]])  # leaving sideways, 79 deg
+    along = np.array([[0.75, 0.0, 1.5, 0.3, 0.3, 0.05]])  # leaving ahead, 11 deg
+    for movers, crossing in ((across, True), (along, False)):
+        every = _shield(predict_motion=True)
+        v_every, _ = every.filter(1.0, 0.0, 1.0, 0.0, ranges, None, (0.0, 0.0), movers)
+        assert v_every == 1.0  # with every track predicted, both are leaving discs
+        s = _shield(predict_motion=True, predict_crossing_deg=45.0)
+        v, _ = s.filter(1.0, 0.0, 1.0, 0.0, ranges, None, (0.0, 0.0), movers)
+        assert v == (1.0 if crossing else v_static), crossing
+        assert s.active == (not crossing)
+    for bad in (-1.0, 90.0, float("nan")):
+        for name in ("predict_crossing_deg", "dodge_crossing_deg"):
+            with pytest.raises(ValueError, match=name):
+                ShieldConfig(**{name: bad})
+
+
 def test_motion_settings_are_validated():
     for name in ("min_moving_speed_mps", "motion_horizon_s", "mover_returns_m"):
         with pytest.raises(ValueError, match=name):

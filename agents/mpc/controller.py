@@ -31,7 +31,12 @@ from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig,
 from agents.mpc.qp import make_qp
 from agents.mpc.safety import SafetyConfig, SafetyRows
 from agents.mpc.shield import BrakingShield, ShieldConfig
-from agents.tracking import PersonScanTracker, moving_track_at_points, tracks_in_robot_frame
+from agents.tracking import (
+    PersonScanTracker,
+    crossing_slope,
+    moving_track_at_points,
+    tracks_in_robot_frame,
+)
 
 
 @dataclass
@@ -168,7 +173,7 @@ class MpcPolicy:
             self.safety_cfg = safety
             #: |vy| / |vx| (robot frame) below which a track moves along the heading and is
             #: not predicted (``SafetyConfig.predict_crossing_deg``; 0: every track is).
-            self._crossing_slope = math.tan(math.radians(safety.predict_crossing_deg))
+            self._crossing_slope = crossing_slope(safety.predict_crossing_deg)
             self.lidar_angles = np.asarray(lidar_angles, dtype=np.float64)
             self.lidar_max_range = lidar_max_range_m
             self.r_person = person_radius_m

@@ -72,6 +72,7 @@ from numba import njit
 
 from accompany_gym.config_base import ConfigBase, ConfigError
 from accompany_gym.observation import ScanPoints
+from agents.tracking import crossing_slope
 
 #: A disc inside the dodge's margin triggers it by coming at least this much closer [m].
 _DODGE_CLOSING_M = 0.02
@@ -207,6 +208,11 @@ class ShieldConfig(ConfigBase):
     predict_motion: bool = False
     #: Tracks slower than this are static (their returns count where they are) [m/s].
     min_moving_speed_mps: float = 0.2
+    #: With ``predict_motion``: only tracks moving across the robot's heading at least this
+    #: steeply [deg] are predicted; those moving along it (oncoming, or the same way) count
+    #: where they are (0: every track). The scene MPC's rows do the same
+    #: (``SafetyConfig.predict_crossing_deg``).
+    predict_crossing_deg: float = 0.0
     #: The predicted discs are checked at least this far ahead, the robot standing once
     #: stopped [s].
     motion_horizon_s: float = 1.0
@@ -255,12 +261,24 @@ class ShieldConfig(ConfigBase):
         ):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"ShieldConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("predict_crossing_deg", "dodge_crossing_deg"):
+            if not 0.0 <= getattr(self, name) < 90.0:
+                raise ConfigError(
+                    f"ShieldConfig.{name} must be in [0, 90) degrees (0: every track), "
+                    f"got {getattr(self, name)!r}"
+                )
         for name in ("candidates", "dodge_speeds", "dodge_turns"):
             low = 1 if name == "dodge_turns" else 2
             if getattr(self, name) < low:
                 raise ConfigError(
                     f"ShieldConfig.{name} must be >= {low}, got {getattr(self, name)!r}"
                 )
+
+
+def _crossing(vx: np.ndarray, vy: np.ndarray, deg: float) -> np.ndarray:
+    """Mask of the velocities (robot frame: x along the heading) that cross the heading at
+    least ``deg`` steeply (:func:`agents.tracking.crossing_slope`); all of them for 0."""
+    return np.abs(vy) >= crossing_slope(deg) * np.abs(vx)
 
 
 class BrakingShield:
@@ -539,8 +557,7 @@ class BrakingShield:
         if movers is not None:
             vx, vy = movers[:, 2], movers[:, 3]
             fast = np.hypot(vx, vy) >= c.min_moving_speed_mps
-            if c.dodge_crossing_deg > 0.0:
-                fast &= np.abs(vy) >= math.tan(math.radians(c.dodge_crossing_deg)) * np.abs(vx)
+            fast &= _crossing(vx, vy, c.dodge_crossing_deg)
             m = movers[fast]
         if m is None:
             m = np.zeros((0, 6))
@@ -718,7 +735,8 @@ class BrakingShield:
         if movers is None or not self.cfg.predict_motion or len(movers) == 0:
             return None
         m = np.asarray(movers, dtype=np.float64).reshape(-1, 6)
-        m = m[np.hypot(m[:, 2], m[:, 3]) >= self.cfg.min_moving_speed_mps]
+        fast = np.hypot(m[:, 2], m[:, 3]) >= self.cfg.min_moving_speed_mps
+        m = m[fast & _crossing(m[:, 2], m[:, 3], self.cfg.predict_crossing_deg)]
         return m if len(m) else None
 
     def _reach(self, v: float) -> float:
