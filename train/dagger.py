@@ -1,7 +1,7 @@
 """Behavioural cloning and DAgger from the MPC expert.
 
-Run:  python -m train.dagger --install                                  (BC + 6 DAgger rounds, ~15 min)
-      python -m train.dagger --rounds 0 --expert-steps 30000 --install  (BC only, ~10 min)
+Run:  python -m train.dagger --install                                  (BC + 6 DAgger rounds, ~40 min on 2 cores)
+      python -m train.dagger --rounds 0 --expert-steps 30000 --install  (BC only, ~13 min)
       python -m train.dagger --install            (also copy the bundle to agents/learned/pretrained/)
       python -m train.dagger --backend ray --n-envs 32 [--address HEAD:6379]
                                     (collection as 32 tasks on Ray; the same rows as locally)
