@@ -306,6 +306,16 @@ def test_training_script_smoke(tmp_path, monkeypatch):
     assert out["history"][-1]["round"] == 1
 
 
+def test_the_recipe_drives_its_dagger_rounds_behind_the_shield_unless_told_not_to():
+    """The shipped DAgger was trained with the rounds' executed actions shielded; the
+    documented command (no flag) must do the same, and the flag must turn it off."""
+    from train.dagger import parse
+
+    assert parse([]).shield_executed is True
+    assert parse(["--no-shield-executed"]).shield_executed is False
+    assert parse(["--shield-executed"]).shield_executed is True
+
+
 def test_pretrained_bundle_is_small_and_loads():
     assert (PRETRAINED / "dagger.npz").stat().st_size < 1_000_000
     env = gym.make("SideBySideFigure8-v0")

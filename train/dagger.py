@@ -94,7 +94,9 @@ class Args:
     progress: bool = True
     backend: str = "local"
     address: str | None = None
-    shield_executed: bool = False
+    #: On in the recipe: the shipped DAgger was trained so (docs/results.md
+    #: ``scene-dagger-shielded-100``: within its bar in every scene).
+    shield_executed: bool = True
 
 
 def main(args: Args) -> dict:
@@ -256,8 +258,10 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
         "--shield-executed",
-        action="store_true",
-        help="DAgger rounds: the learner drives behind the braking shield it is deployed with",
+        action=argparse.BooleanOptionalAction,
+        default=d.shield_executed,
+        help="DAgger rounds: the learner drives behind the braking shield it is deployed with"
+        " (default on; --no-shield-executed: the bare network drives)",
     )
     add_arguments(p)
     a = p.parse_args(argv)
