@@ -306,6 +306,22 @@ def test_only_tracks_crossing_the_heading_are_predicted_with_predict_crossing_de
                 ShieldConfig(**{name: bad})
 
 
+def test_tracks_are_predicted_only_while_the_plan_breaks_its_rows_with_predict_above_slack():
+    """``predict_above_slack_m``: a disc leaving ahead is a mover (the command kept) only when
+    the plan's safety slack exceeds the threshold, or there is no plan (inf); below it, its
+    returns count where they are, exactly as with no tracks."""
+    ranges = _disc_scan(0.75, 0.0, 0.3)
+    away = np.array([[0.75, 0.0, 1.5, 0.0, 0.3, 0.05]])
+    v_static, _ = _shield().filter(1.0, 0.0, 1.0, 0.0, ranges, None, (0.0, 0.0), None)
+    assert v_static < 1.0
+    for slack, predicted in ((0.0, False), (0.29, False), (0.3, False), (0.31, True), (math.inf, True)):
+        s = _shield(predict_motion=True, predict_above_slack_m=0.3)
+        v, _ = s.filter(1.0, 0.0, 1.0, 0.0, ranges, None, (0.0, 0.0), away, None, slack)
+        assert v == (1.0 if predicted else v_static), slack
+    with pytest.raises(ValueError, match="predict_above_slack_m"):
+        ShieldConfig(predict_above_slack_m=-0.1)
+
+
 def test_motion_settings_are_validated():
     for name in ("min_moving_speed_mps", "motion_horizon_s", "mover_returns_m"):
         with pytest.raises(ValueError, match=name):

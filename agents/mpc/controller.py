@@ -680,6 +680,8 @@ class MpcPolicy:
                 u_h,
                 movers,
                 origin,
+                # A fallback command has no fresh plan whose rows vouch for it.
+                self.stats.safety_slack if self.stats.mode == "mpc" else math.inf,
             )
             u_cmd = np.clip(np.array([v, w]), self.u_min, self.u_max)
             self.stats.shielded = self.shield.active

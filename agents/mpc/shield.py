@@ -213,6 +213,11 @@ class ShieldConfig(ConfigBase):
     #: where they are (0: every track). The scene MPC's rows do the same
     #: (``SafetyConfig.predict_crossing_deg``).
     predict_crossing_deg: float = 0.0
+    #: With ``predict_motion``: the tracks are predicted only while the MPC's plan violates
+    #: its own safety rows by more than this (``filter``'s ``plan_slack_m``, the controller's
+    #: ``stats.safety_slack``) [m]: a plan that keeps its rows steers round the movers
+    #: itself. Below it the tracks count where they are. 0: always.
+    predict_above_slack_m: float = 0.0
     #: The predicted discs are checked at least this far ahead, the robot standing once
     #: stopped [s].
     motion_horizon_s: float = 1.0
@@ -251,7 +256,7 @@ class ShieldConfig(ConfigBase):
         for name in (
             "obstacle_margin_m", "person_margin_m", "person_exclusion_m", "evade_speed_mps",
             "min_moving_speed_mps", "motion_horizon_s", "mover_returns_m", "mover_std_scale",
-            "dodge_margin_m", "dodge_persist_s", "dodge_clear_m",
+            "dodge_margin_m", "dodge_persist_s", "dodge_clear_m", "predict_above_slack_m",
         ):
             if not getattr(self, name) >= 0.0:
                 raise ConfigError(f"ShieldConfig.{name} must be >= 0, got {getattr(self, name)!r}")
@@ -459,6 +464,7 @@ class BrakingShield:
         person_velocity: tuple[float, float],
         movers: np.ndarray | None = None,
         scan_origin: tuple[float, float, float] | None = None,
+        plan_slack_m: float = 0.0,
     ) -> tuple[float, float]:
         """The shielded command; :attr:`active` says whether the speed was changed (a safe
         command is returned as it came). ``movers``: the LiDAR tracks now, robot frame, (M, 6)
@@ -466,7 +472,8 @@ class BrakingShield:
         ``predict_motion``. ``scan_origin``: where the robot was when ``ranges`` were taken,
         in its frame now (``PersonTracker.scan_origin`` of the scan's age);
         the returns are checked where they are now, not where the robot saw them (None: a
-        scan of now)."""
+        scan of now). ``plan_slack_m``: how far the plan behind the command violates its
+        safety rows (``predict_above_slack_m``; inf: no plan to trust)."""
         c = self.cfg
         v_lo, v_hi = v_prev - self.a * self.dt, v_prev + self.a * self.dt
         v_t = min(max(v_cmd, v_lo), v_hi)
@@ -478,7 +485,7 @@ class BrakingShield:
         shift = 0.0 if scan_origin is None else math.hypot(scan_origin[0], scan_origin[1])
         person_xy = None if person_pose is None else (person_pose[0], person_pose[1])
         near = self.scan.returns(r, px, py, person_xy, c.person_exclusion_m)
-        mv = self._moving(movers)
+        mv = self._moving(movers, plan_slack_m)
         if mv is not None:  # a moving disc's returns are the disc, not static points
             gx = px[:, None] - mv[None, :, 0]
             gy = py[:, None] - mv[None, :, 1]
@@ -730,9 +737,11 @@ class BrakingShield:
         need = min(self.cfg.person_margin_m, math.hypot(hx, hy) - gap)
         return np.min(np.hypot(x - qx[None, :], y - qy[None, :]), axis=1) - gap - need
 
-    def _moving(self, movers: np.ndarray | None) -> np.ndarray | None:
+    def _moving(self, movers: np.ndarray | None, plan_slack_m: float = 0.0) -> np.ndarray | None:
         """The rows of ``movers`` that count as moving (``predict_motion``), or None."""
         if movers is None or not self.cfg.predict_motion or len(movers) == 0:
+            return None
+        if not plan_slack_m > self.cfg.predict_above_slack_m and self.cfg.predict_above_slack_m > 0.0:
             return None
         m = np.asarray(movers, dtype=np.float64).reshape(-1, 6)
         fast = np.hypot(m[:, 2], m[:, 3]) >= self.cfg.min_moving_speed_mps
