@@ -7,6 +7,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from scene_episodes import first_contact
 
 import accompany_gym  # noqa: F401
 from accompany_gym.compiled import blas_like_haswell
@@ -410,17 +411,7 @@ def test_the_scene_expert_predicts_only_movers_crossing_its_heading(crossing_deg
 
 
 def _first_contact(seed, steps, **policy_kwargs):
-    env = gym.make("SideBySide-v0")
-    policy = make_policy("mpc-adaptive", env, **policy_kwargs)
-    obs, _ = env.reset(seed=seed)
-    policy.reset(seed)
-    for k in range(steps):
-        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
-        if info["collision"]:
-            return k, info["collision_with"], info["collision_mover"]
-        if term or trunc:
-            break
-    return None
+    return first_contact("SideBySide-v0", seed, steps, **policy_kwargs)
 
 
 def test_the_scene_expert_lets_a_disc_crossing_its_path_go_by():

@@ -633,24 +633,11 @@ def test_the_plan_slack_gate_keeps_the_scene_expert_off_a_walker_crossing_its_he
     heading; the shield, checking the returns where they were, let it on until no braking could
     stop in time (a contact of the robot's own at step 178). Predicting the tracks while the
     plan's slack exceeds 0.3 m, it stops short (no contact through step 230)."""
-    import gymnasium as gym
+    from scene_episodes import first_contact
 
-    import accompany_gym  # noqa: F401
-    from agents import make_policy
-
-    def first_contact(shield):
-        env = gym.make("SideBySideCrossing-v0", person={"companion": True})
-        kw = {} if shield is None else {"shield": shield}
-        policy = make_policy("mpc-adaptive", env, **kw)
-        obs, _ = env.reset(seed=1049)
-        policy.reset(1049)
-        for k in range(230):
-            obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
-            if info["collision"]:
-                return k, info["collision_with"], info["collision_mover"]
-            if term or trunc:
-                break
-        return None
-
-    assert first_contact(None) == (178, "bystander", "robot")
-    assert first_contact(ShieldConfig(predict_motion=True, predict_above_slack_m=0.3)) is None
+    companion = {"person": {"companion": True}}
+    gate = ShieldConfig(predict_motion=True, predict_above_slack_m=0.3)
+    assert first_contact("SideBySideCrossing-v0", 1049, 230, env_kwargs=companion) == (
+        178, "bystander", "robot",
+    )
+    assert first_contact("SideBySideCrossing-v0", 1049, 230, env_kwargs=companion, shield=gate) is None

@@ -280,10 +280,10 @@ class ShieldConfig(ConfigBase):
                 )
 
 
-def _crossing(vx: np.ndarray, vy: np.ndarray, deg: float) -> np.ndarray:
-    """Mask of the velocities (robot frame: x along the heading) that cross the heading at
-    least ``deg`` steeply (:func:`agents.tracking.crossing_slope`); all of them for 0."""
-    return np.abs(vy) >= crossing_slope(deg) * np.abs(vx)
+def _crossing(vx: np.ndarray, vy: np.ndarray, slope: float) -> np.ndarray:
+    """Mask of the velocities (robot frame: x along the heading) with ``|vy| >= slope |vx|``
+    (:func:`agents.tracking.crossing_slope`); all of them for slope 0."""
+    return np.abs(vy) >= slope * np.abs(vx)
 
 
 class BrakingShield:
@@ -327,6 +327,8 @@ class BrakingShield:
         self.aw = max_angular_accel_radps2
         self.brake = min(cfg.brake_decel_mps2, max_accel_mps2)
         self.brake_w = min(cfg.brake_angular_decel_radps2, max_angular_accel_radps2)
+        self._predict_slope = crossing_slope(cfg.predict_crossing_deg)
+        self._dodge_slope = crossing_slope(cfg.dodge_crossing_deg)
         self.active = False
         self.activations = 0
         # Backing away needs eyes behind: beams all round (no gap wider than 0.25 rad).
@@ -564,7 +566,7 @@ class BrakingShield:
         if movers is not None:
             vx, vy = movers[:, 2], movers[:, 3]
             fast = np.hypot(vx, vy) >= c.min_moving_speed_mps
-            fast &= _crossing(vx, vy, c.dodge_crossing_deg)
+            fast &= _crossing(vx, vy, self._dodge_slope)
             m = movers[fast]
         if m is None:
             m = np.zeros((0, 6))
@@ -741,11 +743,12 @@ class BrakingShield:
         """The rows of ``movers`` that count as moving (``predict_motion``), or None."""
         if movers is None or not self.cfg.predict_motion or len(movers) == 0:
             return None
-        if not plan_slack_m > self.cfg.predict_above_slack_m and self.cfg.predict_above_slack_m > 0.0:
+        gate = self.cfg.predict_above_slack_m
+        if gate > 0.0 and not plan_slack_m > gate:  # the plan keeps its rows: nothing predicted
             return None
         m = np.asarray(movers, dtype=np.float64).reshape(-1, 6)
         fast = np.hypot(m[:, 2], m[:, 3]) >= self.cfg.min_moving_speed_mps
-        m = m[fast & _crossing(m[:, 2], m[:, 3], self.cfg.predict_crossing_deg)]
+        m = m[fast & _crossing(m[:, 2], m[:, 3], self._predict_slope)]
         return m if len(m) else None
 
     def _reach(self, v: float) -> float:
