@@ -225,6 +225,63 @@ def _correct_numpy(
     return x + K @ nu, IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive
 
 
+@njit(cache=True)
+def _inv2(S: np.ndarray) -> np.ndarray:
+    """``np.linalg.inv`` of a 2x2 matrix, rounding as it does here (LAPACK's ``dgesv`` on the
+    identity, as OpenBLAS runs it: partial pivoting, the pivots' reciprocals multiplied, no
+    ``fma``); tests/test_tracking.py checks it bit for bit on random matrices."""
+    a00, a01, a10, a11 = S[0, 0], S[0, 1], S[1, 0], S[1, 1]
+    swap = abs(a10) > abs(a00)
+    if swap:
+        a00, a01, a10, a11 = a10, a11, a00, a01
+    r00 = 1.0 / a00
+    low = a10 * r00
+    r11 = 1.0 / (a11 - low * a01)
+    out = np.empty((2, 2))
+    for j in range(2):
+        b0 = 1.0 if j == 0 else 0.0
+        b1 = 1.0 - b0
+        if swap:
+            b0, b1 = b1, b0
+        x1 = (b1 - low * b0) * r11
+        out[0, j] = (b0 - a01 * x1) * r00
+        out[1, j] = x1
+    return out
+
+
+@njit(cache=True)
+def _person_correct(
+    x: np.ndarray, P: np.ndarray, zx: float, zy: float, s2: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The person filter's position measurement (variance ``s2`` per axis), Joseph form
+    (``_person_correct_numpy``, bit for bit)."""
+    S = np.empty((2, 2))
+    S[0, 0] = P[0, 0] + s2
+    S[0, 1] = P[0, 1] + 0.0
+    S[1, 0] = P[1, 0] + 0.0
+    S[1, 1] = P[1, 1] + s2
+    K = _gemm(P[:, :2].copy(), _inv2(S))
+    nu = np.empty(2)
+    nu[0] = zx - x[0]
+    nu[1] = zy - x[1]
+    H = np.zeros((2, 4))
+    H[0, 0] = H[1, 1] = 1.0
+    IKH = np.eye(4) - _gemm(K, H)
+    KK = _gemm(K, K.T.copy())
+    return x + _gemv2(K, nu), _gemm(_gemm(IKH, P), IKH.T.copy()) + s2 * KK
+
+
+def _person_correct_numpy(
+    x: np.ndarray, P: np.ndarray, zx: float, zy: float, s2: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The reference of :func:`_person_correct`, in numpy."""
+    S = P[:2, :2] + s2 * np.eye(2)
+    K = P[:, :2] @ np.linalg.inv(S)
+    x = x + K @ (np.array([zx, zy]) - x[:2])
+    IKH = _I4 - K @ _H
+    return x, IKH @ P @ IKH.T + s2 * (K @ K.T)  # Joseph form
+
+
 @dataclass
 class Detection:
     """A target's centre (x, y) in the tracking frame and its radius estimate [m]."""
@@ -650,11 +707,7 @@ class PersonScanTracker:
         else:
             if t_s > self.t_s:
                 self.x, self.P = _cv_predict(self.x, self.P, t_s - self.t_s, c.accel_std_mps2)
-            S = self.P[:2, :2] + s2 * np.eye(2)
-            K = self.P[:, :2] @ np.linalg.inv(S)
-            self.x = self.x + K @ (z - self.x[:2])
-            IKH = _I4 - K @ _H
-            self.P = IKH @ self.P @ IKH.T + s2 * (K @ K.T)  # Joseph form
+            self.x, self.P = _person_correct(self.x, self.P, float(z[0]), float(z[1]), s2)
         self.t_s = t_s
         self.last_hit_s = t_s
 

@@ -339,6 +339,37 @@ def test_the_compiled_filter_is_the_numpy_filter():
                 assert np.array_equal(_bits(g), _bits(w)), (x, P, dt, q, z)
 
 
+def test_the_compiled_person_filter_is_the_numpy_person_filter():
+    """The person filter's compiled update (``_person_correct``, with ``_inv2`` for
+    ``np.linalg.inv``) against its numpy expression on 4,000 tracker-like cases and the 2x2
+    inverse on 20,000 random matrices (half of them pivoting rows): equal to 1e-12; bit for
+    bit where numpy's BLAS is the Haswell OpenBLAS (a division for a pivot's reciprocal, or an
+    ``fma`` in the elimination, fails it)."""
+    from accompany_gym.compiled import blas_like_haswell
+    from agents.tracking import _inv2, _person_correct, _person_correct_numpy
+
+    exact = blas_like_haswell()
+    rng = np.random.default_rng(17)
+    swapped = 0
+    for _ in range(20000):
+        S = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-3, 1)
+        if abs(S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]) < 1e-9:
+            continue
+        swapped += abs(S[1, 0]) > abs(S[0, 0])
+        want, got = np.linalg.inv(S), _inv2(S)
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+        if exact:
+            assert np.array_equal(_bits(got), _bits(want)), S
+    assert swapped > 5000
+    for x, P, _, _, z in _filter_cases(4000, 19):
+        want = _person_correct_numpy(x, P, float(z[0]), float(z[1]), 0.05**2)
+        got = _person_correct(x, P, float(z[0]), float(z[1]), 0.05**2)
+        for w, g in zip(want, got):
+            np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12)
+            if exact:
+                assert np.array_equal(_bits(g), _bits(w)), (x, P, z)
+
+
 @pytest.mark.skipif(
     not __import__("accompany_gym.compiled").compiled.blas_like_haswell(),
     reason="numpy's BLAS here is not OpenBLAS's Haswell kernels",

@@ -26,7 +26,7 @@ from agents.avoidance import ScanClusterer
 from agents.base import ControllerSpec
 from agents.formation import AdaptiveFormation, LostPersonPredictor
 from agents.mpc.ltv import PlanLinearizer, shifted_plan
-from agents.mpc.model import augment, operating_point, relinearize
+from agents.mpc.model import augment, feed_forward, operating_point, relinearize
 from agents.mpc.problem import BoundsBuilder, Condenser, CostBuilder, MpcConfig, constraint_matrix
 from agents.mpc.qp import make_qp
 from agents.mpc.safety import SafetyConfig, SafetyRows
@@ -440,33 +440,34 @@ class MpcPolicy:
             st.alpha_d = self.alpha_d
         c = self.cfg
         t1 = time.perf_counter()
-        op = operating_point(self.rho_d, self.alpha_d, u_h, self.d, self.dt, c.operating_point)
+        zeta_op, u_d, _ = feed_forward(self.rho_d, self.alpha_d, u_h, self.d, c.operating_point)
         if self.u_tilde is None:  # first step: the robot's current velocity relative to u_d
             twist = np.asarray(
                 obs["robot_velocity"] if self.use_privileged else self.tracker.twist,
                 dtype=np.float64,
             )
-            self.u_tilde = twist[:2] - np.asarray(op.u_d)
+            self.u_tilde = twist[:2] - np.asarray(u_d)
             self.u_d_prev = None
         du_d = (
             (0.0, 0.0)
             if self.u_d_prev is None
-            else (op.u_d[0] - self.u_d_prev[0], op.u_d[1] - self.u_d_prev[1])
+            else (u_d[0] - self.u_d_prev[0], u_d[1] - self.u_d_prev[1])
         )
-        e: np.ndarray = np.asarray(zeta_error(zeta, op.zeta_op), dtype=np.float64)
+        e: np.ndarray = np.asarray(zeta_error(zeta, zeta_op), dtype=np.float64)
         delta = np.concatenate([e, self.u_tilde])
         ltv = None
         if self.ltv is not None:
             try:
                 ltv = self.ltv.condense(
-                    e, self.u_tilde, shifted_plan(self.last_plan, c.horizon_ctrl), op.zeta_op,
-                    op.u_d, u_h,
+                    e, self.u_tilde, shifted_plan(self.last_plan, c.horizon_ctrl), zeta_op,
+                    u_d, u_h,
                 )
             except FloatingPointError:  # the nominal left eq. 3's domain: this step at op
                 st.ltv_fallbacks += 1
         if ltv is not None:
             theta, phi, g = ltv
         else:
+            op = operating_point(self.rho_d, self.alpha_d, u_h, self.d, self.dt, c.operating_point)
             if max(abs(e[0]), abs(e[1])) > c.relinearize_beyond:
                 self._aug = augment(
                     *relinearize(op, zeta, e, self.u_tilde, u_h, self.d, self.dt), self._aug
@@ -476,11 +477,11 @@ class MpcPolicy:
             a_bar, b_bar, c_bar = self._aug
             theta, phi, g = self.condenser.condense(a_bar, b_bar, c_bar)
         p, q = self.cost(theta, phi, g, delta)
-        lo, hi = self.bounds(op.u_d, self.u_tilde, du_d)
+        lo, hi = self.bounds(u_d, self.u_tilde, du_d)
         a_full = None
         if self.safety is not None:
             p, q, lo, hi, a_full = self._with_safety(
-                obs, zeta, u_h, op.zeta_op, theta, phi @ delta + g, p, q, lo, hi
+                obs, zeta, u_h, zeta_op, theta, phi @ delta + g, p, q, lo, hi
             )
         t2 = time.perf_counter()
         res = self.qp.solve(p, q, lo, hi, a_full)
@@ -494,8 +495,8 @@ class MpcPolicy:
             st.slack = float(res.x[n])
             st.safety_slack = float(np.max(res.x[n + 1 :])) if len(res.x) > n + 1 else 0.0
             st.mode = "mpc"
-            st.prediction = (theta, self.last_plan, phi, delta, g, np.asarray(op.zeta_op))
-            st.u_d, st.u_h = op.u_d, u_h
+            st.prediction = (theta, self.last_plan, phi, delta, g, np.asarray(zeta_op))
+            st.u_d, st.u_h = u_d, u_h
         elif self.last_plan is not None and len(self.last_plan) >= 4:
             # Fallback 1: the shifted previous plan, clipped to this step's increment bounds;
             # it lasts Nc - 1 steps, then fallback 2.
@@ -507,12 +508,12 @@ class MpcPolicy:
             st.mode = "fallback-stop"
             st.fallbacks += 1
             u = self._decelerate()
-            return self._finish(u, op.u_d, 0.0, t0)
-        u = np.asarray(op.u_d) + self.u_tilde + du0
+            return self._finish(u, u_d, 0.0, t0)
+        u = np.asarray(u_d) + self.u_tilde + du0
         w_ob = 0.0
         if self.avoidance is not None:
             w_ob = float(self.avoidance.turn_rate(obs, self.dt, self))
-        return self._finish(u, op.u_d, w_ob, t0)
+        return self._finish(u, u_d, w_ob, t0)
 
     def _with_safety(
         self,

@@ -37,6 +37,23 @@ class OperatingPoint:
     exact: bool
 
 
+def feed_forward(
+    rho_d: float,
+    alpha_d: float,
+    u_h: tuple[float, float],
+    d: float,
+    mode: str = "exact",
+) -> tuple[tuple[float, float, float], tuple[float, float], bool]:
+    """``(zeta_op, u_d, exact)`` of :func:`operating_point` without its discrete model (what
+    the plan-linearised MPC needs: it linearises along its own plan, not here)."""
+    if mode == "exact":
+        eq = equilibrium(rho_d, alpha_d, u_h[0], u_h[1], d)
+        return (rho_d, alpha_d, eq.beta_d), (eq.v_d, eq.w_d), eq.exact
+    if mode == "paper":
+        return (rho_d, alpha_d, 0.0), (u_h[0], u_h[1]), True
+    raise ValueError(f"operating point mode must be 'exact' or 'paper', got {mode!r}")
+
+
 def operating_point(
     rho_d: float,
     alpha_d: float,
@@ -45,18 +62,11 @@ def operating_point(
     tau: float,
     mode: str = "exact",
 ) -> OperatingPoint:
-    if mode == "exact":
-        eq = equilibrium(rho_d, alpha_d, u_h[0], u_h[1], d)
-        zeta_op = (rho_d, alpha_d, eq.beta_d)
-        u_d = (eq.v_d, eq.w_d)
-        m = discretize(zeta_op, u_d, u_h, d, tau)
-        return OperatingPoint(zeta_op, u_d, m.A, m.B, m.c, eq.exact)
-    if mode == "paper":
-        zeta_op = (rho_d, alpha_d, 0.0)
-        u_d = (u_h[0], u_h[1])
-        m = discretize(zeta_op, u_d, u_h, d, tau)
-        return OperatingPoint(zeta_op, u_d, m.A, m.B, np.zeros(3), True)
-    raise ValueError(f"operating point mode must be 'exact' or 'paper', got {mode!r}")
+    zeta_op, u_d, exact = feed_forward(rho_d, alpha_d, u_h, d, mode)
+    m = discretize(zeta_op, u_d, u_h, d, tau)
+    # The paper drops the affine term (its operating point is no equilibrium).
+    c = m.c if mode == "exact" else np.zeros(3)
+    return OperatingPoint(zeta_op, u_d, m.A, m.B, c, exact)
 
 
 def relinearize(
