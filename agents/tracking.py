@@ -477,6 +477,55 @@ def _detections_kernel(
     return out[:m]
 
 
+@njit(cache=True)
+def _person_detections_kernel(
+    x: np.ndarray,
+    y: np.ndarray,
+    valid: np.ndarray,
+    gap: float,
+    full_circle: bool,
+    mx: float,
+    my: float,
+    max_width: float,
+    radius: float,
+    rx: float,
+    ry: float,
+    cy: float,
+    sy: float,
+) -> np.ndarray:
+    """:meth:`PersonScanTracker.detections`' per-cluster loop compiled, (N, 2) centres in the
+    tracking frame (the robot at ``(rx, ry)``, heading cosine and sine ``cy, sy``): the
+    clusters of :func:`agents.avoidance._groups_kernel`, those at most ``max_width`` wide
+    (CPython's ``math.hypot`` for the chord), each one's return nearest the sensor (the C
+    library's ``hypot``, as ``np.hypot``) pushed back along its ray by ``radius``;
+    tests/test_tracking.py checks it against the Python loop it replaced, bit for bit."""
+    idx, order, bounds = _groups_kernel(x, y, valid, gap, full_circle)
+    px = x[idx]
+    py = y[idx]
+    out = np.empty((len(bounds) - 1, 2))
+    m = 0
+    for i in range(len(bounds) - 1):
+        g = order[bounds[i] : bounds[i + 1]]
+        gx = px[g]
+        gy = py[g]
+        if hypot(gx[-1] - gx[0], gy[-1] - gy[0]) > max_width:
+            continue
+        k = 0
+        best = math.hypot(gx[0] - mx, gy[0] - my)
+        for j in range(1, len(g)):
+            d = math.hypot(gx[j] - mx, gy[j] - my)
+            if d < best:
+                best = d
+                k = j
+        dk = py_max(best, 1e-9)
+        bx = gx[k] + radius * (gx[k] - mx) / dk
+        by = gy[k] + radius * (gy[k] - my) / dk
+        out[m, 0] = rx + cy * bx - sy * by
+        out[m, 1] = ry + sy * bx + cy * by
+        m += 1
+    return out[:m]
+
+
 def _pair_legs(
     dets: list[tuple[float, float, float]], max_gap_m: float
 ) -> list[tuple[float, float, float]]:
@@ -624,39 +673,11 @@ class PersonScanTracker:
             qx, qy = cy * dx + sy * dy, -sy * dx + cy * dy
             reach = within_m + 2.0 * c.max_width_m
             keep &= (x - qx) ** 2 + (y - qy) ** 2 <= reach * reach
-        idx = keep.nonzero()[0]
-        if not len(idx):
-            return []
-        px, py = x[idx], y[idx]
-        split = (np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) > c.cluster_gap_m) | (
-            (idx[1:] - idx[:-1]) > 1
-        )
-        starts = [0, *(split.nonzero()[0] + 1).tolist()]
-        groups = [list(range(a, b)) for a, b in zip(starts, [*starts[1:], len(idx)])]
-        n = len(r)
-        if (  # a full-circle scan: the last and first clusters may be one across the seam
-            self._full_circle
-            and len(groups) > 1
-            and idx[0] == 0
-            and idx[-1] == n - 1
-            and math.hypot(px[0] - px[-1], py[0] - py[-1]) <= c.cluster_gap_m
-        ):
-            groups[0] = groups.pop() + groups[0]
-        mx, my = self.mount_pose[0], self.mount_pose[1]
-        rad = self.person_radius_m
-        out = []
-        for g in groups:
-            a, b = g[0], g[-1]
-            if math.hypot(float(px[b] - px[a]), float(py[b] - py[a])) > c.max_width_m:
-                continue
-            gx, gy = px[g], py[g]
-            d = np.hypot(gx - mx, gy - my)
-            k = int(np.argmin(d))
-            dk = max(float(d[k]), 1e-9)
-            bx = float(gx[k]) + rad * (float(gx[k]) - mx) / dk
-            by = float(gy[k]) + rad * (float(gy[k]) - my) / dk
-            out.append((rx + cy * bx - sy * by, ry + sy * bx + cy * by))
-        return out
+        found = _person_detections_kernel(
+            x, y, keep, c.cluster_gap_m, self._full_circle, float(self.mount_pose[0]),
+            float(self.mount_pose[1]), c.max_width_m, self.person_radius_m, rx, ry, cy, sy,
+        )  # fmt: skip
+        return [(a, b) for a, b in found.tolist()]
 
     def update(
         self,

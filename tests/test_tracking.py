@@ -536,3 +536,86 @@ def test_compiled_detections_are_the_python_loops(fan):
         assert np.array_equal(_bits(np.array(got).reshape(-1, 3)), _bits(np.array(want).reshape(-1, 3))), k
         n_dets += len(want)
     assert n_dets > 800
+
+
+def _person_detections_reference(trk, ranges, robot_pose, near_xy=None, within_m=math.inf):
+    """``PersonScanTracker.detections`` as it was in Python (the reference of the compiled loop)."""
+    c = trk.cfg
+    scan = trk._scan
+    r = np.asarray(ranges, dtype=np.float64)
+    x, y = scan.xy(r)
+    rx, ry, ryaw = robot_pose
+    cy, sy = math.cos(ryaw), math.sin(ryaw)
+    keep = scan.returns(r, x, y)
+    if near_xy is not None:
+        dx, dy = near_xy[0] - rx, near_xy[1] - ry
+        qx, qy = cy * dx + sy * dy, -sy * dx + cy * dy
+        reach = within_m + 2.0 * c.max_width_m
+        keep &= (x - qx) ** 2 + (y - qy) ** 2 <= reach * reach
+    idx = keep.nonzero()[0]
+    if not len(idx):
+        return []
+    px, py = x[idx], y[idx]
+    split = (np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) > c.cluster_gap_m) | (
+        (idx[1:] - idx[:-1]) > 1
+    )
+    starts = [0, *(split.nonzero()[0] + 1).tolist()]
+    groups = [list(range(a, b)) for a, b in zip(starts, [*starts[1:], len(idx)])]
+    if (
+        trk._full_circle
+        and len(groups) > 1
+        and idx[0] == 0
+        and idx[-1] == len(r) - 1
+        and math.hypot(px[0] - px[-1], py[0] - py[-1]) <= c.cluster_gap_m
+    ):
+        groups[0] = groups.pop() + groups[0]
+    mx, my = trk.mount_pose[0], trk.mount_pose[1]
+    rad = trk.person_radius_m
+    out = []
+    for g in groups:
+        a, b = g[0], g[-1]
+        if math.hypot(float(px[b] - px[a]), float(py[b] - py[a])) > c.max_width_m:
+            continue
+        gx, gy = px[g], py[g]
+        d = np.hypot(gx - mx, gy - my)
+        k = int(np.argmin(d))
+        dk = max(float(d[k]), 1e-9)
+        bx = float(gx[k]) + rad * (float(gx[k]) - mx) / dk
+        by = float(gy[k]) + rad * (float(gy[k]) - my) / dk
+        out.append((rx + cy * bx - sy * by, ry + sy * bx + cy * by))
+    return out
+
+
+@pytest.mark.parametrize("fan", ["full", "front"])
+def test_compiled_person_detections_are_the_python_loop(fan):
+    """``PersonScanTracker.detections`` (its per-cluster loop compiled) against the Python loop
+    it replaced, bit for bit, on 400 random scans of discs and walls (a full turn with a disc
+    over its seam, or a front fan), an offset mount, random person radii, near a reference or
+    in the whole scan."""
+    from agents.tracking import PersonScanConfig, PersonScanTracker
+
+    rng = np.random.default_rng(41 if fan == "full" else 42)
+    angles = ANGLES if fan == "full" else ANGLES[200:520]
+    caster = RayCaster(angles, LIDAR.max_range_m)
+    n_dets = seams = 0
+    for k in range(400):
+        discs = rng.uniform([-6, -6, 0.03], [6, 6, 0.5], size=(int(rng.integers(0, 12)), 3))
+        if fan == "full" and k % 3 == 0:  # a disc behind the sensor, over the scan's seam
+            discs = np.vstack([discs, [-rng.uniform(0.6, 4.0), rng.normal(scale=0.05), 0.3]])
+        walls = rng.uniform(-8, 8, size=(int(rng.integers(0, 3)), 4))
+        ranges = caster.cast((0.0, 0.0, 0.0), discs[:, :2].copy(), discs[:, 2].copy(), walls)
+        ranges = np.minimum(ranges, LIDAR.max_range_m).astype(np.float32)
+        cfg = PersonScanConfig(max_width_m=float(rng.choice([0.3, 0.8, 3.0])))
+        mount = (0.1, -0.05, 0.0) if k % 4 == 1 else (0.0, 0.0, 0.0)
+        radius = float(rng.uniform(0.15, 0.35))  # not a power of two: regrouping shows
+        trk = PersonScanTracker(angles, LIDAR.max_range_m, radius, cfg, mount_pose=mount)
+        pose = (float(rng.normal()), float(rng.normal()), float(rng.uniform(-3, 3)))
+        near = None if k % 3 == 0 else (float(rng.uniform(-4, 4)), float(rng.uniform(-4, 4)))
+        within = float(rng.uniform(0.3, 3.0))
+        want = _person_detections_reference(trk, ranges, pose, near, within)
+        got = trk.detections(ranges, pose, near, within)
+        assert np.array_equal(_bits(np.array(got).reshape(-1, 2)), _bits(np.array(want).reshape(-1, 2))), k
+        n_dets += len(want)
+        seams += int(fan == "full" and ranges[0] < LIDAR.max_range_m and ranges[-1] < LIDAR.max_range_m)
+    assert n_dets > 400
+    assert fan == "front" or seams > 50
