@@ -339,3 +339,78 @@ def test_relinearized_model_is_exact_at_the_current_state_and_better_far_away():
     for bad in (-0.1, float("nan")):
         with pytest.raises(Exception, match="relinearize_beyond"):
             MpcConfig(relinearize_beyond=bad)
+
+
+def _bounds_numpy(builder, u_d, u_tilde_prev, du_d):
+    """``BoundsBuilder.__call__`` as it was in numpy (the reference of its compiled rows)."""
+    from agents.mpc.problem import BoundsBuilder
+
+    ref = BoundsBuilder(builder.cfg, builder.u_min, builder.u_max)
+    n, n_c = ref.n, ref.n_c
+    hi_u = ref.hi[:n].reshape(n_c, 2)
+    lo_u = ref.lo[n : 2 * n].reshape(n_c, 2)
+    b = np.array((u_d[0] + u_tilde_prev[0], u_d[1] + u_tilde_prev[1]))
+    np.subtract(ref.u_max, b, out=hi_u)
+    np.subtract(ref.u_min, b, out=lo_u)
+    shift = np.zeros(2)
+    if ref.cfg.rate_limit_command:
+        shift = np.array((-du_d[0], -du_d[1]))
+        np.subtract(shift, ref.du_max, out=ref.lo[2 * n : 2 * n + 2])
+        np.add(shift, ref.du_max, out=ref.hi[2 * n : 2 * n + 2])
+    if ref.cfg.reachable_input_bounds:
+        m = ref._margin
+        np.maximum(hi_u, shift - ref._reach + m, out=hi_u)
+        np.minimum(lo_u, shift + ref._reach - m, out=lo_u)
+    return ref.lo.copy(), ref.hi.copy()
+
+
+def test_the_compiled_bounds_are_the_numpy_bounds():
+    """The QP's rows of ``BoundsBuilder`` (compiled) against the numpy expressions they
+    replaced, bit for bit, on 3,000 random steps: both flags on and off, previous commands
+    beyond the limits (the reachable bound decides), exact ties of the two bounds (signed
+    zeros), a NaN and infinities in the inputs."""
+    from agents.mpc.problem import BoundsBuilder
+
+    rng = np.random.default_rng(23)
+    decided = 0
+    for k in range(3000):
+        cfg = MpcConfig(
+            horizon_pred=12, horizon_ctrl=int(rng.integers(1, 7)),
+            rate_limit_command=bool(k % 2), reachable_input_bounds=bool((k // 2) % 2),
+            du_max=tuple(rng.uniform(0.01, 0.5, 2)), reachable_bound_margin=float(rng.choice([0.0, 0.01])),
+        )  # fmt: skip
+        u_max = rng.uniform(0.5, 2.0, 2)
+        builder = BoundsBuilder(cfg, -u_max, u_max)
+        u_d = tuple(float(v) for v in rng.normal(size=2))
+        u_tilde = rng.normal(scale=2.0, size=2)
+        du_d = tuple(float(v) for v in rng.normal(scale=0.1, size=2))
+        if k % 7 == 0:  # the previous command exactly at the limit: zero rows, ties
+            u_tilde = u_max - np.asarray(u_d)
+            du_d = (0.0, -0.0)
+        if k % 97 == 0:
+            u_tilde[int(rng.integers(2))] = rng.choice([np.nan, np.inf, -np.inf])
+        want = _bounds_numpy(builder, u_d, u_tilde, du_d)
+        got = builder(u_d, u_tilde, du_d)
+        for w, g in zip(want, got):
+            assert np.array_equal(w.view(np.int64), g.view(np.int64)), (k, w, g)
+        plain = np.tile(u_max - np.array((u_d[0] + u_tilde[0], u_d[1] + u_tilde[1])), cfg.horizon_ctrl)
+        decided += int(np.sum(got[1][: builder.n] != plain))
+    assert decided > 300  # the reachable bound decided many rows
+
+
+def test_the_compiled_elementwise_max_and_min_are_numpys():
+    """``_np_maximum`` / ``_np_minimum`` against ``np.maximum`` / ``np.minimum`` bit for bit
+    on signed zeros, ties, infinities and NaNs in either place (numpy keeps the second of two
+    equal values: a first-wins tie fails it)."""
+    from agents.mpc.problem import _np_maximum, _np_minimum
+
+    vals = [0.0, -0.0, 1.0, -1.0, 1.5, np.inf, -np.inf, np.nan, 5e-324]
+    for a in vals:
+        for b in vals:
+            for mine, ref in ((_np_maximum, np.maximum), (_np_minimum, np.minimum)):
+                want = np.array([ref(a, b)]).view(np.int64)
+                got = np.array([mine(a, b)]).view(np.int64)
+                if np.isnan(ref(a, b)):
+                    assert np.isnan(mine(a, b))
+                else:
+                    assert np.array_equal(got, want), (mine.__name__, a, b)

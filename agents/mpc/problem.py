@@ -42,6 +42,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from accompany_gym.config_base import ConfigBase, ConfigError
 
@@ -224,11 +225,6 @@ class BoundsBuilder:
         self.hi[2 * n : 3 * n] = np.tile(self.du_max, n_c)
         self.lo[3 * n] = 0.0
         self.hi[3 * n] = cfg.slack_max
-        # (Nc, 2) views of the soft input rows and of the first increment's bounds.
-        self._hi_u = self.hi[:n].reshape(n_c, 2)
-        self._lo_u = self.lo[n : 2 * n].reshape(n_c, 2)
-        self._lo_du0 = self.lo[2 * n : 2 * n + 2]
-        self._hi_du0 = self.hi[2 * n : 2 * n + 2]
         self.u_max = np.asarray(u_max, dtype=np.float64)
         self.u_min = np.asarray(u_min, dtype=np.float64)
         # What the increments can reach by step j without the first step's shift:
@@ -244,19 +240,73 @@ class BoundsBuilder:
     ) -> tuple[np.ndarray, np.ndarray]:
         """``du_d = u_d(k) - u_d(k-1)``; with ``rate_limit_command`` the first increment is
         bounded so that ``|u(k) - u(k-1)| <= du_max``. Returns fresh copies."""
-        b = np.array((u_d[0] + u_tilde_prev[0], u_d[1] + u_tilde_prev[1]))
-        np.subtract(self.u_max, b, out=self._hi_u)
-        np.subtract(self.u_min, b, out=self._lo_u)
-        shift = np.zeros(2)
-        if self.cfg.rate_limit_command:
-            shift = np.array((-du_d[0], -du_d[1]))
-            np.subtract(shift, self.du_max, out=self._lo_du0)
-            np.add(shift, self.du_max, out=self._hi_du0)
-        if self.cfg.reachable_input_bounds:
-            m = self._margin
-            np.maximum(self._hi_u, shift - self._reach + m, out=self._hi_u)
-            np.minimum(self._lo_u, shift + self._reach - m, out=self._lo_u)
+        rate = self.cfg.rate_limit_command
+        s0, s1 = (-du_d[0], -du_d[1]) if rate else (0.0, 0.0)
+        _bounds_kernel(
+            self.lo, self.hi, self.u_min, self.u_max, self.du_max, self._reach,
+            float(u_d[0] + u_tilde_prev[0]), float(u_d[1] + u_tilde_prev[1]), float(s0),
+            float(s1), rate, self.cfg.reachable_input_bounds, float(self._margin),
+        )  # fmt: skip
         return self.lo.copy(), self.hi.copy()
+
+
+@njit(cache=True)
+def _np_maximum(a: float, b: float) -> float:
+    """``np.maximum`` of two floats: a NaN propagated, the second of two equal ones (so
+    ``(-0.0, 0.0)`` gives ``0.0`` and ``(0.0, -0.0)`` gives ``-0.0``, as numpy does here)."""
+    if a != a:
+        return a
+    return a if a > b else b
+
+
+@njit(cache=True)
+def _np_minimum(a: float, b: float) -> float:
+    """``np.minimum`` of two floats: a NaN propagated, the second of two equal ones."""
+    if a != a:
+        return a
+    return a if a < b else b
+
+
+@njit(cache=True)
+def _bounds_kernel(
+    lo: np.ndarray,
+    hi: np.ndarray,
+    u_min: np.ndarray,
+    u_max: np.ndarray,
+    du_max: np.ndarray,
+    reach: np.ndarray,
+    b0: float,
+    b1: float,
+    s0: float,
+    s1: float,
+    rate_limit: bool,
+    reachable: bool,
+    margin: float,
+) -> None:
+    """:meth:`BoundsBuilder.__call__`'s rows written in place, element by element in the
+    arithmetic of the numpy expressions it replaced (``_bounds_numpy`` in
+    tests/test_mpc.py, bit for bit): the soft input rows ``u_max - b`` / ``u_min - b``
+    (``b = u_d + u~(k-1)``), with ``reachable`` widened to what the increments can reach
+    (``shift -/+ reach +/- margin``), and with ``rate_limit`` the first increment's bounds
+    ``shift -/+ du_max``, ``shift = -du_d``."""
+    n_c = reach.shape[0]
+    n = 2 * n_c
+    for j in range(n_c):
+        for i in range(2):
+            bi = b0 if i == 0 else b1
+            si = s0 if i == 0 else s1
+            h = u_max[i] - bi
+            low = u_min[i] - bi
+            if reachable:
+                h = _np_maximum(h, si - reach[j, i] + margin)
+                low = _np_minimum(low, si + reach[j, i] - margin)
+            hi[2 * j + i] = h
+            lo[n + 2 * j + i] = low
+    if rate_limit:
+        lo[2 * n] = s0 - du_max[0]
+        lo[2 * n + 1] = s1 - du_max[1]
+        hi[2 * n] = s0 + du_max[0]
+        hi[2 * n + 1] = s1 + du_max[1]
 
 
 def bounds(
