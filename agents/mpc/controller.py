@@ -684,7 +684,7 @@ class MpcPolicy:
                 # A fallback command has no fresh plan whose rows vouch for it.
                 self.stats.safety_slack if self.stats.mode == "mpc" else math.inf,
             )
-            u_cmd = np.clip(np.array([v, w]), self.u_min, self.u_max)
+            u_cmd = np.array((min(max(v, -v_max), v_max), min(max(w, -w_max), w_max)))
             self.stats.shielded = self.shield.active
         # Anti-windup: store what was applied, without the avoidance term (docs/model.md section 6).
         self.u_tilde = u_cmd - np.asarray(u_d) - np.array([0.0, w_ob])
