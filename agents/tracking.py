@@ -763,10 +763,10 @@ def moving_track_at_points(
     where none does. (N, 3). The tracks run in the frame of ``robot_pose`` (odometry)."""
     n = len(tracks)
     states = np.array([tr.x for tr in tracks]).reshape(n, 4)
-    covs = np.array([tr.P for tr in tracks]).reshape(n, 4, 4)
     times = np.array([tr.t_s for tr in tracks], dtype=np.float64)
     radii = np.array([tr.radius_m for tr in tracks], dtype=np.float64)
-    where = _where_kernel(states, covs, times, radii, float(t_s), float(match_m))
+    stds = np.array([tr.velocity_std_mps for tr in tracks], dtype=np.float64)
+    where = _where_kernel(states, times, radii, stds, float(t_s), float(match_m))
     pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
     return _match_kernel(pts, robot_pose, where, min_speed_mps, crossing_slope)
 
@@ -774,30 +774,28 @@ def moving_track_at_points(
 @njit(cache=True)
 def _where_kernel(
     states: np.ndarray,
-    covs: np.ndarray,
     times: np.ndarray,
     radii: np.ndarray,
+    stds: np.ndarray,
     t_s: float,
     match_m: float,
 ) -> np.ndarray:
     """Per track the row :func:`_match_kernel` reads: its position predicted to ``t_s``, its
-    matching reach, speed (CPython's ``math.hypot``), velocity and velocity std
-    (:func:`_max_std`), in the arithmetic of the Python loop it replaced (tests/test_tracking.py
-    checks it, bit for bit)."""
+    matching reach, speed (CPython's ``math.hypot``), velocity and velocity std, in the
+    arithmetic of the Python loop it replaced (tests/test_tracking.py checks it, bit for
+    bit)."""
     n = states.shape[0]
     where = np.empty((n, 7))
     for k in range(n):
         dt = t_s - times[k]
         x0, y0, vx0, vy0 = states[k, 0], states[k, 1], states[k, 2], states[k, 3]
-        a, b, c = covs[k, 2, 2], covs[k, 2, 3], covs[k, 3, 3]
-        half = 0.5 * (a - c)
         where[k, 0] = x0 + vx0 * dt
         where[k, 1] = y0 + vy0 * dt
         where[k, 2] = radii[k] + match_m
         where[k, 3] = hypot(vx0, vy0)
         where[k, 4] = vx0
         where[k, 5] = vy0
-        where[k, 6] = math.sqrt(py_max(0.5 * (a + c) + hypot(half, b), 0.0))
+        where[k, 6] = stds[k]
     return where
 
 
