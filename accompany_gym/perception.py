@@ -107,7 +107,8 @@ class PersonTracker:
     def reset(self, seed: int | None = None) -> None:
         self.robot: Pose = (0.0, 0.0, 0.0)
         self.t = 0.0
-        self._raw: deque[tuple[float, float, float, float]] = deque(maxlen=self.window)
+        #: The window's samples (t, x, y, cos yaw, sin yaw).
+        self._raw: deque[tuple[float, float, float, float, float]] = deque(maxlen=self.window)
         self._filt: deque[tuple[float, float, float, float]] = deque(maxlen=3)
         self._last_sample_t = -math.inf
         self._v = 0.0
@@ -190,7 +191,9 @@ class PersonTracker:
             # a constant twist over the age).
             robot_then = unicycle_step(*self.robot, v_o, w_o, -age) if age > 0 else self.robot
             person = compose_pose(robot_then, (px, py, pyaw))
-            self._raw.append((t_sample, *person))
+            self._raw.append(
+                (t_sample, person[0], person[1], math.cos(person[2]), math.sin(person[2]))
+            )
             self._filt.append(self._average())
             self._estimate_velocity()
         stale = not new or not valid_now
@@ -228,13 +231,18 @@ class PersonTracker:
         )
 
     def _average(self) -> tuple[float, float, float, float]:
+        # One pass, each sum plainly in order from 0 (sum() of floats up to Python 3.11, so
+        # the same numbers there; 3.12's sum() compensates); the heading's cosine and sine
+        # are kept with each sample, not recomputed per call.
+        t = x = y = c = s = 0.0
+        for rt, rx, ry, rc, rs in self._raw:
+            t += rt
+            x += rx
+            y += ry
+            c += rc
+            s += rs
         n = len(self._raw)
-        t = sum(r[0] for r in self._raw) / n
-        x = sum(r[1] for r in self._raw) / n
-        y = sum(r[2] for r in self._raw) / n
-        c = sum(math.cos(r[3]) for r in self._raw)
-        s = sum(math.sin(r[3]) for r in self._raw)
-        return t, x, y, math.atan2(s, c)
+        return t / n, x / n, y / n, math.atan2(s, c)
 
     def _estimate_velocity(self) -> None:
         f = self._filt

@@ -448,3 +448,25 @@ def test_compiled_scan_clusters_are_the_numpy_ones(fan):
         obstacles = cl(ranges, person)
         assert [o.n_returns for o in obstacles] == [len(g) for g in groups0]
     assert fan == "front" or seams > 50
+
+
+def test_the_person_trackers_window_average_is_the_mean_and_the_circular_mean():
+    """The EMTM window's average (one pass over samples that keep their heading's cosine and
+    sine) against numpy: the mean time and position, the circular mean heading, also across
+    the +-pi seam, where a plain mean of the angles would point the other way."""
+    rng = np.random.default_rng(7)
+    for window in (1, 3, 5):
+        t = PersonTracker(1 / 30, 0.2, window=window)
+        samples = []
+        for k in range(12):
+            yaw = float(np.pi - 0.05 + rng.uniform(0.0, 0.1))  # straddles the seam
+            yaw = yaw - 2 * np.pi if yaw > np.pi else yaw
+            sample = (k / 30, float(rng.normal()), float(rng.normal()), yaw)
+            samples.append(sample)
+            t._raw.append((*sample[:3], math.cos(yaw), math.sin(yaw)))
+            last = np.array(samples[-window:])
+            got = t._average()
+            np.testing.assert_allclose(got[:3], last[:, :3].mean(axis=0), rtol=0, atol=1e-12)
+            want_yaw = math.atan2(np.sin(last[:, 3]).sum(), np.cos(last[:, 3]).sum())
+            assert abs(math.remainder(got[3] - want_yaw, 2 * math.pi)) < 1e-12
+            assert abs(math.remainder(got[3] - math.pi, 2 * math.pi)) < 0.06
