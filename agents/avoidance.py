@@ -224,14 +224,21 @@ class ScanClusterer:
 
 @njit(cache=True)
 def _groups_kernel(
-    x: np.ndarray, y: np.ndarray, valid: np.ndarray, gap: float, full_circle: bool
+    x: np.ndarray,
+    y: np.ndarray,
+    valid: np.ndarray,
+    gap: float,
+    full_circle: bool,
+    bridge: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The valid beams ``idx`` and their clusters, as positions into ``idx``: cluster ``i`` is
     ``order[bounds[i]:bounds[i + 1]]``. Neighbouring returns split where their distance
-    exceeds ``gap`` (the C library's ``hypot``, as ``np.hypot``) or a beam is missing; on a
-    full circle the last cluster joins the first (its returns first) when their ends lie
-    within ``gap`` across the seam (CPython's ``math.hypot``), as the numpy code before
-    did (tests/test_controllers.py checks the clusters against it)."""
+    exceeds ``gap`` (the C library's ``hypot``, as ``np.hypot``) or more than ``bridge``
+    beams between them are missing (0: any; a dropped beam in the middle of an object
+    otherwise cuts it in two); on a full circle the last cluster joins the first (its returns
+    first) when their ends lie within ``gap`` across the seam (CPython's ``math.hypot``) with
+    at most ``bridge`` beams missing there, as the numpy code before did with ``bridge=0``
+    (tests/test_controllers.py checks the clusters against it)."""
     idx = np.flatnonzero(valid)
     n = len(idx)
     order = np.arange(n)
@@ -241,7 +248,7 @@ def _groups_kernel(
     py = y[idx]
     starts = [0]
     for k in range(n - 1):
-        if math.hypot(px[k + 1] - px[k], py[k + 1] - py[k]) > gap or idx[k + 1] - idx[k] > 1:
+        if math.hypot(px[k + 1] - px[k], py[k + 1] - py[k]) > gap or idx[k + 1] - idx[k] > 1 + bridge:
             starts.append(k + 1)
     g = len(starts)
     bounds = np.empty(g + 1, dtype=np.int64)
@@ -251,8 +258,7 @@ def _groups_kernel(
     if (
         full_circle
         and g > 1
-        and idx[0] == 0
-        and idx[-1] == len(valid) - 1
+        and idx[0] + (len(valid) - 1 - idx[-1]) <= bridge
         and hypot(px[0] - px[-1], py[0] - py[-1]) <= gap
     ):
         last = starts[g - 1]

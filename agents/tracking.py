@@ -59,6 +59,10 @@ class TrackerConfig(ConfigBase):
     gate_chi2: float = 13.8  # 99.9 % for 2 degrees of freedom
     confirm_hits: int = 3
     delete_after_s: float = 0.3
+    #: Returns this many missing beams apart (and within ``cluster_gap_m``) stay one cluster:
+    #: the simulated LiDAR drops 1 % of its beams, so an object 50 beams wide is cut in two
+    #: in 40 % of the scans without it (two tracks, neither with its velocity). 0: none.
+    bridge_missing_beams: int = 0
 
     def __post_init__(self) -> None:
         _positive(
@@ -77,6 +81,11 @@ class TrackerConfig(ConfigBase):
         _at_most(self, 5.0, "delete_after_s")
         if self.confirm_hits < 1:
             raise ConfigError(f"TrackerConfig.confirm_hits must be >= 1, got {self.confirm_hits}")
+        if not 0 <= self.bridge_missing_beams <= 10:
+            raise ConfigError(
+                "TrackerConfig.bridge_missing_beams must be an integer in 0..10, got "
+                f"{self.bridge_missing_beams!r}"
+            )
 
 
 @dataclass
@@ -340,6 +349,7 @@ class MultiTargetTracker:
         found = _detections_kernel(
             xs, ys, valid, cl.gap, cl.full_circle, float(self.mount_pose[0]),
             float(self.mount_pose[1]), c.max_width_m, c.min_radius_m, c.max_radius_m,
+            c.bridge_missing_beams,
         )  # fmt: skip
         out: list[tuple[float, float, float]] = [(a, b, rad) for a, b, rad in found.tolist()]
         if c.pair_legs:
@@ -440,14 +450,15 @@ def _detections_kernel(
     max_width: float,
     min_radius: float,
     max_radius: float,
+    bridge: int = 0,
 ) -> np.ndarray:
     """The detections of one scan, (N, 3) rows (x, y, radius) in the robot frame, in the
     order of the clusters (:func:`agents.avoidance._groups_kernel`, the split every
-    ``ScanClusterer`` uses): the per-cluster loop of
+    ``ScanClusterer`` uses, ``bridge`` missing beams bridged): the per-cluster loop of
     ``MultiTargetTracker.detect`` compiled, in its arithmetic (CPython's ``math.hypot`` for
     the chord, the C library's for numpy's ``np.hypot`` to the sensor, the builtins' min and
     max); tests/test_tracking.py checks it against that loop, bit for bit."""
-    idx, order, bounds = _groups_kernel(x, y, valid, gap, full_circle)
+    idx, order, bounds = _groups_kernel(x, y, valid, gap, full_circle, bridge)
     px = x[idx]
     py = y[idx]
     out = np.empty((len(bounds) - 1, 3))

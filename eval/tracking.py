@@ -5,7 +5,9 @@ Run:  python -m eval.tracking [--seeds 3] [--markdown docs/controllers.md]
 For each crowd scene (bodies, and legs at scan height with leg pairing), a robot driven by the
 scripted pursuit, default noisy LiDAR at 10 Hz, the tracker fed the true robot pose (so the
 figures are the tracker's, not the odometry's): per scan, each bystander within 8 m is matched
-to the nearest confirmed track within 0.5 m (one track per bystander). Figures: the velocity
+to the nearest confirmed track within 0.5 m (one track per bystander); each scene as bodies
+and as legs, with the tracker's defaults and with one dropped beam bridged
+(``TrackerConfig.bridge_missing_beams=1``). Figures: the velocity
 error of matched tracks with at least 5 updates (RMS and 90th percentile), identity switches
 per bystander-minute matched, false tracks per minute (confirmed tracks 0.4 m or more from
 every disc of the world, for 3 scans or more), and the share of bystander-scans matched.
@@ -29,7 +31,9 @@ from eval.common import cli, fmt
 SCENES = ("SideBySideCrowd-v0", "SideBySideCrossing-v0", "SideBySideFrontal-v0")
 
 
-def evaluate(env_id: str, seed: int, legs: bool = False, steps: int = 900) -> dict[str, float]:
+def evaluate(
+    env_id: str, seed: int, legs: bool = False, steps: int = 900, bridge: int = 0
+) -> dict[str, float]:
     env = gym.make(env_id, rho_lost_m=100.0, **({"crowd": {"legs": True}} if legs else {}))
     u: Any = env.unwrapped
     obs, _ = env.reset(seed=seed)
@@ -37,7 +41,8 @@ def evaluate(env_id: str, seed: int, legs: bool = False, steps: int = 900) -> di
     policy.reset(seed)
     cfg = u.cfg
     trk = MultiTargetTracker(
-        beam_angles(cfg.lidar), cfg.lidar.max_range_m, TrackerConfig(pair_legs=legs),
+        beam_angles(cfg.lidar), cfg.lidar.max_range_m,
+        TrackerConfig(pair_legs=legs, bridge_missing_beams=bridge),
         cfg.lidar.mount_pose_robot,
     )
     last_t = None
@@ -117,13 +122,20 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         "false tracks per minute | bystander-scans matched |"
     )
     print("| --- | --- | --- | --- | --- | --- |")
+    variants = (
+        ("bodies", False, 0),
+        ("two legs (paired)", True, 0),
+        ("bodies, a dropped beam bridged", False, 1),
+        ("two legs, a dropped beam bridged", True, 1),
+    )
     for env_id in a.scenes:
-        for legs in (False, True):
-            runs = [evaluate(env_id, seed, legs) for seed in range(1, a.seeds + 1)]
+        for label, legs, bridge in variants:
+            runs = [evaluate(env_id, seed, legs, bridge=bridge) for seed in range(1, a.seeds + 1)]
             m = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
-            out[f"{env_id}/{'legs' if legs else 'bodies'}"] = m
+            key = ("legs" if legs else "bodies") + ("+bridge" if bridge else "")
+            out[f"{env_id}/{key}"] = m
             print(
-                f"| {env_id} | {'two legs (paired)' if legs else 'bodies'} | "
+                f"| {env_id} | {label} | "
                 f"{fmt(m['vel_rmse_mps'], 2)} / {fmt(m['vel_p90_mps'], 2)} | "
                 f"{fmt(m['switches_per_min'], 2)} | {fmt(m['false_per_min'], 1)} | "
                 f"{fmt(100 * m['matched_fraction'], 0)} % |"

@@ -129,6 +129,44 @@ def test_detections_find_the_centres_of_discs():
         assert min(math.hypot(d.x - x, d.y - y) for d in dets) < 0.06
 
 
+def test_a_dropped_beam_splits_a_disc_unless_bridged():
+    """One beam dropped in the middle of a disc (it reads "no return", as the simulated
+    LiDAR's dropouts do): two detections without bridging, one at the disc's centre with
+    ``bridge_missing_beams=1``; two beams dropped stay two detections at 1 and one at 2; two
+    discs a beam's gap apart but 0.5 m apart in depth stay two (the distance still splits);
+    on a full turn the bridge also joins the clusters across the seam."""
+    disc = (1.0, 0.0, 0.44)
+    scan = _scan([disc])
+    hit = np.flatnonzero(scan < LIDAR.max_range_m)
+    mid = int(hit[len(hit) // 2])
+    one, two = scan.copy(), scan.copy()
+    one[mid] = LIDAR.max_range_m
+    two[mid : mid + 2] = LIDAR.max_range_m
+
+    def dets(ranges, bridge):
+        trk = MultiTargetTracker(ANGLES, 10.0, TrackerConfig(bridge_missing_beams=bridge))
+        return trk.detect(ranges, (0.0, 0.0, 0.0))
+
+    assert len(dets(scan, 0)) == 1
+    assert len(dets(one, 0)) == 2
+    (d,) = dets(one, 1)
+    assert math.hypot(d.x - disc[0], d.y - disc[1]) < 0.08
+    assert len(dets(two, 1)) == 2 and len(dets(two, 2)) == 1
+    # The disc's returns past the dropped beam 0.5 m farther: a step in depth, not one
+    # object, so it splits however many beams are bridged.
+    step = one.copy()
+    step[mid + 1 : hit[-1] + 1] += 0.5
+    assert len(dets(step, 0)) == len(dets(step, 3)) == 2
+    # A disc behind the robot straddles the seam of the full turn (beam 0 and the last).
+    behind = _scan([(-1.0, 0.0, 0.3)])
+    assert behind[0] < LIDAR.max_range_m and behind[-1] < LIDAR.max_range_m
+    cut = behind.copy()
+    cut[0] = LIDAR.max_range_m
+    assert len(dets(cut, 0)) == 2 and len(dets(cut, 1)) == 1
+    with pytest.raises(ValueError, match="bridge_missing_beams"):
+        TrackerConfig(bridge_missing_beams=-1)
+
+
 def test_two_walkers_crossing_keep_their_identities_and_velocities():
     trk = MultiTargetTracker(ANGLES, 10.0)
     va, vb = (1.2, 0.0), (-1.0, 0.4)
@@ -181,6 +219,12 @@ def test_against_the_env_ground_truth():
     assert m["matched_fraction"] > 0.85
     legs = evaluate("SideBySideCrowd-v0", seed=1, legs=True, steps=600)
     assert legs["matched_fraction"] > 0.85 and legs["vel_rmse_mps"] < 0.35
+    # Bridging a dropped beam keeps the walkers' tracks: far fewer identity switches on the
+    # same episode of head-on traffic (10.3 -> 4.4 per target-minute when written).
+    plain = evaluate("SideBySideFrontal-v0", seed=1, steps=600)
+    bridged = evaluate("SideBySideFrontal-v0", seed=1, steps=600, bridge=1)
+    assert bridged["switches_per_min"] < 0.6 * plain["switches_per_min"]
+    assert bridged["matched_fraction"] >= plain["matched_fraction"] - 0.01
 
 
 # ------------------------------------------------------------------ the person in the scan
