@@ -438,6 +438,20 @@ class MultiTargetTracker:
         self.tracks.append(tr)
 
 
+@njit(cache=True, inline="always")
+def _nearest_return(gx: np.ndarray, gy: np.ndarray, mx: float, my: float) -> tuple[int, float]:
+    """The index of the return nearest the sensor at ``(mx, my)`` (the first of equals) and
+    its distance (the C library's ``hypot``, as ``np.hypot`` and ``np.argmin``)."""
+    k = 0
+    best = math.hypot(gx[0] - mx, gy[0] - my)
+    for j in range(1, len(gx)):
+        d = math.hypot(gx[j] - mx, gy[j] - my)
+        if d < best:
+            best = d
+            k = j
+    return k, best
+
+
 @njit(cache=True)
 def _detections_kernel(
     x: np.ndarray,
@@ -471,13 +485,7 @@ def _detections_kernel(
         if width > max_width:
             continue
         radius = py_clamp(0.5 * width, min_radius, max_radius)
-        k = 0
-        best = math.hypot(gx[0] - mx, gy[0] - my)
-        for j in range(1, len(g)):
-            d = math.hypot(gx[j] - mx, gy[j] - my)
-            if d < best:
-                best = d
-                k = j
+        k, best = _nearest_return(gx, gy, mx, my)
         dk = py_max(best, 1e-9)
         ux = (gx[k] - mx) / dk
         uy = (gy[k] - my) / dk
@@ -521,13 +529,7 @@ def _person_detections_kernel(
         gy = py[g]
         if hypot(gx[-1] - gx[0], gy[-1] - gy[0]) > max_width:
             continue
-        k = 0
-        best = math.hypot(gx[0] - mx, gy[0] - my)
-        for j in range(1, len(g)):
-            d = math.hypot(gx[j] - mx, gy[j] - my)
-            if d < best:
-                best = d
-                k = j
+        k, best = _nearest_return(gx, gy, mx, my)
         dk = py_max(best, 1e-9)
         bx = gx[k] + radius * (gx[k] - mx) / dk
         by = gy[k] + radius * (gy[k] - my) / dk

@@ -528,6 +528,17 @@ def test_moving_tracks_at_points_is_the_per_point_loop():
     assert matched > 1000  # the comparison saw many matched points, not only zeros
 
 
+def _random_scan(rng, caster, over_seam):
+    """A scan of 0-11 random discs and 0-2 walls (and, with ``over_seam``, a disc behind the
+    sensor, over a full turn's seam), float32 as in the observation."""
+    discs = rng.uniform([-6, -6, 0.03], [6, 6, 0.5], size=(int(rng.integers(0, 12)), 3))
+    if over_seam:
+        discs = np.vstack([discs, [-rng.uniform(0.6, 4.0), rng.normal(scale=0.05), 0.3]])
+    walls = rng.uniform(-8, 8, size=(int(rng.integers(0, 3)), 4))
+    ranges = caster.cast((0.0, 0.0, 0.0), discs[:, :2].copy(), discs[:, 2].copy(), walls)
+    return np.minimum(ranges, LIDAR.max_range_m).astype(np.float32)
+
+
 def _detect_reference(trk, ranges, robot_pose, person_xy_robot=None):
     """``MultiTargetTracker.detect`` as it was in Python (the reference of the compiled loop)."""
     from agents.tracking import _pair_legs
@@ -564,12 +575,7 @@ def test_compiled_detections_are_the_python_loops(fan):
     caster = RayCaster(angles, LIDAR.max_range_m)
     n_dets = 0
     for k in range(400):
-        discs = rng.uniform([-6, -6, 0.03], [6, 6, 0.5], size=(int(rng.integers(0, 12)), 3))
-        if fan == "full" and k % 3 == 0:  # a disc behind the sensor, over the scan's seam
-            discs = np.vstack([discs, [-rng.uniform(0.6, 4.0), rng.normal(scale=0.05), 0.3]])
-        walls = rng.uniform(-8, 8, size=(int(rng.integers(0, 3)), 4))
-        ranges = caster.cast((0.0, 0.0, 0.0), discs[:, :2].copy(), discs[:, 2].copy(), walls)
-        ranges = np.minimum(ranges, LIDAR.max_range_m).astype(np.float32)
+        ranges = _random_scan(rng, caster, fan == "full" and k % 3 == 0)
         cfg = TrackerConfig(pair_legs=bool(k % 2), max_width_m=float(rng.choice([0.3, 1.0, 3.0])))
         mount = (0.1, -0.05, 0.0) if k % 4 == 1 else (0.0, 0.0, 0.0)
         trk = MultiTargetTracker(angles, LIDAR.max_range_m, cfg, mount)
@@ -643,12 +649,7 @@ def test_compiled_person_detections_are_the_python_loop(fan):
     caster = RayCaster(angles, LIDAR.max_range_m)
     n_dets = seams = 0
     for k in range(400):
-        discs = rng.uniform([-6, -6, 0.03], [6, 6, 0.5], size=(int(rng.integers(0, 12)), 3))
-        if fan == "full" and k % 3 == 0:  # a disc behind the sensor, over the scan's seam
-            discs = np.vstack([discs, [-rng.uniform(0.6, 4.0), rng.normal(scale=0.05), 0.3]])
-        walls = rng.uniform(-8, 8, size=(int(rng.integers(0, 3)), 4))
-        ranges = caster.cast((0.0, 0.0, 0.0), discs[:, :2].copy(), discs[:, 2].copy(), walls)
-        ranges = np.minimum(ranges, LIDAR.max_range_m).astype(np.float32)
+        ranges = _random_scan(rng, caster, fan == "full" and k % 3 == 0)
         cfg = PersonScanConfig(max_width_m=float(rng.choice([0.3, 0.8, 3.0])))
         mount = (0.1, -0.05, 0.0) if k % 4 == 1 else (0.0, 0.0, 0.0)
         radius = float(rng.uniform(0.15, 0.35))  # not a power of two: regrouping shows
