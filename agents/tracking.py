@@ -27,6 +27,7 @@ moving obstacles (``Track.predict(dt)``, with a position uncertainty that grows 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,7 +82,8 @@ class TrackerConfig(ConfigBase):
         _at_most(self, 5.0, "delete_after_s")
         if self.confirm_hits < 1:
             raise ConfigError(f"TrackerConfig.confirm_hits must be >= 1, got {self.confirm_hits}")
-        if not 0 <= self.bridge_missing_beams <= 10:
+        b = self.bridge_missing_beams
+        if isinstance(b, bool) or not isinstance(b, numbers.Integral) or not 0 <= b <= 10:
             raise ConfigError(
                 "TrackerConfig.bridge_missing_beams must be an integer in 0..10, got "
                 f"{self.bridge_missing_beams!r}"

@@ -163,8 +163,9 @@ def test_a_dropped_beam_splits_a_disc_unless_bridged():
     cut = behind.copy()
     cut[0] = LIDAR.max_range_m
     assert len(dets(cut, 0)) == 2 and len(dets(cut, 1)) == 1
-    with pytest.raises(ValueError, match="bridge_missing_beams"):
-        TrackerConfig(bridge_missing_beams=-1)
+    for bad in (-1, 11, 1.5, True):
+        with pytest.raises(ValueError, match="bridge_missing_beams"):
+            TrackerConfig(bridge_missing_beams=bad)
 
 
 def test_two_walkers_crossing_keep_their_identities_and_velocities():
