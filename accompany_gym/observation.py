@@ -33,6 +33,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 
 from accompany_gym.compiled import py_clamp
 from accompany_gym.config import EnvConfig
@@ -206,6 +207,30 @@ class ScanPoints:
             x, y = self.moved(x, y, origin)
         return x, y
 
+    def points(
+        self,
+        r: np.ndarray,
+        origin: tuple[float, float, float] | None = None,
+        person_xy: tuple[float, float] | None = None,
+        person_exclusion_m: float = 0.0,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`xy` and :meth:`returns` of those points in one compiled pass, the same
+        numbers (``_points_kernel``; tests/test_sensors.py checks it bit for bit): ``(x, y,
+        keep)`` for ranges ``r`` (float64), moved to ``origin``'s frame when given, the
+        person's returns (``person_xy`` in that frame) left out of ``keep``."""
+        moved = origin is not None
+        ox, oy, oc, osin = 0.0, 0.0, 1.0, 0.0
+        if origin is not None:
+            ox, oy = float(origin[0]), float(origin[1])
+            oc, osin = math.cos(origin[2]), math.sin(origin[2])
+        has_person = person_xy is not None
+        hx, hy = (float(person_xy[0]), float(person_xy[1])) if person_xy is not None else (0.0, 0.0)
+        return _points_kernel(
+            np.ascontiguousarray(r, dtype=np.float64), self.cos, self.sin, self._offset,
+            float(self.mount_xy[0]), float(self.mount_xy[1]), moved, ox, oy, oc, osin,
+            self.no_return, has_person, hx, hy, float(person_exclusion_m),
+        )  # fmt: skip
+
     @staticmethod
     def moved(x: Any, y: Any, origin: tuple[float, float, float]) -> tuple[Any, Any]:
         """Points (arrays or floats) in the robot frame of a scan, in the frame ``origin`` is
@@ -228,6 +253,49 @@ class ScanPoints:
         if person_xy is not None:
             keep &= np.hypot(x - person_xy[0], y - person_xy[1]) > person_exclusion_m
         return keep
+
+
+@njit(cache=True)
+def _points_kernel(
+    r: np.ndarray,
+    cos: np.ndarray,
+    sin: np.ndarray,
+    offset: bool,
+    mx: float,
+    my: float,
+    moved: bool,
+    ox: float,
+    oy: float,
+    oc: float,
+    osin: float,
+    no_return: float,
+    has_person: bool,
+    hx: float,
+    hy: float,
+    exclusion: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`ScanPoints.points`: each beam's point and whether it is an obstacle return, in
+    the arithmetic of :meth:`ScanPoints.xy`, :meth:`ScanPoints.moved` and
+    :meth:`ScanPoints.returns` (the C library's ``hypot``, as ``np.hypot``)."""
+    n = r.shape[0]
+    x = np.empty(n)
+    y = np.empty(n)
+    keep = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        xi = r[i] * cos[i]
+        yi = r[i] * sin[i]
+        if offset:
+            xi += mx
+            yi += my
+        if moved:
+            xi, yi = ox + oc * xi - osin * yi, oy + osin * xi + oc * yi
+        x[i] = xi
+        y[i] = yi
+        k = r[i] < no_return
+        if has_person and k:
+            k = math.hypot(xi - hx, yi - hy) > exclusion
+        keep[i] = k
+    return x, y, keep
 
 
 #: Ages are rounded to this many decimals [s]: 1 us, far above the 1 ns of a ROS stamp.

@@ -148,8 +148,7 @@ class ScanClusterer:
     def _points(
         self, r: np.ndarray, person_xy: tuple[float, float] | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x, y = self.scan.xy(r)
-        return x, y, self.scan.returns(r, x, y, person_xy, self.clearance)
+        return self.scan.points(r, None, person_xy, self.clearance)
 
     def segments(
         self, ranges: np.ndarray, person_xy: tuple[float, float] | None

@@ -1429,9 +1429,8 @@ class AdaptiveFormation:
         assert self.clusterer is not None
         scan = self.clusterer.scan
         r = np.asarray(obs["lidar_ranges"], dtype=np.float64)
-        x, y = scan.xy(r)
         near = None if person is None else (person[0], person[1])
-        keep = scan.returns(r, x, y, near, self.clusterer.clearance)
+        x, y, keep = scan.points(r, None, near, self.clusterer.clearance)
         return np.column_stack([x[keep], y[keep]])
 
     def _follow(self, target: float, alpha_now: float) -> float | None:

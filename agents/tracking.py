@@ -678,10 +678,9 @@ class PersonScanTracker:
         c = self.cfg
         scan = self._scan
         r = np.asarray(ranges, dtype=np.float64)
-        x, y = scan.xy(r)
+        x, y, keep = scan.points(r)
         rx, ry, ryaw = robot_pose
         cy, sy = math.cos(ryaw), math.sin(ryaw)
-        keep = scan.returns(r, x, y)
         if near_xy is not None:
             # The reference in the robot frame.
             dx, dy = near_xy[0] - rx, near_xy[1] - ry

@@ -394,6 +394,36 @@ def test_scan_points_are_the_one_scan_to_obstacle_conversion():
     assert sp.returns(r, x, y, person, 0.45).tolist() == [False, False, True, True]
 
 
+def test_scan_points_in_one_pass_are_xy_and_returns():
+    """``ScanPoints.points`` (one compiled pass) against ``xy`` then ``returns``, bit for bit,
+    on 2,000 random scans: with and without a mount offset, moved to an origin or not, the
+    person's returns excluded or not; max-range, zero, NaN and infinite readings."""
+    from accompany_gym.observation import ScanPoints
+
+    rng = np.random.default_rng(29)
+    excluded = moved = 0
+    for k in range(2000):
+        n = int(rng.integers(1, 400))
+        angles = np.sort(rng.uniform(-math.pi, math.pi, n))
+        mount = (0.0, 0.0, 0.0) if k % 3 else tuple(float(v) for v in rng.normal(scale=0.2, size=3))
+        sp = ScanPoints(angles, 8.0, mount_pose=mount)
+        r = rng.uniform(0.0, 8.0, n).astype(np.float32).astype(np.float64)
+        r[rng.random(n) < 0.2] = np.float32(8.0)
+        r[rng.random(n) < 0.02] = rng.choice([0.0, np.nan, np.inf])
+        origin = None if k % 2 else tuple(float(v) for v in rng.normal(scale=0.1, size=3))
+        person = None if k % 5 == 0 else tuple(float(v) for v in rng.uniform(-3, 3, 2))
+        excl = float(rng.uniform(0.0, 1.0))
+        x, y = sp.xy(r, origin)
+        keep = sp.returns(r, x, y, person, excl)
+        gx, gy, gkeep = sp.points(r, origin, person, excl)
+        assert np.array_equal(gx.view(np.int64), x.view(np.int64)), k
+        assert np.array_equal(gy.view(np.int64), y.view(np.int64)), k
+        assert np.array_equal(gkeep, keep), k
+        excluded += int(np.sum(sp.returns(r, x, y) & ~keep))
+        moved += origin is not None
+    assert excluded > 1000 and moved == 1000
+
+
 def _ages_to_check(rng: np.random.Generator) -> np.ndarray:
     """Ages as the env makes them (differences of sample clocks), near-ties of the rounding
     to 1 us, exact ties, zeros of both signs, huge, infinite and NaN values, random bits."""

@@ -481,12 +481,11 @@ class BrakingShield:
         v_t = min(max(v_cmd, v_lo), v_hi)
         w_t = min(max(w_cmd, w_prev - self.aw * self.dt), w_prev + self.aw * self.dt)
         r = np.asarray(ranges, dtype=np.float64)
-        px, py = self.scan.xy(r, scan_origin)
         # Ranges are from where the scan was taken: a return that matters now is at most the
         # robot's displacement since then farther.
         shift = 0.0 if scan_origin is None else math.hypot(scan_origin[0], scan_origin[1])
         person_xy = None if person_pose is None else (person_pose[0], person_pose[1])
-        near = self.scan.returns(r, px, py, person_xy, c.person_exclusion_m)
+        px, py, near = self.scan.points(r, scan_origin, person_xy, c.person_exclusion_m)
         mv = self._moving(movers, plan_slack_m)
         if mv is not None:  # a moving disc's returns are the disc, not static points
             gx = px[:, None] - mv[None, :, 0]
