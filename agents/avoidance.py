@@ -130,8 +130,8 @@ class ScanClusterer:
             self._x, self._y, self._valid = self._points(self._r, None)
         valid = self._valid
         if person_xy is not None:
-            valid = valid & (
-                np.hypot(self._x - person_xy[0], self._y - person_xy[1]) > self.clearance
+            valid = _outside(
+                valid, self._x, self._y, float(person_xy[0]), float(person_xy[1]), self.clearance
             )
         mask_key = valid.tobytes()
         if mask_key != self._mask_key:
@@ -219,6 +219,17 @@ class ScanClusterer:
                 ScanObstacle(float(x[i]), float(y[i]), float(self.angles[i]), float(r[i]), len(g))
             )
         return out, (x, y, idx, groups)
+
+
+@njit(cache=True)
+def _outside(
+    valid: np.ndarray, x: np.ndarray, y: np.ndarray, px: float, py: float, clearance: float
+) -> np.ndarray:
+    """``valid & (np.hypot(x - px, y - py) > clearance)`` in one pass (a new array)."""
+    out = np.empty(valid.shape[0], dtype=np.bool_)
+    for i in range(valid.shape[0]):
+        out[i] = valid[i] and math.hypot(x[i] - px, y[i] - py) > clearance
+    return out
 
 
 @njit(cache=True)
