@@ -201,6 +201,9 @@ class MpcPolicy:
             mask[m0 : m0 + k, :n] = True
             self._a_full = a
             self._m0 = m0
+            # The slacks' constant parts of q, l and u (copied into each step's arrays).
+            self._slack_zeros = np.zeros(n_slack)
+            self._slack_max = np.full(n_slack, self.safety_cfg.slack_max)
             self.qp_layout = (a.copy(), mask)  # A's constant part and what may change
             self.qp = make_qp(c, a, a_mask=mask)
         #: Where the person is taken to be while their estimate is lost (with a formation).
@@ -553,13 +556,13 @@ class MpcPolicy:
         p2[n + 1, n + 1] = 2.0 * cfg.slack_weight
         if n_slack == 2:
             p2[n + 2, n + 2] = 2.0 * cfg.person_slack_weight
-        q2 = np.concatenate([q, np.zeros(n_slack)])
+        q2 = np.concatenate((q, self._slack_zeros))
         a = self._a_full
         m0 = self._m0
         k = self.safety.n_rows
         a[m0 : m0 + k, :n] = rows
-        lo2 = np.concatenate([lo, lo_s, np.zeros(n_slack)])
-        hi2 = np.concatenate([hi, hi_s, np.full(n_slack, cfg.slack_max)])
+        lo2 = np.concatenate((lo, lo_s, self._slack_zeros))
+        hi2 = np.concatenate((hi, hi_s, self._slack_max))
         return p2, q2, lo2, hi2, a
 
     def _tracks(
