@@ -292,3 +292,22 @@ def test_a_diverging_nominal_falls_back_to_the_operating_point_model_for_that_st
     a_ref, _ = ref.predict(obs)
     assert ltv.stats.ltv_fallbacks == 1 and ltv.stats.mode == "mpc"
     assert np.array_equal(a_ltv, a_ref)  # exactly the operating-point MPC's command
+
+
+def test_the_nominal_inputs_are_the_running_sum_numpy_gives():
+    """``PlanLinearizer.nominal_inputs`` (compiled) against ``u~(k-1) + np.cumsum(du)`` held
+    after Nc, bit for bit, on 2,000 random plans (signed zeros, Nc = Np and Nc < Np)."""
+    rng = np.random.default_rng(37)
+    for k in range(2000):
+        n_c = int(rng.integers(1, 12))
+        n_p = int(rng.integers(n_c, 45))
+        lin = PlanLinearizer(n_p, n_c, 0.2, 1 / 30)
+        du = rng.normal(scale=0.1, size=(n_c, 2))
+        du[rng.random((n_c, 2)) < 0.2] = -0.0
+        prev = rng.normal(size=2)
+        if k % 5 == 0:
+            prev[:] = -0.0
+        cum = prev[None, :] + np.cumsum(du, axis=0)
+        want = cum[np.minimum(np.arange(n_p), n_c - 1)]
+        got = lin.nominal_inputs(prev, du)
+        assert np.array_equal(got.view(np.int64), want.view(np.int64)), k

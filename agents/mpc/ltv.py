@@ -78,10 +78,13 @@ class PlanLinearizer:
         self.u_tilde_nominal = np.zeros((n_p, 2))
 
     def nominal_inputs(self, u_tilde_prev: np.ndarray, du_nominal: np.ndarray) -> np.ndarray:
-        """``u~_i`` (Np, 2) of the nominal increments ``du_nominal`` (Nc, 2)."""
-        cum = u_tilde_prev[None, :] + np.cumsum(du_nominal, axis=0)
-        idx = np.minimum(np.arange(self.n_p), self.n_c - 1)
-        return cum[idx]
+        """``u~_i`` (Np, 2) of the nominal increments ``du_nominal`` (Nc, 2): ``u~(k-1)``
+        plus the increments' running sum, held after step Nc (``_nominal_inputs_kernel``; the
+        numbers of ``u~(k-1) + np.cumsum(du, axis=0)``, tests/test_ltv.py)."""
+        return _nominal_inputs_kernel(
+            np.asarray(u_tilde_prev, dtype=np.float64),
+            np.ascontiguousarray(du_nominal, dtype=np.float64), self.n_p,
+        )
 
     def condense(
         self,
@@ -121,6 +124,26 @@ class PlanLinearizer:
         if not finite:
             raise FloatingPointError("the nominal trajectory left the model's domain")
         return theta, phi, g
+
+
+@njit(cache=True)
+def _nominal_inputs_kernel(u_prev: np.ndarray, du: np.ndarray, n_p: int) -> np.ndarray:
+    """:meth:`PlanLinearizer.nominal_inputs`: the running sum of ``du`` (Nc, 2) per column in
+    order, as ``np.cumsum`` adds it, plus ``u_prev``; rows past Nc repeat the last."""
+    n_c = du.shape[0]
+    out = np.empty((n_p, 2))
+    c0 = 0.0
+    c1 = 0.0
+    for i in range(n_p):
+        if i < n_c:
+            c0 = du[i, 0] if i == 0 else c0 + du[i, 0]
+            c1 = du[i, 1] if i == 0 else c1 + du[i, 1]
+            out[i, 0] = u_prev[0] + c0
+            out[i, 1] = u_prev[1] + c1
+        else:
+            out[i, 0] = out[n_c - 1, 0]
+            out[i, 1] = out[n_c - 1, 1]
+    return out
 
 
 @njit(cache=True)
