@@ -53,7 +53,7 @@ class EmtmStatus(NamedTuple):
 
     @classmethod
     def decode(cls, vector: Any) -> EmtmStatus:
-        v = vector
+        v = vector.tolist() if isinstance(vector, np.ndarray) else vector  # (exact floats)
         return cls(float(v[0]), float(v[1]), float(v[2]), float(v[3]), float(v[4]))
 
     @property
@@ -71,7 +71,7 @@ class EmtmPose(NamedTuple):
 
     @classmethod
     def decode(cls, vector: Any) -> EmtmPose:
-        v = vector
+        v = vector.tolist() if isinstance(vector, np.ndarray) else vector  # (exact floats)
         return cls(float(v[0]), float(v[1]), float(v[2]))
 
 

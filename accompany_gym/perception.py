@@ -175,7 +175,9 @@ class PersonTracker:
             self.t += self.dt
         self._path.append(self.t, self.robot, (v_o, w_o))
         status = EmtmStatus.decode(obs["emtm_status"])
-        pose_ok = bool(np.isfinite(obs["emtm_pose"]).all()) and all(map(math.isfinite, status))
+        pose_ok = all(map(math.isfinite, EmtmPose.decode(obs["emtm_pose"]))) and all(
+            map(math.isfinite, status)
+        )
         age = status.age_s if pose_ok else math.inf
         valid_now = pose_ok and status.newest_valid
         t_sample = self.t - age
