@@ -178,12 +178,14 @@ class SafetyRows:
         cfg = self.cfg
         n = 2 * self.n_c
         rows = np.zeros((self.n_rows, n))
-        lo = np.full(self.n_rows, -np.inf)
+        lo = np.empty(self.n_rows)
+        lo.fill(-np.inf)
         moves = motion if motion is not None else np.zeros((len(obstacles_xy), 3))
         if len(moves) != len(obstacles_xy):
             raise ValueError(f"motion has {len(moves)} entries for {len(obstacles_xy)} obstacles")
-        order = sorted(range(len(obstacles_xy)), key=lambda j: math.hypot(*obstacles_xy[j]))
-        order = [j for j in order if math.hypot(*obstacles_xy[j]) < cfg.consider_within_m]
+        dist = [math.hypot(x, y) for x, y in obstacles_xy]
+        order = sorted(range(len(obstacles_xy)), key=dist.__getitem__)
+        order = [j for j in order if dist[j] < cfg.consider_within_m]
         order = order[: cfg.max_obstacles]
         obs = [obstacles_xy[j] for j in order]
         vel = [moves[j] for j in order]
