@@ -690,8 +690,10 @@ class MpcPolicy:
             u_cmd = np.array((min(max(v, -v_max), v_max), min(max(w, -w_max), w_max)))
             self.stats.shielded = self.shield.active
         # Anti-windup: store what was applied, without the avoidance term (docs/model.md section 6).
-        self.u_tilde = u_cmd - np.asarray(u_d) - np.array([0.0, w_ob])
-        self.u_d_prev = (float(u_d[0]), float(u_d[1]))
+        ud0, ud1 = float(u_d[0]), float(u_d[1])
+        v_out, w_out = float(u_cmd[0]), float(u_cmd[1])
+        self.u_tilde = np.array((v_out - ud0 - 0.0, w_out - ud1 - w_ob))  # numpy's operations
+        self.u_d_prev = (ud0, ud1)
         self.u_prev = u_cmd
         self.stats.step_time_s = time.perf_counter() - t0
-        return float(u_cmd[0]), float(u_cmd[1])
+        return v_out, w_out
