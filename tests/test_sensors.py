@@ -413,8 +413,9 @@ def test_scan_points_in_one_pass_are_xy_and_returns():
         origin = None if k % 2 else tuple(float(v) for v in rng.normal(scale=0.1, size=3))
         person = None if k % 5 == 0 else tuple(float(v) for v in rng.uniform(-3, 3, 2))
         excl = float(rng.uniform(0.0, 1.0))
-        x, y = sp.xy(r, origin)
-        keep = sp.returns(r, x, y, person, excl)
+        with np.errstate(invalid="ignore"):  # an infinite reading moved is NaN, as it should
+            x, y = sp.xy(r, origin)
+            keep = sp.returns(r, x, y, person, excl)
         gx, gy, gkeep = sp.points(r, origin, person, excl)
         assert np.array_equal(gx.view(np.int64), x.view(np.int64)), k
         assert np.array_equal(gy.view(np.int64), y.view(np.int64)), k

@@ -282,7 +282,11 @@ class SafetyLayer:
         where they are seen from the robot now is where they were seen from it then.
         """
         r = np.asarray(ranges, dtype=np.float64)
-        x, y, keep = self._scan.points(r, None, person_xy, self.cfg.person_exclusion_m)
+        # numpy, not ScanPoints.points' compiled pass: the layer runs from the first tick,
+        # before anything has loaded a compiled kernel (loading one made its first scans 0.4 s
+        # late in tests/test_deploy_ros2.py).
+        x, y = self._scan.xy(r)
+        keep = self._scan.returns(r, x, y, person_xy, self.cfg.person_exclusion_m)
         x, y = x[keep], y[keep]
         if origin is not None:
             x, y = ScanPoints.moved(x, y, origin)
