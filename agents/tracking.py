@@ -11,7 +11,9 @@ Per new scan:
    legs).
 2. **Prediction.** Each track is a constant-velocity Kalman filter on (x, y, vx, vy) in the
    frame of the robot pose given (odometry or world), with white acceleration noise
-   ``accel_std_mps2``; it is predicted to the scan's time.
+   ``accel_std_mps2``; it is predicted to the scan's time. With ``manoeuvre_accel_std_mps2``
+   a second, agile model runs beside it in an IMM filter (see ``imm_predict``), so a target
+   that turns round is followed within a few scans.
 3. **Association.** Track-detection pairs whose Mahalanobis distance under the innovation
    covariance is inside the ``gate_chi2`` gate (2 degrees of freedom) are assigned greedily,
    nearest first (deterministic; with gated, sparse targets it matches the optimal assignment
@@ -64,6 +66,14 @@ class TrackerConfig(ConfigBase):
     #: the simulated LiDAR drops 1 % of its beams, so an object 50 beams wide is cut in two
     #: in 40 % of the scans without it (two tracks, neither with its velocity). 0: none.
     bridge_missing_beams: int = 0
+    #: A second constant-velocity model with this white acceleration [m/s^2], mixed with the
+    #: first by an interacting-multiple-model (IMM) filter: a target that turns round (a
+    #: shuttling disc, a walker stepping back) is followed within a few scans, where the one
+    #: model (``accel_std_mps2``) needs over a second. 0: one model (the default).
+    manoeuvre_accel_std_mps2: float = 0.0
+    #: The IMM's switching rates between the models [1/s]: into the manoeuvre, and out of it.
+    manoeuvre_enter_hz: float = 0.5
+    manoeuvre_leave_hz: float = 2.0
 
     def __post_init__(self) -> None:
         _positive(
@@ -82,6 +92,13 @@ class TrackerConfig(ConfigBase):
         _at_most(self, 5.0, "delete_after_s")
         if self.confirm_hits < 1:
             raise ConfigError(f"TrackerConfig.confirm_hits must be >= 1, got {self.confirm_hits}")
+        _positive(self, "manoeuvre_enter_hz", "manoeuvre_leave_hz")
+        m = self.manoeuvre_accel_std_mps2
+        if not (m == 0.0 or (math.isfinite(m) and m > self.accel_std_mps2)):
+            raise ConfigError(
+                "TrackerConfig.manoeuvre_accel_std_mps2 must be 0 (one model) or a finite "
+                f"acceleration above accel_std_mps2 ({self.accel_std_mps2}), got {m!r}"
+            )
         b = self.bridge_missing_beams
         if isinstance(b, bool) or not isinstance(b, numbers.Integral) or not 0 <= b <= 10:
             raise ConfigError(
@@ -102,6 +119,17 @@ class Track:
     hits: int = 1
     confirmed: bool = False
     last_update_s: float = 0.0
+    #: With the IMM (``TrackerConfig.manoeuvre_accel_std_mps2 > 0``): each model's state
+    #: (2, 4), covariance (2, 4, 4) and probability (2,), the manoeuvre model second;
+    #: ``x`` and ``P`` are then their mixture's mean and covariance.
+    xm: np.ndarray | None = None
+    Pm: np.ndarray | None = None
+    mu: np.ndarray | None = None
+
+    @property
+    def manoeuvre_probability(self) -> float:
+        """The IMM's probability that the target is manoeuvring now (0 with one model)."""
+        return 0.0 if self.mu is None else float(self.mu[1])
 
     @property
     def position(self) -> tuple[float, float]:
@@ -293,6 +321,70 @@ def _person_correct_numpy(
     return x, IKH @ P @ IKH.T + s2 * (K @ K.T)  # Joseph form
 
 
+# ----------------------------------------------------------------------------- IMM
+#
+# Two constant-velocity models (white acceleration q0 < q1) mixed as in Blom & Bar-Shalom's
+# interacting multiple model filter: per scan, (1) mixing: model j starts from the mixture of
+# the models' estimates weighted by mu_i p_ij / c_j, c_j = sum_i mu_i p_ij; (2) each model
+# predicts with its own noise; (3) a measurement corrects each model, and the probabilities
+# become c_j L_j / sum_k c_k L_k with L_j the model's innovation likelihood; without one they
+# are c_j. The output is the moment-matched mixture. tests/test_tracking.py checks it against
+# the exact Bayesian posterior of one step (dense conditioning of each model's joint Gaussian)
+# and, with equal noises, against the one-model filter.
+
+
+def imm_transition(dt: float, enter_hz: float, leave_hz: float) -> np.ndarray:
+    """The Markov matrix p_ij (row: from model i) over ``dt``: ``expm(G dt)`` of the two-state
+    chain with rates ``enter_hz`` (0 -> 1) and ``leave_hz`` (1 -> 0), in closed form."""
+    total = enter_hz + leave_hz
+    f = -math.expm1(-total * dt) / total
+    pe, pl = enter_hz * f, leave_hz * f
+    return np.array([[1.0 - pe, pe], [pl, 1.0 - pl]])
+
+
+def imm_mixture(xm: np.ndarray, Pm: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mean and covariance of the Gaussian mixture with weights ``w`` (summing to 1)."""
+    x = w @ xm
+    P = np.zeros_like(Pm[0])
+    for i in range(len(w)):
+        d = xm[i] - x
+        P += w[i] * (Pm[i] + np.outer(d, d))
+    return x, 0.5 * (P + P.T)
+
+
+def imm_predict(
+    xm: np.ndarray, Pm: np.ndarray, mu: np.ndarray, dt: float, qs: tuple[float, float],
+    trans: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mixing and each model's prediction ``dt`` ahead: (states, covariances, c_j)."""
+    c = trans.T @ mu
+    xp = np.empty_like(xm)
+    Pp = np.empty_like(Pm)
+    for j in range(len(mu)):
+        w = trans[:, j] * mu / c[j] if c[j] > 0 else mu
+        x0, P0 = imm_mixture(xm, Pm, w)
+        xp[j], Pp[j] = _cv_predict(x0, P0, float(dt), float(qs[j]))
+    return xp, Pp, c
+
+
+def imm_correct(
+    xm: np.ndarray, Pm: np.ndarray, c: np.ndarray, zx: float, zy: float, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each model corrected by the position (zx, zy); the models' new probabilities."""
+    xc = np.empty_like(xm)
+    Pc = np.empty_like(Pm)
+    log_l = np.empty(len(c))
+    for j in range(len(c)):
+        S = Pm[j][:2, :2] + R
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        n0, n1 = zx - xm[j][0], zy - xm[j][1]
+        m2 = (S[1, 1] * n0 * n0 - 2.0 * S[0, 1] * n0 * n1 + S[0, 0] * n1 * n1) / det
+        log_l[j] = -0.5 * m2 - 0.5 * math.log(det) - math.log(2.0 * math.pi)
+        xc[j], Pc[j] = _kalman_correct(xm[j], Pm[j], zx, zy, R)
+    w = c * np.exp(log_l - log_l.max())
+    return xc, Pc, w / w.sum()
+
+
 @dataclass
 class Detection:
     """A target's centre (x, y) in the tracking frame and its radius estimate [m]."""
@@ -380,7 +472,10 @@ class MultiTargetTracker:
         for tr in self.tracks:
             dt = t_s - tr.t_s
             if dt > 0:
-                tr.x, tr.P = tr.predict(dt, c.accel_std_mps2)
+                if tr.mu is not None:
+                    self._imm_predict(tr, dt)
+                else:
+                    tr.x, tr.P = tr.predict(dt, c.accel_std_mps2)
                 tr.t_s = t_s
         # Gated pairs, nearest (Mahalanobis) first.
         pairs = []
@@ -415,8 +510,21 @@ class MultiTargetTracker:
         ]
         return self.confirmed
 
+    def _imm_predict(self, tr: Track, dt: float) -> None:
+        c = self.cfg
+        assert tr.xm is not None and tr.Pm is not None and tr.mu is not None
+        trans = imm_transition(dt, c.manoeuvre_enter_hz, c.manoeuvre_leave_hz)
+        qs = (c.accel_std_mps2, c.manoeuvre_accel_std_mps2)
+        tr.xm, tr.Pm, tr.mu = imm_predict(tr.xm, tr.Pm, tr.mu, dt, qs, trans)
+        tr.x, tr.P = imm_mixture(tr.xm, tr.Pm, tr.mu)  # until a detection corrects it
+
     def _correct(self, tr: Track, d: Detection, R: np.ndarray, t_s: float) -> None:
-        tr.x, tr.P = _kalman_correct(tr.x, tr.P, float(d.x), float(d.y), R)
+        if tr.mu is not None:
+            assert tr.xm is not None and tr.Pm is not None
+            tr.xm, tr.Pm, tr.mu = imm_correct(tr.xm, tr.Pm, tr.mu, float(d.x), float(d.y), R)
+            tr.x, tr.P = imm_mixture(tr.xm, tr.Pm, tr.mu)
+        else:
+            tr.x, tr.P = _kalman_correct(tr.x, tr.P, float(d.x), float(d.y), R)
         tr.radius_m = 0.8 * tr.radius_m + 0.2 * d.radius_m
         tr.hits += 1
         tr.last_update_s = t_s
@@ -436,6 +544,12 @@ class MultiTargetTracker:
             confirmed=c.confirm_hits <= 1,
             last_update_s=t_s,
         )
+        if c.manoeuvre_accel_std_mps2 > 0:
+            # Born with the models' stationary probabilities.
+            p1 = c.manoeuvre_enter_hz / (c.manoeuvre_enter_hz + c.manoeuvre_leave_hz)
+            tr.xm = np.stack([tr.x, tr.x])
+            tr.Pm = np.stack([tr.P, tr.P])
+            tr.mu = np.array([1.0 - p1, p1])
         self._next_id += 1
         self.tracks.append(tr)
 

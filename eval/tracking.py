@@ -32,8 +32,11 @@ SCENES = ("SideBySideCrowd-v0", "SideBySideCrossing-v0", "SideBySideFrontal-v0")
 
 
 def evaluate(
-    env_id: str, seed: int, legs: bool = False, steps: int = 900, bridge: int = 0
+    env_id: str, seed: int, legs: bool = False, steps: int = 900, bridge: int = 0,
+    tracker: dict[str, Any] | None = None,
 ) -> dict[str, float]:
+    """One episode's figures (module docstring); ``tracker``: more ``TrackerConfig`` fields.
+    The targets are the bystanders, or in a scene without any its moving obstacles."""
     env = gym.make(env_id, rho_lost_m=100.0, **({"crowd": {"legs": True}} if legs else {}))
     u: Any = env.unwrapped
     obs, _ = env.reset(seed=seed)
@@ -42,11 +45,14 @@ def evaluate(
     cfg = u.cfg
     trk = MultiTargetTracker(
         beam_angles(cfg.lidar), cfg.lidar.max_range_m,
-        TrackerConfig(pair_legs=legs, bridge_missing_beams=bridge),
+        TrackerConfig(pair_legs=legs, bridge_missing_beams=bridge, **(tracker or {})),
         cfg.lidar.mount_pose_robot,
     )
     last_t = None
     verr: list[float] = []
+    turned: list[float] = []  # the velocity errors within 1 s after a target turned round
+    last_v: dict[int, tuple[float, float]] = {}
+    turned_at: dict[int, float] = {}
     switches = matched = seen = scans = 0
     owner: dict[int, int] = {}
     false_run: dict[int, int] = {}
@@ -64,8 +70,18 @@ def evaluate(
         tracks = trk.update(t_scan, obs["lidar_ranges"], pose, (c * dx + s * dy, -s * dx + c * dy))
         if scans < 10:  # the tracker's warm-up
             continue
-        by = u.world.obstacles.centres[u._bystanders]
-        vb = u._circle_velocities(u._bystanders)
+        targets = getattr(u, "_bystanders", np.zeros(0, dtype=int))
+        if len(targets) == 0:
+            targets = np.flatnonzero(u.world.obstacles.moving)
+        by = u.world.obstacles.centres[targets]
+        vb = u._circle_velocities(targets)
+        for b in range(len(by)):
+            v_now = (float(vb[b, 0]), float(vb[b, 1]))
+            prev = last_v.get(b)
+            if prev is not None and prev[0] * v_now[0] + prev[1] * v_now[1] < 0.0:
+                turned_at[b] = t_scan
+            if math.hypot(*v_now) > 0.05:
+                last_v[b] = v_now
         used: set[int] = set()
         for b in range(len(by)):
             if math.hypot(by[b, 0] - pose[0], by[b, 1] - pose[1]) > 8.0:
@@ -82,6 +98,8 @@ def evaluate(
             matched += 1
             if best.hits >= 5:
                 verr.append(math.hypot(best.x[2] - vb[b, 0], best.x[3] - vb[b, 1]))
+                if t_scan - turned_at.get(b, -math.inf) <= 1.0:
+                    turned.append(verr[-1])
             if b in owner and owner[b] != best.id:
                 switches += 1
             owner[b] = best.id
@@ -98,9 +116,12 @@ def evaluate(
     minutes = max(scans - 10, 1) * (1.0 / cfg.lidar.rate_hz) / 60.0
     matched_minutes = matched * (1.0 / cfg.lidar.rate_hz) / 60.0
     v = np.array(verr) if verr else np.array([math.nan])
+    vt = np.array(turned) if turned else np.array([math.nan])
     return {
         "scans": float(scans),
         "vel_rmse_mps": float(np.sqrt(np.mean(v**2))),
+        "turned_rmse_mps": float(np.sqrt(np.mean(vt**2))),
+        "turned_scans": float(len(turned)),
         "vel_p90_mps": float(np.percentile(v, 90)),
         "switches_per_min": switches / max(matched_minutes, 1e-9),
         "false_per_min": sum(1 for n in false_run.values() if n >= 3) / minutes,

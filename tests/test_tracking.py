@@ -10,8 +10,20 @@ import numpy as np
 import pytest
 
 from accompany_gym.config import LidarConfig
+from accompany_gym.config_base import ConfigError
 from accompany_gym.sensors.lidar import RayCaster, beam_angles
-from agents.tracking import _H, Detection, MultiTargetTracker, Track, TrackerConfig, _cv
+from agents.tracking import (
+    _H,
+    Detection,
+    MultiTargetTracker,
+    Track,
+    TrackerConfig,
+    _cv,
+    imm_correct,
+    imm_mixture,
+    imm_predict,
+    imm_transition,
+)
 
 LIDAR = LidarConfig(num_beams=720, max_range_m=10.0)
 ANGLES = beam_angles(LIDAR)
@@ -209,6 +221,150 @@ def test_a_target_that_leaves_is_deleted_and_a_predicted_position_grows_uncertai
     assert tr.position_std_m(1.0) > 2 * tr.position_std_m(0.0)
     trk.update(0.5 + trk.cfg.delete_after_s + 0.05, _scan([]), (0.0, 0.0, 0.0))
     assert trk.tracks == []
+
+
+# ------------------------------------------------------------------ the IMM
+
+
+def _imm_case(rng):
+    x = rng.normal(size=4)
+    P = _random_covariance(rng)
+    mu = rng.dirichlet([1.0, 1.0])
+    trans = imm_transition(0.1, *rng.uniform(0.2, 3.0, size=2))
+    return x, P, mu, trans
+
+
+def test_imm_transition_is_the_matrix_exponential_of_the_switching_rates():
+    from scipy.linalg import expm
+
+    for dt, a, b in ((0.1, 0.5, 2.0), (0.033, 3.0, 0.2), (1.5, 1.0, 1.0)):
+        T = imm_transition(dt, a, b)
+        np.testing.assert_allclose(T, expm(np.array([[-a, a], [b, -b]]) * dt), atol=1e-14)
+        assert np.allclose(T.sum(axis=1), 1.0) and (T > 0).all()
+    # A continuous-time chain: two steps of dt are one step of 2 dt.
+    T = imm_transition(0.1, 0.5, 2.0)
+    np.testing.assert_allclose(T @ T, imm_transition(0.2, 0.5, 2.0), rtol=0, atol=1e-15)
+
+
+def test_imm_mixture_is_the_moments_of_the_mixture():
+    """Mean and covariance of a Gaussian mixture, against E[x x^T] - E[x] E[x]^T."""
+    rng = np.random.default_rng(7)
+    xm = rng.normal(size=(2, 4))
+    Pm = np.stack([_random_covariance(rng), _random_covariance(rng)])
+    w = np.array([0.3, 0.7])
+    x, P = imm_mixture(xm, Pm, w)
+    second = sum(w[i] * (Pm[i] + np.outer(xm[i], xm[i])) for i in range(2))
+    np.testing.assert_allclose(x, w[0] * xm[0] + w[1] * xm[1], atol=1e-14)
+    np.testing.assert_allclose(P, second - np.outer(x, x), atol=1e-12)
+
+
+def test_one_imm_step_is_the_exact_bayesian_posterior():
+    """From one Gaussian, one predict-and-correct of the IMM is exact: the posterior is the
+    mixture over the two models, each the conditional of its joint Gaussian of (state,
+    measurement), weighted by the prior mode probability times the measurement's density.
+    Computed here by dense conditioning (np.linalg.solve) and scipy's normal density."""
+    from scipy.stats import multivariate_normal
+
+    rng = np.random.default_rng(3)
+    R = 0.01 * np.eye(2)
+    for _ in range(20):
+        x, P, mu, trans = _imm_case(rng)
+        qs = (0.7, 6.0)
+        dt = 0.1
+        z = x[:2] + dt * x[2:] + rng.normal(scale=0.3, size=2)
+        xm, Pm = np.stack([x, x]), np.stack([P, P])
+        xp, Pp, c = imm_predict(xm, Pm, mu, dt, qs, trans)
+        xc, Pc, mu_post = imm_correct(xp, Pp, c, float(z[0]), float(z[1]), R)
+        x_imm, P_imm = imm_mixture(xc, Pc, mu_post)
+        # The exact posterior, independently.
+        prior = trans.T @ mu
+        means, covs, weights = [], [], []
+        for j in range(2):
+            F, Q = _cv(dt, qs[j])
+            m, C = F @ x, F @ P @ F.T + Q
+            Szz = _H @ C @ _H.T + R
+            Cxz = C @ _H.T
+            gain = np.linalg.solve(Szz, Cxz.T).T
+            means.append(m + gain @ (z - _H @ m))
+            covs.append(C - gain @ Cxz.T)
+            weights.append(prior[j] * multivariate_normal(_H @ m, Szz).pdf(z))
+        w = np.array(weights) / sum(weights)
+        mean = w[0] * means[0] + w[1] * means[1]
+        cov = sum(w[j] * (covs[j] + np.outer(means[j] - mean, means[j] - mean)) for j in range(2))
+        np.testing.assert_allclose(mu_post, w, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(x_imm, mean, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(P_imm, cov, rtol=1e-8, atol=1e-12)
+
+
+def test_imm_with_equal_noises_is_the_one_model_filter():
+    """Two models with the same noise are one model: the tracker's tracks are the same."""
+    q = TrackerConfig().accel_std_mps2
+    one = MultiTargetTracker(ANGLES, 10.0)
+    # (the second noise must be above the first: the next float up)
+    two = MultiTargetTracker(
+        ANGLES, 10.0, TrackerConfig(manoeuvre_accel_std_mps2=float(np.nextafter(q, 1.0)))
+    )
+    for k in range(40):
+        t = 0.1 * k
+        disc = (2.0 + 0.6 * t, 1.0 - 0.3 * t + 0.05 * math.sin(3 * t), 0.25)
+        a = one.update(t, _scan([disc]), (0.0, 0.0, 0.0))
+        b = two.update(t, _scan([disc]), (0.0, 0.0, 0.0))
+        assert [tr.id for tr in a] == [tr.id for tr in b]
+        for ta, tb in zip(a, b):
+            np.testing.assert_allclose(tb.x, ta.x, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(tb.P, ta.P, rtol=0, atol=1e-9)
+            assert 0.0 < tb.manoeuvre_probability < 1.0
+    assert a and a[0].manoeuvre_probability == 0.0
+
+
+def _shuttle_errors(cfg, seed):
+    """A disc shuttling at 0.4 m/s over 2 m (it turns round at 2.5 s and 7.5 s), the returns
+    with 1 cm range noise: (seconds after a turn, velocity error) of its track."""
+    trk = MultiTargetTracker(ANGLES, 10.0, cfg)
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(100):
+        t = 0.1 * k
+        u = (0.4 * t) % 4.0
+        off, v = (u, 0.4) if u < 1.0 else ((2.0 - u, -0.4) if u < 3.0 else (u - 4.0, 0.4))
+        scan = _scan([(1.0, 2.0 + off, 0.3)])
+        scan = np.where(scan < 10.0, scan + rng.normal(0.0, 0.01, scan.shape), scan)
+        tracks = trk.update(t, scan.astype(np.float32), (0.0, 0.0, 0.0))
+        since = min((t - turn for turn in (2.5, 7.5) if t >= turn - 1e-9), default=math.inf)
+        if tracks:
+            out.append((since, math.hypot(tracks[0].x[2], tracks[0].x[3] - v)))
+    return out
+
+
+def test_the_imm_follows_a_target_that_turns_round_sooner():
+    """Between 0.3 and 0.8 s after the disc turns round (a 0.8 m/s jump), the one-model
+    filter's velocity is still off by over 0.3 m/s RMS, the IMM's by a quarter less at least
+    (0.41-0.44 against 0.24-0.29 when written); in steady motion both within 0.1 m/s RMS."""
+    imm = TrackerConfig(manoeuvre_accel_std_mps2=6.0)
+    for seed in range(3):
+        one, two = _shuttle_errors(TrackerConfig(), seed), _shuttle_errors(imm, seed)
+        late = [[e for s, e in run if 0.3 <= s < 0.8] for run in (one, two)]
+        rms = [math.sqrt(np.mean(np.square(x))) for x in late]
+        assert rms[0] > 0.3 and rms[1] < 0.75 * rms[0], rms
+        steady = [[e for s, e in run if 1.5 <= s < 2.4] for run in (one, two)]
+        steady_rms = [math.sqrt(np.mean(np.square(x))) for x in steady]
+        assert max(steady_rms) < 0.1, steady_rms
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"manoeuvre_accel_std_mps2": 0.5},  # not above accel_std_mps2
+        {"manoeuvre_accel_std_mps2": -1.0},
+        {"manoeuvre_accel_std_mps2": math.inf},
+        {"manoeuvre_accel_std_mps2": math.nan},
+        {"manoeuvre_enter_hz": 0.0},
+        {"manoeuvre_leave_hz": -1.0},
+    ],
+)
+def test_bad_imm_settings_are_refused_with_what_is_allowed(kw):
+    with pytest.raises(ConfigError, match="manoeuvre"):
+        TrackerConfig(**kw)
 
 
 def test_against_the_env_ground_truth():
