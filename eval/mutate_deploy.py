@@ -126,6 +126,10 @@ MUTATIONS = [
         "the run ends with a step to zero",
     ),
     Mutation(
+        "warmup-zeros", R, "self.actuator.send(0.0, 0.0)\n        finally:",
+        "pass\n        finally:", "the start-up falls silent while the policy warms up",
+    ),
+    Mutation(
         "emtm-gate", E, "if math.hypot(r.x_m - prev.x_m, r.y_m - prev.y_m) <= allowed:",
         "if True:", "EMTM pose jumps are accepted",
     ),
@@ -158,7 +162,10 @@ def run_one(m: Mutation | None, workers: int) -> tuple[bool, float, str]:
         if workers > 1:
             cmd += ["-n", str(workers)]
         proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
-        tail = "\n".join(proc.stdout.strip().splitlines()[-3:])
+        lines = proc.stdout.strip().splitlines()
+        # The failing tests' names (pytest's short summary) and the last lines.
+        failed = [ln for ln in lines[:-3] if ln.startswith(("FAILED", "ERROR"))]
+        tail = "\n".join(failed + lines[-3:])
         return proc.returncode == 0, time.perf_counter() - t0, tail
 
 

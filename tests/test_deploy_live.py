@@ -10,13 +10,21 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import threading
 import time
 
 import numpy as np
 import pytest
-from deploy_session import ConstPolicy, LiveSource, Session, run_live
+from deploy_session import ConstPolicy, LiveSource, Session, TimedActuator, run_live
 
-from accompany_gym.deploy import EmtmPacket, SafetyConfig, ScanMsg, TwistMsg
+from accompany_gym.deploy import (
+    DeployRunner,
+    EmtmPacket,
+    ObservationPipeline,
+    SafetyConfig,
+    ScanMsg,
+    TwistMsg,
+)
 
 CFG = SafetyConfig()
 FAULT_S = 1.0
@@ -153,3 +161,53 @@ def test_every_run_ends_with_a_ramp_not_a_step():
     last_peak = max(i for i, v in enumerate(vs) if v >= max(vs) - 1e-9)
     ramp = [v for v in vs[last_peak:] if 0.0 < v < max(vs) - 0.05]
     assert len(ramp) >= 5  # it went down through the speeds in between
+
+
+def test_a_slow_first_call_keeps_zero_commands_coming_through_the_start():
+    """The warm-up call takes 0.6 s (kernels loading, a busy core): zero commands go out at
+    the loop's rate meanwhile, so the stream has no gap from its first command on (it used
+    to fall silent for the whole warm-up and the collection after it: 0.27 s seen in CI)."""
+    session = Session(duration_s=RUN_S + 1.0)
+    first = []
+
+    def action(obs):
+        if not first:
+            first.append(time.monotonic())
+            time.sleep(0.6)
+        return (0.8 / 1.5, 0.0)
+
+    sent, runner, t0 = run_live(session, ConstPolicy(action), _sources(session), 1.0)
+    times = [ts for ts, _, _ in sent]
+    assert max(np.diff(times)) < 0.1, "a gap in the command stream"
+    during = [(v, w) for ts, v, w in sent if first[0] <= ts <= first[0] + 0.6]
+    assert len(during) >= 10 and all(c == (0.0, 0.0) for c in during)
+    assert max(v for _, v, _ in sent) > 0.5  # and then it drove
+
+
+def test_a_first_call_that_never_returns_fails_the_start_in_its_time():
+    """A policy whose first call hangs: start() raises TimeoutError after its timeout, not
+    after the call, having sent only zeros."""
+    session = Session(duration_s=RUN_S + 1.0)
+    release = threading.Event()
+
+    def action(obs):
+        release.wait(10.0)
+        return (0.8 / 1.5, 0.0)
+
+    cfg = session.env_config()
+    actuator = TimedActuator()
+    sources = _sources(session)
+    runner = DeployRunner(
+        ConstPolicy(action), sources, actuator, session.ctrl_hz, ObservationPipeline(cfg),
+        SafetyConfig(),
+    )
+    t0 = time.monotonic()
+    for s in sources:
+        s.begin(t0)
+    try:
+        with pytest.raises(TimeoutError, match="first call did not return within 0.5 s"):
+            runner.start(timeout_s=0.5)
+        assert time.monotonic() - t0 < 2.5
+    finally:
+        release.set()
+    assert actuator.sent and all(v == 0.0 and w == 0.0 for _, v, w in actuator.sent)

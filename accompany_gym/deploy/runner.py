@@ -329,13 +329,18 @@ class DeployRunner:
     def start(
         self, timeout_s: float | None = None, sleep: Callable[[float], None] = time.sleep
     ) -> None:
-        """Waits for the first scan and odometry (checking the scan layout), sending zero
-        commands meanwhile, then warms the policy up (one untimed call), resets it, and
-        freezes the garbage collector's view of everything allocated so far (``gc.freeze``).
+        """Collects garbage, waits for the first scan and odometry (checking the scan layout),
+        sending zero commands meanwhile, then warms the policy up (one untimed call, zeros
+        still sent at the loop's rate), resets it, and freezes the garbage collector's view of
+        everything allocated so far (``gc.freeze``).
 
         Raises TimeoutError (naming the silent inputs) or ScanLayoutError.
         """
         timeout = self.safety.cfg.startup_timeout_s if timeout_s is None else timeout_s
+        # A full collection of what the libraries and the policy allocated, before the first
+        # command: with torch and rclpy loaded it takes ~100 ms here, more on a busy core,
+        # which must not open a gap in the command stream once it has begun.
+        gc.collect()
         t0 = self.clock()
         pipe = self.pipeline
         while not pipe.ready:
@@ -364,24 +369,34 @@ class DeployRunner:
                     "the topic names in the deploy config"
                 )
             sleep(self.period_s)
-        # One untimed warm-up call (first calls allocate), bounded by the start-up timeout.
-        with ThreadPoolExecutor(1, thread_name_prefix="policy-warmup") as warm:
-            call = warm.submit(
-                self.policy.predict, pipe.observation(self.clock()), None, np.array([True]), True
-            )
-            try:
-                call.result(timeout=timeout)
-            except FutureTimeout:
-                raise TimeoutError(
-                    f"the policy's first call did not return within {timeout:.1f} s"
-                ) from None
+        # One untimed warm-up call (first calls allocate, compiled kernels load), bounded by
+        # the start-up timeout; zero commands keep going out at the loop's rate meanwhile (a
+        # base's command watchdog must not see the start-up as silence).
+        warm = ThreadPoolExecutor(1, thread_name_prefix="policy-warmup")
+        call = warm.submit(
+            self.policy.predict, pipe.observation(self.clock()), None, np.array([True]), True
+        )
+        t_warm = time.monotonic()  # a real wait, whatever clock the loop runs on
+        try:
+            while True:
+                try:
+                    call.result(timeout=self.period_s)
+                    break
+                except FutureTimeout:
+                    if time.monotonic() - t_warm > timeout:
+                        raise TimeoutError(
+                            f"the policy's first call did not return within {timeout:.1f} s"
+                        ) from None
+                    self.actuator.send(0.0, 0.0)
+        finally:
+            warm.shutdown(wait=False, cancel_futures=True)  # a hung call is not waited for
         self.policy.reset()
         self._episode_start = True
         # Everything allocated so far (libraries, the policy, the warm-up) leaves the
         # collector's reach: a full collection in a process with torch and rclpy loaded takes
         # ~100 ms here (it broke a real-clock test's 0.2 s command gap), which the loop cannot
         # afford mid-run; afterwards a collection scans only what the loop itself allocates.
-        gc.collect()
+        # (The full collection ran before the first command; the warm-up's garbage is small.)
         gc.freeze()
 
     def run(
