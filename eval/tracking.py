@@ -6,11 +6,13 @@ For each crowd scene (bodies, and legs at scan height with leg pairing), a robot
 scripted pursuit, default noisy LiDAR at 10 Hz, the tracker fed the true robot pose (so the
 figures are the tracker's, not the odometry's): per scan, each bystander within 8 m is matched
 to the nearest confirmed track within 0.5 m (one track per bystander); each scene as bodies
-and as legs, with the tracker's defaults and with one dropped beam bridged
-(``TrackerConfig.bridge_missing_beams=1``). Figures: the velocity
-error of matched tracks with at least 5 updates (RMS and 90th percentile), identity switches
-per bystander-minute matched, false tracks per minute (confirmed tracks 0.4 m or more from
-every disc of the world, for 3 scans or more), and the share of bystander-scans matched.
+and as legs, with the tracker's defaults, with one dropped beam bridged
+(``TrackerConfig.bridge_missing_beams=1``) and with two motion models (IMM); and
+``SideBySide-v0``, whose targets are its shuttling obstacles. Figures: the velocity
+error of matched tracks with at least 5 updates (RMS and 90th percentile; and within 1 s after
+the target turned round: its velocity against the one a step before below zero), identity
+switches per target-minute matched, false tracks per minute (confirmed tracks more than 0.4 m from
+every disc, wall and box of the world, for 3 scans or more), and the share of bystander-scans matched.
 """
 
 from __future__ import annotations
@@ -77,6 +79,9 @@ def evaluate(
         vb = u._circle_velocities(targets)
         for b in range(len(by)):
             v_now = (float(vb[b, 0]), float(vb[b, 1]))
+            if math.hypot(*v_now) > 3.0:  # a bystander put back at the crowd's edge
+                last_v.pop(b, None)
+                continue
             prev = last_v.get(b)
             if prev is not None and prev[0] * v_now[0] + prev[1] * v_now[1] < 0.0:
                 turned_at[b] = t_scan
@@ -106,11 +111,21 @@ def evaluate(
         obs_c = u.world.obstacles
         discs = np.vstack([obs_c.centres, [[p.x, p.y]]])
         radii = np.append(obs_c.radii, cfg.person.radius_m)
+        seg = obs_c.segments
+        e = seg[:, 2:] - seg[:, :2]
+        len2 = np.maximum(np.einsum("ij,ij->i", e, e), 1e-12)
         for t in tracks:
             if t.id in used:
                 continue
-            if np.min(np.hypot(discs[:, 0] - t.x[0], discs[:, 1] - t.x[1]) - radii) > 0.4:
-                false_run[t.id] = false_run.get(t.id, 0) + 1
+            if np.min(np.hypot(discs[:, 0] - t.x[0], discs[:, 1] - t.x[1]) - radii) <= 0.4:
+                continue
+            if len(seg):  # walls and boxes: the nearest point of each segment
+                q = np.array([t.x[0], t.x[1]])
+                f = np.clip(np.einsum("ij,ij->i", q - seg[:, :2], e) / len2, 0.0, 1.0)
+                near = seg[:, :2] + f[:, None] * e
+                if np.min(np.hypot(near[:, 0] - q[0], near[:, 1] - q[1])) <= 0.4:
+                    continue
+            false_run[t.id] = false_run.get(t.id, 0) + 1
         if term or trunc:
             break
     minutes = max(scans - 10, 1) * (1.0 / cfg.lidar.rate_hz) / 60.0
@@ -129,35 +144,54 @@ def evaluate(
     }
 
 
+#: The two-model tracker (``TrackerConfig.manoeuvre_accel_std_mps2``) as measured here.
+IMM = {"manoeuvre_accel_std_mps2": 6.0}
+#: Scenes whose targets are shuttling obstacles (no bystanders, so no legs).
+MOVER_SCENES = ("SideBySide-v0",)
+
+
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--scenes", nargs="+", default=list(SCENES))
+    p.add_argument("--mover-seeds", type=int, default=40,
+                   help="seeds of the scenes with shuttling obstacles (their turns are rare)")
+    p.add_argument("--scenes", nargs="+", default=[*SCENES, *MOVER_SCENES])
     a = p.parse_args(argv)
-    if a.seeds < 1:
-        p.error("--seeds must be >= 1")
+    if a.seeds < 1 or a.mover_seeds < 1:
+        p.error("--seeds and --mover-seeds must be >= 1")
     out: dict[str, dict[str, float]] = {}
-    print(f"\n### Tracker against ground truth: seeds 1..{a.seeds}, 30 s each, default noisy LiDAR\n")
     print(
-        "| scene | seen as | velocity error RMS / p90 [m/s] | identity switches per target-minute | "
-        "false tracks per minute | bystander-scans matched |"
+        f"\n### Tracker against ground truth: seeds 1..{a.seeds} (shuttling obstacles: "
+        f"1..{a.mover_seeds}), 30 s each, default noisy LiDAR\n"
     )
-    print("| --- | --- | --- | --- | --- | --- |")
-    variants = (
-        ("bodies", False, 0),
-        ("two legs (paired)", True, 0),
-        ("bodies, a dropped beam bridged", False, 1),
-        ("two legs, a dropped beam bridged", True, 1),
+    print(
+        "| scene | seen as | velocity error RMS / p90 [m/s] | within 1 s of a turn, RMS [m/s] | "
+        "identity switches per target-minute | false tracks per minute | target-scans matched |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    variants: tuple[tuple[str, bool, int, dict[str, Any] | None], ...] = (
+        ("bodies", False, 0, None),
+        ("two legs (paired)", True, 0, None),
+        ("bodies, a dropped beam bridged", False, 1, None),
+        ("two legs, a dropped beam bridged", True, 1, None),
+        ("bodies, two motion models (IMM)", False, 0, IMM),
     )
     for env_id in a.scenes:
-        for label, legs, bridge in variants:
-            runs = [evaluate(env_id, seed, legs, bridge=bridge) for seed in range(1, a.seeds + 1)]
-            m = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
+        movers = env_id in MOVER_SCENES
+        seeds = range(1, (a.mover_seeds if movers else a.seeds) + 1)
+        for label, legs, bridge, tracker in variants:
+            if movers and legs:
+                continue
+            runs = [evaluate(env_id, seed, legs, bridge=bridge, tracker=tracker) for seed in seeds]
+            m = {k: float(np.nanmean([r[k] for r in runs])) for k in runs[0]}
             key = ("legs" if legs else "bodies") + ("+bridge" if bridge else "")
+            key += "+imm" if tracker else ""
             out[f"{env_id}/{key}"] = m
+            label = label.replace("bodies", "shuttling discs") if movers else label
             print(
                 f"| {env_id} | {label} | "
                 f"{fmt(m['vel_rmse_mps'], 2)} / {fmt(m['vel_p90_mps'], 2)} | "
+                f"{fmt(m['turned_rmse_mps'], 2)} | "
                 f"{fmt(m['switches_per_min'], 2)} | {fmt(m['false_per_min'], 1)} | "
                 f"{fmt(100 * m['matched_fraction'], 0)} % |"
             )
