@@ -641,3 +641,32 @@ def test_the_plan_slack_gate_keeps_the_scene_expert_off_a_walker_crossing_its_he
         178, "bystander", "robot",
     )
     assert first_contact("SideBySideCrossing-v0", 1049, 230, env_kwargs=companion, shield=gate) is None
+
+
+def test_the_expert_takes_its_trackers_settings_from_tracker_config():
+    """``tracker_config`` reaches every LiDAR tracker the scene expert builds (the rows' and
+    the formation's own); the two-model tracker then changes what the expert sees; a wrong
+    type or a tracker given as well is refused with what to do."""
+    import gymnasium as gym
+
+    import accompany_gym  # noqa: F401
+    from agents import make_policy
+    from agents.tracking import MultiTargetTracker, TrackerConfig
+
+    env = gym.make("SideBySide-v0")
+    imm = TrackerConfig(manoeuvre_accel_std_mps2=6.0)
+    pol = make_policy("mpc-adaptive", env, tracker_config=imm)
+    assert pol.obstacle_tracker.cfg is imm and pol.formation.obstacle_tracker.cfg is imm
+    assert make_policy("mpc-adaptive", env).obstacle_tracker.cfg == TrackerConfig()
+    obs, _ = env.reset(seed=3)
+    pol.reset(3)
+    seen = []
+    for _ in range(300):
+        obs, *_ = env.step(pol.predict(obs)[0])
+        seen += [t.manoeuvre_probability for t in pol.obstacle_tracker.confirmed]
+    assert seen and 0.0 < min(seen) and max(seen) < 1.0  # the tracks carry both models
+    with pytest.raises(TypeError, match="TrackerConfig"):
+        make_policy("mpc-adaptive", env, tracker_config={"manoeuvre_accel_std_mps2": 6.0})
+    own = MultiTargetTracker(np.zeros(4), 10.0)
+    with pytest.raises(ValueError, match="either obstacle_tracker or tracker_config"):
+        make_policy("mpc-adaptive", env, tracker_config=imm, obstacle_tracker=own)

@@ -100,6 +100,9 @@ class MpcPolicy:
         obstacle_tracker: a :class:`agents.tracking.MultiTargetTracker` of the LiDAR clusters;
             with ``safety.predict_motion`` the soft constraints predict the tracked obstacles
             along their velocities (agents/mpc/safety.py).
+        tracker_config: the :class:`agents.tracking.TrackerConfig` of the LiDAR trackers this
+            policy builds (the rows' and shield's, and the formation's own); None:
+            ``TrackerConfig(pair_legs=spec.legs)``. Not with ``obstacle_tracker``.
         supervisor: an :class:`agents.formation.FormationSupervisor` that picks the side and
             the standstill each step (the adaptive formation); None keeps the spec's side.
         use_privileged: read ``zeta`` and ``person_velocity`` from a privileged observation
@@ -116,6 +119,7 @@ class MpcPolicy:
         safety: SafetyConfig | None = None,
         shield: ShieldConfig | None = None,
         obstacle_tracker: Any = None,
+        tracker_config: Any = None,
         supervisor: Any = None,
         use_privileged: bool | None = None,
     ) -> None:
@@ -227,10 +231,23 @@ class MpcPolicy:
         )
         from agents.tracking import MultiTargetTracker, TrackerConfig
 
+        if tracker_config is not None:
+            if not isinstance(tracker_config, TrackerConfig):
+                raise TypeError(
+                    "tracker_config must be an agents.tracking.TrackerConfig, got "
+                    f"{type(tracker_config).__name__}"
+                )
+            if obstacle_tracker is not None:
+                raise ValueError(
+                    "give either obstacle_tracker or tracker_config, not both (a tracker "
+                    "brings its own config)"
+                )
+        trk_cfg = tracker_config or TrackerConfig(pair_legs=spec.legs)
+
         def new_tracker() -> MultiTargetTracker:
             return MultiTargetTracker(
                 spec.require_lidar("the obstacle tracker"), spec.lidar_max_range_m,
-                TrackerConfig(pair_legs=spec.legs), spec.lidar_mount_pose,
+                trk_cfg, spec.lidar_mount_pose,
             )
 
         if needs_tracks and obstacle_tracker is None:
