@@ -417,16 +417,6 @@ class MultiTargetTracker:
         )
         self.reset()
 
-    def config_key(self) -> tuple[Any, ...]:
-        """Everything that fixes the tracks: two trackers with equal keys fed the same scans,
-        poses, person positions and times hold the same tracks (so one can serve two users)."""
-        return (
-            self.cfg,
-            self.angles.tobytes(),
-            float(self.max_range_m),
-            tuple(float(v) for v in self.mount_pose),
-        )
-
     def reset(self) -> None:
         self.tracks: list[Track] = []
         self._next_id = 0

@@ -598,9 +598,6 @@ def test_a_scene_experts_learner_sees_its_decisions_and_a_standalone_featurizer_
     spec = env.feature_spec
     assert spec.version == 3 and spec.formation is not None and spec.tracks == 4
     assert spec.size == 12 + 16 + 12 + 20 + 2 and env.shared_formation
-    # The track block reads the expert's own LiDAR tracker (updated on every scan).
-    assert env.shared_obstacle_tracker
-    assert env.featurizer.obstacle_tracker is env.expert.obstacle_tracker
     alone = Featurizer(spec)
     k = 12 + spec.lidar_sectors
     obs, info = env.reset(seed=seed)

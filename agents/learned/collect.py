@@ -28,7 +28,6 @@ from accompany_gym.perception import PersonTracker
 from agents.formation import LostPersonPredictor
 from agents.learned.data import Demonstrations
 from agents.learned.features import FeatureSpec, Featurizer
-from agents.tracking import MultiTargetTracker
 
 #: The expert that labels demonstrations when none is named: "mpc" (= mpc-robust; the shipped
 #: networks are labelled by "mpc-adaptive", train.dagger's default), whose avoidance (soft constraints in the QP, a braking shield) depends only on the current
@@ -92,21 +91,6 @@ class ExpertLabelWrapper(gym.Wrapper):
         )
         if self.shared_lost_person:
             self.featurizer.lost_person = lost
-        # The expert's LiDAR obstacle tracker is the featurizer's track block's when their
-        # settings agree and the expert updates it on every new scan (then both feed it the
-        # same scans, poses and times, the perception being shared): the featurizer's update
-        # finds the scan already seen and reads the tracks.
-        theirs = getattr(self.expert, "obstacle_tracker", None)
-        ours = self.featurizer.obstacle_tracker
-        self.shared_obstacle_tracker = (
-            self.shared_tracker
-            and isinstance(theirs, MultiTargetTracker)
-            and ours is not None
-            and bool(getattr(self.expert, "_track_every_scan", False))
-            and theirs.config_key() == ours.config_key()
-        )
-        if self.shared_obstacle_tracker:
-            self.featurizer.obstacle_tracker = theirs
         # shield_executed: every executed action goes through the braking shield the shipped
         # networks run behind (LearnedPolicy's NetworkShield, ShieldConfig()), so the learner
         # drives during collection as it will when deployed; the labels stay the expert's.

@@ -253,8 +253,6 @@ class MpcPolicy:
         if needs_tracks and obstacle_tracker is None:
             obstacle_tracker = new_tracker()
         self.obstacle_tracker = obstacle_tracker
-        #: The tracker takes every new scan, whatever the mode (so a featurizer may share it).
-        self._track_every_scan = obstacle_tracker is not None
         if supervisor is not None:
             self.formation = AdaptiveFormation(
                 supervisor,
@@ -392,13 +390,6 @@ class MpcPolicy:
                 if self.formation is not None:
                     self.formation.observe_person(person_odom, predicted=True)
             self._person_odom = person_odom
-            if self._track_every_scan:
-                # Every new scan, in every mode (single file, holding, lost too): the tracks
-                # the rows read on the first step after those are as fresh as ever (100 seeds
-                # of each scene: outcomes within a contact or a person of updating only where
-                # the rows run; docs/experiments.md), and a learner's featurizer, which tracks
-                # every scan, can read this tracker instead of running its own.
-                self._tracks(obs)
             if self.shield is not None:
                 person = (
                     None if person_odom is None else relative_pose(person_odom, est.robot_pose_odom)
