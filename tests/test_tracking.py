@@ -382,6 +382,14 @@ def test_against_the_env_ground_truth():
     bridged = evaluate("SideBySideFrontal-v0", seed=1, steps=600, bridge=1)
     assert bridged["switches_per_min"] < 0.6 * plain["switches_per_min"]
     assert bridged["matched_fraction"] >= plain["matched_fraction"] - 0.01
+    # Two motion models follow the crossing stream's walkers who turn round at its edges:
+    # a smaller velocity error within a second of a turn (1.50 -> 1.15 m/s RMS when written)
+    # and no larger one overall.
+    one = evaluate("SideBySideCrossing-v0", seed=1, steps=600)
+    two = evaluate("SideBySideCrossing-v0", seed=1, steps=600, tracker={"manoeuvre_accel_std_mps2": 6.0})
+    assert one["turned_scans"] > 50 and two["turned_scans"] > 50
+    assert two["turned_rmse_mps"] < 0.85 * one["turned_rmse_mps"]
+    assert two["vel_rmse_mps"] <= one["vel_rmse_mps"]
 
 
 # ------------------------------------------------------------------ the person in the scan
