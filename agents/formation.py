@@ -194,6 +194,10 @@ class FormationConfig(ConfigBase):
     #: In single file the robot follows the person's path (pure pursuit, this far along it
     #: from the robot's nearest point of it [m]) ...
     follow_lookahead_m: float = 0.8
+    #: ... the nearest point sought only on the last this much of the path before the person
+    #: [m] (a path that looped back past the robot, as after a side switch, must not send it
+    #: after the loop's older part, away from the person; 0: the whole path kept) ...
+    follow_path_m: float = 4.0
     #: ... keeping its controlled point this far from the person [m] ...
     follow_distance_m: float = 1.0
     #: ... and only at least this far [m] (nearer, the MPC regulates to the slot behind them,
@@ -245,6 +249,7 @@ class FormationConfig(ConfigBase):
             "structure_link_m", "reacquire_s", "rejoin_follow_distance_m", "rejoin_turn_rate_radps",
             "rejoin_movers_s", "mover_min_speed_mps", "rejoin_step_out_m", "cutoff_after_s",
             "cutoff_margin_m", "detour_clearance_m", "outer_switch_after_s", "cutoff_lookahead_s",
+            "follow_path_m",
         ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"FormationConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -878,8 +883,16 @@ class Footsteps:
         if len(path) == 1:
             return float(path[0, 0]), float(path[0, 1])
         rx, ry = robot_xy
-        a, e = path[:-1], np.diff(path, axis=0)
+        e = np.diff(path, axis=0)
         len2 = e[:, 0] ** 2 + e[:, 1] ** 2
+        keep = self.cfg.follow_path_m
+        if keep > 0.0:
+            # Only the last follow_path_m of the path (the segment across that mark included).
+            behind = np.cumsum(np.sqrt(len2)[::-1])[::-1]  # along it, each segment's start
+            within = int(np.searchsorted(-behind, -keep, side="left"))  # first within keep
+            first = min(max(within - 1, 0), len(e) - 1)
+            path, e, len2 = path[first:], e[first:], len2[first:]
+        a = path[:-1]
         t = np.clip(
             ((rx - a[:, 0]) * e[:, 0] + (ry - a[:, 1]) * e[:, 1]) / np.maximum(len2, 1e-18), 0.0, 1.0
         )

@@ -3,6 +3,7 @@ sequences, the metrics that judge them, and the expert with it in closed loop.""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import gymnasium as gym
@@ -283,6 +284,43 @@ def test_the_adaptive_expert_passes_the_doorway_in_single_file():
     x = adaptive.log.arrays()["robot_pose"][:, 0]
     rejoins = [k for k in range(1, len(modes)) if modes[k] == "side" and modes[k - 1] == "single-file"]
     assert rejoins and all(x[k] > 12.0 + 0.25 + 0.25 for k in rejoins)
+
+
+def test_footsteps_seek_the_robot_only_on_the_recent_path():
+    """A person who walked out along y = 0 and back along y = 1 (a U-turn, as around a robot
+    that switched sides): a robot beside the old leg is sent along the last
+    ``follow_path_m`` of the path, towards the person, not along the old leg away from them;
+    the pursuit point is the brute-force one of that stretch resampled every millimetre."""
+    from agents.formation import Footsteps
+
+    legs = [((0.0, 0.0), (6.0, 0.0)), ((6.0, 0.0), (6.0, 1.0)), ((6.0, 1.0), (3.0, 1.0))]
+    walk = np.concatenate([
+        np.column_stack([np.linspace(a[0], b[0], 2000), np.linspace(a[1], b[1], 2000)])
+        for a, b in legs
+    ])
+    whole, recent = Footsteps(FormationConfig(follow_path_m=0.0)), Footsteps(FormationConfig())
+    for x, y in walk:
+        whole.extend((x, y, 0.0))
+        recent.extend((x, y, 0.0))
+    robot = (2.0, 0.1)
+    assert whole.target(robot) == pytest.approx((2.8, 0.0), abs=0.01)  # along the old leg
+    assert recent.target(robot) == pytest.approx((3.0, 1.0), abs=0.01)  # the person
+    # Against the brute force on the last 4 m (the points kept, 5 cm apart, as the path).
+    pts = np.array([*recent.points, recent.person_xy])
+    dense = np.concatenate([
+        np.column_stack([np.linspace(p[0], q[0], 200), np.linspace(p[1], q[1], 200)])
+        for p, q in itertools.pairwise(pts)
+    ])
+    walked = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(dense, axis=0).T))])
+    window = walked >= walked[-1] - 4.0
+    rng = np.random.default_rng(5)
+    for robot in rng.uniform((2.0, -1.0), (7.0, 2.0), size=(30, 2)):
+        idx = np.flatnonzero(window)
+        k = idx[int(np.argmin(np.hypot(dense[idx, 0] - robot[0], dense[idx, 1] - robot[1])))]
+        want = dense[min(int(np.searchsorted(walked, walked[k] + 0.8)), len(dense) - 1)]
+        assert recent.target(tuple(robot)) == pytest.approx(tuple(want), abs=0.02), robot
+    with pytest.raises(ConfigError, match="follow_path_m"):
+        FormationConfig(follow_path_m=-1.0)
 
 
 def test_footsteps_pursue_the_persons_path():
