@@ -130,6 +130,10 @@ MUTATIONS = [
         "pass\n        finally:", "the start-up falls silent while the policy warms up",
     ),
     Mutation(
+        "daemon-worker", R, "daemon=True", "daemon=False",
+        "a policy hung for good keeps the deploy process from ending",
+    ),
+    Mutation(
         "emtm-gate", E, "if math.hypot(r.x_m - prev.x_m, r.y_m - prev.y_m) <= allowed:",
         "if True:", "EMTM pose jumps are accepted",
     ),

@@ -211,3 +211,37 @@ def test_a_first_call_that_never_returns_fails_the_start_in_its_time():
     finally:
         release.set()
     assert actuator.sent and all(v == 0.0 and w == 0.0 for _, v, w in actuator.sent)
+
+
+def test_a_policy_hung_for_good_does_not_keep_the_process_from_ending():
+    """A policy that hangs for good mid-run: the run ramps down and returns, and the process
+    then exits (the policy's worker was a ThreadPoolExecutor's, which the interpreter joins at
+    exit: the deploy process never ended)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = f"""
+import sys, threading, time
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from deploy_session import ConstPolicy, LiveSource, Session, run_live
+from accompany_gym.deploy import EmtmPacket, ScanMsg, TwistMsg
+session = Session(duration_s=3.0)
+calls = []
+def action(obs):
+    calls.append(1)
+    if len(calls) > 15:  # the warm-up and 14 ticks, then for good
+        threading.Event().wait()
+    return (0.5, 0.0)
+sources = [LiveSource(session, EmtmPacket), LiveSource(session, ScanMsg), LiveSource(session, TwistMsg)]
+sent, runner, _ = run_live(session, ConstPolicy(action), sources, 1.5)
+assert sent[-1][1] == 0.0 and runner.overruns >= 1
+print("returned", flush=True)
+"""
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "returned" in proc.stdout
+    assert time.monotonic() - t0 < 30.0

@@ -30,9 +30,11 @@ from __future__ import annotations
 
 import gc
 import math
+import queue
+import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -74,6 +76,35 @@ class TickResult:
     safe: SafeCommand
     policy_s: float
     fault: str | None
+
+
+class _DaemonWorker:
+    """One daemon thread running the calls given to it in turn, each answered through a
+    ``Future``. A call hung past its deadline is abandoned: neither the loop nor the
+    interpreter's exit waits for it (a ``ThreadPoolExecutor``'s worker is joined at exit, so
+    a policy hung for good kept the deploy process from ever ending)."""
+
+    def __init__(self, name: str) -> None:
+        self._calls: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        threading.Thread(target=self._serve, name=name, daemon=True).start()
+
+    def _serve(self) -> None:
+        while (item := self._calls.get()) is not None:
+            future, fn, args = item
+            if future.set_running_or_notify_cancel():
+                try:
+                    future.set_result(fn(*args))
+                except BaseException as exc:  # the caller's result() raises it
+                    future.set_exception(exc)
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future[Any]:
+        future: Future[Any] = Future()
+        self._calls.put((future, fn, args))
+        return future
+
+    def shutdown(self) -> None:
+        """The thread ends after the call it runs (if any); calls not begun are dropped."""
+        self._calls.put(None)
 
 
 class DeployRunner:
@@ -136,7 +167,7 @@ class DeployRunner:
         self.overruns = 0
         self.refused: list[tuple[float, str]] = []  # readings refused by the runner, and why
         self.actuator_failures = 0
-        self._worker: ThreadPoolExecutor | None = None
+        self._worker: _DaemonWorker | None = None
         self._pending: Future[Any] | None = None  # a policy call past its deadline
         self.policy_resets = 0
         self._episode_start = True
@@ -155,7 +186,7 @@ class DeployRunner:
                     return None, 0.0, "the policy is still running a call past its deadline"
                 self._pending = None  # it came back late: its answer is stale, dropped
             if self._worker is None:
-                self._worker = ThreadPoolExecutor(1, thread_name_prefix="policy")
+                self._worker = _DaemonWorker("policy")
             future = self._worker.submit(self.policy.predict, obs, None, start, True)
             try:
                 action, _ = future.result(timeout=budget)
@@ -321,7 +352,7 @@ class DeployRunner:
     def close(self) -> None:
         """Releases the policy worker (a call hung past its deadline is abandoned)."""
         if self._worker is not None:
-            self._worker.shutdown(wait=False, cancel_futures=True)
+            self._worker.shutdown()
             self._worker = None
 
     # ------------------------------------------------------------------ the loop
@@ -372,7 +403,7 @@ class DeployRunner:
         # One untimed warm-up call (first calls allocate, compiled kernels load), bounded by
         # the start-up timeout; zero commands keep going out at the loop's rate meanwhile (a
         # base's command watchdog must not see the start-up as silence).
-        warm = ThreadPoolExecutor(1, thread_name_prefix="policy-warmup")
+        warm = _DaemonWorker("policy-warmup")  # a first call that hangs is abandoned
         call = warm.submit(
             self.policy.predict, pipe.observation(self.clock()), None, np.array([True]), True
         )
@@ -380,7 +411,7 @@ class DeployRunner:
         try:
             while True:
                 try:
-                    call.result(timeout=self.period_s)
+                    call.result(timeout=self.period_s)  # the policy's own error raises here
                     break
                 except FutureTimeout:
                     if time.monotonic() - t_warm > timeout:
@@ -389,7 +420,7 @@ class DeployRunner:
                         ) from None
                     self.actuator.send(0.0, 0.0)
         finally:
-            warm.shutdown(wait=False, cancel_futures=True)  # a hung call is not waited for
+            warm.shutdown()
         self.policy.reset()
         self._episode_start = True
         # Everything allocated so far (libraries, the policy, the warm-up) leaves the
