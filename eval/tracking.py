@@ -108,23 +108,16 @@ def evaluate(
             if b in owner and owner[b] != best.id:
                 switches += 1
             owner[b] = best.id
-        obs_c = u.world.obstacles
-        discs = np.vstack([obs_c.centres, [[p.x, p.y]]])
-        radii = np.append(obs_c.radii, cfg.person.radius_m)
-        seg = obs_c.segments
-        e = seg[:, 2:] - seg[:, :2]
-        len2 = np.maximum(np.einsum("ij,ij->i", e, e), 1e-12)
+        world_obstacles = u.world.obstacles
         for t in tracks:
             if t.id in used:
                 continue
-            if np.min(np.hypot(discs[:, 0] - t.x[0], discs[:, 1] - t.x[1]) - radii) <= 0.4:
+            tx, ty = float(t.x[0]), float(t.x[1])
+            # Near a disc, wall or box of the world (its own surface distance), or the person.
+            if world_obstacles.min_distance(tx, ty, 0.0) <= 0.4:
                 continue
-            if len(seg):  # walls and boxes: the nearest point of each segment
-                q = np.array([t.x[0], t.x[1]])
-                f = np.clip(np.einsum("ij,ij->i", q - seg[:, :2], e) / len2, 0.0, 1.0)
-                near = seg[:, :2] + f[:, None] * e
-                if np.min(np.hypot(near[:, 0] - q[0], near[:, 1] - q[1])) <= 0.4:
-                    continue
+            if math.hypot(p.x - tx, p.y - ty) - cfg.person.radius_m <= 0.4:
+                continue
             false_run[t.id] = false_run.get(t.id, 0) + 1
         if term or trunc:
             break

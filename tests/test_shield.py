@@ -645,8 +645,8 @@ def test_the_plan_slack_gate_keeps_the_scene_expert_off_a_walker_crossing_its_he
 
 def test_the_expert_takes_its_trackers_settings_from_tracker_config():
     """``tracker_config`` reaches every LiDAR tracker the scene expert builds (the rows' and
-    the formation's own); the two-model tracker then changes what the expert sees; a wrong
-    type or a tracker given as well is refused with what to do."""
+    the formation's own), whose tracks then carry both models; without it the default; a
+    wrong type or a tracker given as well is refused with what to do."""
     import gymnasium as gym
 
     import accompany_gym  # noqa: F401
