@@ -670,3 +670,77 @@ def test_the_expert_takes_its_trackers_settings_from_tracker_config():
     own = MultiTargetTracker(np.zeros(4), 10.0)
     with pytest.raises(ValueError, match="either obstacle_tracker or tracker_config"):
         make_policy("mpc-adaptive", env, tracker_config=imm, obstacle_tracker=own)
+
+
+def test_the_dodge_s_person_gap_at_the_hold_s_end_is_the_closed_form():
+    """``_person_gap_at_hold``: a robot already at its command (no ramp) driving straight
+    ends the hold at (v T, 0), or on the arc of radius v / w; the person walking straight or
+    on an arc is where the unicycle's closed form puts them."""
+    s = _dodger(dodge_choice="person")
+    T = s.cfg.dodge_horizon_s
+    for v, w in ((0.8, 0.0), (-0.4, 0.0), (0.6, 0.9), (1.2, -1.5)):
+        for person, (vh, wh) in (((1.0, 1.2, 0.3), (0.9, 0.0)), ((-0.5, 2.0, -1.0), (1.1, 0.7))):
+            got = float(s._person_gap_at_hold(np.array([v]), np.array([w]), v, w, person, (vh, wh))[0])
+            t_end = math.ceil(T / s.cfg.sim_dt_s - 1e-9) * s.cfg.sim_dt_s
+            if w == 0.0:
+                rx, ry = v * t_end, 0.0
+            else:
+                rx, ry = v / w * math.sin(w * t_end), v / w * (1.0 - math.cos(w * t_end))
+            hx, hy, hyaw = person
+            if wh == 0.0:
+                qx, qy = hx + vh * t_end * math.cos(hyaw), hy + vh * t_end * math.sin(hyaw)
+            else:
+                qx = hx + vh / wh * (math.sin(hyaw + wh * t_end) - math.sin(hyaw))
+                qy = hy - vh / wh * (math.cos(hyaw + wh * t_end) - math.cos(hyaw))
+            # The path is integrated in sim_dt_s steps (heading at each step's start): within
+            # the Euler error of a few centimetres, not the closed form to the last bit.
+            assert got == pytest.approx(math.hypot(rx - qx, ry - qy), abs=0.05)
+    with pytest.raises(ValueError, match="dodge_choice"):
+        ShieldConfig(dodge_choice="nearest")
+
+
+def _closed_loop_dodge_person(shield, disc0, disc_v, person_xy, r_disc=0.3, steps=90):
+    """:func:`_closed_loop_dodge` with a person standing at ``person_xy`` (world frame),
+    seen exactly: the least gaps to the disc and to the person, and the robot's distance
+    from the person at the end."""
+    from accompany_gym.geometry import unicycle_step, world_to_body
+
+    x = y = yaw = 0.0
+    v_prev = w_prev = 0.0
+    gap_disc = gap_person = math.inf
+    caster = RayCaster(ANGLES, 10.0)
+    for k in range(steps):
+        cx, cy = disc0[0] + disc_v[0] * k * DT, disc0[1] + disc_v[1] * k * DT
+        r = caster.cast((x, y, yaw), np.array([[cx, cy]]), np.array([r_disc]), np.zeros((0, 4)))
+        ranges = np.where(np.isfinite(r), r, 10.0).astype(np.float32)
+        bx, by = world_to_body(cx, cy, x, y, yaw)
+        bvx, bvy = world_to_body(disc_v[0], disc_v[1], 0.0, 0.0, yaw)
+        mover = np.array([[bx, by, bvx, bvy, r_disc, 0.05]])
+        px, py = world_to_body(person_xy[0], person_xy[1], x, y, yaw)
+        v, w = shield.filter(0.0, 0.0, v_prev, w_prev, ranges, (px, py, -yaw), (0.0, 0.0), mover)
+        v = min(max(v, v_prev - A * DT), v_prev + A * DT)
+        w = min(max(w, w_prev - 6.0 * DT), w_prev + 6.0 * DT)
+        x, y, yaw = unicycle_step(x, y, yaw, v, w, DT)
+        v_prev, w_prev = v, w
+        cx, cy = disc0[0] + disc_v[0] * (k + 1) * DT, disc0[1] + disc_v[1] * (k + 1) * DT
+        gap_disc = min(gap_disc, math.hypot(cx - x, cy - y) - r_disc - 0.25)
+        gap_person = min(gap_person, math.hypot(person_xy[0] - x, person_xy[1] - y) - 0.45)
+    return gap_disc, gap_person, math.hypot(person_xy[0] - x, person_xy[1] - y), shield.dodges
+
+
+@pytest.mark.parametrize("person", [(1.2, 1.3), (2.0, 1.0), (1.0, 0.9), (0.5, 1.2)])
+def test_the_dodge_by_the_person_ends_nearer_them(person):
+    """A disc comes head-on; the person stands ahead on the left, out of its way. Nearest
+    the command (stand), the dodge backs away in front of the disc; by the person it takes
+    the dodge that ends its hold nearest them: both keep clear of the disc and of the
+    person, the second ends nearer the person (0.23-0.29 m in these four layouts)."""
+    disc0, disc_v = (1.6, 0.0), (-0.45, 0.0)
+    g_cmd, p_cmd, end_cmd, n_cmd = _closed_loop_dodge_person(
+        _dodger(dodge_turns=5), disc0, disc_v, person
+    )
+    g_per, p_per, end_per, n_per = _closed_loop_dodge_person(
+        _dodger(dodge_turns=5, dodge_choice="person"), disc0, disc_v, person
+    )
+    assert n_cmd > 0 and n_per > 0
+    assert min(g_cmd, g_per) > 0.0 and min(p_cmd, p_per) > 0.0
+    assert end_per < end_cmd - 0.15

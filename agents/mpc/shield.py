@@ -251,6 +251,11 @@ class ShieldConfig(ConfigBase):
     #: many turn rates from -max to +max (1: never turn; swerving among walkers who would have
     #: stepped aside loses the person: docs/experiments.md).
     dodge_turns: int = 1
+    #: Which safe dodge to take: ``"command"`` the one nearest the MPC's command (speeds at
+    #: its turn rate first, the turn grid only when none is safe); ``"person"`` among every
+    #: speed and turn rate, the one whose hold ends nearest the person walking on as
+    #: predicted (a companion keeps up with the person, not with the command it dodges).
+    dodge_choice: str = "command"
 
     def __post_init__(self) -> None:
         for name in (
@@ -272,12 +277,32 @@ class ShieldConfig(ConfigBase):
                     f"ShieldConfig.{name} must be in [0, 90) degrees (0: every track), "
                     f"got {getattr(self, name)!r}"
                 )
+        if self.dodge_choice not in ("command", "person"):
+            raise ConfigError(
+                f"ShieldConfig.dodge_choice must be 'command' or 'person', got {self.dodge_choice!r}"
+            )
         for name in ("candidates", "dodge_speeds", "dodge_turns"):
             low = 1 if name == "dodge_turns" else 2
             if getattr(self, name) < low:
                 raise ConfigError(
                     f"ShieldConfig.{name} must be >= {low}, got {getattr(self, name)!r}"
                 )
+
+
+def _person_walk(
+    person_pose: tuple[float, float, float], person_velocity: tuple[float, float], t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the person at ``person_pose`` walking on at (v_h, w_h) is at times ``t`` (T,):
+    the unicycle's arc (a straight line for |w_h| <= 1e-6)."""
+    hx, hy, hyaw = person_pose
+    vh, wh = person_velocity
+    if abs(wh) > 1e-6:
+        yaw = hyaw + wh * t
+        return (
+            hx + vh / wh * (np.sin(yaw) - math.sin(hyaw)),
+            hy - vh / wh * (np.cos(yaw) - math.cos(hyaw)),
+        )
+    return hx + vh * t * math.cos(hyaw), hy + vh * t * math.sin(hyaw)
 
 
 def _crossing(vx: np.ndarray, vy: np.ndarray, slope: float) -> np.ndarray:
@@ -406,15 +431,8 @@ class BrakingShield:
             d = np.sqrt(np.min(dx * dx + dy * dy, axis=(1, 2))) - self.r_robot
             score = np.minimum(score, d - need)
         if person_pose is not None:
-            hx, hy, hyaw = person_pose
-            vh, wh = person_velocity
-            if abs(wh) > 1e-6:
-                yaw = hyaw + wh * t
-                qx = hx + vh / wh * (np.sin(yaw) - math.sin(hyaw))
-                qy = hy - vh / wh * (np.cos(yaw) - math.cos(hyaw))
-            else:
-                qx = hx + vh * t * math.cos(hyaw)
-                qy = hy + vh * t * math.sin(hyaw)
+            hx, hy, _ = person_pose
+            qx, qy = _person_walk(person_pose, person_velocity, t)
             gap = self.r_robot + self.r_person
             d_now = math.hypot(hx, hy) - gap
             need = min(c.person_margin_m, d_now)
@@ -614,14 +632,24 @@ class BrakingShield:
         if c.dodge_turns > 1:
             ws = np.linspace(-self.w_max, self.w_max, c.dodge_turns)
             stages.append((np.repeat(vs, len(ws)), np.tile(ws, len(vs))))
+        by_person = c.dodge_choice == "person" and person_pose is not None
+        if by_person and len(stages) > 1:  # one stage: every speed and turn rate at once
+            # (the grid first: the last candidate stays standing, what braking gives)
+            (v0, w0), (v1, w1) = stages
+            stages = [(np.concatenate([v1, v0]), np.concatenate([w1, w0]))]
         best, best_score, standing = None, -math.inf, -math.inf
         for k, (vc, wc) in enumerate(stages):
             score = self._dodge_scores(vc, wc, v_prev, w_prev, px, py, person_pose, person_velocity, m)
             if k == 0:
                 standing = float(score[-1])
             ok = np.flatnonzero(score >= 0.0)
-            if len(ok):  # the safe command nearest the MPC's
+            if len(ok):  # the safe command nearest the MPC's (or ending nearest the person)
                 far = ((vc[ok] - v_cmd) / self.v_max) ** 2 + ((wc[ok] - w_cmd) / self.w_max) ** 2
+                if by_person:
+                    assert person_pose is not None
+                    far = self._person_gap_at_hold(
+                        vc[ok], wc[ok], v_prev, w_prev, person_pose, person_velocity
+                    ) + 1e-3 * far
                 i = int(ok[int(np.argmin(far))])
                 best, best_score = (float(vc[i]), float(wc[i])), math.inf
                 break
@@ -669,6 +697,22 @@ class BrakingShield:
             stand = self._person_clearance(x, y, t, person_pose, (0.0, 0.0))
             score = np.minimum(score, np.minimum(walk, stand))
         return score
+
+    def _person_gap_at_hold(
+        self,
+        vc: np.ndarray,
+        wc: np.ndarray,
+        v_prev: float,
+        w_prev: float,
+        person_pose: tuple[float, float, float],
+        person_velocity: tuple[float, float],
+    ) -> np.ndarray:
+        """Distance (K,) from where the dodge path of (vc, wc) is at the end of the hold
+        (``dodge_horizon_s``) to where the person walking on at (v_h, w_h) is then [m]."""
+        x, y, t = self._dodge_paths(v_prev, w_prev, vc, wc)
+        j = min(int(np.searchsorted(t, self.cfg.dodge_horizon_s - 1e-9)), len(t) - 1)
+        qx, qy = _person_walk(person_pose, person_velocity, t[j : j + 1])
+        return np.hypot(x[:, j] - qx[0], y[:, j] - qy[0])
 
     def _dodge_paths(
         self, v_prev: float, w_prev: float, vc: np.ndarray, wc: np.ndarray
@@ -725,15 +769,8 @@ class BrakingShield:
     ) -> np.ndarray:
         """Clearance (K,) beyond the person margin (or, inside it, beyond the distance now)
         between paths (K, T) and the person walking on at (v_h, w_h)."""
-        hx, hy, hyaw = person_pose
-        vh, wh = person_velocity
-        if abs(wh) > 1e-6:
-            yaw = hyaw + wh * t
-            qx = hx + vh / wh * (np.sin(yaw) - math.sin(hyaw))
-            qy = hy - vh / wh * (np.cos(yaw) - math.cos(hyaw))
-        else:
-            qx = hx + vh * t * math.cos(hyaw)
-            qy = hy + vh * t * math.sin(hyaw)
+        hx, hy, _ = person_pose
+        qx, qy = _person_walk(person_pose, person_velocity, t)
         gap = self.r_robot + self.r_person
         need = min(self.cfg.person_margin_m, math.hypot(hx, hy) - gap)
         return np.min(np.hypot(x - qx[None, :], y - qy[None, :]), axis=1) - gap - need
