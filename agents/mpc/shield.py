@@ -57,7 +57,10 @@ takes the safe one nearest the MPC's command; if none is safe, the one that keep
 clearance when it keeps at least 0.05 m more than braking (else the braking check decides).
 Speeds at the MPC's turn rate come first (faster past the disc, or back); a grid of turn rates
 (``dodge_turns`` > 1) only when no speed alone is safe, since swerving among walkers who would
-have stepped aside loses the person. Off by default and for every registered controller: on
+have stepped aside loses the person; ``dodge_choice="person"`` instead weighs every speed and
+turn rate at once and takes the clear one whose hold ends nearest the person (a disc coming
+head-on no longer has the robot back away in front of it while the person walks on). Off by
+default and for every registered controller: on
 the scene expert it took contacts away in the open and in crowds but cost successes and added
 contacts of the robot's own in narrow places (docs/experiments.md, "The shield's dodge").
 """
