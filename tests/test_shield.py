@@ -460,16 +460,20 @@ def _dodger(**kw):
     )
 
 
-def _closed_loop_dodge(shield, disc0, disc_v, r_disc=0.3, steps=150, wall_y=None):
+def _closed_loop_dodge(
+    shield, disc0, disc_v, r_disc=0.3, steps=150, wall_y=None, person_xy=None, out=None
+):
     """Closed loop in the world frame: the MPC asks the robot to stand still; a disc starts
     at ``disc0`` and moves at ``disc_v`` regardless; the robot executes the shield's command
     within the drive's limits (exact unicycle over each period). Returns the least surface
-    gap to the disc and to the wall ``y = wall_y`` (if any) over the run, and the dodges."""
+    gap to the disc and to the wall ``y = wall_y`` (if any) over the run, and the dodges.
+    ``person_xy``: a person standing there (world frame), seen exactly; ``out`` (a dict) then
+    gets the least surface gap to them and the robot's distance from them at the end."""
     from accompany_gym.geometry import unicycle_step, world_to_body
 
     x = y = yaw = 0.0
     v_prev = w_prev = 0.0
-    gap_disc = gap_wall = math.inf
+    gap_disc = gap_wall = gap_person = math.inf
     caster = RayCaster(ANGLES, 10.0)
     segs = np.zeros((0, 4)) if wall_y is None else np.array([[-10.0, wall_y, 10.0, wall_y]])
     for k in range(steps):
@@ -479,7 +483,11 @@ def _closed_loop_dodge(shield, disc0, disc_v, r_disc=0.3, steps=150, wall_y=None
         bx, by = world_to_body(cx, cy, x, y, yaw)
         bvx, bvy = world_to_body(disc_v[0], disc_v[1], 0.0, 0.0, yaw)
         mover = np.array([[bx, by, bvx, bvy, r_disc, 0.05]])
-        v, w = shield.filter(0.0, 0.0, v_prev, w_prev, ranges, None, (0.0, 0.0), mover)
+        person = None
+        if person_xy is not None:
+            px, py = world_to_body(person_xy[0], person_xy[1], x, y, yaw)
+            person = (px, py, -yaw)
+        v, w = shield.filter(0.0, 0.0, v_prev, w_prev, ranges, person, (0.0, 0.0), mover)
         v = min(max(v, v_prev - A * DT), v_prev + A * DT)
         w = min(max(w, w_prev - 6.0 * DT), w_prev + 6.0 * DT)
         x, y, yaw = unicycle_step(x, y, yaw, v, w, DT)
@@ -488,6 +496,11 @@ def _closed_loop_dodge(shield, disc0, disc_v, r_disc=0.3, steps=150, wall_y=None
         gap_disc = min(gap_disc, math.hypot(cx - x, cy - y) - r_disc - 0.25)
         if wall_y is not None:
             gap_wall = min(gap_wall, abs(y - wall_y) - 0.25)
+        if person_xy is not None:
+            gap_person = min(gap_person, math.hypot(person_xy[0] - x, person_xy[1] - y) - 0.45)
+    if out is not None and person_xy is not None:
+        out["gap_person"] = gap_person
+        out["end_person"] = math.hypot(person_xy[0] - x, person_xy[1] - y)
     return gap_disc, gap_wall, shield.dodges
 
 
@@ -699,35 +712,6 @@ def test_the_dodge_s_person_gap_at_the_hold_s_end_is_the_closed_form():
         ShieldConfig(dodge_choice="nearest")
 
 
-def _closed_loop_dodge_person(shield, disc0, disc_v, person_xy, r_disc=0.3, steps=90):
-    """:func:`_closed_loop_dodge` with a person standing at ``person_xy`` (world frame),
-    seen exactly: the least gaps to the disc and to the person, and the robot's distance
-    from the person at the end."""
-    from accompany_gym.geometry import unicycle_step, world_to_body
-
-    x = y = yaw = 0.0
-    v_prev = w_prev = 0.0
-    gap_disc = gap_person = math.inf
-    caster = RayCaster(ANGLES, 10.0)
-    for k in range(steps):
-        cx, cy = disc0[0] + disc_v[0] * k * DT, disc0[1] + disc_v[1] * k * DT
-        r = caster.cast((x, y, yaw), np.array([[cx, cy]]), np.array([r_disc]), np.zeros((0, 4)))
-        ranges = np.where(np.isfinite(r), r, 10.0).astype(np.float32)
-        bx, by = world_to_body(cx, cy, x, y, yaw)
-        bvx, bvy = world_to_body(disc_v[0], disc_v[1], 0.0, 0.0, yaw)
-        mover = np.array([[bx, by, bvx, bvy, r_disc, 0.05]])
-        px, py = world_to_body(person_xy[0], person_xy[1], x, y, yaw)
-        v, w = shield.filter(0.0, 0.0, v_prev, w_prev, ranges, (px, py, -yaw), (0.0, 0.0), mover)
-        v = min(max(v, v_prev - A * DT), v_prev + A * DT)
-        w = min(max(w, w_prev - 6.0 * DT), w_prev + 6.0 * DT)
-        x, y, yaw = unicycle_step(x, y, yaw, v, w, DT)
-        v_prev, w_prev = v, w
-        cx, cy = disc0[0] + disc_v[0] * (k + 1) * DT, disc0[1] + disc_v[1] * (k + 1) * DT
-        gap_disc = min(gap_disc, math.hypot(cx - x, cy - y) - r_disc - 0.25)
-        gap_person = min(gap_person, math.hypot(person_xy[0] - x, person_xy[1] - y) - 0.45)
-    return gap_disc, gap_person, math.hypot(person_xy[0] - x, person_xy[1] - y), shield.dodges
-
-
 @pytest.mark.parametrize("person", [(1.2, 1.3), (2.0, 1.0), (1.0, 0.9), (0.5, 1.2)])
 def test_the_dodge_by_the_person_ends_nearer_them(person):
     """A disc comes head-on; the person stands ahead on the left, out of its way. Nearest
@@ -735,12 +719,15 @@ def test_the_dodge_by_the_person_ends_nearer_them(person):
     the dodge that ends its hold nearest them: both keep clear of the disc and of the
     person, the second ends nearer the person (0.23-0.29 m in these four layouts)."""
     disc0, disc_v = (1.6, 0.0), (-0.45, 0.0)
-    g_cmd, p_cmd, end_cmd, n_cmd = _closed_loop_dodge_person(
-        _dodger(dodge_turns=5), disc0, disc_v, person
+    by_cmd: dict = {}
+    by_person: dict = {}
+    g_cmd, _, n_cmd = _closed_loop_dodge(
+        _dodger(dodge_turns=5), disc0, disc_v, steps=90, person_xy=person, out=by_cmd
     )
-    g_per, p_per, end_per, n_per = _closed_loop_dodge_person(
-        _dodger(dodge_turns=5, dodge_choice="person"), disc0, disc_v, person
+    g_per, _, n_per = _closed_loop_dodge(
+        _dodger(dodge_turns=5, dodge_choice="person"), disc0, disc_v, steps=90,
+        person_xy=person, out=by_person,
     )
     assert n_cmd > 0 and n_per > 0
-    assert min(g_cmd, g_per) > 0.0 and min(p_cmd, p_per) > 0.0
-    assert end_per < end_cmd - 0.15
+    assert min(g_cmd, g_per) > 0.0 and min(by_cmd["gap_person"], by_person["gap_person"]) > 0.0
+    assert by_person["end_person"] < by_cmd["end_person"] - 0.15
