@@ -256,8 +256,9 @@ class ShieldConfig(ConfigBase):
     dodge_turns: int = 1
     #: Which safe dodge to take: ``"command"`` the one nearest the MPC's command (speeds at
     #: its turn rate first, the turn grid only when none is safe); ``"person"`` among every
-    #: speed and turn rate, the one whose hold ends nearest the person walking on as
-    #: predicted (a companion keeps up with the person, not with the command it dodges).
+    #: speed and (with ``dodge_turns`` > 1) turn rate at once, the one whose hold ends nearest
+    #: the person walking on as predicted (a companion keeps up with the person, not with
+    #: the command it dodges).
     dodge_choice: str = "command"
 
     def __post_init__(self) -> None:
