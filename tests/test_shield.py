@@ -693,7 +693,8 @@ def test_the_dodge_s_person_gap_at_the_hold_s_end_is_the_closed_form():
     T = s.cfg.dodge_horizon_s
     for v, w in ((0.8, 0.0), (-0.4, 0.0), (0.6, 0.9), (1.2, -1.5)):
         for person, (vh, wh) in (((1.0, 1.2, 0.3), (0.9, 0.0)), ((-0.5, 2.0, -1.0), (1.1, 0.7))):
-            got = float(s._person_gap_at_hold(np.array([v]), np.array([w]), v, w, person, (vh, wh))[0])
+            x, y, t = s._dodge_paths(v, w, np.array([v]), np.array([w]))
+            got = float(s._person_gap_at_hold(x, y, t, person, (vh, wh))[0])
             t_end = math.ceil(T / s.cfg.sim_dt_s - 1e-9) * s.cfg.sim_dt_s
             if w == 0.0:
                 rx, ry = v * t_end, 0.0
@@ -717,7 +718,7 @@ def test_the_dodge_by_the_person_ends_nearer_them(person):
     """A disc comes head-on; the person stands ahead on the left, out of its way. Nearest
     the command (stand), the dodge backs away in front of the disc; by the person it takes
     the dodge that ends its hold nearest them: both keep clear of the disc and of the
-    person, the second ends nearer the person (0.23-0.29 m in these four layouts)."""
+    person, the second ends nearer the person (0.20-0.29 m in these four layouts)."""
     disc0, disc_v = (1.6, 0.0), (-0.45, 0.0)
     by_cmd: dict = {}
     by_person: dict = {}

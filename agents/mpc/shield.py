@@ -643,7 +643,8 @@ class BrakingShield:
             stages = [(np.concatenate([v1, v0]), np.concatenate([w1, w0]))]
         best, best_score, standing = None, -math.inf, -math.inf
         for k, (vc, wc) in enumerate(stages):
-            score = self._dodge_scores(vc, wc, v_prev, w_prev, px, py, person_pose, person_velocity, m)
+            x, y, t = self._dodge_paths(v_prev, w_prev, vc, wc)
+            score = self._dodge_scores(x, y, t, px, py, person_pose, person_velocity, m)
             if k == 0:
                 standing = float(score[-1])
             ok = np.flatnonzero(score >= 0.0)
@@ -652,7 +653,7 @@ class BrakingShield:
                 if by_person:
                     assert person_pose is not None
                     far = self._person_gap_at_hold(
-                        vc[ok], wc[ok], v_prev, w_prev, person_pose, person_velocity
+                        x[ok], y[ok], t, person_pose, person_velocity
                     ) + 1e-3 * far
                 i = int(ok[int(np.argmin(far))])
                 best, best_score = (float(vc[i]), float(wc[i])), math.inf
@@ -667,21 +668,20 @@ class BrakingShield:
 
     def _dodge_scores(
         self,
-        vc: np.ndarray,
-        wc: np.ndarray,
-        v_prev: float,
-        w_prev: float,
+        x: np.ndarray,
+        y: np.ndarray,
+        t: np.ndarray,
         px: np.ndarray,
         py: np.ndarray,
         person_pose: tuple[float, float, float] | None,
         person_velocity: tuple[float, float],
         m: np.ndarray,
     ) -> np.ndarray:
-        """Clearance (K,) left along the dodge paths of commands (vc, wc) (K,) from the moving
-        discs ``m`` beyond ``dodge_margin_m``, from the static returns (not the discs' own)
-        and from the person beyond their margins (or, inside one, beyond the distance now)."""
+        """Clearance (K,) left along the dodge paths (K, T) at times t (T,) of
+        :meth:`_dodge_paths` from the moving discs ``m`` beyond ``dodge_margin_m``, from the
+        static returns (not the discs' own) and from the person beyond their margins (or,
+        inside one, beyond the distance now)."""
         c = self.cfg
-        x, y, t = self._dodge_paths(v_prev, w_prev, vc, wc)
         score = self._mover_clearance(x, y, t, m, swept=True) - c.dodge_margin_m
         if len(px):
             gx = px[:, None] - m[None, :, 0]
@@ -704,16 +704,15 @@ class BrakingShield:
 
     def _person_gap_at_hold(
         self,
-        vc: np.ndarray,
-        wc: np.ndarray,
-        v_prev: float,
-        w_prev: float,
+        x: np.ndarray,
+        y: np.ndarray,
+        t: np.ndarray,
         person_pose: tuple[float, float, float],
         person_velocity: tuple[float, float],
     ) -> np.ndarray:
-        """Distance (K,) from where the dodge path of (vc, wc) is at the end of the hold
-        (``dodge_horizon_s``) to where the person walking on at (v_h, w_h) is then [m]."""
-        x, y, t = self._dodge_paths(v_prev, w_prev, vc, wc)
+        """Distance (K,) from where the dodge paths (K, T) at times t (T,) of
+        :meth:`_dodge_paths` are at the end of the hold (``dodge_horizon_s``) to where the
+        person walking on at (v_h, w_h) is then [m]."""
         j = min(int(np.searchsorted(t, self.cfg.dodge_horizon_s - 1e-9)), len(t) - 1)
         qx, qy = _person_walk(person_pose, person_velocity, t[j : j + 1])
         return np.hypot(x[:, j] - qx[0], y[:, j] - qy[0])
