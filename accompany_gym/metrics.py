@@ -27,7 +27,8 @@ Scenes with bystanders and narrow places:
   into whom (``info["collision_mover"]``; walls and static obstacles never move);
 * ``cut_throughs``: the times a bystander walked between the robot and the person
   (``info["bystander_between"]`` turning on);
-* ``fits_fraction``: share of the steps where the formation fits (``info["formation_fits"]``),
+* ``fits_fraction``: share of the steps where the formation fits (``info["formation_fits"]``:
+  on either side of the person, since the controllers choose their side),
   ``in_formation_where_fits``: the in-formation share over those steps only;
 * ``rejoin_time_s`` / ``rejoin_time_max_s``: median and largest time from the end of a narrow
   place (the formation fits again) until the robot is in formation for 0.5 s (inf: never; nan:

@@ -42,9 +42,32 @@ def test_the_corridor_reports_its_width_and_the_person_never_crosses_a_wall():
     assert any(i["formation_fits"] for i in infos)
 
 
+@pytest.mark.parametrize(
+    ("left_wall_m", "right_wall_m", "sides"),
+    [
+        (0.6, 2.0, (False, True)),  # the person beside the left wall: only the right fits
+        (2.0, 0.6, (True, False)),
+        (1.34, 1.34, (False, False)),  # rho_d + robot radius + 0.1 m margin = 1.35 m a side
+        (1.36, 1.36, (True, True)),
+    ],
+)
+def test_the_formation_fits_where_either_side_has_room(left_wall_m, right_wall_m, sides):
+    """``formation_fits`` is whether a side-by-side formation fits at all (either side: the
+    controllers choose their side and are judged against it); ``formation_fits_sides`` says
+    which, (left, right), each side needing rho_d + the robot's radius + 0.1 m of room."""
+    walls = ((-10.0, left_wall_m, 60.0, left_wall_m), (-10.0, -right_wall_m, 60.0, -right_wall_m))
+    env = gym.make("SideBySideLine-v0", scenario={"obstacles": {"segments_world": walls}})
+    _, info = env.reset(seed=0)
+    assert tuple(info["person_pose"][:2]) == (0.0, 0.0)  # on the hallway's line, facing +x
+    assert info["formation_fits_sides"] == sides
+    assert info["formation_fits"] == any(sides)
+    assert info["free_width_m"] == pytest.approx(left_wall_m + right_wall_m)
+
+
 def test_without_walls_the_formation_always_fits():
     infos = _walk("SideBySideLine-v0", 60)
     assert all(i["formation_fits"] and i["free_width_m"] == float("inf") for i in infos)
+    assert all(i["formation_fits_sides"] == (True, True) for i in infos)
 
 
 def _person_track(env_id, steps, **kw):

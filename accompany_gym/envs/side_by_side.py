@@ -59,7 +59,7 @@ class StepState(NamedTuple):
     person_distance_m: float
     bystander_distance_m: float  # to the nearest bystander, surface to surface (inf: none)
     free_width_m: float  # wall to wall across the person's heading, through the person
-    formation_fits: bool  # the slot beside the person is clear of walls
+    formation_fits: bool  # a slot beside the person (either side) is clear of walls
     in_formation: bool
     velocity: tuple[float, float]  # executed by the drive
     command: tuple[float, float]  # commanded this step
@@ -69,6 +69,8 @@ class StepState(NamedTuple):
     #: Who moved into whom on a collision: "robot" when the robot closed in faster than the
     #: other (always against a wall or a static obstacle), else what hit it; None: no contact.
     collision_mover: str | None = None
+    #: (left, right): whether each side's slot is clear of walls.
+    formation_fits_sides: tuple[bool, bool] = (True, True)
     #: A bystander's disc crosses the line from the person to the robot.
     bystander_between: bool = False
     #: (robot towards the nearest bystander, that bystander towards the robot) [m/s], the
@@ -442,17 +444,17 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         d_by, between, closing = math.inf, False, (0.0, 0.0)
         if self.crowd is not None:
             d_by, between, closing = self._bystander_terms(robot_pose, person, velocity[0])
-        width, fits = math.inf, True
+        width, fits_left, fits_right = math.inf, True, True
         if len(self._walls):
             left, right = self._walls.across(person.x, person.y, person.yaw, WALL_RAY_M)
             width = left + right
-            robot_side = left if self._alpha_d > 0 else right
-            slot = robot_pose_from_zeta(person.pose, zeta_d, self._d)
-            fits = bool(
-                robot_side >= rho_d + self.cfg.robot.radius_m + FIT_MARGIN_M
-                and self._walls.clear(
-                    (person.x, person.y), (slot[0], slot[1]), self.cfg.robot.radius_m + FIT_MARGIN_M
-                )
+            # The configured side's slot is zeta_d; the other side's at its own equilibrium.
+            other = equilibrium(rho_d, -self._alpha_d, person.v, person.w, self._d)
+            zeta_other = (rho_d, -self._alpha_d, other.beta_d)
+            own_fits = self._slot_fits(person, zeta_d, left if self._alpha_d > 0 else right)
+            other_fits = self._slot_fits(person, zeta_other, right if self._alpha_d > 0 else left)
+            fits_left, fits_right = (
+                (own_fits, other_fits) if self._alpha_d > 0 else (other_fits, own_fits)
             )
         collision = None
         if d_obs <= CONTACT_TOLERANCE_M:
@@ -473,7 +475,8 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             person_distance_m=d_person,
             bystander_distance_m=d_by,
             free_width_m=width,
-            formation_fits=fits,
+            formation_fits=fits_left or fits_right,
+            formation_fits_sides=(fits_left, fits_right),
             in_formation=abs(err[0]) <= tol[0] and abs(err[1]) <= tol[1] and abs(err[2]) <= tol[2],
             velocity=velocity,
             command=command,
@@ -528,6 +531,19 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         vbx, vby = self._circle_velocities(np.array([lo + k]))[0]
         by_app = -(float(vbx) * nx + float(vby) * ny)
         return d_by, between, (robot_app, by_app)
+
+    def _slot_fits(
+        self, person: PersonState, zeta_slot: tuple[float, float, float], room_m: float
+    ) -> bool:
+        """Whether the slot at ``zeta_slot`` fits among the walls: ``room_m`` [m] (the walls'
+        distance on its side, across the person's heading) holds the robot at ``rho_d`` with
+        ``FIT_MARGIN_M`` to spare, and no wall comes within that margin of the robot on the
+        straight line from the person to the slot."""
+        clearance = self.cfg.robot.radius_m + FIT_MARGIN_M
+        if room_m < self.cfg.formation.rho_d_m + clearance:
+            return False
+        slot = robot_pose_from_zeta(person.pose, zeta_slot, self._d)
+        return bool(self._walls.clear((person.x, person.y), (slot[0], slot[1]), clearance))
 
     def _collision_mover(
         self,
@@ -604,6 +620,7 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "bystander_distance_m": float(state.bystander_distance_m),
             "free_width_m": float(state.free_width_m),
             "formation_fits": bool(state.formation_fits),
+            "formation_fits_sides": state.formation_fits_sides,
             "collision": state.collision is not None,
             "collision_with": state.collision,
             "collision_mover": state.collision_mover,
