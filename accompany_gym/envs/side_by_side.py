@@ -19,6 +19,7 @@ from accompany_gym.humans.crowd import Crowd, Legs
 from accompany_gym.humans.replay_crowd import ReplayCrowd
 from accompany_gym.interaction import (
     equilibrium,
+    equilibrium_values,
     formation_state_flat,
     robot_pose_from_zeta,
 )
@@ -449,10 +450,10 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             left, right = self._walls.across(person.x, person.y, person.yaw, WALL_RAY_M)
             width = left + right
             # The configured side's slot is zeta_d; the other side's at its own equilibrium.
-            other = equilibrium(rho_d, -self._alpha_d, person.v, person.w, self._d)
-            zeta_other = (rho_d, -self._alpha_d, other.beta_d)
-            own_fits = self._slot_fits(person, zeta_d, left if self._alpha_d > 0 else right)
-            other_fits = self._slot_fits(person, zeta_other, right if self._alpha_d > 0 else left)
+            own_fits = self._slot_fits(
+                person, left if self._alpha_d > 0 else right, self._alpha_d, zeta_d[2]
+            )
+            other_fits = self._slot_fits(person, right if self._alpha_d > 0 else left, -self._alpha_d)
             fits_left, fits_right = (
                 (own_fits, other_fits) if self._alpha_d > 0 else (other_fits, own_fits)
             )
@@ -533,16 +534,20 @@ class SideBySideEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         return d_by, between, (robot_app, by_app)
 
     def _slot_fits(
-        self, person: PersonState, zeta_slot: tuple[float, float, float], room_m: float
+        self, person: PersonState, room_m: float, alpha_rad: float, beta_rad: float | None = None
     ) -> bool:
-        """Whether the slot at ``zeta_slot`` fits among the walls: ``room_m`` [m] (the walls'
-        distance on its side, across the person's heading) holds the robot at ``rho_d`` with
-        ``FIT_MARGIN_M`` to spare, and no wall comes within that margin of the robot on the
-        straight line from the person to the slot."""
+        """Whether the slot on side ``alpha_rad`` fits among the walls: ``room_m`` [m] (the
+        walls' distance on that side, across the person's heading) holds the robot at
+        ``rho_d`` with ``FIT_MARGIN_M`` to spare, and no wall comes within that margin of the
+        robot, at the slot's ``beta_rad`` (None: that side's equilibrium, computed only when
+        there is room), on the straight line from the person to the slot."""
         clearance = self.cfg.robot.radius_m + FIT_MARGIN_M
-        if room_m < self.cfg.formation.rho_d_m + clearance:
+        rho_d = self.cfg.formation.rho_d_m
+        if room_m < rho_d + clearance:
             return False
-        slot = robot_pose_from_zeta(person.pose, zeta_slot, self._d)
+        if beta_rad is None:
+            beta_rad = equilibrium_values(rho_d, alpha_rad, person.v, person.w, self._d)[0]
+        slot = robot_pose_from_zeta(person.pose, (rho_d, alpha_rad, beta_rad), self._d)
         return bool(self._walls.clear((person.x, person.y), (slot[0], slot[1]), clearance))
 
     def _collision_mover(
