@@ -130,7 +130,11 @@ def _safety_config(name: str) -> Any:
     the heading (``round_past``: a plan that has passed a pillar may curve back to the slot;
     docs/experiments.md, "Passing a pillar"). The person's rows have a slack of their own
     (``person_slack``): an obstacle row it cannot meet no longer lets the plan come as much
-    nearer the person (docs/experiments.md, "The person's own slack")."""
+    nearer the person (docs/experiments.md, "The person's own slack"). From a walker passing
+    along its heading (the same way or oncoming) it keeps 0.15 m, not 0.25 m
+    (``passer_margin_m``): one overtaking the pair between the robot and the person pushed the
+    robot out of its slot by the whole margin (docs/experiments.md, "Passers-by between the
+    robot and the person")."""
     from agents.mpc.safety import SafetyConfig
 
     if name == "mpc-track":
@@ -142,6 +146,7 @@ def _safety_config(name: str) -> Any:
             predict_crossing_deg=45.0,
             round_past=True,
             person_slack=True,
+            passer_margin_m=0.15,
         )
     return SafetyConfig()
 

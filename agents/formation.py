@@ -1317,6 +1317,18 @@ class AdaptiveFormation:
         self.static_returns = StaticReturns(self.cfg) if self.cfg.static_filter else None
         self.reset()
 
+    def persisted_near(self, points_xy: np.ndarray) -> np.ndarray | None:
+        """For each point (robot frame, (N, 2), of the newest scan): whether a return of that
+        scan that persisted (:attr:`StaticReturns.persisted`: near a return of the scan
+        ``static_after_s`` older, odometry frame) lies within ``static_radius_m`` of it, i.e.
+        whether the point is static structure whatever a track says; None without the static
+        filter."""
+        if self.static_returns is None:
+            return None
+        pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+        ref = np.ascontiguousarray(self.static_returns.persisted, dtype=np.float64).reshape(-1, 2)
+        return _has_neighbour(pts, ref, self.cfg.static_radius_m**2)
+
     def reset(self) -> None:
         self.supervisor.reset()
         self.footsteps.reset()

@@ -883,12 +883,16 @@ def moving_track_at_points(
     match_m: float,
     min_speed_mps: float,
     crossing_slope: float,
+    passer_min_speed_mps: float = math.inf,
 ) -> np.ndarray:
     """Per point (robot frame, (N, 2)): the velocity in the robot frame and its standard
     deviation, (vx, vy, std), of the nearest track predicted to ``t_s`` (constant velocity) whose
     centre lies within its radius + ``match_m`` of the point and which moves faster than
     ``min_speed_mps`` and crosses the robot's heading (``|vy| >= crossing_slope |vx|``); zeros
-    where none does. (N, 3). The tracks run in the frame of ``robot_pose`` (odometry)."""
+    where none does. A fourth column is 1 where the point's track moves along the heading
+    (velocity columns 0) at ``passer_min_speed_mps`` or faster: a passer-by at walking pace,
+    the same way or oncoming; else 0. (N, 4). The tracks run in the frame of ``robot_pose``
+    (odometry)."""
     n = len(tracks)
     states = np.array([tr.x for tr in tracks]).reshape(n, 4)
     times = np.array([tr.t_s for tr in tracks], dtype=np.float64)
@@ -896,7 +900,9 @@ def moving_track_at_points(
     stds = np.array([tr.velocity_std_mps for tr in tracks], dtype=np.float64)
     where = _where_kernel(states, times, radii, stds, float(t_s), float(match_m))
     pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
-    return _match_kernel(pts, robot_pose, where, min_speed_mps, crossing_slope)
+    return _match_kernel(
+        pts, robot_pose, where, min_speed_mps, crossing_slope, float(passer_min_speed_mps)
+    )
 
 
 @njit(cache=True)
@@ -934,11 +940,12 @@ def _match_kernel(
     where: np.ndarray,
     min_speed: float,
     slope: float,
+    passer_speed: float,
 ) -> np.ndarray:
     """:func:`moving_track_at_points` compiled (``where``: per track its predicted x, y, the
     matching reach, its speed, vx, vy (tracking frame) and velocity std), in the arithmetic of
     the Python loop it replaced (tests/test_tracking.py checks it, bit for bit)."""
-    out = np.zeros((pts.shape[0], 3))
+    out = np.zeros((pts.shape[0], 4))
     px, py, yaw = pose
     for p in range(pts.shape[0]):
         wx, wy = body_to_world(pts[p, 0], pts[p, 1], px, py, yaw)
@@ -953,6 +960,8 @@ def _match_kernel(
             continue
         vx, vy = world_to_body(where[best, 4], where[best, 5], 0.0, 0.0, yaw)
         if abs(vy) < slope * abs(vx):
+            if where[best, 3] >= passer_speed:
+                out[p, 3] = 1.0  # along the heading at walking pace: a passer-by
             continue
         out[p, 0] = vx
         out[p, 1] = vy

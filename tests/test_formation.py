@@ -715,8 +715,10 @@ def test_in_the_corridor_the_robot_steps_out_of_the_footsteps_and_rejoins():
     """SideBySideCorridor-v0 seed 1003: the person walks about 0.3 m from the right wall, so
     a robot in their footsteps is never 0.5 m clear of it; with the rejoin of before
     (straight behind, no step out, movers where they are) it stayed in single file from
-    t = 9.9 s to the end. Stepping out it rejoins beside the person (measured: at 24.2 s,
-    in formation 26 % -> 52 % of the episode), and nobody is lost or touched."""
+    t = 9.9 s to the end but for one 2 s spell beside the person (from 16.8 s; before the
+    passer-by's margin, ``SafetyConfig.passer_margin_m``, not even that). Stepping out it
+    rejoins beside the person (measured: at 24.2 s, in formation 26 % -> 52 % of the
+    episode), and nobody is lost or touched."""
     def run(**kw):
         env = gym.make("SideBySideCorridor-v0")
         f = env.unwrapped.cfg
@@ -738,7 +740,7 @@ def test_in_the_corridor_the_robot_steps_out_of_the_footsteps_and_rejoins():
         return [m for _, m, _ in sup.events if m in ("side", "single-file")], inside / n
 
     before, share_before = run(rejoin_step_out_m=0.0, rejoin_movers_s=0.0)
-    assert before == ["single-file"]
+    assert before[0] == "single-file" and before[-1] == "single-file" and share_before < 0.3
     now, share_now = run()
     assert now[:2] == ["single-file", "side"] and share_now > share_before + 0.15
 

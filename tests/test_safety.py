@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -11,6 +12,7 @@ from scene_episodes import first_contact
 
 import accompany_gym  # noqa: F401
 from accompany_gym.compiled import blas_like_haswell
+from accompany_gym.config_base import ConfigError
 from accompany_gym.geometry import relative_pose, unicycle_step
 from accompany_gym.interaction import robot_pose_from_zeta
 from agents import make_policy
@@ -273,6 +275,43 @@ def test_a_moving_obstacle_constrains_where_it_will_be_with_a_growing_radius():
         rows.build(theta, f, op.zeta_op, zeta_now, u_h, [q_now], du0, [(*v, 0.0)] * 2)
 
 
+def test_a_passer_by_gets_the_passer_margin_and_every_other_obstacle_the_margin():
+    """A cluster flagged as a passer-by (a fourth ``motion`` entry, nonzero) asks for
+    ``R_robot + passer_margin_m``: its bound is a static obstacle's lowered by exactly
+    ``margin_m - passer_margin_m``, its coefficients the same; unflagged clusters beside it keep
+    the whole margin, and without ``passer_margin_m`` the flag changes nothing."""
+    u_h = (1.0, 0.2)
+    tau, d, n_c, op, theta, f, zeta_now, cfg, rows, person0, du0 = _problem(u_h, 10.0)
+    x0 = _axle(op.zeta_op, (theta @ du0 + f)[27:30], person0, u_h, 10, tau, d)
+    q = (x0[0] + 0.05, x0[1] - 0.4)  # beside the predicted position at step 10
+    q2 = (x0[0] + 0.1, x0[1] + 0.5)  # beside it on the other side
+    cfg_p = dataclasses.replace(cfg, max_obstacles=2, passer_margin_m=0.1)
+    rows_p = SafetyRows(cfg_p, 20, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau)
+    static = rows_p.build(theta, f, op.zeta_op, zeta_now, u_h, [q, q2], du0)
+    passer = rows_p.build(
+        theta, f, op.zeta_op, zeta_now, u_h, [q, q2], du0, [(0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 0.0)]
+    )
+    assert np.array_equal(passer[0], static[0])
+    near = 0 if math.hypot(*q) < math.hypot(*q2) else 1  # the rows' order: nearest first
+    blk = cfg_p.max_obstacles + 1
+    used = np.isfinite(static[1]) & ~rows_p.person_rows
+    mine = used & (np.arange(len(static[1])) % blk == 1 + near)
+    other = used & ~mine
+    assert mine.sum() >= 1 and other.sum() >= 1
+    np.testing.assert_allclose(passer[1][mine], static[1][mine] - (cfg.margin_m - 0.1), atol=1e-12)
+    assert np.array_equal(passer[1][other], static[1][other])
+    assert np.array_equal(passer[1][rows_p.person_rows], static[1][rows_p.person_rows])
+    # Without passer_margin_m the flag is read but changes nothing.
+    rows_m = SafetyRows(
+        dataclasses.replace(cfg, max_obstacles=2), 20, n_c, 0.25, 0.2, d, 1.0, math.pi / 2, tau
+    )
+    flagged = rows_m.build(theta, f, op.zeta_op, zeta_now, u_h, [q, q2], du0, [(0.0, 0.0, 0.0, 1.0)] * 2)
+    plain = rows_m.build(theta, f, op.zeta_op, zeta_now, u_h, [q, q2], du0)
+    assert np.array_equal(flagged[0], plain[0]) and np.array_equal(flagged[1], plain[1])
+    with pytest.raises(ConfigError, match="passer_margin_m must be >= 0"):
+        SafetyConfig(passer_margin_m=-0.1)
+
+
 def test_recover_rate_asks_for_the_clearance_the_robot_has_plus_a_rate_not_the_whole_radius():
     """``recover_rate_mps``: an obstacle nearer the robot now than the safety radius r gives
     a side row asking for min(r, c_now + k t_i), c_now the robot's clearance now on the row's
@@ -372,7 +411,8 @@ def _fake_track(pose, point_robot, heading_rel_rad, speed_mps, t_s):
 def test_the_scene_expert_predicts_only_movers_crossing_its_heading(crossing_deg):
     """mpc-adaptive gives its soft constraints the velocity of a track that crosses the robot's
     heading more steeply than ``predict_crossing_deg`` and counts one moving along it
-    (oncoming, or the same way) where it is; with 0 every mover is predicted. No growth of the
+    (oncoming, or the same way) where it is, flagged as a passer-by (the fourth column, which
+    the rows give ``passer_margin_m``); with 0 every mover is predicted. No growth of the
     radius with the velocity's uncertainty."""
     env = gym.make("SideBySide-v0")
     kwargs = {}
@@ -405,9 +445,11 @@ def test_the_scene_expert_predicts_only_movers_crossing_its_heading(crossing_deg
         if predicted or limit == 0.0:
             want = (0.8 * math.cos(math.radians(h)), 0.8 * math.sin(math.radians(h)))
             assert tuple(m[:2]) == pytest.approx(want, abs=1e-12), (p, h)
-            assert m[2] == 0.05
+            assert m[2] == 0.05 and m[3] == 0.0
         else:
-            assert tuple(m) == (0.0, 0.0, 0.0), (p, h)
+            assert tuple(m) == (0.0, 0.0, 0.0, 1.0), (p, h)
+    if crossing_deg is None:
+        assert cfg.passer_margin_m is not None and cfg.passer_margin_m < cfg.margin_m
 
 
 def _first_contact(seed, steps, **policy_kwargs):
@@ -444,7 +486,7 @@ def _rows_python(sr, theta, f, zeta_op, zeta_now, u_h, obs, vel, du0):
     if obs:
         person0 = relative_pose((0.0, 0.0, 0.0), robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, sr.d))
         e0 = theta @ du0 + f
-    r_safe0 = sr.r_robot + cfg.margin_m
+    passer = cfg.margin_m if cfg.passer_margin_m is None else cfg.passer_margin_m
     k = 0
     for i in sr.steps:
         th_i = theta[3 * (i - 1) : 3 * i]
@@ -466,7 +508,8 @@ def _rows_python(sr, theta, f, zeta_op, zeta_now, u_h, obs, vel, du0):
         for j in range(cfg.max_obstacles):
             if j < len(obs):
                 qx, qy = obs[j]
-                vx, vy, sv = vel[j]
+                vx, vy, sv = vel[j][:3]
+                r_safe0 = sr.r_robot + (passer if len(vel[j]) > 3 and vel[j][3] else cfg.margin_m)
                 r_safe = r_safe0
                 if vx or vy or sv:
                     qx, qy = qx + vx * t_i, qy + vy * t_i
@@ -504,15 +547,18 @@ def _rows_python(sr, theta, f, zeta_op, zeta_now, u_h, obs, vel, du0):
     return rows, lo
 
 
-@pytest.mark.skipif(
-    not blas_like_haswell(), reason="numpy's BLAS here is not OpenBLAS's Haswell kernels"
+@pytest.mark.parametrize(
+    "variant", ["static", "moving", "recover", "round past", "passers", "no obstacles"]
 )
-@pytest.mark.parametrize("variant", ["static", "moving", "recover", "round past", "no obstacles"])
 def test_the_compiled_rows_are_the_python_rows_bit_for_bit(variant):
     """Random problems (the expert's 40-step horizon and 10 control steps) with obstacles
     scattered round the predicted path, static, moving with an uncertainty, or with the
-    recovery rate, or with the disc rows past a point, against the rows computed in plain
-    Python and numpy: the same rows and bounds to the bit (the compiled loop reproduces numpy's products as they round here)."""
+    recovery rate, or with the disc rows past a point, or some of them passers-by with their
+    own margin, against the rows computed in plain Python and numpy: the same rows and bounds
+    to the bit where numpy's BLAS is OpenBLAS's Haswell kernels (the compiled loop reproduces
+    numpy's products as they round there), else within 1e-12 (the same rows that are used,
+    the same bounds that are finite)."""
+    exact = blas_like_haswell()
     rng = np.random.default_rng(len(variant))
     tau, d, n_p, n_c = 1 / 30, 0.2, 40, 10
     cfg = SafetyConfig(
@@ -520,6 +566,7 @@ def test_the_compiled_rows_are_the_python_rows_bit_for_bit(variant):
         recover_rate_mps=0.5 if variant == "recover" else 0.0,
         uncertainty_sigmas=2.0 if variant == "moving" else 0.0,
         round_past=variant == "round past",
+        passer_margin_m=0.1 if variant == "passers" else None,
     )  # fmt: skip
     built = behind_or_beside = 0
     for _ in range(150):
@@ -536,6 +583,7 @@ def test_the_compiled_rows_are_the_python_rows_bit_for_bit(variant):
         obs = [tuple(rng.uniform(-1.0, 4.0, 2).tolist()) for _ in range(m)]
         vel = [
             (*rng.normal(0, 0.5, 2).tolist(), float(rng.uniform(0, 0.3))) if variant == "moving"
+            else (0.0, 0.0, 0.0, float(rng.random() < 0.5)) if variant == "passers"
             else (0.0, 0.0, 0.0)
             for _ in range(m)
         ]  # fmt: skip
@@ -544,7 +592,47 @@ def test_the_compiled_rows_are_the_python_rows_bit_for_bit(variant):
         order = [j for j in order if math.hypot(*obs[j]) < cfg.consider_within_m][: cfg.max_obstacles]
         ref = _rows_python(sr, theta, f, op.zeta_op, zeta_now, u_h, [obs[j] for j in order],
                            [vel[j] for j in order], du0)
-        assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+        if exact:
+            assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+        else:
+            assert np.array_equal(np.isfinite(got[1]), np.isfinite(ref[1]))
+            np.testing.assert_allclose(got[0], ref[0], rtol=0, atol=1e-12)
+            fin = np.isfinite(ref[1])
+            np.testing.assert_allclose(got[1][fin], ref[1][fin], rtol=0, atol=1e-12)
         built += 1
         behind_or_beside += int(np.isfinite(ref[1]).sum() - len(sr.steps))
     assert built == 150 and (behind_or_beside > 200 or variant == "no obstacles"), behind_or_beside
+
+
+def _overtaken(safety):
+    """``SideBySideOvertaking-v0`` seed 1000's first 9 s under ``mpc-adaptive`` (with
+    ``safety``, or the expert's own): the largest |rho - rho_d| [m] and the nearest distance to
+    a bystander [m] while a walker comes up from behind, aimed between the robot and the
+    person (4.5-9 s), and whether anything was touched."""
+    env = gym.make("SideBySideOvertaking-v0")
+    policy = make_policy("mpc-adaptive", env, **({"safety": safety} if safety else {}))
+    obs, info = env.reset(seed=1000)
+    policy.reset(1000)
+    worst, nearest, touched = 0.0, math.inf, False
+    for _ in range(270):
+        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
+        touched |= info["collision"]
+        if info["t_s"] >= 4.5:
+            worst = max(worst, abs(float(info["zeta_error"][0])))
+            nearest = min(nearest, info["bystander_distance_m"])
+        assert not (term or trunc)
+    return worst, nearest, touched
+
+
+def test_the_scene_expert_holds_its_slot_while_a_walker_comes_up_between_it_and_the_person():
+    """Closed loop: a walker overtaking the pair at 1.8 m/s aims for the gap between the robot
+    and the person. Keeping the whole 0.25 m margin from it, the expert is pushed out of its
+    slot (rho more than 0.3 m off); with the passer-by's 0.15 m it holds rho within the
+    env's 0.2 m tolerance, the walker stays behind the gap, and nothing is touched."""
+    from agents import _safety_config
+
+    held, near_held, touched = _overtaken(None)
+    pushed, _, _ = _overtaken(dataclasses.replace(_safety_config("mpc-adaptive"), passer_margin_m=None))
+    assert held < 0.2 and not touched
+    assert pushed > 0.3
+    assert near_held > 0.05  # the walker kept off the robot, not pressed against it

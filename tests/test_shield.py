@@ -645,15 +645,21 @@ def test_the_plan_slack_gate_keeps_the_scene_expert_off_a_walker_crossing_its_he
     broke its safety rows by 0.6-0.9 m while it drove at 1.5 m/s at a walker crossing its
     heading; the shield, checking the returns where they were, let it on until no braking could
     stop in time (a contact of the robot's own at step 178). Predicting the tracks while the
-    plan's slack exceeds 0.3 m, it stops short (no contact through step 230)."""
+    plan's slack exceeds 0.3 m, it stops short (no contact through step 230). Both with the
+    rows' margin of before the passer-by's (``SafetyConfig.passer_margin_m`` None), with which
+    the recorded contact happens; with it the expert does not meet the walker there."""
+    import dataclasses
+
     from scene_episodes import first_contact
 
+    from agents import _safety_config
+
     companion = {"person": {"companion": True}}
+    rows = dataclasses.replace(_safety_config("mpc-adaptive"), passer_margin_m=None)
     gate = ShieldConfig(predict_motion=True, predict_above_slack_m=0.3)
-    assert first_contact("SideBySideCrossing-v0", 1049, 230, env_kwargs=companion) == (
-        178, "bystander", "robot",
-    )
-    assert first_contact("SideBySideCrossing-v0", 1049, 230, env_kwargs=companion, shield=gate) is None
+    kw = {"env_kwargs": companion, "safety": rows}
+    assert first_contact("SideBySideCrossing-v0", 1049, 230, **kw) == (178, "bystander", "robot")
+    assert first_contact("SideBySideCrossing-v0", 1049, 230, shield=gate, **kw) is None
 
 
 def test_the_expert_takes_its_trackers_settings_from_tracker_config():

@@ -628,7 +628,7 @@ def test_the_numpy_filter_update_is_the_textbook_update():
         np.testing.assert_allclose(Pn, IKH @ P @ IKH.T + K @ R @ K.T, rtol=1e-9, atol=1e-9)
 
 
-def _motion_loop(points, pose, tracks, t_s, match_m, min_speed, slope):
+def _motion_loop(points, pose, tracks, t_s, match_m, min_speed, slope, passer_speed):
     """The controller's per-point loop that ``moving_track_at_points`` replaced (the
     reference), in Python floats."""
     from accompany_gym.geometry import body_to_world, world_to_body
@@ -647,24 +647,26 @@ def _motion_loop(points, pose, tracks, t_s, match_m, min_speed, slope):
             if dist < reach and dist < best_d:
                 best, best_d = tr, dist
         if best is None or math.hypot(*best.velocity) < min_speed:
-            out.append((0.0, 0.0, 0.0))
+            out.append((0.0, 0.0, 0.0, 0.0))
             continue
         vx, vy = world_to_body(*best.velocity, 0.0, 0.0, pose[2])
         if abs(vy) < slope * abs(vx):
-            out.append((0.0, 0.0, 0.0))
+            # Along the heading: a passer-by at walking pace.
+            out.append((0.0, 0.0, 0.0, 1.0 if math.hypot(*best.velocity) >= passer_speed else 0.0))
             continue
-        out.append((vx, vy, best.velocity_std_mps))
-    return np.array(out, dtype=np.float64).reshape(-1, 3)
+        out.append((vx, vy, best.velocity_std_mps, 0.0))
+    return np.array(out, dtype=np.float64).reshape(-1, 4)
 
 
 def test_moving_tracks_at_points_is_the_per_point_loop():
     """``moving_track_at_points`` (compiled) against the Python loop it replaced, bit for bit, on
     1,500 random scenes: points near and far from 0-8 tracks (some overlapping, so the nearest
-    must win; some slow, some along the heading), slopes 0 and tan 45 degrees."""
+    must win; some slow, some along the heading: the passers-by of the fourth column), slopes
+    0 and tan 45 degrees."""
     from agents.tracking import moving_track_at_points
 
     rng = np.random.default_rng(21)
-    matched = 0
+    matched = passers = 0
     for k in range(1500):
         n_tr = int(rng.integers(0, 9))
         tracks = []
@@ -686,11 +688,15 @@ def test_moving_tracks_at_points_is_the_per_point_loop():
             bx, by = world_to_body(float(wx), float(wy), *pose)
             pts.append((bx + 0.05 * float(rng.normal()), by + 0.05 * float(rng.normal())))
         slope = (0.0, 1.0)[k % 2]
-        want = _motion_loop(pts, pose, tracks, 0.3, 0.3, 0.15, slope)
-        got = moving_track_at_points(np.array(pts).reshape(-1, 2), pose, tracks, 0.3, 0.3, 0.15, slope)
+        want = _motion_loop(pts, pose, tracks, 0.3, 0.3, 0.15, slope, 0.5)
+        got = moving_track_at_points(
+            np.array(pts).reshape(-1, 2), pose, tracks, 0.3, 0.3, 0.15, slope, 0.5
+        )
         assert np.array_equal(_bits(got), _bits(want)), k
         matched += int(np.count_nonzero(want[:, 2]))
+        passers += int(np.count_nonzero(want[:, 3]))
     assert matched > 1000  # the comparison saw many matched points, not only zeros
+    assert passers > 100  # and many passers-by (slope tan 45 degrees)
 
 
 def _random_scan(rng, caster, over_seam):

@@ -617,17 +617,25 @@ class MpcPolicy:
         points: list[tuple[float, float]],
     ) -> np.ndarray:
         """Per cluster (nearest point, robot frame): the velocity (robot frame) and its standard
-        deviation of the moving track it belongs to, or (0, 0, 0), (N, 3)
-        (:func:`agents.tracking.moving_track_at_points`). Tracks run in the odometry frame,
-        updated once per new scan on the controller's clock."""
+        deviation of the moving track it belongs to, or (0, 0, 0), and whether it is a
+        passer-by along the heading, (N, 4) (:func:`agents.tracking.moving_track_at_points`;
+        with the adaptive formation, not where a return persisted:
+        :meth:`agents.formation.AdaptiveFormation.persisted_near`). Tracks run in the odometry
+        frame, updated once per new scan on the controller's clock."""
         tracks, pose = self._tracks(obs)
         if pose is None:
-            return np.zeros((len(points), 3))
-        return moving_track_at_points(
-            np.array(points, dtype=np.float64).reshape(-1, 2), pose, tracks,
-            self.stats.steps * self.dt, self.safety_cfg.track_match_m,
+            return np.zeros((len(points), 4))
+        pts = np.array(points, dtype=np.float64).reshape(-1, 2)
+        motion = moving_track_at_points(
+            pts, pose, tracks, self.stats.steps * self.dt, self.safety_cfg.track_match_m,
             self.safety_cfg.min_moving_speed_mps, self._crossing_slope,
+            self.safety_cfg.passer_min_speed_mps,
         )  # fmt: skip
+        if self.formation is not None and motion[:, 3].any():
+            static = self.formation.persisted_near(pts)
+            if static is not None:
+                motion[static, 3] = 0.0
+        return motion
 
     def _steer_side(self, alpha_d: float) -> None:
         """A small move of the regulated alpha_d: the plan and u~ stay (the control law's

@@ -29,6 +29,7 @@ sparsity pattern never changes.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +48,19 @@ class SafetyConfig(ConfigBase):
     max_obstacles: int = 3
     check_steps: tuple[int, ...] = (3, 6, 10, 15, 20, 26, 33, 40)
     margin_m: float = 0.25
+    #: The margin kept instead of ``margin_m`` from a LiDAR cluster matched to a tracked mover
+    #: that moves along the robot's heading (a passer-by, the same way or oncoming; with
+    #: ``predict_crossing_deg`` > 0 such movers are taken where they are, not predicted) [m].
+    #: None: ``margin_m``. Needs ``predict_motion`` (the tracks). A walker overtaking the pair
+    #: between the robot and the person otherwise pushed the robot out of its slot by the
+    #: whole margin (docs/experiments.md, "Passers-by between the robot and the person").
+    passer_margin_m: float | None = None
+    #: A passer-by moves at least this fast [m/s] (walking pace: people walk at 0.5 m/s and
+    #: more; ``SideBySide-v0``'s shuttling disc at 0.4 m/s). With the adaptive formation, a
+    #: return that persisted (``FormationConfig.static_filter``: near a return of the scan
+    #: half a second older, odometry frame) is static whatever its track says: a box's
+    #: visible face shifting as the robot drives by gives it a track at walking pace.
+    passer_min_speed_mps: float = 0.5
     rho_min_m: float = 0.6
     squeeze_margin_m: float = 0.4
     consider_within_m: float = 4.0
@@ -102,6 +116,16 @@ class SafetyConfig(ConfigBase):
                 raise ConfigError(
                     f"SafetyConfig.{name} must be >= 0 (0: off), got {getattr(self, name)!r}"
                 )
+        if not self.passer_min_speed_mps >= 0.0:
+            raise ConfigError(
+                "SafetyConfig.passer_min_speed_mps must be >= 0 [m/s], got "
+                f"{self.passer_min_speed_mps!r}"
+            )
+        if self.passer_margin_m is not None and not self.passer_margin_m >= 0.0:
+            raise ConfigError(
+                "SafetyConfig.passer_margin_m must be >= 0 [m] (None: margin_m), got "
+                f"{self.passer_margin_m!r}"
+            )
         if not self.person_slack_weight > 0.0:
             raise ConfigError(
                 f"SafetyConfig.person_slack_weight must be > 0, got {self.person_slack_weight!r}"
@@ -166,14 +190,17 @@ class SafetyRows:
         u_h: tuple[float, float],
         obstacles_xy: list[tuple[float, float]],
         du0: np.ndarray,
-        motion: np.ndarray | list[tuple[float, float, float]] | None = None,
+        motion: np.ndarray | Sequence[Sequence[float]] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rows ``G`` (n_rows, 2 Nc) and bounds: ``lo <= G dU + eps_s`` (upper bound +inf).
 
         ``f = Phi delta + G_affine`` (3 Np,) is the free response; ``du0`` (2 Nc,) the nominal
         increments the linearisation is taken around. ``motion`` (one per obstacle, or None):
         its velocity (vx, vy) [m/s] in the robot frame now and that velocity's standard
-        deviation [m/s]; (0, 0, 0) is a static obstacle.
+        deviation [m/s]; (0, 0, 0) is a static obstacle; an optional fourth entry, nonzero
+        for a passer-by (a tracked mover along the heading, taken where it is), gives that
+        obstacle ``passer_margin_m`` instead of ``margin_m``
+        (:func:`agents.tracking.moving_track_at_points`'s rows).
         """
         cfg = self.cfg
         n = 2 * self.n_c
@@ -188,7 +215,15 @@ class SafetyRows:
         order = [j for j in order if dist[j] < cfg.consider_within_m]
         order = order[: cfg.max_obstacles]
         obs = [obstacles_xy[j] for j in order]
-        vel = [moves[j] for j in order]
+        vel = [moves[j][:3] for j in order]
+        passer = cfg.margin_m if cfg.passer_margin_m is None else cfg.passer_margin_m
+        r_safe = np.array(
+            [
+                self.r_robot + (passer if len(moves[j]) > 3 and moves[j][3] else cfg.margin_m)
+                for j in order
+            ],
+            dtype=np.float64,
+        )
         if obs:
             # The person's pose in the robot frame now, and predicted with the walk model.
             robot_in_person = robot_pose_from_zeta((0.0, 0.0, 0.0), zeta_now, self.d)
@@ -199,7 +234,7 @@ class SafetyRows:
             np.array(obs, dtype=np.float64).reshape(-1, 2),
             np.array(vel, dtype=np.float64).reshape(-1, 3), du0, self._steps, self.tau,
             self.d, self.s, self.r_person, self.r_robot, cfg.rho_min_m, cfg.max_obstacles,
-            self.r_robot + cfg.margin_m, cfg.uncertainty_sigmas, cfg.max_inflation_m,
+            r_safe, cfg.uncertainty_sigmas, cfg.max_inflation_m,
             cfg.alongside_m, cfg.squeeze_margin_m, cfg.recover_rate_mps,
             cfg.round_past and self.beside, rows, lo,
         )  # fmt: skip
@@ -225,7 +260,7 @@ def _rows_kernel(
     r_robot: float,
     rho_min: float,
     max_obstacles: int,
-    r_safe0: float,
+    r_safe0: np.ndarray,
     sigmas: float,
     max_inflation: float,
     alongside: float,
@@ -237,7 +272,7 @@ def _rows_kernel(
 ) -> None:
     """The rows of :meth:`SafetyRows.build`, compiled, into ``rows`` (zeros) and ``lo``
     (-inf): ``obs`` (K, 2) the obstacles in use, nearest first, ``vel`` (K, 3) their velocity
-    and its std, ``e0 = theta @ du0 + f`` (numpy's product, passed in). numpy's products are
+    and its std, ``r_safe0`` (K,) their safety radii before any growth, ``e0 = theta @ du0 + f`` (numpy's product, passed in). numpy's products are
     reproduced as numpy rounds them here: the Jacobian's ``(2, 3) @ (3, 2 Nc)`` as an ``fma``
     chain, the 1-D ``@`` as :func:`accompany_gym.compiled.blas_ddot`; tests/test_safety.py
     checks the rows against the Python loop they replaced, bit for bit."""
@@ -272,10 +307,10 @@ def _rows_kernel(
             if j < n_obs:
                 qx, qy = obs[j, 0], obs[j, 1]
                 vx, vy, sv = vel[j, 0], vel[j, 1], vel[j, 2]
-                r_safe = r_safe0
+                r_safe = r_safe0[j]
                 if vx != 0.0 or vy != 0.0 or sv != 0.0:
                     qx, qy = qx + vx * t_i, qy + vy * t_i
-                    r_safe = r_safe0 + py_min(sigmas * sv * t_i, max_inflation)
+                    r_safe = r_safe0[j] + py_min(sigmas * sv * t_i, max_inflation)
                 along = tx * (qx - px) + ty * (qy - py)
                 lat = lx * (px - qx) + ly * (py - qy)
                 behind = -r_safe - alongside <= along < -r_safe and abs(lat) < r_safe
