@@ -272,7 +272,8 @@ def _rows_kernel(
 ) -> None:
     """The rows of :meth:`SafetyRows.build`, compiled, into ``rows`` (zeros) and ``lo``
     (-inf): ``obs`` (K, 2) the obstacles in use, nearest first, ``vel`` (K, 3) their velocity
-    and its std, ``r_safe0`` (K,) their safety radii before any growth, ``e0 = theta @ du0 + f`` (numpy's product, passed in). numpy's products are
+    and its std, ``r_safe0`` (K,) their safety radii before any growth,
+    ``e0 = theta @ du0 + f`` (numpy's product, passed in). numpy's products are
     reproduced as numpy rounds them here: the Jacobian's ``(2, 3) @ (3, 2 Nc)`` as an ``fma``
     chain, the 1-D ``@`` as :func:`accompany_gym.compiled.blas_ddot`; tests/test_safety.py
     checks the rows against the Python loop they replaced, bit for bit."""
