@@ -21,6 +21,7 @@ from agents.learned import (
     PolicyBundle,
 )
 from agents.learned.bc import BcConfig, train_bc
+from agents.learned.bundle import PREV_ACTION
 from agents.learned.collect import (
     ExpertLabelWrapper,
     collect,
@@ -291,9 +292,17 @@ def test_training_script_smoke(tmp_path, monkeypatch):
             out=str(tmp_path),
             progress=False,
             install=True,
+            delta_scale=0.1,
         )
     )
     run = Path(out["path"])
+    # The network changes its command by at most delta_scale a step, whatever it is fed.
+    bundle = PolicyBundle.load(run / "policy.npz")
+    assert bundle.output == "delta" and bundle.delta_scale == 0.1
+    x = np.random.default_rng(0).normal(scale=3.0, size=(500, bundle.feat_mean.size))
+    x[:, PREV_ACTION] = np.clip(x[:, PREV_ACTION], -1.0, 1.0)
+    step = np.abs(bundle.forward(x) - x[:, PREV_ACTION].astype(np.float32))
+    assert step.max() <= 0.1 + 1e-6 and step.max() > 0.01
     # --install keeps what it replaces in the run folder.
     assert (run / "replaced_dagger.npz").read_bytes() == b"the previously shipped network"
     assert (shipped / "dagger.npz").read_bytes() == (run / "policy.npz").read_bytes()
@@ -314,6 +323,16 @@ def test_the_recipe_drives_its_dagger_rounds_behind_the_shield_unless_told_not_t
     assert parse([]).shield_executed is True
     assert parse(["--no-shield-executed"]).shield_executed is False
     assert parse(["--shield-executed"]).shield_executed is True
+
+
+def test_the_training_script_refuses_a_step_bound_outside_the_action_range(capsys):
+    from train.dagger import parse
+
+    assert parse([]).delta_scale == 0.25 and parse(["--delta-scale", "0.1"]).delta_scale == 0.1
+    for bad in ("0", "-0.1", "2.5", "nan"):
+        with pytest.raises(SystemExit):
+            parse(["--delta-scale", bad])
+        assert "--delta-scale must be in (0, 2]" in capsys.readouterr().err
 
 
 def test_pretrained_bundle_is_small_and_loads():

@@ -43,6 +43,8 @@ class Args:
         rounds: DAgger rounds after BC (0: BC only).
         steps_per_round: vector steps collected per DAgger round.
         epochs, hidden, lr, batch_size: the network and its training.
+        delta_scale: the largest change of the normalised command the network can make in a
+            step (``action = prev_action + delta_scale * tanh(net)``).
         eval_env, eval_seeds: held-out evaluation (seeds distinct from the training seeds).
         action_noise: std of the noise on the executed expert action during expert collection
             (DART; labels stay clean).
@@ -85,6 +87,7 @@ class Args:
     hidden: tuple[int, ...] = (256, 256)
     lr: float = 1e-3
     batch_size: int = 512
+    delta_scale: float = 0.25
     eval_env: str = "SideBySideDoorway-v0"
     eval_seeds: tuple[int, ...] = (100, 101, 102)
     action_noise: float = 0.05
@@ -131,6 +134,7 @@ def main(args: Args) -> dict:
         lr=args.lr,
         batch_size=args.batch_size,
         seed=args.seed,
+        delta_scale=args.delta_scale,
     )
     if args.rounds > 0:
         cfg = DaggerConfig(
@@ -234,6 +238,12 @@ def parse(argv: list[str] | None = None) -> Args:
     )
     p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate" + h)
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="minibatch rows" + h)
+    p.add_argument(
+        "--delta-scale",
+        type=float,
+        default=d.delta_scale,
+        help="largest change of the normalised command a step, in (0, 2]" + h,
+    )
     p.add_argument("--eval-env", default=d.eval_env, help="held-out evaluation env" + h)
     p.add_argument(
         "--eval-seeds",
@@ -265,6 +275,11 @@ def parse(argv: list[str] | None = None) -> Args:
     )
     add_arguments(p)
     a = p.parse_args(argv)
+    if not 0.0 < a.delta_scale <= 2.0:
+        p.error(
+            "--delta-scale must be in (0, 2] (the action is normalised to [-1, 1]), "
+            f"got {a.delta_scale}"
+        )
     return Args(
         env_ids=a.env_ids,
         expert=a.expert,
@@ -276,6 +291,7 @@ def parse(argv: list[str] | None = None) -> Args:
         hidden=tuple(a.hidden),
         lr=a.lr,
         batch_size=a.batch_size,
+        delta_scale=a.delta_scale,
         eval_env=a.eval_env,
         eval_seeds=tuple(a.eval_seeds),
         action_noise=a.action_noise,
