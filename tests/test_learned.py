@@ -333,6 +333,12 @@ def test_the_training_script_refuses_a_step_bound_outside_the_action_range(capsy
         with pytest.raises(SystemExit):
             parse(["--delta-scale", bad])
         assert "--delta-scale must be in (0, 2]" in capsys.readouterr().err
+    # The same bound where the training is called from code, and the output's two kinds.
+    for bad in (0.0, -0.1, 2.5, float("nan")):
+        with pytest.raises(ValueError, match=r"delta_scale must be in \(0, 2\]"):
+            BcConfig(delta_scale=bad)
+    with pytest.raises(ValueError, match="output must be 'delta' or 'absolute'"):
+        BcConfig(output="deltas")
 
 
 def test_pretrained_bundle_is_small_and_loads():

@@ -34,7 +34,17 @@ class BcConfig:
     #: "delta": predict the change of the command from the previous action (default);
     #: "absolute": predict the action itself.
     output: str = "delta"
+    #: With "delta": the largest change a step, action = prev_action + delta_scale * tanh(net).
     delta_scale: float = 0.25
+
+    def __post_init__(self) -> None:
+        if self.output not in ("delta", "absolute"):
+            raise ValueError(f"BcConfig.output must be 'delta' or 'absolute', got {self.output!r}")
+        if not 0.0 < self.delta_scale <= 2.0:
+            raise ValueError(
+                "BcConfig.delta_scale must be in (0, 2] (the action is normalised to [-1, 1]), "
+                f"got {self.delta_scale}"
+            )
 
 
 @dataclass
