@@ -293,3 +293,35 @@ def test_pillar_script_judges_the_passage_of_one_pillar():
     assert m["collided"] == 0 and m["min_clearance_m"] > 0.05
     assert 0.4 < m["in_formation"] < 1.0 and m["min_speed_mps"] > 0.15
     assert res["mpc-adaptive/all"]["in_formation"] == m["in_formation"]
+
+
+def test_handover_script_replays_a_learners_loss_with_the_expert_taking_over(capsys):
+    """eval.handover on `SideBySide-v0` seed 1007, where the shipped DAgger loses the person
+    after a detour (measured 2026-12-25: at 16.7 s, the network asking for no speed 2.5-3.9 m
+    behind): handed to the expert 3 s before, the person is kept. Taking over from the start
+    is the expert's own episode, run here by a plain loop."""
+    from agents import make_policy
+    from eval import handover
+
+    res = handover.main(["--seeds", "1", "--first-seed", "1007", "--before-s", "3",
+                         "--workers", "1"])
+    (ep,) = res["episodes"]
+    assert ep["lost"] and 10.0 < ep["t_s"] < 25.0
+    assert not ep["replays"][3.0]["lost"]
+    out = capsys.readouterr().out
+    assert "loses the person in 1 of 1 episodes" in out and "| 3 | 0 of 1 |" in out
+
+    env = gym.make("SideBySide-v0")
+    expert = make_policy("mpc-adaptive", env)
+    obs, info = env.reset(seed=1007)
+    expert.reset(1007)
+    while True:
+        obs, _, terminated, truncated, info = env.step(expert.predict(obs)[0])
+        if terminated or truncated:
+            break
+    own = handover.replay("SideBySide-v0", "dagger", "mpc-adaptive", 1007, 0.0)
+    assert own == {"t_s": float(info["t_s"]), "lost": bool(info["person_lost"]),
+                   "hit": info.get("collision_with")}
+    with pytest.raises(SystemExit):
+        handover.main(["--before-s", "0"])
+    assert "every --before-s > 0" in capsys.readouterr().err
