@@ -25,7 +25,7 @@ import accompany_gym  # noqa: F401
 from accompany_gym.backends import add_arguments
 from accompany_gym.observation import ObservationLayout
 from agents.learned import PRETRAINED
-from agents.learned.bc import BcConfig, DaggerConfig, dagger, train_bc
+from agents.learned.bc import BcConfig, DaggerConfig, dagger, delta_scale_problem, train_bc
 from agents.learned.collect import collect
 from agents.learned.features import FeatureSpec
 from train.common import evaluate, run_dir, save_json, writer
@@ -275,11 +275,9 @@ def parse(argv: list[str] | None = None) -> Args:
     )
     add_arguments(p)
     a = p.parse_args(argv)
-    if not 0.0 < a.delta_scale <= 2.0:
-        p.error(
-            "--delta-scale must be in (0, 2] (the action is normalised to [-1, 1]), "
-            f"got {a.delta_scale}"
-        )
+    problem = delta_scale_problem(a.delta_scale)
+    if problem:
+        p.error(f"--delta-scale {problem}")
     return Args(
         env_ids=a.env_ids,
         expert=a.expert,

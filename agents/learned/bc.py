@@ -40,11 +40,17 @@ class BcConfig:
     def __post_init__(self) -> None:
         if self.output not in ("delta", "absolute"):
             raise ValueError(f"BcConfig.output must be 'delta' or 'absolute', got {self.output!r}")
-        if not 0.0 < self.delta_scale <= 2.0:
-            raise ValueError(
-                "BcConfig.delta_scale must be in (0, 2] (the action is normalised to [-1, 1]), "
-                f"got {self.delta_scale}"
-            )
+        problem = delta_scale_problem(self.delta_scale)
+        if problem:
+            raise ValueError(f"BcConfig.delta_scale {problem}")
+
+
+def delta_scale_problem(value: float) -> str | None:
+    """What is wrong with ``value`` as a step bound (None: nothing): it must lie in (0, 2],
+    the actions being normalised to [-1, 1]."""
+    if 0.0 < value <= 2.0:
+        return None
+    return f"must be in (0, 2] (the action is normalised to [-1, 1]), got {value}"
 
 
 @dataclass
