@@ -28,6 +28,7 @@ from agents.learned import PRETRAINED
 from agents.learned.bc import BcConfig, DaggerConfig, dagger, delta_scale_problem, train_bc
 from agents.learned.collect import collect
 from agents.learned.features import FeatureSpec
+from agents.learned.takeover import TakeoverConfig
 from train.common import evaluate, run_dir, save_json, writer
 
 
@@ -58,6 +59,9 @@ class Args:
         shield_executed: in the DAgger rounds, the executed actions (the learner's, the
             expert's noisy ones) go through the braking shield the shipped networks run
             behind, so the rounds visit the states the deployed learner visits.
+        takeover_rho_m: in the DAgger rounds the expert takes the learner's robot over from
+            where the person's estimated distance exceeds this [m] until it is back within
+            ``TakeoverConfig.handback_rho_m`` (None: never; agents/learned/takeover.py).
     """
 
     # The scenes the scene expert walks (crowds, narrow places, turns, traffic) and the
@@ -100,6 +104,7 @@ class Args:
     #: On in the recipe: the shipped DAgger was trained so (docs/results.md
     #: ``scene-dagger-shielded-100``: within its bar in every scene).
     shield_executed: bool = True
+    takeover_rho_m: float | None = None
 
 
 def main(args: Args) -> dict:
@@ -144,6 +149,9 @@ def main(args: Args) -> dict:
             backend=args.backend,
             address=args.address,
             shield_executed=args.shield_executed,
+            takeover=None
+            if args.takeover_rho_m is None
+            else TakeoverConfig(takeover_rho_m=args.takeover_rho_m),
         )
         bundle, demos, history = dagger(
             args.env_ids,
@@ -273,11 +281,24 @@ def parse(argv: list[str] | None = None) -> Args:
         help="DAgger rounds: the learner drives behind the braking shield it is deployed with"
         " (default on; --no-shield-executed: the bare network drives)",
     )
+    p.add_argument(
+        "--takeover-rho-m",
+        type=float,
+        default=d.takeover_rho_m,
+        help="DAgger rounds: the expert drives the learner's robot from where the person is "
+        "estimated farther than this [m] until they are back within "
+        f"{TakeoverConfig().handback_rho_m} m (default: never)",
+    )
     add_arguments(p)
     a = p.parse_args(argv)
     problem = delta_scale_problem(a.delta_scale)
     if problem:
         p.error(f"--delta-scale {problem}")
+    if a.takeover_rho_m is not None:
+        try:
+            TakeoverConfig(takeover_rho_m=a.takeover_rho_m)
+        except ValueError as e:
+            p.error(f"--takeover-rho-m: {e}")
     return Args(
         env_ids=a.env_ids,
         expert=a.expert,
@@ -300,6 +321,7 @@ def parse(argv: list[str] | None = None) -> Args:
         backend=a.backend,
         address=a.address,
         shield_executed=a.shield_executed,
+        takeover_rho_m=a.takeover_rho_m,
     )
 
 

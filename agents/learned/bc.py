@@ -19,6 +19,7 @@ from agents.learned.bundle import PolicyBundle
 from agents.learned.collect import DEFAULT_EXPERT, collect
 from agents.learned.data import Demonstrations
 from agents.learned.features import FeatureSpec
+from agents.learned.takeover import TakeoverConfig
 
 
 @dataclass(frozen=True)
@@ -171,6 +172,10 @@ class DaggerConfig:
     #: the learner's (and the expert's noisy) executed actions through the braking shield the
     #: shipped networks run behind: the rounds visit the states the shielded learner visits.
     shield_executed: bool = False
+    #: The expert takes over the learner's episodes while the person is being lost and hands
+    #: back once the robot is near again (:mod:`agents.learned.takeover`; None: never): the
+    #: rounds then hold the expert's own catch-ups from the learner's states.
+    takeover: TakeoverConfig | None = None
 
 
 def dagger(
@@ -187,7 +192,8 @@ def dagger(
     expert: str | None = None,
 ) -> tuple[PolicyBundle, Demonstrations, list[dict[str, Any]]]:
     """BC on ``initial``, then ``cfg.rounds`` rounds: the learner drives (mixed with the expert
-    with probability beta), ``expert`` (default: DEFAULT_EXPERT) labels, data aggregate."""
+    with probability beta per episode, and with ``cfg.takeover`` the expert driving where the
+    person is being lost), ``expert`` (default: DEFAULT_EXPERT) labels, data aggregate."""
     data = initial
     bundle, log = train_bc(
         data, spec, env_ids[0], env_config, obs_layout, bc_cfg, writer, "dagger", 0
@@ -208,6 +214,7 @@ def dagger(
             backend=cfg.backend,
             address=cfg.address,
             shield_executed=cfg.shield_executed,
+            takeover=cfg.takeover,
         )
         # How far the learner's actions are from the expert's on the states it visits itself.
         on_policy_mse = float(np.mean((bundle.forward(new.features) - new.actions) ** 2))
@@ -230,6 +237,11 @@ def dagger(
                 "val_mse": log.val_loss[-1],
                 "beta": beta,
                 "on_policy_mse_before_retraining": on_policy_mse,
+                **(
+                    {"takeover_steps": int(new.meta.get("takeover_steps", 0))}
+                    if cfg.takeover is not None
+                    else {}
+                ),
             }
         )
         if writer is not None:

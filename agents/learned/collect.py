@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -28,6 +28,7 @@ from accompany_gym.perception import PersonTracker
 from agents.formation import LostPersonPredictor
 from agents.learned.data import Demonstrations
 from agents.learned.features import FeatureSpec, Featurizer
+from agents.learned.takeover import TakeoverConfig, TakeoverGate
 
 #: The expert that labels demonstrations when none is named: "mpc" (= mpc-robust; the shipped
 #: networks are labelled by "mpc-adaptive", train.dagger's default), whose avoidance (soft constraints in the QP, a braking shield) depends only on the current
@@ -182,6 +183,7 @@ def collect(
     backend: str = "local",
     address: str | None = None,
     shield_executed: bool = False,
+    takeover: TakeoverConfig | None = None,
 ) -> Demonstrations:
     """Runs ``n_steps`` vector steps and returns every visited state with the expert's label.
 
@@ -194,7 +196,9 @@ def collect(
     machine (``backend="local"``) or on a Ray cluster (``backend="ray"``, ``address`` to join
     one): the same rows, bit for bit, either way. With ``shield_executed`` every executed
     action (the learner's, the expert's noisy one) goes through the braking shield the shipped
-    networks run behind (:class:`ExpertLabelWrapper`).
+    networks run behind (:class:`ExpertLabelWrapper`). With ``takeover`` the expert also
+    drives the learner's episodes while the person is being lost
+    (:mod:`agents.learned.takeover`).
     """
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
@@ -218,12 +222,13 @@ def collect(
             backend,
             address,
             shield_executed,
+            takeover,
         )
     venv = make_vector_env(env_ids, n_envs, vectorization, expert, env_kwargs, shield_executed)
     try:
         return collect_from(
             venv, env_ids, n_steps, seed, learner, beta, expert, progress, action_noise,
-            shield_executed,
+            shield_executed, takeover,
         )
     finally:
         venv.close()
@@ -283,6 +288,8 @@ class _Rows:
         self.features: list[np.ndarray] = []
         self.actions: list[np.ndarray] = []
         self.episode: list[np.ndarray] = []
+        #: Steps the expert drove in the learner's episodes (a takeover).
+        self.taken_over = 0
 
     def add(self, features: np.ndarray, actions: np.ndarray, episode: np.ndarray) -> None:
         self.features.append(features)
@@ -290,6 +297,8 @@ class _Rows:
         self.episode.append(episode)
 
     def demonstrations(self, meta: dict[str, Any]) -> Demonstrations:
+        if meta.get("takeover") is not None:
+            meta = {**meta, "takeover_steps": self.taken_over}
         return Demonstrations(
             np.concatenate(self.features).astype(np.float32, copy=False),
             np.concatenate(self.actions).astype(np.float32, copy=False),
@@ -402,14 +411,24 @@ def _collect_loop(
     action_noise: float,
     steps: Any = None,
     report: Callable[[int], None] | None = None,
+    takeover: TakeoverConfig | None = None,
+    spec: FeatureSpec | None = None,
 ) -> _Rows:
     """The one collection loop: every visited state with the expert's label, the expert
     driving an episode with probability ``beta`` (drawn per episode from the seeded stream),
-    DART noise on the executed expert action. ``steps`` iterates ``n_steps`` times (a progress
-    bar); ``report(n)`` is called every 256 steps with the steps done since the last call."""
+    DART noise on the executed expert action. With ``takeover`` (and a learner; ``spec`` the
+    features' spec) the expert also drives the learner's episodes from where the person is
+    being lost until it is back (:class:`~agents.learned.takeover.TakeoverGate`). ``steps``
+    iterates ``n_steps`` times (a progress bar); ``report(n)`` is called every 256 steps with
+    the steps done since the last call."""
     n = stepper.n
     rng = np.random.default_rng(seed)
     rows = _Rows()
+    gate: TakeoverGate | None = None
+    if takeover is not None and learner is not None:
+        if spec is None:
+            raise ValueError("a collection with a takeover needs the features' spec")
+        gate = TakeoverGate(takeover, spec, n)
     f, a = stepper.reset(seed)
     episode = np.arange(n)
     next_episode = n
@@ -418,7 +437,12 @@ def _collect_loop(
         if report is not None and k and k % 256 == 0:
             report(256)
         rows.add(f, a, episode.copy())
-        actions = _executed_actions(a, f, expert_drives, rng, action_noise, learner)
+        drives = expert_drives
+        if gate is not None:
+            taken = gate(f)
+            rows.taken_over += int(np.count_nonzero(taken & ~expert_drives))
+            drives = expert_drives | taken
+        actions = _executed_actions(a, f, drives, rng, action_noise, learner)
         f, a, started, terminal_rows = stepper.step(actions)
         for i, fi, ai in terminal_rows:  # the ended episode's last state (same-step autoreset)
             rows.add(fi, ai, np.array([episode[i]]))
@@ -426,6 +450,8 @@ def _collect_loop(
             episode[i] = next_episode
             next_episode += 1
             expert_drives[i] = rng.random() < beta
+        if gate is not None and np.any(started):
+            gate.reset(started)
     if report is not None and n_steps:
         report(n_steps - 256 * ((n_steps - 1) // 256))
     return rows
@@ -442,6 +468,7 @@ def collect_from(
     progress: bool = True,
     action_noise: float = 0.0,
     shield_executed: bool = False,
+    takeover: TakeoverConfig | None = None,
 ) -> Demonstrations:
     """The collection loop of :func:`collect` on an existing gymnasium vector env (reset with
     ``seed``); ``shield_executed`` only says, in the rows' meta, how ``venv`` was built."""
@@ -453,8 +480,11 @@ def collect_from(
             steps = tqdm(steps, desc=f"collect (beta={beta:.2f})", unit="step", leave=False)
         except ImportError:  # pragma: no cover
             pass
+    # The sub-envs' ExpertLabelWrapper features (Sync/AsyncVectorEnv.get_attr).
+    spec = cast(Any, venv).get_attr("feature_spec")[0] if takeover is not None else None
     rows = _collect_loop(
-        _GymVectorStepper(venv), n_steps, seed, learner, beta, action_noise, steps
+        _GymVectorStepper(venv), n_steps, seed, learner, beta, action_noise, steps,
+        takeover=takeover, spec=spec,
     )
     return rows.demonstrations(
         {
@@ -465,6 +495,7 @@ def collect_from(
             "n_envs": venv.num_envs,
             "action_noise": action_noise,
             "shield_executed": shield_executed,
+            "takeover": _takeover_meta(takeover),
         }
     )
 
@@ -487,6 +518,7 @@ def collect_single(
     action_noise: float = 0.0,
     report: Callable[[int], None] | None = None,
     shield_executed: bool = False,
+    takeover: TakeoverConfig | None = None,
 ) -> Demonstrations:
     """:func:`collect_from` on one env without a vector env around it: the same rows, bit for
     bit, as a one-env ``SyncVectorEnv`` (the same loop; the reset step after an episode's end
@@ -496,7 +528,8 @@ def collect_single(
     t0 = time.perf_counter()
     try:
         rows = _collect_loop(
-            _SingleEnvStepper(env), n_steps, seed, learner, beta, action_noise, report=report
+            _SingleEnvStepper(env), n_steps, seed, learner, beta, action_noise, report=report,
+            takeover=takeover, spec=env.get_wrapper_attr("feature_spec"),
         )
     finally:
         env.close()
@@ -509,6 +542,7 @@ def collect_single(
             "n_envs": 1,
             "action_noise": action_noise,
             "shield_executed": shield_executed,
+            "takeover": _takeover_meta(takeover),
             "loop_s": time.perf_counter() - t0,  # reset + loop, not the env's construction
         }
     )
@@ -524,23 +558,24 @@ def _parts(
     env_kwargs: dict[str, Any] | None,
     action_noise: float,
     shield_executed: bool = False,
+    takeover: TakeoverConfig | None = None,
 ) -> list[tuple]:
     """The collection parts: part ``i`` runs ``env_ids[i % len]`` from seed ``seed + 7919 i``
     (one definition for both backends, so they collect the same rows)."""
     return [
         (env_ids[i % len(env_ids)], n_steps, seed + 7919 * i, beta, expert, env_kwargs,
-         action_noise, shield_executed)
+         action_noise, shield_executed, takeover)
         for i in range(n_envs)
     ]
 
 
 def _task_worker(part: tuple, learner: Learner | None, queue: Any = None) -> Demonstrations:
     """One part's loop; the learner comes once per worker (``shared``), progress to ``queue``."""
-    env_id, n_steps, seed, beta, expert, env_kwargs, action_noise, shield_executed = part
+    env_id, n_steps, seed, beta, expert, env_kwargs, action_noise, shield_executed, takeover = part
     report = None if queue is None else queue.put
     return collect_single(
         env_id, n_steps, seed, learner, beta, expert, env_kwargs, action_noise, report,
-        shield_executed,
+        shield_executed, takeover,
     )
 
 
@@ -558,6 +593,7 @@ def _collect_pool(
     backend: str = "local",
     address: str | None = None,
     shield_executed: bool = False,
+    takeover: TakeoverConfig | None = None,
 ) -> Demonstrations:
     """Each worker process runs its own env, expert and learner for ``n_steps``: no per-step
     inter-process traffic (gymnasium's AsyncVectorEnv spends more time merging infos and
@@ -568,14 +604,15 @@ def _collect_pool(
     task (``n_envs`` of them, on as many workers as the cluster has), the learner sent once
     per worker: the parts, and so the rows, are the same as here."""
     tasks = _parts(
-        env_ids, n_envs, n_steps, seed, beta, expert, env_kwargs, action_noise, shield_executed
+        env_ids, n_envs, n_steps, seed, beta, expert, env_kwargs, action_noise, shield_executed,
+        takeover,
     )
     if backend == "ray":
         from accompany_gym.backends import map_jobs
 
         parts = map_jobs(_task_worker, tasks, "ray", n_envs, address, progress, shared=learner)
         return _merge_parts(
-            parts, env_ids, expert, seed, beta, n_envs, action_noise, shield_executed
+            parts, env_ids, expert, seed, beta, n_envs, action_noise, shield_executed, takeover
         )
     import multiprocessing
     import queue as queue_mod
@@ -614,7 +651,9 @@ def _collect_pool(
             bar.close()
         if manager is not None:
             manager.shutdown()
-    return _merge_parts(parts, env_ids, expert, seed, beta, n_envs, action_noise, shield_executed)
+    return _merge_parts(
+        parts, env_ids, expert, seed, beta, n_envs, action_noise, shield_executed, takeover
+    )
 
 
 def _merge_parts(
@@ -626,6 +665,7 @@ def _merge_parts(
     n_envs: int,
     action_noise: float,
     shield_executed: bool = False,
+    takeover: TakeoverConfig | None = None,
 ) -> Demonstrations:
     out = parts[0]
     for part in parts[1:]:
@@ -640,5 +680,12 @@ def _merge_parts(
         "shield_executed": shield_executed,
         "vectorization": "pool",
         "worker_loop_s": [float(p.meta.get("loop_s", float("nan"))) for p in parts],
+        "takeover": _takeover_meta(takeover),
     }
+    if takeover is not None:
+        meta["takeover_steps"] = sum(int(p.meta.get("takeover_steps", 0)) for p in parts)
     return Demonstrations(out.features, out.actions, out.episode, meta)
+
+
+def _takeover_meta(takeover: TakeoverConfig | None) -> dict[str, Any] | None:
+    return None if takeover is None else takeover.to_dict()
