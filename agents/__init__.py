@@ -238,6 +238,19 @@ def _shipped(name: str) -> Callable[..., Any]:
     return build
 
 
+def _takeover(env: Any, **kwargs: Any) -> Any:
+    """The shipped DAgger with its expert taking over where the person is being lost
+    (agents/learned/takeover.py). ``takeover=`` a TakeoverConfig, ``expert=`` the expert's
+    name (default ``"mpc-adaptive"``, the one the shipped networks imitate), ``shield=`` as for
+    ``"dagger"``."""
+    from agents.learned.takeover import TakeoverPolicy
+
+    config = kwargs.pop("takeover", None)
+    expert = kwargs.pop("expert", "mpc-adaptive")
+    learner = _shipped("dagger")(env, **kwargs)
+    return TakeoverPolicy(learner, make_policy(expert, env), config)
+
+
 def _bundle(name: str, env: Any, **kwargs: Any) -> Any:
     """A learned policy from a bundle: a shipped one by name, or a path; ``kwargs`` go to
     :class:`agents.learned.LearnedPolicy` (``shield=``)."""
@@ -299,6 +312,11 @@ register_policy(
 )
 register_policy(
     "dagger", _shipped("dagger"), "the shipped DAgger network of mpc-adaptive, behind the shield"
+)
+register_policy(
+    "dagger-takeover",
+    _takeover,
+    "the shipped DAgger with mpc-adaptive beside it, driving from 2 m to 1.3 m of separation",
 )
 POLICY_NAMES = tuple(POLICIES)
 

@@ -128,3 +128,70 @@ def test_a_pool_collection_with_the_takeover_gives_its_parts_rows():
     assert np.array_equal(pooled.actions, np.concatenate([p.actions for p in parts]))
     assert pooled.meta["takeover"] == cfg.to_dict()
     assert pooled.meta["takeover_steps"] == sum(p.meta["takeover_steps"] for p in parts) > 0
+
+
+def _episode(policy, seed: int, record=None):
+    env = gym.make("SideBySide-v0")
+    obs, _ = env.reset(seed=seed)
+    policy.reset(seed)
+    actions = []
+    while True:
+        a, _ = policy.predict(obs)
+        if record is not None:
+            record(policy, a)
+        actions.append(np.asarray(a).copy())
+        obs, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            return np.array(actions)
+
+
+def test_a_takeover_policy_that_never_takes_over_is_its_learner_bit_for_bit():
+    env = gym.make("SideBySide-v0")
+    never = TakeoverConfig(takeover_rho_m=99.0, handback_rho_m=98.0)
+    p = make_policy("dagger-takeover", env, takeover=never)
+    with_expert = _episode(p, 1001)
+    alone = _episode(make_policy("dagger", env), 1001)
+    assert p.stats.expert_steps == 0 and p.stats.takeovers == 0
+    np.testing.assert_array_equal(with_expert, alone)
+
+
+def test_the_takeover_policy_drives_as_its_gate_says_and_tells_each_the_action_applied():
+    """Seed 1001 of SideBySide-v0: the shipped DAgger falls beyond 2 m once. The gate is
+    replayed on the learner's recorded features; where it says so the action is the expert's
+    (an independent copy fed the same observations and the actions applied), and the
+    learner's previous-action feature is always the action applied the step before."""
+    from agents.learned.bundle import PREV_ACTION
+
+    env = gym.make("SideBySide-v0")
+    p = make_policy("dagger-takeover", env)
+    rows: list[tuple[np.ndarray, bool]] = []
+    _ = _episode(p, 1001, lambda pol, a: rows.append((pol.learner.last_features.copy(),
+                                                       pol.stats.expert_driving)))
+    assert p.stats.takeovers >= 1 and 0 < p.stats.expert_steps < p.stats.steps
+    replay = TakeoverGate(TakeoverConfig(), p.learner.featurizer.spec)
+    want = [bool(replay(f[None])[0]) for f, _ in rows]
+    assert want == [d for _, d in rows]
+
+    # The executed actions against an independent expert told the same actions.
+    env2 = gym.make("SideBySide-v0")
+    copy = make_policy("mpc-adaptive", env2)
+    actions = _episode(p, 1001)
+    obs, _ = env2.reset(seed=1001)
+    copy.reset(1001)
+    for k, a in enumerate(actions):
+        a_copy, _ = copy.predict(obs)
+        if want[k]:
+            np.testing.assert_array_equal(a, a_copy)
+        else:
+            copy.observe_action(a)
+        if k > 0:
+            np.testing.assert_allclose(rows[k][0][PREV_ACTION], np.clip(actions[k - 1], -1, 1))
+        obs, *_ = env2.step(a)
+
+
+def test_a_takeover_policy_needs_a_learner_whose_features_the_gate_reads():
+    from agents.learned.takeover import TakeoverPolicy
+
+    env = gym.make("SideBySide-v0")
+    with pytest.raises(TypeError, match="needs a learned policy"):
+        TakeoverPolicy(make_policy("pid", env), make_policy("mpc-adaptive", env))

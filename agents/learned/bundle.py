@@ -372,6 +372,8 @@ class LearnedPolicy:
             )
         self.bundle = bundle
         self.featurizer = Featurizer(bundle.feature_spec)
+        #: The features of the last ``predict`` (None before the first).
+        self.last_features: np.ndarray | None = None
         self.shield: NetworkShield | None = None if shield is None else NetworkShield(shield, env)
         #: With a formation block: the side and mode its featurizer's formation decided (the
         #: evaluation judges the formation against them, as for the expert); else None.
@@ -389,6 +391,7 @@ class LearnedPolicy:
 
     def reset(self, seed: int | None = None) -> None:
         self.featurizer.reset()
+        self.last_features = None
         if self.shield is not None:
             self.shield.reset()
         if self.stats is not None:
@@ -407,7 +410,8 @@ class LearnedPolicy:
             self.reset()
         # A non-finite output is passed on, not hidden: the deployment runner latches a fault
         # on it (a bundle with non-finite weights is refused at load).
-        action = self.bundle.forward(self.featurizer(observation)).astype(np.float32)
+        self.last_features = self.featurizer(observation)
+        action = self.bundle.forward(self.last_features).astype(np.float32)
         if self.shield is not None and self.base is None:
             action = self._shielded(observation, action)
         if self.stats is not None:

@@ -17,6 +17,7 @@ which computes ``e_zeta`` against the predicted person).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -97,3 +98,83 @@ class TakeoverGate:
         self.driving = (self.driving | take) & ~back
         self.calm_s[~self.driving] = 0.0
         return self.driving.copy()
+
+
+@dataclass
+class TakeoverStats:
+    """What a :class:`TakeoverPolicy` did: who drove the last step, the formation decision of
+    the one who drove it (for the metrics), and the episode's counts."""
+
+    alpha_d: float = float("nan")
+    formation: str = "side"
+    solve_time_s: float = 0.0
+    #: The expert drove the last step.
+    expert_driving: bool = False
+    #: Takeovers and steps the expert drove, this episode.
+    takeovers: int = 0
+    expert_steps: int = 0
+    steps: int = 0
+
+
+class TakeoverPolicy:
+    """A learner with its expert beside it: the expert drives where :class:`TakeoverGate`
+    says, from the learner's own features (``make_policy("dagger-takeover", env)``).
+
+    Both run every step, so each keeps its perception and its state: the one not driving is
+    told the action applied (the expert's ``observe_action`` keeps its incremental MPC
+    state true; the learner's previous-action feature is the executed action). The step
+    costs the expert's and the network's time together; the learner alone is the cheap
+    policy, this one the learner made safe against losing the person.
+    """
+
+    def __init__(self, learner: Any, expert: Any, config: TakeoverConfig | None = None) -> None:
+        featurizer = getattr(learner, "featurizer", None)
+        if featurizer is None or not hasattr(learner, "last_features"):
+            raise TypeError(
+                f"TakeoverPolicy needs a learned policy (agents.learned.LearnedPolicy) whose "
+                f"features the gate reads, got {type(learner).__name__}"
+            )
+        self.learner = learner
+        self.expert = expert
+        self.config = config or TakeoverConfig()
+        self.gate = TakeoverGate(self.config, featurizer.spec, 1)
+        self.stats = TakeoverStats()
+
+    def reset(self, seed: int | None = None) -> None:
+        self.learner.reset(seed)
+        self.expert.reset(seed)
+        self.gate.reset()
+        self.stats = TakeoverStats()
+
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        if episode_start is not None and bool(np.any(episode_start)):
+            self.reset()
+        a_expert, _ = self.expert.predict(observation)
+        a_learner, _ = self.learner.predict(observation)
+        before = int(self.gate.takeovers[0])
+        driving = bool(self.gate(self.learner.last_features[None])[0])
+        st = self.stats
+        st.takeovers += int(self.gate.takeovers[0]) - before
+        st.expert_driving = driving
+        st.expert_steps += driving
+        st.steps += 1
+        if driving:
+            action = np.asarray(a_expert, dtype=np.float32)
+            self.learner.featurizer.observe_action(action)
+            driver = getattr(self.expert, "stats", None)
+        else:
+            action = np.asarray(a_learner, dtype=np.float32)
+            observe = getattr(self.expert, "observe_action", None)
+            if observe is not None:
+                observe(action)
+            driver = getattr(self.learner, "stats", None)
+        st.alpha_d = float(getattr(driver, "alpha_d", float("nan")))
+        st.formation = str(getattr(driver, "formation", "side"))
+        st.solve_time_s = float(getattr(getattr(self.expert, "stats", None), "solve_time_s", 0.0))
+        return action, state
