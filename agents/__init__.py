@@ -25,6 +25,8 @@ class PolicyEntry:
     description: str
     build: Callable[..., Any]
     mpc_config: Callable[[], Any] | None = None
+    #: ``build`` takes ``solver_time_limit_s`` itself (a policy with an MPC inside it).
+    takes_time_limit: bool = False
 
 
 _REGISTRY: dict[str, PolicyEntry] = {}
@@ -37,15 +39,17 @@ def register_policy(
     build: Callable[..., Any],
     description: str,
     mpc_config: Callable[[], Any] | None = None,
+    takes_time_limit: bool = False,
 ) -> None:
     """Adds ``name`` to :func:`make_policy` (and to :data:`POLICIES`): ``build(env,
     **kwargs)`` must return a :class:`~agents.base.Policy` for the env. A name already taken
-    raises ``ValueError`` (each name means one controller)."""
+    raises ``ValueError`` (each name means one controller). ``takes_time_limit``: ``build``
+    gets ``solver_time_limit_s`` (when one is asked) to pass on to the MPC it holds."""
     if name in POLICIES:  # "mpc", the alias, is taken too
         raise ValueError(f"a policy named {name!r} is registered already; pick another name")
     if name.endswith(".npz"):
         raise ValueError(f"{name!r} ends in .npz, which make_policy reads as a bundle path")
-    _REGISTRY[name] = PolicyEntry(description, build, mpc_config)
+    _REGISTRY[name] = PolicyEntry(description, build, mpc_config, takes_time_limit)
     POLICIES[name] = description
 
 
@@ -89,6 +93,8 @@ def make_policy(name: str, env: Any, **kwargs: Any) -> Policy:
     if time_limit > 0 and entry is not None and entry.mpc_config is not None:
         base = kwargs.get("config") or entry.mpc_config()
         kwargs = {**kwargs, "config": dataclasses.replace(base, time_limit_s=time_limit)}
+    elif time_limit > 0 and entry is not None and entry.takes_time_limit:
+        kwargs = {**kwargs, "solver_time_limit_s": time_limit}
     policy = _bundle(resolved, env, **kwargs) if entry is None else entry.build(env, **kwargs)
     policy.policy_name = resolved
     return policy
@@ -247,8 +253,11 @@ def _takeover(env: Any, **kwargs: Any) -> Any:
 
     config = kwargs.pop("takeover", None)
     expert = kwargs.pop("expert", "mpc-adaptive")
+    time_limit = kwargs.pop("solver_time_limit_s", 0.0)  # the expert's QP, on a robot
     learner = _shipped("dagger")(env, **kwargs)
-    return TakeoverPolicy(learner, make_policy(expert, env), config)
+    return TakeoverPolicy(
+        learner, make_policy(expert, env, solver_time_limit_s=time_limit), config
+    )
 
 
 def _bundle(name: str, env: Any, **kwargs: Any) -> Any:
@@ -317,6 +326,7 @@ register_policy(
     "dagger-takeover",
     _takeover,
     "the shipped DAgger with mpc-adaptive beside it, driving from 2 m to 1.3 m of separation",
+    takes_time_limit=True,
 )
 POLICY_NAMES = tuple(POLICIES)
 

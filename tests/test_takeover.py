@@ -195,3 +195,10 @@ def test_a_takeover_policy_needs_a_learner_whose_features_the_gate_reads():
     env = gym.make("SideBySide-v0")
     with pytest.raises(TypeError, match="needs a learned policy"):
         TakeoverPolicy(make_policy("pid", env), make_policy("mpc-adaptive", env))
+
+
+def test_the_takeover_policy_passes_a_robots_solver_time_cap_on_to_its_expert():
+    env = gym.make("SideBySide-v0")
+    assert make_policy("dagger-takeover", env).expert.cfg.time_limit_s == 0.0
+    p = make_policy("dagger-takeover", env, solver_time_limit_s=0.004)
+    assert p.expert.cfg.time_limit_s == 0.004 and p.policy_name == "dagger-takeover"
