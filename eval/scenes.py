@@ -6,6 +6,8 @@ Run:  python -m eval.scenes                          (scripted, mpc, pid; 10 see
       python -m eval.scenes --policies mpc dagger --seeds 20 --markdown docs/results.md
       python -m eval.scenes --companion ...      (the person waits for the robot)
       python -m eval.scenes --invisible-robot ... (the simulated crowd does not avoid the robot)
+      python -m eval.scenes --env-kwargs '{"robot": {"max_speed_mps": 2.0}}' ...
+                                                 (any gym.make overrides, on every scene)
 
 Two tables per run (:mod:`accompany_gym.metrics` defines every figure):
 
@@ -23,7 +25,9 @@ Two tables per run (:mod:`accompany_gym.metrics` defines every figure):
 from __future__ import annotations
 
 import argparse
+import json
 from collections import Counter
+from typing import Any
 
 import numpy as np
 
@@ -51,15 +55,72 @@ OUTCOMES = (
 )
 
 
-def _run(job: tuple[str, str, int, bool, bool]) -> Episode:
-    env, policy, seed, companion, invisible = job
+def _run(job: tuple[Any, ...]) -> Episode:
+    """One episode: ``(env, policy, seed, companion, invisible[, overrides])``."""
+    env, policy, seed = job[:3]
+    return rollout(env, policy, seed, _env_kwargs(env, *job[3:]))
+
+
+def _env_kwargs(
+    env: str, companion: bool, invisible: bool, overrides: dict[str, Any] | None = None
+) -> dict[str, Any] | None:
+    """The ``gym.make`` overrides of one scene: the flags', then ``--env-kwargs`` merged over
+    them (nested mappings merge, other values replace)."""
     # The replayed crowd draws its walk among the recording's tracks: one per seed.
-    kwargs: dict = {"random_track": True} if "Replay" in env else {}
+    kwargs: dict[str, Any] = {"random_track": True} if "Replay" in env else {}
     if companion:  # the person waits for a robot that falls behind (PersonConfig.companion)
         kwargs["person"] = {"companion": True}
     if invisible:  # the stress row: bystanders walk as if the robot were not there
         kwargs["crowd"] = {"see_robot": False}
-    return rollout(env, policy, seed, kwargs or None)
+    return _merge(kwargs, overrides or {}) or None
+
+
+def _merge(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in new.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _parse_env_kwargs(text: str | None) -> dict[str, Any]:
+    """``--env-kwargs``: a JSON object, or a ValueError that says what was wrong."""
+    if text is None:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(
+            f"--env-kwargs must be a JSON object, e.g. '{{\"robot\": {{\"max_speed_mps\": 2.0}}}}'; "
+            f"{text!r} is not JSON ({e.msg} at character {e.pos})"
+        ) from None
+    if not isinstance(value, dict):
+        raise ValueError(
+            f"--env-kwargs must be a JSON object of gym.make overrides, got {type(value).__name__}: {text!r}"
+        )
+    return value
+
+
+def _refused_overrides(jobs: list[tuple[Any, ...]]) -> str | None:
+    """Each scene built once with its overrides: the first config error, or None (so a typo
+    stops the run before any episode, not in every worker)."""
+    import gymnasium as gym
+
+    from accompany_gym.config_base import ConfigError
+
+    seen = set()
+    for env_id, _, _, *flags in jobs:
+        key = (env_id, json.dumps(flags, sort_keys=True))
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            gym.make(env_id, **(_env_kwargs(env_id, *flags) or {})).close()
+        except (ConfigError, TypeError) as e:
+            return f"{env_id}: {e}"
+    return None
 
 
 def _without_a_simulated_crowd(scenes: list[str]) -> list[str]:
@@ -114,11 +175,22 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         action="store_true",
         help="the simulated crowd does not see the robot (a stress row; crowd scenes only)",
     )
+    p.add_argument(
+        "--env-kwargs",
+        default=None,
+        metavar="JSON",
+        help="gym.make overrides for every scene, merged over the flags' "
+        "(e.g. '{\"robot\": {\"max_speed_mps\": 2.0}}')",
+    )
     p.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
     add_arguments(p)
     a = p.parse_args(argv)
     if a.seeds < 1:
         p.error(f"--seeds must be >= 1, got {a.seeds}")
+    try:
+        overrides = _parse_env_kwargs(a.env_kwargs)
+    except ValueError as e:
+        p.error(str(e))
     if a.invisible_robot:
         idle = _without_a_simulated_crowd(a.scenes)
         if idle:
@@ -128,12 +200,16 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
                 "SideBySideCrowd-v0 SideBySideCrossing-v0 SideBySideFrontal-v0 SideBySideOvertaking-v0"
             )
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
-    jobs = [
-        (env, pol, s, a.companion, a.invisible_robot)
+    jobs: list[tuple[Any, ...]] = [
+        (env, pol, s, a.companion, a.invisible_robot, overrides)
         for env in a.scenes
         for pol in a.policies
         for s in seeds
     ]
+    if overrides:
+        refused = _refused_overrides(jobs)
+        if refused:
+            p.error(f"--env-kwargs refused: {refused}")
     eps = map_jobs(_run, jobs, a.backend, a.workers, a.address)
     out: dict[str, dict[str, float]] = {}
     rows_outcome, rows_social = [], []
@@ -176,6 +252,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             )
     who = ", the companion person" if a.companion else ""
     who += ", the robot invisible to the crowd" if a.invisible_robot else ""
+    who += f", overrides {json.dumps(overrides)}" if overrides else ""
     print(f"\n### Outcomes: seeds {seeds[0]}..{seeds[-1]}, default noisy sensors{who}\n")
     print(
         "| scene | policy | success | collision obstacle / bystander / person | "

@@ -213,6 +213,50 @@ def test_scenes_companion_flag_reaches_the_env(monkeypatch):
     ]
 
 
+def test_scenes_env_kwargs_merge_over_the_flags_and_reach_the_env(monkeypatch):
+    """--env-kwargs: any gym.make overrides, merged over what the flags set (nested mappings
+    merge, values replace), in every job; the robot then has the top speed asked for."""
+    from eval import scenes
+
+    seen = []
+    monkeypatch.setattr(scenes, "rollout", lambda env, pol, seed, kw: seen.append(kw))
+    over = scenes._parse_env_kwargs('{"person": {"max_speed_mps": 1.2}, "robot": {"max_speed_mps": 2.0}}')
+    scenes._run(("SideBySideCrowd-v0", "mpc", 3, True, False, over))
+    scenes._run(("SideBySideCrowdReplay-v0", "mpc", 3, False, True, {"random_track": False}))
+    assert seen == [
+        {"person": {"companion": True, "max_speed_mps": 1.2}, "robot": {"max_speed_mps": 2.0}},
+        {"random_track": False, "crowd": {"see_robot": False}},
+    ]
+    import gymnasium as gym
+
+    env = gym.make("SideBySideCrowd-v0", **seen[0])
+    assert env.unwrapped.cfg.robot.max_speed_mps == 2.0
+    assert env.unwrapped.cfg.person.companion and env.unwrapped.cfg.person.max_speed_mps == 1.2
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "text, says",
+    [
+        ("{robot", "is not JSON"),
+        ("[1, 2]", "must be a JSON object of gym.make overrides, got list"),
+        ('{"robot": {"max_sped_mps": 2.0}}', "Did you mean 'max_speed_mps'?"),
+    ],
+)
+def test_scenes_env_kwargs_are_refused_before_any_episode_with_what_was_wrong(
+    text, says, capsys, monkeypatch
+):
+    from eval import scenes
+
+    ran = []
+    monkeypatch.setattr(scenes, "map_jobs", lambda *a, **k: ran.append(a))
+    with pytest.raises(SystemExit):
+        scenes.main(["--env-kwargs", text, "--scenes", "SideBySideDoorway-v0", "--seeds", "1"])
+    err = capsys.readouterr().err
+    assert says in err and "--env-kwargs" in err
+    assert not ran
+
+
 def test_scenes_invisible_robot_refuses_scenes_without_a_simulated_crowd(capsys):
     """The stress row changes nothing where nobody could see the robot anyway: asked for one,
     the script says which scenes and what to give instead, before running anything."""
