@@ -103,21 +103,18 @@ def _parse_env_kwargs(text: str | None) -> dict[str, Any]:
     return value
 
 
-def _refused_overrides(jobs: list[tuple[Any, ...]]) -> str | None:
+def _refused_overrides(
+    scenes: list[str], companion: bool, invisible: bool, overrides: dict[str, Any]
+) -> str | None:
     """Each scene built once with its overrides: the first config error, or None (so a typo
     stops the run before any episode, not in every worker)."""
     import gymnasium as gym
 
     from accompany_gym.config_base import ConfigError
 
-    seen = set()
-    for env_id, _, _, *flags in jobs:
-        key = (env_id, json.dumps(flags, sort_keys=True))
-        if key in seen:
-            continue
-        seen.add(key)
+    for env_id in scenes:
         try:
-            gym.make(env_id, **(_env_kwargs(env_id, *flags) or {})).close()
+            gym.make(env_id, **(_env_kwargs(env_id, companion, invisible, overrides) or {})).close()
         except (ConfigError, TypeError) as e:
             return f"{env_id}: {e}"
     return None
@@ -207,7 +204,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         for s in seeds
     ]
     if overrides:
-        refused = _refused_overrides(jobs)
+        refused = _refused_overrides(a.scenes, a.companion, a.invisible_robot, overrides)
         if refused:
             p.error(f"--env-kwargs refused: {refused}")
     eps = map_jobs(_run, jobs, a.backend, a.workers, a.address)
