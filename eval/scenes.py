@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections import Counter
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -180,6 +181,14 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         "(e.g. '{\"robot\": {\"max_speed_mps\": 2.0}}')",
     )
     p.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
+    p.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also write every row's figures (unrounded) and the run's conditions here, "
+        "for python -m eval.bars",
+    )
     add_arguments(p)
     a = p.parse_args(argv)
     if a.seeds < 1:
@@ -265,6 +274,19 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     print("\n".join(rows_social))
+    if a.json is not None:
+        a.json.write_text(
+            json.dumps(
+                {
+                    "seeds": seeds,
+                    "companion": a.companion,
+                    "invisible_robot": a.invisible_robot,
+                    "overrides": overrides,
+                    "rows": out,
+                },
+                indent=1,
+            )
+        )
     return out
 
 

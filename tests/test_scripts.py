@@ -182,16 +182,25 @@ def test_bench_deploy_quick():
     assert 0 < res["policy_ms_median"] <= res["tick_ms_median"]
 
 
-def test_scenes_script_reports_outcomes_that_add_up():
+def test_scenes_script_reports_outcomes_that_add_up(tmp_path):
+    import json
+
     from eval import scenes
 
+    path = tmp_path / "scenes.json"
     res = scenes.main(
         ["--policies", "scripted", "--scenes", "SideBySideDoorway-v0", "SideBySideCrossing-v0",
-         "--seeds", "1", "--workers", "1"]
+         "--seeds", "1", "--first-seed", "7", "--workers", "1", "--json", str(path)]
     )
     for key, row in res.items():
         total = sum(row[f"n_{o}"] for o in scenes.OUTCOMES)
         assert total == 1, key
+    # --json keeps every row's figures unrounded, with the run's conditions.
+    saved = json.loads(path.read_text())
+    # (compared as text: NaN, e.g. the rejoin where no narrow place was met, is not == itself)
+    assert json.dumps(saved["rows"], sort_keys=True) == json.dumps(res, sort_keys=True)
+    assert saved["seeds"] == [7] and set(saved["rows"]) == set(res)
+    assert saved["companion"] is False and saved["invisible_robot"] is False
     # Keeping to its slot beside the person, the scripted pursuit hits the wall beside the door.
     assert res["SideBySideDoorway-v0/scripted"]["n_collision:obstacle"] == 1
 
