@@ -27,7 +27,7 @@ def test_the_docs_pages_exist():
     names = {p.name for p in DOCS}
     for page in (
         "environment.md", "model.md", "controllers.md", "results.md", "performance.md",
-        "learning.md", "deployment.md", "experiments.md", "changelog.md",
+        "learning.md", "deployment.md", "experiments.md", "changelog.md", "outcomes.md",
     ):
         assert page in names, page
 
