@@ -216,6 +216,20 @@ class ConfigBase:
         return type(self).from_dict(data)
 
 
+def merge_mappings(base: Mapping[str, Any], new: Mapping[str, Any]) -> dict[str, Any]:
+    """Plain nested mappings (``gym.make`` keyword overrides, ROS parameters) merged: a copy of
+    ``base`` with ``new`` over it, nested mappings merged, other values replaced. Unlike
+    :meth:`ConfigBase.merged` it knows no config, so it checks no key."""
+    out = dict(base)
+    for key, value in new.items():
+        old = out.get(key)
+        if isinstance(value, Mapping) and isinstance(old, Mapping):
+            out[key] = merge_mappings(old, value)
+        else:
+            out[key] = value
+    return out
+
+
 def _deep_update(base: dict[str, Any], new: Mapping[str, Any], where: str, cls: type) -> None:
     if not isinstance(new, Mapping):
         raise ConfigError(f"{where}: expected a mapping of overrides, got {new!r}")

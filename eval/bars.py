@@ -28,14 +28,16 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from eval import scenes
 from eval.common import cli
 
 EXPERT = "mpc-adaptive"
 BASELINES = ("orca", "social-force", "dwa")
 LEARNERS = ("dagger", "dagger-takeover", "bc")
 NARROW = ("SideBySideDoorway-v0", "SideBySideCorridor-v0")
-COLLISIONS = ("n_collision:obstacle", "n_collision:bystander", "n_collision:person")
-OUTCOMES = ("n_success", *COLLISIONS, "n_person_lost", "n_timeout")
+#: The row keys of eval.scenes' outcome counts, and of its three collision classes.
+OUTCOMES = tuple(f"n_{o}" for o in scenes.OUTCOMES)
+COLLISIONS = tuple(k for k in OUTCOMES if k.startswith("n_collision:"))
 
 
 @dataclass(frozen=True)
@@ -216,9 +218,9 @@ def judge(runs: dict[str, Rows], expert: str = EXPERT) -> list[Bar]:
                 hit == 0,
             )
         )
-    scenes = sorted(env for env, pol in default if pol == expert)
+    expert_scenes = sorted(env for env, pol in default if pol == expert)
     for base in BASELINES:
-        shared = [env for env in scenes if (env, base) in default]
+        shared = [env for env in expert_scenes if (env, base) in default]
         if not shared:
             bars.append(
                 _missing(
@@ -249,7 +251,7 @@ def judge(runs: dict[str, Rows], expert: str = EXPERT) -> list[Bar]:
             )
         )
     for learner in LEARNERS:
-        shared = [env for env in scenes if (env, learner) in default]
+        shared = [env for env in expert_scenes if (env, learner) in default]
         if not shared:
             continue
         over = [

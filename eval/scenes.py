@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from accompany_gym.backends import add_arguments, map_jobs
+from accompany_gym.config_base import merge_mappings
 from eval.common import Episode, cli, fmt, outcome, rollout
 
 SCENES = (
@@ -73,17 +74,7 @@ def _env_kwargs(
         kwargs["person"] = {"companion": True}
     if invisible:  # the stress row: bystanders walk as if the robot were not there
         kwargs["crowd"] = {"see_robot": False}
-    return _merge(kwargs, overrides or {}) or None
-
-
-def _merge(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for key, value in new.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
+    return merge_mappings(kwargs, overrides or {}) or None
 
 
 def _parse_env_kwargs(text: str | None) -> dict[str, Any]:
@@ -193,6 +184,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     a = p.parse_args(argv)
     if a.seeds < 1:
         p.error(f"--seeds must be >= 1, got {a.seeds}")
+    if a.json is not None and not a.json.parent.is_dir():  # before the run, not after it
+        p.error(f"--json {a.json}: no folder {a.json.parent}; create it or give another path")
     try:
         overrides = _parse_env_kwargs(a.env_kwargs)
     except ValueError as e:

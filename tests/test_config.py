@@ -42,6 +42,24 @@ def test_merge_is_deep_and_frozen():
         cfg.lidar.num_beams = 3  # type: ignore[misc]
 
 
+def test_plain_mappings_merge_deep_without_touching_either_side():
+    from accompany_gym.config_base import merge_mappings
+
+    base = {"robot": {"max_speed_mps": 1.5, "radius_m": 0.3}, "random_track": True}
+    new = {"robot": {"max_speed_mps": 2.0}, "crowd": {"count": 5}, "random_track": False}
+    got = merge_mappings(base, new)
+    assert got == {
+        "robot": {"max_speed_mps": 2.0, "radius_m": 0.3},
+        "crowd": {"count": 5},
+        "random_track": False,
+    }
+    assert base == {"robot": {"max_speed_mps": 1.5, "radius_m": 0.3}, "random_track": True}
+    assert new["robot"] == {"max_speed_mps": 2.0}
+    # A value that is not a mapping replaces a mapping, and the other way round.
+    assert merge_mappings({"a": {"b": 1}}, {"a": 3}) == {"a": 3}
+    assert merge_mappings({"a": 3}, {"a": {"b": 1}}) == {"a": {"b": 1}}
+
+
 def test_reward_fields_are_the_reward_term_keys():
     assert set(RewardConfig().to_dict()) == {
         "alive",

@@ -266,6 +266,20 @@ def test_scenes_env_kwargs_are_refused_before_any_episode_with_what_was_wrong(
     assert not ran
 
 
+def test_scenes_json_into_a_missing_folder_is_refused_before_any_episode(
+    tmp_path, capsys, monkeypatch
+):
+    from eval import scenes
+
+    ran = []
+    monkeypatch.setattr(scenes, "map_jobs", lambda *a, **k: ran.append(a))
+    target = tmp_path / "no" / "run.json"
+    with pytest.raises(SystemExit):
+        scenes.main(["--scenes", "SideBySideDoorway-v0", "--seeds", "1", "--json", str(target)])
+    assert not ran
+    assert f"no folder {target.parent}" in capsys.readouterr().err
+
+
 def test_scenes_invisible_robot_refuses_scenes_without_a_simulated_crowd(capsys):
     """The stress row changes nothing where nobody could see the robot anyway: asked for one,
     the script says which scenes and what to give instead, before running anything."""

@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from accompany_gym.config_base import merge_mappings
 from accompany_gym.deploy.emtm import DeployEmtmConfig
 from accompany_gym.deploy.lidar import DeployLidarConfig
 from accompany_gym.deploy.messages import (
@@ -238,7 +239,7 @@ def spin(
         for name, dotted in PARAMETERS.items():
             value = node.get_parameter(name).value
             if value != _get(dcfg, dotted):
-                _merge(merged, _nest(dotted, value))
+                merged = merge_mappings(merged, _nest(dotted, value))
         cfg = dcfg.merged(merged) if merged else dcfg
         topics = cfg.topics
         log = node.get_logger()
@@ -338,9 +339,3 @@ def spin(
             rclpy.shutdown()
 
 
-def _merge(base: dict[str, Any], new: dict[str, Any]) -> None:
-    for k, v in new.items():
-        if isinstance(v, dict) and isinstance(base.get(k), dict):
-            _merge(base[k], v)
-        else:
-            base[k] = v
